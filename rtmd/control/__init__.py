@@ -1,0 +1,1 @@
+"""rtmd.control layer."""

@@ -1,0 +1,1 @@
+"""rtmd.daemon layer."""

@@ -1,0 +1,1 @@
+"""rtmd.estimation layer."""

@@ -1,0 +1,1 @@
+"""rtmd.model layer."""

@@ -1,0 +1,1 @@
+"""rtmd.plant layer."""

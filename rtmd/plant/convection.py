@@ -1,0 +1,32 @@
+"""Effective convection laws of the mold's insulated faces (paper Eqs. conv_ec1, conv_ec2).
+
+h is in W/(m2 K) and dT = T_steel_surface - T_ambient in K, clamped to the fitted
+range before use (the paper keeps the coefficients constant outside it).
+"""
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from rtmd.mold import Convection, ConvectionLaw
+
+__all__ = ["convection_h", "FACE_GROUPS"]
+
+#: Face groups of the mold's outer surface, in the order the plant uses.
+FACE_GROUPS = ("upper", "lower", "lateral")
+
+
+def convection_h(law: ConvectionLaw, dT_k: ArrayLike, dT_range_k: tuple[float, float]) -> NDArray[np.float64]:
+    """Evaluate one law, W/(m2 K), at surface-to-ambient differences ``dT_k`` (K), clamped.
+
+    ``power``: h = a (dT - b)^c (Eq. conv_ec1); ``exponential``: h = a (b - exp(-c dT)) (Eq. conv_ec2).
+    """
+    dT = np.clip(np.asarray(dT_k, dtype=float), dT_range_k[0], dT_range_k[1])
+    if law.law == "power":
+        return law.a * np.power(np.maximum(dT - law.b, 0.0), law.c)
+    return law.a * (law.b - np.exp(-law.c * dT))
+
+
+def group_law(conv: Convection, group: str) -> ConvectionLaw:
+    """The law of a face group ("upper", "lower" or "lateral")."""
+    return getattr(conv, group)

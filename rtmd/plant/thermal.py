@@ -1,0 +1,613 @@
+"""High-fidelity thermal plant of the mold: 3D finite-volume conduction on sparse matrices.
+
+This is the project's stand-in for the paper's Abaqus FE model (section
+"Continuous model"): two steel blocks, the spacer and the cavity on a
+structured grid (:mod:`rtmd.plant.grid`); cartridges as volumetric sources
+along their bores, belts as surface fluxes under the lateral insulation;
+insulation in series with the variable convection laws (Eqs. conv_ec1,
+conv_ec2) or the constant h = 15 W/(m2 K) of the nominal model; the cavity
+content (air gap, dry preform, impregnated panel), resin injection and the
+Kamal-Sourour exotherm; thermocouple readings with lag, noise and steps.
+
+Time stepping is backward Euler (stable for any step). The convection
+coefficient depends on temperature; it is split into a fixed linear part
+U0 (in the factorized matrix) and a lagged correction (U(T^n) - U0)(T^n - Tamb)
+on the right-hand side, so the matrix is factorized once per step size and
+cavity state, never per step. Energy is accounted exactly for that scheme:
+electrical + exotherm + injected enthalpy = stored + lost.
+
+Units: temperatures C, powers W, energies J, times s, lengths m (grid) and
+mm (points given by the caller, as in the mold definition).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal, Sequence
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from numpy.typing import ArrayLike, NDArray
+
+from rtmd.mold import Mold, reference_mold
+from rtmd.plant.convection import FACE_GROUPS, convection_h
+from rtmd.plant.cure import advance_cure, heat_per_volume_j_m3
+from rtmd.plant.grid import MM, RESOLUTIONS, Grid, Resolution, build_grid, hat_weights, overlap_lengths
+from rtmd.plant.sensors import ThermocoupleModel
+
+__all__ = ["PlantSettings", "EnergyLedger", "ThermalPlant", "HeaterFault", "CavityState"]
+
+CavityState = Literal["empty", "dry_preform", "panel"]
+HeaterFault = Literal["open", "stuck_on"]
+#: Content codes stored per cavity cell.
+EMPTY, DRY, PANEL = 0, 1, 2
+_CONTENT_CODE = {"empty": EMPTY, "dry_preform": DRY, "panel": PANEL}
+#: Volumetric heat capacity of the air in an empty cavity, J/(m3 K).
+AIR_VOLUMETRIC_HEAT_J_M3K = 1.2 * 1005.0
+#: dT (K) at which the fixed linear part U0 of the variable convection is evaluated.
+CONVECTION_LINEARISATION_DT_K = 90.0
+#: Default largest internal time step, s.
+DEFAULT_MAX_SUBSTEP_S = 20.0
+#: Fill-reducing ordering for the symmetric positive definite step matrix (half the fill of COLAMD).
+SPLU_ORDERING = "MMD_AT_PLUS_A"
+#: How many factorizations (per step size and cavity state) are kept.
+FACTOR_CACHE_SIZE = 4
+
+
+@dataclass(frozen=True)
+class PlantSettings:
+    """How to build a plant of a mold; every field overridable (robustness, faults).
+
+    Parameters
+    ----------
+    resolution : "coarse", "test", "paper" or a :class:`Resolution`.
+    convection : "variable" (the laws of the mold) or "nominal" (constant h of the ROM).
+    ambient_c : ambient temperature, C (None: the mold's).
+    steel_conductivity_w_mk : overrides the steel conductivity, W/(m K).
+    heater_power_scale : factor on every rated power (scalar or one per heater).
+    failed_heaters : heater ids that are open circuit (no power) from the start.
+    cavity : initial cavity content.
+    initial_temperature_c : uniform initial temperature, C (None: ambient).
+    sensor_offsets_c : calibration offset per thermocouple channel, C.
+    seed : seed of the sensor noise.
+    max_substep_s : largest internal time step, s.
+    """
+
+    resolution: str | Resolution = "test"
+    convection: Literal["variable", "nominal"] = "variable"
+    ambient_c: float | None = None
+    steel_conductivity_w_mk: float | None = None
+    heater_power_scale: float | tuple[float, ...] = 1.0
+    failed_heaters: tuple[str, ...] = ()
+    cavity: CavityState = "empty"
+    initial_temperature_c: float | None = None
+    sensor_offsets_c: tuple[float, ...] | None = None
+    seed: int = 0
+    max_substep_s: float = DEFAULT_MAX_SUBSTEP_S
+
+    def resolved(self) -> Resolution:
+        """The resolution as a :class:`Resolution`."""
+        if isinstance(self.resolution, Resolution):
+            return self.resolution
+        try:
+            return RESOLUTIONS[self.resolution]
+        except KeyError:
+            raise ValueError(
+                f"PlantSettings.resolution: unknown {self.resolution!r}, expected one of {sorted(RESOLUTIONS)}"
+            ) from None
+
+
+@dataclass
+class EnergyLedger:
+    """Energy flows since the start, J: electrical in, exotherm, injected enthalpy, lost to ambient."""
+
+    electrical_j: float = 0.0
+    exotherm_j: float = 0.0
+    injected_j: float = 0.0
+    lost_j: float = 0.0
+
+
+@dataclass
+class _Injection:
+    start_s: float
+    fill_time_s: float
+    temperature_c: float
+
+
+@dataclass
+class _Boundary:
+    cells: NDArray[np.int64]
+    area: NDArray[np.float64]
+    r_fixed: NDArray[np.float64]  # half-cell steel + insulation, m2 K / W
+    group: NDArray[np.int64]      # index into FACE_GROUPS
+
+
+@dataclass
+class _Factor:
+    key: tuple
+    solve: object
+
+
+class ThermalPlant:
+    """The mold's 3D thermal plant. Build once, then :meth:`step` with 20 duties.
+
+    Parameters
+    ----------
+    mold : the mold definition (default: the reference mold).
+    settings : :class:`PlantSettings`.
+    """
+
+    def __init__(self, mold: Mold | None = None, settings: PlantSettings | None = None) -> None:
+        self.mold = mold or reference_mold()
+        self.settings = settings or PlantSettings()
+        s = self.settings
+        if not (math.isfinite(s.max_substep_s) and s.max_substep_s > 0):
+            raise ValueError(f"PlantSettings.max_substep_s must be > 0, got {s.max_substep_s}")
+        if s.convection not in ("variable", "nominal"):
+            raise ValueError(f"PlantSettings.convection must be 'variable' or 'nominal', got {s.convection!r}")
+        if s.cavity not in _CONTENT_CODE:
+            raise ValueError(f"PlantSettings.cavity must be one of {sorted(_CONTENT_CODE)}, got {s.cavity!r}")
+        self.grid: Grid = build_grid(self.mold, s.resolved())
+        self.n_heaters = len(self.mold.heaters)
+        self.n_sensors = len(self.mold.thermocouples.channels)
+        self.ambient_c = float(self.mold.ambient_c if s.ambient_c is None else s.ambient_c)
+        self.k_steel = float(s.steel_conductivity_w_mk or self.mold.steel.conductivity_w_mk)
+        if not self.k_steel > 0:
+            raise ValueError("PlantSettings.steel_conductivity_w_mk must be > 0")
+
+        self.rated_w = np.asarray(self.mold.rated_power_w, dtype=float)
+        scale = np.broadcast_to(np.asarray(s.heater_power_scale, dtype=float), (self.n_heaters,)).copy()
+        if np.any(~np.isfinite(scale)) or np.any(scale < 0):
+            raise ValueError("PlantSettings.heater_power_scale must be finite and >= 0")
+        self.power_scale = scale
+        self.heater_faults: dict[int, HeaterFault] = {}
+        ids = self.mold.heater_ids
+        for hid in s.failed_heaters:
+            if hid not in ids:
+                raise ValueError(f"PlantSettings.failed_heaters: unknown heater {hid!r}")
+            self.heater_faults[ids.index(hid)] = "open"
+
+        g = self.grid
+        nx, ny, nz = g.shape
+        self._vol = g.volumes.ravel()
+        self._cav_cells = np.flatnonzero(g.cavity_mask.ravel())
+        self.content = np.full(self._cav_cells.size, _CONTENT_CODE[s.cavity], dtype=np.int8)
+        self.alpha = np.zeros(self._cav_cells.size)
+        self._cav_x = np.broadcast_to(g.xc[:, None, None], g.shape).ravel()[self._cav_cells]
+        self._boundary = self._build_boundary()
+        self._heater_matrix = self._build_heater_matrix()
+        self.sensor_points_mm = self._sensor_points_mm()
+        self._sensor_interp = self.interpolation_matrix(self.sensor_points_mm)
+        self._q_per_alpha = heat_per_volume_j_m3(self.mold.resin)
+
+        T0 = self.ambient_c if s.initial_temperature_c is None else float(s.initial_temperature_c)
+        self.T = np.full(g.n_cells, T0)
+        self.time_s = 0.0
+        self.ledger = EnergyLedger()
+        self._injection: _Injection | None = None
+        self._factors: list[_Factor] = []
+        self._rebuild_properties()
+        tcs = self.mold.thermocouples
+        offsets = None if s.sensor_offsets_c is None else np.asarray(s.sensor_offsets_c, dtype=float)
+        self.sensors = ThermocoupleModel(
+            self.n_sensors, lag_s=tcs.lag_s, noise_sigma_c=tcs.noise_sigma_c,
+            resolution_c=tcs.resolution_c, offsets_c=offsets, seed=s.seed,
+        )
+        self.sensors.reset(self.true_sensor_temperatures())
+        self.last_power_w = np.zeros(self.n_heaters)
+
+    # ------------------------------------------------------------------ build
+    def _build_boundary(self) -> _Boundary:
+        g, mold = self.grid, self.mold
+        nx, ny, nz = g.shape
+        dx, dy, dz = g.dx, g.dy, g.dz
+        r_tb = mold.insulation["top_bottom"].resistance_m2k_w
+        r_lat = mold.insulation["lateral"].resistance_m2k_w
+        cells, area, rf, grp = [], [], [], []
+        I, J, K = np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij")
+
+        def add(sel_i, sel_j, sel_k, a, half, r_ins, group):
+            c = g.index(sel_i, sel_j, sel_k).ravel()
+            cells.append(c)
+            area.append(np.asarray(a).ravel())
+            rf.append(np.asarray(half).ravel() / self.k_steel + r_ins)
+            grp.append(np.full(c.size, FACE_GROUPS.index(group)))
+
+        # top (z max) and bottom (z min)
+        ii, jj = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+        a_xy = dx[:, None] * dy[None, :]
+        add(ii, jj, np.full_like(ii, nz - 1), a_xy, np.full_like(a_xy, dz[-1] / 2), r_tb, "upper")
+        add(ii, jj, np.zeros_like(ii), a_xy, np.full_like(a_xy, dz[0] / 2), r_tb, "lower")
+        # x faces
+        jj, kk = np.meshgrid(np.arange(ny), np.arange(nz), indexing="ij")
+        a_yz = dy[:, None] * dz[None, :]
+        add(np.zeros_like(jj), jj, kk, a_yz, np.full_like(a_yz, dx[0] / 2), r_lat, "lateral")
+        add(np.full_like(jj, nx - 1), jj, kk, a_yz, np.full_like(a_yz, dx[-1] / 2), r_lat, "lateral")
+        # y faces
+        ii, kk = np.meshgrid(np.arange(nx), np.arange(nz), indexing="ij")
+        a_xz = dx[:, None] * dz[None, :]
+        add(ii, np.zeros_like(ii), kk, a_xz, np.full_like(a_xz, dy[0] / 2), r_lat, "lateral")
+        add(ii, np.full_like(ii, ny - 1), kk, a_xz, np.full_like(a_xz, dy[-1] / 2), r_lat, "lateral")
+        del I, J, K
+        return _Boundary(np.concatenate(cells), np.concatenate(area), np.concatenate(rf), np.concatenate(grp))
+
+    def _build_heater_matrix(self) -> sp.csc_matrix:
+        """Sparse (n_cells x n_heaters) matrix of power fractions: each column sums to 1."""
+        g = self.grid
+        nx, ny, nz = g.shape
+        rows, cols, vals = [], [], []
+        for h_idx, h in enumerate(self.mold.heaters):
+            if h.kind == "cartridge":
+                ix, wx = hat_weights(g.xc, h.x_mm * MM)
+                iz, wz = hat_weights(g.zc, h.z_mm * MM)
+                ly = overlap_lengths(g.ye, h.y_mm[0] * MM, h.y_mm[1] * MM)
+                jy = np.flatnonzero(ly)
+                wy = ly[jy] / ly.sum()
+                W = wx[:, None, None] * wy[None, :, None] * wz[None, None, :]
+                I, J, K = np.meshgrid(ix, jy, iz, indexing="ij")
+            else:
+                face = h.face
+                if face in ("x-", "x+"):
+                    i0 = 0 if face == "x-" else nx - 1
+                    a = g.dy[:, None] * g.dz[None, :]
+                    J, K = np.meshgrid(np.arange(ny), np.arange(nz), indexing="ij")
+                    I = np.full_like(J, i0)
+                else:
+                    j0 = 0 if face == "y-" else ny - 1
+                    a = g.dx[:, None] * g.dz[None, :]
+                    I, K = np.meshgrid(np.arange(nx), np.arange(nz), indexing="ij")
+                    J = np.full_like(I, j0)
+                W = a / a.sum()
+            idx = g.index(I, J, K).ravel()
+            rows.append(idx)
+            cols.append(np.full(idx.size, h_idx))
+            vals.append(W.ravel())
+        M = sp.csc_matrix(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+            shape=(g.n_cells, self.n_heaters),
+        )
+        return M
+
+    def _sensor_points_mm(self) -> NDArray[np.float64]:
+        cav, d = self.mold.cavity, self.mold.thermocouples.depth_mm
+        pts = []
+        for t in self.mold.thermocouples.channels:
+            z = cav.z_mm[1] + d if t.face == "upper" else cav.z_mm[0] - d
+            pts.append((t.x_mm, t.y_mm, z))
+        return np.asarray(pts, dtype=float)
+
+    def interpolation_matrix(self, points_mm: ArrayLike) -> sp.csr_matrix:
+        """Sparse matrix mapping cell temperatures to trilinear values at ``points_mm`` (N x 3, mm)."""
+        P = np.atleast_2d(np.asarray(points_mm, dtype=float))
+        if P.shape[1] != 3 or not np.all(np.isfinite(P)):
+            raise ValueError("points must be an (N, 3) array of finite x, y, z in mm")
+        g = self.grid
+        st = self.mold.steel
+        lo = np.array([st.x_mm[0], st.y_mm[0], st.z_mm[0]])
+        hi = np.array([st.x_mm[1], st.y_mm[1], st.z_mm[1]])
+        bad = np.flatnonzero(np.any((P < lo - 1e-9) | (P > hi + 1e-9), axis=1))
+        if bad.size:
+            raise ValueError(f"point(s) {bad.tolist()} lie outside the steel block")
+        rows, cols, vals = [], [], []
+        for n, (x, y, z) in enumerate(P * MM):
+            ix, wx = hat_weights(g.xc, x)
+            iy, wy = hat_weights(g.yc, y)
+            iz, wz = hat_weights(g.zc, z)
+            W = wx[:, None, None] * wy[None, :, None] * wz[None, None, :]
+            I, J, K = np.meshgrid(ix, iy, iz, indexing="ij")
+            idx = g.index(I, J, K).ravel()
+            rows.append(np.full(idx.size, n))
+            cols.append(idx)
+            vals.append(W.ravel())
+        return sp.csr_matrix(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+            shape=(P.shape[0], g.n_cells),
+        )
+
+    def _rebuild_properties(self) -> None:
+        """Conductivity and capacity fields from the steel and the cavity content; clears factors."""
+        g, mold = self.grid, self.mold
+        cc = mold.cavity_content
+        n = g.n_cells
+        k = np.full(n, self.k_steel)
+        rc = np.full(n, mold.steel.density_kg_m3 * mold.steel.specific_heat_j_kgk)
+        gap_h = cc.empty.gap_conductance_w_m2k
+        cav_height = (mold.cavity.z_mm[1] - mold.cavity.z_mm[0]) * MM
+        k_c = np.where(
+            self.content == EMPTY, gap_h * cav_height,
+            np.where(self.content == DRY, cc.dry_preform.conductivity_w_mk, cc.panel.conductivity_w_mk),
+        )
+        rc_c = np.where(
+            self.content == EMPTY, AIR_VOLUMETRIC_HEAT_J_M3K,
+            np.where(self.content == DRY,
+                     cc.dry_preform.density_kg_m3 * cc.dry_preform.specific_heat_j_kgk,
+                     cc.panel.density_kg_m3 * cc.panel.specific_heat_j_kgk),
+        )
+        k[self._cav_cells] = k_c
+        rc[self._cav_cells] = rc_c
+        self._k = k
+        self.capacity_j_k = rc * self._vol
+        self._laplacian = self._build_laplacian(k)
+        b = self._boundary
+        h0 = self._h_linear()
+        self._u0 = b.area / (b.r_fixed + 1.0 / h0)  # W/K per boundary face
+        self._u0_cells = np.bincount(b.cells, weights=self._u0, minlength=n)
+        self._factors.clear()
+
+    def _build_laplacian(self, k: NDArray[np.float64]) -> sp.csr_matrix:
+        g = self.grid
+        nx, ny, nz = g.shape
+        kk = k.reshape(nx, ny, nz)
+        dx, dy, dz = g.dx, g.dy, g.dz
+        rows, cols, gs = [], [], []
+        # x neighbours
+        R = dx[:-1, None, None] / (2 * kk[:-1]) + dx[1:, None, None] / (2 * kk[1:])
+        G = (dy[None, :, None] * dz[None, None, :]) / R
+        a = np.arange(nx * ny * nz).reshape(nx, ny, nz)
+        rows.append(a[:-1].ravel()); cols.append(a[1:].ravel()); gs.append(G.ravel())
+        R = dy[None, :-1, None] / (2 * kk[:, :-1]) + dy[None, 1:, None] / (2 * kk[:, 1:])
+        G = (dx[:, None, None] * dz[None, None, :]) / R
+        rows.append(a[:, :-1].ravel()); cols.append(a[:, 1:].ravel()); gs.append(G.ravel())
+        R = dz[None, None, :-1] / (2 * kk[:, :, :-1]) + dz[None, None, 1:] / (2 * kk[:, :, 1:])
+        G = (dx[:, None, None] * dy[None, :, None]) / R
+        rows.append(a[:, :, :-1].ravel()); cols.append(a[:, :, 1:].ravel()); gs.append(G.ravel())
+        r = np.concatenate(rows); c = np.concatenate(cols); w = np.concatenate(gs)
+        n = nx * ny * nz
+        off = sp.coo_matrix((w, (r, c)), shape=(n, n))
+        off = off + off.T
+        diag = np.asarray(off.sum(axis=1)).ravel()
+        return (sp.diags(diag) - off).tocsr()
+
+    def _h_linear(self) -> NDArray[np.float64]:
+        """h (W/(m2 K)) per boundary face used in the factorized matrix."""
+        b, conv = self._boundary, self.mold.convection
+        if self.settings.convection == "nominal":
+            return np.full(b.cells.size, conv.nominal_h_w_m2k)
+        h = np.empty(b.cells.size)
+        for gi, group in enumerate(FACE_GROUPS):
+            sel = b.group == gi
+            h[sel] = convection_h(getattr(conv, group), CONVECTION_LINEARISATION_DT_K, conv.dT_range_k)
+        return h
+
+    def boundary_h(self, T: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+        """Convection coefficient per boundary face (W/(m2 K)) at cell temperatures ``T``.
+
+        dT is the steel surface temperature minus ambient, the surface temperature
+        estimated from the cell centre through the half-cell steel resistance.
+        """
+        b, conv = self._boundary, self.mold.convection
+        if self.settings.convection == "nominal":
+            return np.full(b.cells.size, conv.nominal_h_w_m2k)
+        T = self.T if T is None else T
+        dT_cell = T[b.cells] - self.ambient_c
+        h = np.empty(b.cells.size)
+        r_half = b.r_fixed - np.where(
+            b.group == FACE_GROUPS.index("lateral"),
+            self.mold.insulation["lateral"].resistance_m2k_w,
+            self.mold.insulation["top_bottom"].resistance_m2k_w,
+        )
+        h_guess = self._h_linear()
+        for gi, group in enumerate(FACE_GROUPS):
+            sel = b.group == gi
+            u = 1.0 / (b.r_fixed[sel] + 1.0 / h_guess[sel])
+            dT_surf = dT_cell[sel] * (1.0 - u * r_half[sel])
+            h[sel] = convection_h(getattr(conv, group), dT_surf, conv.dT_range_k)
+        return h
+
+    def _factor(self, dt: float):
+        key = (round(dt, 9), self.content.tobytes())
+        for f in self._factors:
+            if f.key == key:
+                return f.solve
+        M = (sp.diags(self.capacity_j_k / dt + self._u0_cells) + self._laplacian).tocsc()
+        lu = spla.splu(M, permc_spec=SPLU_ORDERING, diag_pivot_thresh=0.0,
+                       options={"SymmetricMode": True})
+        solve = lu.solve
+        self._factors.insert(0, _Factor(key, solve))
+        del self._factors[FACTOR_CACHE_SIZE:]
+        return solve
+
+    # --------------------------------------------------------------- operation
+    def validate_duties(self, duties: ArrayLike) -> NDArray[np.float64]:
+        """Check a duty vector (length n_heaters, each in 0..1, finite); return it as floats."""
+        u = np.asarray(duties, dtype=float)
+        if u.shape != (self.n_heaters,):
+            raise ValueError(f"duties must have length {self.n_heaters}, got shape {u.shape}")
+        bad = np.flatnonzero(~np.isfinite(u))
+        if bad.size:
+            raise ValueError(f"duties not finite for heater(s) {[self.mold.heater_ids[i] for i in bad]}")
+        bad = np.flatnonzero((u < 0) | (u > 1))
+        if bad.size:
+            raise ValueError(
+                f"duties outside 0..1 for heater(s) "
+                f"{ {self.mold.heater_ids[i]: float(u[i]) for i in bad} }"
+            )
+        return u
+
+    def heater_power_w(self, duties: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Mean electrical power per heater (W) for the given duties, with faults applied."""
+        u = duties.copy()
+        for i, f in self.heater_faults.items():
+            u[i] = 0.0 if f == "open" else 1.0
+        return u * self.rated_w * self.power_scale
+
+    def set_heater_fault(self, heater: str | int, fault: HeaterFault | None) -> None:
+        """Make a heater open circuit, stuck on (full power whatever its duty), or healthy (None)."""
+        i = self.mold.heater_ids.index(heater) if isinstance(heater, str) else int(heater)
+        if fault is None:
+            self.heater_faults.pop(i, None)
+        elif fault in ("open", "stuck_on"):
+            self.heater_faults[i] = fault
+        else:
+            raise ValueError(f"unknown heater fault {fault!r}")
+
+    def set_ambient(self, ambient_c: float) -> None:
+        """Change the ambient temperature (C) from now on."""
+        if not math.isfinite(ambient_c):
+            raise ValueError("ambient temperature must be finite")
+        self.ambient_c = float(ambient_c)
+
+    def schedule_injection(self, start_s: float, *, fill_time_s: float | None = None,
+                           temperature_c: float | None = None) -> None:
+        """Inject resin from ``start_s``: a front crosses the cavity along x in ``fill_time_s``.
+
+        Each dry-preform cell becomes impregnated panel when the front passes its
+        centre; the resin arrives at ``temperature_c`` and mixes with the cell.
+        """
+        r = self.mold.resin
+        inj = _Injection(float(start_s), float(fill_time_s or r.fill_time_s),
+                         float(r.injection_temperature_c if temperature_c is None else temperature_c))
+        if not (math.isfinite(inj.start_s) and inj.fill_time_s > 0 and math.isfinite(inj.temperature_c)):
+            raise ValueError("injection start, fill time and temperature must be finite, fill time > 0")
+        self._injection = inj
+
+    def _apply_injection(self) -> None:
+        inj = self._injection
+        if inj is None or self.time_s < inj.start_s:
+            return
+        cav = self.mold.cavity
+        frac = min(1.0, (self.time_s - inj.start_s) / inj.fill_time_s)
+        front = (cav.x_mm[0] + frac * (cav.x_mm[1] - cav.x_mm[0])) * MM
+        newly = (self.content == DRY) & (self._cav_x <= front + 1e-12)
+        if not newly.any():
+            return
+        cc = self.mold.cavity_content
+        rc_dry = cc.dry_preform.density_kg_m3 * cc.dry_preform.specific_heat_j_kgk
+        rc_pan = cc.panel.density_kg_m3 * cc.panel.specific_heat_j_kgk
+        cells = self._cav_cells[newly]
+        vol = self._vol[cells]
+        c_resin = (rc_pan - rc_dry) * vol
+        self.ledger.injected_j += float(np.sum(c_resin * inj.temperature_c))
+        self.T[cells] = (rc_dry * vol * self.T[cells] + c_resin * inj.temperature_c) / (rc_pan * vol)
+        self.content[newly] = PANEL
+        self.alpha[newly] = 0.0
+        self._rebuild_properties()
+
+    def step(self, duties: ArrayLike, dt_s: float) -> None:
+        """Advance the plant by ``dt_s`` seconds holding ``duties`` (0..1 per heater).
+
+        Raises ValueError (state unchanged) for a bad duty vector or a non-positive step.
+        """
+        u = self.validate_duties(duties)
+        if not (isinstance(dt_s, (int, float, np.floating)) and math.isfinite(dt_s) and dt_s > 0):
+            raise ValueError(f"time step must be a positive number of seconds, got {dt_s!r}")
+        n_sub = max(1, math.ceil(dt_s / self.settings.max_substep_s - 1e-9))
+        h = float(dt_s) / n_sub
+        power = self.heater_power_w(u)
+        self.last_power_w = power
+        q_heat = self._heater_matrix @ power
+        for _ in range(n_sub):
+            self._substep(q_heat, float(power.sum()), h)
+
+    def _substep(self, q_heat: NDArray[np.float64], p_total: float, h: float) -> None:
+        self._apply_injection()
+        b = self._boundary
+        Tn = self.T
+        # lagged convection correction (zero in nominal mode)
+        if self.settings.convection == "variable":
+            u_now = b.area / (b.r_fixed + 1.0 / self.boundary_h(Tn))
+            corr_faces = (u_now - self._u0) * (Tn[b.cells] - self.ambient_c)
+            corr = np.bincount(b.cells, weights=corr_faces, minlength=Tn.size)
+        else:
+            corr_faces = np.zeros(b.cells.size)
+            corr = 0.0
+        # exotherm (explicit in T^n over the step)
+        q_exo = np.zeros_like(Tn)
+        panel = self.content == PANEL
+        e_exo = 0.0
+        if panel.any():
+            cells = self._cav_cells[panel]
+            a_new = advance_cure(self.mold.resin, self.alpha[panel], Tn[cells], h)
+            dE = (a_new - self.alpha[panel]) * self._q_per_alpha * self._vol[cells]
+            self.alpha[panel] = a_new
+            q_exo[cells] = dE / h
+            e_exo = float(dE.sum())
+        rhs = self.capacity_j_k / h * Tn + q_heat + q_exo + self._u0_cells * self.ambient_c - corr
+        T_new = self._factor(h)(rhs)
+        loss = float(np.sum(self._u0 * (T_new[b.cells] - self.ambient_c)) + np.sum(corr_faces))
+        self.T = T_new
+        self.time_s += h
+        L = self.ledger
+        L.electrical_j += p_total * h
+        L.exotherm_j += e_exo
+        L.lost_j += loss * h
+        self.sensors.advance(self.true_sensor_temperatures(), h)
+
+    # ------------------------------------------------------------------ views
+    def stored_energy_j(self) -> float:
+        """Heat content sum(C_i T_i) relative to 0 C, J."""
+        return float(self.capacity_j_k @ self.T)
+
+    def true_sensor_temperatures(self) -> NDArray[np.float64]:
+        """Noiseless temperatures at the 14 thermocouple tips, C."""
+        return self._sensor_interp @ self.T
+
+    def readings(self) -> NDArray[np.float64]:
+        """One sample of the 14 thermocouple readings (lag, offset, noise, 0.1 C steps), C."""
+        return self.sensors.read()
+
+    def temperature_at(self, points_mm: ArrayLike) -> NDArray[np.float64]:
+        """Noiseless temperatures at arbitrary points (N x 3, mm), C."""
+        return self.interpolation_matrix(points_mm) @ self.T
+
+    def degree_of_cure(self) -> float:
+        """Volume-averaged degree of cure of the impregnated panel (0 before injection)."""
+        panel = self.content == PANEL
+        if not panel.any():
+            return 0.0
+        v = self._vol[self._cav_cells[panel]]
+        return float(np.sum(self.alpha[panel] * v) / np.sum(v))
+
+    def min_degree_of_cure(self) -> float:
+        """Least-cured cell of the panel (0 before injection)."""
+        panel = self.content == PANEL
+        return float(self.alpha[panel].min()) if panel.any() else 0.0
+
+    def cavity_fill_fraction(self) -> float:
+        """Fraction of the cavity cells impregnated with resin."""
+        return float(np.mean(self.content == PANEL))
+
+    def heat_loss_w(self) -> float:
+        """Instantaneous loss to ambient at the current state, W."""
+        b = self._boundary
+        u = b.area / (b.r_fixed + 1.0 / self.boundary_h())
+        return float(np.sum(u * (self.T[b.cells] - self.ambient_c)))
+
+    def mean_steel_temperature_c(self) -> float:
+        """Capacity-weighted mean temperature, C."""
+        return float(self.capacity_j_k @ self.T / self.capacity_j_k.sum())
+
+    @property
+    def total_capacity_j_k(self) -> float:
+        """Total heat capacity of the mold and content, J/K."""
+        return float(self.capacity_j_k.sum())
+
+    # ------------------------------------------------------------------ state
+    def get_state(self) -> dict:
+        """A copy of the full dynamic state (for benches that resume mid-run)."""
+        inj = self._injection
+        return {
+            "T": self.T.copy(), "alpha": self.alpha.copy(), "content": self.content.copy(),
+            "time_s": self.time_s, "ambient_c": self.ambient_c,
+            "ledger": (self.ledger.electrical_j, self.ledger.exotherm_j, self.ledger.injected_j, self.ledger.lost_j),
+            "injection": None if inj is None else (inj.start_s, inj.fill_time_s, inj.temperature_c),
+            "faults": dict(self.heater_faults), "sensors": self.sensors.get_state(),
+        }
+
+    def set_state(self, state: dict) -> None:
+        """Restore a state from :meth:`get_state` (same mold and settings)."""
+        T = np.asarray(state["T"], dtype=float)
+        if T.shape != self.T.shape:
+            raise ValueError(f"plant state has {T.size} cells, this plant has {self.T.size}")
+        self.T = T.copy()
+        self.alpha = np.asarray(state["alpha"], dtype=float).copy()
+        self.content = np.asarray(state["content"], dtype=np.int8).copy()
+        self.time_s = float(state["time_s"])
+        self.ambient_c = float(state["ambient_c"])
+        self.ledger = EnergyLedger(*state["ledger"])
+        inj = state["injection"]
+        self._injection = None if inj is None else _Injection(*inj)
+        self.heater_faults = dict(state["faults"])
+        self.sensors.set_state(state["sensors"])
+        self._rebuild_properties()

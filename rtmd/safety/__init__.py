@@ -1,0 +1,1 @@
+"""rtmd.safety layer."""
