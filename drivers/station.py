@@ -1,0 +1,174 @@
+"""The I/O station interface: one protocol, many backends (modbus, can, sim).
+
+This is the boundary of ``shared/spec/io-map.md`` in engineering units:
+temperatures in C with a per-channel status, load currents in A, duties 0..1.
+Raw counts, special values and scaling live only inside the backends.
+Backends register by name (:func:`register_backend`) and are imported lazily
+by :func:`open_station`, the way python-can chooses a bus interface.
+"""
+from __future__ import annotations
+
+import enum
+import importlib
+from dataclasses import dataclass, field
+from typing import Any, Callable, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = [
+    "N_TEMPERATURES", "N_HEATERS", "TEMP_MIN_C", "TEMP_MAX_C",
+    "ChannelStatus", "InputSnapshot",
+    "StationError", "StationTimeout", "StationConnectionError", "StationProtocolError",
+    "StationExceptionReply", "StaleDataError", "StationValueError",
+    "Station", "register_backend", "open_station", "BACKENDS",
+]
+
+#: Thermocouple channels T1..T14 and heater outputs U1..U20 of the contract.
+N_TEMPERATURES = 14
+N_HEATERS = 20
+#: Valid measuring range of a thermocouple channel; outside it is a sensor fault (contract).
+TEMP_MIN_C = -50.0
+TEMP_MAX_C = 400.0
+
+
+class ChannelStatus(enum.IntEnum):
+    """Status of one thermocouple channel as the station reports it."""
+
+    OK = 0
+    OPEN = 1          # 0x7FFF: open circuit or not fitted
+    SHORT = 2         # 0x8000: short or under range
+    OUT_OF_RANGE = 3  # any other value outside -50..400 C
+    STALE = 4         # the value is older than the backend's freshness limit (CAN)
+
+
+@dataclass(frozen=True)
+class InputSnapshot:
+    """A consistent snapshot of the station's inputs, in engineering units.
+
+    Attributes
+    ----------
+    temperatures_c : (14,) C; NaN where status is not OK.
+    status : (14,) ChannelStatus per channel.
+    fault_mask : the station's thermocouple fault bitmask (bit k = channel k+1).
+    currents_a : (20,) mean load current over the last PWM cycle, A.
+    heartbeat : the station's heartbeat counter (wraps at 65535).
+    watchdog_tripped : the station's watchdog latch.
+    contactor_closed : contactor feedback.
+    estop_pressed : emergency-stop input (pressed = True).
+    enabled : master heater enable as last read back (None if the backend cannot read it).
+    received_at : monotonic time (s, the reader's clock) the snapshot was taken.
+    """
+
+    temperatures_c: NDArray[np.float64]
+    status: tuple[ChannelStatus, ...]
+    fault_mask: int
+    currents_a: NDArray[np.float64]
+    heartbeat: int
+    watchdog_tripped: bool
+    contactor_closed: bool
+    estop_pressed: bool
+    enabled: bool | None = None
+    received_at: float = 0.0
+    extra: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    def valid_mask(self) -> NDArray[np.bool_]:
+        """(14,) True where the channel is OK and its value finite."""
+        return np.array([s == ChannelStatus.OK for s in self.status]) & np.isfinite(self.temperatures_c)
+
+
+class StationError(Exception):
+    """Base class of every error a station backend raises; ``where`` names the address or frame."""
+
+    def __init__(self, message: str, *, where: str | None = None) -> None:
+        super().__init__(f"{message} ({where})" if where else message)
+        self.where = where
+
+
+class StationConnectionError(StationError):
+    """The station cannot be reached (refused, closed, no route)."""
+
+
+class StationTimeout(StationError):
+    """A request got no answer within the timeout (after the configured retries)."""
+
+
+class StationProtocolError(StationError):
+    """A garbled or short answer: wrong length, wrong function code, undecodable frame."""
+
+
+class StationExceptionReply(StationError):
+    """The station answered with a Modbus exception (code 2 illegal address, 3 illegal value, ...)."""
+
+    def __init__(self, message: str, *, code: int, where: str | None = None) -> None:
+        super().__init__(f"{message}: exception code {code}", where=where)
+        self.code = code
+
+
+class StaleDataError(StationError):
+    """The station's heartbeat stopped changing or frames are too old: its data cannot be trusted."""
+
+
+class StationValueError(StationError, ValueError):
+    """The caller asked to write a value the contract does not allow (nothing was written)."""
+
+
+@runtime_checkable
+class Station(Protocol):
+    """What the daemon needs from an I/O station. All methods are coroutines.
+
+    ``write_duties`` writes all 20 duties in one request; ``set_enable`` drives
+    the master heater enable (the contactor); ``arm_watchdog`` writes the
+    communication watchdog timeout (seconds of station time), ``kick_watchdog``
+    restarts it, ``reset_watchdog`` clears a trip. ``read_inputs`` returns one
+    consistent :class:`InputSnapshot`. Errors are :class:`StationError` subclasses.
+    """
+
+    async def connect(self) -> None: ...
+    async def close(self) -> None: ...
+    async def read_inputs(self) -> InputSnapshot: ...
+    async def write_duties(self, duties: NDArray[np.float64]) -> None: ...
+    async def set_enable(self, enabled: bool) -> None: ...
+    async def arm_watchdog(self, timeout_s: float) -> None: ...
+    async def kick_watchdog(self) -> None: ...
+    async def reset_watchdog(self) -> None: ...
+
+
+#: name -> "module:Class" of each registered backend (imported on first use).
+BACKENDS: dict[str, str] = {
+    "modbus": "drivers.modbus:ModbusStation",
+    "can": "drivers.can:CanStation",
+    "sim": "drivers.sim:SimStation",
+}
+
+
+def register_backend(name: str, target: str) -> None:
+    """Register a backend as ``"module:Class"`` under ``name``."""
+    if ":" not in target:
+        raise ValueError(f"backend target must be 'module:Class', got {target!r}")
+    BACKENDS[name] = target
+
+
+def open_station(backend: str, **options: Any) -> Station:
+    """Instantiate the backend registered as ``backend`` with keyword ``options`` (not connected)."""
+    try:
+        target = BACKENDS[backend]
+    except KeyError:
+        raise ValueError(f"unknown station backend {backend!r}; known: {sorted(BACKENDS)}") from None
+    module_name, cls_name = target.split(":")
+    cls: Callable[..., Station] = getattr(importlib.import_module(module_name), cls_name)
+    return cls(**options)
+
+
+def validate_duties(duties: Any) -> NDArray[np.float64]:
+    """Check 20 finite duties in 0..1 before any write; raise StationValueError naming the heater."""
+    u = np.asarray(duties, dtype=float)
+    if u.shape != (N_HEATERS,):
+        raise StationValueError(f"expected {N_HEATERS} duties, got shape {u.shape}", where="duties")
+    bad = np.flatnonzero(~np.isfinite(u) | (u < 0) | (u > 1))
+    if bad.size:
+        raise StationValueError(
+            "duty must be finite and within 0..1: " + ", ".join(f"U{i + 1}={u[i]!r}" for i in bad),
+            where="duties",
+        )
+    return u

@@ -1,0 +1,1 @@
+"""Subcommands of the rtmd CLI, one module each (discovered by rtmd.cli)."""
