@@ -1,0 +1,187 @@
+"""Checkpoint of a running control loop, written atomically every cycle, and the resume decision.
+
+A checkpoint holds what a restarted daemon needs to continue bumplessly: the
+run and cycle number, the plant time, the mode, the last duties applied, the
+recipe position (:meth:`rtmd.recipe.RecipeRunner.get_state`), the observer's
+and the controller's state, and whether the loop was in a fault. It is JSON
+(numpy arrays as lists) written to a temporary file in the same folder,
+fsynced and renamed over the old one: a reader sees the old or the new
+checkpoint, never half of one.
+
+On start the daemon resumes only a checkpoint that is younger than
+``resume_within_wall_s`` (wall clock), not of a faulted loop, of the same
+mold and controller: otherwise it starts in a safe idle state (heaters off)
+and says why (:func:`resume_decision`).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["Checkpoint", "write_checkpoint", "read_checkpoint", "resume_decision", "ResumeDecision",
+           "CHECKPOINT_VERSION", "CheckpointError"]
+
+#: Layout version of the checkpoint file.
+CHECKPOINT_VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file is unreadable or of another layout."""
+
+
+def _to_json(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return {"__ndarray__": [_to_json(v) for v in obj.tolist()], "dtype": str(obj.dtype), "shape": obj.shape}
+    if isinstance(obj, dict):
+        return {str(k): _to_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_to_json(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return {"__float__": repr(obj)}
+    return obj
+
+
+def _from_json(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        if "__ndarray__" in obj:
+            flat = np.array(_from_json(obj["__ndarray__"]), dtype=obj["dtype"])
+            return flat.reshape(obj["shape"])
+        if "__float__" in obj:
+            return float(obj["__float__"])
+        return {k: _from_json(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_from_json(v) for v in obj]
+    return obj
+
+
+@dataclass
+class Checkpoint:
+    """The loop's state after a cycle.
+
+    Attributes
+    ----------
+    run_id : the records run id, or None when idle.
+    cycle : the last completed cycle number.
+    t_s : plant time of that cycle, s.
+    mode : ``auto``, ``manual``, ``idle``.
+    duties : (20,) last duties applied, 0..1.
+    faulted : the loop was latched in a fault when written.
+    fault_reason : why, if faulted.
+    recipe : recipe name, or None.
+    recipe_state : :meth:`RecipeRunner.get_state`, or None.
+    observer_state, controller_state : each core's own state dict, or None.
+    manual_duties : duties held in manual mode, or None.
+    mold_fingerprint, controller : what the state belongs to.
+    wall : wall time written (UNIX s).
+    """
+
+    run_id: int | None
+    cycle: int
+    t_s: float
+    mode: str
+    duties: list[float]
+    faulted: bool = False
+    fault_reason: str | None = None
+    recipe: str | None = None
+    recipe_state: dict[str, Any] | None = None
+    observer_state: dict[str, Any] | None = None
+    controller_state: dict[str, Any] | None = None
+    manual_duties: list[float] | None = None
+    mold_fingerprint: str | None = None
+    controller: str | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+    wall: float = field(default_factory=time.time)
+    version: int = CHECKPOINT_VERSION
+
+
+def write_checkpoint(path: str | Path, cp: Checkpoint) -> None:
+    """Write ``cp`` to ``path`` atomically (temporary file, fsync, rename, fsync of the folder)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    blob = json.dumps(_to_json(asdict(cp)), separators=(",", ":"))
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(blob)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+
+
+def read_checkpoint(path: str | Path) -> Checkpoint | None:
+    """Read a checkpoint; None if there is none.
+
+    Raises
+    ------
+    CheckpointError
+        If the file exists but is not a checkpoint of this layout.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        return None
+    try:
+        data = _from_json(json.loads(text))
+        if data.get("version") != CHECKPOINT_VERSION:
+            raise CheckpointError(f"checkpoint {path}: layout version {data.get('version')!r}, "
+                                  f"expected {CHECKPOINT_VERSION}")
+        return Checkpoint(**data)
+    except (json.JSONDecodeError, TypeError) as err:
+        raise CheckpointError(f"checkpoint {path}: unreadable ({err})") from None
+
+
+@dataclass(frozen=True)
+class ResumeDecision:
+    """Whether to resume a checkpoint, and the reason either way."""
+
+    resume: bool
+    reason: str
+
+
+def resume_decision(cp: Checkpoint | None, *, now_wall: float, resume_within_wall_s: float,
+                    mold_fingerprint: str | None, controller: str) -> ResumeDecision:
+    """Decide whether the checkpoint ``cp`` may be resumed bumplessly.
+
+    Resumes only an active run (auto or manual), younger than ``resume_within_wall_s``, not faulted,
+    of the same mold and controller.
+    """
+    if cp is None:
+        return ResumeDecision(False, "no checkpoint: starting idle")
+    age = now_wall - cp.wall
+    if cp.faulted:
+        return ResumeDecision(False, f"the previous run ended in a fault ({cp.fault_reason}): starting idle, "
+                                     "heaters off; clear with 'rtmd ctl reset'")
+    if cp.mode not in ("auto", "manual") or cp.run_id is None:
+        return ResumeDecision(False, f"the checkpoint holds no active run (mode {cp.mode}): starting idle")
+    if age > resume_within_wall_s or age < 0:
+        return ResumeDecision(False, f"checkpoint is {age:.0f} s old (resume within {resume_within_wall_s:.0f} s): "
+                                     "starting idle, heaters off")
+    if mold_fingerprint is not None and cp.mold_fingerprint not in (None, mold_fingerprint):
+        return ResumeDecision(False, "checkpoint was written for another mold definition: starting idle")
+    if cp.controller not in (None, controller):
+        return ResumeDecision(False, f"checkpoint was written by controller {cp.controller!r}, "
+                                     f"configured {controller!r}: starting idle")
+    return ResumeDecision(True, f"resuming run {cp.run_id} at cycle {cp.cycle + 1} "
+                                f"(checkpoint {age:.0f} s old, mode {cp.mode})")

@@ -1,0 +1,328 @@
+"""The daemon's configuration: one TOML file validated by pydantic, with environment overrides.
+
+Every section is a strict model (unknown keys are rejected); an environment
+variable ``RTMD_<SECTION>__<KEY>`` (``__`` between nested keys, case
+insensitive) overrides the file, its value parsed as a TOML value when it is
+one (``RTMD_CONTROLLER__HORIZON=8``, ``RTMD_METRICS__ENABLED=false``) and
+taken as a string otherwise (``RTMD_STATION__BACKEND=modbus``). An error lists
+every bad key as its dotted path and the reason (:class:`ConfigError`).
+
+Times are plant seconds unless a key says ``_wall_s``; temperatures C; duties 0..1; powers W.
+Relative input paths (mold, ROM, recipes) are relative to the configuration
+file's folder; relative output paths (records, checkpoint, socket) to
+``service.state_directory``.
+"""
+from __future__ import annotations
+
+import copy
+import os
+import re
+import tomllib
+from pathlib import Path
+from typing import Any, Literal, Mapping
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+__all__ = [
+    "ConfigError",
+    "StationConfig",
+    "MoldConfig",
+    "ModelConfig",
+    "ControllerConfig",
+    "SafetyConfig",
+    "ServiceConfig",
+    "MetricsConfig",
+    "RecordsConfig",
+    "CheckpointConfig",
+    "OperatorConfig",
+    "RecipesConfig",
+    "LoggingConfig",
+    "DaemonConfig",
+    "load_config",
+    "parse_config",
+    "ENV_PREFIX",
+]
+
+#: Prefix of the environment overrides.
+ENV_PREFIX = "RTMD_"
+#: Separator of nested keys in an override's name.
+ENV_NESTING = "__"
+#: Paper control period, plant s (shared/spec/scenarios.md).
+PAPER_TS_S = 200.0
+#: Highest TCP port number.
+MAX_PORT = 65535
+
+
+#: A validator's message naming a sub-key path of its section ("settings.horizon: ...").
+_NESTED_KEY = re.compile(r"^((?:settings|options)(?:\.\w+)+): (.*)$", re.S)
+
+
+class ConfigError(ValueError):
+    """The configuration is invalid; the message names each key path and the reason."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class StationConfig(_Section):
+    """The I/O station: backend name and its keyword options (passed to ``open_station``).
+
+    ``watchdog_timeout_s``: the communication watchdog the daemon arms on the
+    station, station (plant) seconds; it must outlast a few supervision periods.
+    ``bus_loss_timeout_s``: how long reads may fail before the daemon declares
+    the bus lost and latches heaters off, plant s.
+    """
+
+    backend: Literal["sim", "modbus", "can"] = "sim"
+    options: dict[str, Any] = Field(default_factory=dict)
+    watchdog_timeout_s: float = Field(default=10.0, gt=0, le=3600)
+    bus_loss_timeout_s: float = Field(default=5.0, gt=0, le=3600)
+
+
+class MoldConfig(_Section):
+    """The mold definition file (empty: the shipped reference mold)."""
+
+    path: Path | None = None
+
+
+class ModelConfig(_Section):
+    """The reduced-order model artifact (empty: the shipped reference ROM) and the control period."""
+
+    rom_path: Path | None = None
+    Ts_s: float = Field(default=PAPER_TS_S, gt=0, le=3600)
+
+
+class ControllerConfig(_Section):
+    """Controller variant, the daemon's duty rate limit and the controller's own settings.
+
+    ``duty_rate_limit``: largest duty change per control cycle any heater may
+    see from the daemon (0..1 per Ts); it also bounds the manual -> auto
+    transfer, and becomes the controller's ``rate_limit`` unless
+    ``settings.rate_limit`` is given. ``settings``: the keys of
+    :class:`rtmd.control.base.ControllerSettings` (paper: horizon 6, q_weight 1,
+    r_weight 0.01), validated with their path (``controller.settings.horizon``).
+    """
+
+    variant: Literal["standard", "extended", "symmetric", "pid"] = "symmetric"
+    duty_rate_limit: float = Field(default=1.0, gt=0, le=1)
+    settings: dict[str, Any] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _check_settings(self) -> "ControllerConfig":
+        self.controller_settings()
+        return self
+
+    def controller_settings(self) -> Any:
+        """The validated :class:`~rtmd.control.base.ControllerSettings` (rate limit filled in)."""
+        from rtmd.control.base import ControllerSettings
+
+        data = dict(self.settings)
+        if "rate_limit" not in data and self.duty_rate_limit < 1.0:
+            data["rate_limit"] = self.duty_rate_limit
+        try:
+            return ControllerSettings.model_validate(data)
+        except ValidationError as err:
+            e = err.errors()[0]
+            loc = ".".join(str(p) for p in e["loc"]) or "<root>"
+            msg = "unknown key" if e["type"] == "extra_forbidden" else e["msg"].removeprefix("Value error, ")
+            raise ValueError(f"settings.{loc}: {msg}") from None
+
+
+class SafetyConfig(_Section):
+    """Interlock limits the daemon enforces itself (the Supervisor of rtmd.safety adds its own).
+
+    ``over_temperature_c``: any valid thermocouple above it latches heaters off, C.
+    ``min_valid_control_sensors``: fewer valid control sensors latch heaters off.
+    """
+
+    over_temperature_c: float = Field(default=230.0, gt=0, le=400)
+    min_valid_control_sensors: int = Field(default=1, ge=1, le=14)
+    settings: dict[str, Any] = Field(default_factory=dict)
+
+
+class ServiceConfig(_Section):
+    """Scheduling: supervision period (plant s), the wall-clock floor it may not go below, time scale.
+
+    ``resume_within_wall_s``: a checkpoint younger than this (wall s) resumes the run bumplessly.
+    ``min_supervision_wall_s``: the shortest supervision period (wall s) the daemon can keep.
+    ``misfire_grace_wall_s``: APScheduler's grace for a late job, wall s (default: half a period).
+    ``state_directory``: where relative records, checkpoint and socket paths live (relative to the
+    working directory; systemd: ``StateDirectory=``).
+    ``autostart_recipe``: start this recipe at once when no run is resumed (benches).
+    """
+
+    supervision_period_s: float = Field(default=1.0, gt=0, le=60)
+    state_directory: Path = Path(".")
+    min_supervision_wall_s: float = Field(default=0.02, gt=0)
+    time_scale: float = Field(default=1.0, gt=0)
+    resume_within_wall_s: float = Field(default=600.0, ge=0)
+    misfire_grace_wall_s: float | None = Field(default=None, gt=0)
+    autostart_recipe: str | None = None
+
+
+class MetricsConfig(_Section):
+    """Prometheus exporter: ``enabled``, bind ``address`` (loopback by default) and ``port`` (0: any free)."""
+
+    enabled: bool = True
+    address: str = "127.0.0.1"
+    port: int = Field(default=9810, ge=0, le=MAX_PORT)
+
+
+class RecordsConfig(_Section):
+    """Run records database (SQLite, WAL) and the period of the indicator samples, plant s.
+
+    The paper's indicators use readings sampled every 10 s (shared/spec/scenarios.md).
+    """
+
+    path: Path = Path("rtmd-records.sqlite")
+    sample_period_s: float = Field(default=10.0, gt=0)
+
+
+class CheckpointConfig(_Section):
+    """Checkpoint file written atomically each cycle."""
+
+    path: Path = Path("rtmd-checkpoint.json")
+
+
+class OperatorConfig(_Section):
+    """Operator socket: a Unix socket path; its file mode is the access control (octal string)."""
+
+    socket_path: Path = Path("rtmd.sock")
+    socket_mode: str = Field(default="0660", pattern=r"^0?[0-7]{3}$")
+
+    @property
+    def mode(self) -> int:
+        """The socket file mode as an integer."""
+        return int(self.socket_mode, 8)
+
+
+class RecipesConfig(_Section):
+    """Where ``rtmd ctl start NAME`` finds recipes (empty: only the shipped ones)."""
+
+    directory: Path | None = None
+
+
+class LoggingConfig(_Section):
+    """Log level of the JSON logs on stdout."""
+
+    level: Literal["debug", "info", "warning", "error"] = "info"
+
+
+class DaemonConfig(_Section):
+    """The whole configuration file."""
+
+    station: StationConfig = StationConfig()
+    mold: MoldConfig = MoldConfig()
+    model: ModelConfig = ModelConfig()
+    controller: ControllerConfig = ControllerConfig()
+    safety: SafetyConfig = SafetyConfig()
+    service: ServiceConfig = ServiceConfig()
+    metrics: MetricsConfig = MetricsConfig()
+    records: RecordsConfig = RecordsConfig()
+    checkpoint: CheckpointConfig = CheckpointConfig()
+    operator: OperatorConfig = OperatorConfig()
+    recipes: RecipesConfig = RecipesConfig()
+    logging: LoggingConfig = LoggingConfig()
+
+    @model_validator(mode="after")
+    def _cross_checks(self) -> "DaemonConfig":
+        if self.station.watchdog_timeout_s <= 2 * self.service.supervision_period_s:
+            raise ValueError(
+                f"station.watchdog_timeout_s ({self.station.watchdog_timeout_s} s) must exceed twice "
+                f"service.supervision_period_s ({self.service.supervision_period_s} s), or the station "
+                "trips between two kicks")
+        if self.service.supervision_period_s > self.model.Ts_s:
+            raise ValueError("service.supervision_period_s must not exceed model.Ts_s")
+        return self
+
+    def resolve_paths(self, base: Path) -> "DaemonConfig":
+        """A copy with relative input paths (mold, ROM, recipes) made relative to ``base`` (the config
+        file's folder) and relative output paths (records, checkpoint, socket) to ``service.state_directory``."""
+        def fix(p: Path | None, root: Path) -> Path | None:
+            return None if p is None else (p if p.is_absolute() else root / p)
+
+        state = self.service.state_directory
+        return self.model_copy(update={
+            "mold": self.mold.model_copy(update={"path": fix(self.mold.path, base)}),
+            "model": self.model.model_copy(update={"rom_path": fix(self.model.rom_path, base)}),
+            "recipes": self.recipes.model_copy(update={"directory": fix(self.recipes.directory, base)}),
+            "records": self.records.model_copy(update={"path": fix(self.records.path, state)}),
+            "checkpoint": self.checkpoint.model_copy(update={"path": fix(self.checkpoint.path, state)}),
+            "operator": self.operator.model_copy(update={"socket_path": fix(self.operator.socket_path, state)}),
+        })
+
+
+def _parse_env_value(raw: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        return raw
+
+
+def _apply_env(data: dict[str, Any], env: Mapping[str, str]) -> list[str]:
+    """Merge ``RTMD_*`` overrides into ``data`` (mutated); return the dotted keys overridden."""
+    applied = []
+    for name, raw in sorted(env.items()):
+        if not name.upper().startswith(ENV_PREFIX) or ENV_NESTING not in name:
+            continue
+        parts = [p.lower() for p in name[len(ENV_PREFIX):].split(ENV_NESTING)]
+        if any(not p for p in parts):
+            raise ConfigError(f"environment override {name}: empty key component")
+        node = data
+        for p in parts[:-1]:
+            child = node.setdefault(p, {})
+            if not isinstance(child, dict):
+                raise ConfigError(f"environment override {name}: {'.'.join(parts[:-1])} is not a table")
+            node = child
+        node[parts[-1]] = _parse_env_value(raw)
+        applied.append(".".join(parts))
+    return applied
+
+
+def _format(err: ValidationError, source: str) -> str:
+    lines = [f"invalid configuration {source}:"]
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"]) or "<root>"
+        msg = e["msg"].removeprefix("Value error, ")
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key"
+        nested = _NESTED_KEY.match(msg)
+        if nested:  # a nested model validated inside a validator names its own sub-path
+            loc, msg = f"{loc}.{nested.group(1)}", nested.group(2)
+        lines.append(f"  {loc}: {msg}")
+    return "\n".join(lines)
+
+
+def parse_config(data: dict[str, Any], *, source: str = "<dict>", env: Mapping[str, str] | None = None,
+                 base: Path | None = None) -> DaemonConfig:
+    """Validate parsed TOML ``data`` after the environment overrides of ``env`` (default: none).
+
+    Raises
+    ------
+    ConfigError
+        Naming each bad key path and the reason.
+    """
+    merged = copy.deepcopy(data)
+    if env is not None:
+        _apply_env(merged, env)
+    try:
+        cfg = DaemonConfig.model_validate(merged)
+    except ValidationError as err:
+        raise ConfigError(_format(err, source)) from None
+    return cfg.resolve_paths(base) if base is not None else cfg
+
+
+def load_config(path: str | Path, *, env: Mapping[str, str] | None = None) -> DaemonConfig:
+    """Read, override from the environment (default ``os.environ``) and validate a config file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise ConfigError(f"cannot read configuration {path}: {err.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"invalid configuration {path}: TOML syntax: {err}") from None
+    return parse_config(data, source=str(path), env=os.environ if env is None else env,
+                        base=path.resolve().parent)

@@ -1,0 +1,179 @@
+"""The operator interface: JSON lines over a Unix socket whose file mode is the access control.
+
+Each request is one JSON object on one line, ``{"cmd": "status"}``,
+``{"cmd": "start", "recipe": "S1"}``, ``{"cmd": "manual", "duties": [...]}``;
+each answer one line, ``{"ok": true, "result": {...}}`` or
+``{"ok": false, "error": "..."}``. Nothing listens on the network: the socket
+is a file (mode 0660 by default: the service's user and group only; put it in
+a folder only they can enter, such as systemd's ``RuntimeDirectory=``).
+
+:class:`ControlServer` serves a handler coroutine inside the daemon's loop;
+:func:`send_command` is the blocking client ``rtmd ctl`` uses.
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import os
+import socket
+import stat
+from pathlib import Path
+from typing import Any, Awaitable, Callable
+
+import structlog
+
+__all__ = ["ControlServer", "send_command", "COMMANDS", "ControlError", "MAX_REQUEST_BYTES"]
+
+#: The commands the daemon understands.
+COMMANDS = ("status", "start", "release", "pause", "resume", "abort", "manual", "auto", "reset")
+#: Longest request line accepted, bytes.
+MAX_REQUEST_BYTES = 64 * 1024
+#: Client timeout for one request, s.
+DEFAULT_CLIENT_TIMEOUT_S = 10.0
+
+Handler = Callable[[str, dict[str, Any]], Awaitable[dict[str, Any]]]
+log = structlog.get_logger("rtmd.control_socket")
+
+
+class ControlError(RuntimeError):
+    """A command was refused by the daemon, or the daemon cannot be reached."""
+
+
+class ControlServer:
+    """Serves the operator commands on a Unix socket.
+
+    Parameters
+    ----------
+    path : the socket file.
+    mode : its permission bits (0o660 by default).
+    handler : ``await handler(cmd, args) -> result dict``; raise ``ValueError``/``RuntimeError`` to refuse.
+    """
+
+    def __init__(self, path: str | Path, handler: Handler, *, mode: int = 0o660) -> None:
+        self.path = Path(path)
+        self.mode = mode
+        self._handler = handler
+        self._server: asyncio.AbstractServer | None = None
+
+    async def start(self) -> None:
+        """Bind the socket (removing a stale one; refusing if another daemon listens) and serve."""
+        if self.path.exists() or self.path.is_symlink():
+            if not stat.S_ISSOCK(self.path.lstat().st_mode):
+                raise OSError(f"operator socket path {self.path} exists and is not a socket")
+            if _listening(self.path):
+                raise OSError(f"operator socket {self.path} is in use: is another rtmd daemon running?")
+            self.path.unlink()
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._server = await asyncio.start_unix_server(self._serve, path=str(self.path),
+                                                       limit=MAX_REQUEST_BYTES)
+        os.chmod(self.path, self.mode)
+
+    async def stop(self) -> None:
+        """Stop serving and remove the socket file."""
+        if self._server is not None:
+            self._server.close()
+            await self._server.wait_closed()
+            self._server = None
+        try:
+            self.path.unlink()
+        except FileNotFoundError:
+            pass
+
+    async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        try:
+            while True:
+                try:
+                    line = await reader.readline()
+                except (asyncio.LimitOverrunError, ValueError):
+                    await _reply(writer, {"ok": False, "error": f"request longer than {MAX_REQUEST_BYTES} bytes"})
+                    break
+                if not line:
+                    break
+                await _reply(writer, await self._dispatch(line))
+        except (ConnectionError, asyncio.IncompleteReadError):
+            pass
+        finally:
+            writer.close()
+
+    async def _dispatch(self, line: bytes) -> dict[str, Any]:
+        try:
+            req = json.loads(line)
+        except json.JSONDecodeError as err:
+            return {"ok": False, "error": f"request is not JSON: {err}"}
+        if not isinstance(req, dict) or not isinstance(req.get("cmd"), str):
+            return {"ok": False, "error": 'request must be an object with a string "cmd"'}
+        cmd = req.pop("cmd")
+        if cmd not in COMMANDS:
+            return {"ok": False, "error": f"unknown command {cmd!r}; known: {', '.join(COMMANDS)}"}
+        try:
+            result = await self._handler(cmd, req)
+        except (ValueError, RuntimeError, KeyError, TypeError) as err:
+            log.info("operator_command_refused", cmd=cmd, error=str(err))
+            return {"ok": False, "error": str(err)}
+        return {"ok": True, "result": result}
+
+
+async def _reply(writer: asyncio.StreamWriter, obj: dict[str, Any]) -> None:
+    writer.write(json.dumps(_plain(obj), allow_nan=False).encode() + b"\n")
+    await writer.drain()
+
+
+def _plain(o: Any) -> Any:
+    """JSON-ready copy: arrays to lists, NaN/inf to None."""
+    if hasattr(o, "tolist"):
+        o = o.tolist()
+    if isinstance(o, dict):
+        return {str(k): _plain(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_plain(v) for v in o]
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if o is None or isinstance(o, (str, int, bool)):
+        return o
+    return str(o)
+
+
+def _listening(path: Path) -> bool:
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        s.settimeout(1.0)
+        s.connect(str(path))
+        return True
+    except OSError:
+        return False
+    finally:
+        s.close()
+
+
+def send_command(path: str | Path, cmd: str, *, timeout_s: float = DEFAULT_CLIENT_TIMEOUT_S,
+                 **args: Any) -> dict[str, Any]:
+    """Send one command to the daemon and return its result.
+
+    Raises
+    ------
+    ControlError
+        If the daemon cannot be reached or refuses the command (its reason in the message).
+    """
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.settimeout(timeout_s)
+    try:
+        try:
+            s.connect(str(path))
+        except OSError as err:
+            raise ControlError(f"cannot reach the rtmd daemon at {path}: {err.strerror or err}") from None
+        s.sendall(json.dumps({"cmd": cmd, **args}).encode() + b"\n")
+        buf = b""
+        while not buf.endswith(b"\n"):
+            chunk = s.recv(65536)
+            if not chunk:
+                raise ControlError(f"the daemon at {path} closed the connection without answering")
+            buf += chunk
+    except socket.timeout:
+        raise ControlError(f"no answer from the daemon at {path} within {timeout_s} s") from None
+    finally:
+        s.close()
+    ans = json.loads(buf)
+    if not ans.get("ok"):
+        raise ControlError(ans.get("error", "refused"))
+    return ans.get("result", {})

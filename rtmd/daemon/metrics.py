@@ -1,0 +1,124 @@
+"""Prometheus metrics of the daemon, in their own registry, served on 127.0.0.1 by default.
+
+Names follow the Prometheus conventions (base units in the name: ``_celsius``,
+``_seconds``, ``_ratio`` 0..1, ``_watts``; counters end in ``_total``;
+timestamps ``_timestamp_seconds``); ``promtool check metrics`` accepts them.
+"""
+from __future__ import annotations
+
+import threading
+from typing import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+from prometheus_client import CollectorRegistry, Counter, Enum, Gauge, Histogram, Info, generate_latest
+from prometheus_client.exposition import start_http_server
+
+from rtmd import __version__
+
+__all__ = ["DaemonMetrics", "CONTROL_STATES", "SOLVE_BUCKETS_S", "CYCLE_BUCKETS_S"]
+
+#: The states the daemon reports in ``rtmd_control_state``.
+CONTROL_STATES = ("starting", "idle", "auto", "manual", "paused", "fault", "stopping")
+#: Histogram buckets of the solve time, s (OSQP solves take 0.1..50 ms).
+SOLVE_BUCKETS_S = (1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 5e-2, 0.1, 0.25, 0.5, 1.0)
+#: Histogram buckets of the whole control cycle's wall time, s (Modbus round trips included).
+CYCLE_BUCKETS_S = (1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 5e-2, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0)
+
+
+class DaemonMetrics:
+    """The daemon's metrics on a private :class:`CollectorRegistry`.
+
+    Parameters
+    ----------
+    sensor_ids, sensor_roles : thermocouple channel ids and their role (``control``/``auxiliary``).
+    heater_ids : heater ids (U1..U20).
+    virtual_ids : channels the observer estimates as virtual nodes (T7..T14).
+    """
+
+    def __init__(self, *, sensor_ids: Sequence[str], sensor_roles: Sequence[str], heater_ids: Sequence[str],
+                 virtual_ids: Sequence[str] = ()) -> None:
+        self.registry = CollectorRegistry(auto_describe=True)
+        r = self.registry
+        self.sensor_ids, self.sensor_roles = list(sensor_ids), list(sensor_roles)
+        self.heater_ids, self.virtual_ids = list(heater_ids), list(virtual_ids)
+        self.temperature = Gauge("rtmd_temperature_celsius", "Thermocouple reading (NaN when not OK)",
+                                 ["channel", "role"], registry=r)
+        self.reference = Gauge("rtmd_reference_celsius", "Recipe reference temperature now", registry=r)
+        self.virtual_node = Gauge("rtmd_virtual_node_celsius", "Observer estimate at a virtual node",
+                                  ["channel"], registry=r)
+        self.duty = Gauge("rtmd_heater_duty_ratio", "Heater duty written (0..1)", ["heater"], registry=r)
+        self.power = Gauge("rtmd_heater_power_watts", "Total heater power commanded (duty x rated)", registry=r)
+        self.solve = Histogram("rtmd_solve_duration_seconds", "Controller solve wall time",
+                               buckets=SOLVE_BUCKETS_S, registry=r)
+        self.cycle = Histogram("rtmd_cycle_duration_seconds", "Control cycle wall time (read to record)",
+                               buckets=CYCLE_BUCKETS_S, registry=r)
+        self.cycles = Counter("rtmd_cycles", "Control cycles completed", registry=r)
+        self.cycle_failures = Counter("rtmd_cycle_failures", "Control cycles that ended in heaters off",
+                                      registry=r)
+        self.fallbacks = Counter("rtmd_solver_fallbacks", "Cycles where the solver failed and a fallback was used",
+                                 registry=r)
+        self.bus_errors = Counter("rtmd_bus_errors", "Station I/O errors by kind", ["kind"], registry=r)
+        self.interlock = Gauge("rtmd_interlock_active", "Interlock latched (1) or clear (0)", ["code"], registry=r)
+        self.alarms = Gauge("rtmd_alarms_active", "Number of active alarms", registry=r)
+        self.masked = Gauge("rtmd_sensor_masked", "Channel masked from the observer (1)", ["channel"], registry=r)
+        self.last_success = Gauge("rtmd_last_successful_cycle_timestamp_seconds",
+                                  "UNIX time of the last successful control cycle", registry=r)
+        self.state = Enum("rtmd_control_state", "State of the control loop", states=list(CONTROL_STATES),
+                          registry=r)
+        self.build = Info("rtmd_build", "Build information", registry=r)
+        self.build.info({"version": __version__})
+        for ch, role in zip(self.sensor_ids, self.sensor_roles):
+            self.temperature.labels(channel=ch, role=role).set(float("nan"))
+            self.masked.labels(channel=ch).set(0)
+        for h in self.heater_ids:
+            self.duty.labels(heater=h).set(0)
+        for ch in self.virtual_ids:
+            self.virtual_node.labels(channel=ch).set(float("nan"))
+        self.alarms.set(0)
+        self.state.state("starting")
+        self._server: object | None = None
+        self._thread: threading.Thread | None = None
+
+    # ---- updates ---------------------------------------------------------
+    def set_readings(self, readings_c: NDArray[np.float64], masked: NDArray[np.bool_]) -> None:
+        """Readings (C, NaN when not OK) and the masked channels."""
+        for ch, role, v, m in zip(self.sensor_ids, self.sensor_roles, readings_c, masked):
+            self.temperature.labels(channel=ch, role=role).set(float(v))
+            self.masked.labels(channel=ch).set(1 if m else 0)
+
+    def set_estimates(self, estimates_c: NDArray[np.float64] | None) -> None:
+        """Observer estimates at every output (C), of which the virtual nodes are exported."""
+        if estimates_c is None:
+            return
+        for ch in self.virtual_ids:
+            self.virtual_node.labels(channel=ch).set(float(estimates_c[self.sensor_ids.index(ch)]))
+
+    def set_duties(self, duties: NDArray[np.float64], rated_w: NDArray[np.float64]) -> None:
+        """Duties written (0..1) and the total power they command, W."""
+        for h, d in zip(self.heater_ids, duties):
+            self.duty.labels(heater=h).set(float(d))
+        self.power.set(float(np.dot(duties, rated_w)))
+
+    def set_interlocks(self, active: dict[str, bool]) -> None:
+        """Interlock codes and whether each is latched."""
+        for code, on in active.items():
+            self.interlock.labels(code=code).set(1 if on else 0)
+
+    # ---- exposition -------------------------------------------------------
+    def exposition(self) -> bytes:
+        """The text exposition of the registry (what a scrape returns)."""
+        return generate_latest(self.registry)
+
+    def serve(self, address: str, port: int) -> int:
+        """Start the HTTP exporter on ``address:port`` (0: a free port); return the bound port."""
+        server, thread = start_http_server(port, addr=address, registry=self.registry)
+        self._server, self._thread = server, thread
+        return int(server.server_address[1])  # type: ignore[attr-defined]
+
+    def stop(self) -> None:
+        """Stop the HTTP exporter if it runs."""
+        if self._server is not None:
+            self._server.shutdown()  # type: ignore[attr-defined]
+            self._server.server_close()  # type: ignore[attr-defined]
+            self._server = None
