@@ -1,0 +1,140 @@
+"""Every limit and window of the safety layer, with validated ranges and documented defaults.
+
+Each default is justified from the reference mold's dynamics in ``docs/safety.md``
+(heat capacity about 247 kJ/K, 10.6 kW installed, full-power heating about
+2.4 C/min, losses 0.6 kW at 100 C and 1.7 kW at 180 C, sensor noise 0.1 C,
+sensor lag 5 s). Units: temperatures C, times s (plant/station seconds), duties
+and fractions 0..1, currents as a fraction of a heater's rated current, voltage V.
+
+Windows that the mold's dynamics fix (loop break / runaway) default to ``None``
+and are derived by :func:`rtmd.safety.runaway.derive_runaway_window`.
+"""
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+__all__ = ["SafetySettings", "SafetySettingsError", "load_safety_settings"]
+
+
+class SafetySettingsError(ValueError):
+    """Safety settings out of range or inconsistent; the message names the field."""
+
+
+class SafetySettings(BaseModel):
+    """Limits and windows of every interlock (see ``docs/safety.md`` for each default's reasoning).
+
+    Attributes
+    ----------
+    tick_s : supervision tick, s (plant time); sizes the history buffers.
+    overtemp_limit_c : hard limit on any reading or virtual-node estimate, C (latching trip).
+    overtemp_reset_margin_c : a reset is refused until every reading is this far below the limit, C.
+    sensor_min_c, sensor_max_c : valid measuring range, C (contract: -50..400).
+    unfitted_channels : channel ids not fitted in this run (never alarmed, never counted).
+    min_healthy_control : control continues while at least this many control sensors are healthy.
+    frozen_window_s : a reading bit-identical for this long while its heaters work is stuck, s.
+    stuck_max_change_c : a reading changing less than this over the runaway window while its
+        heaters work and the other control sensors rise as expected is stuck, C.
+    stuck_min_duty : the heaters near a sensor "work" when their mean duty is at least this.
+    neighbour_radius_mm : heaters within this distance of a sensor tip are "near" it, mm.
+    jump_limit_c : a reading moving more than this (plus the mold's fastest plausible rate over
+        the elapsed time) from the last accepted value is an implausible jump, C.
+    heartbeat_timeout_s : the station's heartbeat not advancing for this long is stale data, s.
+    pwm_cycle_s : the station's PWM cycle, s (contract: 2 s); currents are means over one cycle.
+    supply_voltage_v : heater supply voltage, V (contract: 230 V).
+    open_min_duty : open-circuit check applies while the duty is above this (contract: 20 %).
+    current_near_zero_fraction : a current below this fraction of the rated current is "near 0".
+    loop_break_min_power_fraction : loop-break check applies while the commanded power over the
+        window is at least this fraction of the installed power.
+    loop_break_rise_fraction : loop break when the median control-sensor rise is below this
+        fraction of the rise the commanded energy should give.
+    runaway_window_s : loop-break / runaway window, s (None: derived from the mold's dynamics).
+    runaway_margin : runaway when the median rise exceeds this multiple of the loss-free rise
+        the commanded energy can give, plus ``runaway_band_c``.
+    runaway_band_c : allowance for redistribution and noise, C (None: derived from the dynamics).
+    rise_average_s : rises are measured between means over this long at each end of the window, s.
+    detect_factor : the derived window makes the expected rise this many times the transient offset.
+    deviation_band_hold_c, deviation_band_ramp_c : deviation of any control sensor from the
+        reference above which the deviation timer runs, in a hold and in a ramp, C.
+    deviation_warning_s, deviation_alarm_s : time above the band before a warning, an alarm, s.
+    spread_band_c : spread (max - min) of the healthy control sensors above which the timer runs, C.
+    spread_warning_s, spread_alarm_s : time above the spread band before a warning, an alarm, s.
+    contactor_settle_s : contactor feedback may differ from the enable for this long, s.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    tick_s: float = Field(default=1.0, ge=0.1, le=60.0)
+    overtemp_limit_c: float = Field(default=220.0, ge=50.0, le=400.0)
+    overtemp_reset_margin_c: float = Field(default=10.0, ge=0.0, le=100.0)
+    sensor_min_c: float = Field(default=-50.0, ge=-50.0, le=100.0)
+    sensor_max_c: float = Field(default=400.0, ge=100.0, le=400.0)
+    unfitted_channels: tuple[str, ...] = ()
+    min_healthy_control: int = Field(default=4, ge=1, le=64)
+    frozen_window_s: float = Field(default=60.0, ge=10.0, le=3600.0)
+    stuck_max_change_c: float = Field(default=0.3, ge=0.05, le=10.0)
+    stuck_min_duty: float = Field(default=0.2, ge=0.01, le=1.0)
+    neighbour_radius_mm: float = Field(default=120.0, ge=10.0, le=2000.0)
+    jump_limit_c: float = Field(default=3.0, ge=0.5, le=100.0)
+    heartbeat_timeout_s: float = Field(default=3.0, ge=1.0, le=60.0)
+    pwm_cycle_s: float = Field(default=2.0, ge=0.1, le=60.0)
+    supply_voltage_v: float = Field(default=230.0, ge=12.0, le=690.0)
+    open_min_duty: float = Field(default=0.2, ge=0.05, le=1.0)
+    current_near_zero_fraction: float = Field(default=0.1, ge=0.01, le=0.5)
+    loop_break_min_power_fraction: float = Field(default=0.5, ge=0.1, le=1.0)
+    loop_break_rise_fraction: float = Field(default=0.3, ge=0.05, le=0.9)
+    runaway_window_s: float | None = Field(default=None, ge=60.0, le=7200.0)
+    runaway_margin: float = Field(default=2.0, ge=1.0, le=10.0)
+    runaway_band_c: float | None = Field(default=None, ge=0.2, le=20.0)
+    rise_average_s: float = Field(default=10.0, ge=1.0, le=120.0)
+    detect_factor: float = Field(default=4.0, ge=1.0, le=20.0)
+    deviation_band_hold_c: float = Field(default=3.0, ge=0.5, le=50.0)
+    deviation_band_ramp_c: float = Field(default=10.0, ge=0.5, le=100.0)
+    deviation_warning_s: float = Field(default=300.0, ge=0.0, le=7200.0)
+    deviation_alarm_s: float = Field(default=900.0, ge=0.0, le=14400.0)
+    spread_band_c: float = Field(default=6.0, ge=0.5, le=50.0)
+    spread_warning_s: float = Field(default=300.0, ge=0.0, le=7200.0)
+    spread_alarm_s: float = Field(default=900.0, ge=0.0, le=14400.0)
+    contactor_settle_s: float = Field(default=2.0, ge=0.1, le=30.0)
+
+    @model_validator(mode="after")
+    def _check(self) -> "SafetySettings":
+        if not self.sensor_min_c < self.sensor_max_c:
+            raise ValueError(f"sensor_min_c {self.sensor_min_c} must be below sensor_max_c {self.sensor_max_c}")
+        if not self.overtemp_limit_c < self.sensor_max_c:
+            raise ValueError(
+                f"overtemp_limit_c {self.overtemp_limit_c} must be below sensor_max_c {self.sensor_max_c}"
+            )
+        if self.deviation_alarm_s < self.deviation_warning_s:
+            raise ValueError("deviation_alarm_s must not be shorter than deviation_warning_s")
+        if self.spread_alarm_s < self.spread_warning_s:
+            raise ValueError("spread_alarm_s must not be shorter than spread_warning_s")
+        if self.deviation_band_ramp_c < self.deviation_band_hold_c:
+            raise ValueError("deviation_band_ramp_c must not be narrower than deviation_band_hold_c")
+        if self.frozen_window_s < 2 * self.tick_s:
+            raise ValueError("frozen_window_s must span at least two supervision ticks")
+        if self.heartbeat_timeout_s < self.tick_s:
+            raise ValueError("heartbeat_timeout_s must be at least one supervision tick")
+        if self.current_near_zero_fraction >= self.open_min_duty:
+            raise ValueError("current_near_zero_fraction must be below open_min_duty "
+                             "(a working heater at the minimum duty must not look open)")
+        if len(set(self.unfitted_channels)) != len(self.unfitted_channels):
+            raise ValueError("unfitted_channels has duplicates")
+        return self
+
+
+def load_safety_settings(data: dict | None = None) -> SafetySettings:
+    """Validate a mapping (e.g. the ``[safety]`` table of a config file) into settings.
+
+    Raises
+    ------
+    SafetySettingsError
+        Naming every field that is out of range, unknown or inconsistent.
+    """
+    try:
+        return SafetySettings.model_validate(data or {})
+    except ValidationError as err:
+        lines = ["invalid safety settings:"]
+        for e in err.errors():
+            loc = ".".join(str(p) for p in e["loc"]) or "<root>"
+            lines.append(f"  safety.{loc}: {e['msg'].removeprefix('Value error, ')}")
+        raise SafetySettingsError("\n".join(lines)) from None
