@@ -1,0 +1,362 @@
+"""The reduced-order model as an artifact: ARX state space + perturbation structure + provenance.
+
+A :class:`ReducedOrderModel` is what identification produces and what the
+observer and the controllers load. On disk it is two files side by side:
+
+- ``<name>.npz``: the arrays (A, B, C, Bp of Eq. ROM_ss_eq_pert, the ARX
+  coefficients a and b of Eq. ARX_eq, the perturbation pattern), no pickles;
+- ``<name>.json``: the metadata (mold fingerprint, Ts, orders, ambient
+  reference, data seed, fit metrics, package version, creation time) and the
+  SHA-256 of the arrays.
+
+Both are written to temporary files and renamed into place, the JSON last, so
+a reader sees either the old pair, or a new pair, or a mismatch that
+:func:`load_rom` refuses. Loading refuses another mold's fingerprint, another
+Ts, a truncated or tampered file, with a :class:`RomError` saying which.
+
+How the perturbation P enters (B_p)
+-----------------------------------
+The paper's P (Eq. ROM_ss_eq_pert) is the convection heat the nominal
+(h = 15 W/(m2 K)) model gets wrong. Here P is a vector of n_p heat powers in W
+(positive = heat the nominal model does not know of, e.g. less loss than
+h = 15 says, or the exotherm), each spread over one group of heaters that sit
+where that heat goes in or out: the cartridges of the upper block (upper
+face), the cartridges of the lower block (lower face), and each lateral belt
+(its own lateral face). So B_p = B Pi, with Pi[i, j] = 1 / (n_j rated_W_i) for
+heater i in group j (duty per W): P_j watts act like P_j extra watts shared
+equally by the heaters of group j. Why:
+
+- detectable from the control sensors: n_p <= n_measured and the static gain
+  from P to the measured outputs is square and non-singular (checked at
+  identification, :func:`perturbation_gain_condition`), so the augmented
+  system (Eq. ROM_ss_eq_ext) is detectable and the observer's steady-state
+  innovation is zero: an MPC built on it is offset-free at the 6 sensors;
+- physical: P enters through the plant's own heat paths (B), so the
+  estimated perturbation moves the virtual nodes (T7..T14) the way real heat
+  gained or lost at that face does, which is what lets the observer estimate
+  them from T1..T6 alone;
+- units: W, so the observer's random-walk covariance is stated in W^2 per step.
+
+If a mold has more groups than measured sensors, groups are merged (all belts
+into one, then everything into one) until n_p <= n_measured.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import json
+import os
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import scipy.linalg as sla
+from numpy.typing import NDArray
+
+from rtmd import __version__
+from rtmd.model.arx import ArxModel, arx_state_matrices
+from rtmd.model.statespace import AugmentedModel, StateSpace
+from rtmd.mold import Mold
+
+__all__ = [
+    "RomError",
+    "ReducedOrderModel",
+    "perturbation_pattern",
+    "perturbation_gain_condition",
+    "build_statespace",
+    "load_rom",
+    "reference_rom",
+    "rom_paths",
+    "ROM_FORMAT_VERSION",
+    "REFERENCE_ROM_NAME",
+    "TS_MATCH_TOL_S",
+]
+
+#: Version of the on-disk layout; bumped when the arrays or required keys change.
+ROM_FORMAT_VERSION = 1
+#: Base name of the shipped ROM in ``rtmd/data``.
+REFERENCE_ROM_NAME = "reference_rom"
+#: Two sample times closer than this are the same, s.
+TS_MATCH_TOL_S = 1e-9
+#: Arrays stored in the .npz (all required).
+_ARRAY_NAMES = ("A", "B", "C", "Bp", "arx_a", "arx_b", "perturbation_pattern")
+#: Metadata keys a ROM file must carry.
+_REQUIRED_KEYS = ("format_version", "arrays_sha256", "mold_fingerprint", "Ts_s", "r", "s", "n_p",
+                  "ambient_ref_c", "data_seed", "output_ids", "input_ids", "perturbation_labels",
+                  "package_version", "created")
+
+
+class RomError(ValueError):
+    """A ROM file cannot be used (missing, truncated, tampered, other mold or Ts); the message says why."""
+
+
+def perturbation_pattern(mold: Mold, *, n_measured: int | None = None) -> tuple[NDArray[np.float64], list[str]]:
+    """Pi (n_u x n_p, duty per W) and group labels: how each perturbation power P_j enters.
+
+    Groups: cartridges of the upper block, cartridges of the lower block, one per
+    lateral belt (see the module docstring). Merged until n_p <= ``n_measured``
+    (default: the mold's number of control sensors).
+    """
+    limit = len(mold.control_indices) if n_measured is None else int(n_measured)
+    if limit < 1:
+        raise ValueError("perturbation_pattern: need at least one measured sensor")
+    upper = [i for i, h in enumerate(mold.heaters) if h.kind == "cartridge" and (h.z_mm or 0.0) > 0]
+    lower = [i for i, h in enumerate(mold.heaters) if h.kind == "cartridge" and (h.z_mm or 0.0) <= 0]
+    belts = [(i, h.face) for i, h in enumerate(mold.heaters) if h.kind == "belt"]
+    candidates: list[list[tuple[str, list[int]]]] = [
+        [("upper cartridges", upper), ("lower cartridges", lower)]
+        + [(f"belt {mold.heaters[i].id} ({face})", [i]) for i, face in belts],
+        [("upper cartridges", upper), ("lower cartridges", lower), ("all belts", [i for i, _ in belts])],
+        [("all heaters", list(range(len(mold.heaters))))],
+    ]
+    rated = np.asarray(mold.rated_power_w, dtype=float)
+    for groups in candidates:
+        groups = [(name, idx) for name, idx in groups if idx]
+        if len(groups) <= limit:
+            Pi = np.zeros((rated.size, len(groups)))
+            for j, (_, idx) in enumerate(groups):
+                Pi[idx, j] = 1.0 / (len(idx) * rated[idx])
+            return Pi, [name for name, _ in groups]
+    raise AssertionError("unreachable: the last candidate has one group")  # pragma: no cover
+
+
+def perturbation_gain_condition(ss: StateSpace, measured: Sequence[int]) -> float:
+    """Condition number of the static gain from P to the measured outputs (inf if singular or not square)."""
+    n = ss.n_states
+    Gp = ss.C[list(measured)] @ sla.solve(np.eye(n) - ss.A, ss.Bp)
+    if Gp.shape[0] < Gp.shape[1]:
+        return float("inf")
+    return float(np.linalg.cond(Gp))
+
+
+def build_statespace(arx: ArxModel, pattern: NDArray[np.float64], *, Ts_s: float,
+                     output_ids: Sequence[str], input_ids: Sequence[str]) -> StateSpace:
+    """StateSpace of Eq. ROM_ss_eq_pert from an ARX model and a perturbation pattern Pi (B_p = B Pi)."""
+    A, B, C = arx_state_matrices(arx)
+    return StateSpace(A=A, B=B, C=C, Bp=B @ pattern, Ts_s=float(Ts_s),
+                      output_ids=tuple(output_ids), input_ids=tuple(input_ids))
+
+
+@dataclass(frozen=True)
+class ReducedOrderModel:
+    """An identified ROM of one mold: the state space, its ARX origin and its provenance.
+
+    Attributes
+    ----------
+    statespace : A, B, C, Bp (Eq. ROM_ss_eq_pert); outputs rises above ambient in K, inputs duty 0..1, P in W.
+    arx : the ARX coefficients it was built from (Eq. ARX_eq).
+    pattern : Pi (n_u x n_p, duty per W), B_p = B Pi.
+    perturbation_labels : what each P_j is (heater group).
+    mold_fingerprint : ``Mold.fingerprint()`` of the mold identified.
+    ambient_ref_c : ambient of the identification run, C (the model itself is in rises).
+    data_seed : seed of the excitation data set.
+    metrics : fit figures (order table, validation errors), JSON-serializable.
+    package_version, created : rtmd version and UTC ISO time of creation.
+    extra : further JSON-serializable provenance (data set summary, resolution, ...).
+    """
+
+    statespace: StateSpace
+    arx: ArxModel
+    pattern: NDArray[np.float64]
+    perturbation_labels: tuple[str, ...]
+    mold_fingerprint: str
+    ambient_ref_c: float
+    data_seed: int
+    metrics: dict = field(default_factory=dict)
+    package_version: str = __version__
+    created: str = ""
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def Ts_s(self) -> float:
+        """Sample time, s."""
+        return self.statespace.Ts_s
+
+    @property
+    def r(self) -> int:
+        """ARX output order."""
+        return self.arx.r
+
+    @property
+    def s(self) -> int:
+        """ARX input order."""
+        return self.arx.s
+
+    @property
+    def n_p(self) -> int:
+        """Number of perturbation states."""
+        return self.statespace.n_perturbations
+
+    def augmented(self) -> AugmentedModel:
+        """The model with the perturbations as states (Eq. ROM_ss_eq_ext), with provenance in ``meta``."""
+        aug = self.statespace.augmented()
+        aug.meta.update({
+            "mold_fingerprint": self.mold_fingerprint, "r": self.r, "s": self.s, "n_p": self.n_p,
+            "ambient_ref_c": self.ambient_ref_c, "perturbation_labels": list(self.perturbation_labels),
+            "perturbation_units": "W",
+        })
+        return aug
+
+    # ----------------------------------------------------------------- files
+    def _arrays(self) -> dict[str, NDArray[np.float64]]:
+        ss = self.statespace
+        return {"A": ss.A, "B": ss.B, "C": ss.C, "Bp": ss.Bp, "arx_a": self.arx.a, "arx_b": self.arx.b,
+                "perturbation_pattern": self.pattern}
+
+    def metadata(self) -> dict:
+        """The JSON metadata written next to the arrays (includes their SHA-256)."""
+        arrays = self._arrays()
+        ss = self.statespace
+        return {
+            "format_version": ROM_FORMAT_VERSION,
+            "arrays_sha256": _arrays_digest(arrays),
+            "mold_fingerprint": self.mold_fingerprint,
+            "Ts_s": ss.Ts_s, "r": self.r, "s": self.s, "n_p": self.n_p,
+            "n_states": ss.n_states, "n_augmented_states": ss.n_states + self.n_p,
+            "ambient_ref_c": self.ambient_ref_c, "data_seed": self.data_seed,
+            "output_ids": list(ss.output_ids), "input_ids": list(ss.input_ids),
+            "perturbation_labels": list(self.perturbation_labels), "perturbation_units": "W",
+            "units": {"outputs": "K rise above ambient", "inputs": "duty 0..1", "Ts": "s"},
+            "metrics": self.metrics, "package_version": self.package_version,
+            "created": self.created or _now_iso(), "extra": self.extra,
+        }
+
+    def save(self, path: str | Path) -> tuple[Path, Path]:
+        """Write ``<path>.npz`` and ``<path>.json`` atomically (a ``.npz``/``.json`` suffix is dropped).
+
+        Returns
+        -------
+        (npz path, json path)
+        """
+        npz_path, json_path = rom_paths(path)
+        npz_path.parent.mkdir(parents=True, exist_ok=True)
+        meta = self.metadata()
+        tmp_npz = npz_path.with_name(npz_path.name + f".tmp{os.getpid()}")
+        tmp_json = json_path.with_name(json_path.name + f".tmp{os.getpid()}")
+        try:
+            with tmp_npz.open("wb") as fh:
+                np.savez(fh, **self._arrays())
+                fh.flush()
+                os.fsync(fh.fileno())
+            with tmp_json.open("w") as fh:
+                json.dump(meta, fh, indent=2, sort_keys=True)
+                fh.write("\n")
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp_npz, npz_path)
+            os.replace(tmp_json, json_path)
+        finally:
+            for tmp in (tmp_npz, tmp_json):
+                if tmp.exists():
+                    tmp.unlink()
+        return npz_path, json_path
+
+
+def _now_iso() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()
+
+
+def _arrays_digest(arrays: dict[str, NDArray[np.float64]]) -> str:
+    """SHA-256 over name, dtype, shape and little-endian bytes of each array, in name order."""
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(np.asarray(arrays[name], dtype="<f8"))
+        h.update(name.encode())
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def rom_paths(path: str | Path) -> tuple[Path, Path]:
+    """The (.npz, .json) pair for a ROM path given with or without either suffix."""
+    p = Path(path)
+    if p.suffix in (".npz", ".json"):
+        p = p.with_suffix("")
+    return p.with_name(p.name + ".npz"), p.with_name(p.name + ".json")
+
+
+def load_rom(path: str | Path, *, mold: Mold | None = None, Ts_s: float | None = None) -> ReducedOrderModel:
+    """Load a ROM saved by :meth:`ReducedOrderModel.save`, refusing anything it cannot vouch for.
+
+    Parameters
+    ----------
+    path : ROM path with or without ``.npz``/``.json``.
+    mold : if given, the ROM must have been identified for this mold (fingerprint).
+    Ts_s : if given, the ROM's sample time must equal it, s.
+
+    Raises
+    ------
+    RomError
+        Missing or unreadable file, bad JSON, missing keys, unknown format,
+        truncated arrays, SHA-256 mismatch (tampered or half-written),
+        inconsistent shapes, another mold or another Ts.
+    """
+    npz_path, json_path = rom_paths(path)
+    for p in (npz_path, json_path):
+        if not p.is_file():
+            raise RomError(f"ROM file {p} does not exist")
+    try:
+        meta = json.loads(json_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise RomError(f"ROM metadata {json_path} is not valid JSON ({err})") from None
+    if not isinstance(meta, dict):
+        raise RomError(f"ROM metadata {json_path} must be a JSON object")
+    missing = [k for k in _REQUIRED_KEYS if k not in meta]
+    if missing:
+        raise RomError(f"ROM metadata {json_path} lacks {', '.join(missing)}")
+    if meta["format_version"] != ROM_FORMAT_VERSION:
+        raise RomError(f"ROM {json_path}: format version {meta['format_version']!r}, this rtmd reads "
+                       f"{ROM_FORMAT_VERSION}")
+    try:
+        with np.load(npz_path, allow_pickle=False) as z:
+            missing_arr = [n for n in _ARRAY_NAMES if n not in z.files]
+            if missing_arr:
+                raise RomError(f"ROM arrays {npz_path} lack {', '.join(missing_arr)}")
+            arrays = {n: np.array(z[n], dtype=float) for n in _ARRAY_NAMES}
+    except RomError:
+        raise
+    except Exception as err:  # zipfile.BadZipFile, EOFError, ValueError, OSError on a truncated file
+        raise RomError(f"ROM arrays {npz_path} are unreadable (truncated or corrupt: {err})") from None
+    digest = _arrays_digest(arrays)
+    if digest != meta["arrays_sha256"]:
+        raise RomError(f"ROM arrays {npz_path} do not match the SHA-256 recorded in {json_path} "
+                       f"(tampered with, or a half-written pair)")
+    if mold is not None and meta["mold_fingerprint"] != mold.fingerprint():
+        raise RomError(f"ROM {json_path} was identified for another mold definition (fingerprint "
+                       f"{str(meta['mold_fingerprint'])[:12]}..., this mold {mold.fingerprint()[:12]}...)")
+    if Ts_s is not None and abs(float(meta["Ts_s"]) - float(Ts_s)) > TS_MATCH_TOL_S:
+        raise RomError(f"ROM {json_path} has Ts = {meta['Ts_s']} s, the controller uses Ts = {Ts_s} s")
+    try:
+        arx = ArxModel(a=arrays["arx_a"], b=arrays["arx_b"])
+        ss = StateSpace(A=arrays["A"], B=arrays["B"], C=arrays["C"], Bp=arrays["Bp"], Ts_s=float(meta["Ts_s"]),
+                        output_ids=tuple(meta["output_ids"]), input_ids=tuple(meta["input_ids"]))
+        if (arx.r, arx.s, ss.n_perturbations) != (meta["r"], meta["s"], meta["n_p"]):
+            raise ValueError(f"orders r={arx.r}, s={arx.s}, n_p={ss.n_perturbations} differ from the metadata "
+                             f"r={meta['r']}, s={meta['s']}, n_p={meta['n_p']}")
+        A, B, C = arx_state_matrices(arx)
+        if not (np.array_equal(A, ss.A) and np.array_equal(B, ss.B) and np.array_equal(C, ss.C)):
+            raise ValueError("A, B, C are not the state-space form of the stored ARX coefficients")
+        if arrays["perturbation_pattern"].shape != (ss.B.shape[1], ss.n_perturbations):
+            raise ValueError("perturbation pattern shape does not match B and Bp")
+        if len(meta["perturbation_labels"]) != ss.n_perturbations:
+            raise ValueError("perturbation_labels does not have n_p entries")
+    except ValueError as err:
+        raise RomError(f"ROM {npz_path} is inconsistent: {err}") from None
+    return ReducedOrderModel(
+        statespace=ss, arx=arx, pattern=arrays["perturbation_pattern"],
+        perturbation_labels=tuple(meta["perturbation_labels"]), mold_fingerprint=str(meta["mold_fingerprint"]),
+        ambient_ref_c=float(meta["ambient_ref_c"]), data_seed=int(meta["data_seed"]),
+        metrics=dict(meta.get("metrics") or {}), package_version=str(meta["package_version"]),
+        created=str(meta["created"]), extra=dict(meta.get("extra") or {}),
+    )
+
+
+def reference_rom(*, Ts_s: float | None = None) -> ReducedOrderModel:
+    """The ROM of the reference mold shipped in ``rtmd/data`` (checked against ``reference_mold()``)."""
+    from rtmd.mold import reference_mold
+
+    base = resources.files("rtmd.data").joinpath(REFERENCE_ROM_NAME + ".npz")
+    with resources.as_file(base) as npz:
+        return load_rom(npz, mold=reference_mold(), Ts_s=Ts_s)
