@@ -24,18 +24,7 @@ from drivers.codec import (
     register_to_int16,
 )
 from drivers.station import ChannelStatus, StationValueError
-
-
-def expected_channel(count: int) -> tuple[float, ChannelStatus]:
-    """The datasheet rule for one thermocouple word, written out independently."""
-    if count == 32767:
-        return math.nan, ChannelStatus.OPEN
-    if count == -32768:
-        return math.nan, ChannelStatus.SHORT
-    value = count / 10
-    if value < -50 or value > 400:
-        return math.nan, ChannelStatus.OUT_OF_RANGE
-    return value, ChannelStatus.OK
+from tests.drivers.contract import expected_channel
 
 
 @given(st.lists(st.integers(-32768, 32767), min_size=14, max_size=14))

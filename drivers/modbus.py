@@ -1,0 +1,338 @@
+"""Modbus backend ("modbus"): the station over Modbus TCP or RTU (19200 8E1) with the pymodbus async client.
+
+The register map is the datasheet's (``shared/spec/io-map.md``), zero-based
+protocol addresses, unit id 1 by default. Only addresses of the table are ever
+read or written, so the client works against a strict station that refuses
+reads of unlisted registers as well as against a lax one.
+
+Failure model (every error a :class:`~drivers.station.StationError`):
+
+* a Modbus exception reply -> :class:`StationExceptionReply` with its code;
+* no answer within ``timeout_s`` after ``retries`` retries -> :class:`StationTimeout`;
+* an answer of the wrong length, or bytes that never decode into the answer
+  -> :class:`StationProtocolError`;
+* connection refused / lost -> :class:`StationConnectionError`; the next call
+  reconnects, no sooner than a capped exponential backoff allows;
+* a heartbeat unchanged for ``stale_after_s`` station seconds -> :class:`StaleDataError`.
+
+Duties are validated before anything is sent and go out in one FC16 request.
+The watchdog timeout is written after every connect and reconnect, and again
+whenever the read-back timeout (HR 30) differs or the heartbeat jumps back:
+that is a station that power-cycled and came back with its defaults.
+"""
+from __future__ import annotations
+
+import asyncio
+import time
+from typing import Any, Awaitable, Callable
+
+import numpy as np
+from numpy.typing import NDArray
+from pymodbus.client import AsyncModbusSerialClient, AsyncModbusTcpClient
+from pymodbus.exceptions import ConnectionException, ModbusException, ModbusIOException
+from pymodbus.framer import FramerType
+
+from drivers.codec import (
+    UINT16_MAX,
+    WATCHDOG_KICK_CODE,
+    WATCHDOG_RESET_CODE,
+    InputImage,
+    decode_image,
+    duties_to_counts,
+    register_to_int16,
+)
+from drivers.heartbeat import DEFAULT_STALE_AFTER_S, HeartbeatMonitor
+from drivers.station import (
+    N_HEATERS,
+    N_TEMPERATURES,
+    InputSnapshot,
+    StationConnectionError,
+    StationExceptionReply,
+    StationProtocolError,
+    StationTimeout,
+    StationValueError,
+    validate_duties,
+)
+
+__all__ = [
+    "DEFAULT_UNIT_ID", "DEFAULT_TCP_PORT", "RTU_BAUDRATE", "RTU_PARITY", "RTU_STOPBITS", "RTU_BYTESIZE",
+    "IR_TEMPERATURES", "IR_FAULT_MASK", "IR_CURRENTS", "IR_HEARTBEAT", "IR_WATCHDOG_TRIPPED",
+    "HR_DUTIES", "HR_WATCHDOG_TIMEOUT", "HR_WATCHDOG_KICK", "HR_WATCHDOG_RESET",
+    "COIL_ENABLE", "DI_CONTACTOR", "DI_ESTOP",
+    "INPUT_REGISTERS", "HOLDING_REGISTERS", "COILS", "DISCRETE_INPUTS",
+    "ModbusStation",
+]
+
+DEFAULT_UNIT_ID = 1
+DEFAULT_TCP_PORT = 502
+#: RTU line settings of the datasheet: 19200 baud, 8 data bits, even parity, 1 stop bit.
+RTU_BAUDRATE, RTU_BYTESIZE, RTU_PARITY, RTU_STOPBITS = 19200, 8, "E", 1
+
+# input registers (FC4)
+IR_TEMPERATURES = 0          # 0..13: T1..T14, int16, 0.1 C
+IR_FAULT_MASK = 14           # bit k = channel k+1
+IR_CURRENTS = 20             # 20..39: U1..U20 load current, uint16, 0.01 A
+IR_HEARTBEAT = 50
+IR_WATCHDOG_TRIPPED = 51
+# holding registers (FC3/FC6/FC16)
+HR_DUTIES = 0                # 0..19: duty U1..U20, uint16, 0.01 %
+HR_WATCHDOG_TIMEOUT = 30     # s
+HR_WATCHDOG_KICK = 31        # write 0x5A5A
+HR_WATCHDOG_RESET = 32       # write 0xA5A5
+# coils (FC1/FC5) and discrete inputs (FC2)
+COIL_ENABLE = 0
+DI_CONTACTOR = 0
+DI_ESTOP = 1
+
+#: The addresses of each table that exist on the station (anything else: exception 2).
+INPUT_REGISTERS = frozenset([*range(IR_TEMPERATURES, IR_TEMPERATURES + N_TEMPERATURES), IR_FAULT_MASK,
+                             *range(IR_CURRENTS, IR_CURRENTS + N_HEATERS), IR_HEARTBEAT, IR_WATCHDOG_TRIPPED])
+HOLDING_REGISTERS = frozenset([*range(HR_DUTIES, HR_DUTIES + N_HEATERS),
+                               HR_WATCHDOG_TIMEOUT, HR_WATCHDOG_KICK, HR_WATCHDOG_RESET])
+COILS = frozenset([COIL_ENABLE])
+DISCRETE_INPUTS = frozenset([DI_CONTACTOR, DI_ESTOP])
+
+#: Defaults of the client's failure handling.
+DEFAULT_TIMEOUT_S = 0.5
+DEFAULT_RETRIES = 1
+DEFAULT_CONNECT_ATTEMPTS = 3
+DEFAULT_BACKOFF_INITIAL_S = 0.2
+DEFAULT_BACKOFF_MAX_S = 5.0
+
+
+class ModbusStation:
+    """The I/O station over Modbus (TCP or RTU). Keyword-only; give ``host`` or ``serial_port``.
+
+    Parameters
+    ----------
+    host, port : Modbus TCP address (port 502 by default).
+    serial_port : RS-485 device for Modbus RTU (19200 8E1 unless overridden).
+    baudrate, bytesize, parity, stopbits : RTU line settings.
+    device_id : Modbus unit id (1).
+    timeout_s : per-request answer timeout, s (wall clock).
+    retries : retries of an unanswered request before StationTimeout.
+    connect_attempts : attempts of the initial :meth:`connect` before StationConnectionError.
+    backoff_initial_s, backoff_max_s : reconnect backoff, doubling from the first to the cap, s.
+    watchdog_timeout_s : watchdog timeout armed after every (re)connect, station s (0 disables).
+    stale_after_s : heartbeat freshness limit, station s.
+    time_scale : station seconds per second of ``clock`` (faster-than-real-time benches).
+    clock : the reader's monotonic clock, s (snapshot timestamps and staleness).
+    """
+
+    def __init__(self, *, host: str | None = None, port: int = DEFAULT_TCP_PORT, serial_port: str | None = None,
+                 baudrate: int = RTU_BAUDRATE, bytesize: int = RTU_BYTESIZE, parity: str = RTU_PARITY,
+                 stopbits: int = RTU_STOPBITS, device_id: int = DEFAULT_UNIT_ID,
+                 timeout_s: float = DEFAULT_TIMEOUT_S, retries: int = DEFAULT_RETRIES,
+                 connect_attempts: int = DEFAULT_CONNECT_ATTEMPTS,
+                 backoff_initial_s: float = DEFAULT_BACKOFF_INITIAL_S, backoff_max_s: float = DEFAULT_BACKOFF_MAX_S,
+                 watchdog_timeout_s: float = 10.0, stale_after_s: float = DEFAULT_STALE_AFTER_S,
+                 time_scale: float = 1.0, clock: Callable[[], float] = time.monotonic) -> None:
+        if (host is None) == (serial_port is None):
+            raise ValueError("ModbusStation needs exactly one of host= (TCP) or serial_port= (RTU)")
+        if not 0 <= device_id <= 247:
+            raise ValueError(f"device_id must be 0..247, got {device_id}")
+        if not (timeout_s > 0 and retries >= 0 and connect_attempts >= 1
+                and 0 < backoff_initial_s <= backoff_max_s):
+            raise ValueError("need timeout_s > 0, retries >= 0, connect_attempts >= 1, "
+                             "0 < backoff_initial_s <= backoff_max_s")
+        self.host, self.port, self.serial_port = host, int(port), serial_port
+        self.line = dict(baudrate=baudrate, bytesize=bytesize, parity=parity, stopbits=stopbits)
+        self.device_id = int(device_id)
+        self.timeout_s, self.retries = float(timeout_s), int(retries)
+        self.connect_attempts = int(connect_attempts)
+        self.backoff_initial_s, self.backoff_max_s = float(backoff_initial_s), float(backoff_max_s)
+        self.watchdog_timeout_s = self._watchdog_word(watchdog_timeout_s)
+        self._monitor = HeartbeatMonitor(stale_after_s=stale_after_s, time_scale=time_scale)
+        self._clock = clock
+        self._client: AsyncModbusTcpClient | AsyncModbusSerialClient | None = None
+        self._backoff_s = self.backoff_initial_s
+        self._next_attempt_at = 0.0
+        self._rx_bytes = 0
+        #: counters the daemon can export
+        self.reconnects = 0
+        self.rearms = 0
+
+    # ---------------------------------------------------------- connection
+    @property
+    def address(self) -> str:
+        """Human-readable station address."""
+        return f"{self.host}:{self.port}" if self.host is not None else f"{self.serial_port} (RTU)"
+
+    @staticmethod
+    def _watchdog_word(timeout_s: float) -> int:
+        t = int(round(timeout_s))
+        if not 0 <= t <= UINT16_MAX:
+            raise StationValueError(f"watchdog timeout {timeout_s} s outside 0..65535", where="HR 30")
+        return t
+
+    def _trace_packet(self, sending: bool, data: bytes) -> bytes:
+        if not sending:
+            self._rx_bytes += len(data)
+        return data
+
+    def _new_client(self) -> AsyncModbusTcpClient | AsyncModbusSerialClient:
+        common: dict[str, Any] = dict(timeout=self.timeout_s, retries=self.retries, reconnect_delay=0,
+                                      trace_packet=self._trace_packet)
+        if self.host is not None:
+            return AsyncModbusTcpClient(self.host, port=self.port, **common)
+        return AsyncModbusSerialClient(self.serial_port, framer=FramerType.RTU, **self.line, **common)
+
+    @property
+    def connected(self) -> bool:
+        """True while the transport is up."""
+        return self._client is not None and bool(self._client.connected)
+
+    async def _open_once(self) -> bool:
+        if self._client is not None:
+            self._client.close()
+        self._client = self._new_client()
+        try:
+            return bool(await self._client.connect())
+        except (OSError, ModbusException):
+            return False
+
+    async def _after_connect(self) -> None:
+        self._monitor.reset()
+        self._backoff_s = self.backoff_initial_s
+        await self.arm_watchdog(self.watchdog_timeout_s)
+
+    async def connect(self) -> None:
+        """Connect (``connect_attempts`` tries with backoff) and arm the watchdog.
+
+        Raises StationConnectionError naming the address if the station cannot be reached.
+        """
+        delay = self.backoff_initial_s
+        for attempt in range(1, self.connect_attempts + 1):
+            if await self._open_once():
+                await self._after_connect()
+                return
+            if attempt < self.connect_attempts:
+                await asyncio.sleep(delay)
+                delay = min(2 * delay, self.backoff_max_s)
+        self._next_attempt_at = time.monotonic() + delay
+        raise StationConnectionError(f"cannot reach the Modbus station after {self.connect_attempts} attempts",
+                                     where=self.address)
+
+    async def close(self) -> None:
+        """Close the connection (no error if already closed)."""
+        if self._client is not None:
+            self._client.close()
+            self._client = None
+
+    async def _ensure_connected(self, where: str) -> None:
+        if self.connected:
+            return
+        now = time.monotonic()
+        if now < self._next_attempt_at:
+            raise StationConnectionError(
+                f"not connected; next reconnect attempt in {self._next_attempt_at - now:.2f} s", where=where)
+        if not await self._open_once():
+            self._next_attempt_at = now + self._backoff_s
+            self._backoff_s = min(2 * self._backoff_s, self.backoff_max_s)
+            raise StationConnectionError("reconnect failed", where=f"{self.address}, {where}")
+        self.reconnects += 1
+        await self._after_connect()
+
+    # ------------------------------------------------------------ requests
+    async def _call(self, where: str, request: Callable[[Any], Awaitable[Any]]) -> Any:
+        """Run one request; translate every failure into a StationError naming ``where``."""
+        await self._ensure_connected(where)
+        assert self._client is not None
+        rx_before = self._rx_bytes
+        try:
+            rr = await request(self._client)
+        except ConnectionException as exc:
+            await self.close()
+            raise StationConnectionError(f"connection lost: {exc}", where=where) from exc
+        except ModbusIOException as exc:
+            if "No response" in str(exc):
+                if not self.connected:
+                    await self.close()
+                if self._rx_bytes > rx_before:
+                    raise StationProtocolError("the station answered bytes that are no valid reply",
+                                               where=where) from exc
+                raise StationTimeout(f"no answer within {self.timeout_s} s after {self.retries} retries",
+                                     where=where) from exc
+            raise StationProtocolError(f"invalid reply: {exc}", where=where) from exc
+        except (ModbusException, asyncio.TimeoutError, OSError) as exc:
+            await self.close()
+            raise StationProtocolError(f"request failed: {exc!r}", where=where) from exc
+        if rr is None:
+            raise StationProtocolError("no reply object", where=where)
+        if rr.isError():
+            raise StationExceptionReply("Modbus exception reply", code=int(getattr(rr, "exception_code", 0)),
+                                        where=where)
+        return rr
+
+    async def _read_registers(self, fc: int, address: int, count: int) -> list[int]:
+        table = "IR" if fc == 4 else "HR"
+        where = f"{table} {address}..{address + count - 1}"
+        method = "read_input_registers" if fc == 4 else "read_holding_registers"
+        rr = await self._call(where, lambda c: getattr(c, method)(address, count=count, device_id=self.device_id))
+        regs = list(getattr(rr, "registers", []) or [])
+        if len(regs) != count:
+            raise StationProtocolError(f"expected {count} registers, got {len(regs)}", where=where)
+        return regs
+
+    async def _read_bits(self, fc: int, address: int, count: int) -> list[bool]:
+        table = "coil" if fc == 1 else "DI"
+        where = f"{table} {address}..{address + count - 1}"
+        method = "read_coils" if fc == 1 else "read_discrete_inputs"
+        rr = await self._call(where, lambda c: getattr(c, method)(address, count=count, device_id=self.device_id))
+        bits = list(getattr(rr, "bits", []) or [])
+        if len(bits) < count:
+            raise StationProtocolError(f"expected {count} bits, got {len(bits)}", where=where)
+        return [bool(b) for b in bits[:count]]
+
+    async def _write_register(self, address: int, value: int) -> None:
+        await self._call(f"HR {address}", lambda c: c.write_register(address, int(value), device_id=self.device_id))
+
+    # ------------------------------------------------------- Station protocol
+    async def read_inputs(self) -> InputSnapshot:
+        """Read every input of the table (FC4, FC2, FC1) and the armed timeout (FC3): one snapshot."""
+        head = await self._read_registers(4, IR_TEMPERATURES, N_TEMPERATURES + 1)   # T1..T14 + fault mask
+        amps = await self._read_registers(4, IR_CURRENTS, N_HEATERS)
+        tail = await self._read_registers(4, IR_HEARTBEAT, 2)                      # heartbeat + trip flag
+        di = await self._read_bits(2, DI_CONTACTOR, 2)
+        (enabled,) = await self._read_bits(1, COIL_ENABLE, 1)
+        (timeout_word,) = await self._read_registers(3, HR_WATCHDOG_TIMEOUT, 1)
+        now = self._clock()
+        try:
+            image = InputImage(
+                temperature_counts=tuple(register_to_int16(head[:N_TEMPERATURES]).tolist()),
+                fault_mask=head[N_TEMPERATURES], current_counts=tuple(amps), heartbeat=tail[0],
+                watchdog_tripped=tail[1] != 0, contactor_closed=di[0], estop_pressed=di[1], enabled=enabled)
+        except StationValueError as exc:
+            raise StationProtocolError(f"undecodable input image: {exc}", where="inputs") from exc
+        restarted = timeout_word != self.watchdog_timeout_s
+        verdict = self._monitor.observe(image.heartbeat, now)
+        if restarted or verdict.restarted:
+            self.rearms += 1
+            await self.arm_watchdog(self.watchdog_timeout_s)
+        return decode_image(image, received_at=now, extra={"station_restarted": restarted or verdict.restarted})
+
+    async def write_duties(self, duties: NDArray[np.float64]) -> None:
+        """Write all 20 duties (0..1) in one FC16 request; refused before sending if any is invalid."""
+        counts = duties_to_counts(validate_duties(duties)).tolist()
+        await self._call(f"HR {HR_DUTIES}..{HR_DUTIES + N_HEATERS - 1}",
+                         lambda c: c.write_registers(HR_DUTIES, counts, device_id=self.device_id))
+
+    async def set_enable(self, enabled: bool) -> None:
+        """Write the master heater enable (coil 0)."""
+        await self._call(f"coil {COIL_ENABLE}",
+                         lambda c: c.write_coil(COIL_ENABLE, bool(enabled), device_id=self.device_id))
+
+    async def arm_watchdog(self, timeout_s: float) -> None:
+        """Write the watchdog timeout (HR 30, whole station seconds, 0 disables); re-armed on every reconnect."""
+        word = self._watchdog_word(timeout_s)
+        self.watchdog_timeout_s = word
+        await self._write_register(HR_WATCHDOG_TIMEOUT, word)
+
+    async def kick_watchdog(self) -> None:
+        """Write the kick code 0x5A5A to HR 31."""
+        await self._write_register(HR_WATCHDOG_KICK, WATCHDOG_KICK_CODE)
+
+    async def reset_watchdog(self) -> None:
+        """Write the reset code 0xA5A5 to HR 32 (the enable must be set again afterwards)."""
+        await self._write_register(HR_WATCHDOG_RESET, WATCHDOG_RESET_CODE)
+

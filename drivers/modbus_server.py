@@ -1,0 +1,220 @@
+"""The simulated station as a Modbus TCP server (pymodbus server on 127.0.0.1).
+
+A custom datastore maps the datasheet's tables onto a
+:class:`~drivers.sim.StationModel` (no pymodbus data blocks, so holding and
+input registers can never share memory). Every request is checked whole before
+anything changes: an address not in the table answers exception 2 (illegal
+data address), a duty above 10000 or a wrong kick/reset code exception 3
+(illegal data value), and nothing is written. The model's fault modes act here
+too: a stalled station does not answer, the "exception" mode answers its code
+to everything, the "garbage" mode replaces every reply with junk bytes.
+"""
+from __future__ import annotations
+
+import asyncio
+from typing import Sequence
+
+from pymodbus.constants import ExcCodes
+from pymodbus.datastore import ModbusServerContext
+from pymodbus.exceptions import NoSuchIdException
+from pymodbus.server import ModbusTcpServer
+
+from drivers.codec import DUTY_FULL_COUNTS, UINT16_MAX, WATCHDOG_KICK_CODE, WATCHDOG_RESET_CODE, int16_to_register
+from drivers.modbus import (
+    COIL_ENABLE,
+    COILS,
+    DEFAULT_UNIT_ID,
+    DI_CONTACTOR,
+    DI_ESTOP,
+    DISCRETE_INPUTS,
+    HOLDING_REGISTERS,
+    HR_DUTIES,
+    HR_WATCHDOG_KICK,
+    HR_WATCHDOG_RESET,
+    HR_WATCHDOG_TIMEOUT,
+    INPUT_REGISTERS,
+    IR_CURRENTS,
+    IR_FAULT_MASK,
+    IR_HEARTBEAT,
+    IR_TEMPERATURES,
+    IR_WATCHDOG_TRIPPED,
+)
+from drivers.sim import StationModel
+from drivers.station import N_HEATERS, N_TEMPERATURES
+
+__all__ = ["StationDatastore", "StationModbusServer", "GARBAGE_REPLY"]
+
+#: What the "garbage" answer mode sends instead of a reply (not a Modbus frame).
+GARBAGE_REPLY = b"\x13\x37\xde\xad\xbe\xef\x00"
+#: Poll period while a stalled request waits for the stall to end, s.
+STALL_POLL_S = 0.005
+
+_READ_TABLE = {1: "coil", 5: "coil", 15: "coil", 2: "di", 3: "hr", 6: "hr", 16: "hr", 23: "hr", 4: "ir"}
+_ADDRESSES = {"coil": COILS, "di": DISCRETE_INPUTS, "hr": HOLDING_REGISTERS, "ir": INPUT_REGISTERS}
+
+
+class StationDatastore(ModbusServerContext):
+    """pymodbus server context answering from a StationModel (one unit id).
+
+    Parameters
+    ----------
+    model : the station model.
+    unit_id : the Modbus unit id the station answers to.
+    """
+
+    def __init__(self, model: StationModel, *, unit_id: int = DEFAULT_UNIT_ID) -> None:
+        # deliberately not calling ModbusServerContext.__init__ (it builds data blocks)
+        self.model = model
+        self.unit_id = int(unit_id)
+        self.old_simulator = True   # makes pymodbus use this object's async_getValues/async_setValues
+        self.simdevices = []
+        self.requests = 0
+
+    def device_ids(self) -> list[int]:
+        """The one unit id this station answers."""
+        return [self.unit_id]
+
+    async def _gate(self, device_id: int) -> ExcCodes | None:
+        if device_id != self.unit_id:
+            raise NoSuchIdException(f"unit id {device_id} is not this station ({self.unit_id})")
+        self.requests += 1
+        while self.model.stalled:
+            await asyncio.sleep(STALL_POLL_S)
+        if self.model.answer_mode == "exception":
+            return ExcCodes(self.model.answer_code)
+        return None
+
+    def _hr_value(self, address: int) -> int:
+        m = self.model
+        if address == HR_WATCHDOG_TIMEOUT:
+            return int(m.watchdog_timeout_s)
+        if address == HR_WATCHDOG_KICK:
+            return int(m.last_kick_code)
+        if address == HR_WATCHDOG_RESET:
+            return int(m.last_reset_code)
+        return int(m.duty_counts[address - HR_DUTIES])
+
+    def _ir_value(self, address: int) -> int:
+        img = self.model.image
+        if IR_TEMPERATURES <= address < IR_TEMPERATURES + N_TEMPERATURES:
+            return int(int16_to_register(img.temperature_counts[address - IR_TEMPERATURES]))
+        if address == IR_FAULT_MASK:
+            return int(img.fault_mask)
+        if IR_CURRENTS <= address < IR_CURRENTS + N_HEATERS:
+            return int(img.current_counts[address - IR_CURRENTS])
+        if address == IR_HEARTBEAT:
+            return int(img.heartbeat)
+        return int(img.watchdog_tripped)   # IR_WATCHDOG_TRIPPED
+
+    def _bit_value(self, table: str, address: int) -> bool:
+        if table == "coil":
+            return bool(self.model.enabled)
+        img = self.model.image
+        return bool(img.contactor_closed if address == DI_CONTACTOR else img.estop_pressed)
+
+    async def async_getValues(self, device_id: int, func_code: int, address: int,
+                              count: int = 1) -> list[int] | list[bool] | ExcCodes:
+        """Answer a read (or the read-back of a write) from the model."""
+        gated = await self._gate(device_id)
+        if gated is not None:
+            return gated
+        table = _READ_TABLE.get(func_code)
+        if table is None:
+            return ExcCodes.ILLEGAL_FUNCTION
+        span = range(address, address + count)
+        if count < 1 or any(a not in _ADDRESSES[table] for a in span):
+            return ExcCodes.ILLEGAL_ADDRESS
+        if table == "hr":
+            return [self._hr_value(a) for a in span]
+        if table == "ir":
+            return [self._ir_value(a) for a in span]
+        return [self._bit_value(table, a) for a in span]
+
+    async def async_setValues(self, device_id: int, func_code: int, address: int,
+                              values: Sequence[int] | Sequence[bool]) -> ExcCodes | None:
+        """Apply a write: checked whole first (exception 2 / 3, nothing changed), then applied."""
+        gated = await self._gate(device_id)
+        if gated is not None:
+            return gated
+        table = _READ_TABLE.get(func_code)
+        if table not in ("coil", "hr") or func_code in (1, 3):
+            return ExcCodes.ILLEGAL_FUNCTION
+        span = list(range(address, address + len(values)))
+        if not span or any(a not in _ADDRESSES[table] for a in span):
+            return ExcCodes.ILLEGAL_ADDRESS
+        m = self.model
+        if table == "coil":
+            m.set_enable(bool(values[-1]))
+            return None
+        words = [int(v) for v in values]
+        for a, v in zip(span, words):
+            if not 0 <= v <= UINT16_MAX:
+                return ExcCodes.ILLEGAL_VALUE
+            if HR_DUTIES <= a < HR_DUTIES + N_HEATERS and v > DUTY_FULL_COUNTS:
+                return ExcCodes.ILLEGAL_VALUE
+            if a == HR_WATCHDOG_KICK and v != WATCHDOG_KICK_CODE:
+                return ExcCodes.ILLEGAL_VALUE
+            if a == HR_WATCHDOG_RESET and v != WATCHDOG_RESET_CODE:
+                return ExcCodes.ILLEGAL_VALUE
+        duty_idx = [i for i, a in enumerate(span) if HR_DUTIES <= a < HR_DUTIES + N_HEATERS]
+        if duty_idx:
+            m.write_duty_counts([words[i] for i in duty_idx], start=span[duty_idx[0]] - HR_DUTIES)
+        for a, v in zip(span, words):
+            if a == HR_WATCHDOG_TIMEOUT:
+                m.set_watchdog_timeout(v)
+            elif a == HR_WATCHDOG_KICK:
+                m.last_kick_code = v
+                m.kick_watchdog()
+            elif a == HR_WATCHDOG_RESET:
+                m.last_reset_code = v
+                m.reset_watchdog()
+        return None
+
+
+class StationModbusServer:
+    """A Modbus TCP server exposing a StationModel; start/stop in the running asyncio loop.
+
+    Parameters
+    ----------
+    model : the station model.
+    host, port : where to listen (127.0.0.1 only by default; port 0 is not supported by
+        pymodbus' listener, pick a free port).
+    unit_id : Modbus unit id (1).
+    """
+
+    def __init__(self, model: StationModel, *, host: str = "127.0.0.1", port: int = 502,
+                 unit_id: int = DEFAULT_UNIT_ID) -> None:
+        self.model = model
+        self.host, self.port = host, int(port)
+        self.datastore = StationDatastore(model, unit_id=unit_id)
+        self._server: ModbusTcpServer | None = None
+
+    def _trace_packet(self, sending: bool, data: bytes) -> bytes:
+        if sending and self.model.answer_mode == "garbage":
+            return GARBAGE_REPLY
+        return data
+
+    @property
+    def running(self) -> bool:
+        """True while listening."""
+        return self._server is not None
+
+    async def start(self) -> None:
+        """Start listening (returns once the socket is bound)."""
+        if self._server is not None:
+            return
+        self._server = ModbusTcpServer(self.datastore, address=(self.host, self.port),
+                                       trace_packet=self._trace_packet)
+        await self._server.serve_forever(background=True)
+
+    async def stop(self) -> None:
+        """Stop listening and drop every connection."""
+        if self._server is not None:
+            await self._server.shutdown()
+            self._server = None
+
+    async def power_cycle(self) -> None:
+        """Power-cycle the station: connections drop, defaults are restored, the server comes back."""
+        await self.stop()
+        self.model.power_cycle()
+        await self.start()
