@@ -1,0 +1,288 @@
+"""The common interface of every controller: inputs, result, settings, protocol, factory.
+
+All controllers (the three MPC variants of the paper's section "Control
+architectures" and the decentralized PID baseline) are pure objects: built once
+from the mold, the ROM and the settings, then ``step(inputs) -> ControlResult``
+once per control period Ts. They never touch time, sockets or files.
+
+Units: temperatures in C (rises above ambient in K inside the model), duties as
+fractions 0..1 of each heater's rated power, powers in W, times in s.
+
+Reference convention: ``ControlInputs.reference_c[k]`` is the reference
+temperature at time t + (k + 1) Ts, i.e. aligned with the MPC's predicted
+outputs Y = [Y_{t+1}; ...; Y_{t+Np}] of Eq. MPC_eq.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Literal, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from rtmd.estimation.estimate import ObserverEstimate
+
+if TYPE_CHECKING:
+    from rtmd.model.statespace import AugmentedModel
+    from rtmd.mold import Mold
+
+__all__ = [
+    "ControlInputError",
+    "ControlInputs",
+    "ControlResult",
+    "Controller",
+    "ControllerSettings",
+    "CONTROLLER_NAMES",
+    "build_controller",
+    "check_model_matches_mold",
+    "validate_common_inputs",
+    "STATUS_SOLVED",
+    "STATUS_FALLBACK",
+]
+
+#: Names accepted by :func:`build_controller`.
+CONTROLLER_NAMES: tuple[str, ...] = ("pid", "standard", "extended", "symmetric")
+#: ``ControlResult.status`` of an optimal (or, for PID, normal) step.
+STATUS_SOLVED = "solved"
+#: ``ControlResult.status`` when the solver failed and the shifted previous plan was applied.
+STATUS_FALLBACK = "fallback"
+
+
+class ControlInputError(ValueError):
+    """Bad controller input (NaN in the state or reference, wrong shape, short reference, ...).
+
+    Raised before any duty is computed: a controller that raises emits nothing.
+    """
+
+
+@dataclass(frozen=True)
+class ControlInputs:
+    """What a controller receives each cycle.
+
+    Attributes
+    ----------
+    estimate : the observer's posterior (required by the MPC variants; the PID
+        uses it only to replace an invalid reading), or None.
+    readings_c : (n_outputs,) thermocouple readings, C, NaN where invalid.
+    valid : (n_outputs,) which readings are valid.
+    reference_c : (>= Np,) reference temperature, C; element k is the reference at
+        t + (k + 1) Ts, the same for all outputs.
+    u_prev : (n_inputs,) duties applied during the last cycle, 0..1.
+    umax : (n_inputs,) per-heater maximum duty 0..1 (0 for a failed heater).
+    """
+
+    estimate: ObserverEstimate | None
+    readings_c: NDArray[np.float64]
+    valid: NDArray[np.bool_]
+    reference_c: NDArray[np.float64]
+    u_prev: NDArray[np.float64]
+    umax: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ControlResult:
+    """What a controller returns each cycle.
+
+    Attributes
+    ----------
+    duties : (n_inputs,) duties to apply, 0..1, satisfying all hard constraints.
+    status : "solved" or "fallback" (solver failure: previous plan shifted and clipped).
+    iterations : solver iterations (OSQP ADMM iterations, Hildreth sweeps; 0 for PID).
+    solve_time_s : wall time of the optimisation (or PID update), s.
+    predicted_c : (Np, n_outputs) predicted temperatures, C, or None (PID).
+    cost : value of the MPC cost J (Eq. MPC_optim / MPC_ext_optim) of the applied plan, or None.
+    fallback : True when ``status == "fallback"``.
+    message : human-readable detail (solver status, relaxed constraints, ...).
+    """
+
+    duties: NDArray[np.float64]
+    status: str
+    iterations: int
+    solve_time_s: float
+    predicted_c: NDArray[np.float64] | None
+    cost: float | None
+    fallback: bool
+    message: str = ""
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """Life cycle shared by all controllers: build once, then ``step`` every Ts."""
+
+    def step(self, inputs: ControlInputs) -> ControlResult:
+        """Compute the duties for this cycle (raises :class:`ControlInputError` on bad input)."""
+        ...
+
+    def reset(self) -> None:
+        """Forget the internal state (plan, integrators) as if just built."""
+        ...
+
+    def get_state(self) -> dict[str, Any]:
+        """JSON-serializable internal state, for checkpoints."""
+        ...
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore a state produced by :meth:`get_state` (raises ValueError if it does not fit)."""
+        ...
+
+
+class ControllerSettings(BaseModel):
+    """Validated controller settings (paper defaults: Np = 6, Q = 1, R = 0.01).
+
+    Weight scaling: ``q_weight`` multiplies squared tracking errors in C (= K),
+    ``r_weight`` multiplies squared duty increments in duty fractions (0..1) of
+    each heater's rated power, as ``shared/spec/scenarios.md`` fixes for the
+    paper's Q = 1, R = 0.01. With these units a duty step of 0.1 (10 % of a
+    heater's rating) costs 0.01 x 0.1^2 = 1e-4, as much as a 0.01 C error on one
+    output for one step.
+
+    ``split_weight`` (default 0) adds ``split_weight * sum_k ||U_k - mean(U_k)||^2``
+    over the control horizon. It is not needed for well-posedness: with
+    ``r_weight > 0`` the Hessian G'QG + R is positive definite, so the QP has a
+    unique minimiser whatever the solver (the 20 heaters for 6 sensors leave
+    splits that the tracking term cannot see; the increment penalty pins them to
+    the previous duties). It is offered as a tie-breaker toward even duties.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    horizon: int = Field(default=6, ge=1, le=200, description="prediction horizon Np, steps")
+    control_horizon: int | None = Field(
+        default=None, ge=1, le=200, description="control horizon Nc <= Np (moves blocked after Nc); None = Np")
+    q_weight: float = Field(default=1.0, gt=0, description="Q on tracking error, per C^2")
+    q_virtual_weight: float | None = Field(
+        default=None, ge=0, description="Q on the virtual nodes (extended variants); None = q_weight")
+    r_weight: float = Field(default=0.01, gt=0, description="R on duty increments, per (duty fraction)^2")
+    split_weight: float = Field(default=0.0, ge=0, description="penalty on U_k - mean(U_k), per duty^2")
+    rate_limit: float | None = Field(default=None, gt=0, le=1, description="max |dU| per cycle, duty/cycle")
+    power_limit_w: float | None = Field(default=None, gt=0, description="total power limit W; None = sum rated")
+    solver: Literal["osqp", "hildreth"] = "osqp"
+    osqp_eps_abs: float = Field(default=1e-7, gt=0, lt=1)
+    osqp_eps_rel: float = Field(default=1e-7, gt=0, lt=1)
+    osqp_time_limit_s: float = Field(default=1.0, gt=0, description="OSQP wall-time limit per solve, s")
+    osqp_max_iter: int = Field(default=20000, ge=1)
+    osqp_polishing: bool = True
+    warm_start: bool = Field(default=True, description="warm start OSQP from the previous plan shifted")
+    hildreth_max_sweeps: int = Field(default=20000, ge=1)
+    hildreth_tol: float = Field(default=1e-11, gt=0, lt=1, description="dual change / primal violation tol")
+    sample_time_s: float | None = Field(
+        default=None, gt=0, description="control period, s; None = the model's Ts (required for PID w/o model)")
+    pid_tuning: Literal["simc", "lambda"] = "simc"
+    pid_tau_c_s: float | None = Field(
+        default=None, gt=0, description="closed-loop time constant, s; None = rule default (SIMC: theta)")
+    pid_derivative: bool = Field(default=True, description="add derivative tau_D = theta/3 (improved SIMC)")
+    pid_derivative_filter_n: float = Field(default=10.0, gt=0, description="derivative filter N (tau_f = tau_D/N)")
+    pid_gains: tuple[tuple[float, float, float], ...] | None = Field(
+        default=None, description="explicit (Kc duty/K, tau_I s, tau_D s) per heater; None = tune from the model")
+
+    @model_validator(mode="after")
+    def _check(self) -> "ControllerSettings":
+        if self.control_horizon is not None and self.control_horizon > self.horizon:
+            raise ValueError(f"control_horizon {self.control_horizon} exceeds horizon {self.horizon}")
+        if self.pid_gains is not None:
+            for k, (kc, ti, td) in enumerate(self.pid_gains):
+                if not (np.isfinite([kc, ti, td]).all() and kc >= 0 and ti > 0 and td >= 0):
+                    raise ValueError(f"pid_gains[{k}] = {(kc, ti, td)}: need Kc >= 0, tau_I > 0, tau_D >= 0")
+        return self
+
+    @property
+    def nc(self) -> int:
+        """Control horizon Nc (``control_horizon`` or Np)."""
+        return self.control_horizon if self.control_horizon is not None else self.horizon
+
+
+def check_model_matches_mold(mold: "Mold", model: "AugmentedModel") -> None:
+    """Raise ValueError unless the model's inputs/outputs are the mold's heaters/thermocouples, in order."""
+    heaters = list(mold.heater_ids)
+    sensors = list(mold.sensor_ids)
+    if model.n_inputs != len(heaters):
+        raise ValueError(f"model has {model.n_inputs} inputs but the mold has {len(heaters)} heaters")
+    if model.n_outputs != len(sensors):
+        raise ValueError(f"model has {model.n_outputs} outputs but the mold has {len(sensors)} thermocouples")
+    if tuple(model.input_ids) != tuple(heaters):
+        raise ValueError(f"model input_ids {list(model.input_ids)} do not match the mold heaters {heaters}")
+    if tuple(model.output_ids) != tuple(sensors):
+        raise ValueError(f"model output_ids {list(model.output_ids)} do not match the mold sensors {sensors}")
+    shapes = {"A_m": model.A_m.shape, "B_m": model.B_m.shape, "C_m": model.C_m.shape}
+    n = model.n_states
+    if shapes["A_m"] != (n, n) or shapes["B_m"][0] != n or shapes["C_m"][1] != n:
+        raise ValueError(f"inconsistent augmented model shapes {shapes}")
+    for name in ("A_m", "B_m", "C_m"):
+        if not np.all(np.isfinite(getattr(model, name))):
+            raise ValueError(f"model matrix {name} contains non-finite values")
+
+
+def _vector(value: object, name: str, n: int) -> NDArray[np.float64]:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != (n,):
+        raise ControlInputError(f"{name} must have shape ({n},), got {arr.shape}")
+    return arr
+
+
+def validate_common_inputs(
+    inputs: ControlInputs, *, n_outputs: int, n_inputs: int, horizon: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Check the parts of ``inputs`` every controller uses; return (reference_c[:horizon], u_prev, umax).
+
+    Raises
+    ------
+    ControlInputError
+        Reference shorter than ``horizon`` or non-finite; ``u_prev``/``umax`` of the wrong
+        length, non-finite or outside 0..1; ``readings_c``/``valid`` of the wrong length; a
+        reading flagged valid that is not finite.
+    """
+    ref = np.asarray(inputs.reference_c, dtype=np.float64).reshape(-1)
+    if ref.size < horizon:
+        raise ControlInputError(f"reference_c has {ref.size} steps, the horizon needs {horizon}")
+    ref = ref[:horizon]
+    if not np.all(np.isfinite(ref)):
+        raise ControlInputError(f"reference_c contains NaN/inf at steps {np.flatnonzero(~np.isfinite(ref)).tolist()}")
+    u_prev = _vector(inputs.u_prev, "u_prev", n_inputs)
+    umax = _vector(inputs.umax, "umax", n_inputs)
+    for name, arr in (("u_prev", u_prev), ("umax", umax)):
+        bad = ~np.isfinite(arr) | (arr < 0) | (arr > 1)
+        if bad.any():
+            raise ControlInputError(f"{name} must be finite duties in 0..1; bad at indices {np.flatnonzero(bad).tolist()}")
+    readings = _vector(inputs.readings_c, "readings_c", n_outputs)
+    valid = np.asarray(inputs.valid, dtype=bool)
+    if valid.shape != (n_outputs,):
+        raise ControlInputError(f"valid must have shape ({n_outputs},), got {valid.shape}")
+    bad = valid & ~np.isfinite(readings)
+    if bad.any():
+        raise ControlInputError(f"readings_c flagged valid but not finite at indices {np.flatnonzero(bad).tolist()}")
+    return ref, u_prev, umax
+
+
+def build_controller(
+    name: str, mold: "Mold", model: "AugmentedModel | None", settings: ControllerSettings | None = None
+) -> Controller:
+    """Build a controller by name: "pid", "standard", "extended" or "symmetric".
+
+    Parameters
+    ----------
+    name : controller name (see :data:`CONTROLLER_NAMES`).
+    mold : the mold definition (heaters, thermocouples, mirror pairs, rated powers).
+    model : the ROM in augmented form (Eq. ROM_ss_eq_ext); required by the MPC variants and
+        by the PID unless ``settings.pid_gains`` is given.
+    settings : controller settings; None = defaults.
+
+    Raises
+    ------
+    ValueError
+        Unknown name, missing model, or a model whose dimensions do not match the mold.
+    """
+    settings = settings if settings is not None else ControllerSettings()
+    if name not in CONTROLLER_NAMES:
+        raise ValueError(f"unknown controller {name!r}; expected one of {list(CONTROLLER_NAMES)}")
+    if model is not None:
+        check_model_matches_mold(mold, model)
+    if name == "pid":
+        from rtmd.control.pid import PIDController
+
+        return PIDController(mold=mold, model=model, settings=settings)
+    if model is None:
+        raise ValueError(f"the {name} MPC needs a ROM (model=None given)")
+    from rtmd.control.mpc import MPCController
+
+    return MPCController(mold=mold, model=model, settings=settings, variant=name)  # type: ignore[arg-type]

@@ -1,0 +1,376 @@
+"""The paper's three MPC controllers: standard, extended domain, symmetric actuation.
+
+All three minimise, over the duties of the next Nc steps (held after Nc),
+
+    J = (Ref - Y)' Q (Ref - Y) + dU' R dU  [+ split_weight sum_k ||U_k - mean(U_k)||^2]
+
+with Y = F X_e + G dU (Eq. MPC_eq), subject on the whole horizon to
+0 <= U_k <= Umax, |dU_k| <= rate limit (optional) and sum_i rated_i U_k,i <= power limit.
+
+- ``standard`` (Eq. MPC_optim): Q on the control sensors only (T1..T6);
+- ``extended`` (Eq. MPC_ext_optim): Q also on the 8 virtual nodes (T7..T14);
+- ``symmetric``: extended + the mirror-pair equalities of Eq. Sym_numeration,
+  implemented by the parametrisation U = S v (one column of S per mirror pair),
+  so that paired duties are the same float, not equal to a tolerance.
+
+Decision variables are the absolute duties z_k = v_k (k = 0..Nc-1), so the box
+constraints are plain bounds; dU = T z - E0 u_prev with T = D kron S, D the
+first-difference matrix. The QP's Hessian and constraint matrix are constant:
+the solver is set up once per model and variant and each cycle only changes
+q, l, u. A solve that does not report "solved" is never applied as is: the
+previous plan shifted one step, projected onto the constraints, is applied and
+reported as status "fallback".
+
+Hard-constraint precedence in the applied duties: 0 <= U <= Umax first, then the
+total power, then the rate limit (which is a comfort constraint: at step 0 it is
+relaxed for a heater whose Umax dropped, for a mirror pair whose previous duties
+differ by more than twice the limit, or entirely when ramping down at the limit
+cannot reach the power limit; the message says so). In the symmetric variant a
+pair's Umax is the smaller of the two (a failed heater switches its partner off).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from rtmd.control.base import (
+    STATUS_FALLBACK,
+    STATUS_SOLVED,
+    ControlInputError,
+    ControlInputs,
+    ControlResult,
+    ControllerSettings,
+    check_model_matches_mold,
+    validate_common_inputs,
+)
+from rtmd.control.prediction import extended_model, extended_state, prediction_matrices
+from rtmd.control.qp import HildrethQP, OsqpQP, QPSolution
+from rtmd.model.statespace import AugmentedModel
+from rtmd.mold import Mold
+
+__all__ = ["MPCVariant", "MPCProblem", "MPCController", "symmetry_matrix", "POWER_MARGIN_REL"]
+
+MPCVariant = Literal["standard", "extended", "symmetric"]
+#: The applied duties keep the total power this far (relative) below the limit, so
+#: that floating-point summation in any order cannot exceed it.
+POWER_MARGIN_REL = 1e-12
+
+
+def symmetry_matrix(n_inputs: int, pairs: list[tuple[int, int]]) -> tuple[NDArray[np.float64], NDArray[np.int_]]:
+    """S (n_inputs x n_v) with U = S v, one column per mirror pair (Eq. Sym_numeration).
+
+    Heaters in no pair get a column of their own. Columns are ordered by their
+    lowest heater index. Returns (S, column_of_heater).
+    """
+    col = -np.ones(n_inputs, dtype=int)
+    groups: list[list[int]] = []
+    partner = {}
+    for i, j in pairs:
+        if not (0 <= i < n_inputs and 0 <= j < n_inputs) or i == j:
+            raise ValueError(f"mirror pair {(i, j)} invalid for {n_inputs} heaters")
+        if i in partner or j in partner:
+            raise ValueError(f"heater in more than one mirror pair: {(i, j)}")
+        partner[i], partner[j] = j, i
+    for h in range(n_inputs):
+        if col[h] >= 0:
+            continue
+        members = [h] + ([partner[h]] if h in partner else [])
+        for k in members:
+            col[k] = len(groups)
+        groups.append(members)
+    S = np.zeros((n_inputs, len(groups)))
+    S[np.arange(n_inputs), col] = 1.0
+    return S, col
+
+
+@dataclass(frozen=True)
+class MPCProblem:
+    """The QP vectors of one cycle (P and A are the controller's constant ones).
+
+    Attributes
+    ----------
+    q, l, u : QP linear term and row bounds.
+    x_e : extended state [dX_m; Y_m], K. ref_rise : (Np,) reference rises, K.
+    u_prev : previous duties. lo0, hi0 : (n_v,) bounds applied to the first move.
+    ambient_c : the estimate's ambient, C. notes : relaxations made this cycle.
+    """
+
+    q: NDArray[np.float64]
+    l: NDArray[np.float64]
+    u: NDArray[np.float64]
+    x_e: NDArray[np.float64]
+    ref_rise: NDArray[np.float64]
+    u_prev: NDArray[np.float64]
+    lo0: NDArray[np.float64]
+    hi0: NDArray[np.float64]
+    ambient_c: float
+    notes: tuple[str, ...]
+
+
+class MPCController:
+    """One of the paper's MPC variants over a given ROM (see the module docstring).
+
+    Parameters
+    ----------
+    mold : mold definition (heater order, rated powers, control/auxiliary sensors, mirror pairs).
+    model : augmented ROM (Eq. ROM_ss_eq_ext) whose inputs/outputs are the mold's heaters/sensors.
+    settings : controller settings.
+    variant : "standard", "extended" or "symmetric".
+    """
+
+    def __init__(self, *, mold: Mold, model: AugmentedModel, settings: ControllerSettings,
+                 variant: MPCVariant) -> None:
+        if variant not in ("standard", "extended", "symmetric"):
+            raise ValueError(f"unknown MPC variant {variant!r}")
+        check_model_matches_mold(mold, model)
+        self.variant: MPCVariant = variant
+        self.settings = settings
+        self.model = model
+        self.Ts_s = model.Ts_s
+        self.horizon = settings.horizon
+        self.nc = settings.nc
+        m, n_y = model.n_inputs, model.n_outputs
+        self.n_inputs, self.n_outputs = m, n_y
+        self.rated_w = np.asarray(mold.rated_power_w, dtype=np.float64)
+        self.power_limit_w = float(settings.power_limit_w if settings.power_limit_w is not None
+                                   else self.rated_w.sum())
+        ctrl = list(mold.control_indices)
+        if variant == "standard":
+            out_idx = ctrl
+            q_out = np.full(len(ctrl), settings.q_weight)
+        else:
+            aux = list(mold.auxiliary_indices)
+            out_idx = ctrl + aux
+            qv = settings.q_virtual_weight if settings.q_virtual_weight is not None else settings.q_weight
+            q_out = np.concatenate([np.full(len(ctrl), settings.q_weight), np.full(len(aux), qv)])
+        self.output_indices = np.asarray(out_idx, dtype=int)
+        if variant == "symmetric":
+            self.S, self.column_of_heater = symmetry_matrix(m, list(mold.mirror_pairs))
+        else:
+            self.S, self.column_of_heater = np.eye(m), np.arange(m)
+        nv, nc, Np = self.S.shape[1], self.nc, self.horizon
+        self.n_v = nv
+        self.ext = extended_model(model)
+        self.prediction = prediction_matrices(self.ext, Np)
+        rows = self.prediction.output_rows(self.output_indices)
+        self._qd = np.tile(q_out, Np)
+        self._Gc = self.prediction.G_blocked(nc)  # (Np n_y, nc m)
+        D = np.eye(nc) - np.eye(nc, k=-1)
+        self.T = np.kron(D, self.S)  # dU = T z - E0 u_prev
+        self._E0 = np.zeros((nc * m, m))
+        self._E0[:m] = np.eye(m)
+        Gs, Fs = self._Gc[rows], self.prediction.F[rows]
+        M = Gs @ self.T
+        Mq = M.T * self._qd
+        r = settings.r_weight
+        P = Mq @ M + r * (self.T.T @ self.T)
+        if settings.split_weight > 0:
+            centre = np.eye(m) - np.full((m, m), 1.0 / m)
+            P = P + settings.split_weight * np.kron(np.eye(nc), self.S.T @ centre @ self.S)
+        self.P = 0.5 * (P + P.T)
+        # q(X_e, Ref, u_prev) = -Kr Ref + Kx X_e - Ku u_prev  (from J/2 with Y = Fs X_e + Gs dU)
+        self._Kr = Mq
+        self._Kx = Mq @ Fs
+        self._Ku = Mq @ Gs @ self._E0 + r * (self.T.T @ self._E0)
+        self._Fs, self._Gs, self._rows = Fs, Gs, rows
+        # Constraint rows: bounds on z (nc nv), rate rows for k >= 1 ((nc-1) nv), power rows (nc).
+        self.rated_v = self.S.T @ self.rated_w
+        blocks = [sp.identity(nc * nv, format="csr")]
+        self._has_rate = settings.rate_limit is not None and nc > 1
+        if self._has_rate:
+            blocks.append(sp.csr_matrix(np.kron(D, np.eye(nv))[nv:]))
+        blocks.append(sp.csr_matrix(np.kron(np.eye(nc), self.rated_v[None, :])))
+        self.A = sp.vstack(blocks, format="csc")
+        n_rate = (nc - 1) * nv if self._has_rate else 0
+        self._slices = (slice(0, nc * nv), slice(nc * nv, nc * nv + n_rate),
+                        slice(nc * nv + n_rate, nc * nv + n_rate + nc))
+        self._solver: OsqpQP | HildrethQP
+        if settings.solver == "osqp":
+            self._solver = OsqpQP(
+                self.P, self.A, eps_abs=settings.osqp_eps_abs, eps_rel=settings.osqp_eps_rel,
+                time_limit_s=settings.osqp_time_limit_s, max_iter=settings.osqp_max_iter,
+                polishing=settings.osqp_polishing, warm_starting=settings.warm_start,
+            )
+        else:
+            self._solver = HildrethQP(self.P, self.A, max_sweeps=settings.hildreth_max_sweeps,
+                                      tol=settings.hildreth_tol)
+        self._plan: NDArray[np.float64] | None = None  # (nc, nv)
+        self._dual: NDArray[np.float64] | None = None
+
+    # ---- formulation --------------------------------------------------------
+    def formulate(self, inputs: ControlInputs) -> MPCProblem:
+        """Validate ``inputs`` and build the QP vectors q, l, u of this cycle.
+
+        Raises
+        ------
+        ControlInputError
+            No estimate, NaN in the state, ambient or reference, short reference, bad duties.
+        """
+        ref, u_prev, umax = validate_common_inputs(
+            inputs, n_outputs=self.n_outputs, n_inputs=self.n_inputs, horizon=self.horizon)
+        est = inputs.estimate
+        if est is None:
+            raise ControlInputError(f"the {self.variant} MPC needs an observer estimate (estimate=None)")
+        try:
+            x_e = extended_state(self.model, est.x_m, est.dx_m)
+        except ValueError as err:
+            raise ControlInputError(str(err)) from None
+        ambient = float(est.ambient_c)
+        if not np.isfinite(ambient):
+            raise ControlInputError("estimate.ambient_c is not finite")
+        ref_rise = ref - ambient
+        nv, nc = self.n_v, self.nc
+        notes: list[str] = []
+        col = self.column_of_heater
+        umax_v = np.full(nv, np.inf)
+        np.minimum.at(umax_v, col, umax)
+        lo0, hi0 = np.zeros(nv), umax_v.copy()
+        rate = self.settings.rate_limit
+        if rate is not None:
+            up_hi = np.full(nv, -np.inf)
+            up_lo = np.full(nv, np.inf)
+            np.maximum.at(up_hi, col, u_prev)
+            np.minimum.at(up_lo, col, u_prev)
+            r_lo, r_hi = np.maximum(0.0, up_hi - rate), np.minimum(umax_v, up_lo + rate)
+            conflict = r_lo > r_hi
+            if conflict.any():
+                heaters = np.flatnonzero(conflict[col]).tolist()
+                notes.append(f"rate limit relaxed at step 0 for heaters {heaters} (Umax drop or pair spread)")
+            lo0 = np.where(conflict, 0.0, r_lo)
+            hi0 = np.where(conflict, umax_v, r_hi)
+            if float(self.rated_v @ lo0) > self.power_limit_w:
+                notes.append("rate limit relaxed downward at step 0: the power limit needs a faster ramp-down")
+                lo0 = np.zeros(nv)
+        l_box = np.concatenate([lo0, np.zeros((nc - 1) * nv)])
+        u_box = np.concatenate([hi0, np.tile(umax_v, nc - 1)])
+        parts_l = [l_box]
+        parts_u = [u_box]
+        if self._has_rate:
+            assert rate is not None
+            parts_l.append(np.full((nc - 1) * nv, -rate))
+            parts_u.append(np.full((nc - 1) * nv, rate))
+        parts_l.append(np.full(nc, -np.inf))
+        parts_u.append(np.full(nc, self.power_limit_w))
+        ref_stack = np.repeat(ref_rise, self.output_indices.size)
+        q = -self._Kr @ ref_stack + self._Kx @ x_e - self._Ku @ u_prev
+        return MPCProblem(q=q, l=np.concatenate(parts_l), u=np.concatenate(parts_u), x_e=x_e,
+                          ref_rise=ref_rise, u_prev=u_prev, lo0=lo0, hi0=hi0, ambient_c=ambient,
+                          notes=tuple(notes))
+
+    # ---- helpers --------------------------------------------------------------
+    def project_first_move(self, z0: NDArray[np.float64], lo0: NDArray[np.float64],
+                           hi0: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Exact projection of a first move (v-space) onto its bounds and the power limit.
+
+        Clips to [lo0, hi0], then, if the total power exceeds the limit, shrinks the part
+        above ``lo0`` proportionally so the power is just below the limit.
+        """
+        z = np.clip(z0, lo0, hi0)
+        limit = self.power_limit_w * (1.0 - POWER_MARGIN_REL)
+        power = float(self.rated_v @ z)
+        if power > limit:
+            base = float(self.rated_v @ lo0)
+            movable = power - base
+            factor = max(0.0, (limit - base) / movable) if movable > 0 else 0.0
+            z = lo0 + factor * (z - lo0)
+            z = np.clip(z, lo0, hi0)
+        return z
+
+    def _shift(self, plan: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.vstack([plan[1:], plan[-1:]]) if plan.shape[0] > 1 else plan.copy()
+
+    def _shift_dual(self, y: NDArray[np.float64]) -> NDArray[np.float64]:
+        nc, nv = self.nc, self.n_v
+        box, rate, power = (y[s] for s in self._slices)
+        out = [self._shift(box.reshape(nc, nv)).ravel()]
+        if rate.size:
+            out.append(self._shift(rate.reshape(nc - 1, nv)).ravel())
+        out.append(self._shift(power.reshape(nc, 1)).ravel())
+        return np.concatenate(out)
+
+    def duties_from_v(self, v: NDArray[np.float64]) -> NDArray[np.float64]:
+        """U = S v by indexing (paired heaters get the very same float)."""
+        return v[self.column_of_heater].copy()
+
+    def predict(self, prob: MPCProblem, plan: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
+        """Predicted temperatures (Np, n_outputs) in C and the cost J of a plan (nc, n_v)."""
+        z = plan.ravel()
+        dU = self.T @ z - self._E0 @ prob.u_prev
+        Y = self.prediction.F @ prob.x_e + self._Gc @ dU
+        err = np.repeat(prob.ref_rise, self.output_indices.size) - Y[self._rows]
+        cost = float(err @ (self._qd * err) + self.settings.r_weight * dU @ dU)
+        if self.settings.split_weight > 0:
+            U = plan @ self.S.T
+            cost += float(self.settings.split_weight * np.sum((U - U.mean(axis=1, keepdims=True)) ** 2))
+        return Y.reshape(self.horizon, self.n_outputs) + prob.ambient_c, cost
+
+    # ---- Controller protocol ---------------------------------------------------
+    def solve(self, prob: MPCProblem) -> QPSolution:
+        """Solve the cycle's QP with the configured solver (warm start from the shifted plan)."""
+        if isinstance(self._solver, OsqpQP):
+            x0 = y0 = None
+            if self.settings.warm_start and self._plan is not None:
+                x0 = self._shift(self._plan).ravel()
+                y0 = self._shift_dual(self._dual) if self._dual is not None else None
+            return self._solver.solve(prob.q, prob.l, prob.u, x0=x0, y0=y0)
+        return self._solver.solve(prob.q, prob.l, prob.u)
+
+    def step(self, inputs: ControlInputs) -> ControlResult:
+        """Compute this cycle's duties (see the module docstring); raises ControlInputError on bad input."""
+        prob = self.formulate(inputs)
+        sol = self.solve(prob)
+        notes = list(prob.notes)
+        if sol.solved:
+            plan = sol.x.reshape(self.nc, self.n_v).copy()
+            status, fallback = STATUS_SOLVED, False
+            self._dual = sol.y
+        else:
+            if self._plan is not None:
+                plan = self._shift(self._plan)
+            else:
+                hold = np.zeros(self.n_v)
+                np.add.at(hold, self.column_of_heater, prob.u_prev)
+                hold /= np.bincount(self.column_of_heater, minlength=self.n_v)
+                plan = np.tile(hold, (self.nc, 1))
+            status, fallback = STATUS_FALLBACK, True
+            notes.insert(0, f"solver {self.settings.solver} returned {sol.status!r}; previous plan shifted")
+            self._dual = None
+        plan[0] = self.project_first_move(plan[0], prob.lo0, prob.hi0)
+        self._plan = plan
+        predicted, cost = self.predict(prob, plan)
+        return ControlResult(
+            duties=self.duties_from_v(plan[0]), status=status, iterations=sol.iterations,
+            solve_time_s=sol.solve_time_s, predicted_c=predicted, cost=cost, fallback=fallback,
+            message="; ".join(notes) if notes else sol.status,
+        )
+
+    def reset(self) -> None:
+        """Forget the previous plan (next solve is a cold start)."""
+        self._plan = None
+        self._dual = None
+
+    def get_state(self) -> dict[str, Any]:
+        """{"variant", "plan" (nc x n_v list or None), "dual" (list or None)}, JSON-serializable."""
+        return {
+            "variant": self.variant,
+            "plan": None if self._plan is None else self._plan.tolist(),
+            "dual": None if self._dual is None else self._dual.tolist(),
+        }
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`get_state` output; raises ValueError if it belongs to another variant or size."""
+        if state.get("variant") != self.variant:
+            raise ValueError(f"state is for variant {state.get('variant')!r}, not {self.variant!r}")
+        plan = state.get("plan")
+        dual = state.get("dual")
+        p = None if plan is None else np.asarray(plan, dtype=np.float64)
+        d = None if dual is None else np.asarray(dual, dtype=np.float64)
+        if p is not None and (p.shape != (self.nc, self.n_v) or not np.all(np.isfinite(p))):
+            raise ValueError(f"state plan must be a finite {self.nc} x {self.n_v} array, got {p.shape}")
+        if d is not None and (d.shape != (self.A.shape[0],) or not np.all(np.isfinite(d))):
+            raise ValueError(f"state dual must be a finite vector of {self.A.shape[0]}, got {d.shape}")
+        self._plan, self._dual = p, d

@@ -1,0 +1,309 @@
+"""Solvers of the MPC's quadratic programme: minimise 1/2 x'Px + q'x subject to l <= Ax <= u.
+
+Two solvers share one interface (set up once with the constant P and A, then
+``solve(q, l, u)`` each cycle):
+
+- :class:`OsqpQP`, production: OSQP 1.x set up once per model and variant;
+  each cycle only ``update(q=, l=, u=)`` (the KKT factorisation is kept), an
+  optional warm start, tight tolerances, polishing and a wall-time limit;
+- :class:`HildrethQP`, the paper's reference: Hildreth's dual coordinate
+  ascent as in Wang (2009), "Model Predictive Control System Design and
+  Implementation Using MATLAB", section 2.4: with E = P, F = q and the
+  inequalities M x <= gamma, the dual variables are updated one at a time,
+  lambda_i = max(0, w_i), w_i = -(K_i + sum_{j != i} H_ij lambda_j) / H_ii with
+  H = M E^-1 M' and K = gamma + M E^-1 F, and x = -E^-1 (F + M' lambda).
+
+Bounds of +-inf mean "no constraint" (a row with both infinite is ignored by
+Hildreth). ``solve_unconstrained`` gives x = -P^-1 q for tests.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.linalg
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+__all__ = ["QPSolution", "OsqpQP", "HildrethQP", "solve_unconstrained", "OSQP_INFINITY"]
+
+#: OSQP treats bounds beyond this magnitude as infinite.
+OSQP_INFINITY = 1e30
+
+
+@dataclass(frozen=True)
+class QPSolution:
+    """Result of one QP solve.
+
+    Attributes
+    ----------
+    x : primal solution (or the solver's last iterate when not solved).
+    y : dual variables of the rows of A (OSQP sign convention), or None.
+    solved : True only when the solver reports an optimal solution at its tolerance.
+    status : the solver's status text.
+    iterations : ADMM iterations (OSQP) or sweeps over all constraints (Hildreth).
+    solve_time_s : wall time of the solve, s.
+    objective : 1/2 x'Px + q'x at ``x``.
+    """
+
+    x: NDArray[np.float64]
+    y: NDArray[np.float64] | None
+    solved: bool
+    status: str
+    iterations: int
+    solve_time_s: float
+    objective: float
+
+
+def _as_dense(P: NDArray[np.float64] | sp.spmatrix) -> NDArray[np.float64]:
+    return P.toarray() if sp.issparse(P) else np.asarray(P, dtype=np.float64)
+
+
+def _objective(P: NDArray[np.float64], q: NDArray[np.float64], x: NDArray[np.float64]) -> float:
+    return float(0.5 * x @ (P @ x) + q @ x)
+
+
+def solve_unconstrained(P: NDArray[np.float64] | sp.spmatrix, q: NDArray[np.float64]) -> NDArray[np.float64]:
+    """x = -P^-1 q (P positive definite), the unconstrained minimiser."""
+    return -scipy.linalg.solve(_as_dense(P), np.asarray(q, dtype=np.float64), assume_a="pos")
+
+
+class OsqpQP:
+    """OSQP set up once for constant P and A; each solve updates q, l, u only.
+
+    Parameters
+    ----------
+    P : (n, n) positive definite Hessian (dense or sparse; only its upper triangle is used).
+    A : (n_c, n) constraint matrix (dense or sparse).
+    eps_abs, eps_rel : OSQP tolerances (the default 1e-3 is too loose to compare with Hildreth).
+    time_limit_s : wall-time limit per solve, s.
+    max_iter : ADMM iteration limit.
+    polishing : refine the solution on the detected active set.
+    warm_starting : let OSQP start from a given (or its previous) iterate; when False,
+        every solve is a cold start from zero.
+    skip_if_unconstrained : return the unconstrained minimiser -P^-1 q (exact, no OSQP call)
+        when it satisfies every constraint. Besides saving the solve, this avoids OSQP 1.x
+        printing "Polishing not needed" to stdout on every solve with an empty active set
+        (osqp/osqp#785).
+    kkt_tol : a "solved" result is re-checked: the primal violation and the dual residual
+        ||Px + q + A'y||_inf must be below ``kkt_tol`` times the problem scale, otherwise it
+        is reported as not solved (guards against a bad polish, osqp/osqp#790).
+
+    Notes
+    -----
+    ``solve`` returns ``solved=True`` only for ``OSQP_SOLVED`` (never for
+    ``OSQP_SOLVED_INACCURATE``, a time or iteration limit) and a passing KKT check.
+    """
+
+    def __init__(
+        self,
+        P: NDArray[np.float64] | sp.spmatrix,
+        A: NDArray[np.float64] | sp.spmatrix,
+        *,
+        eps_abs: float = 1e-7,
+        eps_rel: float = 1e-7,
+        time_limit_s: float = 1.0,
+        max_iter: int = 20000,
+        polishing: bool = True,
+        warm_starting: bool = True,
+        skip_if_unconstrained: bool = True,
+        kkt_tol: float = 1e-5,
+    ) -> None:
+        self._P_dense = _as_dense(P)
+        self._chol = scipy.linalg.cho_factor(self._P_dense)
+        self.skip_if_unconstrained = skip_if_unconstrained
+        self.kkt_tol = kkt_tol
+        self.n = self._P_dense.shape[0]
+        self._A = sp.csc_matrix(A)
+        self.n_c = self._A.shape[0]
+        if self._A.shape[1] != self.n:
+            raise ValueError(f"A has {self._A.shape[1]} columns, P has {self.n}")
+        self.warm_starting = warm_starting
+        self._solver = osqp.OSQP()
+        P_upper = sp.triu(sp.csc_matrix(self._P_dense), format="csc")
+        self._solver.setup(
+            P_upper, np.zeros(self.n), self._A,
+            np.full(self.n_c, -OSQP_INFINITY), np.full(self.n_c, OSQP_INFINITY),
+            eps_abs=eps_abs, eps_rel=eps_rel, time_limit=time_limit_s, max_iter=max_iter,
+            polishing=polishing, warm_starting=warm_starting, verbose=False,
+        )
+
+    def solve(
+        self,
+        q: NDArray[np.float64],
+        l: NDArray[np.float64],
+        u: NDArray[np.float64],
+        *,
+        x0: NDArray[np.float64] | None = None,
+        y0: NDArray[np.float64] | None = None,
+    ) -> QPSolution:
+        """Update q, l, u, optionally warm start from (x0, y0), solve; never raises on failure."""
+        t0 = time.perf_counter()
+        q = np.asarray(q, dtype=np.float64)
+        if self.skip_if_unconstrained:
+            x_unc = -scipy.linalg.cho_solve(self._chol, q)
+            Ax = self._A @ x_unc
+            if np.all(Ax <= u) and np.all(Ax >= l):
+                return QPSolution(x=x_unc, y=np.zeros(self.n_c), solved=True,
+                                  status="solved (unconstrained optimum feasible)", iterations=0,
+                                  solve_time_s=time.perf_counter() - t0,
+                                  objective=_objective(self._P_dense, q, x_unc))
+        l_c = np.clip(l, -OSQP_INFINITY, OSQP_INFINITY)
+        u_c = np.clip(u, -OSQP_INFINITY, OSQP_INFINITY)
+        self._solver.update(q=np.asarray(q, dtype=np.float64), l=l_c, u=u_c)
+        if self.warm_starting and x0 is not None:
+            if y0 is not None:
+                self._solver.warm_start(x=x0, y=y0)
+            else:
+                self._solver.warm_start(x=x0)
+        res = self._solver.solve(raise_error=False)
+        elapsed = time.perf_counter() - t0
+        solved = res.info.status_val == osqp.SolverStatus.OSQP_SOLVED
+        x = np.asarray(res.x, dtype=np.float64)
+        if not np.all(np.isfinite(x)):
+            solved = False
+            x = np.zeros(self.n)
+        y = np.asarray(res.y, dtype=np.float64) if res.y is not None else None
+        status = str(res.info.status)
+        if solved:
+            ok, detail = self._kkt_ok(x, y, q, l, u)
+            if not ok:
+                solved, status = False, f"{status} but KKT check failed ({detail})"
+        return QPSolution(
+            x=x, y=y, solved=bool(solved), status=status, iterations=int(res.info.iter),
+            solve_time_s=elapsed, objective=_objective(self._P_dense, q, x),
+        )
+
+
+    def _kkt_ok(self, x: NDArray[np.float64], y: NDArray[np.float64] | None, q: NDArray[np.float64],
+                l: NDArray[np.float64], u: NDArray[np.float64]) -> tuple[bool, str]:
+        Ax = self._A @ x
+        finite_u, finite_l = np.abs(u) < OSQP_INFINITY, np.abs(l) < OSQP_INFINITY
+        scale = 1.0 + max(float(np.max(np.abs(u[finite_u]), initial=0.0)),
+                          float(np.max(np.abs(l[finite_l]), initial=0.0)), float(np.max(np.abs(Ax))))
+        viol = max(float(np.max((Ax - u)[finite_u], initial=0.0)), float(np.max((l - Ax)[finite_l], initial=0.0)))
+        if viol > self.kkt_tol * scale:
+            return False, f"primal violation {viol:.2e}"
+        if y is not None:
+            grad = self._P_dense @ x + q
+            dual = float(np.max(np.abs(grad + self._A.T @ y)))
+            gscale = 1.0 + float(np.max(np.abs(q)))
+            if dual > self.kkt_tol * gscale:
+                return False, f"dual residual {dual:.2e}"
+        return True, ""
+
+
+class HildrethQP:
+    """Hildreth's quadratic programming procedure (Wang 2009, sec. 2.4), the reference solver.
+
+    Parameters
+    ----------
+    P : (n, n) positive definite Hessian E.
+    A : (n_c, n) constraint matrix; each finite upper bound gives a row a_i x <= u_i and each
+        finite lower bound a row -a_i x <= -l_i of M.
+    max_sweeps : limit on full passes over the dual variables.
+    tol : convergence tolerance on the largest dual change of a sweep (relative to
+        max(1, max lambda)) and on the largest primal constraint violation.
+
+    Notes
+    -----
+    The dual Hessian H = M E^-1 M' is never formed whole: its diagonal is computed
+    once and a column is computed (and cached) the first time its dual variable
+    becomes non-zero, so the work per sweep is one scalar test per inequality
+    plus one vector update per change of an active one.
+    """
+
+    def __init__(
+        self,
+        P: NDArray[np.float64] | sp.spmatrix,
+        A: NDArray[np.float64] | sp.spmatrix,
+        *,
+        max_sweeps: int = 20000,
+        tol: float = 1e-11,
+    ) -> None:
+        self._P = _as_dense(P)
+        self.n = self._P.shape[0]
+        self._A = sp.csr_matrix(A)
+        self.n_c = self._A.shape[0]
+        if self._A.shape[1] != self.n:
+            raise ValueError(f"A has {self._A.shape[1]} columns, P has {self.n}")
+        self.max_sweeps = max_sweeps
+        self.tol = tol
+        self._chol = scipy.linalg.cho_factor(self._P)
+        self._AEinvT = scipy.linalg.cho_solve(self._chol, self._A.T.toarray())  # E^-1 A', (n, n_c)
+        self._diag = np.asarray(self._A.multiply(self._AEinvT.T).sum(axis=1)).reshape(-1)  # diag(A E^-1 A')
+        self._columns: dict[int, NDArray[np.float64]] = {}
+
+    def _column(self, row: int) -> NDArray[np.float64]:
+        col = self._columns.get(row)
+        if col is None:
+            col = self._A @ self._AEinvT[:, row]
+            self._columns[row] = col
+        return col
+
+    def solve(self, q: NDArray[np.float64], l: NDArray[np.float64], u: NDArray[np.float64]) -> QPSolution:
+        """Solve with the given q, l, u (cold start, lambda = 0, as in Wang 2009)."""
+        t0 = time.perf_counter()
+        q = np.asarray(q, dtype=np.float64)
+        l = np.asarray(l, dtype=np.float64)
+        u = np.asarray(u, dtype=np.float64)
+        x_unc = -scipy.linalg.cho_solve(self._chol, q)
+        Ax = self._A @ x_unc
+        up = np.flatnonzero(np.isfinite(u) & (u < OSQP_INFINITY))
+        lo = np.flatnonzero(np.isfinite(l) & (l > -OSQP_INFINITY))
+        rows = np.concatenate([up, lo])
+        sign = np.concatenate([np.ones(up.size), -np.ones(lo.size)])
+        gamma = np.concatenate([u[up], -l[lo]])
+        # K = gamma + M E^-1 F = gamma - M x_unc; g = K + H lambda, maintained incrementally.
+        g = gamma - sign * Ax[rows]
+        scale = 1.0 + float(np.max(np.abs(gamma))) if gamma.size else 1.0
+        if gamma.size == 0 or np.all(g >= -self.tol * scale):
+            return QPSolution(x=x_unc, y=None, solved=True, status="solved (unconstrained optimum feasible)",
+                              iterations=0, solve_time_s=time.perf_counter() - t0,
+                              objective=_objective(self._P, q, x_unc))
+        hd = self._diag[rows]
+        lam = np.zeros(rows.size)
+        active: set[int] = set()
+        solved = False
+        sweeps = 0
+        x = x_unc
+        rows_l = rows.tolist()
+        sign_l = sign.tolist()
+        hd_l = hd.tolist()
+        for sweeps in range(1, self.max_sweeps + 1):
+            max_change = 0.0
+            for i in range(rows.size):
+                li = lam[i]
+                gi = g[i]
+                if li == 0.0 and gi >= 0.0:
+                    continue  # w_i = -g_i/H_ii <= 0 keeps lambda_i at 0
+                new = li - gi / hd_l[i]
+                if new < 0.0:
+                    new = 0.0
+                delta = new - li
+                if delta != 0.0:
+                    lam[i] = new
+                    s = sign_l[i]
+                    g += (delta * s) * (sign * self._column(rows_l[i])[rows])
+                    active.add(i)
+                    if abs(delta) > max_change:
+                        max_change = abs(delta)
+            if max_change <= self.tol * max(1.0, float(lam.max())):
+                idx = np.fromiter(active, dtype=int)
+                x = x_unc - self._AEinvT[:, rows[idx]] @ (sign[idx] * lam[idx])
+                Axs = self._A @ x
+                viol = max(float(np.max(Axs[up] - u[up], initial=0.0)), float(np.max(l[lo] - Axs[lo], initial=0.0)))
+                if viol <= self.tol * scale * 10:
+                    solved = True
+                    break
+        if not solved:
+            idx = np.fromiter(active, dtype=int)
+            x = x_unc - self._AEinvT[:, rows[idx]] @ (sign[idx] * lam[idx]) if idx.size else x_unc
+        y = np.zeros(self.n_c)
+        np.add.at(y, rows, sign * lam)
+        return QPSolution(
+            x=x, y=y, solved=solved, status="solved" if solved else "max sweeps reached",
+            iterations=sweeps, solve_time_s=time.perf_counter() - t0, objective=_objective(self._P, q, x),
+        )
