@@ -48,8 +48,10 @@ __all__ = [
     "DEFAULT_P0_PERTURBATION",
 ]
 
-#: Model uncertainty of the one-step output prediction, K^2 per step (diagonal of C_q on Y_t).
-DEFAULT_CQ_OUTPUT_K2 = 0.05 ** 2
+#: Model uncertainty of the one-step output prediction, K^2 per step (diagonal of C_q on Y_t):
+#: the shipped ROM's held-out one-step RMS error is 0.13 K with 0.105 K of sensor noise in it,
+#: leaving about 0.08 K of model error (``rtmd identify`` order table).
+DEFAULT_CQ_OUTPUT_K2 = 0.08 ** 2
 #: Random-walk variance of each perturbation state per step (W^2 for P in W).
 DEFAULT_CQ_PERTURBATION = 5.0 ** 2
 #: Sensor variance, K^2: noise sigma 0.1 C plus the 0.1 C reporting step (0.1^2 / 12).
@@ -205,9 +207,9 @@ class PerturbationObserver:
     def initialize(self, readings_c: ArrayLike, u_prev: ArrayLike, valid: ArrayLike | None = None) -> ObserverEstimate:
         """Start at the steady state of the model that matches the readings.
 
-        With duties ``u_prev`` held, the perturbations P are chosen (least squares,
-        minimum norm) so that the steady-state outputs at the valid measured channels
-        equal the readings; the whole state is that steady state.
+        With duties ``u_prev`` held, the perturbations P are the Bayesian least-squares
+        fit (readings weighted by C_s, P by its initial covariance) of the steady-state
+        outputs to the valid readings; the whole state is the steady state with that P.
 
         Parameters
         ----------
@@ -226,7 +228,13 @@ class PerturbationObserver:
         H = self._C[self.measured][:, :n_x]
         p = np.zeros(n_p)
         if ok.any() and n_p:
-            p, *_ = sla.lstsq(H[ok] @ x_p, z[ok] - H[ok] @ x_u)
+            # Bayesian least squares: readings weighted by C_s^-1, P pulled to 0 by its initial
+            # covariance, so directions the sensors barely see are not fitted to noise.
+            G = H[ok] @ x_p
+            R = self.cs[np.ix_(ok, ok)]
+            P0p = self._P0[n_x:, n_x:]
+            S = G @ P0p @ G.T + R
+            p = P0p @ G.T @ sla.solve(S, z[ok] - H[ok] @ x_u, assume_a="pos")
         x = np.concatenate([x_u + x_p @ p, p])
         self._x = x
         self._x_prev = x.copy()
