@@ -1,0 +1,892 @@
+"""The rtmd daemon: the control loop around the pure cores, its schedule, and its operator interface.
+
+Two layers:
+
+- :class:`ControlLoop` is clock-agnostic: it owns the station, observer,
+  controller, recipe runner, records, checkpoint and interlocks, and exposes
+  ``control_cycle(t_s)``, ``supervision_tick(t_s)`` and ``command(cmd, args,
+  t_s)``, all with plant time given by the caller. Tests and benchmarks drive it
+  with an explicit clock (:class:`ExplicitClockDriver`), the daemon with the wall
+  clock.
+- :class:`Daemon` runs a ControlLoop under asyncio and APScheduler 3.x
+  (``AsyncIOScheduler`` started inside the running loop): the control cycle
+  every Ts and the supervision task every ``supervision_period_s`` (both plant
+  seconds, divided by the time scale S for the wall schedule; coalesce,
+  ``max_instances=1``, a misfire grace), the Prometheus exporter, the operator
+  socket, sd_notify and SIGTERM.
+
+Each control cycle: read -> observer update with the failed sensors masked ->
+controller step with the recipe's reference over the horizon -> validate the
+duties (range, rate limit) -> write -> record (one SQLite transaction) ->
+checkpoint. Any exception in a cycle switches every heater off (zero duties,
+enable off), raises an alarm and latches the loop in ``fault``; supervision
+goes on. The supervision tick reads the inputs, evaluates the interlocks
+(over-temperature, bus loss, sensor count, e-stop, station watchdog) and kicks
+the station's watchdog and systemd's only while the control cycle is alive
+(its last success younger than 1.5 Ts).
+
+Modes: ``idle`` (no run, heaters off), ``auto`` (recipe + controller),
+``manual`` (operator duties held; the observer keeps running on the applied
+duties so the return to ``auto`` is bumpless), ``fault`` (latched, heaters
+off, cleared by ``reset`` once the cause has gone). Times are plant seconds
+unless named ``_wall``; temperatures C; duties 0..1.
+"""
+from __future__ import annotations
+
+import asyncio
+import datetime as _dt
+import math
+import signal
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import structlog
+from numpy.typing import NDArray
+
+from drivers.station import (
+    N_HEATERS,
+    InputSnapshot,
+    Station,
+    StationError,
+    open_station,
+    validate_duties,
+)
+from rtmd import __version__
+from rtmd.control.base import ControlInputs, Controller, build_controller
+from rtmd.daemon.checkpoint import Checkpoint, read_checkpoint, resume_decision, write_checkpoint
+from rtmd.daemon.config import DaemonConfig
+from rtmd.daemon.interlocks import INTERLOCK_CODES, BuiltinInterlocks
+from rtmd.daemon.metrics import DaemonMetrics
+from rtmd.daemon.notify import SystemdNotifier
+from rtmd.daemon.records import CycleRecord, RunRecorder, RunSummary
+from rtmd.estimation.observer import PerturbationObserver
+from rtmd.model.rom import ReducedOrderModel, RomError, load_rom, reference_rom
+from rtmd.mold import Mold, load_mold
+from rtmd.recipe import Recipe, RecipeRunner, load_recipe
+
+__all__ = [
+    "Components",
+    "build_components",
+    "ControlLoop",
+    "ExplicitClockDriver",
+    "Daemon",
+    "check_time_scale",
+    "ALIVE_FACTOR",
+]
+
+#: The control cycle is alive while its last success is younger than this many Ts.
+ALIVE_FACTOR = 1.5
+#: Reads retried within one control cycle before the cycle fails.
+CYCLE_READ_ATTEMPTS = 2
+#: Alarm code of a control cycle that raised.
+ALARM_CYCLE_FAILED = "control_cycle_failed"
+#: Fraction of a period APScheduler may run a job late (misfire grace) when not configured.
+DEFAULT_MISFIRE_FRACTION = 0.5
+
+log = structlog.get_logger("rtmd.daemon")
+
+
+# ---------------------------------------------------------------- assembly
+@dataclass
+class Components:
+    """The validated pure parts of a daemon: mold, ROM, controller and observer factories."""
+
+    mold: Mold
+    rom: ReducedOrderModel
+    controller_name: str
+    build_controller: Callable[[], Controller]
+    build_observer: Callable[[], PerturbationObserver]
+
+
+def build_components(cfg: DaemonConfig) -> Components:
+    """Load the mold and ROM of ``cfg`` and check they belong together; build nothing with I/O.
+
+    Raises
+    ------
+    ValueError
+        Naming the key: ``mold.path`` (bad definition), ``model.rom_path`` (missing, corrupt, another
+        mold's or another Ts's ROM), ``controller`` (the controller refuses the model).
+    """
+    try:
+        mold = load_mold(cfg.mold.path)
+    except (ValueError, OSError) as err:
+        raise ValueError(f"mold.path: {err}") from None
+    try:
+        if cfg.model.rom_path is None:
+            rom = reference_rom(Ts_s=cfg.model.Ts_s)
+        else:
+            rom = load_rom(cfg.model.rom_path, mold=mold, Ts_s=cfg.model.Ts_s)
+    except (RomError, OSError) as err:
+        raise ValueError(f"model.rom_path: {err}") from None
+    if rom.mold_fingerprint != mold.fingerprint():
+        raise ValueError("model.rom_path: the ROM was identified for another mold definition than mold.path "
+                         f"(ROM {rom.mold_fingerprint[:12]}..., mold {mold.fingerprint()[:12]}...)")
+    aug = rom.augmented()
+    settings = cfg.controller.controller_settings()
+    name = cfg.controller.variant
+
+    def make_controller() -> Controller:
+        return build_controller(name, mold, aug, settings)
+
+    def make_observer() -> PerturbationObserver:
+        return PerturbationObserver(aug, measured=mold.control_indices, ambient_c=mold.ambient_c)
+
+    try:
+        make_controller()
+        make_observer()
+    except ValueError as err:
+        raise ValueError(f"controller: {err}") from None
+    return Components(mold=mold, rom=rom, controller_name=name, build_controller=make_controller,
+                      build_observer=make_observer)
+
+
+def check_time_scale(cfg: DaemonConfig, time_scale: float) -> None:
+    """Refuse a time scale that makes the supervision period shorter than the daemon can keep.
+
+    Raises
+    ------
+    ValueError
+        With the largest usable time scale.
+    """
+    if not (math.isfinite(time_scale) and time_scale > 0):
+        raise ValueError(f"--time-scale must be a positive number, got {time_scale}")
+    wall = cfg.service.supervision_period_s / time_scale
+    if wall < cfg.service.min_supervision_wall_s:
+        s_max = cfg.service.supervision_period_s / cfg.service.min_supervision_wall_s
+        raise ValueError(
+            f"time scale {time_scale:g} makes the supervision period {wall * 1e3:.1f} ms of wall time, shorter "
+            f"than service.min_supervision_wall_s = {cfg.service.min_supervision_wall_s * 1e3:.0f} ms; the largest "
+            f"usable time scale with service.supervision_period_s = {cfg.service.supervision_period_s:g} s is "
+            f"{s_max:g}")
+
+
+# ---------------------------------------------------------------- the loop
+class ControlLoop:
+    """The control loop with plant time supplied by the caller (see the module docstring).
+
+    Parameters
+    ----------
+    cfg : the validated configuration (paths resolved).
+    station : the I/O station (not connected yet).
+    components : from :func:`build_components`.
+    notifier : systemd notifier (default: from the environment).
+    metrics : metrics (default: a fresh registry).
+    wall_clock : UNIX time source (tests may replace it).
+    """
+
+    def __init__(self, cfg: DaemonConfig, station: Station, components: Components, *,
+                 notifier: SystemdNotifier | None = None, metrics: DaemonMetrics | None = None,
+                 wall_clock: Callable[[], float] = time.time) -> None:
+        self.cfg = cfg
+        self.station = station
+        self.c = components
+        mold = components.mold
+        self.mold = mold
+        self.Ts_s = float(cfg.model.Ts_s)
+        self.horizon = cfg.controller.controller_settings().horizon
+        self.rate_limit = float(cfg.controller.duty_rate_limit)
+        self.rated_w = np.asarray(mold.rated_power_w, dtype=float)
+        self.sensor_ids = list(mold.sensor_ids)
+        self.control_idx = np.asarray(mold.control_indices, dtype=int)
+        self.controller = components.build_controller()
+        self.observer = components.build_observer()
+        self.notifier = notifier or SystemdNotifier()
+        roles = [t.role for t in mold.thermocouples.channels]
+        virtual = [self.sensor_ids[i] for i in mold.auxiliary_indices] \
+            if components.controller_name in ("extended", "symmetric") else []
+        self.metrics = metrics or DaemonMetrics(sensor_ids=self.sensor_ids, sensor_roles=roles,
+                                                heater_ids=mold.heater_ids, virtual_ids=virtual)
+        self.interlocks = BuiltinInterlocks(
+            control_indices=list(self.control_idx), over_temperature_c=cfg.safety.over_temperature_c,
+            min_valid_control_sensors=cfg.safety.min_valid_control_sensors,
+            bus_loss_timeout_s=cfg.station.bus_loss_timeout_s, sensor_ids=self.sensor_ids)
+        self.recorder = RunRecorder(cfg.records.path)
+        self.wall = wall_clock
+        # loop state
+        self.mode = "idle"
+        self.fault_reason: str | None = None
+        self.alarms: dict[str, str] = {}
+        self.runner: RecipeRunner | None = None
+        self.recipe: Recipe | None = None
+        self.cycle_no = 0
+        self.u_prev = np.zeros(N_HEATERS)          # duties written last
+        self.manual_duties: NDArray[np.float64] | None = None
+        self._u_integral = np.zeros(N_HEATERS)     # integral of applied duty since the last cycle, duty s
+        self._u_since_t: float | None = None       # start of the current duty integration window
+        self._u_last_t: float | None = None        # time of the last duty change
+        self.last_snapshot: InputSnapshot | None = None
+        self.last_estimate: Any = None
+        self.last_reference_c: float | None = None
+        self.last_result: Any = None
+        self.last_cycle_ok_t: float | None = None
+        self.started_t: float | None = None
+        self.ready = False
+        self._next_sample_t: float | None = None
+        self._last_wd_wall = -math.inf
+        self.resume_reason = ""
+        self.closed = False
+        self.last_summary: RunSummary | None = None
+        self._io = asyncio.Lock()  # orders duty writes against trips (a trip always wins)
+
+    # ---- life cycle ----------------------------------------------------------
+    async def startup(self, t_s: float) -> None:
+        """Connect, arm the watchdog, heaters off, first read (READY=1), then resume or idle."""
+        self.started_t = t_s
+        await self.station.connect()
+        await self.station.arm_watchdog(self.cfg.station.watchdog_timeout_s)
+        await self._heaters_off_io()
+        snap = await self.station.read_inputs()
+        self._seen(snap, t_s)
+        self.notifier.ready(f"rtmd {__version__}: first read ok")
+        self.ready = True
+        self._u_since_t = self._u_last_t = t_s
+        self._resume_or_idle(t_s, snap)
+        if self.mode in ("auto", "manual"):
+            await self._write(t_s, self.u_prev)  # a resumed run continues with the checkpoint's duties
+        self.last_cycle_ok_t = t_s
+        log.info("daemon_started", mode=self.mode, reason=self.resume_reason, t_s=t_s)
+
+    def _resume_or_idle(self, t_s: float, snap: InputSnapshot) -> None:
+        try:
+            cp = read_checkpoint(self.cfg.checkpoint.path)
+        except ValueError as err:
+            cp = None
+            self.resume_reason = f"checkpoint unusable ({err}): starting idle"
+        decision = resume_decision(cp, now_wall=self.wall(), resume_within_wall_s=self.cfg.service.resume_within_wall_s,
+                                   mold_fingerprint=self.mold.fingerprint(), controller=self.c.controller_name)
+        if not self.resume_reason:
+            self.resume_reason = decision.reason
+        if decision.resume and cp is not None:
+            try:
+                self._restore(cp)
+                return
+            except (ValueError, KeyError, TypeError) as err:
+                self.resume_reason = f"checkpoint could not be restored ({err}): starting idle"
+                self.runner, self.recipe = None, None
+                self.observer = self.c.build_observer()
+                self.controller = self.c.build_controller()
+        if cp is not None and cp.faulted:
+            self.alarms["previous_fault"] = cp.fault_reason or "fault"
+        self.mode = "idle"
+        self._init_observer(snap, np.zeros(N_HEATERS))
+
+    def _restore(self, cp: Checkpoint) -> None:
+        assert cp.recipe is not None and cp.recipe_state is not None and cp.run_id is not None
+        recipe = self._load_recipe(cp.recipe)
+        runner = RecipeRunner(recipe)
+        runner.set_state(cp.recipe_state)
+        if cp.observer_state is None:
+            raise ValueError("checkpoint has no observer state")
+        self.observer.set_state(cp.observer_state)
+        if cp.controller_state is not None:
+            self.controller.set_state(cp.controller_state)
+        self.recorder.resume_run(cp.run_id)
+        self.recipe, self.runner = recipe, runner
+        self.cycle_no = self.recorder.next_cycle_number()
+        self.u_prev = np.asarray(cp.duties, dtype=float)
+        self.manual_duties = None if cp.manual_duties is None else np.asarray(cp.manual_duties, dtype=float)
+        self.mode = cp.mode
+        self._next_sample_t = None
+        self.recorder.add_event(cp.t_s, "resumed", {"reason": self.resume_reason})
+
+    async def shutdown(self, reason: str) -> None:
+        """Heaters off, records flushed, STOPPING=1, station closed (idempotent)."""
+        if self.closed:
+            return
+        self.closed = True
+        self.notifier.stopping(reason)
+        self.metrics.state.state("stopping")
+        try:
+            await self._heaters_off_io()
+        except StationError as err:
+            log.error("heaters_off_failed_at_shutdown", error=str(err))
+        if self.recorder.run_id is not None:
+            self.recorder.add_event(self._now_hint(), "stopped", {"reason": reason})
+            self.recorder.flush()
+        self.recorder.close()
+        try:
+            await self.station.close()
+        except StationError:
+            pass
+        log.info("daemon_stopped", reason=reason)
+
+    def _now_hint(self) -> float:
+        return self.last_cycle_ok_t if self.last_cycle_ok_t is not None else 0.0
+
+    # ---- helpers -------------------------------------------------------------
+    def _seen(self, snap: InputSnapshot, t_s: float) -> None:
+        self.last_snapshot = snap
+        self.interlocks.seen_ok(t_s)
+
+    def _valid(self, snap: InputSnapshot) -> NDArray[np.bool_]:
+        return snap.valid_mask()
+
+    def _init_observer(self, snap: InputSnapshot, u: NDArray[np.float64]) -> None:
+        valid = self._valid(snap)
+        self.last_estimate = self.observer.initialize(snap.temperatures_c[self.control_idx], u,
+                                                      valid[self.control_idx])
+
+    def _load_recipe(self, name: str) -> Recipe:
+        d = self.cfg.recipes.directory
+        if d is not None and (d / f"{name}.toml").is_file():
+            return load_recipe(d / f"{name}.toml")
+        return load_recipe(name)
+
+    def _note_duties(self, t_s: float, u: NDArray[np.float64]) -> None:
+        """Account the duties in force until now, then switch to ``u`` (for the observer's u_applied)."""
+        if self._u_last_t is not None:
+            self._u_integral += self.u_prev * max(0.0, t_s - self._u_last_t)
+        self._u_last_t = t_s
+        self.u_prev = u
+
+    def _applied_since_last_cycle(self, t_s: float) -> NDArray[np.float64]:
+        """Mean duties applied since the last cycle (time-weighted over manual writes and trips)."""
+        assert self._u_since_t is not None and self._u_last_t is not None
+        span = t_s - self._u_since_t
+        total = self._u_integral + self.u_prev * max(0.0, t_s - self._u_last_t)
+        u = total / span if span > 0 else self.u_prev.copy()
+        self._u_integral = np.zeros(N_HEATERS)
+        self._u_since_t = self._u_last_t = t_s
+        return np.clip(u, 0.0, 1.0)
+
+    async def _heaters_off_io(self) -> None:
+        await self.station.write_duties(np.zeros(N_HEATERS))
+        await self.station.set_enable(False)
+
+    async def _heaters_off(self, t_s: float) -> None:
+        async with self._io:
+            self._note_duties(t_s, np.zeros(N_HEATERS))
+            await self._heaters_off_io()
+        self.metrics.set_duties(self.u_prev, self.rated_w)
+
+    async def _write(self, t_s: float, u: NDArray[np.float64]) -> None:
+        u = validate_duties(u)
+        async with self._io:
+            if self.mode == "fault":  # a trip came in while this cycle computed: heaters stay off
+                u = np.zeros(N_HEATERS)
+            await self.station.write_duties(u)
+            self._note_duties(t_s, u)
+            want = bool(np.any(u > 0))
+            snap = self.last_snapshot
+            if snap is None or snap.enabled is None or snap.enabled != want:
+                await self.station.set_enable(want)
+        self.metrics.set_duties(u, self.rated_w)
+
+    async def _trip(self, t_s: float, reasons: dict[str, str]) -> None:
+        """Latch a fault: mode first (so no write can follow), heaters off, then the bookkeeping."""
+        new = {k: v for k, v in reasons.items() if k not in self.alarms}
+        first = self.mode != "fault"
+        self.mode = "fault"
+        self.manual_duties = None
+        try:
+            await self._heaters_off(t_s)
+        except StationError as err:
+            log.error("heaters_off_failed", error=str(err))
+        self.alarms.update(reasons)
+        if first:
+            self.fault_reason = "; ".join(f"{k}: {v}" for k, v in reasons.items())
+            log.error("fault_latched", reason=self.fault_reason, t_s=t_s)
+        if self.recorder.run_id is not None:
+            for code, msg in new.items():
+                self.recorder.add_event(t_s, "alarm", {"code": code, "message": msg})
+        self.metrics.set_interlocks({c: c in self.alarms for c in INTERLOCK_CODES})
+        self.metrics.alarms.set(len(self.alarms))
+        self.metrics.state.state("fault")
+        if first or new:
+            self._write_checkpoint(t_s)
+
+    def alive(self, t_s: float) -> bool:
+        """Whether the control cycle's last success is younger than 1.5 Ts (plant s)."""
+        return self.last_cycle_ok_t is not None and t_s - self.last_cycle_ok_t < ALIVE_FACTOR * self.Ts_s
+
+    def _heating(self) -> bool:
+        return self.mode in ("auto", "manual")
+
+    # ---- supervision ---------------------------------------------------------
+    async def supervision_tick(self, t_s: float) -> None:
+        """Read, run the interlocks, sample for the indicators, kick the watchdogs if the cycle is alive."""
+        snap: InputSnapshot | None
+        try:
+            snap = await self.station.read_inputs()
+            self._seen(snap, t_s)
+        except StationError as err:
+            snap = None
+            self.metrics.bus_errors.labels(kind=type(err).__name__).inc()
+            log.warning("supervision_read_failed", error=str(err), t_s=t_s)
+        verdict = self.interlocks.evaluate(t_s, snap, heating=self._heating())
+        if verdict.tripped:
+            await self._trip(t_s, verdict.trips)
+        if snap is not None:
+            valid = self._valid(snap)
+            self.metrics.set_readings(snap.temperatures_c, ~valid)
+            self._sample(t_s, snap)
+        if self.alive(t_s):
+            try:
+                await self.station.kick_watchdog()
+            except StationError as err:
+                self.metrics.bus_errors.labels(kind=type(err).__name__).inc()
+            now = self.wall()
+            interval = self.notifier.watchdog_interval_s
+            if interval is not None and now - self._last_wd_wall >= interval:
+                self.notifier.watchdog()
+                self._last_wd_wall = now
+
+    def _sample(self, t_s: float, snap: InputSnapshot) -> None:
+        if self.recorder.run_id is None or self.runner is None:
+            return
+        period = self.cfg.records.sample_period_s
+        if self._next_sample_t is None:
+            self._next_sample_t = math.ceil(t_s / period) * period
+        if t_s + 1e-9 >= self._next_sample_t:
+            ref = self.runner.reference_at(t_s) if t_s >= self.runner.state.t_s else self.runner.state.reference_c
+            self.recorder.add_sample(t_s, snap.temperatures_c, ref)
+            self._next_sample_t = (math.floor(t_s / period + 1e-9) + 1) * period
+
+    # ---- control cycle -------------------------------------------------------
+    async def control_cycle(self, t_s: float) -> None:
+        """One control cycle at plant time ``t_s``; any exception ends with heaters off and an alarm."""
+        wall0 = time.perf_counter()
+        try:
+            await self._cycle(t_s, wall0)
+        except Exception as err:  # noqa: BLE001 - every failure must end with heaters off
+            self.metrics.cycle_failures.inc()
+            if isinstance(err, StationError):
+                self.metrics.bus_errors.labels(kind=type(err).__name__).inc()
+            log.error("control_cycle_failed", error=f"{type(err).__name__}: {err}", t_s=t_s)
+            await self._trip(t_s, {ALARM_CYCLE_FAILED: f"{type(err).__name__}: {err}"})
+            self._record_failed_cycle(t_s, wall0)
+
+    async def _read_for_cycle(self) -> InputSnapshot:
+        for attempt in range(CYCLE_READ_ATTEMPTS):
+            try:
+                return await self.station.read_inputs()
+            except StationError as err:
+                self.metrics.bus_errors.labels(kind=type(err).__name__).inc()
+                if attempt == CYCLE_READ_ATTEMPTS - 1:
+                    raise
+        raise AssertionError("unreachable")
+
+    async def _cycle(self, t_s: float, wall0: float) -> None:
+        snap = await self._read_for_cycle()
+        self._seen(snap, t_s)
+        valid = self._valid(snap)
+        readings = snap.temperatures_c
+        u_applied = self._applied_since_last_cycle(t_s)
+        est = self.observer.update(readings[self.control_idx], u_applied, valid[self.control_idx])
+        self.last_estimate = est
+        state = None
+        result = None
+        events: list[Any] = []
+        if self.runner is not None and self.mode in ("auto", "manual"):
+            state = self.runner.advance(t_s, np.where(valid, readings, np.nan)[self.control_idx])
+            events = list(state.events)
+            self.last_reference_c = state.reference_c
+        u = np.zeros(N_HEATERS)
+        finished_summary = None
+        if self.mode == "auto" and state is not None:
+            if state.finished and state.heaters_off:
+                u = np.zeros(N_HEATERS)
+            else:
+                ref = self.runner.reference_trajectory(t_s, self.horizon, self.Ts_s)  # type: ignore[union-attr]
+                result = self.controller.step(ControlInputs(
+                    estimate=est, readings_c=np.where(valid, readings, np.nan), valid=valid, reference_c=ref,
+                    u_prev=self.u_prev.copy(), umax=np.ones(N_HEATERS)))
+                u = self._limit(result.duties)
+                self.last_result = result
+                self.metrics.solve.observe(result.solve_time_s)
+                if result.fallback:
+                    self.metrics.fallbacks.inc()
+        elif self.mode == "manual" and self.manual_duties is not None:
+            u = self.manual_duties.copy()
+        if self.mode == "fault":
+            await self._heaters_off(t_s)
+        else:
+            await self._write(t_s, u)
+        if state is not None and state.finished and state.heaters_off and self.mode == "auto":
+            finished_summary = True
+        cycle_time = time.perf_counter() - wall0
+        self.last_cycle_ok_t = t_s
+        self.metrics.cycle.observe(cycle_time)
+        self.metrics.cycles.inc()
+        self.metrics.last_success.set(self.wall())
+        self.metrics.set_readings(readings, ~valid)
+        self.metrics.set_estimates(est.temperatures_c)
+        if self.last_reference_c is not None:
+            self.metrics.reference.set(self.last_reference_c)
+        self.metrics.state.state("paused" if state is not None and state.paused else self.mode)
+        if self.recorder.run_id is not None:
+            for e in events:
+                self.recorder.add_event(e.t_s, e.name, {"segment_index": e.segment_index})
+            self.recorder.record_cycle(CycleRecord(
+                cycle=self.cycle_no, t_s=t_s, mode=self.mode,
+                segment_index=None if state is None else state.segment_index,
+                segment_name=None if state is None else state.segment_name,
+                reference_c=None if state is None else state.reference_c,
+                readings_c=readings, status=[int(s) for s in snap.status], estimates_c=est.temperatures_c,
+                duties=self.u_prev, solver_status=None if result is None else result.status,
+                solve_time_s=None if result is None else result.solve_time_s, cycle_time_s=cycle_time,
+                alarms=sorted(self.alarms), degree_of_cure=snap.extra.get("degree_of_cure"), wall=self.wall()))
+            self.cycle_no += 1
+        log.info("control_cycle", t_s=round(t_s, 3), mode=self.mode,
+                 segment=None if state is None else state.segment_name,
+                 reference_c=None if state is None else round(state.reference_c, 2),
+                 readings_c=[None if not v else round(float(r), 1) for r, v in zip(readings, valid)][:len(self.control_idx)],
+                 duty_mean=round(float(self.u_prev.mean()), 4),
+                 solver=None if result is None else result.status,
+                 solve_ms=None if result is None else round(result.solve_time_s * 1e3, 3),
+                 cycle_ms=round(cycle_time * 1e3, 3))
+        if finished_summary:
+            self._finish_run(t_s, "finished", "recipe finished")
+        self._write_checkpoint(t_s)
+
+    def _limit(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Clip the controller's duties to 0..1 and to the rate limit around the duties in force."""
+        u = np.asarray(u, dtype=float)
+        if u.shape != (N_HEATERS,) or not np.all(np.isfinite(u)):
+            raise ValueError(f"controller returned invalid duties (shape {u.shape}, finite {np.isfinite(u).all()})")
+        lo = np.maximum(0.0, self.u_prev - self.rate_limit)
+        hi = np.minimum(1.0, self.u_prev + self.rate_limit)
+        return np.clip(u, lo, hi)
+
+    def _record_failed_cycle(self, t_s: float, wall0: float) -> None:
+        if self.recorder.run_id is None:
+            return
+        snap = self.last_snapshot
+        n = len(self.sensor_ids)
+        try:
+            self.recorder.record_cycle(CycleRecord(
+                cycle=self.cycle_no, t_s=t_s, mode="fault", segment_index=None, segment_name=None,
+                reference_c=None, readings_c=np.full(n, np.nan) if snap is None else snap.temperatures_c,
+                status=[0] * n if snap is None else [int(s) for s in snap.status], estimates_c=None,
+                duties=self.u_prev, solver_status=None, solve_time_s=None,
+                cycle_time_s=time.perf_counter() - wall0, alarms=sorted(self.alarms), wall=self.wall()))
+            self.cycle_no += 1
+        except Exception as err:  # noqa: BLE001 - the records must not stop the supervision
+            log.error("record_failed", error=str(err))
+
+    def _finish_run(self, t_s: float, status: str, reason: str) -> None:
+        window = self.runner.indicator_window() if self.runner is not None else None
+        if self.recorder.run_id is not None:
+            self.recorder.add_event(t_s, "run_end", {"status": status, "reason": reason})
+            self.last_summary = self.recorder.finish_run(status, reason=reason, window=window)
+            log.info("run_summary", status=status, **self.last_summary.as_dict())
+        self.runner, self.recipe = None, None
+        self.manual_duties = None
+        if self.mode != "fault":
+            self.mode = "idle"
+
+    def _write_checkpoint(self, t_s: float) -> None:
+        try:
+            write_checkpoint(self.cfg.checkpoint.path, Checkpoint(
+                run_id=self.recorder.run_id, cycle=self.cycle_no - 1, t_s=t_s, mode=self.mode,
+                duties=self.u_prev.tolist(), faulted=self.mode == "fault", fault_reason=self.fault_reason,
+                recipe=None if self.recipe is None else self.recipe.name,
+                recipe_state=None if self.runner is None else self.runner.get_state(),
+                observer_state=self.observer.get_state() if self.observer.initialized else None,
+                controller_state=self.controller.get_state(),
+                manual_duties=None if self.manual_duties is None else self.manual_duties.tolist(),
+                mold_fingerprint=self.mold.fingerprint(), controller=self.c.controller_name, wall=self.wall()))
+        except OSError as err:
+            log.error("checkpoint_failed", error=str(err))
+
+    # ---- operator commands -------------------------------------------------------
+    async def command(self, cmd: str, args: dict[str, Any], t_s: float) -> dict[str, Any]:
+        """Execute an operator command at plant time ``t_s``; raise ValueError/RuntimeError to refuse."""
+        handler = getattr(self, f"_cmd_{cmd}", None)
+        if handler is None:
+            raise ValueError(f"unknown command {cmd!r}")
+        result = await handler(args, t_s)
+        if cmd != "status":
+            log.info("operator_command", cmd=cmd, args=args, t_s=t_s, mode=self.mode)
+            if self.recorder.run_id is not None:
+                self.recorder.add_event(t_s, "operator", {"cmd": cmd, **args})
+            self._write_checkpoint(t_s)
+        return result
+
+    async def _cmd_status(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
+        return self.status(t_s)
+
+    def status(self, t_s: float) -> dict[str, Any]:
+        """State, segment, reference, readings, duties, alarms (JSON-ready)."""
+        snap = self.last_snapshot
+        st = self.runner.state if self.runner is not None else None
+        return {
+            "mode": self.mode, "t_s": t_s, "alive": self.alive(t_s), "fault_reason": self.fault_reason,
+            "recipe": None if self.recipe is None else self.recipe.name,
+            "segment": None if st is None else st.segment_name,
+            "segment_index": None if st is None else st.segment_index,
+            "waiting_for_operator": bool(st and st.waiting_for_operator), "paused": bool(st and st.paused),
+            "reference_c": None if st is None else st.reference_c,
+            "readings_c": dict(zip(self.sensor_ids, [] if snap is None else snap.temperatures_c.tolist())),
+            "estimates_c": None if self.last_estimate is None else
+            dict(zip(self.sensor_ids, self.last_estimate.temperatures_c.tolist())),
+            "duties": dict(zip(self.mold.heater_ids, self.u_prev.tolist())),
+            "power_w": float(self.u_prev @ self.rated_w),
+            "alarms": dict(self.alarms), "run_id": self.recorder.run_id, "cycle": self.cycle_no,
+            "resume_reason": self.resume_reason,
+        }
+
+    def _require_not_fault(self) -> None:
+        if self.mode == "fault":
+            raise RuntimeError(f"the loop is latched in a fault ({self.fault_reason}); 'reset' first")
+
+    async def _cmd_start(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
+        self._require_not_fault()
+        if self.runner is not None:
+            raise RuntimeError(f"a run is active (recipe {self.recipe.name if self.recipe else '?'}); abort it first")
+        name = args.get("recipe")
+        if not isinstance(name, str) or not name:
+            raise ValueError("start needs a recipe name or file")
+        return self.start_recipe(self._load_recipe(name), t_s)
+
+    def start_recipe(self, recipe: Recipe, t_s: float) -> dict[str, Any]:
+        """Open a run and start ``recipe`` at ``t_s`` from the mean valid control reading (auto mode)."""
+        snap = self.last_snapshot
+        if snap is None:
+            raise RuntimeError("no reading of the station yet")
+        valid = self._valid(snap)[self.control_idx]
+        if not valid.any():
+            raise RuntimeError("no valid control thermocouple: cannot start a recipe")
+        start_c = float(np.mean(snap.temperatures_c[self.control_idx][valid]))
+        runner = RecipeRunner(recipe)
+        st = runner.start(t_s, start_c)
+        fitted = list(recipe.indicators.fitted_sensors) if recipe.indicators else None
+        run_id = self.recorder.start_run(
+            controller=self.c.controller_name, sensor_ids=self.sensor_ids, heater_ids=self.mold.heater_ids,
+            rated_w=self.rated_w.tolist(), Ts_s=self.Ts_s, recipe=recipe.name, fitted_sensors=fitted,
+            mold_fingerprint=self.mold.fingerprint(), meta={"start_temp_c": start_c, "t0_s": t_s,
+                                                            "version": __version__})
+        for e in st.events:
+            self.recorder.add_event(e.t_s, e.name, {"segment_index": e.segment_index})
+        self.recipe, self.runner = recipe, runner
+        self.cycle_no = 0
+        self._next_sample_t = None
+        self.controller.reset()
+        self.mode = "auto"
+        log.info("run_started", run_id=run_id, recipe=recipe.name, start_temp_c=start_c, t_s=t_s)
+        return {"run_id": run_id, "recipe": recipe.name, "start_temp_c": start_c}
+
+    async def _cmd_release(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
+        if self.runner is None:
+            raise RuntimeError("no run active")
+        self.runner.release(max(t_s, self.runner.state.t_s))
+        return {"released_at_s": t_s}
+
+    async def _cmd_pause(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
+        if self.runner is None:
+            raise RuntimeError("no run active")
+        self.runner.pause(max(t_s, self.runner.state.t_s))
+        return {"paused": True}
+
+    async def _cmd_resume(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
+        if self.runner is None:
+            raise RuntimeError("no run active")
+        self.runner.resume(max(t_s, self.runner.state.t_s))
+        return {"paused": False}
+
+    async def _cmd_abort(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
+        await self._heaters_off(t_s)
+        run = self.recorder.run_id
+        if self.runner is not None or run is not None:
+            self._finish_run(t_s, "aborted", str(args.get("reason", "operator abort")))
+        if self.mode != "fault":
+            self.mode = "idle"
+        return {"aborted_run": run}
+
+    async def _cmd_manual(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
+        self._require_not_fault()
+        u = validate_duties(np.asarray(args.get("duties"), dtype=float))
+        self.manual_duties = u
+        self.mode = "manual"
+        await self._write(t_s, u)
+        return {"mode": "manual", "duties": u.tolist()}
+
+    async def _cmd_auto(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
+        self._require_not_fault()
+        if self.mode != "manual":
+            raise RuntimeError(f"not in manual mode (mode {self.mode})")
+        self.manual_duties = None
+        if self.runner is None:
+            await self._heaters_off(t_s)
+            self.mode = "idle"
+        else:
+            self.mode = "auto"  # duties stay as they are until the next cycle: bumpless
+        return {"mode": self.mode}
+
+    async def _cmd_reset(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
+        if self.mode != "fault" and not self.alarms:
+            return {"mode": self.mode, "cleared": []}
+        snap = await self.station.read_inputs()
+        self._seen(snap, t_s)
+        if snap.watchdog_tripped:
+            await self.station.reset_watchdog()
+            snap = await self.station.read_inputs()
+        verdict = self.interlocks.evaluate(t_s, snap, heating=False)
+        still = {k: v for k, v in verdict.trips.items() if k != "station_watchdog" or snap.watchdog_tripped}
+        if still:
+            raise RuntimeError("cannot reset while the cause is present: " +
+                               "; ".join(f"{k}: {v}" for k, v in still.items()))
+        cleared = sorted(self.alarms)
+        self.alarms.clear()
+        self.fault_reason = None
+        if self.runner is not None or self.recorder.run_id is not None:
+            self._finish_run(t_s, "fault", "fault reset by the operator")
+        self.mode = "idle"
+        self.metrics.set_interlocks({c: False for c in INTERLOCK_CODES})
+        self.metrics.alarms.set(0)
+        return {"mode": "idle", "cleared": cleared}
+
+
+# ---------------------------------------------------------------- explicit clock
+class ExplicitClockDriver:
+    """Drives a :class:`ControlLoop` and a simulated :class:`~drivers.sim.StationModel` in lock step.
+
+    Station time is the plant time: each step advances the model by the supervision period, runs the
+    supervision tick, and every Ts a control cycle. Used by tests, benchmarks and faster-than-real-time
+    runs that need exact reproducibility.
+
+    Parameters
+    ----------
+    loop : the control loop (its station must be a SimStation over ``model``).
+    model : the station model.
+    """
+
+    def __init__(self, loop: ControlLoop, model: Any) -> None:
+        self.loop = loop
+        self.model = model
+        self.sup = loop.cfg.service.supervision_period_s
+        self._next_cycle_t: float | None = None
+
+    @property
+    def t_s(self) -> float:
+        """Plant (station) time now, s."""
+        return float(self.model.time_s)
+
+    async def start(self) -> None:
+        """Run the loop's startup at the station's time."""
+        await self.loop.startup(self.t_s)
+        await self.loop.control_cycle(self.t_s)
+        self._next_cycle_t = self.t_s + self.loop.Ts_s
+
+    async def run_until(self, t_end_s: float, *, on_tick: Callable[[float], Any] | None = None) -> None:
+        """Advance to plant time ``t_end_s``: supervision every period, a cycle every Ts."""
+        assert self._next_cycle_t is not None, "call start() first"
+        while self.t_s + 1e-9 < t_end_s:
+            self.model.advance(self.sup)
+            t = self.t_s
+            await self.loop.supervision_tick(t)
+            if t + 1e-9 >= self._next_cycle_t:
+                await self.loop.control_cycle(t)
+                self._next_cycle_t += self.loop.Ts_s
+            if on_tick is not None:
+                res = on_tick(t)
+                if asyncio.iscoroutine(res):
+                    await res
+
+
+# ---------------------------------------------------------------- the daemon
+class Daemon:
+    """``rtmd run``: a ControlLoop on the wall clock under APScheduler, with socket, metrics, notify.
+
+    Parameters
+    ----------
+    cfg : validated configuration.
+    time_scale : plant seconds per wall second (benches); refused when too fast for the supervision.
+    station : an already built station (tests); default ``open_station(cfg.station.backend, ...)``.
+    components : default :func:`build_components` of ``cfg``.
+    """
+
+    def __init__(self, cfg: DaemonConfig, *, time_scale: float | None = None, station: Station | None = None,
+                 components: Components | None = None, notifier: SystemdNotifier | None = None) -> None:
+        self.cfg = cfg
+        self.time_scale = float(time_scale if time_scale is not None else cfg.service.time_scale)
+        check_time_scale(cfg, self.time_scale)
+        self.components = components or build_components(cfg)
+        if station is None:
+            options = dict(cfg.station.options)
+            options.setdefault("watchdog_timeout_s", cfg.station.watchdog_timeout_s)
+            options.setdefault("time_scale", self.time_scale)
+            try:
+                station = open_station(cfg.station.backend, **options)
+            except TypeError as err:
+                raise ValueError(f"station.options: {err}") from None
+        self.loop = ControlLoop(cfg, station, self.components, notifier=notifier)
+        self._t0_plant = 0.0
+        self._m0 = time.monotonic()
+        self._stop = asyncio.Event()
+        self.stop_reason = ""
+        self.scheduler: Any = None
+        self.server: Any = None
+        self.metrics_port: int | None = None
+
+    def plant_time(self) -> float:
+        """Plant seconds since the daemon's origin (continues a resumed checkpoint's time)."""
+        return self._t0_plant + (time.monotonic() - self._m0) * self.time_scale
+
+    def request_stop(self, reason: str) -> None:
+        """Ask the daemon to stop (heaters off, records flushed, exit 0)."""
+        self.stop_reason = reason
+        self._stop.set()
+
+    async def _job(self, fn: Callable[[float], Any]) -> None:
+        if self.loop.closed:
+            return
+        await fn(self.plant_time())
+
+    async def run(self) -> int:
+        """Run until SIGTERM/SIGINT or :meth:`request_stop`; return the exit status (0)."""
+        from apscheduler.schedulers.asyncio import AsyncIOScheduler
+
+        from rtmd.daemon.control_socket import ControlServer
+
+        aio = asyncio.get_running_loop()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            try:
+                aio.add_signal_handler(sig, self.request_stop, signal.Signals(sig).name)
+            except (NotImplementedError, RuntimeError):
+                pass
+        try:
+            cp = read_checkpoint(self.cfg.checkpoint.path)
+        except ValueError:
+            cp = None
+        if cp is not None and cp.mode in ("auto", "manual"):
+            # plant time continues from the checkpoint across the downtime
+            self._t0_plant = cp.t_s + max(0.0, time.time() - cp.wall) * self.time_scale
+        self._m0 = time.monotonic()
+        await self.loop.startup(self.plant_time())
+        if self.cfg.metrics.enabled:
+            self.metrics_port = self.loop.metrics.serve(self.cfg.metrics.address, self.cfg.metrics.port)
+        self.server = ControlServer(self.cfg.operator.socket_path,
+                                    lambda cmd, args: self.loop.command(cmd, args, self.plant_time()),
+                                    mode=self.cfg.operator.mode)
+        await self.server.start()
+        if self.cfg.service.autostart_recipe and self.loop.mode == "idle" and self.loop.runner is None \
+                and not self.loop.alarms:
+            self.loop.start_recipe(self.loop._load_recipe(self.cfg.service.autostart_recipe), self.plant_time())
+        ts_wall = self.loop.Ts_s / self.time_scale
+        sup_wall = self.cfg.service.supervision_period_s / self.time_scale
+        grace = self.cfg.service.misfire_grace_wall_s
+        self.scheduler = AsyncIOScheduler(event_loop=aio)
+        now = _dt.datetime.now(_dt.timezone.utc)
+        self.scheduler.add_job(self._job, "interval", args=[self.loop.control_cycle], seconds=ts_wall,
+                               id="control_cycle", coalesce=True, max_instances=1, next_run_time=now,
+                               misfire_grace_time=grace or max(DEFAULT_MISFIRE_FRACTION * ts_wall, 1e-3))
+        self.scheduler.add_job(self._job, "interval", args=[self.loop.supervision_tick], seconds=sup_wall,
+                               id="supervision", coalesce=True, max_instances=1,
+                               next_run_time=now + _dt.timedelta(seconds=sup_wall),
+                               misfire_grace_time=grace or max(DEFAULT_MISFIRE_FRACTION * sup_wall, 1e-3))
+        self.scheduler.start()
+        log.info("scheduler_started", Ts_wall_s=ts_wall, supervision_wall_s=sup_wall, time_scale=self.time_scale,
+                 metrics_port=self.metrics_port, socket=str(self.cfg.operator.socket_path))
+        try:
+            await self._stop.wait()
+        finally:
+            self.scheduler.shutdown(wait=False)
+            await asyncio.sleep(0)
+            await self.server.stop()
+            await self.loop.shutdown(self.stop_reason or "stopped")
+            self.loop.metrics.stop()
+        return 0
