@@ -1,0 +1,326 @@
+"""CanStation and the simulated station's CAN node on python-can's virtual bus."""
+from __future__ import annotations
+
+import asyncio
+import itertools
+import math
+import struct
+import time
+from typing import Any, Callable, Iterator
+
+import can
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from drivers.can import (
+    DBC_PATH,
+    ID_COMMAND,
+    ID_CONTROLLER_HEARTBEAT,
+    ID_CURRENTS,
+    ID_DUTIES,
+    ID_STATION_HEARTBEAT,
+    ID_TEMPERATURES,
+    CanStation,
+    encode_frame,
+    load_dbc,
+)
+from drivers.can_node import StationCanNode
+from drivers.codec import InputImage
+from drivers.sim import ModelClock, StationModel, build_station_model
+from drivers.station import ChannelStatus, StaleDataError, StationValueError, open_station
+from tests.drivers.contract import expected_channel, expected_status, temperature_words
+
+_channels = itertools.count()
+
+
+def wait_until(loop: asyncio.AbstractEventLoop, cond: Callable[[], bool], timeout_s: float = 2.0) -> None:
+    """Let the loop run until ``cond`` holds (frames cross the virtual bus through python-can's thread)."""
+    async def go() -> None:
+        t0 = time.monotonic()
+        while not cond():
+            if time.monotonic() - t0 > timeout_s:
+                raise AssertionError("condition not reached on the virtual bus")
+            await asyncio.sleep(0.001)
+    loop.run_until_complete(go())
+
+
+class CanRig:
+    """A station node and a client on a fresh virtual channel, in one private loop."""
+
+    def __init__(self, **client_kw: Any) -> None:
+        self.loop = asyncio.new_event_loop()
+        self.channel = f"rtmd-test-{next(_channels)}"
+        self.model: StationModel = build_station_model("S1", resolution="coarse")
+        self.node_bus = can.Bus(interface="virtual", channel=self.channel, ignore_config=True)
+        self.node = StationCanNode(self.model, self.node_bus)
+        self.node.start(self.loop)
+        opts: dict[str, Any] = dict(interface="virtual", channel=self.channel, clock=lambda: self.model.time_s)
+        opts.update(client_kw)
+        self.client = CanStation(**opts)
+        self.run(self.client.connect())
+        self.sync()
+
+    def run(self, coro: Any) -> Any:
+        return self.loop.run_until_complete(coro)
+
+    def sync(self) -> None:
+        """Pump the node and wait until the client holds the latest 0x184 of this station time."""
+        self.node.pump(force=True)
+        now = self.model.time_s
+        wait_until(self.loop, lambda: ID_TEMPERATURES[-1] in self.client.store.latest
+                   and self.client.store.latest[ID_TEMPERATURES[-1]].at == now
+                   and self.client.store.latest.get(ID_STATION_HEARTBEAT, None) is not None
+                   and self.client.store.latest[ID_STATION_HEARTBEAT].at == now)
+
+    def step(self, dt: float) -> None:
+        self.model.advance(dt)
+        self.sync()
+
+    def close(self) -> None:
+        self.run(self.client.close())
+        self.node.stop()
+        self.node_bus.shutdown()
+        self.loop.close()
+
+
+@pytest.fixture
+def rig() -> Iterator[CanRig]:
+    r = CanRig()
+    yield r
+    r.close()
+
+
+@pytest.fixture(scope="module")
+def shared_rig() -> Iterator[CanRig]:
+    r = CanRig()
+    yield r
+    r.close()
+
+
+# ------------------------------------------------------------ the DBC vs the datasheet
+int16s = st.integers(-32768, 32767)
+uint16s = st.integers(0, 0xFFFF)
+
+
+@given(st.lists(int16s, min_size=4, max_size=4))
+def test_temperature_frames_are_four_little_endian_int16(values: list[int]) -> None:
+    for j, fid in enumerate(ID_TEMPERATURES[:3]):
+        msg = encode_frame(fid, {f"T{4 * j + i + 1}": v for i, v in enumerate(values)})
+        assert bytes(msg.data) == struct.pack("<4h", *values)
+
+
+@given(int16s, int16s, uint16s, uint16s)
+def test_frame_0x184_layout(t13: int, t14: int, mask: int, hb: int) -> None:
+    msg = encode_frame(0x184, {"T13": t13, "T14": t14, "FaultMask": mask, "Heartbeat": hb})
+    assert bytes(msg.data) == struct.pack("<hhHH", t13, t14, mask, hb)
+
+
+@given(st.lists(uint16s, min_size=4, max_size=4), st.lists(st.integers(0, 10000), min_size=4, max_size=4))
+def test_current_and_duty_frames_are_four_uint16(amps: list[int], duties: list[int]) -> None:
+    for j, fid in enumerate(ID_CURRENTS):
+        assert bytes(encode_frame(fid, {f"I{4 * j + i + 1}": v for i, v in enumerate(amps)}).data) == \
+            struct.pack("<4H", *amps)
+    for j, fid in enumerate(ID_DUTIES):
+        assert bytes(encode_frame(fid, {f"U{4 * j + i + 1}": v for i, v in enumerate(duties)}).data) == \
+            struct.pack("<4H", *duties)
+
+
+@given(st.integers(0, 1), st.integers(0, 255), st.integers(0, 255), st.booleans(), st.booleans())
+def test_command_and_heartbeat_frames(enable: int, reset: int, state: int, contactor: bool, estop: bool) -> None:
+    assert bytes(encode_frame(ID_COMMAND, {"MasterEnable": enable, "WatchdogReset": reset}).data) == \
+        bytes([enable, reset])
+    assert bytes(encode_frame(ID_STATION_HEARTBEAT, {"State": state, "Contactor": int(contactor),
+                                                     "EStop": int(estop)}).data) == \
+        bytes([state, int(contactor) | (int(estop) << 1)])
+    assert bytes(encode_frame(ID_CONTROLLER_HEARTBEAT, {"State": 0x05}).data) == b"\x05"
+
+
+def test_dbc_periods_and_ids() -> None:
+    db = load_dbc()
+    assert DBC_PATH.name == "rtmd_station.dbc"
+    periods = {m.frame_id: m.cycle_time for m in db.messages}
+    assert all(periods[f] == 100 for f in ID_TEMPERATURES)
+    assert all(periods[f] == 1000 for f in (*ID_CURRENTS, *ID_DUTIES, ID_STATION_HEARTBEAT,
+                                             ID_CONTROLLER_HEARTBEAT))
+    assert not periods[ID_COMMAND]
+    assert all(not m.is_extended_frame for m in db.messages)
+
+
+# ------------------------------------------------------------ through node and client
+image_strategy = st.builds(
+    InputImage,
+    temperature_counts=st.tuples(*[temperature_words] * 14),
+    fault_mask=uint16s,
+    current_counts=st.tuples(*[uint16s] * 20),
+    heartbeat=uint16s,
+    watchdog_tripped=st.booleans(),
+    contactor_closed=st.booleans(),
+    estop_pressed=st.booleans(),
+)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(image=image_strategy)
+def test_every_station_frame_round_trips(shared_rig: CanRig, image: InputImage) -> None:
+    r = shared_rig
+    r.model.override_image(image)
+    r.model.tick += 1          # a new station instant, so the wait sees fresh frames
+    r.sync()
+    r.client._monitor.reset()
+    snap = r.run(r.client.read_inputs())
+    counts = list(image.temperature_counts)
+    status = expected_status(counts, image.fault_mask)
+    assert list(snap.status) == status
+    for k, c in enumerate(counts):
+        assert (snap.temperatures_c[k] == expected_channel(c)[0]) if status[k].name == "OK" \
+            else math.isnan(snap.temperatures_c[k])
+    assert snap.currents_a.tolist() == [c / 100 for c in image.current_counts]
+    assert (snap.fault_mask, snap.heartbeat) == (image.fault_mask, image.heartbeat)
+    assert (snap.watchdog_tripped, snap.contactor_closed, snap.estop_pressed) == (
+        image.watchdog_tripped, image.contactor_closed, image.estop_pressed)
+    assert snap.enabled is None
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(counts=st.lists(st.integers(0, 10000), min_size=20, max_size=20), enable=st.booleans())
+def test_every_controller_frame_round_trips(shared_rig: CanRig, counts: list[int], enable: bool) -> None:
+    r = shared_rig
+    r.model.watchdog_tripped = False
+    r.run(r.client.write_duties(np.asarray(counts) / 10000))
+    r.run(r.client.set_enable(enable))
+    wait_until(r.loop, lambda: r.model.duty_counts.tolist() == counts and r.model.enabled is enable)
+
+
+def test_duties_on_change_and_refreshed(rig: CanRig) -> None:
+    c = rig.client
+    rig.run(c.write_duties(np.full(20, 0.5)))
+    sent = c.frames_sent
+    rig.run(c.write_duties(np.full(20, 0.5)))        # nothing changed: nothing sent
+    assert c.frames_sent == sent
+    u = np.full(20, 0.5)
+    u[5] = 0.7                                        # U6 lives in 0x202 only
+    rig.run(c.write_duties(u))
+    assert c.frames_sent == sent + 1
+    with pytest.raises(StationValueError):
+        rig.run(c.write_duties(np.r_[np.zeros(19), 2.0]))
+    assert c.frames_sent == sent + 1
+    # the refresher resends the 5 duty frames at least every second
+    before = c.frames_sent
+    rig.run(asyncio.sleep(1.1))
+    assert c.frames_sent - before >= 5
+
+
+def test_bad_frames_counted_and_ignored(rig: CanRig) -> None:
+    c, m = rig.client, rig.model
+    good = dict(c.store.latest[0x181].signals)
+    bus = rig.node_bus
+    bus.send(can.Message(arbitration_id=0x181, data=b"\x01\x02\x03", is_extended_id=False))   # wrong length
+    bus.send(can.Message(arbitration_id=0x123, data=bytes(8), is_extended_id=False))          # unknown id
+    bus.send(can.Message(arbitration_id=0x181, data=bytes(8), is_extended_id=True))           # 29-bit id
+    wait_until(rig.loop, lambda: c.store.wrong_length == 1 and c.store.unknown_id == 2)
+    assert c.store.latest[0x181].signals == good
+    rig.step(0.1)                                     # the listener still works
+    assert c.store.received > 0 and rig.run(c.read_inputs()).heartbeat == m.image.heartbeat
+    # the node side: wrong length, unknown id, and a duty above 10000 are ignored
+    before = m.duty_counts.copy()
+    c.bus.send(can.Message(arbitration_id=0x201, data=b"\x10\x27", is_extended_id=False))
+    c.bus.send(can.Message(arbitration_id=0x2FF, data=bytes(8), is_extended_id=False))
+    c.bus.send(can.Message(arbitration_id=0x201, data=struct.pack("<4H", 100, 100, 10001, 100),
+                           is_extended_id=False))
+    wait_until(rig.loop, lambda: rig.node.store.wrong_length == 1 and rig.node.store.unknown_id >= 1
+               and rig.node.rejected == 1)
+    assert np.array_equal(m.duty_counts, before)
+
+
+def test_stale_frames_mark_channels() -> None:
+    rig = CanRig(stale_after_s=5.0)
+    c, m = rig.client, rig.model
+    rig.step(1.0)
+    assert all(s == ChannelStatus.OK for s in rig.run(c.read_inputs()).status)
+    m.advance(0.5)                                    # no frames for 0.5 s > 3 x 100 ms
+    snap = rig.run(c.read_inputs())
+    assert all(s == ChannelStatus.STALE for s in snap.status) and np.all(np.isnan(snap.temperatures_c))
+    assert not np.any(np.isnan(snap.currents_a))      # currents: 1 s period, still fresh
+    m.advance(2.6)
+    snap = rig.run(c.read_inputs())
+    assert np.all(np.isnan(snap.currents_a)) and "0x701" in snap.extra["stale_frames"]
+    m.advance(2.0)                                    # heartbeat unchanged for > 5 s
+    with pytest.raises(StaleDataError):
+        rig.run(c.read_inputs())
+    rig.close()
+
+
+def test_watchdog_over_can_and_power_cycle(rig: CanRig) -> None:
+    c, m = rig.client, rig.model
+    rig.run(c.stop_heartbeat())
+    rig.run(c.set_enable(True))
+    rig.run(c.write_duties(np.full(20, 0.4)))
+    wait_until(rig.loop, lambda: m.enabled and m.duty_counts[0] == 4000)
+    for _ in range(5):                                # explicit kicks (0x710) keep it alive
+        rig.step(4.0)
+        rig.run(c.kick_watchdog())
+        wait_until(rig.loop, lambda: m.watchdog_remaining_s() > 9.9)
+    assert not rig.run(c.read_inputs()).watchdog_tripped
+    rig.step(10.0)
+    snap = rig.run(c.read_inputs())
+    assert snap.watchdog_tripped and not snap.contactor_closed and np.all(m.duty_counts == 0)
+    rig.run(c.set_enable(True))
+    wait_until(rig.loop, lambda: rig.node.store.latest[ID_COMMAND].at == m.time_s)
+    assert m.watchdog_tripped and not m.enabled       # latched
+    rig.run(c.reset_watchdog())
+    rig.run(c.set_enable(True))
+    wait_until(rig.loop, lambda: m.enabled and not m.watchdog_tripped)
+    with pytest.raises(StationValueError, match="10 s"):
+        rig.run(c.arm_watchdog(30))
+    # power cycle: the heartbeat restarts from 0, the client sees it
+    rig.run(c.kick_watchdog())
+    rig.step(5.0)
+    rig.run(c.read_inputs())
+    m.power_cycle()
+    rig.step(1.0)
+    snap = rig.run(c.read_inputs())
+    assert snap.extra["station_restarted"] and m.watchdog_timeout_s == 10 and not m.enabled
+
+
+def test_heartbeat_task_stops_with_a_dead_control_loop() -> None:
+    """HIL shape: model driven at 100x by the wall clock, the client's heartbeat tied to kicks."""
+    scale = 100.0
+    loop = asyncio.new_event_loop()
+    channel = f"rtmd-test-{next(_channels)}"
+    m = build_station_model("S1", resolution="coarse")
+    bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    node = StationCanNode(m, bus)
+    node.start(loop)
+    clock = ModelClock(m, time_scale=scale, on_advance=[node.pump])
+    c = CanStation(interface="virtual", channel=channel, time_scale=scale, liveness_s=3.0, stale_margin_s=2.0)
+
+    async def go() -> tuple[bool, bool, float]:
+        clock.start()
+        await c.connect()
+        await c.set_enable(True)
+        t_end = m.time_s + 30.0
+        while m.time_s < t_end:                       # alive loop kicking every ~2 station s
+            await c.kick_watchdog()
+            await asyncio.sleep(2.0 / scale)
+        alive_ok = not m.watchdog_tripped and m.enabled
+        snap = await c.read_inputs()
+        fresh = all(s == ChannelStatus.OK for s in snap.status)
+        dead_at = m.time_s
+        while not m.watchdog_tripped and m.time_s < dead_at + 30.0:   # loop dead: no more kicks
+            await asyncio.sleep(0.01)
+        await c.close()
+        await clock.stop()
+        return alive_ok and fresh, m.watchdog_tripped, m.time_s - dead_at
+
+    alive, tripped, after = loop.run_until_complete(go())
+    node.stop()
+    bus.shutdown()
+    loop.close()
+    assert alive and tripped
+    assert 10.0 <= after <= 3.0 + 1.0 + 10.0 + 2.0    # liveness + one heartbeat period + watchdog + slack
+
+
+def test_registered_backend() -> None:
+    assert isinstance(open_station("can", interface="virtual", channel="x"), CanStation)
