@@ -38,7 +38,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from drivers.station import ChannelStatus, InputSnapshot
 from rtmd.mold import Mold
-from rtmd.safety.alarms import Alarm, AlarmBook, AlarmCode, AlarmEvent, AlarmKey, Severity
+from rtmd.safety.alarms import ALARM_SPECS, Alarm, AlarmBook, AlarmCode, AlarmEvent, AlarmKey, Severity
 from rtmd.safety.runaway import (
     RunawayWindow, StepResponse, ThermalDynamics, derive_runaway_window, mold_thermal_dynamics,
     step_response_lumped,
@@ -366,7 +366,7 @@ class Supervisor:
             events = book.update(t, present, [AlarmCode.BUS_LOSS])
             tm.last_t_s = t
             self._last_input = inp
-            return self._verdict(t, events, np.zeros(self.n_ch, dtype=bool))
+            return self._verdict(t, events)
         evaluated = [AlarmCode.BUS_LOSS, *_SNAPSHOT_CODES]
 
         # ---- plant inputs ------------------------------------------------
@@ -464,8 +464,9 @@ class Supervisor:
         # ---- failed sensors so far (latched alarms + this tick's conditions) ----
         failed = np.zeros(self.n_ch, dtype=bool)
         for code in SENSOR_FAULT_CODES:
-            for src in book.sources(code):
-                failed[self.sensor_ids.index(src)] = True
+            if ALARM_SPECS[code].latching:
+                for src in book.sources(code):
+                    failed[self.sensor_ids.index(src)] = True
         for code, src in present:
             if code in SENSOR_FAULT_CODES and src is not None:
                 failed[self.sensor_ids.index(src)] = True
@@ -492,7 +493,7 @@ class Supervisor:
         tm.last_t_s = t
         self._last_snapshot = snap
         self._last_input = inp
-        return self._verdict(t, events, failed)
+        return self._verdict(t, events)
 
     def _dynamic_checks(self, t: float, view: _View,
                         present: dict[AlarmKey, str], healthy: NDArray[np.bool_]) -> None:
@@ -590,8 +591,9 @@ class Supervisor:
         else:
             tm.spread_since_s = None
 
-    def _verdict(self, t: float, events: list[AlarmEvent], failed: NDArray[np.bool_]) -> SafetyVerdict:
+    def _verdict(self, t: float, events: list[AlarmEvent]) -> SafetyVerdict:
         book = self._book
+        failed = np.zeros(self.n_ch, dtype=bool)
         for code in SENSOR_FAULT_CODES:
             for src in book.sources(code):
                 failed[self.sensor_ids.index(src)] = True

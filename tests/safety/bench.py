@@ -26,7 +26,7 @@ from rtmd.mold import Mold, reference_mold
 from rtmd.plant.thermal import PlantSettings, ThermalPlant
 from rtmd.safety.interlocks import SafetyVerdict, SupervisionInput
 
-__all__ = ["Profile", "S1", "S2", "StationBench"]
+__all__ = ["Profile", "S1", "S2", "StationBench", "first", "run_hooked"]
 
 RAMP_C_PER_S = 2.0 / 60.0
 SUPPLY_V = 230.0
@@ -178,3 +178,24 @@ class StationBench:
             if stop_on_trip and v.heaters_off:
                 break
         return out
+
+
+def first(verdicts, code, source=None):
+    """(index, verdict) of the first verdict with an active alarm ``code`` (and ``source``), or (None, None)."""
+    for k, v in enumerate(verdicts):
+        if v.has(code, source):
+            return k, v
+    return None, None
+
+
+def run_hooked(bench: StationBench, sv: Supervisor, n_ticks: int, *, on_input=None):
+    """Tick ``n_ticks`` times; ``on_input(inp) -> inp`` may alter what the supervisor sees."""
+    out = []
+    for _ in range(n_ticks):
+        inp = bench.tick()
+        if on_input is not None:
+            inp = on_input(inp)
+        v = sv.evaluate(inp)
+        out.append(v)
+        bench.control(v)
+    return out

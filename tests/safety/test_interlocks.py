@@ -1,0 +1,341 @@
+"""One test per interlock: it fires on its fault, within one tick where it trips, and the heaters go off.
+
+Every fault starts from the same warm, alarm-free S1 run (coarse plant, 1 s
+ticks, P controller mid-ramp at ~90 % duty) and is injected through the
+emulated station, so the supervisor sees what the daemon would see.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from drivers.station import ChannelStatus
+from rtmd.safety.alarms import AlarmCode, Severity
+
+from .bench import PWM_CYCLE_S, first, run_hooked
+
+
+def _status_hook(channels: dict[int, ChannelStatus]):
+    def hook(t, y, status):
+        for i, st in channels.items():
+            status[i] = st
+        return y, status
+    return hook
+
+
+# ---------------------------------------------------------------- over-temperature
+def test_overtemp_reading_trips_on_the_tick_and_refuses_reset_while_hot(warm):
+    bench, sv = warm.restore()
+    limit = sv.settings.overtemp_limit_c
+    hot = {"on": True}
+
+    def hook(t, y, status):
+        if hot["on"]:
+            y[2] = limit + 1.0
+        return y, status
+    bench.sensor_hook = hook
+    v = run_hooked(bench, sv, 1)[0]
+    assert v.heaters_off and v.has(AlarmCode.OVERTEMP, "T3")
+    assert "T3" in next(a.message for a in v.alarms if a.code is AlarmCode.OVERTEMP)
+    run_hooked(bench, sv, 3)
+    res = sv.reset(bench.t)
+    assert not res.accepted and any("overtemp" in r for r in res.reasons)
+    hot["on"] = False
+    vs = run_hooked(bench, sv, 3)
+    assert vs[-1].heaters_off, "the trip latches after the cause has gone"
+    assert sv.reset(bench.t).accepted
+    assert not run_hooked(bench, sv, 1)[0].heaters_off
+
+
+def test_overtemp_virtual_node_estimate_trips(warm):
+    bench, sv = warm.restore()
+    est = np.full(8, 60.0)
+    est[2] = sv.settings.overtemp_limit_c + 0.5  # T9, the cavity centre
+    v = run_hooked(bench, sv, 1, on_input=lambda inp: dataclasses.replace(inp, estimates_c=est))[0]
+    assert v.heaters_off and v.has(AlarmCode.OVERTEMP_ESTIMATE, "T9")
+
+
+def test_overtemp_just_below_limit_does_not_trip(warm):
+    bench, sv = warm.restore()
+
+    def hook(t, y, status):
+        y[2] = min(y[2] + 0.5, sv.settings.overtemp_limit_c - 0.1)
+        return y, status
+    bench.sensor_hook = hook
+    assert not any(v.has(AlarmCode.OVERTEMP) for v in run_hooked(bench, sv, 5))
+
+
+# ---------------------------------------------------------------- sensors
+@pytest.mark.parametrize("status, code", [
+    (ChannelStatus.OPEN, AlarmCode.SENSOR_OPEN), (ChannelStatus.SHORT, AlarmCode.SENSOR_SHORT),
+    (ChannelStatus.OUT_OF_RANGE, AlarmCode.SENSOR_OUT_OF_RANGE), (ChannelStatus.STALE, AlarmCode.SENSOR_STALE),
+])
+def test_failed_control_sensor_is_masked_and_control_continues(warm, status, code):
+    bench, sv = warm.restore()
+    bench.sensor_hook = _status_hook({1: status})
+    vs = run_hooked(bench, sv, 3)
+    v = vs[0]
+    assert v.has(code, "T2") and 1 in v.masked_sensors and not v.heaters_off
+    assert v.healthy_control == 5
+    assert all(not x.heaters_off for x in vs)
+
+
+def test_reading_outside_the_valid_range_is_a_sensor_fault(warm):
+    bench, sv = warm.restore()
+
+    def hook(t, y, status):
+        y[4] = 450.0  # status OK but beyond 400 C (contract: a sensor fault)
+        return y, status
+    bench.sensor_hook = hook
+    v = run_hooked(bench, sv, 1)[0]
+    assert v.has(AlarmCode.SENSOR_OUT_OF_RANGE, "T5") and 4 in v.masked_sensors
+
+
+def test_three_failed_control_sensors_safe_stop_on_the_tick(warm):
+    bench, sv = warm.restore()
+    bench.sensor_hook = _status_hook({0: ChannelStatus.OPEN, 3: ChannelStatus.SHORT})
+    vs = run_hooked(bench, sv, 5)
+    assert not any(v.heaters_off for v in vs), "4 of 6 healthy: control continues"
+    bench.sensor_hook = _status_hook({0: ChannelStatus.OPEN, 3: ChannelStatus.SHORT, 5: ChannelStatus.OPEN})
+    v = run_hooked(bench, sv, 1)[0]
+    assert v.safe_stop and v.heaters_off and v.has(AlarmCode.SENSORS_INSUFFICIENT)
+    assert v.healthy_control == 3
+
+
+def test_auxiliary_failures_never_stop(warm):
+    bench, sv = warm.restore()
+    bench.sensor_hook = _status_hook({i: ChannelStatus.OPEN for i in range(6, 14)})
+    vs = run_hooked(bench, sv, 10)
+    assert all(not v.heaters_off and not v.safe_stop for v in vs)
+    assert set(vs[-1].failed_sensors) == set(range(6, 14)) and vs[-1].masked_sensors == ()
+
+
+def test_frozen_sensor_is_stuck_after_the_frozen_window(warm):
+    bench, sv = warm.restore()
+    frozen = {}
+
+    def hook(t, y, status):
+        frozen.setdefault("v", y[3])
+        y[3] = frozen["v"]
+        return y, status
+    bench.sensor_hook = hook
+    w = sv.settings.frozen_window_s
+    vs = run_hooked(bench, sv, int(w) + 3)
+    k, v = first(vs, AlarmCode.SENSOR_STUCK, "T4")
+    assert k is not None and w - 1 <= k + 1 <= w + 2, f"stuck raised after {k + 1} s"
+    assert 3 in v.masked_sensors and not v.heaters_off
+
+
+def test_sensor_changing_less_than_noise_is_stuck_while_others_rise(warm):
+    bench, sv = warm.restore()
+    rng = np.random.default_rng(7)
+    base = {}
+
+    def hook(t, y, status):
+        base.setdefault("v", y[3])
+        y[3] = round(base["v"] + rng.normal(0.0, 0.1), 1)  # noisy but not moving: detached
+        return y, status
+    bench.sensor_hook = hook
+    vs = run_hooked(bench, sv, int(sv.window_s) + 20)
+    k, v = first(vs, AlarmCode.SENSOR_STUCK, "T4")
+    assert k is not None and k + 1 <= sv.window_s + 20
+    assert not any(x.has(AlarmCode.LOOP_BREAK) for x in vs)
+    assert set(v.masked_sensors) == {3}
+
+
+def test_implausible_jump_masks_the_channel_until_it_comes_back(warm):
+    bench, sv = warm.restore()
+    spike = {"t": None}
+
+    def hook(t, y, status):
+        if spike["t"] is None:
+            spike["t"] = t
+        if t == spike["t"]:
+            y[0] += 4 * sv.settings.jump_limit_c
+        return y, status
+    bench.sensor_hook = hook
+    vs = run_hooked(bench, sv, 3)
+    assert vs[0].has(AlarmCode.SENSOR_JUMP, "T1") and 0 in vs[0].masked_sensors and not vs[0].heaters_off
+    assert not vs[1].has(AlarmCode.SENSOR_JUMP) and 0 not in vs[1].masked_sensors
+    assert any(e.kind == "cleared" and e.alarm.code is AlarmCode.SENSOR_JUMP for e in vs[1].events)
+
+
+def test_station_heartbeat_stopped_trips_after_timeout(warm):
+    bench, sv = warm.restore()
+    bench.heartbeat_frozen = True
+    vs = run_hooked(bench, sv, int(sv.settings.heartbeat_timeout_s) + 2)
+    k, v = first(vs, AlarmCode.STATION_STALE)
+    assert k is not None and k + 1 == sv.settings.heartbeat_timeout_s
+    assert v.heaters_off and not any(x.heaters_off for x in vs[:k])
+
+
+# ---------------------------------------------------------------- heaters
+@pytest.mark.parametrize("phase", [0.0, 1.0])
+def test_open_cartridge_detected_within_two_pwm_cycles_and_excluded(warm, phase):
+    bench, sv = warm.restore()
+    run_hooked(bench, sv, int(phase))
+    t0 = bench.t
+    bench.plant.set_heater_fault("U5", "open")
+    vs = run_hooked(bench, sv, 6)
+    k, v = first(vs, AlarmCode.HEATER_OPEN, "U5")
+    assert k is not None and vs[k].t_s - t0 <= 2 * PWM_CYCLE_S
+    assert v.excluded_heaters == (4,) and v.umax[4] == 0 and not v.heaters_off
+    assert "U5" in next(a.message for a in v.alarms if a.code is AlarmCode.HEATER_OPEN)
+
+
+def test_current_with_duty_zero_trips_and_refuses_reset_while_flowing(warm):
+    bench, sv = warm.restore()
+    forced = bench.duties.copy()
+    forced[11] = 0.0
+    bench.force_duties = forced
+    run_hooked(bench, sv, 6)  # U12 commanded 0 for three cycles
+    t0 = bench.t
+    bench.plant.set_heater_fault("U12", "stuck_on")
+    vs = run_hooked(bench, sv, 6)
+    k, v = first(vs, AlarmCode.HEATER_STUCK_ON, "U12")
+    assert k is not None and vs[k].t_s - t0 <= 2 * PWM_CYCLE_S
+    assert v.heaters_off and not any(x.heaters_off for x in vs[:k])
+    run_hooked(bench, sv, 4)  # enable now off, current still flows
+    res = sv.reset(bench.t)
+    assert not res.accepted and any("heater_stuck_on" in r and "U12" in r for r in res.reasons)
+    bench.plant.set_heater_fault("U12", None)
+    run_hooked(bench, sv, 6)
+    assert sv.reset(bench.t).accepted
+
+
+# ---------------------------------------------------------------- loop break / runaway
+def test_loop_break_heat_not_arriving_trips_within_one_window(warm):
+    bench, sv = warm.restore()
+    rated = bench.plant.rated_w / 230.0
+    bench.current_hook = lambda t, cur: bench.duties * rated  # the station reports normal currents
+    t0 = bench.t
+    bench.plant.power_scale[:] = 0.0  # ... but no heat reaches the steel
+    vs = run_hooked(bench, sv, int(sv.window_s) + 5)
+    k, v = first(vs, AlarmCode.LOOP_BREAK)
+    assert k is not None and vs[k].t_s - t0 <= sv.window_s + 1
+    assert v.heaters_off and not any(x.heaters_off for x in vs[:k])
+    # rise at 2 C/min would be many degrees over the window: it must not fire long before most of it
+    assert vs[k].t_s - t0 > 0.5 * sv.window_s
+
+
+def test_runaway_rise_without_command_trips(warm):
+    bench, sv = warm.restore()
+    bench.force_duties = np.zeros(20)
+    vs = run_hooked(bench, sv, int(sv.window_s) + 10)  # heaters commanded off for a window: cooling
+    assert not any(v.heaters_off for v in vs)  # (the deviation from the ramp alarms, rightly)
+    t0 = bench.t
+    for j in range(20):
+        bench.plant.set_heater_fault(j, "stuck_on")  # contactor welded and every SSR on ...
+    bench.current_hook = lambda t, cur: np.zeros_like(cur)  # ... and the current sensing lost
+    vs = run_hooked(bench, sv, int(sv.window_s))
+    k, v = first(vs, AlarmCode.RUNAWAY)
+    assert k is not None and v.heaters_off and vs[k].t_s - t0 < sv.window_s
+    # at ~2.4 C/min the band is crossed in about band / rate seconds (plus the lag)
+    rate = sv.dynamics.full_power_rate_c_per_s(60.0)
+    assert vs[k].t_s - t0 < 4 * sv.runaway_band_c / rate
+
+
+# ---------------------------------------------------------------- process
+def test_deviation_warning_then_alarm(warm):
+    bench, sv = warm.restore()
+    s = sv.settings
+    off = s.deviation_band_ramp_c + 2.0
+    vs = run_hooked(bench, sv, int(s.deviation_alarm_s) + 2,
+                    on_input=lambda inp: dataclasses.replace(inp, reference_c=inp.reference_c + off))
+    kw, _ = first(vs, AlarmCode.DEVIATION_WARNING)
+    ka, v = first(vs, AlarmCode.DEVIATION_ALARM)
+    assert kw is not None and ka is not None
+    assert abs(kw - s.deviation_warning_s) <= 2 and abs(ka - s.deviation_alarm_s) <= 2
+    assert v.alarms[0].severity is Severity.ALARM and not v.heaters_off
+
+
+def test_spread_of_control_sensors_warns_then_alarms(warm):
+    bench, sv = warm.restore()
+    s = sv.settings
+    t0 = bench.t
+
+    def hook(t, y, status):
+        y[5] -= min(0.03 * (t - t0), s.spread_band_c + 3.0)  # T6 drifts away slowly (no jump)
+        return y, status
+    bench.sensor_hook = hook
+    vs = run_hooked(bench, sv, int(s.spread_alarm_s) + 400)
+    kw, _ = first(vs, AlarmCode.SPREAD_WARNING)
+    ka, v = first(vs, AlarmCode.SPREAD_ALARM)
+    assert kw is not None and ka is not None and ka - kw == pytest.approx(s.spread_alarm_s - s.spread_warning_s, abs=2)
+    assert not v.heaters_off and "T6" in next(a.message for a in v.alarms if a.code is AlarmCode.SPREAD_ALARM)
+
+
+# ---------------------------------------------------------------- plant inputs
+@pytest.mark.parametrize("attr, code", [("estop", AlarmCode.ESTOP), ("watchdog_tripped", AlarmCode.WATCHDOG_TRIPPED)])
+def test_station_flag_trips_on_the_tick_and_latches(warm, attr, code):
+    bench, sv = warm.restore()
+    setattr(bench, attr, True)
+    v = run_hooked(bench, sv, 1)[0]
+    assert v.heaters_off and v.has(code)
+    run_hooked(bench, sv, 3)
+    assert not sv.reset(bench.t).accepted
+    setattr(bench, attr, False)
+    vs = run_hooked(bench, sv, 3)
+    assert vs[-1].heaters_off
+    assert sv.reset(bench.t).accepted
+
+
+def test_contactor_feedback_mismatch_trips_after_settling(warm):
+    bench, sv = warm.restore()
+    bench.contactor_stuck = False  # enable on, contactor does not close
+    settle = sv.settings.contactor_settle_s
+    vs = run_hooked(bench, sv, int(settle) + 3)
+    k, v = first(vs, AlarmCode.CONTACTOR_MISMATCH)
+    assert k is not None and k == int(settle) and v.heaters_off
+    assert not any(x.heaters_off for x in vs[:k])
+
+
+def test_contactor_welded_after_trip_refuses_reset(warm):
+    bench, sv = warm.restore()
+    bench.estop = True
+    run_hooked(bench, sv, 1)
+    bench.estop = False
+    bench.contactor_stuck = True  # enable dropped but the contactor stays closed
+    vs = run_hooked(bench, sv, int(sv.settings.contactor_settle_s) + 2)
+    assert vs[-1].has(AlarmCode.CONTACTOR_MISMATCH)
+    res = sv.reset(bench.t)
+    assert not res.accepted and any("contactor" in r for r in res.reasons)
+
+
+def test_bus_loss_trips_and_needs_reset_after_reconnect(warm):
+    bench, sv = warm.restore()
+    bench.bus_down = True
+    vs = run_hooked(bench, sv, 3)
+    assert vs[0].heaters_off and vs[0].has(AlarmCode.BUS_LOSS)
+    assert not sv.reset(bench.t).accepted
+    bench.bus_down = False
+    vs = run_hooked(bench, sv, 3)
+    assert vs[-1].heaters_off, "reconnecting does not re-arm the heaters"
+    assert sv.reset(bench.t).accepted
+
+
+# ---------------------------------------------------------------- checkpoint and input checks
+def test_checkpoint_resume_gives_identical_verdicts(warm):
+    bench_a, sv_a = warm.restore()
+    bench_a.sensor_hook = _status_hook({1: ChannelStatus.OPEN})
+    inputs = [bench_a.tick() for _ in range(20)]
+    for inp in inputs[:10]:
+        sv_a.evaluate(inp)
+    state = sv_a.get_state()
+    _, sv_b = warm.restore()
+    sv_b.set_state(state)
+    for inp in inputs[10:]:
+        va, vb = sv_a.evaluate(inp), sv_b.evaluate(inp)
+        assert va.alarms == vb.alarms and va.masked_sensors == vb.masked_sensors
+
+
+def test_bad_input_is_rejected_naming_the_field(warm):
+    bench, sv = warm.restore()
+    inp = bench.tick()
+    with pytest.raises(ValueError, match="U3"):
+        sv.evaluate(dataclasses.replace(inp, duties=np.r_[0.5, 0.5, 1.5, np.zeros(17)]))
+    sv.evaluate(inp)
+    with pytest.raises(ValueError, match="does not advance"):
+        sv.evaluate(inp)
