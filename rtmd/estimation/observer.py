@@ -46,6 +46,7 @@ __all__ = [
     "DEFAULT_CS_K2",
     "DEFAULT_P0_OUTPUT_K2",
     "DEFAULT_P0_PERTURBATION",
+    "DETECTABILITY_TOL",
 ]
 
 #: Model uncertainty of the one-step output prediction, K^2 per step (diagonal of C_q on Y_t):
@@ -60,6 +61,8 @@ DEFAULT_CS_K2 = 0.1 ** 2 + 0.1 ** 2 / 12.0
 DEFAULT_P0_OUTPUT_K2 = 2.0 ** 2
 #: Initial variance of each perturbation state (W^2 for P in W).
 DEFAULT_P0_PERTURBATION = 100.0 ** 2
+#: Modes of A_m with modulus above 1 - this are checked for detectability (PBH test).
+DETECTABILITY_TOL = 1e-9
 #: State keys of :meth:`PerturbationObserver.get_state`.
 _STATE_KEYS = ("x", "x_prev", "P", "ambient_c", "n_states", "measured")
 
@@ -130,11 +133,15 @@ class PerturbationObserver:
         self.cq = (_as_covariance(cq, n, "cq") if cq is not None
                    else np.diag(cq_output_k2 * out_diag + cq_perturbation * p_diag))
         self.cs = _as_covariance(DEFAULT_CS_K2 if cs is None else cs, self.n_meas, "cs")
-        self._P0 = np.diag(p0_output_k2 * out_diag + p0_perturbation * p_diag)
+        # Initial uncertainty: an unknown level per output, shared by its current value and all its
+        # delayed copies (a steady state with unknown temperatures), plus the perturbations.
+        V = self._output_lag_indicator()
+        self._P0 = p0_output_k2 * (V @ V.T) + np.diag(p0_perturbation * p_diag)
         self.steady_state = bool(steady_state)
         self._K_ss: NDArray[np.float64] | None = None
         self._P_ss: NDArray[np.float64] | None = None
         if self.steady_state:
+            self._check_detectable()
             try:
                 P_prior = sla.solve_discrete_are(self._A.T, self._H.T, self.cq, self.cs)
             except (np.linalg.LinAlgError, ValueError) as err:
@@ -150,6 +157,45 @@ class PerturbationObserver:
         self.estimate: ObserverEstimate | None = None
 
     # ------------------------------------------------------------ helpers
+    def _check_detectable(self) -> None:
+        """PBH test: every mode of A_m with |lambda| >= 1 must be seen by the measured outputs."""
+        n = self.n_states
+        lam = np.linalg.eigvals(self._A)
+        marginal = lam[np.abs(lam) >= 1.0 - DETECTABILITY_TOL]
+        for mu in np.unique(np.round(marginal, 9)):
+            M = np.vstack([mu * np.eye(n) - self._A, self._H])
+            if np.linalg.matrix_rank(M) < n:
+                raise ValueError(f"PerturbationObserver: no stationary Kalman gain, the mode at {mu:.6g} of the "
+                                 f"augmented model is not detectable from outputs {self.measured.tolist()} "
+                                 f"({self.model.n_perturbations} perturbations need at least as many "
+                                 f"independent sensors)")
+
+    def _output_lag_indicator(self) -> NDArray[np.float64]:
+        """(n, n_outputs) indicator of each output's state and of its delayed copies in X_m.
+
+        An output's current value is the state C_m selects; a delayed copy is a row of
+        A_m that is a unit vector onto the previous one, with no input (Eq. ROM_ss_eq's
+        shift blocks).
+        """
+        n = self.n_states
+        V = np.zeros((n, self.model.n_outputs))
+        A, B = self._A, self._B
+        unit = (np.count_nonzero(A, axis=1) == 1) & (np.count_nonzero(B, axis=1) == 0)
+        source = np.where(unit, np.argmax(A != 0, axis=1), -1)
+        shift = unit & (A[np.arange(n), np.maximum(source, 0)] == 1.0)
+        for k in range(self.model.n_outputs):
+            nz = np.flatnonzero(self._C[k])
+            if nz.size != 1:
+                continue
+            chain = [int(nz[0])]
+            while True:
+                nxt = np.flatnonzero(shift & (source == chain[-1]))
+                if nxt.size != 1 or int(nxt[0]) in chain:
+                    break
+                chain.append(int(nxt[0]))
+            V[chain, k] = 1.0
+        return V
+
     @property
     def n_states(self) -> int:
         """Augmented state dimension."""
