@@ -158,13 +158,15 @@ class ControllerSettings(BaseModel):
     rate_limit: float | None = Field(default=None, gt=0, le=1, description="max |dU| per cycle, duty/cycle")
     power_limit_w: float | None = Field(default=None, gt=0, description="total power limit W; None = sum rated")
     solver: Literal["osqp", "hildreth"] = "osqp"
-    osqp_eps_abs: float = Field(default=1e-7, gt=0, lt=1)
-    osqp_eps_rel: float = Field(default=1e-7, gt=0, lt=1)
+    osqp_eps_abs: float = Field(default=1e-5, gt=0, lt=1, description="OSQP eps_abs (exact refinement follows)")
+    osqp_eps_rel: float = Field(default=1e-5, gt=0, lt=1, description="OSQP eps_rel (exact refinement follows)")
     osqp_time_limit_s: float = Field(default=1.0, gt=0, description="OSQP wall-time limit per solve, s")
     osqp_max_iter: int = Field(default=20000, ge=1)
-    osqp_polishing: bool = True
+    osqp_polishing: bool = Field(default=False, description="OSQP's own polish (superseded by refine_exact)")
+    refine_exact: bool = Field(default=True, description="finish each solve with the exact active-set refinement")
     warm_start: bool = Field(default=True, description="warm start OSQP from the previous plan shifted")
-    hildreth_max_sweeps: int = Field(default=20000, ge=1)
+    warm_start_dual: bool = Field(default=True, description="also warm start the duals (shifted)")
+    hildreth_max_sweeps: int = Field(default=1000, ge=1)
     hildreth_tol: float = Field(default=1e-11, gt=0, lt=1, description="dual change / primal violation tol")
     sample_time_s: float | None = Field(
         default=None, gt=0, description="control period, s; None = the model's Ts (required for PID w/o model)")

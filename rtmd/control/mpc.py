@@ -177,13 +177,14 @@ class MPCController:
         self._Kx = Mq @ Fs
         self._Ku = Mq @ Gs @ self._E0 + r * (self.T.T @ self._E0)
         self._Fs, self._Gs, self._rows = Fs, Gs, rows
-        # Constraint rows: bounds on z (nc nv), rate rows for k >= 1 ((nc-1) nv), power rows (nc).
+        # Constraint rows: bounds on z (nc nv), rate rows for k >= 1 ((nc-1) nv), power rows (nc) as fractions of the limit.
         self.rated_v = self.S.T @ self.rated_w
         blocks = [sp.identity(nc * nv, format="csr")]
         self._has_rate = settings.rate_limit is not None and nc > 1
         if self._has_rate:
             blocks.append(sp.csr_matrix(np.kron(D, np.eye(nv))[nv:]))
-        blocks.append(sp.csr_matrix(np.kron(np.eye(nc), self.rated_v[None, :])))
+        # power rows scaled by the limit (bound 1) so every constraint row is O(1) for the solvers
+        blocks.append(sp.csr_matrix(np.kron(np.eye(nc), self.rated_v[None, :] / self.power_limit_w)))
         self.A = sp.vstack(blocks, format="csc")
         n_rate = (nc - 1) * nv if self._has_rate else 0
         self._slices = (slice(0, nc * nv), slice(nc * nv, nc * nv + n_rate),
@@ -194,10 +195,11 @@ class MPCController:
                 self.P, self.A, eps_abs=settings.osqp_eps_abs, eps_rel=settings.osqp_eps_rel,
                 time_limit_s=settings.osqp_time_limit_s, max_iter=settings.osqp_max_iter,
                 polishing=settings.osqp_polishing, warm_starting=settings.warm_start,
+                refine=settings.refine_exact,
             )
         else:
             self._solver = HildrethQP(self.P, self.A, max_sweeps=settings.hildreth_max_sweeps,
-                                      tol=settings.hildreth_tol)
+                                      tol=settings.hildreth_tol, refine=settings.refine_exact)
         self._plan: NDArray[np.float64] | None = None  # (nc, nv)
         self._dual: NDArray[np.float64] | None = None
 
@@ -254,7 +256,7 @@ class MPCController:
             parts_l.append(np.full((nc - 1) * nv, -rate))
             parts_u.append(np.full((nc - 1) * nv, rate))
         parts_l.append(np.full(nc, -np.inf))
-        parts_u.append(np.full(nc, self.power_limit_w))
+        parts_u.append(np.ones(nc))
         ref_stack = np.repeat(ref_rise, self.output_indices.size)
         q = -self._Kr @ ref_stack + self._Kx @ x_e - self._Ku @ u_prev
         return MPCProblem(q=q, l=np.concatenate(parts_l), u=np.concatenate(parts_u), x_e=x_e,
@@ -315,7 +317,7 @@ class MPCController:
             x0 = y0 = None
             if self.settings.warm_start and self._plan is not None:
                 x0 = self._shift(self._plan).ravel()
-                y0 = self._shift_dual(self._dual) if self._dual is not None else None
+                y0 = self._shift_dual(self._dual) if (self._dual is not None and self.settings.warm_start_dual) else None
             return self._solver.solve(prob.q, prob.l, prob.u, x0=x0, y0=y0)
         return self._solver.solve(prob.q, prob.l, prob.u)
 

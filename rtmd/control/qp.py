@@ -27,7 +27,7 @@ import scipy.linalg
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-__all__ = ["QPSolution", "OsqpQP", "HildrethQP", "solve_unconstrained", "OSQP_INFINITY"]
+__all__ = ["QPSolution", "OsqpQP", "HildrethQP", "ActiveSetRefiner", "solve_unconstrained", "OSQP_INFINITY"]
 
 #: OSQP treats bounds beyond this magnitude as infinite.
 OSQP_INFINITY = 1e30
@@ -70,6 +70,107 @@ def solve_unconstrained(P: NDArray[np.float64] | sp.spmatrix, q: NDArray[np.floa
     return -scipy.linalg.solve(_as_dense(P), np.asarray(q, dtype=np.float64), assume_a="pos")
 
 
+class ActiveSetRefiner:
+    """Exact finish of an approximate QP solution by a primal-dual active-set iteration.
+
+    First-order methods (OSQP's ADMM, Hildreth's coordinate ascent) converge slowly on
+    the MPC's QP: with 20 heaters for 6 sensors most heater splits are seen only by the
+    small increment penalty R, so P's condition number reaches ~1e6 and duties from a
+    residual-based stop differ by 1e-2 between solvers although the minimiser is
+    unique. Given a guess of the active set (from the approximate solution's duals and
+    bounds) this solves the equality-constrained KKT system exactly, then drops
+    constraints whose multiplier has the wrong sign and adds violated ones
+    (Hintermueller-Ito-Kunisch primal-dual active set), until the KKT conditions hold.
+    A returned ``solved`` result therefore carries a certificate: primal feasible to
+    ``tol``, multipliers of the right sign, stationarity to round-off.
+
+    Parameters
+    ----------
+    P : (n, n) positive definite Hessian. A : (n_c, n) constraints.
+    max_iter : KKT solves allowed before giving up.
+    pdas_iter : the first ``pdas_iter`` steps change every offending constraint at once
+        (fast when the guess is close); later steps change one at a time (the most
+        violated constraint is added, else the most wrong-signed multiplier dropped),
+        which does not cycle the way simultaneous changes can.
+    tol : feasibility tolerance relative to the bounds' scale.
+    """
+
+    def __init__(self, P: NDArray[np.float64] | sp.spmatrix, A: NDArray[np.float64] | sp.spmatrix, *,
+                 max_iter: int = 200, pdas_iter: int = 12, tol: float = 1e-9) -> None:
+        self._P = _as_dense(P)
+        self._A = sp.csr_matrix(A)
+        self._Ad = self._A.toarray()
+        self._chol = scipy.linalg.cho_factor(self._P)
+        self._PinvAT = scipy.linalg.cho_solve(self._chol, self._Ad.T)
+        self.max_iter = max_iter
+        self.pdas_iter = pdas_iter
+        self.tol = tol
+
+    def _kkt(self, q: NDArray[np.float64], W: NDArray[np.int_], b: NDArray[np.float64]
+             ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        x_unc = -scipy.linalg.cho_solve(self._chol, q)
+        if W.size == 0:
+            return x_unc, np.zeros(0)
+        AW = self._Ad[W]
+        S = AW @ self._PinvAT[:, W]
+        rhs = AW @ x_unc - b
+        try:
+            y = scipy.linalg.cho_solve(scipy.linalg.cho_factor(S), rhs)
+        except np.linalg.LinAlgError:
+            y = scipy.linalg.lstsq(S, rhs)[0]  # dependent active rows: minimum-norm multipliers
+        return x_unc - self._PinvAT[:, W] @ y, y
+
+    def refine(self, q: NDArray[np.float64], l: NDArray[np.float64], u: NDArray[np.float64],
+               x0: NDArray[np.float64], y0: NDArray[np.float64] | None) -> tuple[NDArray[np.float64], NDArray[np.float64], bool, int]:
+        """Return (x, y, certified, iterations) starting from the guess (x0, y0) (OSQP signs: y > 0 at u)."""
+        n_c = self._A.shape[0]
+        finite_u, finite_l = u < OSQP_INFINITY, l > -OSQP_INFINITY
+        scale = 1.0 + float(np.max(np.abs(np.concatenate([u[finite_u], l[finite_l], [0.0]]))))
+        tol = self.tol * scale
+        Ax0 = self._A @ x0
+        gap = 1e-6 * scale
+        y_guess = y0 if y0 is not None else np.zeros(n_c)
+        up = finite_u & ((Ax0 >= u - gap) | (y_guess > 0))
+        lo = finite_l & ~up & ((Ax0 <= l + gap) | (y_guess < 0))
+        equal = finite_u & finite_l & (u - l <= tol)
+        up |= equal
+        lo &= ~equal
+        y_full = np.zeros(n_c)
+        x = x0
+        for it in range(1, self.max_iter + 1):
+            W = np.flatnonzero(up | lo)
+            b = np.where(up[W], u[W], l[W])
+            x, yW = self._kkt(q, W, b)
+            y_full = np.zeros(n_c)
+            y_full[W] = yW  # stationarity P x + q + A' y = 0, as OSQP: y > 0 at u, y < 0 at l
+            Ax = self._A @ x
+            wrong_up = up & (y_full < -tol) & ~equal
+            wrong_lo = lo & (y_full > tol)
+            viol_up = finite_u & ~up & (Ax > u + tol)
+            viol_lo = finite_l & ~lo & (Ax < l - tol)
+            feasible = bool(np.all(Ax[finite_u] <= u[finite_u] + tol) and np.all(Ax[finite_l] >= l[finite_l] - tol))
+            if feasible and not (wrong_up.any() or wrong_lo.any()):
+                return x, y_full, True, it
+            if not (wrong_up.any() or wrong_lo.any() or viol_up.any() or viol_lo.any()):
+                break  # inconsistent working set (dependent rows, least-squares multipliers): give up
+            if it <= self.pdas_iter:
+                up = (up & ~wrong_up) | viol_up
+                lo = (lo & ~wrong_lo) | viol_lo
+                continue
+            if viol_up.any() or viol_lo.any():
+                excess = np.where(viol_up, Ax - u, 0.0) + np.where(viol_lo, l - Ax, 0.0)
+                k = int(np.argmax(excess))
+                if viol_up[k]:
+                    up[k] = True
+                else:
+                    lo[k] = True
+            else:
+                badness = np.where(wrong_up, -y_full, 0.0) + np.where(wrong_lo, y_full, 0.0)
+                k = int(np.argmax(badness))
+                up[k] = lo[k] = False
+        return x, y_full, False, self.max_iter
+
+
 class OsqpQP:
     """OSQP set up once for constant P and A; each solve updates q, l, u only.
 
@@ -87,12 +188,17 @@ class OsqpQP:
         when it satisfies every constraint. Besides saving the solve, this avoids OSQP 1.x
         printing "Polishing not needed" to stdout on every solve with an empty active set
         (osqp/osqp#785).
+    refine : finish a solved result exactly with :class:`ActiveSetRefiner` (the ADMM
+        iterate then only has to identify the active set; see that class for why).
     kkt_tol : a "solved" result is re-checked: the primal violation and the dual residual
         ||Px + q + A'y||_inf must be below ``kkt_tol`` times the problem scale, otherwise it
         is reported as not solved (guards against a bad polish, osqp/osqp#790).
 
     Notes
     -----
+    The OSQP set-up (scaling, factorisation) happens once, at the first solve, with that
+    cycle's q, l, u; later cycles only ``update`` them. The finiteness pattern of l and u
+    must stay the same from cycle to cycle (it does in the MPC).
     ``solve`` returns ``solved=True`` only for ``OSQP_SOLVED`` (never for
     ``OSQP_SOLVED_INACCURATE``, a time or iteration limit) and a passing KKT check.
     """
@@ -110,8 +216,10 @@ class OsqpQP:
         warm_starting: bool = True,
         skip_if_unconstrained: bool = True,
         kkt_tol: float = 1e-5,
+        refine: bool = True,
     ) -> None:
         self._P_dense = _as_dense(P)
+        self._refiner = ActiveSetRefiner(self._P_dense, A) if refine else None
         self._chol = scipy.linalg.cho_factor(self._P_dense)
         self.skip_if_unconstrained = skip_if_unconstrained
         self.kkt_tol = kkt_tol
@@ -121,14 +229,10 @@ class OsqpQP:
         if self._A.shape[1] != self.n:
             raise ValueError(f"A has {self._A.shape[1]} columns, P has {self.n}")
         self.warm_starting = warm_starting
-        self._solver = osqp.OSQP()
-        P_upper = sp.triu(sp.csc_matrix(self._P_dense), format="csc")
-        self._solver.setup(
-            P_upper, np.zeros(self.n), self._A,
-            np.full(self.n_c, -OSQP_INFINITY), np.full(self.n_c, OSQP_INFINITY),
-            eps_abs=eps_abs, eps_rel=eps_rel, time_limit=time_limit_s, max_iter=max_iter,
-            polishing=polishing, warm_starting=warm_starting, verbose=False,
-        )
+        self._settings = dict(eps_abs=eps_abs, eps_rel=eps_rel, time_limit=time_limit_s, max_iter=max_iter,
+                              polishing=polishing, warm_starting=warm_starting, verbose=False)
+        self._P_upper = sp.triu(sp.csc_matrix(self._P_dense), format="csc")
+        self._solver: osqp.OSQP | None = None  # set up on the first solve, with real q, l, u
 
     def solve(
         self,
@@ -152,7 +256,14 @@ class OsqpQP:
                                   objective=_objective(self._P_dense, q, x_unc))
         l_c = np.clip(l, -OSQP_INFINITY, OSQP_INFINITY)
         u_c = np.clip(u, -OSQP_INFINITY, OSQP_INFINITY)
-        self._solver.update(q=np.asarray(q, dtype=np.float64), l=l_c, u=u_c)
+        if self._solver is None:
+            # OSQP classifies rows (loose / inequality / equality) and scales the problem at
+            # setup; set up with placeholder infinite bounds and updated later, it can stall
+            # at a non-optimal point, so the first real cycle does the setup.
+            self._solver = osqp.OSQP()
+            self._solver.setup(self._P_upper, q, self._A, l_c, u_c, **self._settings)
+        else:
+            self._solver.update(q=q, l=l_c, u=u_c)
         if self.warm_starting and x0 is not None:
             if y0 is not None:
                 self._solver.warm_start(x=x0, y=y0)
@@ -167,6 +278,13 @@ class OsqpQP:
             x = np.zeros(self.n)
         y = np.asarray(res.y, dtype=np.float64) if res.y is not None else None
         status = str(res.info.status)
+        if solved and self._refiner is not None:
+            xr, yr, certified, n_ref = self._refiner.refine(q, l_c, u_c, x, y)
+            if certified:
+                x, y = xr, yr
+                status = f"{status}, refined exactly ({n_ref} active-set steps)"
+            else:
+                status = f"{status}, active-set refinement did not certify; ADMM solution kept"
         if solved:
             ok, detail = self._kkt_ok(x, y, q, l, u)
             if not ok:
@@ -206,6 +324,9 @@ class HildrethQP:
     max_sweeps : limit on full passes over the dual variables.
     tol : convergence tolerance on the largest dual change of a sweep (relative to
         max(1, max lambda)) and on the largest primal constraint violation.
+    refine : after the sweeps (converged or not), finish exactly with
+        :class:`ActiveSetRefiner` from Hildreth's multipliers; ``solved`` then means
+        "KKT certified". False keeps the pure method (the independent reference in tests).
 
     Notes
     -----
@@ -222,8 +343,10 @@ class HildrethQP:
         *,
         max_sweeps: int = 20000,
         tol: float = 1e-11,
+        refine: bool = False,
     ) -> None:
         self._P = _as_dense(P)
+        self._refiner = ActiveSetRefiner(self._P, A) if refine else None
         self.n = self._P.shape[0]
         self._A = sp.csr_matrix(A)
         self.n_c = self._A.shape[0]
@@ -303,7 +426,17 @@ class HildrethQP:
             x = x_unc - self._AEinvT[:, rows[idx]] @ (sign[idx] * lam[idx]) if idx.size else x_unc
         y = np.zeros(self.n_c)
         np.add.at(y, rows, sign * lam)
+        status = "solved" if solved else "max sweeps reached"
+        if self._refiner is not None:
+            l_c = np.clip(l, -OSQP_INFINITY, OSQP_INFINITY)
+            u_c = np.clip(u, -OSQP_INFINITY, OSQP_INFINITY)
+            xr, yr, certified, n_ref = self._refiner.refine(q, l_c, u_c, x, y)
+            if certified:
+                x, y, solved = xr, yr, True
+                status = f"{status}, refined exactly ({n_ref} active-set steps)"
+            elif not solved:
+                status = f"{status}; active-set refinement did not certify"
         return QPSolution(
-            x=x, y=y, solved=solved, status="solved" if solved else "max sweeps reached",
+            x=x, y=y, solved=solved, status=status,
             iterations=sweeps, solve_time_s=time.perf_counter() - t0, objective=_objective(self._P, q, x),
         )
