@@ -79,6 +79,7 @@ class Checkpoint:
     fault_reason : why, if faulted.
     recipe : recipe name, or None.
     recipe_state : :meth:`RecipeRunner.get_state`, or None.
+    recipe_definition : the recipe itself (``Recipe.model_dump``), so a resume does not depend on its file.
     observer_state, controller_state : each core's own state dict, or None.
     manual_duties : duties held in manual mode, or None.
     mold_fingerprint, controller : what the state belongs to.
@@ -94,6 +95,7 @@ class Checkpoint:
     fault_reason: str | None = None
     recipe: str | None = None
     recipe_state: dict[str, Any] | None = None
+    recipe_definition: dict[str, Any] | None = None
     observer_state: dict[str, Any] | None = None
     controller_state: dict[str, Any] | None = None
     manual_duties: list[float] | None = None

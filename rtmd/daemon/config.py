@@ -146,6 +146,8 @@ class ServiceConfig(_Section):
 
     ``resume_within_wall_s``: a checkpoint younger than this (wall s) resumes the run bumplessly.
     ``min_supervision_wall_s``: the shortest supervision period (wall s) the daemon can keep.
+    ``min_watchdog_wall_s``: the shortest station watchdog (wall s) that survives a stall of the
+    daemon's event loop (a solve, an fsync); ``station.watchdog_timeout_s / time_scale`` must reach it.
     ``misfire_grace_wall_s``: APScheduler's grace for a late job, wall s (default: half a period).
     ``state_directory``: where relative records, checkpoint and socket paths live (relative to the
     working directory; systemd: ``StateDirectory=``).
@@ -155,6 +157,7 @@ class ServiceConfig(_Section):
     supervision_period_s: float = Field(default=1.0, gt=0, le=60)
     state_directory: Path = Path(".")
     min_supervision_wall_s: float = Field(default=0.02, gt=0)
+    min_watchdog_wall_s: float = Field(default=1.0, gt=0)
     time_scale: float = Field(default=1.0, gt=0)
     resume_within_wall_s: float = Field(default=600.0, ge=0)
     misfire_grace_wall_s: float | None = Field(default=None, gt=0)

@@ -18,6 +18,8 @@ __all__ = ["configure_logging", "LIBRARY_LOGGERS"]
 
 #: Stdlib loggers of the libraries the daemon uses; they propagate to the root handler.
 LIBRARY_LOGGERS = ("pymodbus", "can", "apscheduler", "asyncio")
+#: Library loggers that log every routine action at INFO (APScheduler: each job run) start at WARNING.
+QUIET_LOGGERS = ("apscheduler.executors", "apscheduler.scheduler")
 #: Marker on the handler this module installs (so reconfiguring replaces it, not duplicates it).
 _HANDLER_NAME = "rtmd-json"
 
@@ -61,3 +63,5 @@ def configure_logging(level: str = "info", *, stream: TextIO | None = None) -> N
     root.setLevel(lvl)
     for name in LIBRARY_LOGGERS:
         logging.getLogger(name).propagate = True
+    for name in QUIET_LOGGERS:
+        logging.getLogger(name).setLevel(max(lvl, logging.WARNING))

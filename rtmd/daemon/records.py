@@ -20,6 +20,7 @@ import csv
 import json
 import math
 import sqlite3
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -245,7 +246,8 @@ class RunRecorder:
     """Appends runs, cycles, samples and events to the records database.
 
     Samples and events are buffered and written with the next cycle (one transaction per cycle),
-    or by :meth:`flush`.
+    or by :meth:`flush`. Thread-safe: the daemon buffers samples in its event loop while a worker
+    thread commits a cycle.
 
     Parameters
     ----------
@@ -261,6 +263,7 @@ class RunRecorder:
         self._db.executescript(_SCHEMA)
         self._samples: list[tuple] = []
         self._events: list[tuple] = []
+        self._lock = threading.RLock()
         self.run_id: int | None = None
 
     def start_run(self, *, controller: str, sensor_ids: Sequence[str], heater_ids: Sequence[str],
@@ -298,14 +301,16 @@ class RunRecorder:
 
     def add_sample(self, t_s: float, readings_c: Sequence[float], reference_c: float | None) -> None:
         """Buffer an indicator sample (written with the next cycle)."""
-        self._samples.append((self._require_run(), float(t_s),
-                              None if reference_c is None or not math.isfinite(reference_c) else float(reference_c),
-                              _dump(readings_c)))
+        with self._lock:
+            self._samples.append((self._require_run(), float(t_s),
+                                  None if reference_c is None or not math.isfinite(reference_c)
+                                  else float(reference_c), _dump(readings_c)))
 
     def add_event(self, t_s: float, kind: str, detail: Any = None) -> None:
         """Buffer an event (recipe event, operator command, alarm), written with the next cycle."""
-        self._events.append((self._require_run(), float(t_s), time.time(), kind,
-                             None if detail is None else json.dumps(detail, default=str)))
+        with self._lock:
+            self._events.append((self._require_run(), float(t_s), time.time(), kind,
+                                 None if detail is None else json.dumps(detail, default=str)))
 
     def _write_buffers(self) -> None:
         if self._samples:
@@ -321,30 +326,32 @@ class RunRecorder:
                json.dumps([int(s) for s in rec.status]), _dump(rec.estimates_c), _dump(rec.duties),
                rec.solver_status, rec.solve_time_s, rec.cycle_time_s, json.dumps(list(rec.alarms)),
                rec.degree_of_cure)
-        self._db.execute("BEGIN")
-        try:
-            self._write_buffers()
-            self._db.execute("INSERT INTO cycles VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)", row)
-            self._db.execute("COMMIT")
-        except BaseException:
-            self._db.execute("ROLLBACK")
-            raise
-        self._samples.clear()
-        self._events.clear()
+        with self._lock:
+            self._db.execute("BEGIN")
+            try:
+                self._write_buffers()
+                self._db.execute("INSERT INTO cycles VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)", row)
+                self._db.execute("COMMIT")
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
+            self._samples.clear()
+            self._events.clear()
 
     def flush(self) -> None:
         """Write the buffered samples and events now (one transaction)."""
-        if not (self._samples or self._events):
-            return
-        self._db.execute("BEGIN")
-        try:
-            self._write_buffers()
-            self._db.execute("COMMIT")
-        except BaseException:
-            self._db.execute("ROLLBACK")
-            raise
-        self._samples.clear()
-        self._events.clear()
+        with self._lock:
+            if not (self._samples or self._events):
+                return
+            self._db.execute("BEGIN")
+            try:
+                self._write_buffers()
+                self._db.execute("COMMIT")
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
+            self._samples.clear()
+            self._events.clear()
 
     def finish_run(self, status: str, *, reason: str | None = None,
                    window: tuple[float, float] | None = None) -> RunSummary:
@@ -357,11 +364,20 @@ class RunRecorder:
         self.run_id = None
         return summary
 
+    def mark_stopped(self, reason: str) -> None:
+        """Flush and mark the open run ``stopped`` (daemon shut down; a restart may resume it)."""
+        with self._lock:
+            run = self._require_run()
+            self.flush()
+            self._db.execute("UPDATE runs SET status = ?, reason = ?, ended_wall = ? WHERE id = ?",
+                             ("stopped", reason, time.time(), run))
+
     def close(self) -> None:
         """Flush and close the database."""
-        if self.run_id is not None:
-            self.flush()
-        self._db.close()
+        with self._lock:
+            if self.run_id is not None:
+                self.flush()
+            self._db.close()
 
 
 class RecordsReader:

@@ -144,7 +144,7 @@ def build_components(cfg: DaemonConfig) -> Components:
 
 
 def check_time_scale(cfg: DaemonConfig, time_scale: float) -> None:
-    """Refuse a time scale that makes the supervision period shorter than the daemon can keep.
+    """Refuse a time scale that makes the supervision period, or the station watchdog, too short in wall time.
 
     Raises
     ------
@@ -161,6 +161,14 @@ def check_time_scale(cfg: DaemonConfig, time_scale: float) -> None:
             f"than service.min_supervision_wall_s = {cfg.service.min_supervision_wall_s * 1e3:.0f} ms; the largest "
             f"usable time scale with service.supervision_period_s = {cfg.service.supervision_period_s:g} s is "
             f"{s_max:g}")
+    wd_wall = cfg.station.watchdog_timeout_s / time_scale
+    if wd_wall < cfg.service.min_watchdog_wall_s:
+        s_max = cfg.station.watchdog_timeout_s / cfg.service.min_watchdog_wall_s
+        raise ValueError(
+            f"time scale {time_scale:g} makes the station watchdog ({cfg.station.watchdog_timeout_s:g} s) "
+            f"{wd_wall * 1e3:.0f} ms of wall time, shorter than service.min_watchdog_wall_s = "
+            f"{cfg.service.min_watchdog_wall_s:g} s; raise station.watchdog_timeout_s or use a time scale of at "
+            f"most {s_max:g}")
 
 
 # ---------------------------------------------------------------- the loop
@@ -185,6 +193,7 @@ class ControlLoop:
         self.c = components
         mold = components.mold
         self.mold = mold
+        self.mold_fingerprint = mold.fingerprint()
         self.Ts_s = float(cfg.model.Ts_s)
         self.horizon = cfg.controller.controller_settings().horizon
         self.rate_limit = float(cfg.controller.duty_rate_limit)
@@ -230,6 +239,7 @@ class ControlLoop:
         self.closed = False
         self.last_summary: RunSummary | None = None
         self._io = asyncio.Lock()  # orders duty writes against trips (a trip always wins)
+        self._off_confirmed = False  # the last heaters-off write went through
 
     # ---- life cycle ----------------------------------------------------------
     async def startup(self, t_s: float) -> None:
@@ -256,14 +266,14 @@ class ControlLoop:
             cp = None
             self.resume_reason = f"checkpoint unusable ({err}): starting idle"
         decision = resume_decision(cp, now_wall=self.wall(), resume_within_wall_s=self.cfg.service.resume_within_wall_s,
-                                   mold_fingerprint=self.mold.fingerprint(), controller=self.c.controller_name)
+                                   mold_fingerprint=self.mold_fingerprint, controller=self.c.controller_name)
         if not self.resume_reason:
             self.resume_reason = decision.reason
         if decision.resume and cp is not None:
             try:
                 self._restore(cp)
                 return
-            except (ValueError, KeyError, TypeError) as err:
+            except (ValueError, KeyError, TypeError, OSError) as err:
                 self.resume_reason = f"checkpoint could not be restored ({err}): starting idle"
                 self.runner, self.recipe = None, None
                 self.observer = self.c.build_observer()
@@ -275,7 +285,8 @@ class ControlLoop:
 
     def _restore(self, cp: Checkpoint) -> None:
         assert cp.recipe is not None and cp.recipe_state is not None and cp.run_id is not None
-        recipe = self._load_recipe(cp.recipe)
+        recipe = Recipe.from_dict(cp.recipe_definition, source="checkpoint") \
+            if cp.recipe_definition is not None else self._load_recipe(cp.recipe)
         runner = RecipeRunner(recipe)
         runner.set_state(cp.recipe_state)
         if cp.observer_state is None:
@@ -305,7 +316,7 @@ class ControlLoop:
             log.error("heaters_off_failed_at_shutdown", error=str(err))
         if self.recorder.run_id is not None:
             self.recorder.add_event(self._now_hint(), "stopped", {"reason": reason})
-            self.recorder.flush()
+            self.recorder.mark_stopped(reason)
         self.recorder.close()
         try:
             await self.station.close()
@@ -359,7 +370,9 @@ class ControlLoop:
     async def _heaters_off(self, t_s: float) -> None:
         async with self._io:
             self._note_duties(t_s, np.zeros(N_HEATERS))
+            self._off_confirmed = False
             await self._heaters_off_io()
+            self._off_confirmed = True
         self.metrics.set_duties(self.u_prev, self.rated_w)
 
     async def _write(self, t_s: float, u: NDArray[np.float64]) -> None:
@@ -367,6 +380,7 @@ class ControlLoop:
         async with self._io:
             if self.mode == "fault":  # a trip came in while this cycle computed: heaters stay off
                 u = np.zeros(N_HEATERS)
+            self._off_confirmed = False
             await self.station.write_duties(u)
             self._note_duties(t_s, u)
             want = bool(np.any(u > 0))
@@ -423,7 +437,9 @@ class ControlLoop:
             valid = self._valid(snap)
             self.metrics.set_readings(snap.temperatures_c, ~valid)
             self._sample(t_s, snap)
-        if self.alive(t_s):
+        # kick only while the control cycle is alive, or while latched with the heaters confirmed off
+        # (then the station's watchdog would only add a second latch to outputs that are already 0)
+        if self.alive(t_s) or (self.mode == "fault" and self._off_confirmed):
             try:
                 await self.station.kick_watchdog()
             except StationError as err:
@@ -472,10 +488,13 @@ class ControlLoop:
     async def _cycle(self, t_s: float, wall0: float) -> None:
         snap = await self._read_for_cycle()
         self._seen(snap, t_s)
+        mode_at_start = self.mode
         valid = self._valid(snap)
         readings = snap.temperatures_c
         u_applied = self._applied_since_last_cycle(t_s)
-        est = self.observer.update(readings[self.control_idx], u_applied, valid[self.control_idx])
+        # the numerics run in a worker thread so the supervision keeps its period meanwhile
+        est = await asyncio.to_thread(self.observer.update, readings[self.control_idx], u_applied,
+                                      valid[self.control_idx])
         self.last_estimate = est
         state = None
         result = None
@@ -491,7 +510,7 @@ class ControlLoop:
                 u = np.zeros(N_HEATERS)
             else:
                 ref = self.runner.reference_trajectory(t_s, self.horizon, self.Ts_s)  # type: ignore[union-attr]
-                result = self.controller.step(ControlInputs(
+                result = await asyncio.to_thread(self.controller.step, ControlInputs(
                     estimate=est, readings_c=np.where(valid, readings, np.nan), valid=valid, reference_c=ref,
                     u_prev=self.u_prev.copy(), umax=np.ones(N_HEATERS)))
                 u = self._limit(result.duties)
@@ -501,11 +520,17 @@ class ControlLoop:
                     self.metrics.fallbacks.inc()
         elif self.mode == "manual" and self.manual_duties is not None:
             u = self.manual_duties.copy()
+        if self.mode != mode_at_start:  # an operator command or a trip came in during the solve
+            u = self.manual_duties.copy() if self.mode == "manual" and self.manual_duties is not None \
+                else np.zeros(N_HEATERS)
+            if self.mode == "auto":  # manual -> auto during the solve: hold the duties in force (bumpless)
+                u = self.u_prev.copy()
         if self.mode == "fault":
             await self._heaters_off(t_s)
         else:
             await self._write(t_s, u)
-        if state is not None and state.finished and state.heaters_off and self.mode == "auto":
+        if state is not None and state.finished and state.heaters_off and self.mode == "auto" \
+                and self.runner is not None:
             finished_summary = True
         cycle_time = time.perf_counter() - wall0
         self.last_cycle_ok_t = t_s
@@ -520,7 +545,7 @@ class ControlLoop:
         if self.recorder.run_id is not None:
             for e in events:
                 self.recorder.add_event(e.t_s, e.name, {"segment_index": e.segment_index})
-            self.recorder.record_cycle(CycleRecord(
+            await asyncio.to_thread(self.recorder.record_cycle, CycleRecord(
                 cycle=self.cycle_no, t_s=t_s, mode=self.mode,
                 segment_index=None if state is None else state.segment_index,
                 segment_name=None if state is None else state.segment_name,
@@ -540,7 +565,7 @@ class ControlLoop:
                  cycle_ms=round(cycle_time * 1e3, 3))
         if finished_summary:
             self._finish_run(t_s, "finished", "recipe finished")
-        self._write_checkpoint(t_s)
+        await asyncio.to_thread(self._write_checkpoint, t_s, self._checkpoint(t_s))
 
     def _limit(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
         """Clip the controller's duties to 0..1 and to the rate limit around the duties in force."""
@@ -578,17 +603,22 @@ class ControlLoop:
         if self.mode != "fault":
             self.mode = "idle"
 
-    def _write_checkpoint(self, t_s: float) -> None:
+    def _checkpoint(self, t_s: float) -> Checkpoint:
+        """The loop's state now (built in the loop's thread; written by :meth:`_write_checkpoint`)."""
+        return Checkpoint(
+            run_id=self.recorder.run_id, cycle=self.cycle_no - 1, t_s=t_s, mode=self.mode,
+            duties=self.u_prev.tolist(), faulted=self.mode == "fault", fault_reason=self.fault_reason,
+            recipe=None if self.recipe is None else self.recipe.name,
+            recipe_state=None if self.runner is None else self.runner.get_state(),
+            recipe_definition=None if self.recipe is None else self.recipe.model_dump(mode="json"),
+            observer_state=self.observer.get_state() if self.observer.initialized else None,
+            controller_state=self.controller.get_state(),
+            manual_duties=None if self.manual_duties is None else self.manual_duties.tolist(),
+            mold_fingerprint=self.mold_fingerprint, controller=self.c.controller_name, wall=self.wall())
+
+    def _write_checkpoint(self, t_s: float, cp: Checkpoint | None = None) -> None:
         try:
-            write_checkpoint(self.cfg.checkpoint.path, Checkpoint(
-                run_id=self.recorder.run_id, cycle=self.cycle_no - 1, t_s=t_s, mode=self.mode,
-                duties=self.u_prev.tolist(), faulted=self.mode == "fault", fault_reason=self.fault_reason,
-                recipe=None if self.recipe is None else self.recipe.name,
-                recipe_state=None if self.runner is None else self.runner.get_state(),
-                observer_state=self.observer.get_state() if self.observer.initialized else None,
-                controller_state=self.controller.get_state(),
-                manual_duties=None if self.manual_duties is None else self.manual_duties.tolist(),
-                mold_fingerprint=self.mold.fingerprint(), controller=self.c.controller_name, wall=self.wall()))
+            write_checkpoint(self.cfg.checkpoint.path, cp if cp is not None else self._checkpoint(t_s))
         except OSError as err:
             log.error("checkpoint_failed", error=str(err))
 
@@ -657,7 +687,7 @@ class ControlLoop:
         run_id = self.recorder.start_run(
             controller=self.c.controller_name, sensor_ids=self.sensor_ids, heater_ids=self.mold.heater_ids,
             rated_w=self.rated_w.tolist(), Ts_s=self.Ts_s, recipe=recipe.name, fitted_sensors=fitted,
-            mold_fingerprint=self.mold.fingerprint(), meta={"start_temp_c": start_c, "t0_s": t_s,
+            mold_fingerprint=self.mold_fingerprint, meta={"start_temp_c": start_c, "t0_s": t_s,
                                                             "version": __version__})
         for e in st.events:
             self.recorder.add_event(e.t_s, e.name, {"segment_index": e.segment_index})
@@ -836,6 +866,37 @@ class Daemon:
             return
         await fn(self.plant_time())
 
+    async def _serve(self, aio: asyncio.AbstractEventLoop, scheduler_cls: Any, server_cls: Any) -> None:
+        if self.cfg.metrics.enabled:
+            self.metrics_port = self.loop.metrics.serve(self.cfg.metrics.address, self.cfg.metrics.port)
+        self.server = server_cls(self.cfg.operator.socket_path,
+                                 lambda cmd, args: self.loop.command(cmd, args, self.plant_time()),
+                                 mode=self.cfg.operator.mode)
+        await self.server.start()
+        if self.cfg.service.autostart_recipe and self.loop.mode == "idle" and self.loop.runner is None \
+                and not self.loop.alarms:
+            self.loop.start_recipe(self.loop._load_recipe(self.cfg.service.autostart_recipe), self.plant_time())
+        ts_wall = self.loop.Ts_s / self.time_scale
+        sup_wall = self.cfg.service.supervision_period_s / self.time_scale
+        self.scheduler = scheduler_cls(event_loop=aio)
+        now = _dt.datetime.now(_dt.timezone.utc)
+        self.scheduler.add_job(self._job, "interval", args=[self.loop.control_cycle], seconds=ts_wall,
+                               id="control_cycle", coalesce=True, max_instances=1, next_run_time=now,
+                               misfire_grace_time=self._grace(ts_wall))
+        self.scheduler.add_job(self._job, "interval", args=[self.loop.supervision_tick], seconds=sup_wall,
+                               id="supervision", coalesce=True, max_instances=1,
+                               next_run_time=now + _dt.timedelta(seconds=sup_wall),
+                               misfire_grace_time=self._grace(sup_wall))
+        self.scheduler.start()
+        log.info("scheduler_started", Ts_wall_s=ts_wall, supervision_wall_s=sup_wall, time_scale=self.time_scale,
+                 metrics_port=self.metrics_port, socket=str(self.cfg.operator.socket_path))
+        await self._stop.wait()
+
+    def _grace(self, period_wall_s: float) -> int:
+        """APScheduler's misfire grace (whole wall seconds, >= 1): configured, or half a period."""
+        g = self.cfg.service.misfire_grace_wall_s
+        return max(1, math.ceil(g if g is not None else DEFAULT_MISFIRE_FRACTION * period_wall_s))
+
     async def run(self) -> int:
         """Run until SIGTERM/SIGINT or :meth:`request_stop`; return the exit status (0)."""
         from apscheduler.schedulers.asyncio import AsyncIOScheduler
@@ -857,36 +918,14 @@ class Daemon:
             self._t0_plant = cp.t_s + max(0.0, time.time() - cp.wall) * self.time_scale
         self._m0 = time.monotonic()
         await self.loop.startup(self.plant_time())
-        if self.cfg.metrics.enabled:
-            self.metrics_port = self.loop.metrics.serve(self.cfg.metrics.address, self.cfg.metrics.port)
-        self.server = ControlServer(self.cfg.operator.socket_path,
-                                    lambda cmd, args: self.loop.command(cmd, args, self.plant_time()),
-                                    mode=self.cfg.operator.mode)
-        await self.server.start()
-        if self.cfg.service.autostart_recipe and self.loop.mode == "idle" and self.loop.runner is None \
-                and not self.loop.alarms:
-            self.loop.start_recipe(self.loop._load_recipe(self.cfg.service.autostart_recipe), self.plant_time())
-        ts_wall = self.loop.Ts_s / self.time_scale
-        sup_wall = self.cfg.service.supervision_period_s / self.time_scale
-        grace = self.cfg.service.misfire_grace_wall_s
-        self.scheduler = AsyncIOScheduler(event_loop=aio)
-        now = _dt.datetime.now(_dt.timezone.utc)
-        self.scheduler.add_job(self._job, "interval", args=[self.loop.control_cycle], seconds=ts_wall,
-                               id="control_cycle", coalesce=True, max_instances=1, next_run_time=now,
-                               misfire_grace_time=grace or max(DEFAULT_MISFIRE_FRACTION * ts_wall, 1e-3))
-        self.scheduler.add_job(self._job, "interval", args=[self.loop.supervision_tick], seconds=sup_wall,
-                               id="supervision", coalesce=True, max_instances=1,
-                               next_run_time=now + _dt.timedelta(seconds=sup_wall),
-                               misfire_grace_time=grace or max(DEFAULT_MISFIRE_FRACTION * sup_wall, 1e-3))
-        self.scheduler.start()
-        log.info("scheduler_started", Ts_wall_s=ts_wall, supervision_wall_s=sup_wall, time_scale=self.time_scale,
-                 metrics_port=self.metrics_port, socket=str(self.cfg.operator.socket_path))
         try:
-            await self._stop.wait()
+            await self._serve(aio, AsyncIOScheduler, ControlServer)
         finally:
-            self.scheduler.shutdown(wait=False)
+            if self.scheduler is not None and self.scheduler.running:
+                self.scheduler.shutdown(wait=False)
             await asyncio.sleep(0)
-            await self.server.stop()
+            if self.server is not None:
+                await self.server.stop()
             await self.loop.shutdown(self.stop_reason or "stopped")
             self.loop.metrics.stop()
         return 0

@@ -1,0 +1,110 @@
+"""``rtmd ctl``: talk to the running daemon over its Unix socket.
+
+``status | start RECIPE | release | pause | resume | abort | manual DUTIES | auto | reset``.
+DUTIES is one duty for every heater (``0.3``), 20 comma-separated duties, or
+``U1=0.3,U5=0.2`` (unnamed heaters 0); duties are fractions 0..1.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+__all__ = ["register", "run", "parse_duties"]
+
+#: Number of heaters a DUTIES argument describes.
+N_HEATERS = 20
+
+
+def parse_duties(text: str, n: int = N_HEATERS) -> list[float]:
+    """Parse a DUTIES argument into ``n`` duties (0..1); ValueError naming the bad part."""
+    text = text.strip()
+    parts = [p.strip() for p in text.split(",") if p.strip()]
+    if not parts:
+        raise ValueError("DUTIES is empty")
+    if "=" in text:
+        out = [0.0] * n
+        for p in parts:
+            key, _, val = p.partition("=")
+            key = key.strip().upper()
+            if not (key.startswith("U") and key[1:].isdigit() and 1 <= int(key[1:]) <= n):
+                raise ValueError(f"DUTIES: {p!r}: heater must be U1..U{n}")
+            out[int(key[1:]) - 1] = _duty(val, p)
+        return out
+    if len(parts) == 1:
+        return [_duty(parts[0], parts[0])] * n
+    if len(parts) != n:
+        raise ValueError(f"DUTIES: expected 1 or {n} values, got {len(parts)}")
+    return [_duty(p, p) for p in parts]
+
+
+def _duty(val: str, where: str) -> float:
+    try:
+        d = float(val)
+    except ValueError:
+        raise ValueError(f"DUTIES: {where!r} is not a number") from None
+    if not 0.0 <= d <= 1.0:
+        raise ValueError(f"DUTIES: {where!r} outside 0..1 (duties are fractions, not percent)")
+    return d
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``ctl`` subcommand."""
+    p = sub.add_parser("ctl", help="operator commands to the running daemon")
+    p.add_argument("--config", type=Path, default=None, help="daemon config (to find the socket)")
+    p.add_argument("--socket", type=Path, default=None, help="operator socket path (overrides --config)")
+    p.add_argument("--json", action="store_true", help="print the raw JSON answer")
+    p.add_argument("cmd", choices=["status", "start", "release", "pause", "resume", "abort", "manual", "auto",
+                                   "reset"])
+    p.add_argument("arg", nargs="?", help="RECIPE for start, DUTIES for manual")
+    p.set_defaults(func=run)
+
+
+def _socket_path(args: argparse.Namespace) -> Path:
+    if args.socket is not None:
+        return args.socket
+    from rtmd.daemon.config import DaemonConfig, load_config
+    cfg = load_config(args.config) if args.config is not None else DaemonConfig().resolve_paths(Path.cwd())
+    return cfg.operator.socket_path
+
+
+def run(args: argparse.Namespace) -> int:
+    """Send the command and print the answer; exit 1 if the daemon refuses."""
+    from rtmd.daemon.control_socket import ControlError, send_command
+
+    extra: dict = {}
+    if args.cmd == "start":
+        if not args.arg:
+            raise ValueError("ctl start needs a RECIPE (name of a shipped recipe or a TOML file)")
+        extra["recipe"] = args.arg
+    elif args.cmd == "manual":
+        if not args.arg:
+            raise ValueError("ctl manual needs DUTIES")
+        extra["duties"] = parse_duties(args.arg)
+    elif args.arg:
+        raise ValueError(f"ctl {args.cmd} takes no argument")
+    try:
+        result = send_command(_socket_path(args), args.cmd, **extra)
+    except ControlError as err:
+        print(f"rtmd ctl {args.cmd}: refused: {err}")
+        return 1
+    if args.json or args.cmd != "status":
+        print(json.dumps(result, indent=None if args.cmd != "status" else 2))
+        return 0
+    _print_status(result)
+    return 0
+
+
+def _print_status(s: dict) -> None:
+    def f(v: object) -> str:
+        return "-" if v is None else f"{v:.1f}" if isinstance(v, float) else str(v)
+
+    print(f"mode {s['mode']}  alive {s['alive']}  t {f(s['t_s'])} s  run {f(s['run_id'])}  cycle {s['cycle']}")
+    if s.get("fault_reason"):
+        print(f"fault: {s['fault_reason']}")
+    print(f"recipe {f(s['recipe'])}  segment {f(s['segment'])}  reference {f(s['reference_c'])} C"
+          + ("  WAITING FOR OPERATOR (rtmd ctl release)" if s.get("waiting_for_operator") else "")
+          + ("  PAUSED" if s.get("paused") else ""))
+    print("readings  " + " ".join(f"{k}={f(v)}" for k, v in s["readings_c"].items()))
+    print("duties    " + " ".join(f"{k}={v:.2f}" for k, v in s["duties"].items()) + f"  ({s['power_w']:.0f} W)")
+    print("alarms    " + (", ".join(f"{k}: {v}" for k, v in s["alarms"].items()) or "none"))

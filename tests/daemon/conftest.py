@@ -1,0 +1,45 @@
+"""Fixtures of the daemon tests: a config in a temporary state directory, and loops over a sim station."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from drivers.sim import SimStation, build_station_model
+from rtmd.daemon.config import DaemonConfig, parse_config
+from rtmd.daemon.service import Components, ControlLoop, ExplicitClockDriver, build_components
+
+#: Supervision period of the explicit-clock tests, plant s (coarser than the 1 s default for speed).
+TEST_SUPERVISION_S = 5.0
+#: Duty rate limit of the tests, per cycle.
+TEST_RATE_LIMIT = 0.3
+#: PWM cycles per plant step of the test station (speed; the mean duty is exact).
+TEST_PLANT_CYCLES = 10
+
+
+def make_config(state: Path, **sections: Any) -> DaemonConfig:
+    """A config with outputs in ``state`` and the test supervision/rate settings, plus ``sections``."""
+    data: dict[str, Any] = {
+        "service": {"state_directory": str(state), "supervision_period_s": TEST_SUPERVISION_S},
+        "station": {"watchdog_timeout_s": 30.0},
+        "controller": {"duty_rate_limit": TEST_RATE_LIMIT},
+        "metrics": {"enabled": False},
+    }
+    for k, v in sections.items():
+        data.setdefault(k, {}).update(v)
+    return parse_config(data, base=state)
+
+
+@pytest.fixture(scope="session")
+def components() -> Components:
+    """Mold, reference ROM and controller factories of the default config (built once)."""
+    return build_components(DaemonConfig())
+
+
+def make_loop(cfg: DaemonConfig, components: Components, scenario: str = "S1",
+              model: Any = None) -> tuple[ControlLoop, ExplicitClockDriver, Any]:
+    """A ControlLoop over an in-process SimStation driven by an explicit clock."""
+    model = model or build_station_model(scenario, resolution="test", plant_cycles_per_step=TEST_PLANT_CYCLES)
+    loop = ControlLoop(cfg, SimStation(model, watchdog_timeout_s=cfg.station.watchdog_timeout_s), components)
+    return loop, ExplicitClockDriver(loop, model), model
