@@ -98,6 +98,8 @@ class StationBench:
         self.contactor_stuck: bool | None = None
         self.bus_down = False
         self.force_duties: NDArray[np.float64] | None = None
+        #: ticks at which the P controller's duty was clipped at 1 (ramp at saturation)
+        self.saturated_ticks = 0
         self._heartbeat = 0
         self._power_log: list[tuple[float, NDArray[np.float64]]] = []
         self.control_idx = self.mold.control_indices
@@ -164,6 +166,7 @@ class StationBench:
         y = self.last_readings[ctrl]
         y = y[np.isfinite(y)]
         u = float(np.clip(KP_PER_C * (ref - y.mean()), 0.0, 1.0)) if y.size else 0.0
+        self.saturated_ticks += u >= 1.0
         d = np.full(self.plant.n_heaters, u)
         d[list(self.excluded)] = 0.0
         self.duties = d if self.force_duties is None else self.force_duties.copy()
