@@ -37,12 +37,15 @@ __all__ = [
     "DEFAULT_RIDGE",
     "STABILITY_MARGIN",
     "NEGATIVE_GAIN_TOLERANCE",
+    "MIN_STATIC_GAIN_K",
 ]
 
 #: Ridge weight on the scaled regressors (relative to unit-RMS columns); tiny, it only guards rank loss.
 DEFAULT_RIDGE = 1e-6
 #: A model is refused unless its spectral radius is below 1 - STABILITY_MARGIN.
 STABILITY_MARGIN = 1e-6
+#: The largest static gain must exceed this, K per unit duty (else no heater heats anything).
+MIN_STATIC_GAIN_K = 1e-6
 #: A static gain below -NEGATIVE_GAIN_TOLERANCE * (largest gain) means power cools a sensor: refused.
 NEGATIVE_GAIN_TOLERANCE = 0.01
 
@@ -269,7 +272,7 @@ def check_physical(A: NDArray[np.float64], B: NDArray[np.float64], C: NDArray[np
             f"model refused: unstable, spectral radius of A is {rho:.6f} (must be < {1.0 - stability_margin:.6f})")
     G = static_gain(A, B, C)
     gmax = float(G.max())
-    if not gmax > 0:
+    if not gmax > MIN_STATIC_GAIN_K:
         raise ModelRefusedError(f"model refused: no positive static gain (largest {gmax:.4g} K per unit duty)")
     i, j = np.unravel_index(int(np.argmin(G)), G.shape)
     if G[i, j] < -negative_gain_tolerance * gmax:
