@@ -73,6 +73,8 @@ class StationBench:
     seed: int = 0
     fitted: tuple[int, ...] | None = None
     injection_s: float | None = None
+    #: factor on every heater's power (0.9: a supply 5 % low; full power then ramps < 2 C/min at 180 C)
+    power_scale: float = 1.0
     mold: Mold = field(default_factory=reference_mold)
     #: (t, readings, status) -> (readings, status): sensor faults
     sensor_hook: Callable[[float, NDArray[np.float64], list[ChannelStatus]],
@@ -82,7 +84,7 @@ class StationBench:
 
     def __post_init__(self) -> None:
         self.plant = ThermalPlant(self.mold, PlantSettings(resolution=self.resolution, cavity=self.cavity,
-                                                           seed=self.seed))  # type: ignore[arg-type]
+                                                           seed=self.seed, heater_power_scale=self.power_scale))  # type: ignore[arg-type]
         if self.injection_s is not None:
             self.plant.schedule_injection(self.injection_s)
         n = self.plant.n_heaters

@@ -20,15 +20,17 @@ from .bench import S1, S2, Profile, StationBench
 S1_SHORT = Profile(((4000.0, 120.0), (6600.0, 180.0)), 23.0, 6600.0)
 #: S2-like, shortened: ramp to 120, injection 3400..4000 s at 90 C, ramp to 185, hold to 6600 s.
 S2_SHORT = Profile(((4000.0, 120.0), (6600.0, 185.0)), 23.0, 6600.0)
+#: Heater power factor that makes the ramp to 180 C saturate (full power ~1.9 C/min there).
+SATURATING_POWER_SCALE = 0.9
 S2_UNFITTED = tuple(f"T{i}" for i in range(7, 15))
 
 
-def _run(profile: Profile, *, molding: bool, injection_s: float | None = None):
+def _run(profile: Profile, *, molding: bool, injection_s: float | None = None, power_scale: float = 1.0):
     if molding:
         bench = StationBench(profile=profile, cavity="dry_preform", injection_s=injection_s, fitted=tuple(range(6)))
         sv = Supervisor(SafetySettings(unfitted_channels=S2_UNFITTED), reference_mold())
     else:
-        bench = StationBench(profile=profile)
+        bench = StationBench(profile=profile, power_scale=power_scale)
         sv = Supervisor(SafetySettings(), reference_mold())
     verdicts = bench.run(sv, profile.end_s)
     return bench, verdicts
@@ -41,7 +43,8 @@ def _assert_quiet(bench, verdicts):
 
 
 def test_s1_like_run_has_no_alarm_including_saturated_ramp():
-    bench, verdicts = _run(S1_SHORT, molding=False)
+    # heaters at 90 % of rated (supply 5 % low): the 2 C/min ramp to 180 C runs at full duty
+    bench, verdicts = _run(S1_SHORT, molding=False, power_scale=SATURATING_POWER_SCALE)
     _assert_quiet(bench, verdicts)
     # the run really saturated (minutes at full duty) and really reached the hold
     assert bench.saturated_ticks > 300
