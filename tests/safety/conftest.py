@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import pytest
 
-from rtmd.mold import reference_mold
+from rtmd.mold import Mold, reference_mold
 from rtmd.safety.interlocks import Supervisor
 from rtmd.safety.settings import SafetySettings
 
@@ -33,6 +33,12 @@ class Warm:
         sv = Supervisor(settings or SafetySettings(), reference_mold())
         sv.set_state(copy.deepcopy(self.supervisor_state))
         return bench, sv
+
+
+@pytest.fixture(scope="session")
+def mold() -> Mold:
+    """The shipped reference mold (the safety tests do not depend on a top-level conftest)."""
+    return reference_mold()
 
 
 @pytest.fixture(scope="session")
