@@ -47,6 +47,10 @@ def main(argv: list[str]) -> int:
         print(__doc__)
         return 2
     py = ensure_env()
+    # one BLAS thread per process: the controller's small solves are 20x slower when
+    # OpenBLAS spreads them over shared cores
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
     job, rest = argv[0], argv[1:]
     if job == "env":
         return 0

@@ -280,7 +280,7 @@ class Mold(_Frozen):
             raise ValueError(f"heaters: duplicate ids {sorted({i for i in ids if ids.count(i) > 1})}")
         by_id = {h.id: h for h in self.heaters}
         for k, h in enumerate(self.heaters):
-            where = f"heaters[{k}] ({h.id})"
+            where = f"heaters.{k} ({h.id})"
             if h.kind == "cartridge":
                 assert h.x_mm is not None and h.z_mm is not None and h.y_mm is not None
                 inside = (
@@ -307,7 +307,7 @@ class Mold(_Frozen):
             raise ValueError("thermocouples.channels: duplicate ids")
         for k, t in enumerate(self.thermocouples.channels):
             if not (cav.x_mm[0] <= t.x_mm <= cav.x_mm[1] and cav.y_mm[0] <= t.y_mm <= cav.y_mm[1]):
-                raise ValueError(f"thermocouples.channels[{k}] ({t.id}): position outside the cavity face")
+                raise ValueError(f"thermocouples.channels.{k} ({t.id}): position outside the cavity face")
         if not any(t.role == "control" for t in self.thermocouples.channels):
             raise ValueError("thermocouples.channels: at least one control channel is required")
         return self
@@ -377,9 +377,9 @@ def _mirrored(a: Heater, b: Heater) -> bool:
 def _format_validation_error(err: ValidationError, source: str) -> str:
     lines = [f"invalid mold definition {source}:"]
     for e in err.errors():
-        loc = ".".join(str(p) for p in e["loc"]) or "<root>"
+        loc = ".".join(str(p) for p in e["loc"])
         msg = e["msg"].removeprefix("Value error, ")
-        lines.append(f"  {loc}: {msg}")
+        lines.append(f"  {loc}: {msg}" if loc else f"  {msg}")
     return "\n".join(lines)
 
 
