@@ -1,0 +1,176 @@
+# promtool test rules rtmd-alerts.test.yml: each alert firing and not firing.
+# Series are sampled every 15 s; 'a+bxN' is N steps from a by b.
+rule_files:
+  - rtmd-alerts.yml
+evaluation_interval: 15s
+
+tests:
+  # ---- RtmdDown: a target scraped fine, then down for 3 min
+  - interval: 15s
+    input_series:
+      - series: 'up{job="rtmd", instance="mold-pc:9810"}'
+        values: '1x8 0x12'
+    alert_rule_test:
+      - eval_time: 2m
+        alertname: RtmdDown
+        exp_alerts: []
+      - eval_time: 2m45s         # down since 2m15s: pending, not yet 1 min
+        alertname: RtmdDown
+        exp_alerts: []
+      - eval_time: 4m
+        alertname: RtmdDown
+        exp_alerts:
+          - exp_labels: {severity: critical, job: rtmd, instance: "mold-pc:9810"}
+            exp_annotations:
+              summary: "rtmd exporter mold-pc:9810 is down"
+              description: "Prometheus has not scraped the rtmd daemon for 1 min: the daemon or its host is down (the station's watchdog switches the heaters off)."
+
+  # ---- RtmdNoSuccessfulCycle: cycles every 200 s until 600 s, then none
+  - interval: 200s
+    input_series:
+      - series: 'rtmd_last_successful_cycle_timestamp_seconds{job="rtmd", instance="mold-pc:9810"}'
+        values: '0 200 400 600 600 600 600 600'
+    alert_rule_test:
+      - eval_time: 600s
+        alertname: RtmdNoSuccessfulCycle
+        exp_alerts: []
+      - eval_time: 1000s         # 400 s old: not above 2 Ts
+        alertname: RtmdNoSuccessfulCycle
+        exp_alerts: []
+      - eval_time: 1200s         # 600 s old, above 2 Ts since 1000 s (> 1 min)
+        alertname: RtmdNoSuccessfulCycle
+        exp_alerts:
+          - exp_labels: {severity: critical, job: rtmd, instance: "mold-pc:9810"}
+            exp_annotations:
+              summary: "rtmd mold-pc:9810: no successful control cycle for 2 Ts"
+              description: "The last successful control cycle is 10m 0s old (Ts = 200 s)."
+  - interval: 15s              # a healthy daemon: the timestamp follows the clock
+    input_series:
+      - series: 'rtmd_last_successful_cycle_timestamp_seconds{job="rtmd", instance="mold-pc:9810"}'
+        values: '0+15x200'
+    alert_rule_test:
+      - eval_time: 45m
+        alertname: RtmdNoSuccessfulCycle
+        exp_alerts: []
+
+  # ---- RtmdInterlockActive: overtemp latches at 1 min, reset at 3 min; estop never
+  - interval: 15s
+    input_series:
+      - series: 'rtmd_interlock_active{job="rtmd", instance="mold-pc:9810", code="overtemp"}'
+        values: '0x3 1x8 0x8'
+      - series: 'rtmd_interlock_active{job="rtmd", instance="mold-pc:9810", code="estop"}'
+        values: '0x20'
+    alert_rule_test:
+      - eval_time: 30s
+        alertname: RtmdInterlockActive
+        exp_alerts: []
+      - eval_time: 2m
+        alertname: RtmdInterlockActive
+        exp_alerts:
+          - exp_labels: {severity: critical, job: rtmd, instance: "mold-pc:9810", code: overtemp}
+            exp_annotations:
+              summary: "rtmd mold-pc:9810: interlock overtemp latched"
+              description: "Heaters are off; clear the cause, then 'rtmd ctl reset'."
+      - eval_time: 4m
+        alertname: RtmdInterlockActive
+        exp_alerts: []
+
+  # ---- RtmdReferenceDeviation: T1 4.5 C below the reference for 15 min, T2 within 1 C
+  - interval: 1m
+    input_series:
+      - series: 'rtmd_reference_celsius{job="rtmd", instance="mold-pc:9810"}'
+        values: '120x30'
+      - series: 'rtmd_temperature_celsius{job="rtmd", instance="mold-pc:9810", channel="T1", role="control"}'
+        values: '119x5 115.5x25'
+      - series: 'rtmd_temperature_celsius{job="rtmd", instance="mold-pc:9810", channel="T2", role="control"}'
+        values: '119x30'
+      - series: 'rtmd_temperature_celsius{job="rtmd", instance="mold-pc:9810", channel="T8", role="auxiliary"}'
+        values: '100x30'       # auxiliary channels are not held to the band
+      - series: 'rtmd_control_state{job="rtmd", instance="mold-pc:9810", rtmd_control_state="auto"}'
+        values: '1x30'
+    alert_rule_test:
+      - eval_time: 10m          # off the band since 6 min: pending
+        alertname: RtmdReferenceDeviation
+        exp_alerts: []
+      - eval_time: 20m
+        alertname: RtmdReferenceDeviation
+        exp_alerts:
+          - exp_labels: {severity: warning, job: rtmd, instance: "mold-pc:9810", channel: T1, role: control}
+            exp_annotations:
+              summary: "rtmd mold-pc:9810: T1 off the reference by more than 3 C"
+              description: "T1 has deviated from the recipe reference by 4.5 C for 10 min in auto mode."
+  - interval: 1m               # the same deviation in manual mode: the operator holds the duties
+    input_series:
+      - series: 'rtmd_reference_celsius{job="rtmd", instance="mold-pc:9810"}'
+        values: '120x30'
+      - series: 'rtmd_temperature_celsius{job="rtmd", instance="mold-pc:9810", channel="T1", role="control"}'
+        values: '115.5x30'
+      - series: 'rtmd_control_state{job="rtmd", instance="mold-pc:9810", rtmd_control_state="auto"}'
+        values: '0x30'
+      - series: 'rtmd_control_state{job="rtmd", instance="mold-pc:9810", rtmd_control_state="manual"}'
+        values: '1x30'
+    alert_rule_test:
+      - eval_time: 20m
+        alertname: RtmdReferenceDeviation
+        exp_alerts: []
+
+  # ---- RtmdSensorMasked: T3 masked from 1 min on, T4 never
+  - interval: 15s
+    input_series:
+      - series: 'rtmd_sensor_masked{job="rtmd", instance="mold-pc:9810", channel="T3"}'
+        values: '0x3 1x16'
+      - series: 'rtmd_sensor_masked{job="rtmd", instance="mold-pc:9810", channel="T4"}'
+        values: '0x20'
+    alert_rule_test:
+      - eval_time: 1m30s        # masked for 45 s: pending
+        alertname: RtmdSensorMasked
+        exp_alerts: []
+      - eval_time: 4m
+        alertname: RtmdSensorMasked
+        exp_alerts:
+          - exp_labels: {severity: warning, job: rtmd, instance: "mold-pc:9810", channel: T3}
+            exp_annotations:
+              summary: "rtmd mold-pc:9810: thermocouple T3 masked"
+              description: "T3 reads open, short or out of range and is excluded from the observer."
+
+  # ---- RtmdSolverFallbacks: two fallbacks at 10 and 20 min, then none for an hour
+  - interval: 1m
+    input_series:
+      - series: 'rtmd_solver_fallbacks_total{job="rtmd", instance="mold-pc:9810"}'
+        values: '0x10 1x10 2x70'
+    alert_rule_test:
+      - eval_time: 9m
+        alertname: RtmdSolverFallbacks
+        exp_alerts: []
+      - eval_time: 30m
+        alertname: RtmdSolverFallbacks
+        exp_alerts:
+          - exp_labels: {severity: warning, job: rtmd, instance: "mold-pc:9810"}
+            exp_annotations:
+              summary: "rtmd mold-pc:9810: the MPC solver needed a fallback"
+              description: "2 control cycles in the last 30 min used the fallback solution."
+      - eval_time: 80m
+        alertname: RtmdSolverFallbacks
+        exp_alerts: []
+
+  # ---- RtmdBusErrorsRising: one timeout an hour is tolerated; a burst is not
+  - interval: 1m
+    input_series:
+      - series: 'rtmd_bus_errors_total{job="rtmd", instance="mold-pc:9810", kind="StationTimeout"}'
+        values: '0x59 1x30 1+1x10 11x20'
+      - series: 'rtmd_bus_errors_total{job="rtmd", instance="mold-pc:9810", kind="StaleDataError"}'
+        values: '0x120'
+    alert_rule_test:
+      - eval_time: 80m
+        alertname: RtmdBusErrorsRising
+        exp_alerts: []
+      - eval_time: 100m         # 9 new timeouts between 90 and 100 min
+        alertname: RtmdBusErrorsRising
+        exp_alerts:
+          - exp_labels: {severity: warning, job: rtmd, instance: "mold-pc:9810"}
+            exp_annotations:
+              summary: "rtmd mold-pc:9810: station I/O errors rising"
+              description: "9 station I/O errors in the last 10 min."
+      - eval_time: 115m         # quiet again for more than 10 min
+        alertname: RtmdBusErrorsRising
+        exp_alerts: []
