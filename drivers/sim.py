@@ -564,7 +564,10 @@ class SimStation:
         if restarted or verdict.restarted:
             self.rearms += 1
             await self.arm_watchdog(self.watchdog_timeout_s)
-        return decode_image(m.image, received_at=m.time_s, extra={"station_restarted": restarted or verdict.restarted})
+        extra: dict[str, Any] = {"station_restarted": restarted or verdict.restarted}
+        if m.plant.settings.cavity != "empty":  # the plant reports the resin's cure (records, run summary)
+            extra["degree_of_cure"] = m.plant.degree_of_cure()
+        return decode_image(m.image, received_at=m.time_s, extra=extra)
 
     async def write_duties(self, duties: NDArray[np.float64]) -> None:
         """Write all 20 duties (0..1) at once."""

@@ -15,6 +15,7 @@ file's folder; relative output paths (records, checkpoint, socket) to
 from __future__ import annotations
 
 import copy
+import math
 import os
 import re
 import tomllib
@@ -23,13 +24,15 @@ from typing import Any, Literal, Mapping
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from rtmd.safety.settings import SafetySettings
+
 __all__ = [
     "ConfigError",
     "StationConfig",
     "MoldConfig",
     "ModelConfig",
     "ControllerConfig",
-    "SafetyConfig",
+    "safety_settings_for",
     "ServiceConfig",
     "MetricsConfig",
     "RecordsConfig",
@@ -51,10 +54,14 @@ ENV_NESTING = "__"
 PAPER_TS_S = 200.0
 #: Highest TCP port number.
 MAX_PORT = 65535
+#: A derived heartbeat timeout spans this many supervision ticks when the tick is long.
+HEARTBEAT_TICKS_WHEN_DERIVED = 2
 
 
 #: A validator's message naming a sub-key path of its section ("settings.horizon: ...").
 _NESTED_KEY = re.compile(r"^((?:settings|options)(?:\.\w+)+): (.*)$", re.S)
+#: A whole-file validator's message naming a full key path ("safety.tick_s: ...").
+_ROOT_KEY = re.compile(r"^([a-z]\w*(?:\.\w+)+): (.*)$", re.S)
 
 
 class ConfigError(ValueError):
@@ -127,18 +134,6 @@ class ControllerConfig(_Section):
             loc = ".".join(str(p) for p in e["loc"]) or "<root>"
             msg = "unknown key" if e["type"] == "extra_forbidden" else e["msg"].removeprefix("Value error, ")
             raise ValueError(f"settings.{loc}: {msg}") from None
-
-
-class SafetyConfig(_Section):
-    """Interlock limits the daemon enforces itself (the Supervisor of rtmd.safety adds its own).
-
-    ``over_temperature_c``: any valid thermocouple above it latches heaters off, C.
-    ``min_valid_control_sensors``: fewer valid control sensors latch heaters off.
-    """
-
-    over_temperature_c: float = Field(default=230.0, gt=0, le=400)
-    min_valid_control_sensors: int = Field(default=1, ge=1, le=14)
-    settings: dict[str, Any] = Field(default_factory=dict)
 
 
 class ServiceConfig(_Section):
@@ -219,7 +214,7 @@ class DaemonConfig(_Section):
     mold: MoldConfig = MoldConfig()
     model: ModelConfig = ModelConfig()
     controller: ControllerConfig = ControllerConfig()
-    safety: SafetyConfig = SafetyConfig()
+    safety: SafetySettings = SafetySettings()
     service: ServiceConfig = ServiceConfig()
     metrics: MetricsConfig = MetricsConfig()
     records: RecordsConfig = RecordsConfig()
@@ -237,6 +232,7 @@ class DaemonConfig(_Section):
                 "trips between two kicks")
         if self.service.supervision_period_s > self.model.Ts_s:
             raise ValueError("service.supervision_period_s must not exceed model.Ts_s")
+        safety_settings_for(self.safety, self.service.supervision_period_s)
         return self
 
     def resolve_paths(self, base: Path) -> "DaemonConfig":
@@ -254,6 +250,39 @@ class DaemonConfig(_Section):
             "checkpoint": self.checkpoint.model_copy(update={"path": fix(self.checkpoint.path, state)}),
             "operator": self.operator.model_copy(update={"socket_path": fix(self.operator.socket_path, state)}),
         })
+
+
+def safety_settings_for(safety: SafetySettings, supervision_period_s: float) -> SafetySettings:
+    """The ``[safety]`` settings as the supervisor runs them: its tick is the supervision period.
+
+    ``tick_s`` follows ``service.supervision_period_s`` (plant s); a ``heartbeat_timeout_s`` left at
+    its default is raised to two ticks when the tick is longer than the default allows (a heartbeat
+    can only be judged stale between two reads). Everything is validated again with that tick.
+
+    Raises
+    ------
+    ValueError
+        ``safety.<field>: reason`` when the settings do not fit the supervision period (an explicit
+        ``safety.tick_s`` other than the period, or a window shorter than the ticks it needs).
+    """
+    if "tick_s" in safety.model_fields_set and not math.isclose(safety.tick_s, supervision_period_s):
+        raise ValueError(f"safety.tick_s: {safety.tick_s:g} s must equal service.supervision_period_s "
+                         f"({supervision_period_s:g} s) or be left out (it follows the supervision period)")
+    data = safety.model_dump()
+    data["tick_s"] = float(supervision_period_s)
+    if "heartbeat_timeout_s" not in safety.model_fields_set:
+        data["heartbeat_timeout_s"] = max(safety.heartbeat_timeout_s,
+                                          HEARTBEAT_TICKS_WHEN_DERIVED * float(supervision_period_s))
+    try:
+        return SafetySettings.model_validate(data)
+    except ValidationError as err:
+        e = err.errors()[0]
+        msg = e["msg"].removeprefix("Value error, ")
+        first = msg.split(" ", 1)[0]
+        loc = ".".join(str(p) for p in e["loc"]) or (first if first in SafetySettings.model_fields else "<root>")
+        raise ValueError(f"safety.{loc}: {msg} "
+                         f"(with the supervision tick service.supervision_period_s = {supervision_period_s:g} s)"
+                         ) from None
 
 
 def _parse_env_value(raw: str) -> Any:
@@ -293,6 +322,8 @@ def _format(err: ValidationError, source: str) -> str:
         nested = _NESTED_KEY.match(msg)
         if nested:  # a nested model validated inside a validator names its own sub-path
             loc, msg = f"{loc}.{nested.group(1)}", nested.group(2)
+        elif loc == "<root>" and (rooted := _ROOT_KEY.match(msg)):
+            loc, msg = rooted.group(1), rooted.group(2)
         lines.append(f"  {loc}: {msg}")
     return "\n".join(lines)
 

@@ -20,10 +20,14 @@ controller step with the recipe's reference over the horizon -> validate the
 duties (range, rate limit) -> write -> record (one SQLite transaction) ->
 checkpoint. Any exception in a cycle switches every heater off (zero duties,
 enable off), raises an alarm and latches the loop in ``fault``; supervision
-goes on. The supervision tick reads the inputs, evaluates the interlocks
-(over-temperature, bus loss, sensor count, e-stop, station watchdog) and kicks
-the station's watchdog and systemd's only while the control cycle is alive
-(its last success younger than 1.5 Ts).
+goes on. The supervision tick reads the inputs, evaluates every interlock of
+:class:`rtmd.safety.interlocks.Supervisor` (``docs/safety.md``) on the duties
+and enable in force over the last interval, and kicks the station's watchdog
+and systemd's only while the control cycle is alive (its last success younger
+than 1.5 Ts). A trip drops the enable and writes zero duties; otherwise the
+verdict's failed sensors are masked from the observer, the recipe's soak band
+and the controller, and its excluded heaters get Umax = 0 (the MPC
+redistributes their power over the neighbours).
 
 Modes: ``idle`` (no run, heaters off), ``auto`` (recipe + controller),
 ``manual`` (operator duties held; the observer keeps running on the applied
@@ -57,8 +61,7 @@ from drivers.station import (
 from rtmd import __version__
 from rtmd.control.base import ControlInputs, Controller, build_controller
 from rtmd.daemon.checkpoint import Checkpoint, read_checkpoint, resume_decision, write_checkpoint
-from rtmd.daemon.config import DaemonConfig
-from rtmd.daemon.interlocks import INTERLOCK_CODES, BuiltinInterlocks
+from rtmd.daemon.config import DaemonConfig, safety_settings_for
 from rtmd.daemon.metrics import DaemonMetrics
 from rtmd.daemon.notify import SystemdNotifier
 from rtmd.daemon.records import CycleRecord, RunRecorder, RunSummary
@@ -66,6 +69,8 @@ from rtmd.estimation.observer import PerturbationObserver
 from rtmd.model.rom import ReducedOrderModel, RomError, load_rom, reference_rom
 from rtmd.mold import Mold, load_mold
 from rtmd.recipe import Recipe, RecipeRunner, load_recipe
+from rtmd.safety.alarms import Alarm, AlarmCode, AlarmEvent
+from rtmd.safety.interlocks import SENSOR_FAULT_CODES, SafetyVerdict, SupervisionInput, Supervisor
 
 __all__ = [
     "Components",
@@ -74,7 +79,10 @@ __all__ = [
     "ExplicitClockDriver",
     "Daemon",
     "check_time_scale",
+    "alarm_key",
     "ALIVE_FACTOR",
+    "INTERLOCK_CODES",
+    "DAEMON_ALARM_CODES",
 ]
 
 #: The control cycle is alive while its last success is younger than this many Ts.
@@ -83,10 +91,26 @@ ALIVE_FACTOR = 1.5
 CYCLE_READ_ATTEMPTS = 2
 #: Alarm code of a control cycle that raised.
 ALARM_CYCLE_FAILED = "control_cycle_failed"
+#: Alarm code of a supervision tick whose evaluation raised (heaters off: nothing judges the plant).
+ALARM_SUPERVISION_FAILED = "supervision_failed"
+#: Alarm code of a checkpoint that says the previous run ended in a fault.
+ALARM_PREVIOUS_FAULT = "previous_fault"
+#: The daemon's own alarm codes (the safety layer's are :class:`~rtmd.safety.alarms.AlarmCode`).
+DAEMON_ALARM_CODES = (ALARM_CYCLE_FAILED, ALARM_SUPERVISION_FAILED, ALARM_PREVIOUS_FAULT)
+#: Every code exported as ``rtmd_interlock_active{code}``.
+INTERLOCK_CODES = tuple(c.value for c in AlarmCode) + DAEMON_ALARM_CODES
+#: Plant seconds an operator reset's own evaluation is placed after the last supervision tick
+#: when both fall on the same instant (the supervisor needs strictly increasing time).
+RESET_EVAL_STEP_S = 1e-3
 #: Fraction of a period APScheduler may run a job late (misfire grace) when not configured.
 DEFAULT_MISFIRE_FRACTION = 0.5
 
 log = structlog.get_logger("rtmd.daemon")
+
+
+def alarm_key(alarm: Alarm) -> str:
+    """How an alarm is named in status, records and logs: ``code`` or ``code:source`` (``heater_open:U7``)."""
+    return alarm.code.value if alarm.source is None else f"{alarm.code.value}:{alarm.source}"
 
 
 # ---------------------------------------------------------------- assembly
@@ -208,10 +232,17 @@ class ControlLoop:
             if components.controller_name in ("extended", "symmetric") else []
         self.metrics = metrics or DaemonMetrics(sensor_ids=self.sensor_ids, sensor_roles=roles,
                                                 heater_ids=mold.heater_ids, virtual_ids=virtual)
-        self.interlocks = BuiltinInterlocks(
-            control_indices=list(self.control_idx), over_temperature_c=cfg.safety.over_temperature_c,
-            min_valid_control_sensors=cfg.safety.min_valid_control_sensors,
-            bus_loss_timeout_s=cfg.station.bus_loss_timeout_s, sensor_ids=self.sensor_ids)
+        self.aux_idx = np.asarray(mold.auxiliary_indices, dtype=int)
+        self.safety_settings = safety_settings_for(cfg.safety, cfg.service.supervision_period_s)
+        self.supervisor = Supervisor(self.safety_settings, mold)
+        self.verdict: SafetyVerdict | None = None
+        #: per heater upper duty bound from the safety layer (0: excluded open heater)
+        self.umax = np.ones(N_HEATERS)
+        #: per channel: failed according to the safety layer (masked from observer, soak and controller)
+        self.failed = np.zeros(len(self.sensor_ids), dtype=bool)
+        self._enabled = False                      # master enable written last
+        self._last_read_ok_t: float | None = None  # plant time of the last successful read
+        self._last_sup_t = -math.inf               # plant time of the last supervisor evaluation
         self.recorder = RunRecorder(cfg.records.path)
         self.wall = wall_clock
         # loop state
@@ -279,7 +310,9 @@ class ControlLoop:
                 self.observer = self.c.build_observer()
                 self.controller = self.c.build_controller()
         if cp is not None and cp.faulted:
-            self.alarms["previous_fault"] = cp.fault_reason or "fault"
+            self.alarms[ALARM_PREVIOUS_FAULT] = cp.fault_reason or "fault"
+        if cp is not None:
+            self._restore_safety(cp)
         self.mode = "idle"
         self._init_observer(snap, np.zeros(N_HEATERS))
 
@@ -301,7 +334,19 @@ class ControlLoop:
         self.manual_duties = None if cp.manual_duties is None else np.asarray(cp.manual_duties, dtype=float)
         self.mode = cp.mode
         self._next_sample_t = None
+        self._restore_safety(cp)
         self.recorder.add_event(cp.t_s, "resumed", {"reason": self.resume_reason})
+
+    def _restore_safety(self, cp: Checkpoint) -> None:
+        """Carry the safety layer's active alarms over a restart (a latched trip stays latched, a failed
+        sensor masked, an open heater excluded); its history restarts empty (the windows refill)."""
+        alarms = cp.extra.get("safety_alarms") if cp.mold_fingerprint in (None, self.mold_fingerprint) else None
+        if not alarms:
+            return
+        state = self.supervisor.get_state()
+        state["alarms"] = alarms
+        self.supervisor.set_state(state)
+        self._masks_from_alarms()
 
     async def shutdown(self, reason: str) -> None:
         """Heaters off, records flushed, STOPPING=1, station closed (idempotent)."""
@@ -330,7 +375,11 @@ class ControlLoop:
     # ---- helpers -------------------------------------------------------------
     def _seen(self, snap: InputSnapshot, t_s: float) -> None:
         self.last_snapshot = snap
-        self.interlocks.seen_ok(t_s)
+        self._last_read_ok_t = t_s if self._last_read_ok_t is None else max(self._last_read_ok_t, t_s)
+
+    def _usable(self, snap: InputSnapshot) -> NDArray[np.bool_]:
+        """(14,) readings the loop may use: the station says OK and the safety layer has not failed them."""
+        return self._valid(snap) & ~self.failed
 
     def _valid(self, snap: InputSnapshot) -> NDArray[np.bool_]:
         return snap.valid_mask()
@@ -365,6 +414,7 @@ class ControlLoop:
 
     async def _heaters_off_io(self) -> None:
         await self.station.write_duties(np.zeros(N_HEATERS))
+        self._enabled = False  # believed off from here on, even if the enable write below fails
         await self.station.set_enable(False)
 
     async def _heaters_off(self, t_s: float) -> None:
@@ -376,7 +426,7 @@ class ControlLoop:
         self.metrics.set_duties(self.u_prev, self.rated_w)
 
     async def _write(self, t_s: float, u: NDArray[np.float64]) -> None:
-        u = validate_duties(u)
+        u = np.minimum(validate_duties(u), self.umax)  # an excluded heater is never driven
         async with self._io:
             if self.mode == "fault":  # a trip came in while this cycle computed: heaters stay off
                 u = np.zeros(N_HEATERS)
@@ -385,39 +435,66 @@ class ControlLoop:
             self._note_duties(t_s, u)
             want = bool(np.any(u > 0))
             snap = self.last_snapshot
-            if snap is None or snap.enabled is None or snap.enabled != want:
+            if snap is None or snap.enabled is None or snap.enabled != want or self._enabled != want:
                 await self.station.set_enable(want)
+            self._enabled = want
         self.metrics.set_duties(u, self.rated_w)
 
-    async def _trip(self, t_s: float, reasons: dict[str, str]) -> None:
-        """Latch a fault: mode first (so no write can follow), heaters off, then the bookkeeping."""
-        new = {k: v for k, v in reasons.items() if k not in self.alarms}
+    async def _trip(self, t_s: float, reasons: dict[str, str], *, own: bool = True) -> None:
+        """Latch a fault: mode first (so no write can follow), heaters off, then the bookkeeping.
+
+        ``reasons``: alarm key -> message. ``own``: they are the daemon's alarms (kept in
+        ``self.alarms``); otherwise they are the safety layer's trips, kept by the supervisor.
+        """
+        new = {k: v for k, v in reasons.items() if k not in self.alarms} if own else {}
         first = self.mode != "fault"
         self.mode = "fault"
         self.manual_duties = None
-        try:
-            await self._heaters_off(t_s)
-        except StationError as err:
-            log.error("heaters_off_failed", error=str(err))
-        self.alarms.update(reasons)
+        if first or new or not self._off_confirmed:  # while latched and confirmed off, no rewrite per tick
+            try:
+                await self._heaters_off(t_s)
+            except StationError as err:
+                log.error("heaters_off_failed", error=str(err))
+        if own:
+            self.alarms.update(reasons)
         if first:
             self.fault_reason = "; ".join(f"{k}: {v}" for k, v in reasons.items())
             log.error("fault_latched", reason=self.fault_reason, t_s=t_s)
         if self.recorder.run_id is not None:
             for code, msg in new.items():
-                self.recorder.add_event(t_s, "alarm", {"code": code, "message": msg})
-        self.metrics.set_interlocks({c: c in self.alarms for c in INTERLOCK_CODES})
-        self.metrics.alarms.set(len(self.alarms))
+                self.recorder.add_event(t_s, "alarm", {"kind": "raised", "code": code, "message": msg})
+        self._publish_alarms()
         self.metrics.state.state("fault")
         if first or new:
             self._write_checkpoint(t_s)
 
+    def _publish_alarms(self) -> None:
+        """Interlock gauges, the active-alarm count and the masked channels, from both alarm sources."""
+        sup = self.supervisor.alarms
+        active = {a.code.value for a in sup} | set(self.alarms)
+        self.metrics.set_interlocks({c: c in active for c in INTERLOCK_CODES})
+        self.metrics.alarms.set(len(sup) + len(self.alarms))
+
+    def _masks_from_alarms(self) -> None:
+        """Failed channels and excluded heaters from the supervisor's active alarms (after a reset or restore)."""
+        failed = np.zeros(len(self.sensor_ids), dtype=bool)
+        umax = np.ones(N_HEATERS)
+        for a in self.supervisor.alarms:
+            if a.code in SENSOR_FAULT_CODES and a.source in self.sensor_ids:
+                failed[self.sensor_ids.index(a.source)] = True
+            elif a.code is AlarmCode.HEATER_OPEN and a.source in self.mold.heater_ids:
+                umax[self.mold.heater_ids.index(a.source)] = 0.0
+        self.failed, self.umax = failed, umax
+
+    def alarm_messages(self) -> dict[str, str]:
+        """Every active alarm, the daemon's and the safety layer's: key (``code[:source]``) -> message."""
+        out = dict(self.alarms)
+        out.update({alarm_key(a): f"{a.severity}: {a.message}" for a in self.supervisor.alarms})
+        return out
+
     def alive(self, t_s: float) -> bool:
         """Whether the control cycle's last success is younger than 1.5 Ts (plant s)."""
         return self.last_cycle_ok_t is not None and t_s - self.last_cycle_ok_t < ALIVE_FACTOR * self.Ts_s
-
-    def _heating(self) -> bool:
-        return self.mode in ("auto", "manual")
 
     # ---- supervision ---------------------------------------------------------
     async def supervision_tick(self, t_s: float) -> None:
@@ -430,12 +507,14 @@ class ControlLoop:
             snap = None
             self.metrics.bus_errors.labels(kind=type(err).__name__).inc()
             log.warning("supervision_read_failed", error=str(err), t_s=t_s)
-        verdict = self.interlocks.evaluate(t_s, snap, heating=self._heating())
-        if verdict.tripped:
-            await self._trip(t_s, verdict.trips)
+        # a failed read is a bus loss for the safety layer once reads have failed for bus_loss_timeout_s
+        # (the client already retried; the station's own watchdog covers the gap)
+        lost = snap is None and (self._last_read_ok_t is None
+                                 or t_s - self._last_read_ok_t >= self.cfg.station.bus_loss_timeout_s)
+        if snap is not None or lost:
+            await self._supervise(t_s, snap)
         if snap is not None:
-            valid = self._valid(snap)
-            self.metrics.set_readings(snap.temperatures_c, ~valid)
+            self.metrics.set_readings(snap.temperatures_c, ~self._usable(snap))
             self._sample(t_s, snap)
         # kick only while the control cycle is alive, or while latched with the heaters confirmed off
         # (then the station's watchdog would only add a second latch to outputs that are already 0)
@@ -449,6 +528,57 @@ class ControlLoop:
             if interval is not None and now - self._last_wd_wall >= interval:
                 self.notifier.watchdog()
                 self._last_wd_wall = now
+
+    def supervision_input(self, t_s: float, snap: InputSnapshot | None) -> SupervisionInput:
+        """What the supervisor judges at ``t_s``: the snapshot, the duties and enable written last (in force
+        over the interval ending now), the observer's virtual-node estimates and the recipe's reference."""
+        est = None if self.last_estimate is None else \
+            np.asarray(self.last_estimate.temperatures_c, dtype=float)[self.aux_idx]
+        ref, in_ramp = None, False
+        if self.runner is not None and self.mode == "auto" and not self.runner.state.finished:
+            st = self.runner.state
+            ref = self.runner.reference_at(t_s) if t_s >= st.t_s else st.reference_c
+            in_ramp = st.segment_kind == "ramp"
+        return SupervisionInput(t_s=t_s, snapshot=snap, duties=self.u_prev.copy(), enabled=self._enabled,
+                                estimates_c=est, reference_c=ref, in_ramp=in_ramp)
+
+    async def _supervise(self, t_s: float, snap: InputSnapshot | None) -> SafetyVerdict | None:
+        """Evaluate the safety layer once and act on its verdict; an evaluation that raises is a trip."""
+        try:
+            verdict = self.supervisor.evaluate(self.supervision_input(t_s, snap))
+        except Exception as err:  # noqa: BLE001 - nothing judges the plant any more: heaters off
+            self.metrics.cycle_failures.inc()
+            log.error("supervision_failed", error=f"{type(err).__name__}: {err}", t_s=t_s)
+            await self._trip(t_s, {ALARM_SUPERVISION_FAILED: f"{type(err).__name__}: {err}"})
+            return None
+        self._last_sup_t = t_s
+        await self._apply_verdict(t_s, verdict)
+        return verdict
+
+    async def _apply_verdict(self, t_s: float, verdict: SafetyVerdict) -> None:
+        """Log and record the verdict's events; trip, or apply its sensor masks and heater exclusions."""
+        self.verdict = verdict
+        self._log_alarm_events(verdict.events)
+        failed = np.zeros(len(self.sensor_ids), dtype=bool)
+        failed[list(verdict.failed_sensors)] = True
+        self.failed = failed
+        if verdict.heaters_off:
+            await self._trip(t_s, {alarm_key(a): a.message for a in verdict.trips}, own=False)
+            return
+        umax = verdict.umax
+        newly = (umax < self.umax) & (self.u_prev > 0)
+        self.umax = umax
+        if newly.any() and self.mode in ("auto", "manual"):
+            await self._write(t_s, self.u_prev)  # an excluded heater goes to 0 now, not at the next cycle
+        if verdict.events:
+            self._publish_alarms()
+
+    def _log_alarm_events(self, events: tuple[AlarmEvent, ...] | list[AlarmEvent]) -> None:
+        for ev in events:
+            d = ev.to_dict()
+            (log.warning if ev.kind == "raised" else log.info)(f"alarm_{ev.kind}", key=alarm_key(ev.alarm), **d)
+            if self.recorder.run_id is not None:
+                self.recorder.add_event(ev.t_s, "alarm", d)
 
     def _sample(self, t_s: float, snap: InputSnapshot) -> None:
         if self.recorder.run_id is None or self.runner is None:
@@ -489,7 +619,7 @@ class ControlLoop:
         snap = await self._read_for_cycle()
         self._seen(snap, t_s)
         mode_at_start = self.mode
-        valid = self._valid(snap)
+        valid = self._usable(snap)  # the station's status and the safety layer's failed sensors
         readings = snap.temperatures_c
         u_applied = self._applied_since_last_cycle(t_s)
         # the numerics run in a worker thread so the supervision keeps its period meanwhile
@@ -512,7 +642,7 @@ class ControlLoop:
                 ref = self.runner.reference_trajectory(t_s, self.horizon, self.Ts_s)  # type: ignore[union-attr]
                 result = await asyncio.to_thread(self.controller.step, ControlInputs(
                     estimate=est, readings_c=np.where(valid, readings, np.nan), valid=valid, reference_c=ref,
-                    u_prev=self.u_prev.copy(), umax=np.ones(N_HEATERS)))
+                    u_prev=self.u_prev.copy(), umax=self.umax.copy()))
                 u = self._limit(result.duties)
                 self.last_result = result
                 self.metrics.solve.observe(result.solve_time_s)
@@ -553,7 +683,8 @@ class ControlLoop:
                 readings_c=readings, status=[int(s) for s in snap.status], estimates_c=est.temperatures_c,
                 duties=self.u_prev, solver_status=None if result is None else result.status,
                 solve_time_s=None if result is None else result.solve_time_s, cycle_time_s=cycle_time,
-                alarms=sorted(self.alarms), degree_of_cure=snap.extra.get("degree_of_cure"), wall=self.wall()))
+                alarms=sorted(self.alarm_messages()), degree_of_cure=snap.extra.get("degree_of_cure"),
+                wall=self.wall()))
             self.cycle_no += 1
         log.info("control_cycle", t_s=round(t_s, 3), mode=self.mode,
                  segment=None if state is None else state.segment_name,
@@ -574,7 +705,7 @@ class ControlLoop:
             raise ValueError(f"controller returned invalid duties (shape {u.shape}, finite {np.isfinite(u).all()})")
         lo = np.maximum(0.0, self.u_prev - self.rate_limit)
         hi = np.minimum(1.0, self.u_prev + self.rate_limit)
-        return np.clip(u, lo, hi)
+        return np.minimum(np.clip(u, lo, hi), self.umax)
 
     def _record_failed_cycle(self, t_s: float, wall0: float) -> None:
         if self.recorder.run_id is None:
@@ -587,7 +718,7 @@ class ControlLoop:
                 reference_c=None, readings_c=np.full(n, np.nan) if snap is None else snap.temperatures_c,
                 status=[0] * n if snap is None else [int(s) for s in snap.status], estimates_c=None,
                 duties=self.u_prev, solver_status=None, solve_time_s=None,
-                cycle_time_s=time.perf_counter() - wall0, alarms=sorted(self.alarms), wall=self.wall()))
+                cycle_time_s=time.perf_counter() - wall0, alarms=sorted(self.alarm_messages()), wall=self.wall()))
             self.cycle_no += 1
         except Exception as err:  # noqa: BLE001 - the records must not stop the supervision
             log.error("record_failed", error=str(err))
@@ -614,7 +745,8 @@ class ControlLoop:
             observer_state=self.observer.get_state() if self.observer.initialized else None,
             controller_state=self.controller.get_state(),
             manual_duties=None if self.manual_duties is None else self.manual_duties.tolist(),
-            mold_fingerprint=self.mold_fingerprint, controller=self.c.controller_name, wall=self.wall())
+            mold_fingerprint=self.mold_fingerprint, controller=self.c.controller_name, wall=self.wall(),
+            extra={"safety_alarms": [a.to_dict() for a in self.supervisor.alarms]})
 
     def _write_checkpoint(self, t_s: float, cp: Checkpoint | None = None) -> None:
         try:
@@ -655,7 +787,10 @@ class ControlLoop:
             dict(zip(self.sensor_ids, self.last_estimate.temperatures_c.tolist())),
             "duties": dict(zip(self.mold.heater_ids, self.u_prev.tolist())),
             "power_w": float(self.u_prev @ self.rated_w),
-            "alarms": dict(self.alarms), "run_id": self.recorder.run_id, "cycle": self.cycle_no,
+            "alarms": self.alarm_messages(), "run_id": self.recorder.run_id, "cycle": self.cycle_no,
+            "masked_sensors": [self.sensor_ids[i] for i in np.flatnonzero(self.failed)],
+            "excluded_heaters": [self.mold.heater_ids[j] for j in np.flatnonzero(self.umax == 0)],
+            "safety_alarms": [a.to_dict() for a in self.supervisor.alarms],
             "resume_reason": self.resume_reason,
         }
 
@@ -677,7 +812,7 @@ class ControlLoop:
         snap = self.last_snapshot
         if snap is None:
             raise RuntimeError("no reading of the station yet")
-        valid = self._valid(snap)[self.control_idx]
+        valid = self._usable(snap)[self.control_idx]
         if not valid.any():
             raise RuntimeError("no valid control thermocouple: cannot start a recipe")
         start_c = float(np.mean(snap.temperatures_c[self.control_idx][valid]))
@@ -747,27 +882,43 @@ class ControlLoop:
         return {"mode": self.mode}
 
     async def _cmd_reset(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
-        if self.mode != "fault" and not self.alarms:
+        """Operator reset: station watchdog reset if tripped, one read + evaluation, then Supervisor.reset.
+
+        Refused (RuntimeError with one reason per trip whose cause is still present, nothing changed)
+        while the cause of a trip is present. Accepted: every latched alarm whose cause has gone is
+        cleared (failed sensors trusted again, excluded heaters re-included); a faulted run is closed
+        and the loop goes idle, heaters off.
+        """
+        if self.mode != "fault" and not self.alarms and not any(a.latching for a in self.supervisor.alarms):
             return {"mode": self.mode, "cleared": []}
-        snap = await self.station.read_inputs()
-        self._seen(snap, t_s)
-        if snap.watchdog_tripped:
-            await self.station.reset_watchdog()
+        try:
             snap = await self.station.read_inputs()
-        verdict = self.interlocks.evaluate(t_s, snap, heating=False)
-        still = {k: v for k, v in verdict.trips.items() if k != "station_watchdog" or snap.watchdog_tripped}
-        if still:
-            raise RuntimeError("cannot reset while the cause is present: " +
-                               "; ".join(f"{k}: {v}" for k, v in still.items()))
-        cleared = sorted(self.alarms)
+            self._seen(snap, t_s)
+            if snap.watchdog_tripped:
+                await self.station.reset_watchdog()
+                snap = await self.station.read_inputs()
+                self._seen(snap, t_s)
+        except StationError as err:
+            raise RuntimeError(f"reset refused: cannot read the station ({err})") from None
+        t_eval = max(t_s, self._last_sup_t + RESET_EVAL_STEP_S)
+        verdict = await self._supervise(t_eval, snap)
+        if verdict is None:
+            raise RuntimeError(f"reset refused: the safety evaluation failed ({self.alarms.get(ALARM_SUPERVISION_FAILED)})")
+        res = self.supervisor.reset(t_eval)
+        if not res.accepted:
+            raise RuntimeError("reset refused: " + "; ".join(res.reasons))
+        self._log_alarm_events(res.events)
+        cleared = sorted(self.alarms) + [alarm_key(e.alarm) for e in res.events]
         self.alarms.clear()
         self.fault_reason = None
-        if self.runner is not None or self.recorder.run_id is not None:
-            self._finish_run(t_s, "fault", "fault reset by the operator")
-        self.mode = "idle"
-        self.metrics.set_interlocks({c: False for c in INTERLOCK_CODES})
-        self.metrics.alarms.set(0)
-        return {"mode": "idle", "cleared": cleared}
+        self._masks_from_alarms()
+        if self.mode == "fault":
+            if self.runner is not None or self.recorder.run_id is not None:
+                self._finish_run(t_s, "fault", "fault reset by the operator")
+            self.mode = "idle"
+            self.metrics.state.state("idle")
+        self._publish_alarms()
+        return {"mode": self.mode, "cleared": cleared}
 
 
 # ---------------------------------------------------------------- explicit clock

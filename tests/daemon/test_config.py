@@ -31,10 +31,10 @@ def test_unknown_key_is_named() -> None:
 
 def test_out_of_range_value_is_named_with_reason() -> None:
     with pytest.raises(ConfigError) as err:
-        parse_config({"metrics": {"port": 70000}, "safety": {"over_temperature_c": -5}})
+        parse_config({"metrics": {"port": 70000}, "safety": {"overtemp_limit_c": -5}})
     text = str(err.value)
     assert "metrics.port: Input should be less than or equal to 65535" in text
-    assert "safety.over_temperature_c: Input should be greater than 0" in text
+    assert "safety.overtemp_limit_c: Input should be greater than or equal to 50" in text
 
 
 def test_cross_check_watchdog_against_supervision() -> None:

@@ -44,39 +44,84 @@ def test_exception_in_a_cycle_switches_heaters_off_and_supervision_goes_on(tmp_p
     asyncio.run(main())
 
 
-def test_over_temperature_trips_heaters_off(tmp_path: Path, components) -> None:
-    cfg = make_config(tmp_path, safety={"over_temperature_c": 30.0})
+#: Over-temperature limit of these tests, C (the settings' lowest allowed), and the injected drift, C/s.
+TEST_OVERTEMP_C = 50.0
+DRIFT_C_PER_S = 0.2
+#: Plant time after the fault is removed before the reset is asked (the observer settles), s.
+RECOVERY_S = 1000.0
+
+
+def test_over_temperature_trips_heaters_off_and_reset_waits_for_the_cause(tmp_path: Path, components) -> None:
+    cfg = make_config(tmp_path, safety={"overtemp_limit_c": TEST_OVERTEMP_C, "overtemp_reset_margin_c": 0.0})
 
     async def main():
         loop, drv, model = make_loop(cfg, components)
         await drv.start()
         loop.start_recipe(SHORT, drv.t_s)
-        await drv.run_until(drv.t_s + 1200.0)
+        await drv.run_until(drv.t_s + 400.0)
+        assert model.enabled and loop.mode == "auto"
+        model.set_sensor_fault(3, "drift", drift_c_per_s=DRIFT_C_PER_S)  # T3 creeps up to the limit
+        t_fault = drv.t_s
+        tripped_at = []
+
+        def watch(t):
+            if loop.mode == "fault" and not tripped_at:
+                tripped_at.append((t, float(loop.last_snapshot.temperatures_c[2]), model.enabled,
+                                   model.duty_counts.copy()))
+
+        await drv.run_until(t_fault + 300.0, on_tick=watch)
         st = loop.status(drv.t_s)
+        st["exposition"] = loop.metrics.exposition().decode()
+        # refused while T3 still reads above the limit, with the reason
+        with pytest.raises(RuntimeError, match=r"reset refused: overtemp \(T3\): cause still present"):
+            await loop.command("reset", {}, drv.t_s)
+        model.set_sensor_fault(3, None)
+        # the observer drank the drift too: its virtual-node estimates need a few cycles to come back
+        await drv.run_until(drv.t_s + RECOVERY_S)
+        res = await loop.command("reset", {}, drv.t_s)
         await loop.shutdown("test")
-        return st, model
+        return st, tripped_at, res, t_fault
 
-    st, model = asyncio.run(main())
-    assert st["mode"] == "fault" and "overtemp" in st["alarms"] and "above the limit 30.0 C" in st["alarms"]["overtemp"]
-    assert not model.enabled and np.all(model.duty_counts == 0)
+    st, tripped_at, res, t_fault = asyncio.run(main())
+    assert tripped_at, "the over-temperature never tripped"
+    t_trip, t3, enabled, duties = tripped_at[0]
+    # tripped on the first supervision tick that saw T3 at the limit, heaters off on that tick
+    assert t3 >= TEST_OVERTEMP_C and t3 < TEST_OVERTEMP_C + DRIFT_C_PER_S * cfg.service.supervision_period_s + 0.2
+    assert not enabled and np.all(duties == 0)
+    assert st["mode"] == "fault" and "overtemp:T3" in st["alarms"]
+    assert f"limit {TEST_OVERTEMP_C:g} C" in st["alarms"]["overtemp:T3"]
+    assert 'rtmd_interlock_active{code="overtemp"} 1.0' in st["exposition"]
+    assert 'rtmd_interlock_active{code="estop"} 0.0' in st["exposition"]
+    assert "rtmd_alarms_active 0.0" not in st["exposition"]
+    assert res["mode"] == "idle" and "overtemp:T3" in res["cleared"]
 
 
-def test_restart_after_a_fault_starts_idle_and_says_why(tmp_path: Path, components) -> None:
-    cfg = make_config(tmp_path, safety={"over_temperature_c": 26.0})
+def test_restart_after_a_fault_starts_idle_says_why_and_keeps_the_trip_latched(tmp_path: Path, components) -> None:
+    cfg = make_config(tmp_path, safety={"overtemp_limit_c": TEST_OVERTEMP_C})
 
     async def main():
         loop, drv, model = make_loop(cfg, components)
         await drv.start()
         loop.start_recipe(SHORT, drv.t_s)
-        await drv.run_until(drv.t_s + 600.0)
+        await drv.run_until(drv.t_s + 200.0)
+        model.set_sensor_fault(3, "drift", drift_c_per_s=DRIFT_C_PER_S)
+        await drv.run_until(drv.t_s + 300.0)
         assert loop.mode == "fault"
+        model.set_sensor_fault(3, None)
         await loop.shutdown("x")
         loop2, drv2, _ = make_loop(cfg, components, model=model)
         await drv2.start()
         st = loop2.status(drv2.t_s)
+        await drv2.run_until(drv2.t_s + 20.0)
+        st2 = loop2.status(drv2.t_s)
+        await drv2.run_until(drv2.t_s + RECOVERY_S)
+        res = await loop2.command("reset", {}, drv2.t_s)
         await loop2.shutdown("x")
-        return st
+        return st, st2, res
 
-    st = asyncio.run(main())
+    st, st2, res = asyncio.run(main())
     assert st["mode"] == "idle" and "ended in a fault" in st["resume_reason"]
     assert all(d == 0 for d in st["duties"].values())
+    # the latched trip came through the restart: the first tick latches the fault again until a reset
+    assert st2["mode"] == "fault" and "overtemp:T3" in st2["alarms"]
+    assert res["mode"] == "idle" and "overtemp:T3" in res["cleared"]
