@@ -67,8 +67,9 @@ __all__ = [
 
 #: (r, s) pairs tried (r output lags, s+1 input terms).
 ORDER_CANDIDATES: tuple[tuple[int, int], ...] = tuple((r, s) for r in (1, 2, 3) for s in (1, 2, 3))
-#: The smallest model whose held-out error is within this factor of the best is chosen.
-ORDER_PARSIMONY = 1.10
+#: The smallest model whose held-out error is within this factor of the best is chosen
+#: (fewer states: a faster QP and a better-conditioned perturbation observer).
+ORDER_PARSIMONY = 1.15
 #: Largest augmented state (r n_y + s n_u + n_p) a candidate may have (the MPC must stay fast).
 MAX_AUGMENTED_STATES = 150
 #: Largest condition number of the static gain from P to the control sensors (detectability).

@@ -17,6 +17,8 @@ from rtmd.mold import Mold
 __all__ = ["Resolution", "RESOLUTIONS", "Grid", "build_grid", "axis_edges"]
 
 MM = 1e-3
+#: Width of the cell layer centred on a cartridge plane, mm (about a cartridge bore diameter).
+CARTRIDGE_BORE_MM = 10.0
 
 
 @dataclass(frozen=True)
@@ -34,11 +36,11 @@ class Resolution:
                 raise ValueError(f"Resolution.{name} must be a positive number of mm, got {v!r}")
 
 
-#: Named resolutions: "test" (~6k cells, seconds per scenario) and "paper" (~64k cells,
+#: Named resolutions: "test" (~8k cells, seconds per scenario) and "paper" (~76k cells,
 #: the order of the paper's 76,952-node FE model).
 RESOLUTIONS: dict[str, Resolution] = {
     "coarse": Resolution(50.0, 50.0, 33.0),
-    "test": Resolution(25.0, 25.0, 20.0),
+    "test": Resolution(30.0, 30.0, 25.0),
     "paper": Resolution(10.0, 10.0, 10.0),
 }
 
@@ -126,6 +128,12 @@ def build_grid(mold: Mold, res: Resolution) -> Grid:
     yb = [st.y_mm[0], cav.y_mm[0], 0.0, cav.y_mm[1], st.y_mm[1]]
     z0, z1 = cav.z_mm
     zb = [st.z_mm[0], z0 - tc_layer, z0, z1, z1 + tc_layer, st.z_mm[1]]
+    # a cell layer centred on each cartridge plane, one bore wide, so every resolution
+    # places the cartridge heat at the same depth
+    for h in mold.heaters:
+        if h.kind == "cartridge" and h.z_mm is not None:
+            zb += [h.z_mm - CARTRIDGE_BORE_MM / 2, h.z_mm + CARTRIDGE_BORE_MM / 2]
+            xb += [h.x_mm - CARTRIDGE_BORE_MM / 2, h.x_mm + CARTRIDGE_BORE_MM / 2]
     xe = axis_edges(xb, res.dx_mm)
     ye = axis_edges(yb, res.dy_mm)
     ze = axis_edges(zb, res.dz_mm)

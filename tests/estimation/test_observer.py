@@ -61,8 +61,14 @@ def test_converges_from_wrong_initial_state(aug: AugmentedModel) -> None:
     assert first > 1.0
     assert err[CTRL].max() < 0.02
     # virtual nodes too, with no reading of their own, though slower: the sensors barely see the
-    # difference between heat entering through the cartridges and through the y belts
-    assert err.max() < 0.1 * 8.0
+    # difference between heat entering through the cartridges and through the y belts, so that
+    # direction decays over days of plant time (docs/rom.md); after 120 cycles (6.7 h) the worst
+    # virtual node keeps under 15 % of the initial offset and is still shrinking
+    assert err.max() < 0.15 * 8.0
+    for _ in range(60):
+        x = aug.A_m @ x + aug.B_m @ us[-1]
+        est = obs.update(aug.C_m[CTRL] @ x + AMBIENT_C, us[-1])
+    assert np.abs(est.y_rise_k - aug.C_m @ x).max() < err.max()
 
 
 def test_offset_free_under_constant_unmodelled_heat_loss(aug: AugmentedModel) -> None:
