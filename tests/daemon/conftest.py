@@ -9,6 +9,7 @@ import pytest
 from drivers.sim import SimStation, build_station_model
 from rtmd.daemon.config import DaemonConfig, parse_config
 from rtmd.daemon.service import Components, ControlLoop, ExplicitClockDriver, build_components
+from rtmd.recipe import Recipe
 
 #: Supervision period of the explicit-clock tests, plant s (coarser than the 1 s default for speed).
 TEST_SUPERVISION_S = 5.0
@@ -16,6 +17,29 @@ TEST_SUPERVISION_S = 5.0
 TEST_RATE_LIMIT = 0.3
 #: PWM cycles per plant step of the test station (speed; the mean duty is exact).
 TEST_PLANT_CYCLES = 10
+
+
+# Short recipe: 23 -> 35 C at 2 C/min (360 s), hold 1000 s; indicators over the hold.
+SHORT_TOML = """
+name = "short"
+[indicators]
+fitted_sensors = ["T1", "T2", "T3", "T4", "T5", "T6"]
+from_segment = "hold"
+[[segments]]
+kind = "ramp"
+name = "ramp"
+target_c = 35.0
+rate_c_per_min = 2.0
+[[segments]]
+kind = "hold"
+name = "hold"
+duration_s = 1000.0
+[[segments]]
+kind = "end"
+action = "heaters_off"
+"""
+#: The short recipe (hold 35 C) most loop tests run.
+SHORT = Recipe.from_toml(SHORT_TOML, source="short")
 
 
 def make_config(state: Path, **sections: Any) -> DaemonConfig:
@@ -35,6 +59,18 @@ def make_config(state: Path, **sections: Any) -> DaemonConfig:
 def components() -> Components:
     """Mold, reference ROM and controller factories of the default config (built once)."""
     return build_components(DaemonConfig())
+
+
+def warm_model(model: Any) -> Any:
+    """Advance a fresh station model by one plant step (heaters off) so its plant factorizes now.
+
+    The first plant step of a fresh model factorizes its conduction matrix (about 0.5 s of wall
+    time, in the event loop when a ModelClock drives it); at a high time scale that stall would
+    look like frozen readings and a stopped heartbeat to the supervision.
+    """
+    model.advance(model.plant_cycles_per_step * model.timing.pwm_cycle_s)
+    model.reset_watchdog()  # its power-on watchdog (10 s, not kicked while warming) tripped meanwhile
+    return model
 
 
 def make_loop(cfg: DaemonConfig, components: Components, scenario: str = "S1",

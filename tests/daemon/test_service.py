@@ -10,27 +10,9 @@ import pytest
 from rtmd.daemon.records import RecordsReader
 from rtmd.daemon.service import build_components, check_time_scale
 from rtmd.recipe import Recipe
-from tests.daemon.conftest import TEST_RATE_LIMIT, make_config, make_loop
+from tests.daemon.conftest import SHORT, TEST_RATE_LIMIT, make_config, make_loop
 
-# Short recipe: 23 -> 35 C at 2 C/min (360 s), hold 1000 s; indicators over the hold.
-SHORT = Recipe.from_toml("""
-name = "short"
-[indicators]
-fitted_sensors = ["T1", "T2", "T3", "T4", "T5", "T6"]
-from_segment = "hold"
-[[segments]]
-kind = "ramp"
-name = "ramp"
-target_c = 35.0
-rate_c_per_min = 2.0
-[[segments]]
-kind = "hold"
-name = "hold"
-duration_s = 1000.0
-[[segments]]
-kind = "end"
-action = "heaters_off"
-""")
+
 
 
 def test_short_recipe_is_followed_recorded_and_summarised(tmp_path: Path, components) -> None:
