@@ -190,3 +190,24 @@ def test_state_round_trip_reproduces_the_run():
     b.step(np.full(20, 0.3), 400.0)
     np.testing.assert_allclose(a.T, b.T, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(a.readings(), b.readings())
+
+
+@pytest.mark.slow
+def test_grid_convergence_test_vs_paper_resolution():
+    """Over a one-hour heat-up with changing duties, the test grid's sensor temperatures stay
+    within 1 C of the paper-scale grid (>= 50,000 cells)."""
+    rng = np.random.default_rng(0)
+    duties = [rng.uniform(0.5, 1.0, 20) for _ in range(18)]
+    traces = {}
+    for res in ("test", "paper"):
+        p = _plant(resolution=res)
+        out = []
+        for u in duties:
+            p.step(u, 200.0)
+            out.append(p.true_sensor_temperatures())
+        traces[res] = np.asarray(out)
+        if res == "paper":
+            assert p.grid.n_cells >= 50_000
+    rise = traces["paper"][-1] - 23.0
+    assert rise.min() > 80.0  # a real heat-up, not a trivial one
+    assert np.abs(traces["test"] - traces["paper"]).max() < 1.0
