@@ -1,0 +1,408 @@
+"""One closed-loop run of a scenario through the daemon's own control loop.
+
+The run is the daemon's code path, in process: a :class:`~rtmd.daemon.service.ControlLoop`
+(recipe runner -> Kalman perturbation observer -> controller -> validated duties ->
+station) over the in-process :class:`~drivers.sim.SimStation` of a
+:class:`~drivers.sim.StationModel` around the high-fidelity
+:class:`~rtmd.plant.thermal.ThermalPlant` (variable convection, thermocouple
+model, injection and exotherm in S2), driven by the
+:class:`~rtmd.daemon.service.ExplicitClockDriver`. The controller only ever sees
+the shipped reference ROM (identified on the nominal constant-h plant) and the
+station's readings; the plant's true temperatures are sampled beside the
+readings for judging only.
+
+Every ``sample_period_s`` (10 s, as the paper) the harness records the readings
+the daemon read, the true temperatures at the 14 thermocouple tips, the
+reference, the duties in force and the plant's electrical energy and degree of
+cure. The indicators (Eqs. RMSE_eq1..4) are computed from those samples over the
+recipe runner's own window (t_i, t_f), from the readings and from the truth.
+
+Bench speed-ups (:class:`BenchSettings`), all exact in what the loop sees at its
+10 s supervision ticks: the station refreshes its inputs every 2 s instead of
+100 ms, and the plant integrates ten 2 s PWM cycles (their mean duty) per 20 s
+step. Times plant s, temperatures C, energies kWh.
+"""
+from __future__ import annotations
+
+import asyncio
+import tempfile
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from drivers.sim import SimStation, StationModel, StationTiming
+from rtmd.daemon.config import DaemonConfig, parse_config
+from rtmd.daemon.records import RecordsReader
+from rtmd.daemon.service import Components, ControlLoop, ExplicitClockDriver, build_components
+from rtmd.experiment.indicators import JOULES_PER_KWH, Indicators, compute_indicators, max_abs_deviation
+from rtmd.experiment.overrides import PlantOverrides
+from rtmd.experiment.scenarios import Scenario, final_hold_index, get_scenario
+from rtmd.mold import load_mold
+from rtmd.plant.thermal import PlantSettings, ThermalPlant
+from rtmd.recipe import Recipe, RecipeRunner
+
+__all__ = [
+    "BenchSettings",
+    "RunSamples",
+    "RunResult",
+    "RunFailed",
+    "run_closed_loop",
+    "run_closed_loop_async",
+    "ProgressCallback",
+    "projected_end_s",
+]
+
+#: Progress callback: (plant time now, expected plant time at the end), s.
+ProgressCallback = Callable[[float, float], None]
+#: A run that has not finished this many times its expected length is stopped as failed.
+OVERRUN_FACTOR = 1.5
+#: Supervision ticks the frozen-sensor check of the safety layer spans on the bench. Its default (60 s)
+#: is 60 ticks of the daemon's 1 s supervision; at the bench's 10 s tick it would be 6 readings, which a
+#: noisy reading quantised to 0.1 C repeats by chance at a steady hold (a false "sensor stuck" alarm).
+FROZEN_WINDOW_TICKS = 60
+#: Length assumed for a recipe whose end cannot be projected (a guaranteed soak), plant s.
+FALLBACK_LENGTH_S = 86400.0
+#: Plant seconds advanced per call of the driver (the progress bar's granularity).
+CHUNK_S = 200.0
+
+
+class RunFailed(RuntimeError):
+    """The closed loop latched a fault or the recipe did not finish; the message says which and when."""
+
+
+@dataclass(frozen=True)
+class BenchSettings:
+    """How the bench runs the loop and the plant (fixed: a rerun gives the same figures).
+
+    Parameters
+    ----------
+    resolution : plant grid ("coarse", "test", "paper").
+    supervision_period_s : the daemon's supervision tick, plant s (a divisor of the sample period).
+    sample_period_s : period of the indicator samples, s (the paper: 10 s).
+    station_refresh_s : the sim station's input refresh, s (the real station: 0.1 s).
+    plant_cycles_per_step : 2 s PWM cycles integrated per plant step (their mean duty).
+    watchdog_timeout_s : the station watchdog the daemon arms, plant s.
+    seed : sensor-noise seed of the plant.
+
+    The safety layer runs as in the daemon, with its tick at the supervision period; its frozen-sensor
+    window is widened to :data:`FROZEN_WINDOW_TICKS` ticks so that it keeps the default's number of
+    readings.
+    """
+
+    resolution: str = "test"
+    supervision_period_s: float = 10.0
+    sample_period_s: float = 10.0
+    station_refresh_s: float = 2.0
+    plant_cycles_per_step: int = 10
+    watchdog_timeout_s: float = 60.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        ratio = self.sample_period_s / self.supervision_period_s
+        if not (self.supervision_period_s > 0 and ratio >= 1 and abs(ratio - round(ratio)) < 1e-9):
+            raise ValueError(f"BenchSettings: sample_period_s ({self.sample_period_s} s) must be a whole multiple "
+                             f"of supervision_period_s ({self.supervision_period_s} s)")
+
+    def timing(self) -> StationTiming:
+        """The sim station's timing: inputs and heartbeat every ``station_refresh_s``, 2 s PWM."""
+        base = StationTiming()
+        pwm = max(base.pwm_cycle_s, self.station_refresh_s)
+        return replace(base, refresh_s=self.station_refresh_s, pwm_cycle_s=pwm,
+                       heartbeat_period_s=max(base.heartbeat_period_s, self.station_refresh_s))
+
+
+@dataclass
+class RunSamples:
+    """The samples of a run, one row every ``sample_period_s`` from the recipe start.
+
+    Attributes
+    ----------
+    t_s : (k,) plant time, s.
+    readings_c : (k, 14) what the daemon read, C (NaN: unfitted or invalid).
+    true_c : (k, 14) the plant's noiseless temperatures at the thermocouple tips, C.
+    reference_c : (k,) the recipe's reference, C.
+    duties : (k, 20) duties in force, 0..1.
+    energy_kwh : (k,) electrical energy since the recipe start, kWh.
+    degree_of_cure : (k,) volume-averaged degree of cure of the panel (0 before injection).
+    """
+
+    t_s: NDArray[np.float64]
+    readings_c: NDArray[np.float64]
+    true_c: NDArray[np.float64]
+    reference_c: NDArray[np.float64]
+    duties: NDArray[np.float64]
+    energy_kwh: NDArray[np.float64]
+    degree_of_cure: NDArray[np.float64]
+
+
+@dataclass
+class RunResult:
+    """What one closed-loop run produced.
+
+    Attributes
+    ----------
+    scenario, controller : what ran.
+    overrides : the plant overrides (nominal: none).
+    controller_settings : the controller settings keys given (besides the defaults).
+    window_s : (t_i, t_f) from the recipe runner, s.
+    final_hold_s : (start, end) of the final hold, s.
+    fitted : the sensor ids the indicators use.
+    from_readings, from_truth : the indicators over ``fitted`` (Eqs. RMSE_eq1..4).
+    final_hold_max_dev_readings_c, final_hold_max_dev_true_c : max |T - T_ref| in the final hold, C.
+    energy_kwh : electrical energy from the recipe start to t_f, kWh.
+    degree_of_cure : at t_f (0 without resin).
+    samples : the samples.
+    rated_w : (20,) rated powers, W (to turn duties into power commands).
+    sensor_ids, heater_ids : channel names.
+    daemon_summary : the daemon's own run summary (from its records), as a dict.
+    alarms : alarms the daemon's safety layer raised during the run (records events).
+    n_cycles, n_fallbacks : control cycles, and those whose QP fell back.
+    max_solve_s : slowest controller step, wall s.
+    wall_s : wall time of the run, s.
+    """
+
+    scenario: str
+    controller: str
+    overrides: PlantOverrides
+    controller_settings: dict[str, Any]
+    window_s: tuple[float, float]
+    final_hold_s: tuple[float, float]
+    fitted: tuple[str, ...]
+    from_readings: Indicators
+    from_truth: Indicators
+    final_hold_max_dev_readings_c: float
+    final_hold_max_dev_true_c: float
+    energy_kwh: float
+    degree_of_cure: float
+    samples: RunSamples
+    rated_w: NDArray[np.float64]
+    sensor_ids: tuple[str, ...]
+    heater_ids: tuple[str, ...]
+    daemon_summary: dict[str, Any] | None
+    alarms: list[dict[str, Any]]
+    n_cycles: int
+    n_fallbacks: int
+    max_solve_s: float
+    wall_s: float
+    bench: BenchSettings = field(default_factory=BenchSettings)
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready figures of the run (no samples): keys named after the indicators."""
+        return {
+            "scenario": self.scenario,
+            "controller": self.controller,
+            "plant": self.overrides.label(),
+            "controller_settings": dict(self.controller_settings),
+            "resolution": self.bench.resolution,
+            "fitted_sensors": list(self.fitted),
+            "t_i_s": self.window_s[0],
+            "t_f_s": self.window_s[1],
+            "final_hold_s": list(self.final_hold_s),
+            "from_readings": self.from_readings.as_dict(),
+            "from_true_temperatures": self.from_truth.as_dict(),
+            "final_hold_max_abs_deviation_readings_c": self.final_hold_max_dev_readings_c,
+            "final_hold_max_abs_deviation_true_c": self.final_hold_max_dev_true_c,
+            "energy_kwh": self.energy_kwh,
+            "degree_of_cure": self.degree_of_cure,
+            "alarms": [f"{a.get('t_s', 0):.0f} s {a.get('code')}: {a.get('message')}" for a in self.alarms],
+            "n_cycles": self.n_cycles,
+            "n_fallbacks": self.n_fallbacks,
+            "max_solve_s": self.max_solve_s,
+            "wall_s": self.wall_s,
+        }
+
+
+def _config(state_dir: Path, controller: str, settings: dict[str, Any], bench: BenchSettings,
+            unfitted: list[str]) -> DaemonConfig:
+    """The daemon configuration of a bench run (state files in ``state_dir``, no exporter).
+
+    The safety layer is told which channels are not fitted (S2: T7..T14), and its frozen-sensor
+    window spans :data:`FROZEN_WINDOW_TICKS` supervision ticks (see :class:`BenchSettings`).
+    """
+    return parse_config({
+        "service": {"state_directory": str(state_dir), "supervision_period_s": bench.supervision_period_s},
+        "station": {"watchdog_timeout_s": bench.watchdog_timeout_s},
+        "controller": {"variant": controller, "settings": dict(settings)},
+        "records": {"sample_period_s": bench.sample_period_s},
+        "metrics": {"enabled": False},
+        "safety": {"unfitted_channels": list(unfitted),
+                   "frozen_window_s": FROZEN_WINDOW_TICKS * bench.supervision_period_s},
+    }, base=state_dir)
+
+
+def _station(components: Components, scenario: Scenario, overrides: PlantOverrides,
+             bench: BenchSettings) -> StationModel:
+    """The station model over a fresh plant set up for ``scenario`` with ``overrides``."""
+    mold = components.mold
+    base = PlantSettings(resolution=bench.resolution, convection="variable", cavity=scenario.cavity, seed=bench.seed)
+    plant = ThermalPlant(mold, overrides.apply(base, mold))
+    if scenario.inject_on_release:
+        if scenario.release_s is None:
+            raise ValueError(f"scenario {scenario.name}: injection on release needs a release time")
+        plant.schedule_injection(scenario.release_s)
+    fitted = np.zeros(len(mold.sensor_ids), dtype=bool)
+    fitted[scenario.fitted_indices(mold)] = True
+    return StationModel(plant, timing=bench.timing(), fitted=fitted, plant_cycles_per_step=bench.plant_cycles_per_step)
+
+
+def _alarms(records_path: Path) -> list[dict[str, Any]]:
+    """The alarm events the daemon recorded in the last run of ``records_path`` (raised ones only)."""
+    reader = RecordsReader(records_path)
+    try:
+        runs = reader.runs()
+        if not runs:
+            return []
+        return [dict(detail, t_s=t) for t, kind, detail in reader.events(runs[-1].id)
+                if kind == "alarm" and isinstance(detail, dict) and detail.get("kind") == "raised"]
+    finally:
+        reader.close()
+
+
+def projected_end_s(recipe: Recipe, runner: RecipeRunner, release_s: float | None) -> float:
+    """Plant time the recipe ends when its wait is released at ``release_s`` (a shadow runner plays it).
+
+    A guaranteed soak cannot be projected without readings: then the start plus :data:`FALLBACK_LENGTH_S`.
+    """
+    shadow = RecipeRunner(recipe)
+    shadow.set_state(runner.get_state())
+    t = shadow.state.t_s
+    if release_s is not None and release_s >= t:
+        if shadow.advance(release_s).waiting_for_operator:
+            shadow.release(release_s)
+    shadow.advance(t + FALLBACK_LENGTH_S)
+    window = shadow.indicator_window()
+    return window[1] if window is not None else t + FALLBACK_LENGTH_S
+
+
+async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
+                                overrides: PlantOverrides | None = None,
+                                controller_settings: dict[str, Any] | None = None,
+                                bench: BenchSettings | None = None,
+                                progress: ProgressCallback | None = None,
+                                state_dir: str | Path | None = None) -> RunResult:
+    """Run ``scenario`` with ``controller`` in closed loop (coroutine; see :func:`run_closed_loop`)."""
+    sc = get_scenario(scenario) if isinstance(scenario, str) else scenario
+    bench = bench or BenchSettings()
+    overrides = overrides or PlantOverrides()
+    settings = dict(controller_settings or {})
+    recipe = sc.load_recipe()
+    wall0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="rtmd-experiment-", dir=state_dir) as tmp:
+        mold = load_mold(None)
+        unfitted = [s for s in mold.sensor_ids if s not in sc.fitted]
+        cfg = _config(Path(tmp), controller, settings, bench, unfitted)
+        components = build_components(cfg)
+        mold = components.mold
+        model = _station(components, sc, overrides, bench)
+        plant = model.plant
+        loop = ControlLoop(cfg, SimStation(model, watchdog_timeout_s=bench.watchdog_timeout_s), components)
+        drv = ExplicitClockDriver(loop, model)
+        await drv.start()
+        t0 = drv.t_s
+        loop.start_recipe(recipe, t0)
+        runner = loop.runner
+        assert runner is not None
+        e0 = plant.ledger.electrical_j
+        rows: dict[str, list[Any]] = {k: [] for k in ("t", "y", "true", "ref", "u", "e", "cure")}
+        next_sample = t0
+        released = sc.release_s is None
+        solve_times: list[float] = []
+        n_fallbacks = 0
+        seen_result: list[Any] = [None]
+
+        async def on_tick(t: float) -> None:
+            nonlocal next_sample, released, n_fallbacks
+            res = loop.last_result
+            if res is not None and res is not seen_result[0]:
+                seen_result[0] = res
+                solve_times.append(float(res.solve_time_s))
+                n_fallbacks += int(bool(res.fallback))
+            if not released and t + 1e-9 >= sc.release_s:  # type: ignore[operator]
+                await loop.command("release", {}, t)
+                released = True
+            if t + 1e-9 >= next_sample:
+                snap = loop.last_snapshot
+                rows["t"].append(t)
+                rows["y"].append(np.where(snap.valid_mask(), snap.temperatures_c, np.nan))
+                rows["true"].append(model.true_temperatures())
+                rows["ref"].append(runner.reference_at(t))
+                rows["u"].append(loop.u_prev.copy())
+                rows["e"].append((plant.ledger.electrical_j - e0) / JOULES_PER_KWH)
+                rows["cure"].append(plant.degree_of_cure())
+                next_sample += bench.sample_period_s
+
+        await on_tick(t0)
+        expected = projected_end_s(recipe, runner, sc.release_s)
+        t_limit = t0 + OVERRUN_FACTOR * (expected - t0)
+        while loop.runner is not None and drv.t_s < t_limit:
+            if loop.mode == "fault":
+                break
+            await drv.run_until(min(drv.t_s + CHUNK_S, t_limit), on_tick=on_tick)
+            if progress is not None:
+                progress(drv.t_s - t0, expected - t0)
+        summary = loop.last_summary.as_dict() if loop.last_summary is not None else None
+        mode, reason = loop.mode, loop.fault_reason
+        n_cycles = loop.cycle_no
+        await loop.shutdown("experiment finished")
+        alarms = _alarms(cfg.records.path)
+    if mode == "fault":
+        raise RunFailed(f"{sc.name} with {controller} ({overrides.label()}): the loop latched a fault at "
+                        f"t = {drv.t_s:.0f} s: {reason}")
+    window = runner.indicator_window()
+    if window is None:
+        raise RunFailed(f"{sc.name} with {controller} ({overrides.label()}): the recipe did not finish by "
+                        f"t = {drv.t_s:.0f} s")
+    samples = RunSamples(
+        t_s=np.asarray(rows["t"]), readings_c=np.asarray(rows["y"]), true_c=np.asarray(rows["true"]),
+        reference_c=np.asarray(rows["ref"]), duties=np.asarray(rows["u"]),
+        energy_kwh=np.asarray(rows["e"]), degree_of_cure=np.asarray(rows["cure"]))
+    cols = sc.fitted_indices(mold)
+    t_i, t_f = window
+    hold_start = runner.segment_start_times()[final_hold_index(recipe)]
+    assert hold_start is not None
+    at_tf = int(np.flatnonzero(samples.t_s <= t_f + 1e-6)[-1])
+    ind = {}
+    for name, temps in (("readings", samples.readings_c), ("truth", samples.true_c)):
+        ind[name] = (compute_indicators(samples.t_s, temps[:, cols], samples.reference_c, t_i, t_f),
+                     max_abs_deviation(samples.t_s, temps[:, cols], samples.reference_c, hold_start, t_f))
+    return RunResult(
+        scenario=sc.name, controller=controller, overrides=overrides, controller_settings=settings,
+        window_s=(t_i, t_f), final_hold_s=(float(hold_start), t_f), fitted=tuple(sc.fitted),
+        from_readings=ind["readings"][0], from_truth=ind["truth"][0],
+        final_hold_max_dev_readings_c=ind["readings"][1], final_hold_max_dev_true_c=ind["truth"][1],
+        energy_kwh=float(samples.energy_kwh[at_tf]), degree_of_cure=float(samples.degree_of_cure[at_tf]),
+        samples=samples, rated_w=np.asarray(mold.rated_power_w, dtype=float),
+        sensor_ids=tuple(mold.sensor_ids), heater_ids=tuple(mold.heater_ids), daemon_summary=summary,
+        alarms=alarms, n_cycles=n_cycles, n_fallbacks=n_fallbacks, max_solve_s=max(solve_times, default=0.0),
+        wall_s=time.perf_counter() - wall0, bench=bench)
+
+
+def run_closed_loop(scenario: str | Scenario, controller: str, *, overrides: PlantOverrides | None = None,
+                    controller_settings: dict[str, Any] | None = None, bench: BenchSettings | None = None,
+                    progress: ProgressCallback | None = None, state_dir: str | Path | None = None) -> RunResult:
+    """Run ``scenario`` ("S1", "S2") with ``controller`` ("pid", "standard", "extended", "symmetric").
+
+    Parameters
+    ----------
+    scenario : the scenario or its name.
+    controller : the controller variant.
+    overrides : plant overrides (robustness); the controller and ROM stay nominal.
+    controller_settings : keys of :class:`~rtmd.control.base.ControllerSettings` (e.g. the solver).
+    bench : bench settings (resolution, periods, seed).
+    progress : called every 200 plant s with (elapsed, expected total), s.
+    state_dir : where the run's temporary records and checkpoint live (default: the system's temp).
+
+    Raises
+    ------
+    RunFailed
+        The loop latched a fault, or the recipe did not finish in 1.5 times its expected length.
+    ValueError
+        Unknown scenario or controller, bad overrides or settings.
+    """
+    return asyncio.run(run_closed_loop_async(scenario, controller, overrides=overrides,
+                                             controller_settings=controller_settings, bench=bench,
+                                             progress=progress, state_dir=state_dir))

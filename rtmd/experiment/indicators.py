@@ -1,0 +1,152 @@
+"""The paper's indicators of a run (section "Experimental analysis", Eqs. RMSE_eq1..4).
+
+Over the n fitted thermocouples, from temperatures sampled every 10 s
+(readings as the paper, or the plant's true temperatures at the same points):
+
+- Eq. RMSE_eq1, ``rmse_avg_stat_c``: spread of the n temperatures around their mean at t_f;
+- Eq. RMSE_eq2, ``rmse_ref_stat_c``: the n temperatures against the reference at t_f;
+- Eq. RMSE_eq3, ``rmse_avg_global_c``: spread around the mean over every sample in [t_i, t_f];
+- Eq. RMSE_eq4, ``rmse_ref_global_c``: against the reference over every sample in [t_i, t_f];
+
+plus ``max_abs_deviation_c``, the largest |T_i - T_ref| over the same samples.
+The sum over t of Eqs. RMSE_eq3/4 divided by (t_f - t_i) is, for samples at a
+fixed period, the mean over the samples: that is what is computed. "At t_f" is
+the last sample at or before t_f.
+
+Pure numpy; temperatures C, times s.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "Indicators",
+    "INDICATOR_KEYS",
+    "compute_indicators",
+    "max_abs_deviation",
+    "window_mask",
+    "JOULES_PER_KWH",
+]
+
+#: J per kWh.
+JOULES_PER_KWH = 3.6e6
+#: The four RMSE indicators of the paper's table, in its column order.
+INDICATOR_KEYS: tuple[str, ...] = ("rmse_avg_stat_c", "rmse_ref_stat_c", "rmse_avg_global_c", "rmse_ref_global_c")
+#: Slack on the window bounds, s (sample times are sums of float steps).
+WINDOW_SLACK_S = 1e-6
+
+
+@dataclass(frozen=True)
+class Indicators:
+    """The paper's indicators of one run over one window, C.
+
+    Attributes
+    ----------
+    rmse_avg_stat_c : Eq. RMSE_eq1, homogeneity at t_f.
+    rmse_ref_stat_c : Eq. RMSE_eq2, tracking at t_f.
+    rmse_avg_global_c : Eq. RMSE_eq3, homogeneity over [t_i, t_f].
+    rmse_ref_global_c : Eq. RMSE_eq4, tracking over [t_i, t_f].
+    max_abs_deviation_c : largest |T_i - T_ref| over [t_i, t_f].
+    n_samples : samples in [t_i, t_f].
+    t_i_s, t_f_s : the window, s.
+    """
+
+    rmse_avg_stat_c: float
+    rmse_ref_stat_c: float
+    rmse_avg_global_c: float
+    rmse_ref_global_c: float
+    max_abs_deviation_c: float
+    n_samples: int
+    t_i_s: float
+    t_f_s: float
+
+    def as_dict(self) -> dict[str, float | int]:
+        """The indicators as a JSON-ready dict (keys named after the indicators)."""
+        return asdict(self)
+
+
+def _check(times_s: ArrayLike, temps_c: ArrayLike, reference_c: ArrayLike
+           ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    t = np.asarray(times_s, dtype=float)
+    y = np.asarray(temps_c, dtype=float)
+    r = np.asarray(reference_c, dtype=float)
+    if t.ndim != 1:
+        raise ValueError(f"times_s must be one-dimensional, got shape {t.shape}")
+    if y.ndim != 2 or y.shape[0] != t.size:
+        raise ValueError(f"temps_c must have shape ({t.size}, n_sensors), got {y.shape}")
+    if y.shape[1] == 0:
+        raise ValueError("temps_c has no sensor column")
+    if r.shape != t.shape:
+        raise ValueError(f"reference_c must have shape {t.shape}, got {r.shape}")
+    if t.size > 1 and np.any(np.diff(t) <= 0):
+        raise ValueError("times_s must be strictly increasing")
+    return t, y, r
+
+
+def window_mask(times_s: NDArray[np.float64], t_i_s: float, t_f_s: float) -> NDArray[np.bool_]:
+    """Samples with t_i <= t <= t_f (bounds with a micro-second slack)."""
+    if not t_f_s >= t_i_s:
+        raise ValueError(f"indicator window must have t_f >= t_i, got [{t_i_s}, {t_f_s}] s")
+    return (times_s >= t_i_s - WINDOW_SLACK_S) & (times_s <= t_f_s + WINDOW_SLACK_S)
+
+
+def compute_indicators(times_s: ArrayLike, temps_c: ArrayLike, reference_c: ArrayLike,
+                       t_i_s: float, t_f_s: float) -> Indicators:
+    """The paper's indicators (Eqs. RMSE_eq1..4) and the max deviation from samples.
+
+    Parameters
+    ----------
+    times_s : (k,) strictly increasing sample times, s.
+    temps_c : (k, n) temperatures of the n fitted sensors, C (readings or true temperatures).
+    reference_c : (k,) reference at the sample times, C.
+    t_i_s, t_f_s : the window, s.
+
+    Raises
+    ------
+    ValueError
+        Bad shapes, no sample in the window, or a non-finite temperature in it (a failed
+        sensor must be left out of ``temps_c`` by the caller, not averaged as NaN).
+    """
+    t, y, r = _check(times_s, temps_c, reference_c)
+    sel = window_mask(t, t_i_s, t_f_s)
+    if not sel.any():
+        raise ValueError(f"no samples in the indicator window [{t_i_s}, {t_f_s}] s")
+    yw, rw = y[sel], r[sel]
+    bad = ~np.isfinite(yw)
+    if bad.any():
+        rows, cols = np.nonzero(bad)
+        raise ValueError(f"non-finite temperature in the indicator window: sensor column {int(cols[0])} "
+                         f"at t = {float(t[sel][rows[0]])} s")
+    if not np.all(np.isfinite(rw)):
+        raise ValueError("non-finite reference in the indicator window")
+    e_avg = yw - yw.mean(axis=1, keepdims=True)   # Eqs. RMSE_eq1/eq3: against T_avg,t
+    e_ref = yw - rw[:, None]                      # Eqs. RMSE_eq2/eq4: against T_ref,t
+    return Indicators(
+        rmse_avg_stat_c=float(np.sqrt(np.mean(e_avg[-1] ** 2))),
+        rmse_ref_stat_c=float(np.sqrt(np.mean(e_ref[-1] ** 2))),
+        rmse_avg_global_c=float(np.sqrt(np.mean(e_avg ** 2))),
+        rmse_ref_global_c=float(np.sqrt(np.mean(e_ref ** 2))),
+        max_abs_deviation_c=float(np.max(np.abs(e_ref))),
+        n_samples=int(sel.sum()),
+        t_i_s=float(t_i_s),
+        t_f_s=float(t_f_s),
+    )
+
+
+def max_abs_deviation(times_s: ArrayLike, temps_c: ArrayLike, reference_c: ArrayLike,
+                      t_from_s: float, t_to_s: float) -> float:
+    """Largest |T_i - T_ref| over the samples in [t_from, t_to] (e.g. a final hold), C.
+
+    Raises ValueError as :func:`compute_indicators`.
+    """
+    t, y, r = _check(times_s, temps_c, reference_c)
+    sel = window_mask(t, t_from_s, t_to_s)
+    if not sel.any():
+        raise ValueError(f"no samples in [{t_from_s}, {t_to_s}] s")
+    e = y[sel] - r[sel][:, None]
+    if not np.all(np.isfinite(e)):
+        raise ValueError(f"non-finite temperature or reference in [{t_from_s}, {t_to_s}] s")
+    return float(np.max(np.abs(e)))
