@@ -318,8 +318,12 @@ class MPCController:
             if self.settings.warm_start and self._plan is not None:
                 x0 = self._shift(self._plan).ravel()
                 y0 = self._shift_dual(self._dual) if (self._dual is not None and self.settings.warm_start_dual) else None
-            return self._solver.solve(prob.q, prob.l, prob.u, x0=x0, y0=y0)
-        return self._solver.solve(prob.q, prob.l, prob.u)
+            return self._solver.solve(prob.q, prob.l, prob.u, x0=x0, y0=y0, x_feasible=self.feasible_plan(prob))
+        return self._solver.solve(prob.q, prob.l, prob.u, x_feasible=self.feasible_plan(prob))
+
+    def feasible_plan(self, prob: MPCProblem) -> NDArray[np.float64]:
+        """A plan satisfying every constraint: hold the first move's lower bound (power-checked)."""
+        return np.tile(prob.lo0, self.nc)
 
     def step(self, inputs: ControlInputs) -> ControlResult:
         """Compute this cycle's duties (see the module docstring); raises ControlInputError on bad input."""

@@ -96,7 +96,7 @@ class ActiveSetRefiner:
     """
 
     def __init__(self, P: NDArray[np.float64] | sp.spmatrix, A: NDArray[np.float64] | sp.spmatrix, *,
-                 max_iter: int = 200, pdas_iter: int = 12, tol: float = 1e-9) -> None:
+                 max_iter: int = 1000, pdas_iter: int = 12, tol: float = 1e-9) -> None:
         self._P = _as_dense(P)
         self._A = sp.csr_matrix(A)
         self._Ad = self._A.toarray()
@@ -121,8 +121,16 @@ class ActiveSetRefiner:
         return x_unc - self._PinvAT[:, W] @ y, y
 
     def refine(self, q: NDArray[np.float64], l: NDArray[np.float64], u: NDArray[np.float64],
-               x0: NDArray[np.float64], y0: NDArray[np.float64] | None) -> tuple[NDArray[np.float64], NDArray[np.float64], bool, int]:
-        """Return (x, y, certified, iterations) starting from the guess (x0, y0) (OSQP signs: y > 0 at u)."""
+               x0: NDArray[np.float64], y0: NDArray[np.float64] | None,
+               x_feasible: NDArray[np.float64] | None = None,
+               ) -> tuple[NDArray[np.float64], NDArray[np.float64], bool, int]:
+        """Return (x, y, certified, iterations) starting from the guess (x0, y0) (OSQP signs: y > 0 at u).
+
+        When the primal-dual phase does not certify and a feasible point ``x_feasible`` is
+        given, a primal active-set method (Nocedal & Wright, Alg. 16.3) finishes from the
+        feasible point nearest the guess on the segment x_feasible -> x0; it keeps
+        feasibility and terminates with the exact optimum.
+        """
         n_c = self._A.shape[0]
         finite_u, finite_l = u < OSQP_INFINITY, l > -OSQP_INFINITY
         scale = 1.0 + float(np.max(np.abs(np.concatenate([u[finite_u], l[finite_l], [0.0]]))))
@@ -153,22 +161,59 @@ class ActiveSetRefiner:
                 return x, y_full, True, it
             if not (wrong_up.any() or wrong_lo.any() or viol_up.any() or viol_lo.any()):
                 break  # inconsistent working set (dependent rows, least-squares multipliers): give up
-            if it <= self.pdas_iter:
-                up = (up & ~wrong_up) | viol_up
-                lo = (lo & ~wrong_lo) | viol_lo
-                continue
-            if viol_up.any() or viol_lo.any():
-                excess = np.where(viol_up, Ax - u, 0.0) + np.where(viol_lo, l - Ax, 0.0)
-                k = int(np.argmax(excess))
-                if viol_up[k]:
-                    up[k] = True
-                else:
-                    lo[k] = True
-            else:
-                badness = np.where(wrong_up, -y_full, 0.0) + np.where(wrong_lo, y_full, 0.0)
-                k = int(np.argmax(badness))
-                up[k] = lo[k] = False
+            if it >= self.pdas_iter:
+                break
+            up = (up & ~wrong_up) | viol_up
+            lo = (lo & ~wrong_lo) | viol_lo
+        if x_feasible is not None:
+            return self._primal(q, l, u, x0, x_feasible, tol)
         return x, y_full, False, self.max_iter
+
+
+    def _primal(self, q: NDArray[np.float64], l: NDArray[np.float64], u: NDArray[np.float64],
+                x_guess: NDArray[np.float64], x_feas: NDArray[np.float64], tol: float
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64], bool, int]:
+        n_c = self._A.shape[0]
+        finite_u, finite_l = u < OSQP_INFINITY, l > -OSQP_INFINITY
+        x = self._along(x_feas, x_guess - x_feas, l, u, finite_u, finite_l)[0]
+        Ax = self._A @ x
+        up = finite_u & (Ax >= u - tol)
+        lo = finite_l & ~up & (Ax <= l + tol)
+        y_full = np.zeros(n_c)
+        for it in range(1, self.max_iter + 1):
+            W = np.flatnonzero(up | lo)
+            x_star, yW = self._kkt(q, W, self._A[W] @ x if W.size else np.zeros(0))
+            p = x_star - x
+            if np.max(np.abs(p)) <= tol:
+                y_full = np.zeros(n_c)
+                y_full[W] = yW
+                wrong = np.where(up, -y_full, 0.0) + np.where(lo, y_full, 0.0)
+                bad = np.flatnonzero(wrong > tol)
+                if bad.size == 0:
+                    return x_star, y_full, True, it
+                k = int(bad[0])  # lowest index (Bland's rule) against cycling on degenerate sets
+                up[k] = lo[k] = False
+                continue
+            x, block, at_upper = self._along(x, p, l, u, finite_u & ~up & ~lo, finite_l & ~up & ~lo)
+            if block >= 0:
+                (up if at_upper else lo)[block] = True
+        return x, y_full, False, self.max_iter
+
+    def _along(self, x: NDArray[np.float64], p: NDArray[np.float64], l: NDArray[np.float64],
+               u: NDArray[np.float64], check_u: NDArray[np.bool_], check_l: NDArray[np.bool_]
+               ) -> tuple[NDArray[np.float64], int, bool]:
+        """Largest step alpha in [0, 1] along p keeping the checked rows feasible (ratio test)."""
+        Ax, Ap = self._A @ x, self._A @ p
+        alpha, block, at_upper = 1.0, -1, False
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ru = np.where(check_u & (Ap > 0), (u - Ax) / Ap, np.inf)
+            rl = np.where(check_l & (Ap < 0), (l - Ax) / Ap, np.inf)
+        ku, kl = int(np.argmin(ru)), int(np.argmin(rl))
+        if ru[ku] < alpha:
+            alpha, block, at_upper = max(float(ru[ku]), 0.0), ku, True
+        if rl[kl] < alpha:
+            alpha, block, at_upper = max(float(rl[kl]), 0.0), kl, False
+        return x + alpha * p, block, at_upper
 
 
 class OsqpQP:
@@ -242,8 +287,13 @@ class OsqpQP:
         *,
         x0: NDArray[np.float64] | None = None,
         y0: NDArray[np.float64] | None = None,
+        x_feasible: NDArray[np.float64] | None = None,
     ) -> QPSolution:
-        """Update q, l, u, optionally warm start from (x0, y0), solve; never raises on failure."""
+        """Update q, l, u, optionally warm start from (x0, y0), solve; never raises on failure.
+
+        ``x_feasible``, a point known to satisfy the constraints, lets the exact refinement
+        fall back to its primal active-set phase.
+        """
         t0 = time.perf_counter()
         q = np.asarray(q, dtype=np.float64)
         if self.skip_if_unconstrained:
@@ -279,7 +329,7 @@ class OsqpQP:
         y = np.asarray(res.y, dtype=np.float64) if res.y is not None else None
         status = str(res.info.status)
         if solved and self._refiner is not None:
-            xr, yr, certified, n_ref = self._refiner.refine(q, l_c, u_c, x, y)
+            xr, yr, certified, n_ref = self._refiner.refine(q, l_c, u_c, x, y, x_feasible)
             if certified:
                 x, y = xr, yr
                 status = f"{status}, refined exactly ({n_ref} active-set steps)"
@@ -366,8 +416,12 @@ class HildrethQP:
             self._columns[row] = col
         return col
 
-    def solve(self, q: NDArray[np.float64], l: NDArray[np.float64], u: NDArray[np.float64]) -> QPSolution:
-        """Solve with the given q, l, u (cold start, lambda = 0, as in Wang 2009)."""
+    def solve(self, q: NDArray[np.float64], l: NDArray[np.float64], u: NDArray[np.float64], *,
+              x_feasible: NDArray[np.float64] | None = None) -> QPSolution:
+        """Solve with the given q, l, u (cold start, lambda = 0, as in Wang 2009).
+
+        ``x_feasible`` is passed to the exact refinement (see :class:`ActiveSetRefiner`).
+        """
         t0 = time.perf_counter()
         q = np.asarray(q, dtype=np.float64)
         l = np.asarray(l, dtype=np.float64)
@@ -430,7 +484,7 @@ class HildrethQP:
         if self._refiner is not None:
             l_c = np.clip(l, -OSQP_INFINITY, OSQP_INFINITY)
             u_c = np.clip(u, -OSQP_INFINITY, OSQP_INFINITY)
-            xr, yr, certified, n_ref = self._refiner.refine(q, l_c, u_c, x, y)
+            xr, yr, certified, n_ref = self._refiner.refine(q, l_c, u_c, x, y, x_feasible)
             if certified:
                 x, y, solved = xr, yr, True
                 status = f"{status}, refined exactly ({n_ref} active-set steps)"
