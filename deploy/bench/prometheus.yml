@@ -1,5 +1,5 @@
-# Prometheus for the HIL bench: scrapes the bench daemon on loopback every second (at S = 100 a
-# control cycle is 2 s of wall time). prometheus --config.file=deploy/bench/prometheus.yml
+# Prometheus for the HIL bench: scrapes the bench daemon on loopback every second (at S = 20 a
+# control cycle is 10 s of wall time). prometheus --config.file=deploy/bench/prometheus.yml
 #   --storage.tsdb.path=/tmp/rtmd-bench-tsdb --web.listen-address=127.0.0.1:9090
 global:
   scrape_interval: 1s

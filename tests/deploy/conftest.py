@@ -27,8 +27,8 @@ __all__ = ["ROOT", "require_tool", "RunningDaemon", "start_daemon", "scrape_name
 ROOT = Path(__file__).resolve().parents[2]
 #: The bench config the HIL recipe and these tests run (docs/hil-bench.md).
 BENCH_SIM = ROOT / "deploy" / "bench" / "sim.toml"
-#: Plant seconds per wall second of the test daemon: Ts = 200 s is 10 s of wall time (the in-process
-#: plant simulates ~90 plant s per wall s on one core here: S = 20 leaves the daemon most of it).
+#: Plant seconds per wall second of the test daemon: Ts = 200 s is 10 s of wall time. The in-process
+#: plant shares the daemon's core; S = 20 stays well below its speed (docs/benchmarks.md).
 BENCH_TIME_SCALE = 20.0
 #: Wall seconds a daemon may take from exec to its exporter listening (imports, ROM, controller).
 STARTUP_TIMEOUT_S = 60.0
