@@ -207,3 +207,60 @@ def test_state_roundtrip_is_json(mold: Mold, rom: AugmentedModel) -> None:
     assert other.get_state() == state
     with pytest.raises(ValueError, match="variant"):
         build_controller("standard", mold, rom, ControllerSettings()).set_state(state)
+
+
+def s1_reference_c(t_s: np.ndarray) -> np.ndarray:
+    """S1 recipe (scenarios.md): 2 C/min to 120 C, hold to 10000 s, 2 C/min to 180 C."""
+    first = np.minimum(AMBIENT_C + t_s / 30.0, 120.0)
+    second = np.minimum(120.0 + (t_s - 10000.0) / 30.0, 180.0)
+    return np.where(t_s < 10000.0, first, second)
+
+
+def _s1_iterations(mold: Mold, rom: AugmentedModel, warm: bool, n_steps: int) -> int:
+    ctrl = build_controller("standard", mold, rom, ControllerSettings(warm_start=warm))
+    x = x_prev = np.zeros(rom.n_states)
+    u = np.zeros(20)
+    total = 0
+    for k in range(n_steps):
+        ref = s1_reference_c(rom.Ts_s * (k + np.arange(1, NP + 1)))
+        res = ctrl.step(_inputs(rom, x, x_prev, ref, u, np.ones(20)))
+        assert res.status == "solved"
+        total += res.iterations
+        u = res.duties
+        x_prev, x = x, rom.A_m @ x + rom.B_m @ u
+    return total
+
+
+@pytest.mark.slow
+def test_warm_start_needs_fewer_iterations_over_s1(mold: Mold, rom: AugmentedModel) -> None:
+    n_steps = 70  # through the first hold into the second ramp
+    warm, cold = _s1_iterations(mold, rom, True, n_steps), _s1_iterations(mold, rom, False, n_steps)
+    print(f"S1 OSQP iterations warm {warm} cold {cold} ratio {warm / cold:.2f}")
+    assert warm < cold
+
+
+@pytest.mark.slow
+def test_offset_free_on_reference_rom(mold: Mold) -> None:
+    """The shipped ROM as the plant, with a constant loss it does not model; observer on T1..T6."""
+    from rtmd.model.rom import reference_rom
+
+    rom = reference_rom().augmented()
+    ctrl = build_controller("standard", mold, rom, ControllerSettings())
+    obs = PerturbationObserver(rom, measured=range(6), ambient_c=AMBIENT_C)
+    n_x = rom.n_states - rom.n_perturbations
+    loss = np.zeros(n_x)
+    loss[: rom.n_outputs] = -0.3  # K per step on the current outputs of the ARX state
+    x = np.zeros(rom.n_states)
+    u = np.zeros(20)
+    est = obs.initialize((rom.C_m @ x + AMBIENT_C)[:6], u)
+    target = 100.0
+    for _ in range(150):
+        y = rom.C_m @ x + AMBIENT_C
+        res = ctrl.step(ControlInputs(estimate=est, readings_c=y, valid=np.ones(14, bool),
+                                      reference_c=np.full(NP, target), u_prev=u, umax=np.ones(20)))
+        u = res.duties
+        x = rom.A_m @ x + rom.B_m @ u
+        x[:n_x] += loss
+        est = obs.update((rom.C_m @ x + AMBIENT_C)[:6], u)
+    y = rom.C_m @ x + AMBIENT_C
+    assert np.max(np.abs(y[mold.control_indices] - target)) < 0.05
