@@ -9,8 +9,10 @@
    each checked (stable, physical static gains) and scored by its free-run
    simulation error on the held-out run; the smallest model within
    :data:`ORDER_PARSIMONY` of the best score is chosen;
-4. the state space with the perturbation pattern (Eq. ROM_ss_eq_pert), refused
-   if P is not detectable from the control sensors;
+4. the state space with the perturbation pattern (Eq. ROM_ss_eq_pert): the heater
+   groups whose static gain to the control sensors is best conditioned
+   (:func:`~rtmd.model.rom.select_perturbation_pattern`), refused if P is not
+   detectable from the control sensors;
 5. the validation of :func:`validate_s1`: S1's reference profile followed by a
    feedforward + proportional duty on the VARIABLE-convection plant (which the
    ROM never saw); ROM alone vs ROM + perturbation observer vs the plant.
@@ -43,7 +45,7 @@ from rtmd.model.rom import (
     ReducedOrderModel,
     build_statespace,
     perturbation_gain_condition,
-    perturbation_pattern,
+    select_perturbation_pattern,
 )
 from rtmd.mold import Mold
 from rtmd.plant.thermal import PlantSettings, ThermalPlant
@@ -384,15 +386,17 @@ def identify(mold: Mold, *, resolution: str = "test", seed: int = DEFAULT_SEED,
     data_id = run(design, seed, "excitation")
     data_ho = run(heldout_design, seed + _HELDOUT_SEED_OFFSET, "held-out excitation")
     timings["data_generation_s"] = time.perf_counter() - t0
-    pattern, labels = perturbation_pattern(mold)
     output_ids, input_ids = list(mold.sensor_ids), list(mold.heater_ids)
+    ctrl = list(mold.control_indices)
     t1 = time.perf_counter()
     rows, chosen, arx = select_orders([data_id], data_ho, output_ids=output_ids, input_ids=input_ids,
-                                      n_p=pattern.shape[1], progress=progress)
+                                      n_p=len(ctrl), progress=progress)
     timings["order_selection_s"] = time.perf_counter() - t1
+    A, B, C = arx_state_matrices(arx)
+    pattern, labels, _ = select_perturbation_pattern(mold, static_gain(A, B, C)[ctrl])
     ss = build_statespace(arx, pattern, Ts_s=design.Ts_s, output_ids=output_ids, input_ids=input_ids)
     static = check_physical(ss.A, ss.B, ss.C, output_ids=output_ids, input_ids=input_ids)
-    cond = perturbation_gain_condition(ss, mold.control_indices)
+    cond = perturbation_gain_condition(ss, ctrl)
     if not cond < MAX_PERTURBATION_CONDITION:
         raise ModelRefusedError(f"model refused: perturbations {labels} are not detectable from the control "
                                 f"sensors (condition number of their static gain {cond:.3g} >= "

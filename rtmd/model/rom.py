@@ -20,25 +20,36 @@ The paper's P (Eq. ROM_ss_eq_pert) is the convection heat the nominal
 (h = 15 W/(m2 K)) model gets wrong. Here P is a vector of n_p heat powers in W
 (positive = heat the nominal model does not know of, e.g. less loss than
 h = 15 says, or the exotherm), each spread over one group of heaters that sit
-where that heat goes in or out: the cartridges of the upper block (upper
-face), the cartridges of the lower block (lower face), and each lateral belt
-(its own lateral face). So B_p = B Pi, with Pi[i, j] = 1 / (n_j rated_W_i) for
-heater i in group j (duty per W): P_j watts act like P_j extra watts shared
-equally by the heaters of group j. Why:
+where that heat goes in or out. So B_p = B Pi, with Pi[i, j] = 1 / (n_j
+rated_W_i) for heater i in group j (duty per W): P_j watts act like P_j extra
+watts shared equally by the heaters of group j.
 
-- detectable from the control sensors: n_p <= n_measured and the static gain
-  from P to the measured outputs is square and non-singular (checked at
-  identification, :func:`perturbation_gain_condition`), so the augmented
-  system (Eq. ROM_ss_eq_ext) is detectable and the observer's steady-state
-  innovation is zero: an MPC built on it is offset-free at the 6 sensors;
-- physical: P enters through the plant's own heat paths (B), so the
-  estimated perturbation moves the virtual nodes (T7..T14) the way real heat
-  gained or lost at that face does, which is what lets the observer estimate
-  them from T1..T6 alone;
+The groups are chosen from the identified model (:func:`select_perturbation_pattern`):
+the heaters are cut into physical atoms (each block's cartridges on either side
+of x = 0, each lateral belt) and, among the partitions of the atoms into
+n_measured connected groups of one kind (cartridges that share a block or a
+side of x = 0; belts on perpendicular faces, i.e. meeting at a corner), the one
+whose static gain from P to the measured sensors has the smallest condition
+number is taken: the P directions the sensors see most distinctly. Why:
+
+- offset-free and detectable: n_p = n_measured and the static gain from P to
+  the measured outputs is square and non-singular, so the augmented system
+  (Eq. ROM_ss_eq_ext) is detectable and the observer's steady-state innovation
+  is zero: an MPC built on it is offset-free at the sensors;
+- well conditioned: the one-face-per-group choice (upper cartridges, lower
+  cartridges, each belt; :func:`perturbation_pattern`) keeps a direction,
+  cartridges against the y belts, that the central sensors barely see
+  (condition number ~4e3), so its estimate converges over days of plant time
+  and is fitted to noise; the selected groups avoid it;
+- physical: P enters through the plant's own heat paths (B), and each group is
+  a contiguous heated region, so the estimated perturbation moves the virtual
+  nodes (T7..T14) the way real heat gained or lost there does, which is what
+  lets the observer estimate them from T1..T6 alone;
 - units: W, so the observer's random-walk covariance is stated in W^2 per step.
 
-If a mold has more groups than measured sensors, groups are merged (all belts
-into one, then everything into one) until n_p <= n_measured.
+If no such partition exists (fewer atoms than sensors, or too few sensors to
+keep cartridges and belts apart), the face groups of :func:`perturbation_pattern`
+are used (merged until n_p <= n_measured).
 """
 from __future__ import annotations
 
@@ -49,7 +60,7 @@ import os
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Sequence
+from typing import Iterator, Sequence
 
 import numpy as np
 import scipy.linalg as sla
@@ -64,6 +75,9 @@ __all__ = [
     "RomError",
     "ReducedOrderModel",
     "perturbation_pattern",
+    "perturbation_atoms",
+    "HeaterAtom",
+    "select_perturbation_pattern",
     "perturbation_gain_condition",
     "build_statespace",
     "load_rom",
@@ -72,6 +86,7 @@ __all__ = [
     "ROM_FORMAT_VERSION",
     "REFERENCE_ROM_NAME",
     "TS_MATCH_TOL_S",
+    "MAX_PARTITION_ATOMS",
 ]
 
 #: Version of the on-disk layout; bumped when the arrays or required keys change.
@@ -80,6 +95,9 @@ ROM_FORMAT_VERSION = 1
 REFERENCE_ROM_NAME = "reference_rom"
 #: Two sample times closer than this are the same, s.
 TS_MATCH_TOL_S = 1e-9
+#: Largest number of heater atoms whose partitions :func:`select_perturbation_pattern` enumerates
+#: (Bell-number growth: 12 atoms into 6 groups is ~1.3e6 partitions).
+MAX_PARTITION_ATOMS = 11
 #: Arrays stored in the .npz (all required).
 _ARRAY_NAMES = ("A", "B", "C", "Bp", "arx_a", "arx_b", "perturbation_pattern")
 #: Metadata keys a ROM file must carry.
@@ -93,10 +111,11 @@ class RomError(ValueError):
 
 
 def perturbation_pattern(mold: Mold, *, n_measured: int | None = None) -> tuple[NDArray[np.float64], list[str]]:
-    """Pi (n_u x n_p, duty per W) and group labels: how each perturbation power P_j enters.
+    """Pi (n_u x n_p, duty per W) and group labels of the one-face-per-group perturbations.
 
     Groups: cartridges of the upper block, cartridges of the lower block, one per
-    lateral belt (see the module docstring). Merged until n_p <= ``n_measured``
+    lateral belt (see the module docstring; the identification uses
+    :func:`select_perturbation_pattern`, this is its fallback). Merged until n_p <= ``n_measured``
     (default: the mold's number of control sensors).
     """
     limit = len(mold.control_indices) if n_measured is None else int(n_measured)
@@ -120,6 +139,143 @@ def perturbation_pattern(mold: Mold, *, n_measured: int | None = None) -> tuple[
                 Pi[idx, j] = 1.0 / (len(idx) * rated[idx])
             return Pi, [name for name, _ in groups]
     raise AssertionError("unreachable: the last candidate has one group")  # pragma: no cover
+
+
+@dataclass(frozen=True)
+class HeaterAtom:
+    """A physical heater region that is never split: heater indices, kind and where it sits."""
+
+    label: str
+    heaters: tuple[int, ...]
+    kind: str            # "cartridge" or "belt"
+    block: str = ""      # cartridges: "upper" / "lower"
+    side: str = ""       # cartridges: "x<0" / "x>0"
+    axis: str = ""       # belts: "x" or "y" (the face normal)
+    face: str = ""       # belts: "x-", "x+", "y-", "y+"
+    ids: tuple[str, ...] = ()
+
+
+def perturbation_atoms(mold: Mold) -> list[HeaterAtom]:
+    """The heater atoms P groups are built from: each block's cartridges on either side of x = 0, each belt."""
+    atoms: list[HeaterAtom] = []
+    for block, upper in (("upper", True), ("lower", False)):
+        for side, left in (("x<0", True), ("x>0", False)):
+            idx = tuple(i for i, h in enumerate(mold.heaters) if h.kind == "cartridge"
+                        and ((h.z_mm or 0.0) > 0) == upper and ((h.x_mm or 0.0) < 0) == left)
+            if idx:
+                atoms.append(HeaterAtom(f"{block} cartridges {side}", idx, "cartridge", block=block, side=side,
+                                   ids=tuple(mold.heaters[i].id for i in idx)))
+    for i, h in enumerate(mold.heaters):
+        if h.kind == "belt":
+            face = str(h.face)
+            atoms.append(HeaterAtom(f"belt {h.id} ({face})", (i,), "belt", axis=face[0], face=face, ids=(h.id,)))
+    return atoms
+
+
+def _adjacent(a: HeaterAtom, b: HeaterAtom) -> bool:
+    """Two atoms may share a group: cartridges of one block or one side of x = 0; belts meeting at a corner."""
+    if a.kind != b.kind:
+        return False
+    if a.kind == "cartridge":
+        return a.block == b.block or a.side == b.side
+    return a.axis != b.axis
+
+
+def _connected(group: list[int], atoms: list[HeaterAtom]) -> bool:
+    seen, todo = {group[0]}, [group[0]]
+    while todo:
+        k = todo.pop()
+        for j in group:
+            if j not in seen and _adjacent(atoms[k], atoms[j]):
+                seen.add(j)
+                todo.append(j)
+    return len(seen) == len(group)
+
+
+def _partitions(items: list[int], k: int) -> Iterator[list[list[int]]]:
+    """All partitions of ``items`` into exactly ``k`` non-empty blocks (lists of lists)."""
+    if not items:
+        if k == 0:
+            yield []
+        return
+    if k == 0 or len(items) < k:
+        return
+    first, rest = items[0], items[1:]
+    for p in _partitions(rest, k - 1):
+        yield [[first]] + p
+    for p in _partitions(rest, k):
+        for i in range(len(p)):
+            yield p[:i] + [[first] + p[i]] + p[i + 1:]
+
+
+def _group_label(group: list[int], atoms: list[HeaterAtom]) -> str:
+    members = [atoms[j] for j in group]
+    if len(members) == 1:
+        return members[0].label
+    if len(members) == sum(a.kind == members[0].kind for a in atoms):
+        return f"all {members[0].kind}s"
+    if members[0].kind == "belt":
+        return (f"belts {'+'.join(i for m in members for i in m.ids)} "
+                f"({', '.join(m.face for m in members)})")
+    blocks, sides = {m.block for m in members}, {m.side for m in members}
+    if len(blocks) == 1 and len(members) == 2:
+        return f"{members[0].block} cartridges"
+    if len(sides) == 1 and len(members) == 2:
+        return f"cartridges {members[0].side}"
+    return "cartridges " + " + ".join(f"{m.block} {m.side}" for m in members)
+
+
+def _pattern_of(groups: list[list[int]], rated: NDArray[np.float64]) -> NDArray[np.float64]:
+    Pi = np.zeros((rated.size, len(groups)))
+    for j, idx in enumerate(groups):
+        Pi[idx, j] = 1.0 / (len(idx) * rated[idx])
+    return Pi
+
+
+def select_perturbation_pattern(mold: Mold, gain_k_per_duty: NDArray[np.float64]
+                                ) -> tuple[NDArray[np.float64], list[str], float]:
+    """Pi (n_u x n_p, duty per W), group labels and condition number: the best-seen P groups.
+
+    Parameters
+    ----------
+    mold : the mold (heaters, control sensors).
+    gain_k_per_duty : (n_measured, n_u) static gain of the identified model from the duties to the
+        measured outputs, K per unit duty (C (I - A)^-1 B, rows of the measured sensors).
+
+    Returns
+    -------
+    (Pi, labels, condition number of ``gain_k_per_duty @ Pi``)
+
+    Notes
+    -----
+    Among the partitions of :func:`perturbation_atoms` into n_measured connected groups of one
+    kind (module docstring), the one with the smallest condition number of the static gain from P
+    (W) to the measured outputs. Without such a partition: :func:`perturbation_pattern`.
+    """
+    G = np.asarray(gain_k_per_duty, dtype=float)
+    rated = np.asarray(mold.rated_power_w, dtype=float)
+    if G.ndim != 2 or G.shape[1] != rated.size or G.shape[0] < 1 or not np.all(np.isfinite(G)):
+        raise ValueError(f"select_perturbation_pattern: gain must be a finite (n_measured, {rated.size}) "
+                         f"array, got shape {G.shape}")
+    atoms = perturbation_atoms(mold)
+    k = G.shape[0]
+    best: tuple[float, list[list[int]]] | None = None
+    if k <= len(atoms) <= MAX_PARTITION_ATOMS:
+        for part in _partitions(list(range(len(atoms))), k):
+            if not all(_connected(g, atoms) for g in part):
+                continue
+            groups = [[i for j in g for i in atoms[j].heaters] for g in part]
+            cond = float(np.linalg.cond(G @ _pattern_of(groups, rated)))
+            if np.isfinite(cond) and (best is None or cond < best[0]):
+                best = (cond, part)
+    if best is None:
+        Pi, labels = perturbation_pattern(mold, n_measured=k)
+        Gp = G @ Pi
+        cond = float(np.linalg.cond(Gp)) if Gp.shape[0] >= Gp.shape[1] else float("inf")
+        return Pi, labels, cond
+    part = sorted(best[1], key=lambda g: min(i for j in g for i in atoms[j].heaters))
+    groups = [sorted(i for j in g for i in atoms[j].heaters) for g in part]
+    return _pattern_of(groups, rated), [_group_label(g, atoms) for g in part], best[0]
 
 
 def perturbation_gain_condition(ss: StateSpace, measured: Sequence[int]) -> float:

@@ -47,7 +47,7 @@ def test_initialize_matches_readings_at_steady_state(aug: AugmentedModel) -> Non
 
 
 def test_converges_from_wrong_initial_state(aug: AugmentedModel) -> None:
-    n = 120
+    n = 60  # 3.3 h of plant time, less than one S1 run
     us = duty_sequence(n, 1)
     x = steady_state(aug, us[0])
     obs = PerturbationObserver(aug, ambient_c=AMBIENT_C)
@@ -60,15 +60,10 @@ def test_converges_from_wrong_initial_state(aug: AugmentedModel) -> None:
         first = err.max() if first is None else first
     assert first > 1.0
     assert err[CTRL].max() < 0.02
-    # virtual nodes too, with no reading of their own, though slower: the sensors barely see the
-    # difference between heat entering through the cartridges and through the y belts, so that
-    # direction decays over days of plant time (docs/rom.md); after 120 cycles (6.7 h) the worst
-    # virtual node keeps under 15 % of the initial offset and is still shrinking
-    assert err.max() < 0.15 * 8.0
-    for _ in range(60):
-        x = aug.A_m @ x + aug.B_m @ us[-1]
-        est = obs.update(aug.C_m[CTRL] @ x + AMBIENT_C, us[-1])
-    assert np.abs(est.y_rise_k - aug.C_m @ x).max() < err.max()
+    # virtual nodes too, with no reading of their own: every P direction is seen by the sensors
+    # (P-to-sensor gain condition ~250, docs/rom.md), so within the same 60 cycles the worst
+    # virtual node is under 1 % of the initial offset
+    assert err.max() < 0.01 * 8.0
 
 
 def test_offset_free_under_constant_unmodelled_heat_loss(aug: AugmentedModel) -> None:

@@ -15,9 +15,11 @@ from rtmd.model.rom import (
     RomError,
     build_statespace,
     load_rom,
+    perturbation_atoms,
     perturbation_gain_condition,
     perturbation_pattern,
     reference_rom,
+    select_perturbation_pattern,
 )
 from rtmd.mold import Mold
 
@@ -142,6 +144,67 @@ def test_pattern_merges_groups_when_sensors_are_few(mold: Mold) -> None:
     assert labels4 == ["upper cartridges", "lower cartridges", "all belts"]
     Pi1, labels1 = perturbation_pattern(mold, n_measured=2)
     assert labels1 == ["all heaters"] and Pi1.shape == (20, 1)
+
+
+def _gain_seen_per_atom(mold: Mold, seen: list[list[str]]) -> np.ndarray:
+    """(len(seen), 20) gain in K per unit duty: sensor j rises 1 mK per W put into any atom it sees."""
+    atoms = {a.label: a for a in perturbation_atoms(mold)}
+    rated = np.asarray(mold.rated_power_w, dtype=float)
+    G = np.zeros((len(seen), rated.size))
+    for j, labels in enumerate(seen):
+        for label in labels:
+            idx = list(atoms[label].heaters)
+            G[j, idx] = 1e-3 * rated[idx]
+    return G
+
+
+def test_atoms_cover_every_heater_once(mold: Mold) -> None:
+    atoms = perturbation_atoms(mold)
+    assert [a.label for a in atoms] == ["upper cartridges x<0", "upper cartridges x>0", "lower cartridges x<0",
+                                        "lower cartridges x>0", "belt U17 (y-)", "belt U18 (y+)",
+                                        "belt U19 (x-)", "belt U20 (x+)"]
+    assert sorted(i for a in atoms for i in a.heaters) == list(range(20))
+
+
+def test_selected_groups_are_the_ones_the_sensors_tell_apart(mold: Mold) -> None:
+    # sensors 0..3 each see one cartridge atom; sensor 4 sees the belts of the (x-, y-) corner, sensor 5
+    # those of the (x+, y+) corner: grouping the belts by those corners makes the P-to-sensor gain
+    # 1e-3 I (condition 1); any other admissible partition leaves two sensors with one P or one P unseen
+    G = _gain_seen_per_atom(mold, [["upper cartridges x<0"], ["upper cartridges x>0"], ["lower cartridges x<0"],
+                                   ["lower cartridges x>0"], ["belt U17 (y-)", "belt U19 (x-)"],
+                                   ["belt U18 (y+)", "belt U20 (x+)"]])
+    Pi, labels, cond = select_perturbation_pattern(mold, G)
+    assert labels == ["upper cartridges x<0", "upper cartridges x>0", "lower cartridges x<0",
+                      "lower cartridges x>0", "belts U17+U19 (y-, x-)", "belts U18+U20 (y+, x+)"]
+    np.testing.assert_allclose(G @ Pi, 1e-3 * np.eye(6), atol=1e-15)
+    assert cond == pytest.approx(1.0)
+    rated = np.asarray(mold.rated_power_w)
+    np.testing.assert_allclose((Pi * rated[:, None]).sum(axis=0), 1.0)   # each P_j is 1 W
+    assert np.all((Pi > 0).sum(axis=1) == 1)                             # each heater in one group
+
+
+def test_selected_groups_on_the_shipped_rom_are_well_conditioned(mold: Mold) -> None:
+    rom = reference_rom()
+    A, B, C = arx_state_matrices(rom.arx)
+    G = (C @ sla.solve(np.eye(A.shape[0]) - A, B))[list(mold.control_indices)]
+    Pi, labels, cond = select_perturbation_pattern(mold, G)
+    np.testing.assert_array_equal(Pi, rom.pattern)
+    assert tuple(labels) == rom.perturbation_labels
+    assert cond == pytest.approx(np.linalg.cond(G @ Pi))
+    # the one-face-per-group P keeps a direction (cartridges against the y belts) the sensors barely see
+    faces, _ = perturbation_pattern(mold)
+    assert np.linalg.cond(G @ faces) > 10.0 * cond
+    # every group is of one kind: cartridges and belts are never mixed
+    kinds = np.array([h.kind for h in mold.heaters])
+    assert all(len(set(kinds[Pi[:, j] > 0])) == 1 for j in range(Pi.shape[1]))
+
+
+def test_selection_falls_back_to_face_groups(mold: Mold) -> None:
+    rng = np.random.default_rng(0)
+    Pi, labels, cond = select_perturbation_pattern(mold, rng.uniform(1.0, 2.0, (1, 20)))
+    assert labels == ["all heaters"] and cond == pytest.approx(1.0)
+    with pytest.raises(ValueError, match=r"gain must be a finite \(n_measured, 20\)"):
+        select_perturbation_pattern(mold, np.ones((6, 19)))
 
 
 def test_shipped_reference_rom_is_usable(mold: Mold) -> None:
