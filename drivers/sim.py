@@ -181,6 +181,8 @@ class StationModel:
         self.answer_mode: AnswerMode = "normal"
         self.answer_code = DEFAULT_ANSWER_EXCEPTION_CODE
         self.stall_until_s: float | None = None
+        #: called with the model after every 100 ms tick (recorders; keep them cheap)
+        self.tick_listeners: list[Callable[[StationModel], Any]] = []
         self._restore_defaults()
         self._refresh_image()
 
@@ -374,6 +376,8 @@ class StationModel:
             self.heartbeat = (self.heartbeat + 1) % HEARTBEAT_MODULUS
         if not stalled:
             self._refresh_image()
+        for listener in self.tick_listeners:
+            listener(self)
 
     def _trip(self) -> None:
         self.watchdog_tripped = True

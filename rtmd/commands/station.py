@@ -1,0 +1,134 @@
+"""``rtmd station``: run the simulated I/O station as a Modbus TCP server or a CAN node (HIL bench).
+
+Example::
+
+    rtmd station --modbus-tcp 127.0.0.1:15020 --time-scale 200 --scenario S1 --record out/true.csv
+    rtmd station --can udp_multicast:239.74.163.2 --time-scale 200 --scenario S2
+
+The station's physics runs ``--time-scale`` plant seconds per wall second;
+its watchdog counts plant seconds. The process prints one ``ready`` line
+once it serves, then runs until SIGINT/SIGTERM or ``--duration`` plant seconds.
+``--can virtual:NAME`` only reaches buses in the same process: between
+processes use socketcan (``vcan0``) or ``udp_multicast``.
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import signal
+from pathlib import Path
+
+from drivers.sim import SCENARIOS, ModelClock, build_station_model
+from drivers.true_record import TRUE_RECORD_PERIOD_S, TrueTemperatureRecorder
+
+__all__ = ["register", "run", "parse_host_port", "parse_can"]
+
+#: Wall period of the task that advances the station's clock, s.
+CLOCK_TICK_WALL_S = 0.005
+#: Wall period of the check for --duration, s.
+DURATION_POLL_S = 0.05
+
+
+def parse_host_port(text: str) -> tuple[str, int]:
+    """``HOST:PORT`` -> (host, port); a clear error otherwise."""
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"--modbus-tcp expects HOST:PORT (e.g. 127.0.0.1:15020), got {text!r}")
+    return host, int(port)
+
+
+def parse_can(text: str) -> tuple[str, str]:
+    """``INTERFACE:CHANNEL`` -> (interface, channel), e.g. ``socketcan:vcan0``."""
+    interface, sep, channel = text.partition(":")
+    if not sep or not interface or not channel:
+        raise ValueError(f"--can expects INTERFACE:CHANNEL (e.g. socketcan:vcan0), got {text!r}")
+    return interface, channel
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``station`` subcommand."""
+    p = sub.add_parser("station", help="run the simulated I/O station (Modbus TCP server or CAN node)")
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--modbus-tcp", metavar="HOST:PORT", help="serve Modbus TCP (unit id 1) here")
+    where.add_argument("--can", metavar="INTERFACE:CHANNEL", help="join this python-can bus as node 1")
+    p.add_argument("--time-scale", type=float, default=1.0, help="plant seconds per wall second (S)")
+    p.add_argument("--scenario", choices=sorted(SCENARIOS), default="S1", help="plant set-up of scenarios.md")
+    p.add_argument("--resolution", default="test", help="plant grid: coarse, test or paper")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
+    p.add_argument("--plant-cycles-per-step", type=int, default=1,
+                   help="2 s PWM cycles per plant step (more: cheaper, coarser; for very high time scales)")
+    p.add_argument("--record", type=Path, default=None, help="CSV of the true temperatures every 10 plant s")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many plant seconds")
+    p.set_defaults(func=run)
+
+
+async def _serve(args: argparse.Namespace) -> int:
+    model = build_station_model(args.scenario, resolution=args.resolution, seed=args.seed,
+                                plant_cycles_per_step=args.plant_cycles_per_step)
+    recorder = TrueTemperatureRecorder(args.record, model, period_s=TRUE_RECORD_PERIOD_S) if args.record else None
+    clock = ModelClock(model, time_scale=args.time_scale, tick_wall_s=CLOCK_TICK_WALL_S)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError):
+            loop.add_signal_handler(sig, stop.set)
+    server = node = bus = None
+    try:
+        if args.modbus_tcp:
+            from drivers.modbus_server import StationModbusServer
+            host, port = parse_host_port(args.modbus_tcp)
+            server = StationModbusServer(model, host=host, port=port)
+            try:
+                await server.start()
+            except (OSError, RuntimeError) as exc:
+                raise OSError(f"cannot listen on {host}:{port}: {exc}") from exc
+            where = f"modbus-tcp {host}:{port}"
+        else:
+            import can
+
+            from drivers.can_node import StationCanNode
+            interface, channel = parse_can(args.can)
+            try:
+                bus = can.Bus(interface=interface, channel=channel, ignore_config=True)
+            except (can.CanError, OSError, ValueError, ImportError) as exc:
+                raise OSError(f"cannot open CAN bus {interface}:{channel}: {exc}") from exc
+            node = StationCanNode(model, bus)
+            node.start(loop)
+            clock.on_advance.append(node.pump)
+            where = f"can {interface}:{channel}"
+        clock.start()
+        print(f"ready: simulated station on {where}, scenario {args.scenario}, time scale {args.time_scale:g}",
+              flush=True)
+        while not stop.is_set():
+            if args.duration is not None and model.time_s >= args.duration:
+                break
+            with contextlib.suppress(asyncio.TimeoutError):
+                await asyncio.wait_for(stop.wait(), DURATION_POLL_S)
+    finally:
+        await clock.stop()
+        if server is not None:
+            await server.stop()
+        if node is not None:
+            node.stop()
+        if bus is not None:
+            bus.shutdown()
+        if recorder is not None:
+            recorder.close()
+    print(f"stopped at plant time {model.time_s:.1f} s"
+          + (f", {recorder.rows} rows in {args.record}" if recorder else ""), flush=True)
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the station until stopped."""
+    if not args.time_scale > 0:
+        raise ValueError(f"--time-scale must be > 0, got {args.time_scale}")
+    if args.duration is not None and not args.duration > 0:
+        raise ValueError(f"--duration must be > 0 plant seconds, got {args.duration}")
+    if args.modbus_tcp:
+        parse_host_port(args.modbus_tcp)
+    else:
+        parse_can(args.can)
+    return asyncio.run(_serve(args))
+
