@@ -24,6 +24,7 @@ in tests, ``udp_multicast`` between processes); ``ignore_config=True`` always.
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 import time
 from dataclasses import dataclass
@@ -55,6 +56,7 @@ __all__ = [
     "CAN_WATCHDOG_S", "DEFAULT_BITRATE", "FrameStore", "CanStation", "encode_frame",
 ]
 
+log = logging.getLogger(__name__)
 #: The contract's CAN table as a DBC file shipped with the package.
 DBC_PATH = Path(__file__).with_name("rtmd_station.dbc")
 ID_TEMPERATURES = (0x181, 0x182, 0x183, 0x184)
@@ -75,6 +77,8 @@ STATION_FRAMES = (*ID_TEMPERATURES, *ID_CURRENTS, ID_STATION_HEARTBEAT)
 DEFAULT_STALE_FACTOR = 3.0
 #: Receive-poll timeout of the python-can notifier thread, s (bounds the time close() takes).
 NOTIFIER_POLL_S = 0.05
+#: Wall-clock burstiness allowed by default on top of the frame periods (scaled by time_scale), s.
+BURST_ALLOWANCE_WALL_S = 0.02
 #: Signals per 8-byte frame of four values.
 VALUES_PER_FRAME = 4
 
@@ -160,16 +164,22 @@ class CanStation:
     time_scale : station seconds per second of ``clock`` (benches faster than real time).
     clock : the reader's monotonic clock, s.
     stale_factor : a frame older than this many periods (station s) is stale.
-    stale_margin_s : extra allowance in station s (frames in bursts on time-scaled benches).
+    stale_margin_s : extra allowance in station s (frames in bursts on time-scaled benches);
+        None: ``time_scale`` x 20 ms of wall time.
     stale_after_s : heartbeat freshness limit, station s.
+    watchdog_timeout_s : the timeout the daemon asks for; the CAN head's is fixed at 10 s, so
+        any other value is logged as not applicable (the heartbeat keeps the station alive).
     liveness_s : if set, the heartbeat task sends 0x710 only while :meth:`kick_watchdog`
         was called within this many station seconds (a dead control loop stops it).
     """
 
     def __init__(self, *, interface: str = "socketcan", channel: str = "can0", bitrate: int = DEFAULT_BITRATE,
                  bus: can.BusABC | None = None, time_scale: float = 1.0, clock: Callable[[], float] = time.monotonic,
-                 stale_factor: float = DEFAULT_STALE_FACTOR, stale_margin_s: float = 0.0,
-                 stale_after_s: float = DEFAULT_STALE_AFTER_S, liveness_s: float | None = None) -> None:
+                 stale_factor: float = DEFAULT_STALE_FACTOR, stale_margin_s: float | None = None,
+                 stale_after_s: float = DEFAULT_STALE_AFTER_S, liveness_s: float | None = None,
+                 watchdog_timeout_s: float = CAN_WATCHDOG_S) -> None:
+        if stale_margin_s is None:
+            stale_margin_s = time_scale * BURST_ALLOWANCE_WALL_S
         if not (time_scale > 0 and stale_factor > 0 and stale_margin_s >= 0):
             raise ValueError("need time_scale > 0, stale_factor > 0, stale_margin_s >= 0")
         self.interface, self.channel, self.bitrate = interface, channel, int(bitrate)
@@ -179,6 +189,7 @@ class CanStation:
         self._clock = clock
         self.stale_factor, self.stale_margin_s = float(stale_factor), float(stale_margin_s)
         self.liveness_s = liveness_s
+        self.requested_watchdog_s = float(watchdog_timeout_s)
         self._monitor = HeartbeatMonitor(stale_after_s=stale_after_s, time_scale=time_scale)
         self.store = FrameStore(STATION_FRAMES, clock)
         self._notifier: can.Notifier | None = None
@@ -189,6 +200,7 @@ class CanStation:
         self.frames_sent = 0
         self.heartbeats_sent = 0
         self.send_errors = 0
+        self._warned_watchdog = False
 
     # ---------------------------------------------------------------- bus
     @property
@@ -360,10 +372,18 @@ class CanStation:
         self._send(encode_frame(ID_COMMAND, {"MasterEnable": int(self._enable), "WatchdogReset": 0}))
 
     async def arm_watchdog(self, timeout_s: float) -> None:
-        """The CAN head's watchdog is fixed at 10 s: start the heartbeat; any other timeout is refused."""
-        if int(round(timeout_s)) != CAN_WATCHDOG_S:
-            raise StationValueError(f"the CAN head's watchdog is fixed at {CAN_WATCHDOG_S} s, got {timeout_s}",
-                                    where="0x710")
+        """Start the controller heartbeat. The CAN head's watchdog is fixed at 10 s (no frame sets it).
+
+        A different ``timeout_s`` cannot be applied; it is logged once and recorded in
+        ``requested_watchdog_s``. Negative or non-finite values are refused.
+        """
+        if not (math.isfinite(timeout_s) and timeout_s >= 0):
+            raise StationValueError(f"watchdog timeout must be >= 0 s, got {timeout_s}", where="0x710")
+        self.requested_watchdog_s = float(timeout_s)
+        if int(round(timeout_s)) != CAN_WATCHDOG_S and not self._warned_watchdog:
+            self._warned_watchdog = True
+            log.warning("CAN station watchdog is fixed at %d s; requested %g s not applicable", CAN_WATCHDOG_S,
+                        timeout_s)
         self.start_heartbeat()
 
     async def kick_watchdog(self) -> None:

@@ -56,7 +56,8 @@ class CanRig:
         self.node_bus = can.Bus(interface="virtual", channel=self.channel, ignore_config=True)
         self.node = StationCanNode(self.model, self.node_bus)
         self.node.start(self.loop)
-        opts: dict[str, Any] = dict(interface="virtual", channel=self.channel, clock=lambda: self.model.time_s)
+        opts: dict[str, Any] = dict(interface="virtual", channel=self.channel, clock=lambda: self.model.time_s,
+                                    stale_margin_s=0.0)
         opts.update(client_kw)
         self.client = CanStation(**opts)
         self.run(self.client.connect())
@@ -272,8 +273,10 @@ def test_watchdog_over_can_and_power_cycle(rig: CanRig) -> None:
     rig.run(c.reset_watchdog())
     rig.run(c.set_enable(True))
     wait_until(rig.loop, lambda: m.enabled and not m.watchdog_tripped)
-    with pytest.raises(StationValueError, match="10 s"):
-        rig.run(c.arm_watchdog(30))
+    rig.run(c.arm_watchdog(30))                       # not applicable on CAN: recorded, nothing sent
+    assert c.requested_watchdog_s == 30 and m.watchdog_timeout_s == 10
+    with pytest.raises(StationValueError):
+        rig.run(c.arm_watchdog(-1))
     # power cycle: the heartbeat restarts from 0, the client sees it
     rig.run(c.kick_watchdog())
     rig.step(5.0)
@@ -285,8 +288,8 @@ def test_watchdog_over_can_and_power_cycle(rig: CanRig) -> None:
 
 
 def test_heartbeat_task_stops_with_a_dead_control_loop() -> None:
-    """HIL shape: model driven at 100x by the wall clock, the client's heartbeat tied to kicks."""
-    scale = 100.0
+    """HIL shape: model driven at 20x by the wall clock, the client's heartbeat tied to kicks."""
+    scale = 20.0
     loop = asyncio.new_event_loop()
     channel = f"rtmd-test-{next(_channels)}"
     m = build_station_model("S1", resolution="coarse")
@@ -322,5 +325,6 @@ def test_heartbeat_task_stops_with_a_dead_control_loop() -> None:
     assert 10.0 <= after <= 3.0 + 1.0 + 10.0 + 2.0    # liveness + one heartbeat period + watchdog + slack
 
 
-def test_registered_backend() -> None:
-    assert isinstance(open_station("can", interface="virtual", channel="x"), CanStation)
+def test_registered_backend_with_daemon_options() -> None:
+    st_ = open_station("can", interface="virtual", channel="x", watchdog_timeout_s=300.0, time_scale=20.0)
+    assert isinstance(st_, CanStation) and st_.stale_margin_s == pytest.approx(20.0 * 0.02)
