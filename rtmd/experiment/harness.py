@@ -17,10 +17,12 @@ reference, the duties in force and the plant's electrical energy and degree of
 cure. The indicators (Eqs. RMSE_eq1..4) are computed from those samples over the
 recipe runner's own window (t_i, t_f), from the readings and from the truth.
 
-Bench speed-ups (:class:`BenchSettings`), all exact in what the loop sees at its
-10 s supervision ticks: the station refreshes its inputs every 2 s instead of
-100 ms, and the plant integrates ten 2 s PWM cycles (their mean duty) per 20 s
-step. Times plant s, temperatures C, energies kWh.
+Bench speed-ups (:class:`BenchSettings`): the daemon supervises every 10 s
+(instead of 1 s), the station refreshes its inputs every 2 s instead of 100 ms,
+the plant integrates ten 2 s PWM cycles (their mean duty) per 20 s step, and the
+per-cycle checkpoint (only used to resume after a restart) is skipped. The
+control cycle itself (read, observer, recipe, controller, validated write,
+record) is the daemon's, unchanged. Times plant s, temperatures C, energies kWh.
 """
 from __future__ import annotations
 
@@ -70,6 +72,13 @@ FALLBACK_LENGTH_S = 86400.0
 CHUNK_S = 200.0
 
 
+class _BenchLoop(ControlLoop):
+    """The daemon's control loop without its per-cycle checkpoint (a bench run is never resumed)."""
+
+    def _write_checkpoint(self, t_s: float, cp: Any = None) -> None:  # noqa: D102 - see the class
+        return None
+
+
 class RunFailed(RuntimeError):
     """The closed loop latched a fault or the recipe did not finish; the message says which and when."""
 
@@ -87,6 +96,8 @@ class BenchSettings:
     plant_cycles_per_step : 2 s PWM cycles integrated per plant step (their mean duty).
     watchdog_timeout_s : the station watchdog the daemon arms, plant s.
     seed : sensor-noise seed of the plant.
+    checkpoints : write the daemon's checkpoint every cycle (False: skipped; serialising the
+        observer's covariance costs about 0.1 s a cycle and a bench never resumes).
 
     The safety layer runs as in the daemon, with its tick at the supervision period; its frozen-sensor
     window is widened to :data:`FROZEN_WINDOW_TICKS` ticks so that it keeps the default's number of
@@ -100,6 +111,7 @@ class BenchSettings:
     plant_cycles_per_step: int = 10
     watchdog_timeout_s: float = 60.0
     seed: int = 0
+    checkpoints: bool = False
 
     def __post_init__(self) -> None:
         ratio = self.sample_period_s / self.supervision_period_s
@@ -299,7 +311,8 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
         mold = components.mold
         model = _station(components, sc, overrides, bench)
         plant = model.plant
-        loop = ControlLoop(cfg, SimStation(model, watchdog_timeout_s=bench.watchdog_timeout_s), components)
+        loop_cls = ControlLoop if bench.checkpoints else _BenchLoop
+        loop = loop_cls(cfg, SimStation(model, watchdog_timeout_s=bench.watchdog_timeout_s), components)
         drv = ExplicitClockDriver(loop, model)
         await drv.start()
         t0 = drv.t_s

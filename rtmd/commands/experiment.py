@@ -1,0 +1,197 @@
+"""``rtmd experiment``: the paper's experimental analysis in closed loop (issue 5).
+
+    rtmd experiment S1|S2|all --controller pid|standard|extended|symmetric|all
+                    [--json FILE] [--report docs/results.md] [--plant k=33 ...] [--resolution test]
+    rtmd experiment robustness [--scenario S1 ...]
+    rtmd experiment reproducibility
+
+``S1``/``S2`` run one scenario with the chosen controllers; ``all`` runs both,
+then the robustness set and the solver reproducibility check (the full set).
+Every run writes a CSV of its samples and two PNG figures under ``--out``; the
+table (with the paper's figures beside) is printed; ``--json`` writes the
+figures machine-readable; ``--report`` writes the results page and copies its
+figures into ``figures/`` next to it. Fixed seeds: a rerun gives the same figures.
+"""
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+from typing import Any, Callable
+
+__all__ = ["register", "run", "TARGETS"]
+
+#: Positional targets of the command.
+TARGETS = ("S1", "S2", "all", "robustness", "reproducibility")
+#: Default folder of the per-run CSV and figures.
+DEFAULT_OUT = Path("out/experiment")
+#: Console width when the output is not a terminal (logs, pipes), characters.
+CONSOLE_WIDTH = 140
+#: Folder of the report's figures, relative to the report.
+REPORT_FIGURES = "figures"
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``experiment`` subcommand."""
+    from rtmd.control.base import CONTROLLER_NAMES
+    from rtmd.experiment.overrides import OVERRIDE_KEYS
+
+    p = sub.add_parser("experiment", help="closed-loop S1/S2 with the paper's indicators, robustness, report",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("target", choices=TARGETS, help="scenario, 'all', 'robustness' or 'reproducibility'")
+    p.add_argument("--controller", choices=[*CONTROLLER_NAMES, "all"], default="all",
+                   help="controller(s) of S1/S2/all runs (default all)")
+    p.add_argument("--plant", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
+                   help="plant overrides of S1/S2/all runs: " + ", ".join(f"{k} ({v})" for k, v in OVERRIDE_KEYS.items()))
+    p.add_argument("--scenario", action="append", choices=["S1", "S2"],
+                   help="scenarios of the robustness set (default S1 and S2)")
+    p.add_argument("--resolution", choices=["coarse", "test", "paper"], default="test",
+                   help="plant resolution (the shipped ROM was identified at 'test')")
+    p.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
+    p.add_argument("--json", type=Path, default=None, help="write the figures as JSON")
+    p.add_argument("--report", type=Path, default=None, help="write the results page (e.g. docs/results.md)")
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"CSV and figures per run (default {DEFAULT_OUT})")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.set_defaults(func=run)
+
+
+def _progress() -> Any:
+    from rich.progress import BarColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+    return Progress(SpinnerColumn(), TextColumn("{task.description:<44}"), BarColumn(),
+                    TextColumn("{task.completed:>6.0f}/{task.total:.0f} plant s"), TimeElapsedColumn())
+
+
+class _Runner:
+    """Runs closed loops with a progress bar, writing each run's CSV and figures as it finishes."""
+
+    def __init__(self, args: argparse.Namespace, progress: Any) -> None:
+        from rtmd.experiment.harness import BenchSettings
+        from rtmd.mold import reference_mold
+
+        self.args = args
+        self.progress = progress
+        self.bench = BenchSettings(resolution=args.resolution, seed=args.seed)
+        self.mold = reference_mold()
+        self.figures: dict[str, list[Path]] = {}
+
+    def callback(self, label: str) -> Callable[[float, float], None]:
+        task = self.progress.add_task(label, total=1.0)
+
+        def cb(done: float, total: float) -> None:
+            self.progress.update(task, completed=done, total=total)
+        return cb
+
+    def finished(self, r: Any) -> None:
+        from rtmd.experiment import figures as fig
+        from rtmd.experiment.report import run_slug, write_run_csv
+
+        slug = run_slug(r)
+        out = self.args.out
+        write_run_csv(r, out / f"{slug}.csv")
+        if not self.args.no_figures:
+            self.figures[slug] = [
+                fig.plot_tracking(r, out / f"{slug}-tracking.png", self.mold.control_indices),
+                fig.plot_final_hold(r, out / f"{slug}-final-hold.png", self.mold.control_indices,
+                                    self.mold.auxiliary_indices)]
+
+    def one(self, scenario: str, controller: str, overrides: Any, settings: dict | None = None,
+            label: str | None = None) -> Any:
+        from rtmd.experiment.harness import run_closed_loop
+
+        cb = self.callback(label or f"{scenario} {controller} ({overrides.label()})")
+        r = run_closed_loop(scenario, controller, overrides=overrides, controller_settings=settings,
+                            bench=self.bench, progress=cb)
+        self.finished(r)
+        return r
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the requested target, print the tables and targets, write CSV/figures/JSON/report."""
+    from rtmd.commands.run import _one_blas_thread
+
+    _one_blas_thread()
+    from rich.console import Console
+
+    from rtmd.control.base import CONTROLLER_NAMES
+    from rtmd.daemon.logging import configure_logging
+    from rtmd.experiment import figures as fig
+    from rtmd.experiment import report as rep
+    from rtmd.experiment.overrides import parse_plant_overrides
+    from rtmd.experiment.reproducibility import reproducibility_spread, run_reproducibility
+    from rtmd.experiment.robustness import robustness_verdicts, run_robustness
+    from rtmd.experiment.targets import check_targets
+
+    overrides = parse_plant_overrides(args.plant)  # bad overrides fail before anything runs
+    configure_logging("error", stream=sys.stderr)  # alarms go to the records and the report, not the console
+    console = Console() if sys.stdout.isatty() else Console(width=CONSOLE_WIDTH)
+    controllers = list(CONTROLLER_NAMES) if args.controller == "all" else [args.controller]
+    scenarios = {"S1": ["S1"], "S2": ["S2"], "all": ["S1", "S2"]}.get(args.target, [])
+    results: list[Any] = []
+    robustness: list[tuple[str, Any]] = []
+    reproducibility: list[tuple[str, Any]] = []
+    with _progress() as progress:
+        runner = _Runner(args, progress)
+        for sc in scenarios:
+            for c in controllers:
+                results.append(runner.one(sc, c, overrides))
+        if args.target in ("all", "robustness"):
+            robustness = run_robustness(
+                scenarios=args.scenario or ("S1", "S2"), bench=runner.bench, known=results,
+                on_start=lambda case, sc, c: runner.callback(f"robustness {sc} {c}: {case}"),
+                on_done=lambda case, r: runner.finished(r))
+        if args.target in ("all", "reproducibility"):
+            def start(name: str) -> Callable[[float, float], None]:
+                return runner.callback(f"S1 standard, {name}")
+            reproducibility = run_reproducibility(bench=runner.bench, on_start=start, known=results)
+            for _, r in reproducibility:
+                if r not in results:
+                    runner.finished(r)
+    verdicts = robustness_verdicts(robustness) if robustness else []
+    spread = reproducibility_spread([r for _, r in reproducibility]) if reproducibility else None
+    for sc in scenarios:
+        console.print(rep.rich_table(rep.table_rows([r for r in results if r.scenario == sc]),
+                                     title=f"{sc}: indicators (C), paper beside", with_plant=not overrides.nominal))
+    if robustness:
+        console.print(rep.rich_table(rep.table_rows([r for _, r in robustness], paper=False),
+                                     title="robustness (C)", with_plant=True))
+    checks = check_targets(results, robustness=verdicts, reproducibility=spread)
+    if args.target in ("all", "robustness", "reproducibility") or (args.target in ("S1", "S2") and
+                                                                   args.controller == "all"):
+        for c in checks:
+            if c.passed is not None:
+                console.print(f"[{'green' if c.passed else 'red'}]{'met' if c.passed else 'MISSED'}[/]: "
+                              f"{c.name}. {c.detail}")
+    console.print(f"CSV and figures: {args.out}/")
+    if args.json is not None:
+        extra = {"robustness": [dict(r.as_dict(), case=case) for case, r in robustness],
+                 "reproducibility": [dict(r.as_dict(), solver=name) for name, r in reproducibility],
+                 "targets": [{"name": c.name, "passed": c.passed, "detail": c.detail} for c in checks]}
+        console.print(f"JSON: {rep.write_json(results, args.json, extra=extra)}")
+    if args.report is not None:
+        page_dir = args.report.parent
+        fig_dir = page_dir / REPORT_FIGURES
+        rel: dict[str, list[str]] = {}
+        comparison: dict[str, str] = {}
+        if not args.no_figures:
+            for r in results:
+                slug = rep.run_slug(r)
+                rel[slug] = []
+                for src in runner.figures.get(slug, []):
+                    dst = fig_dir / src.name
+                    dst.parent.mkdir(parents=True, exist_ok=True)
+                    dst.write_bytes(src.read_bytes())
+                    rel[slug].append(f"{REPORT_FIGURES}/{src.name}")
+            for sc in scenarios:
+                runs = [r for r in results if r.scenario == sc]
+                if runs:
+                    fig.plot_comparison(runs, fig_dir / f"{sc}-spread.png")
+                    comparison[sc] = f"{REPORT_FIGURES}/{sc}-spread.png"
+        command = "rtmd experiment " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
+            if len(sys.argv) > 2 and sys.argv[1] == "experiment" else f"rtmd experiment {args.target}"
+        page = rep.results_page(command=command, bench=runner.bench, results=results, figures=rel,
+                                comparison_figures=comparison, checks=checks, robustness=robustness,
+                                verdicts=verdicts, reproducibility=reproducibility, spread=spread)
+        console.print(f"report: {rep.write_text_atomic(args.report, page)}")
+    return 0

@@ -1,0 +1,327 @@
+"""Tables, CSV, JSON and the results page of closed-loop runs.
+
+Everything here formats figures computed by :mod:`rtmd.experiment.harness`;
+nothing is typed by hand. The paper's table (:data:`PAPER_FIGURES`) is shown
+beside the rows it has. Files are written atomically (temporary name, then
+rename), so a failed report never leaves half a page.
+
+Temperatures C, energies kWh, times s.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+
+from rtmd.experiment.harness import RunResult
+from rtmd.experiment.indicators import INDICATOR_KEYS, Indicators
+from rtmd.experiment.scenarios import PAPER_FIGURES, RTM_BAND_C
+
+__all__ = [
+    "TableRow",
+    "run_slug",
+    "table_rows",
+    "markdown_table",
+    "rich_table",
+    "write_run_csv",
+    "write_json",
+    "write_text_atomic",
+    "INDICATOR_HEADERS",
+]
+
+#: Column headers of the four indicators, in the paper's order.
+INDICATOR_HEADERS: tuple[str, ...] = ("avg,stat", "ref,stat", "avg,global", "ref,global")
+#: Decimals shown for temperatures and energies.
+DECIMALS_C = 2
+DECIMALS_KWH = 2
+DECIMALS_CURE = 3
+
+
+@dataclass(frozen=True)
+class TableRow:
+    """One line of the paper-style table.
+
+    Attributes
+    ----------
+    scenario, controller, plant : what ran (plant: the overrides' label).
+    source : "true" (true temperatures), "readings" (thermocouple readings) or "paper".
+    values : the four indicators, C (avg,stat, ref,stat, avg,global, ref,global).
+    max_dev_c : max |T - T_ref| in [t_i, t_f], C (None for the paper).
+    final_hold_max_dev_c : max |T - T_ref| in the final hold, C (None for the paper).
+    energy_kwh : electrical energy to t_f, kWh (None for the paper).
+    degree_of_cure : at t_f (None outside S2 and for the paper).
+    """
+
+    scenario: str
+    controller: str
+    plant: str
+    source: str
+    values: tuple[float, float, float, float]
+    max_dev_c: float | None
+    final_hold_max_dev_c: float | None
+    energy_kwh: float | None
+    degree_of_cure: float | None
+
+
+def run_slug(r: RunResult) -> str:
+    """File-name stem of a run: ``S1-symmetric`` (nominal) or ``S1-symmetric-k=33`` style."""
+    base = f"{r.scenario}-{r.controller}"
+    if r.overrides.nominal:
+        return base
+    safe = "".join(c if c.isalnum() or c in "=.-+" else "_" for c in r.overrides.label().replace(" ", "_"))
+    return f"{base}-{safe}"
+
+
+def _values(ind: Indicators) -> tuple[float, float, float, float]:
+    return tuple(float(getattr(ind, k)) for k in INDICATOR_KEYS)  # type: ignore[return-value]
+
+
+def table_rows(results: Sequence[RunResult], *, paper: bool = True) -> list[TableRow]:
+    """Rows per run: true temperatures, readings, and the paper's figures where it has them."""
+    rows: list[TableRow] = []
+    for r in results:
+        cure = r.degree_of_cure if r.scenario == "S2" else None
+        plant = r.overrides.label()
+        for source, ind, hold in (("true", r.from_truth, r.final_hold_max_dev_true_c),
+                                  ("readings", r.from_readings, r.final_hold_max_dev_readings_c)):
+            rows.append(TableRow(r.scenario, r.controller, plant, source, _values(ind), ind.max_abs_deviation_c,
+                                 hold, r.energy_kwh, cure))
+        key = (r.scenario, r.controller)
+        if paper and key in PAPER_FIGURES and r.overrides.nominal:
+            rows.append(TableRow(r.scenario, r.controller, plant, "paper", PAPER_FIGURES[key], None, None, None, None))
+    return rows
+
+
+def _fmt(v: float | None, decimals: int = DECIMALS_C) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    return f"{v:.{decimals}f}"
+
+
+_HEADERS = ("scenario", "controller", "source", *INDICATOR_HEADERS, "max dev [t_i,t_f]", "max dev final hold",
+            "energy kWh", "cure")
+
+
+def _cells(row: TableRow) -> list[str]:
+    return [row.scenario, row.controller, row.source, *[_fmt(v) for v in row.values], _fmt(row.max_dev_c),
+            _fmt(row.final_hold_max_dev_c), _fmt(row.energy_kwh, DECIMALS_KWH),
+            _fmt(row.degree_of_cure, DECIMALS_CURE)]
+
+
+def markdown_table(rows: Sequence[TableRow], *, with_plant: bool = False) -> str:
+    """A GitHub-markdown table of ``rows`` (indicators C, energy kWh)."""
+    headers = list(_HEADERS)
+    if with_plant:
+        headers.insert(2, "plant")
+    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    for row in rows:
+        cells = _cells(row)
+        if with_plant:
+            cells.insert(2, row.plant)
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def rich_table(rows: Sequence[TableRow], *, title: str = "Indicators (C)", with_plant: bool = False) -> Any:
+    """The same table as a :class:`rich.table.Table` for the console (paper rows dimmed)."""
+    from rich.table import Table
+
+    headers = list(_HEADERS)
+    if with_plant:
+        headers.insert(2, "plant")
+    table = Table(title=title, header_style="bold")
+    for i, h in enumerate(headers):
+        table.add_column(h, justify="left" if i < (4 if with_plant else 3) else "right")
+    for row in rows:
+        cells = _cells(row)
+        if with_plant:
+            cells.insert(2, row.plant)
+        table.add_row(*cells, style="dim" if row.source == "paper" else None)
+    return table
+
+
+def write_text_atomic(path: str | Path, text: str) -> Path:
+    """Write ``text`` to ``path`` through a temporary file and a rename (folders created)."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(f".{p.name}.tmp{os.getpid()}")
+    tmp.write_text(text)
+    tmp.replace(p)
+    return p
+
+
+def write_run_csv(r: RunResult, path: str | Path) -> Path:
+    """The run's samples as CSV: time, reference, readings, true temperatures, duties, energy, cure."""
+    s = r.samples
+    out = io.StringIO()
+    w = csv.writer(out, lineterminator="\n")
+    w.writerow(["t_s", "reference_c", *[f"{x}_reading_c" for x in r.sensor_ids],
+                *[f"{x}_true_c" for x in r.sensor_ids], *[f"{h}_duty" for h in r.heater_ids],
+                "energy_kwh", "degree_of_cure"])
+    for k in range(s.t_s.size):
+        w.writerow([f"{s.t_s[k]:.1f}", f"{s.reference_c[k]:.4f}",
+                    *["" if not np.isfinite(v) else f"{v:.2f}" for v in s.readings_c[k]],
+                    *[f"{v:.4f}" for v in s.true_c[k]], *[f"{v:.4f}" for v in s.duties[k]],
+                    f"{s.energy_kwh[k]:.5f}", f"{s.degree_of_cure[k]:.5f}"])
+    return write_text_atomic(path, out.getvalue())
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        v = float(value)
+        return v if math.isfinite(v) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
+
+
+def write_json(results: Iterable[RunResult], path: str | Path, *, extra: dict[str, Any] | None = None) -> Path:
+    """One object per run (scenario x controller x plant), keys named after the indicators.
+
+    The file holds ``{"runs": [...], "paper": {...}, "rtm_band_c": 3.0, **extra}``; each run's
+    ``from_readings`` and ``from_true_temperatures`` carry ``rmse_avg_stat_c``, ``rmse_ref_stat_c``,
+    ``rmse_avg_global_c``, ``rmse_ref_global_c`` and ``max_abs_deviation_c``.
+    """
+    doc: dict[str, Any] = {
+        "runs": [r.as_dict() for r in results],
+        "paper": {f"{s}/{c}": dict(zip(INDICATOR_KEYS, v)) for (s, c), v in PAPER_FIGURES.items()},
+        "rtm_band_c": RTM_BAND_C,
+    }
+    if extra:
+        doc.update(extra)
+    return write_text_atomic(path, json.dumps(_jsonable(doc), indent=2) + "\n")
+
+
+def robustness_markdown(pairs: Sequence[tuple[str, RunResult]]) -> str:
+    """Per case, scenario and controller: the four indicators (true temperatures), final-hold max dev, energy."""
+    headers = ["case", "scenario", "controller", *INDICATOR_HEADERS, "max dev final hold", "energy kWh", "alarms"]
+    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    for case, r in pairs:
+        lines.append("| " + " | ".join([
+            case, r.scenario, r.controller, *[_fmt(v) for v in _values(r.from_truth)],
+            _fmt(r.final_hold_max_dev_true_c), _fmt(r.energy_kwh, DECIMALS_KWH), str(len(r.alarms))]) + " |")
+    return "\n".join(lines)
+
+
+def verdicts_markdown(verdicts: Sequence[Any]) -> str:
+    """The robustness verdicts of the symmetric MPC (band and PID comparison) as a table."""
+    headers = ["case", "scenario", "symmetric max dev final hold", f"<= {RTM_BAND_C:g} C",
+               "symmetric avg,global", "PID avg,global", "below PID"]
+    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    for v in verdicts:
+        lines.append("| " + " | ".join([
+            v.case, v.scenario, _fmt(v.final_hold_max_dev_c), "yes" if v.within_band else "**no**",
+            _fmt(v.avg_global_c), _fmt(v.pid_avg_global_c),
+            "-" if v.below_pid is None else ("yes" if v.below_pid else "**no**")]) + " |")
+    return "\n".join(lines)
+
+
+def reproducibility_markdown(pairs: Sequence[tuple[str, RunResult]], spread: Any) -> str:
+    """Indicators (true temperatures, 4 decimals) per solver variant and their largest difference."""
+    headers = ["solver", *INDICATOR_HEADERS, "max dev [t_i,t_f]", "fallbacks", "wall s"]
+    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    for name, r in pairs:
+        lines.append("| " + " | ".join([name, *[f"{v:.4f}" for v in _values(r.from_truth)],
+                                        f"{r.from_truth.max_abs_deviation_c:.4f}", str(r.n_fallbacks),
+                                        f"{r.wall_s:.0f}"]) + " |")
+    lines.append("| largest difference | " + " | ".join(f"{v:.4f}" for v in spread.per_indicator_c.values())
+                 + " | | |")
+    return "\n".join(lines)
+
+
+def targets_markdown(checks: Sequence[Any]) -> str:
+    """The issue's targets as a list: met, MISSED or not evaluated, with the figures compared."""
+    mark = {True: "met", False: "**MISSED**", None: "not evaluated"}
+    return "\n".join(f"- {mark[c.passed]}: {c.name}. {c.detail}" for c in checks)
+
+
+def alarms_markdown(results: Sequence[RunResult]) -> str:
+    """Alarms the daemon's safety layer raised, per run ("none" when no run raised any)."""
+    lines = []
+    for r in results:
+        for a in r.alarms:
+            lines.append(f"- {r.scenario} {r.controller} ({r.overrides.label()}), t = {a.get('t_s', 0):.0f} s, "
+                         f"{a.get('code')}: {a.get('message')}")
+    return "\n".join(lines) if lines else "none"
+
+
+def results_page(*, command: str, bench: Any, results: Sequence[RunResult], figures: dict[str, list[str]],
+                 comparison_figures: dict[str, str], checks: Sequence[Any],
+                 robustness: Sequence[tuple[str, RunResult]] = (), verdicts: Sequence[Any] = (),
+                 reproducibility: Sequence[tuple[str, RunResult]] = (), spread: Any = None) -> str:
+    """The markdown results page (docs/results.md): targets, tables per scenario, figures, robustness.
+
+    ``figures`` maps a run's slug to its figure paths relative to the page; ``comparison_figures``
+    a scenario to its comparison figure.
+    """
+    from rtmd import __version__
+
+    out = [
+        "# Results: the paper's experimental analysis in closed loop",
+        "",
+        f"Generated by `{command}` (rtmd {__version__}); do not edit by hand, rerun the command.",
+        "",
+        "Each run goes through the daemon's control loop (recipe -> Kalman perturbation observer -> controller -> "
+        "validated duties -> simulated station in process) against the high-fidelity plant (variable convection, "
+        "thermocouple model with lag, noise and 0.1 C steps; dry preform, injection and exotherm in S2). The "
+        "controllers use the shipped ROM identified on the nominal constant-h plant. Indicators (Eqs. RMSE_eq1..4) "
+        "are computed from samples every "
+        f"{bench.sample_period_s:g} s over the fitted sensors, from the thermocouple readings (as the paper) and from "
+        "the plant's true temperatures at the same points (a calibration offset hides in the readings).",
+        "",
+        f"Bench: plant resolution `{bench.resolution}`, supervision every {bench.supervision_period_s:g} s, "
+        f"station inputs refreshed every {bench.station_refresh_s:g} s, {bench.plant_cycles_per_step} PWM cycles per "
+        f"plant step, sensor-noise seed {bench.seed}. Paper rows: the paper's table (empty mold, molding).",
+        "",
+        "## Targets of issue 5",
+        "",
+        targets_markdown(checks),
+        "",
+    ]
+    for scenario in sorted({r.scenario for r in results}):
+        runs = [r for r in results if r.scenario == scenario]
+        first = runs[0]
+        out += [f"## {scenario}: {_scenario_line(first)}", "",
+                f"Window t_i = {first.window_s[0]:.0f} s, t_f = {first.window_s[1]:.0f} s; final hold "
+                f"{first.final_hold_s[0]:.0f}..{first.final_hold_s[1]:.0f} s; fitted {', '.join(_span(first.fitted))}. "
+                "Indicators in C, energy from the recipe start to t_f.", "",
+                markdown_table(table_rows(runs), with_plant=any(not r.overrides.nominal for r in runs)), ""]
+        if scenario in comparison_figures:
+            out += [f"![{scenario} spread per controller]({comparison_figures[scenario]})", ""]
+        for r in runs:
+            for f in figures.get(run_slug(r), []):
+                out += [f"![{run_slug(r)}]({f})", ""]
+    if robustness:
+        out += ["## Robustness", "",
+                "The controllers and the ROM stay configured for the nominal mold; the plant differs "
+                "(`--plant` overrides). Indicators from the true temperatures, C.", "",
+                robustness_markdown(robustness), "", verdicts_markdown(verdicts), ""]
+    if reproducibility:
+        out += ["## Reproducibility of the standard MPC across solver settings", "",
+                "Same S1 run, different QP solver settings; indicators from the true temperatures, C.", "",
+                reproducibility_markdown(reproducibility, spread), ""]
+    every = list({id(r): r for r in [*results, *[r for _, r in robustness], *[r for _, r in reproducibility]]}
+                 .values())
+    out += ["## Alarms raised by the safety layer during the runs", "", alarms_markdown(every), ""]
+    return "\n".join(out)
+
+
+def _scenario_line(r: RunResult) -> str:
+    from rtmd.experiment.scenarios import get_scenario
+
+    return get_scenario(r.scenario).description
+
+
+def _span(ids: Sequence[str]) -> list[str]:
+    return [f"{ids[0]}..{ids[-1]}"] if len(ids) > 2 else list(ids)

@@ -1,0 +1,66 @@
+"""The closed-loop harness on a shortened S1 at test resolution (about 15 s for both runs)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rtmd.experiment.harness import BenchSettings, RunResult, run_closed_loop
+from rtmd.experiment.indicators import compute_indicators
+from tests.experiment.conftest import SHORT_HOLD_S, SHORT_T_F_S, SHORT_T_I_S
+
+
+@pytest.fixture(scope="module")
+def runs(short_s1) -> dict[str, RunResult]:
+    """The shortened S1 with the symmetric MPC and with the PID baseline."""
+    return {c: run_closed_loop(short_s1, c) for c in ("symmetric", "pid")}
+
+
+def test_symmetric_mpc_beats_the_pid_on_global_homogeneity(runs) -> None:
+    sym, pid = runs["symmetric"].from_truth, runs["pid"].from_truth
+    assert sym.rmse_avg_global_c < pid.rmse_avg_global_c
+    assert runs["symmetric"].from_readings.rmse_avg_global_c < runs["pid"].from_readings.rmse_avg_global_c
+
+
+def test_window_samples_and_final_hold_follow_the_recipe(runs) -> None:
+    r = runs["symmetric"]
+    assert r.window_s == pytest.approx((SHORT_T_I_S, SHORT_T_F_S))
+    assert r.final_hold_s == pytest.approx((SHORT_HOLD_S, SHORT_T_F_S))
+    t = r.samples.t_s
+    np.testing.assert_allclose(np.diff(t), BenchSettings().sample_period_s)
+    assert t[0] == 0.0 and t[-1] >= SHORT_T_F_S
+    assert r.from_truth.n_samples == int((SHORT_T_F_S - SHORT_T_I_S) / BenchSettings().sample_period_s) + 1
+    assert r.n_cycles >= SHORT_T_F_S / 200.0 and r.n_fallbacks == 0
+
+
+def test_indicators_agree_with_the_daemons_own_records(runs) -> None:
+    """The daemon sampled the same readings into its records: its summary equals the harness's figures."""
+    for r in runs.values():
+        s = r.daemon_summary
+        assert s is not None and (s["t_i_s"], s["t_f_s"]) == pytest.approx(r.window_s)
+        for k in ("rmse_avg_stat_c", "rmse_ref_stat_c", "rmse_avg_global_c", "rmse_ref_global_c"):
+            assert s[k] == pytest.approx(getattr(r.from_readings, k), abs=1e-9)
+        # the daemon counts commanded duty x rated power; the plant ledger what the heaters drew
+        assert s["energy_kwh"] == pytest.approx(r.energy_kwh, rel=0.01)
+
+
+def test_truth_and_readings_differ_only_by_the_sensor_model(runs) -> None:
+    """Without calibration offsets, readings are the true temperatures plus lag, 0.1 C noise and steps."""
+    r = runs["symmetric"]
+    s = r.samples
+    sel = (s.t_s >= SHORT_HOLD_S) & (s.t_s <= SHORT_T_F_S)
+    err = s.readings_c[sel] - s.true_c[sel]
+    assert abs(float(np.mean(err))) < 0.05 and float(np.std(err)) < 0.2
+    recomputed = compute_indicators(s.t_s, s.true_c, s.reference_c, *r.window_s)
+    assert recomputed == r.from_truth
+
+
+def test_power_and_energy_are_consistent(runs) -> None:
+    r = runs["symmetric"]
+    s = r.samples
+    assert np.all((s.duties >= 0) & (s.duties <= 1))
+    assert np.all(np.diff(s.energy_kwh) >= -1e-12)
+    # energy is the integral of the power in force: duties x rated W over each 10 s sample (ZOH)
+    integral_kwh = float(np.sum(s.duties[:-1] @ r.rated_w) * np.diff(s.t_s)[0]) / 3.6e6
+    at_tf = int(np.flatnonzero(s.t_s <= SHORT_T_F_S)[-1])
+    assert s.energy_kwh[-1] >= r.energy_kwh == pytest.approx(s.energy_kwh[at_tf])
+    assert integral_kwh == pytest.approx(s.energy_kwh[-1], rel=0.02)
