@@ -60,6 +60,8 @@ HEARTBEAT_TICKS_WHEN_DERIVED = 2
 
 #: A validator's message naming a sub-key path of its section ("settings.horizon: ...").
 _NESTED_KEY = re.compile(r"^((?:settings|options)(?:\.\w+)+): (.*)$", re.S)
+#: A key that TOML writes bare (anything else is quoted in messages, so an odd key stays visible).
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
 #: A whole-file validator's message naming a full key path ("safety.tick_s: ...").
 _ROOT_KEY = re.compile(r"^([a-z]\w*(?:\.\w+)+): (.*)$", re.S)
 
@@ -312,10 +314,16 @@ def _apply_env(data: dict[str, Any], env: Mapping[str, str]) -> list[str]:
     return applied
 
 
+def _key_text(part: Any) -> str:
+    """One component of a key path as the message shows it: quoted unless a plain TOML bare key."""
+    text = str(part)
+    return text if _BARE_KEY.fullmatch(text) else repr(text)
+
+
 def _format(err: ValidationError, source: str) -> str:
     lines = [f"invalid configuration {source}:"]
     for e in err.errors():
-        loc = ".".join(str(p) for p in e["loc"]) or "<root>"
+        loc = ".".join(_key_text(p) for p in e["loc"]) or "<root>"
         msg = e["msg"].removeprefix("Value error, ")
         if e["type"] == "extra_forbidden":
             msg = "unknown key"
@@ -351,9 +359,11 @@ def load_config(path: str | Path, *, env: Mapping[str, str] | None = None) -> Da
     """Read, override from the environment (default ``os.environ``) and validate a config file."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as err:
         raise ConfigError(f"cannot read configuration {path}: {err.strerror}") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"invalid configuration {path}: not UTF-8 text (byte {err.start})") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
