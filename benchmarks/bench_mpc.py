@@ -1,0 +1,131 @@
+"""Per-step MPC solve time, per variant and solver, at paper size and at 5x scale.
+
+Closed-loop S1-like runs (recipe of ``shared/spec/scenarios.md``) with the ROM
+itself as the plant and the true state as the estimate, so only the
+controller is timed (``ControlResult.solve_time_s``: QP update + solve +
+refinement). Paper size: the shipped reference ROM (20 heaters, 14 outputs,
+Np = 6). 5x: a lumped-network ROM of a scaled mold (100 heaters, 50 outputs,
+10 control sensors, Np = 20).
+
+Usage: ``python benchmarks/bench_mpc.py [--write] [--steps N]``; ``--write``
+replaces the "Control: MPC solve time" section of docs/benchmarks.md.
+BLAS runs single-threaded (OPENBLAS_NUM_THREADS=1): these matrices are small
+and a multi-threaded BLAS on a loaded 2-core machine is 10x slower.
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import platform  # noqa: E402
+import re  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from rtmd.control.base import ControlInputs, ControllerSettings, build_controller  # noqa: E402
+from rtmd.control.synthetic import scaled_mold, scaled_rom  # noqa: E402
+from rtmd.estimation.estimate import ObserverEstimate  # noqa: E402
+from rtmd.model.rom import reference_rom  # noqa: E402
+from rtmd.model.statespace import AugmentedModel  # noqa: E402
+from rtmd.mold import Mold, reference_mold  # noqa: E402
+
+AMBIENT_C = 23.0
+RAMP_C_PER_S = 2.0 / 60.0
+SECTION = "## Control: MPC solve time"
+DOC = Path(__file__).resolve().parents[1] / "docs" / "benchmarks.md"
+
+
+def s1_reference_c(t_s: np.ndarray) -> np.ndarray:
+    """S1: 2 C/min to 120 C, hold until 10000 s, 2 C/min to 180 C."""
+    first = np.minimum(AMBIENT_C + RAMP_C_PER_S * t_s, 120.0)
+    second = np.minimum(120.0 + RAMP_C_PER_S * (t_s - 10000.0), 180.0)
+    return np.where(t_s < 10000.0, first, second)
+
+
+def run(mold: Mold, model: AugmentedModel, variant: str, settings: ControllerSettings, n_steps: int
+        ) -> dict[str, float]:
+    """Closed loop over n_steps; per-step solve time (s) and iteration statistics."""
+    ctrl = build_controller(variant, mold, model, settings)
+    n_y, m = model.n_outputs, model.n_inputs
+    x = x_prev = np.zeros(model.n_states)
+    u = np.zeros(m)
+    times, iters, fallbacks = [], [], 0
+    for k in range(n_steps):
+        ref = s1_reference_c(model.Ts_s * (k + np.arange(1, settings.horizon + 1)))
+        est = ObserverEstimate(x_m=x, dx_m=x - x_prev, y_rise_k=model.C_m @ x, ambient_c=AMBIENT_C,
+                               perturbation=x[model.n_states - model.n_perturbations:],
+                               innovation_c=np.zeros(n_y), valid=np.ones(n_y, bool))
+        res = ctrl.step(ControlInputs(est, model.C_m @ x + AMBIENT_C, np.ones(n_y, bool), ref, u, np.ones(m)))
+        times.append(res.solve_time_s)
+        iters.append(res.iterations)
+        fallbacks += int(res.fallback)
+        u = res.duties
+        x_prev, x = x, model.A_m @ x + model.B_m @ u
+    t = np.asarray(times) * 1e3
+    return {"median_ms": float(np.median(t)), "p99_ms": float(np.percentile(t, 99)), "max_ms": float(t.max()),
+            "iter_mean": float(np.mean(iters)), "fallbacks": fallbacks, "steps": n_steps}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=100, help="control steps per paper-size run (100 = 20000 s)")
+    ap.add_argument("--steps-5x", type=int, default=30, help="control steps per 5x run")
+    ap.add_argument("--write", action="store_true", help="update docs/benchmarks.md")
+    args = ap.parse_args()
+    rows = []
+    mold = reference_mold()
+    rom = reference_rom().augmented()
+    for variant in ("standard", "extended", "symmetric"):
+        for solver in ("osqp", "hildreth"):
+            r = run(mold, rom, variant, ControllerSettings(solver=solver), args.steps)
+            rows.append(("paper (20 u, 14 y, Np 6)", variant, solver, "warm" if solver == "osqp" else "-", r))
+            print(rows[-1], flush=True)
+    cold = run(mold, rom, "standard", ControllerSettings(warm_start=False), args.steps)
+    rows.append(("paper (20 u, 14 y, Np 6)", "standard", "osqp", "cold", cold))
+    warm_iter = rows[0][4]["iter_mean"]
+    big = scaled_mold(mold, n_heaters=100, n_outputs=50, n_control=10)
+    big_rom = scaled_rom(big)
+    for nc in (20, 5):
+        for variant in ("standard", "extended", "symmetric"):
+            s = ControllerSettings(horizon=20, control_horizon=nc)
+            r = run(big, big_rom, variant, s, args.steps_5x)
+            rows.append((f"5x (100 u, 50 y, Np 20, Nc {nc})", variant, "osqp", "warm", r))
+            print(rows[-1], flush=True)
+    r = run(big, big_rom, "symmetric", ControllerSettings(horizon=20, control_horizon=5, solver="hildreth"),
+            min(args.steps_5x, 10))
+    rows.append(("5x (100 u, 50 y, Np 20, Nc 5)", "symmetric", "hildreth", "-", r))
+    print(rows[-1], flush=True)
+    lines = [
+        SECTION, "",
+        f"Measured by `python benchmarks/bench_mpc.py --write` ({platform.machine()}, "
+        f"Python {platform.python_version()}, OPENBLAS_NUM_THREADS=1, shared 2-core machine). "
+        "Closed-loop S1-like runs, ROM as plant, true state as estimate; time per step = QP update + solve "
+        "+ exact active-set refinement. Targets: p99 < 5 ms at paper size, < 50 ms at 5x.", "",
+        "| size | variant | solver | start | steps | median ms | p99 ms | max ms | mean iterations | fallbacks |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for size, variant, solver, start, r in rows:
+        lines.append(f"| {size} | {variant} | {solver} | {start} | {r['steps']} | {r['median_ms']:.2f} | "
+                     f"{r['p99_ms']:.2f} | {r['max_ms']:.2f} | {r['iter_mean']:.1f} | {r['fallbacks']} |")
+    lines += ["", f"Warm vs cold OSQP (standard, paper size, {args.steps} steps): mean iterations "
+              f"{warm_iter:.1f} vs {cold['iter_mean']:.1f}, ratio {warm_iter / max(cold['iter_mean'], 1e-9):.2f}. "
+              "Iterations are ADMM iterations (OSQP) or sweeps (Hildreth); steps whose unconstrained optimum is "
+              "feasible count 0.", ""]
+    text = "\n".join(lines)
+    print(text)
+    if args.write:
+        doc = DOC.read_text() if DOC.exists() else "# Benchmarks\n"
+        pattern = re.compile(rf"^{re.escape(SECTION)}\n.*?(?=^## |\Z)", re.S | re.M)
+        doc = pattern.sub(text + "\n", doc) if pattern.search(doc) else doc.rstrip("\n") + "\n\n" + text + "\n"
+        DOC.parent.mkdir(parents=True, exist_ok=True)
+        DOC.write_text(doc)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
