@@ -21,11 +21,9 @@ from pymodbus.server import ModbusTcpServer
 
 from drivers.codec import DUTY_FULL_COUNTS, UINT16_MAX, WATCHDOG_KICK_CODE, WATCHDOG_RESET_CODE, int16_to_register
 from drivers.modbus import (
-    COIL_ENABLE,
     COILS,
     DEFAULT_UNIT_ID,
     DI_CONTACTOR,
-    DI_ESTOP,
     DISCRETE_INPUTS,
     HOLDING_REGISTERS,
     HR_DUTIES,
@@ -104,7 +102,9 @@ class StationDatastore(ModbusServerContext):
             return int(img.current_counts[address - IR_CURRENTS])
         if address == IR_HEARTBEAT:
             return int(img.heartbeat)
-        return int(img.watchdog_tripped)   # IR_WATCHDOG_TRIPPED
+        if address == IR_WATCHDOG_TRIPPED:
+            return int(img.watchdog_tripped)
+        raise KeyError(f"input register {address} is not in the table")   # callers check first
 
     def _bit_value(self, table: str, address: int) -> bool:
         if table == "coil":

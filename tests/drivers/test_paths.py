@@ -35,6 +35,7 @@ def decide(temps: np.ndarray) -> np.ndarray:
 async def closed_loop(station: Station, model: StationModel,
                       after_write: Callable[[], Awaitable[None]], after_step: Callable[[], Awaitable[None]]
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    assert isinstance(station, Station)          # the runtime-checkable protocol
     if not isinstance(station, CanStation):
         await station.connect()
     await station.set_enable(True)
