@@ -404,9 +404,11 @@ def load_mold(path: str | Path | None = None) -> Mold:
     else:
         p = Path(path)
         try:
-            text = p.read_text()
+            text = p.read_text(encoding="utf-8")
         except OSError as err:
             raise MoldDefinitionError(f"cannot read mold definition {p}: {err.strerror}") from None
+        except UnicodeDecodeError as err:
+            raise MoldDefinitionError(f"invalid mold definition {p}: not UTF-8 text (byte {err.start})") from None
         source = str(p)
     try:
         data = tomllib.loads(text)

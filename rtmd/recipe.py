@@ -33,6 +33,7 @@ import copy
 import hashlib
 import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
@@ -215,6 +216,10 @@ class Recipe(_Frozen):
         return cls.from_dict(data, source=source)
 
 
+#: A key TOML writes bare; any other key is quoted in messages so it stays visible.
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+
+
 def _format_validation_error(err: ValidationError, source: str) -> str:
     lines = [f"invalid recipe {source}:"]
     for e in err.errors():
@@ -230,7 +235,7 @@ def _format_validation_error(err: ValidationError, source: str) -> str:
                     parts[-1] += f" ({loc[k + 1]})"
                     k += 1
             else:
-                parts.append(str(p))
+                parts.append(str(p) if _BARE_KEY.fullmatch(str(p)) else repr(str(p)))
             k += 1
         where = ".".join(parts) or "<root>"
         msg = e["msg"].removeprefix("Value error, ")
@@ -250,7 +255,11 @@ def load_recipe(source: str | Path) -> Recipe:
     """
     path = Path(source)
     if path.is_file():
-        return Recipe.from_toml(path.read_text(), source=str(path))
+        try:
+            text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError as err:
+            raise RecipeError(f"invalid recipe {path}: not UTF-8 text (byte {err.start})") from None
+        return Recipe.from_toml(text, source=str(path))
     shipped = resources.files(_DATA_PACKAGE).joinpath(_RECIPE_FOLDER, f"{source}.toml")
     if shipped.is_file():
         return Recipe.from_toml(shipped.read_text(), source=f"shipped recipe {source}")

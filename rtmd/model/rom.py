@@ -56,6 +56,7 @@ from __future__ import annotations
 import datetime as _dt
 import hashlib
 import json
+import math
 import os
 from dataclasses import dataclass, field
 from importlib import resources
@@ -104,6 +105,13 @@ _ARRAY_NAMES = ("A", "B", "C", "Bp", "arx_a", "arx_b", "perturbation_pattern")
 _REQUIRED_KEYS = ("format_version", "arrays_sha256", "mold_fingerprint", "Ts_s", "r", "s", "n_p",
                   "ambient_ref_c", "data_seed", "output_ids", "input_ids", "perturbation_labels",
                   "package_version", "created")
+#: JSON type of each metadata key (numbers: int or float; bool is never a number here).
+_KEY_TYPES: dict[str, tuple[type, ...]] = {
+    "format_version": (int,), "arrays_sha256": (str,), "mold_fingerprint": (str,), "Ts_s": (int, float),
+    "r": (int,), "s": (int,), "n_p": (int,), "ambient_ref_c": (int, float), "data_seed": (int,),
+    "output_ids": (list,), "input_ids": (list,), "perturbation_labels": (list,), "package_version": (str,),
+    "created": (str,), "metrics": (dict, type(None)), "extra": (dict, type(None)),
+}
 
 
 class RomError(ValueError):
@@ -465,6 +473,15 @@ def load_rom(path: str | Path, *, mold: Mold | None = None, Ts_s: float | None =
     if meta["format_version"] != ROM_FORMAT_VERSION:
         raise RomError(f"ROM {json_path}: format version {meta['format_version']!r}, this rtmd reads "
                        f"{ROM_FORMAT_VERSION}")
+    for key, types in _KEY_TYPES.items():
+        if key in meta and (isinstance(meta[key], bool) or not isinstance(meta[key], types)):
+            raise RomError(f"ROM metadata {json_path}: {key} must be "
+                           f"{' or '.join(t.__name__ for t in types)}, got {type(meta[key]).__name__}")
+    for key in ("output_ids", "input_ids", "perturbation_labels"):
+        if not all(isinstance(v, str) for v in meta[key]):
+            raise RomError(f"ROM metadata {json_path}: {key} must be a list of strings")
+    if not math.isfinite(meta["Ts_s"]) or meta["Ts_s"] <= 0:
+        raise RomError(f"ROM metadata {json_path}: Ts_s must be a positive number of seconds, got {meta['Ts_s']}")
     try:
         with np.load(npz_path, allow_pickle=False) as z:
             missing_arr = [n for n in _ARRAY_NAMES if n not in z.files]
