@@ -1,0 +1,45 @@
+"""``rtmd experiment`` and ``rtmd demo`` from the command line."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from rtmd.cli import EXIT_USER_ERROR, build_parser, main
+
+
+def test_parser_takes_the_documented_forms() -> None:
+    p = build_parser()
+    a = p.parse_args(["experiment", "S1", "--controller", "pid", "--plant", "k=33", "ambient=15",
+                      "--resolution", "test", "--json", "r.json", "--report", "docs/results.md"])
+    assert (a.target, a.controller, a.plant, a.resolution) == ("S1", "pid", ["k=33", "ambient=15"], "test")
+    assert a.json == Path("r.json") and a.report == Path("docs/results.md")
+    assert p.parse_args(["experiment", "robustness", "--scenario", "S1"]).scenario == ["S1"]
+    assert p.parse_args(["experiment", "all"]).controller == "all"
+    with pytest.raises(SystemExit):
+        p.parse_args(["experiment", "S3"])
+
+
+def test_bad_plant_override_fails_before_any_run(capsys, tmp_path: Path) -> None:
+    status = main(["experiment", "S1", "--plant", "rho=3", "--out", str(tmp_path / "out")])
+    assert status == EXIT_USER_ERROR
+    assert "unknown key 'rho'" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.slow
+def test_report_command_writes_page_figures_json_and_csv(tmp_path: Path) -> None:
+    page = tmp_path / "docs" / "results.md"
+    status = main(["experiment", "S1", "--controller", "symmetric", "--report", str(page),
+                   "--json", str(tmp_path / "r.json"), "--out", str(tmp_path / "out")])
+    assert status == 0
+    text = page.read_text()
+    assert "| S1 | symmetric | true |" in text and "figures/S1-symmetric-tracking.png" in text
+    for name in ("S1-symmetric-tracking.png", "S1-symmetric-final-hold.png", "S1-spread.png"):
+        assert (page.parent / "figures" / name).stat().st_size > 0
+    assert (tmp_path / "out" / "S1-symmetric.csv").stat().st_size > 0
+    doc = json.loads((tmp_path / "r.json").read_text())
+    run = doc["runs"][0]
+    assert (run["scenario"], run["controller"], run["t_f_s"]) == ("S1", "symmetric", 20000.0)
+    assert run["from_true_temperatures"]["rmse_avg_global_c"] < 1.48  # the paper's symmetric MPC
