@@ -8,7 +8,9 @@ reads of unlisted registers as well as against a lax one.
 Failure model (every error a :class:`~drivers.station.StationError`):
 
 * a Modbus exception reply -> :class:`StationExceptionReply` with its code;
-* no answer within ``timeout_s`` after ``retries`` retries -> :class:`StationTimeout`;
+* no answer within ``timeout_s`` after ``retries`` retries -> :class:`StationTimeout` (the link is
+  dropped so that a late answer cannot be taken for the next request's; the next call reconnects
+  at once and re-arms the watchdog);
 * an answer of the wrong length, or bytes that never decode into the answer
   -> :class:`StationProtocolError`;
 * connection refused / lost -> :class:`StationConnectionError`; the next call
@@ -246,8 +248,9 @@ class ModbusStation:
             raise StationConnectionError(f"connection lost: {exc}", where=where) from exc
         except ModbusIOException as exc:
             if "No response" in str(exc):
-                if not self.connected:
-                    await self.close()
+                # drop the link: a late answer to this request must not be taken for the next one's
+                await self.close()
+                self._next_attempt_at = 0.0
                 if self._rx_bytes > rx_before:
                     raise StationProtocolError("the station answered bytes that are no valid reply",
                                                where=where) from exc

@@ -19,7 +19,6 @@ from drivers.sim import StationModel, build_station_model
 from drivers.station import (
     StaleDataError,
     StationConnectionError,
-    StationError,
     StationExceptionReply,
     StationProtocolError,
     StationTimeout,
@@ -267,30 +266,17 @@ def test_stall_garbage_exception_and_stale(rig: Rig) -> None:
     with pytest.raises(StationTimeout, match="no answer"):
         rig.run(c.read_inputs())
     m.advance(51.0)
-    rig.run(asyncio.sleep(0.05))
-    for _ in range(3):                 # the late answers of the stall may still arrive once
-        try:
-            rig.run(c.read_inputs())
-            break
-        except (StationProtocolError, StationTimeout, StationConnectionError):
-            rig.run(asyncio.sleep(0.3))
-    rig.run(c.read_inputs())
+    m.set_watchdog_timeout(99)
+    snap = rig.run(c.read_inputs())    # first call after the stall: fresh link, watchdog re-armed
+    assert m.watchdog_timeout_s == 10 and snap.heartbeat == m.image.heartbeat
     m.set_answer_mode("garbage")
     with pytest.raises(StationProtocolError):
         rig.run(c.read_inputs())
     m.set_answer_mode("exception", code=4)
-    for _ in range(3):
-        try:
-            rig.run(c.kick_watchdog())
-        except StationExceptionReply as e:
-            assert e.code == 4
-            break
-        except StationError:
-            rig.run(asyncio.sleep(0.3))
-    else:
-        pytest.fail("no exception reply")
+    with pytest.raises(StationExceptionReply) as e:
+        rig.run(c.kick_watchdog())
+    assert e.value.code == 4
     m.set_answer_mode("normal")
-    rig.run(asyncio.sleep(0.3))
     rig.run(c.read_inputs())
     m._ticks_per_beat = 10 ** 9       # heartbeat frozen, everything else alive
     m.advance(2.0)
