@@ -207,11 +207,15 @@ class ControlLoop:
     notifier : systemd notifier (default: from the environment).
     metrics : metrics (default: a fresh registry).
     wall_clock : UNIX time source (tests may replace it).
+    plant_clock : plant time now, s, when the caller's clock runs on while a cycle computes (the
+        daemon's wall clock at a time scale); None (explicit clock): the time given to each call.
+        Duty writes are stamped with it, so the safety layer knows when duties really changed.
     """
 
     def __init__(self, cfg: DaemonConfig, station: Station, components: Components, *,
                  notifier: SystemdNotifier | None = None, metrics: DaemonMetrics | None = None,
-                 wall_clock: Callable[[], float] = time.time) -> None:
+                 wall_clock: Callable[[], float] = time.time,
+                 plant_clock: Callable[[], float] | None = None) -> None:
         self.cfg = cfg
         self.station = station
         self.c = components
@@ -245,6 +249,7 @@ class ControlLoop:
         self._last_sup_t = -math.inf               # plant time of the last supervisor evaluation
         self.recorder = RunRecorder(cfg.records.path)
         self.wall = wall_clock
+        self.plant_clock = plant_clock
         # loop state
         self.mode = "idle"
         self.fault_reason: str | None = None
@@ -418,6 +423,16 @@ class ControlLoop:
         await self.station.set_enable(False)
 
     async def _heaters_off(self, t_s: float) -> None:
+        t_s = self._now(t_s)
+        if t_s > self._last_sup_t and np.any(self.u_prev > 0):
+            # as for any write: the safety layer's interval closes on the duties in force until now
+            # (best effort: a station that cannot be read must still get its heaters switched off)
+            try:
+                snap = await self.station.read_inputs()
+                self._seen(snap, t_s)
+                await self._supervise(t_s, snap)
+            except StationError as err:
+                log.warning("read_before_heaters_off_failed", error=str(err), t_s=t_s)
         async with self._io:
             self._note_duties(t_s, np.zeros(N_HEATERS))
             self._off_confirmed = False
@@ -425,8 +440,19 @@ class ControlLoop:
             self._off_confirmed = True
         self.metrics.set_duties(self.u_prev, self.rated_w)
 
+    def _now(self, t_s: float) -> float:
+        """Plant time now: the plant clock if the loop has one (never before ``t_s``), else ``t_s``."""
+        return t_s if self.plant_clock is None else max(t_s, self.plant_clock())
+
     async def _write(self, t_s: float, u: NDArray[np.float64]) -> None:
         u = np.minimum(validate_duties(u), self.umax)  # an excluded heater is never driven
+        t_s = self._now(t_s)
+        if t_s > self._last_sup_t:
+            # close the safety layer's interval on the duties in force until now, so it never takes
+            # the new duties for ones that were already on when it judges the heater currents
+            snap = await self.station.read_inputs()
+            self._seen(snap, t_s)
+            await self._supervise(t_s, snap)
         async with self._io:
             if self.mode == "fault":  # a trip came in while this cycle computed: heaters stay off
                 u = np.zeros(N_HEATERS)
@@ -543,7 +569,13 @@ class ControlLoop:
                                 estimates_c=est, reference_c=ref, in_ramp=in_ramp)
 
     async def _supervise(self, t_s: float, snap: InputSnapshot | None) -> SafetyVerdict | None:
-        """Evaluate the safety layer once and act on its verdict; an evaluation that raises is a trip."""
+        """Evaluate the safety layer once and act on its verdict; an evaluation that raises is a trip.
+
+        Returns the verdict (the last one when ``t_s`` is not after the last evaluation: a write's
+        own evaluation overtook this tick), None if the evaluation failed.
+        """
+        if t_s <= self._last_sup_t:
+            return self.verdict
         try:
             verdict = self.supervisor.evaluate(self.supervision_input(t_s, snap))
         except Exception as err:  # noqa: BLE001 - nothing judges the plant any more: heaters off
@@ -994,7 +1026,7 @@ class Daemon:
                 station = open_station(cfg.station.backend, **options)
             except TypeError as err:
                 raise ValueError(f"station.options: {err}") from None
-        self.loop = ControlLoop(cfg, station, self.components, notifier=notifier)
+        self.loop = ControlLoop(cfg, station, self.components, notifier=notifier, plant_clock=self.plant_time)
         self._t0_plant = 0.0
         self._m0 = time.monotonic()
         self._stop = asyncio.Event()

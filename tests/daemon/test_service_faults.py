@@ -120,8 +120,8 @@ def test_restart_after_a_fault_starts_idle_says_why_and_keeps_the_trip_latched(t
         return st, st2, res
 
     st, st2, res = asyncio.run(main())
-    assert st["mode"] == "idle" and "ended in a fault" in st["resume_reason"]
+    assert "ended in a fault" in st["resume_reason"] and st["run_id"] is None
     assert all(d == 0 for d in st["duties"].values())
-    # the latched trip came through the restart: the first tick latches the fault again until a reset
-    assert st2["mode"] == "fault" and "overtemp:T3" in st2["alarms"]
+    # the latched trip came through the restart: latched again from the first evaluation on
+    assert st["mode"] == st2["mode"] == "fault" and "overtemp:T3" in st2["alarms"]
     assert res["mode"] == "idle" and "overtemp:T3" in res["cleared"]
