@@ -99,8 +99,8 @@ class ControlServer:
     async def _dispatch(self, line: bytes) -> dict[str, Any]:
         try:
             req = json.loads(line)
-        except json.JSONDecodeError as err:
-            return {"ok": False, "error": f"request is not JSON: {err}"}
+        except (ValueError, RecursionError) as err:  # JSONDecodeError, UnicodeDecodeError, nested too deep
+            return {"ok": False, "error": f"request is not UTF-8 JSON: {err}"}
         if not isinstance(req, dict) or not isinstance(req.get("cmd"), str):
             return {"ok": False, "error": 'request must be an object with a string "cmd"'}
         cmd = req.pop("cmd")
