@@ -1,4 +1,8 @@
-"""``rtmd run --config FILE [--time-scale S]``: the daemon (systemd Type=notify service).
+"""``rtmd run --config FILE [--time-scale S] [--allow-root]``: the daemon (systemd Type=notify service).
+
+The daemon refuses to run as root (effective uid 0) unless told to by ``--allow-root`` or
+``service.allow_root = true`` (``RTMD_SERVICE__ALLOW_ROOT=true``): it drives the heaters from
+files and a socket, and needs no privilege for either (systemd runs it as ``User=rtmd``).
 
 The daemon solves small dense problems every cycle on a shared mold PC: a threaded BLAS only
 adds contention there, so it runs with one BLAS thread (``OPENBLAS_NUM_THREADS=1``, also set by
@@ -14,12 +18,14 @@ import os
 import sys
 from pathlib import Path
 
-__all__ = ["register", "run", "BLAS_THREAD_VARIABLES"]
+__all__ = ["register", "run", "check_not_root", "BLAS_THREAD_VARIABLES", "ROOT_UID"]
 
 #: Thread-count variables of the BLAS/OpenMP runtimes numpy and scipy may load, set to 1.
 BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")
 #: Marks a process that already re-executed itself for the BLAS variables (never loop).
 REEXEC_MARK = "RTMD_BLAS_REEXEC"
+#: The superuser's uid.
+ROOT_UID = 0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -28,7 +34,23 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", type=Path, required=True, help="daemon configuration TOML")
     p.add_argument("--time-scale", type=float, default=None,
                    help="plant seconds per wall second (benches; default service.time_scale)")
+    p.add_argument("--allow-root", action="store_true",
+                   help="run even as root (refused by default; also service.allow_root in the config)")
     p.set_defaults(func=run)
+
+
+def check_not_root(euid: int, *, allowed: bool) -> None:
+    """Refuse to run the daemon as root unless ``allowed``.
+
+    Raises
+    ------
+    PermissionError
+        When ``euid`` is root's and running as root was not allowed; the message says how to run it.
+    """
+    if euid == ROOT_UID and not allowed:
+        raise PermissionError("refusing to run the daemon as root: run it as the service user (systemd/rtmd.service "
+                              "has User=rtmd), or pass --allow-root (or set service.allow_root = true) "
+                              "if you really mean it")
 
 
 def _one_blas_thread() -> None:
@@ -54,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
     from rtmd.daemon.service import Daemon
 
     cfg = load_config(args.config)
+    check_not_root(os.geteuid(), allowed=bool(getattr(args, "allow_root", False)) or cfg.service.allow_root)
     configure_logging(cfg.logging.level)
 
     async def main() -> int:

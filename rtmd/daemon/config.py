@@ -22,7 +22,7 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal, Mapping
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from rtmd.safety.settings import SafetySettings
 
@@ -149,6 +149,7 @@ class ServiceConfig(_Section):
     ``state_directory``: where relative records, checkpoint and socket paths live (relative to the
     working directory; systemd: ``StateDirectory=``).
     ``autostart_recipe``: start this recipe at once when no run is resumed (benches).
+    ``allow_root``: let ``rtmd run`` start as root (refused by default; ``--allow-root`` does the same).
     """
 
     supervision_period_s: float = Field(default=1.0, gt=0, le=60)
@@ -159,6 +160,7 @@ class ServiceConfig(_Section):
     resume_within_wall_s: float = Field(default=600.0, ge=0)
     misfire_grace_wall_s: float | None = Field(default=None, gt=0)
     autostart_recipe: str | None = None
+    allow_root: bool = False
 
 
 class MetricsConfig(_Section):
@@ -190,6 +192,14 @@ class OperatorConfig(_Section):
 
     socket_path: Path = Path("rtmd.sock")
     socket_mode: str = Field(default="0660", pattern=r"^0?[0-7]{3}$")
+
+    @field_validator("socket_mode")
+    @classmethod
+    def _private_mode(cls, v: str) -> str:
+        if int(v, 8) & 0o007:
+            raise ValueError(f"{v} lets every local user command the heaters; use 0660 or stricter "
+                             "(the service's user and group only)")
+        return v
 
     @property
     def mode(self) -> int:

@@ -23,7 +23,8 @@ from typing import Any, Awaitable, Callable
 
 import structlog
 
-__all__ = ["ControlServer", "send_command", "COMMANDS", "ControlError", "MAX_REQUEST_BYTES"]
+__all__ = ["ControlServer", "send_command", "COMMANDS", "ControlError", "MAX_REQUEST_BYTES",
+           "DEFAULT_SOCKET_MODE", "check_socket_mode", "check_socket_directory"]
 
 #: The commands the daemon understands.
 COMMANDS = ("status", "start", "release", "pause", "resume", "abort", "manual", "auto", "reset")
@@ -31,6 +32,13 @@ COMMANDS = ("status", "start", "release", "pause", "resume", "abort", "manual", 
 MAX_REQUEST_BYTES = 64 * 1024
 #: Client timeout for one request, s.
 DEFAULT_CLIENT_TIMEOUT_S = 10.0
+
+#: Default permission bits of the socket file: the service's user and group (read/write), nobody else.
+DEFAULT_SOCKET_MODE = 0o660
+#: Permission bits of a socket folder the server has to create (user all, group enter and list).
+SOCKET_DIRECTORY_MODE = 0o750
+#: Permission bits a socket file may never carry: any access for "other" users.
+FORBIDDEN_SOCKET_BITS = 0o007
 
 Handler = Callable[[str, dict[str, Any]], Awaitable[dict[str, Any]]]
 log = structlog.get_logger("rtmd.control_socket")
@@ -50,7 +58,8 @@ class ControlServer:
     handler : ``await handler(cmd, args) -> result dict``; raise ``ValueError``/``RuntimeError`` to refuse.
     """
 
-    def __init__(self, path: str | Path, handler: Handler, *, mode: int = 0o660) -> None:
+    def __init__(self, path: str | Path, handler: Handler, *, mode: int = DEFAULT_SOCKET_MODE) -> None:
+        check_socket_mode(mode)
         self.path = Path(path)
         self.mode = mode
         self._handler = handler
@@ -64,10 +73,19 @@ class ControlServer:
             if _listening(self.path):
                 raise OSError(f"operator socket {self.path} is in use: is another rtmd daemon running?")
             self.path.unlink()
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._server = await asyncio.start_unix_server(self._serve, path=str(self.path),
-                                                       limit=MAX_REQUEST_BYTES)
-        os.chmod(self.path, self.mode)
+        self.path.parent.mkdir(mode=SOCKET_DIRECTORY_MODE, parents=True, exist_ok=True)
+        check_socket_directory(self.path.parent)
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            # Linux binds the file with the socket inode's mode (less the umask): set it before bind,
+            # so the socket is never reachable by anyone else, not even between bind and chmod
+            os.fchmod(sock.fileno(), self.mode)
+            sock.bind(str(self.path))
+            os.chmod(self.path, self.mode)
+            self._server = await asyncio.start_unix_server(self._serve, sock=sock, limit=MAX_REQUEST_BYTES)
+        except BaseException:
+            sock.close()
+            raise
 
     async def stop(self) -> None:
         """Stop serving and remove the socket file."""
@@ -112,6 +130,36 @@ class ControlServer:
             log.info("operator_command_refused", cmd=cmd, error=str(err))
             return {"ok": False, "error": str(err)}
         return {"ok": True, "result": result}
+
+
+def check_socket_mode(mode: int) -> None:
+    """Refuse socket permission bits that give every local user the heaters (any "other" bit).
+
+    Raises
+    ------
+    ValueError
+        Naming the mode and what to use instead.
+    """
+    if not 0 <= mode <= 0o777:
+        raise ValueError(f"operator socket mode {mode:#o} is not a permission mode 0..0777")
+    if mode & FORBIDDEN_SOCKET_BITS:
+        raise ValueError(f"operator socket mode {mode:04o} lets every local user command the heaters; "
+                         f"use {DEFAULT_SOCKET_MODE:04o} or stricter (the service's user and group only)")
+
+
+def check_socket_directory(folder: Path) -> None:
+    """Refuse a socket folder that anyone may write (another user could replace the socket).
+
+    Raises
+    ------
+    OSError
+        Naming the folder and its mode.
+    """
+    st = folder.stat()
+    if st.st_mode & stat.S_IWOTH:
+        raise PermissionError(f"operator socket folder {folder} is writable by every user (mode "
+                              f"{stat.S_IMODE(st.st_mode):04o}): put the socket in a folder only the service "
+                              "can write, e.g. /run/rtmd (systemd RuntimeDirectory=)")
 
 
 async def _reply(writer: asyncio.StreamWriter, obj: dict[str, Any]) -> None:

@@ -138,7 +138,7 @@ def start_daemon(state: Path, *, config: Path = BENCH_SIM, time_scale: float = B
     log_path = state / "daemon.log"
     log = log_path.open("w")
     proc = subprocess.Popen([sys.executable, "-m", "rtmd.cli", "run", "--config", str(config),
-                             "--time-scale", f"{time_scale:g}"],
+                             "--time-scale", f"{time_scale:g}", "--allow-root"],  # CI runs as root
                             cwd=state, env=env, stdout=log, stderr=subprocess.STDOUT, text=True)
     deadline = time.monotonic() + STARTUP_TIMEOUT_S
     while time.monotonic() < deadline:
