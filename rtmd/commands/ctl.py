@@ -107,4 +107,7 @@ def _print_status(s: dict) -> None:
           + ("  PAUSED" if s.get("paused") else ""))
     print("readings  " + " ".join(f"{k}={f(v)}" for k, v in s["readings_c"].items()))
     print("duties    " + " ".join(f"{k}={v:.2f}" for k, v in s["duties"].items()) + f"  ({s['power_w']:.0f} W)")
-    print("alarms    " + (", ".join(f"{k}: {v}" for k, v in s["alarms"].items()) or "none"))
+    print("alarms    " + ("\n          ".join(f"{k}: {v}" for k, v in s["alarms"].items()) or "none"))
+    if s.get("masked_sensors") or s.get("excluded_heaters"):
+        print(f"masked    {', '.join(s.get('masked_sensors') or []) or 'none'}  (failed thermocouples, not used)")
+        print(f"excluded  {', '.join(s.get('excluded_heaters') or []) or 'none'}  (open heaters, Umax = 0)")

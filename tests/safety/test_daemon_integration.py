@@ -197,7 +197,8 @@ def test_t2_failed_open_mid_run_continues_on_five_within_twice_the_healthy_sprea
     healthy = run_scenario(tmp_path / "a", components, Scenario("healthy", t_end))
     failed = run_scenario(tmp_path / "b", components, Scenario(
         "T2 open", t_end, {FAULT_T_S["sensor"]: open_sensor(FAILED_SENSOR)}))
-    assert not healthy.events, healthy.events
+    # only warnings in the healthy run (the cold start of the ramp lags the reference at the rate limit)
+    assert not [e for e in healthy.events if e["severity"] != "warning"], healthy.events
     assert failed.first_event_t[f"sensor_open:T{FAILED_SENSOR}"] == pytest.approx(FAULT_T_S["sensor"] + SUPERVISION_S)
     assert set(failed.modes) == {"auto"} and failed.status["masked_sensors"] == [f"T{FAILED_SENSOR}"]
     (h_mean, h_max), (f_mean, f_max) = healthy.spread(), failed.spread()

@@ -1,0 +1,325 @@
+"""Benchmarks of the daemon: control-cycle wall time over Modbus TCP, supervision tick cost, RSS over 24 h.
+
+Run (one BLAS thread, as the daemon runs)::
+
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_daemon.py cycle
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_daemon.py supervision
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_daemon.py rss [--plant-hours 24 --time-scale 100]
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_daemon.py safety
+
+``cycle``: a ControlLoop over ``ModbusStation`` -> the sim station's Modbus TCP server on
+127.0.0.1 (same process, explicit clock), the default controller following a ramp/hold recipe;
+each control cycle is timed from the read to the end of its record and checkpoint.
+``supervision``: the supervision tick (read, safety evaluation, metrics, watchdog kick) over the
+same loopback, and ``Supervisor.evaluate`` alone. ``rss``: ``rtmd run`` as a subprocess over
+Modbus TCP against the server in this process (its model driven at the time scale), its VmRSS
+sampled every plant hour. ``safety``: the degraded-control figures of docs/safety.md (the
+scenarios of tests/safety/test_daemon_integration.py). Prints Markdown for docs/benchmarks.md.
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import socket
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from drivers.modbus import ModbusStation  # noqa: E402
+from drivers.modbus_server import StationModbusServer  # noqa: E402
+from drivers.sim import ModelClock, StationModel, build_station_model  # noqa: E402
+from rtmd.daemon.config import DaemonConfig, parse_config  # noqa: E402
+from rtmd.daemon.service import ControlLoop, ExplicitClockDriver, build_components  # noqa: E402
+from rtmd.recipe import Recipe  # noqa: E402
+
+__all__ = ["main"]
+
+#: PWM cycles per plant step of the simulated station (speed; the mean duty is exact).
+PLANT_CYCLES = 10
+#: Percentile reported besides the median.
+TAIL_PERCENTILE = 99
+#: Ramp 23 -> 120 C at 2 C/min, then hold: the cycle benchmark's and the RSS run's recipe.
+RECIPE_TOML = """
+name = "bench"
+[[segments]]
+kind = "ramp"
+name = "ramp to 120"
+target_c = 120.0
+rate_c_per_min = 2.0
+[[segments]]
+kind = "hold"
+name = "hold 120"
+duration_s = {hold_s}
+[[segments]]
+kind = "end"
+action = "heaters_off"
+"""
+#: RSS run: supervision period (plant s) and station watchdog (plant s) at the time scale.
+RSS_SUPERVISION_S = 5.0
+RSS_WATCHDOG_S = 200.0
+#: Plant seconds per hour.
+HOUR_S = 3600.0
+#: Wall time allowed for ``rtmd run`` to start, s.
+START_TIMEOUT_WALL_S = 60.0
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def warm(model: StationModel) -> StationModel:
+    """One plant step heaters off (the plant factorizes now, not in the first timed cycle)."""
+    model.advance(model.plant_cycles_per_step * model.timing.pwm_cycle_s)
+    model.reset_watchdog()
+    return model
+
+
+def stats_ms(x: list[float]) -> str:
+    a = 1e3 * np.asarray(x)
+    return (f"median {np.median(a):.2f} ms, p{TAIL_PERCENTILE} {np.percentile(a, TAIL_PERCENTILE):.2f} ms, "
+            f"max {a.max():.2f} ms (n = {a.size})")
+
+
+def bench_config(state: Path, supervision_s: float) -> DaemonConfig:
+    return parse_config({"service": {"state_directory": str(state), "supervision_period_s": supervision_s},
+                         "station": {"watchdog_timeout_s": 30.0}, "controller": {"duty_rate_limit": 0.3},
+                         "metrics": {"enabled": False}}, base=state)
+
+
+async def _loop_over_modbus(state: Path, supervision_s: float, plant_s: float, *, time_ticks: bool) -> dict:
+    cfg = bench_config(state, supervision_s)
+    comps = build_components(cfg)
+    model = warm(build_station_model("S1", resolution="test", plant_cycles_per_step=PLANT_CYCLES))
+    port = free_port()
+    server = StationModbusServer(model, port=port)
+    await server.start()
+    loop = ControlLoop(cfg, ModbusStation(host="127.0.0.1", port=port, watchdog_timeout_s=30.0), comps)
+    drv = ExplicitClockDriver(loop, model)
+    cycle_s: list[float] = []
+    step_s: list[float] = []
+    tick_s: list[float] = []
+    evaluate_s: list[float] = []
+    cycle, tick, evaluate = loop.control_cycle, loop.supervision_tick, loop.supervisor.evaluate
+
+    async def timed_cycle(t: float) -> None:
+        w = time.perf_counter()
+        await cycle(t)
+        cycle_s.append(time.perf_counter() - w)
+
+    async def timed_tick(t: float) -> None:
+        w = time.perf_counter()
+        await tick(t)
+        tick_s.append(time.perf_counter() - w)
+
+    def timed_evaluate(inp):
+        w = time.perf_counter()
+        v = evaluate(inp)
+        evaluate_s.append(time.perf_counter() - w)
+        return v
+
+    step = loop.controller.step
+
+    def timed_step(inputs):
+        w = time.perf_counter()
+        res = step(inputs)
+        step_s.append(time.perf_counter() - w)
+        return res
+
+    loop.controller.step = timed_step  # type: ignore[method-assign]
+    loop.control_cycle = timed_cycle  # type: ignore[method-assign]
+    if time_ticks:
+        loop.supervision_tick = timed_tick  # type: ignore[method-assign]
+        loop.supervisor.evaluate = timed_evaluate  # type: ignore[method-assign]
+    try:
+        await drv.start()
+        loop.start_recipe(Recipe.from_toml(RECIPE_TOML.format(hold_s=1e5), source="bench"), drv.t_s)
+        await drv.run_until(drv.t_s + plant_s)
+        alarms = loop.alarm_messages()
+        await loop.shutdown("bench")
+    finally:
+        await server.stop()
+    from rtmd.daemon.records import RecordsReader
+    rd = RecordsReader(cfg.records.path)
+    internal = [float(x) for x in rd.cycles(rd.run(-1).id)["cycle_time_s"]]
+    solve = [float(x) for x in rd.cycles(rd.run(-1).id)["solve_time_s"] if x is not None and np.isfinite(x)]
+    return {"cycle": cycle_s[1:], "internal": internal, "solve": solve, "step": step_s, "tick": tick_s, "evaluate": evaluate_s,
+            "alarms": alarms, "controller": comps.controller_name}
+
+
+def cmd_cycle(args: argparse.Namespace) -> None:
+    with tempfile.TemporaryDirectory() as d:
+        r = asyncio.run(_loop_over_modbus(Path(d), 5.0, args.cycles * 200.0, time_ticks=False))
+    print(f"- control cycle over Modbus TCP loopback, controller `{r['controller']}`, {args.cycles} cycles "
+          f"of a 2 C/min ramp to 120 C and its hold (test-resolution sim behind the server):")
+    print(f"  - whole cycle (read, observer, solve, validate, write, SQLite record, checkpoint): {stats_ms(r['cycle'])}")
+    print(f"  - read to write (the `cycle_time_s` of the record): {stats_ms(r['internal'])}")
+    print(f"  - controller `step` (QP build, solve, refinement; wall time in its worker thread): {stats_ms(r['step'])}")
+    print(f"  - the controller's own `solve_time_s`: {stats_ms(r['solve'])}")
+    print(f"  - alarms during the run: {sorted(r['alarms']) or 'none'}")
+
+
+def cmd_supervision(args: argparse.Namespace) -> None:
+    with tempfile.TemporaryDirectory() as d:
+        r = asyncio.run(_loop_over_modbus(Path(d), 1.0, args.ticks * 1.0, time_ticks=True))
+    print(f"- supervision tick over Modbus TCP loopback, 1 s ticks, {args.ticks} ticks of the same run:")
+    print(f"  - whole tick (read of every input, safety evaluation, metrics, watchdog kick): {stats_ms(r['tick'])}")
+    print(f"  - `Supervisor.evaluate` alone: {stats_ms(r['evaluate'])}")
+    print(f"  - alarms during the run: {sorted(r['alarms']) or 'none'}")
+
+
+def _rss_kib(pid: int) -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    raise RuntimeError("no VmRSS")
+
+
+async def _rss(args: argparse.Namespace, state: Path) -> list[tuple[float, float]]:
+    model = warm(build_station_model("S1", resolution="test", plant_cycles_per_step=PLANT_CYCLES))
+    model.set_watchdog_timeout(0)  # disabled until the daemon arms it
+    port = free_port()
+    server = StationModbusServer(model, port=port)
+    clock = ModelClock(model, time_scale=args.time_scale)
+    recipes = state / "recipes"
+    recipes.mkdir()
+    (recipes / "bench.toml").write_text(RECIPE_TOML.format(hold_s=args.plant_hours * HOUR_S))
+    cfg = state / "rtmd.toml"
+    cfg.write_text(f"""
+[station]
+backend = "modbus"
+watchdog_timeout_s = {RSS_WATCHDOG_S}
+bus_loss_timeout_s = 30.0
+[station.options]
+host = "127.0.0.1"
+port = {port}
+[controller]
+duty_rate_limit = 0.3
+[service]
+supervision_period_s = {RSS_SUPERVISION_S}
+time_scale = {args.time_scale}
+state_directory = "{state}"
+autostart_recipe = "bench"
+[recipes]
+directory = "{recipes}"
+[metrics]
+enabled = true
+port = 0
+[logging]
+level = "warning"
+""")
+    await server.start()
+    clock.start()
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    log = open(state / "daemon.log", "wb")
+    proc = await asyncio.create_subprocess_exec(sys.executable, "-m", "rtmd.cli", "run", "--config", str(cfg),
+                                                "--allow-root", cwd=REPO, env=env, stdout=log, stderr=log)
+    samples: list[tuple[float, float]] = []
+    try:
+        db = state / "rtmd-records.sqlite"
+        t_start = time.monotonic()
+        while not db.exists():
+            assert proc.returncode is None and time.monotonic() - t_start < START_TIMEOUT_WALL_S
+            await asyncio.sleep(0.1)
+        w0 = time.monotonic()
+        hour_wall = HOUR_S / args.time_scale
+        for h in range(int(args.plant_hours) + 1):
+            await asyncio.sleep(max(0.0, w0 + h * hour_wall - time.monotonic()))
+            assert proc.returncode is None, "the daemon died"
+            samples.append((float(h), _rss_kib(proc.pid) / 1024.0))
+            print(f"  plant hour {h:2d}: RSS {samples[-1][1]:.1f} MiB", file=sys.stderr, flush=True)
+        proc.terminate()
+        await asyncio.wait_for(proc.wait(), timeout=30.0)
+    finally:
+        if proc.returncode is None:
+            proc.kill()
+            await proc.wait()
+        await clock.stop()
+        await server.stop()
+        log.close()
+    import sqlite3
+    con = sqlite3.connect(state / "rtmd-records.sqlite")
+    n_cycles = con.execute("SELECT COUNT(*) FROM cycles").fetchone()[0]
+    alarms = [r[0] for r in con.execute("SELECT detail FROM events WHERE kind = 'alarm'")]
+    samples.append((-1.0, float(n_cycles)))
+    samples.append((-2.0, float(len(alarms))))
+    return samples
+
+
+def cmd_rss(args: argparse.Namespace) -> None:
+    with tempfile.TemporaryDirectory() as d:
+        s = asyncio.run(_rss(args, Path(d)))
+    n_alarms = int(s.pop()[1])
+    n_cycles = int(s.pop()[1])
+    h = np.array([x for x, _ in s])
+    rss = np.array([y for _, y in s])
+    late = h >= h.max() / 2
+    slope = np.polyfit(h[late], rss[late], 1)[0] if late.sum() >= 2 else float("nan")
+    print(f"- `rtmd run` over Modbus TCP at time scale {args.time_scale:g} (supervision {RSS_SUPERVISION_S:g} s, "
+          f"Ts 200 s), {args.plant_hours:g} h of plant time, {n_cycles} cycle records, {n_alarms} alarm events:")
+    print(f"  - RSS after start {rss[0]:.1f} MiB, after 1 h {rss[min(1, rss.size - 1)]:.1f} MiB, after "
+          f"{h[-1]:.0f} h {rss[-1]:.1f} MiB, max {rss.max():.1f} MiB; slope over the second half "
+          f"{slope * 1024:.1f} KiB per plant hour")
+
+
+def cmd_safety(args: argparse.Namespace) -> None:
+    from tests.safety.test_daemon_integration import (
+        FAILED_HEATER, FAILED_SENSOR, FAULT_T_S, WINDOW, Scenario, open_heater, open_sensor, run_scenario)
+    comps = build_components(DaemonConfig())
+    t_end = WINDOW[1]
+    runs = {
+        "healthy": Scenario("healthy", t_end),
+        f"T{FAILED_SENSOR} open at {FAULT_T_S['sensor']:.0f} s": Scenario(
+            "sensor", t_end, {FAULT_T_S["sensor"]: open_sensor(FAILED_SENSOR)}),
+        f"{FAILED_HEATER} open at {FAULT_T_S['heater']:.0f} s, excluded (Umax = 0)": Scenario(
+            "excl", t_end, {FAULT_T_S["heater"]: open_heater(FAILED_HEATER)}),
+        f"{FAILED_HEATER} open at {FAULT_T_S['heater']:.0f} s, not excluded": Scenario(
+            "kept", t_end, {FAULT_T_S["heater"]: open_heater(FAILED_HEATER)}, exclude_heaters=False),
+    }
+    print(f"True spread (max - min of the noiseless plant at the 14 thermocouple positions) over "
+          f"{WINDOW[0]:.0f}..{WINDOW[1]:.0f} s of a ramp to 120 C and its hold, controller `{comps.controller_name}`:")
+    print("| run | mean spread | max spread | fault seen | other alarms raised (first time, recipe s) | mode at the end |")
+    print("|---|---|---|---|---|---|")
+    detect = ("sensor_open", "heater_open", "sensors_insufficient")
+    for name, sc in runs.items():
+        with tempfile.TemporaryDirectory() as d:
+            r = run_scenario(Path(d), comps, sc)
+        mean, mx = r.spread()
+        t_fault = min(sc.faults) if sc.faults else None
+        seen = ", ".join(f"`{k}` +{v - t_fault:.0f} s" for k, v in r.first_event_t.items()
+                         if t_fault is not None and k.split(":")[0] in detect) or "-"
+        other = ", ".join(f"`{k}` {v:.0f}" for k, v in r.first_event_t.items()
+                          if k.split(":")[0] not in detect) or "none"
+        print(f"| {name} | {mean:.2f} C | {mx:.2f} C | {seen} | {other} | {r.status['mode']} |", flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Parse the subcommand and print its figures."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="what", required=True)
+    c = sub.add_parser("cycle")
+    c.add_argument("--cycles", type=int, default=60)
+    s = sub.add_parser("supervision")
+    s.add_argument("--ticks", type=int, default=1500)
+    r = sub.add_parser("rss")
+    r.add_argument("--plant-hours", type=float, default=24.0)
+    r.add_argument("--time-scale", type=float, default=100.0)
+    sub.add_parser("safety")
+    args = p.parse_args(argv)
+    print(f"(BLAS threads {os.environ.get('OPENBLAS_NUM_THREADS', 'default')}, {os.cpu_count()} CPUs, "
+          f"load average {os.getloadavg()[0]:.1f})")
+    {"cycle": cmd_cycle, "supervision": cmd_supervision, "rss": cmd_rss, "safety": cmd_safety}[args.what](args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
