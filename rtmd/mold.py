@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import re
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -374,10 +375,15 @@ def _mirrored(a: Heater, b: Heater) -> bool:
     return same_z and (mirror_x or mirror_y) and not (abs(a.x_mm) < tol and mirror_x and a.id == b.id)
 
 
+#: A key TOML writes bare; any other key is quoted in messages so it stays visible.
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+
+
 def _format_validation_error(err: ValidationError, source: str) -> str:
     lines = [f"invalid mold definition {source}:"]
     for e in err.errors():
-        loc = ".".join(str(p) for p in e["loc"])
+        loc = ".".join(str(p) if _BARE_KEY.fullmatch(str(p)) or isinstance(p, int) else repr(str(p))
+                       for p in e["loc"])
         msg = e["msg"].removeprefix("Value error, ")
         lines.append(f"  {loc}: {msg}" if loc else f"  {msg}")
     return "\n".join(lines)

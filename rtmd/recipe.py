@@ -218,6 +218,8 @@ class Recipe(_Frozen):
 
 #: A key TOML writes bare; any other key is quoted in messages so it stays visible.
 _BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+#: Characters that break a line (str.splitlines) or are control characters.
+_LINE_BREAKING = re.compile("[\x00-\x1f\x7f\x85\u2028\u2029]")
 
 
 def _format_validation_error(err: ValidationError, source: str) -> str:
@@ -238,7 +240,8 @@ def _format_validation_error(err: ValidationError, source: str) -> str:
                 parts.append(str(p) if _BARE_KEY.fullmatch(str(p)) else repr(str(p)))
             k += 1
         where = ".".join(parts) or "<root>"
-        msg = e["msg"].removeprefix("Value error, ")
+        # an input value quoted in the message (a discriminator tag) may hold line breaks: escape them
+        msg = _LINE_BREAKING.sub(lambda m: repr(m.group())[1:-1], e["msg"].removeprefix("Value error, "))
         lines.append(f"  {where}: {msg}")
     return "\n".join(lines)
 
