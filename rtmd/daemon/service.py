@@ -581,6 +581,7 @@ class ControlLoop:
         except Exception as err:  # noqa: BLE001 - nothing judges the plant any more: heaters off
             self.metrics.cycle_failures.inc()
             log.error("supervision_failed", error=f"{type(err).__name__}: {err}", t_s=t_s)
+            self._last_sup_t = t_s  # the trip's own heaters-off must not evaluate (and fail) again
             await self._trip(t_s, {ALARM_SUPERVISION_FAILED: f"{type(err).__name__}: {err}"})
             return None
         self._last_sup_t = t_s

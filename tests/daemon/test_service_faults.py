@@ -125,3 +125,34 @@ def test_restart_after_a_fault_starts_idle_says_why_and_keeps_the_trip_latched(t
     # the latched trip came through the restart: latched again from the first evaluation on
     assert st["mode"] == st2["mode"] == "fault" and "overtemp:T3" in st2["alarms"]
     assert res["mode"] == "idle" and "overtemp:T3" in res["cleared"]
+
+
+def test_exception_in_the_safety_evaluation_is_a_trip_and_supervision_goes_on(tmp_path: Path, components) -> None:
+    cfg = make_config(tmp_path)
+
+    async def main():
+        loop, drv, model = make_loop(cfg, components)
+        await drv.start()
+        loop.start_recipe(SHORT, drv.t_s)
+        await drv.run_until(drv.t_s + 400.0)
+        assert model.enabled
+        evaluate = loop.supervisor.evaluate
+
+        def broken(_inp):
+            raise RuntimeError("injected supervisor bug")
+
+        loop.supervisor.evaluate = broken
+        await drv.run_until(drv.t_s + 2 * cfg.service.supervision_period_s)
+        st = loop.status(drv.t_s)
+        off = (model.enabled, int(model.duty_counts.max()))
+        loop.supervisor.evaluate = evaluate
+        await drv.run_until(drv.t_s + 300.0)
+        alive = not model.watchdog_tripped
+        res = await loop.command("reset", {}, drv.t_s)
+        await loop.shutdown("test")
+        return st, off, alive, res
+
+    st, off, alive, res = asyncio.run(main())
+    assert st["mode"] == "fault" and "injected supervisor bug" in st["alarms"]["supervision_failed"]
+    assert off == (False, 0) and alive
+    assert res["mode"] == "idle" and "supervision_failed" in res["cleared"]
