@@ -141,6 +141,7 @@ def run_scenario(tmp: Path, components: Components, sc: Scenario) -> ScenarioRes
 
         await drv.run_until(t0 + sc.t_end_s, on_tick=on_tick)
         st = loop.status(drv.t_s)
+        st["exposition"] = loop.metrics.exposition().decode()
         res = ScenarioResult(np.array(ts), np.array(true), modes, events, first, loop.umax.copy(),
                              model.duty_counts / DUTY_COUNTS_FULL, st)
         await loop.shutdown("test")
@@ -174,6 +175,10 @@ def test_three_failed_control_sensors_are_a_safe_stop_on_the_tick(tmp_path: Path
     assert np.all(res.duties_at_end == 0) and res.status["power_w"] == 0.0
     for c in THREE_SENSORS:
         assert f"sensor_open:T{c}" in res.status["alarms"]
+        assert f'rtmd_sensor_masked{{channel="T{c}"}} 1.0' in res.status["exposition"]
+    assert 'rtmd_sensor_masked{channel="T4"} 0.0' in res.status["exposition"]
+    assert 'rtmd_interlock_active{code="sensors_insufficient"} 1.0' in res.status["exposition"]
+    assert 'rtmd_interlock_active{code="sensor_open"} 1.0' in res.status["exposition"]
 
 
 def test_open_cartridge_is_detected_within_two_pwm_cycles_and_excluded(tmp_path: Path, components) -> None:
