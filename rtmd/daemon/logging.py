@@ -61,6 +61,14 @@ def configure_logging(level: str = "info", *, stream: TextIO | None = None) -> N
             root.removeHandler(h)
     root.addHandler(handler)
     root.setLevel(lvl)
+    # the libraries' loggers (and their children, which a library or an earlier configuration may
+    # have given handlers, levels or propagate=False) all go through the one JSON handler
+    for name in list(logging.root.manager.loggerDict):
+        if any(name == lib or name.startswith(lib + ".") for lib in LIBRARY_LOGGERS):
+            lg = logging.getLogger(name)
+            lg.handlers.clear()
+            lg.setLevel(logging.NOTSET)
+            lg.disabled = False
     for name in LIBRARY_LOGGERS:
         logging.getLogger(name).propagate = True
     for name in QUIET_LOGGERS:
