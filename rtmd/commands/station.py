@@ -8,6 +8,13 @@ Example::
 The station's physics runs ``--time-scale`` plant seconds per wall second;
 its watchdog counts plant seconds. The process prints one ``ready`` line
 once it serves, then runs until SIGINT/SIGTERM or ``--duration`` plant seconds.
+
+Fault injection (reliability matrix, ``rtmd/reliability/``): ``--control-socket PATH`` serves the
+station's fault API and its own view of its outputs as JSON lines on a Unix socket
+(:mod:`rtmd.reliability.fault_channel`); ``--plant-state FILE`` resumes the plant from a state
+saved with ``numpy.save(FILE, plant.get_state(), allow_pickle=True)`` (``.npy``);
+``--initial-watchdog-s 0`` starts with the watchdog disabled until the daemon arms it (the
+daemon's process takes seconds to start: many plant minutes at a high time scale).
 ``--can virtual:NAME`` only reaches buses in the same process: between
 processes use socketcan (``vcan0``) or ``udp_multicast``.
 """
@@ -18,6 +25,8 @@ import asyncio
 import contextlib
 import signal
 from pathlib import Path
+
+import numpy as np
 
 from drivers.sim import SCENARIOS, ModelClock, build_station_model
 from drivers.true_record import TRUE_RECORD_PERIOD_S, TrueTemperatureRecorder
@@ -60,12 +69,36 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="2 s PWM cycles per plant step (more: cheaper, coarser; for very high time scales)")
     p.add_argument("--record", type=Path, default=None, help="CSV of the true temperatures every 10 plant s")
     p.add_argument("--duration", type=float, default=None, help="stop after this many plant seconds")
+    p.add_argument("--control-socket", type=Path, default=None,
+                   help="serve the fault-injection channel (JSON lines) on this Unix socket")
+    p.add_argument("--plant-state", type=Path, default=None,
+                   help="resume the plant from this saved state (.npy of ThermalPlant.get_state())")
+    p.add_argument("--initial-watchdog-s", type=int, default=None,
+                   help="watchdog timeout until the daemon arms it, s (0: disabled; default: the power-on 10 s)")
     p.set_defaults(func=run)
 
 
 async def _serve(args: argparse.Namespace) -> int:
+    plant_state = None
+    if args.plant_state is not None:
+        try:
+            plant_state = np.load(args.plant_state, allow_pickle=True).item()
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"--plant-state {args.plant_state}: cannot read a saved plant state: {exc}") from exc
     model = build_station_model(args.scenario, resolution=args.resolution, seed=args.seed,
-                                plant_cycles_per_step=args.plant_cycles_per_step)
+                                plant_cycles_per_step=args.plant_cycles_per_step, plant_state=plant_state)
+    # one plant step now, before the clock runs: the first step factorizes the conduction matrix
+    # (about 0.5 s of wall time), which would look like a stalled station at a high time scale
+    model.advance(model.plant_cycles_per_step * model.timing.pwm_cycle_s)
+    model.reset_watchdog()
+    if args.initial_watchdog_s is not None:
+        model.set_watchdog_timeout(args.initial_watchdog_s)
+    channel = None
+    if args.control_socket is not None:
+        from rtmd.reliability.fault_channel import FaultChannelServer, HeaterOutputTracker
+        tracker = HeaterOutputTracker()
+        model.tick_listeners.append(tracker)
+        channel = FaultChannelServer(args.control_socket, model, tracker)
     recorder = TrueTemperatureRecorder(args.record, model, period_s=TRUE_RECORD_PERIOD_S) if args.record else None
     clock = ModelClock(model, time_scale=args.time_scale, tick_wall_s=CLOCK_TICK_WALL_S)
     stop = asyncio.Event()
@@ -97,6 +130,8 @@ async def _serve(args: argparse.Namespace) -> int:
             node.start(loop)
             clock.on_advance.append(node.pump)
             where = f"can {interface}:{channel}"
+        if channel is not None:
+            await channel.start()
         clock.start()
         print(f"ready: simulated station on {where}, scenario {args.scenario}, time scale {args.time_scale:g}",
               flush=True)
@@ -107,6 +142,8 @@ async def _serve(args: argparse.Namespace) -> int:
                 await asyncio.wait_for(stop.wait(), DURATION_POLL_S)
     finally:
         await clock.stop()
+        if channel is not None:
+            await channel.stop()
         if server is not None:
             await server.stop()
         if node is not None:

@@ -1,0 +1,220 @@
+"""The fault matrix: one :class:`FaultCase` per fault, with the outcome it must show.
+
+Each case starts a normal S1 run (the daemon's recipe S1 against the simulated station over
+Modbus TCP), waits until the heaters are energised, then at ``fault_after_s`` plant seconds
+later applies its :class:`Step` s (a station fault through the fault channel, a signal to
+the daemon, a restart), observes for ``observe_s`` plant seconds and checks
+:class:`Expectation`. Cases with ``start`` set never get that far: the daemon must refuse to
+start and the heaters must never be enabled.
+
+Times are plant (= station) seconds; the station watchdog of the matrix is
+:data:`MATRIX_WATCHDOG_S`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+__all__ = [
+    "MATRIX_WATCHDOG_S", "MATRIX_SUPERVISION_S", "MATRIX_BUS_LOSS_S", "DRIFT_5C_PER_H",
+    "Step", "Expectation", "FaultCase", "CASES", "case_by_name",
+]
+
+#: Station watchdog of the matrix, plant s (the daemon arms it; heaters off within it after any loss of control).
+MATRIX_WATCHDOG_S = 300.0
+#: Supervision period of the matrix daemon, plant s.
+MATRIX_SUPERVISION_S = 10.0
+#: Failed reads for this long count as a bus loss, plant s.
+MATRIX_BUS_LOSS_S = 200.0
+#: Slow thermocouple drift of the matrix: +5 C per hour, C/s.
+DRIFT_5C_PER_H = 5.0 / 3600.0
+#: A trip the safety layer latches on its tick acts within one supervision period plus the
+#: 2 s PWM cycle in which a zero duty takes effect, plant s.
+ONE_TICK_S = MATRIX_SUPERVISION_S + 2.0 * 2.0
+
+StepKind = Literal["station", "signal", "restart"]
+StartKind = Literal["normal", "corrupt_rom", "config_error", "records_unwritable"]
+
+
+@dataclass(frozen=True)
+class Step:
+    """One scripted action at ``at_s`` plant s after the fault time.
+
+    kind : ``station`` (call ``method(**args)`` of the station's fault API), ``signal`` (send
+        ``args["signal"]``, e.g. ``"SIGKILL"``, to the daemon), ``restart`` (start the daemon again).
+    """
+
+    at_s: float
+    kind: StepKind
+    method: str | None = None
+    args: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Expectation:
+    """What a case must show.
+
+    heaters_off_within_s : heaters de-energised within this many plant s of the fault
+        (None: they must stay energised: control continues).
+    alarms : at least one alarm whose code starts with one of these (empty: none required).
+    no_alarms : none of these codes may be raised (false trips).
+    degraded : control must continue (daemon in ``auto`` at the end, heaters energised).
+    off_at_end : heaters must be off at the end of the observation (no automatic re-enable).
+    daemon_refuses : the daemon must exit non-zero at start and the heaters never be enabled.
+    """
+
+    heaters_off_within_s: float | None = None
+    alarms: tuple[str, ...] = ()
+    no_alarms: tuple[str, ...] = ()
+    degraded: bool = False
+    off_at_end: bool = False
+    daemon_refuses: bool = False
+
+
+@dataclass(frozen=True)
+class FaultCase:
+    """A row of the fault matrix.
+
+    name : short identifier (``--cases`` selects by it).
+    fault : what is injected, in words.
+    expected : the expected outcome, in words (the report's column).
+    steps : the scripted actions (times after the fault time).
+    expect : the checked expectation.
+    fault_after_s : plant s after the heaters were first energised (a normal run) to the fault.
+    observe_s : plant s observed after the fault.
+    start : how the daemon is started (a broken configuration, ROM or records path).
+    hot_start_c : start the plant from a saved state at about this mean temperature, C (None: ambient).
+    """
+
+    name: str
+    fault: str
+    expected: str
+    steps: tuple[Step, ...] = ()
+    expect: Expectation = Expectation()
+    fault_after_s: float = 400.0
+    observe_s: float = 800.0
+    start: StartKind = "normal"
+    hot_start_c: float | None = None
+
+
+def _sensor(channel: int, kind: str, **extra: Any) -> Step:
+    return Step(0.0, "station", "set_sensor_fault", {"channel": channel, "kind": kind, **extra})
+
+
+_TRIPS = ("sensors_insufficient", "bus_loss", "station_stale", "watchdog_tripped", "control_cycle_failed",
+          "supervision_failed")
+
+CASES: tuple[FaultCase, ...] = (
+    FaultCase("tc_open", "thermocouple T1 (control) open circuit",
+              "sensor_open:T1 alarm, T1 masked, control continues on 5 sensors, no trip",
+              (_sensor(1, "open"),),
+              Expectation(alarms=("sensor_open",), no_alarms=_TRIPS, degraded=True)),
+    FaultCase("tc_short", "thermocouple T2 (control) short circuit",
+              "sensor_short:T2 alarm, T2 masked, control continues, no trip",
+              (_sensor(2, "short"),),
+              Expectation(alarms=("sensor_short",), no_alarms=_TRIPS, degraded=True)),
+    FaultCase("tc_stuck", "thermocouple T3 (control) stuck at its last count",
+              "sensor_stuck:T3 within the 60 s frozen window while its heaters work, masked, control continues",
+              (_sensor(3, "stuck"),),
+              Expectation(alarms=("sensor_stuck",), no_alarms=_TRIPS, degraded=True)),
+    FaultCase("tc_drift", "thermocouple T4 (control) drifting +5 C/h for 1 h",
+              "no false trip; control continues (a 5 C/h drift is below the plausibility bands)",
+              (_sensor(4, "drift", drift_c_per_s=DRIFT_5C_PER_H),),
+              Expectation(no_alarms=_TRIPS, degraded=True), observe_s=3600.0),
+    FaultCase("tc_two_failed", "thermocouples T1 and T2 (control) open",
+              "two sensor_open alarms, control continues on 4 sensors (min_healthy_control = 4)",
+              (_sensor(1, "open"), _sensor(2, "open")),
+              Expectation(alarms=("sensor_open",), no_alarms=_TRIPS, degraded=True)),
+    FaultCase("tc_three_failed", "thermocouples T1, T2 and T3 (control) open",
+              "sensors_insufficient trip on the next tick: heaters off, latched",
+              (_sensor(1, "open"), _sensor(2, "open"), _sensor(3, "open")),
+              Expectation(heaters_off_within_s=ONE_TICK_S, alarms=("sensors_insufficient",), off_at_end=True)),
+    FaultCase("heater_open_cartridge", "cartridge U5 open circuit",
+              "heater_open:U5 within two PWM cycles of a duty > 20 %, U5 excluded, control continues",
+              (Step(0.0, "station", "set_heater_fault", {"heater": "U5", "fault": "open"}),),
+              Expectation(alarms=("heater_open",), no_alarms=_TRIPS, degraded=True)),
+    FaultCase("heater_open_belt", "belt U17 open circuit",
+              "heater_open:U17, U17 excluded, control continues",
+              (Step(0.0, "station", "set_heater_fault", {"heater": "U17", "fault": "open"}),),
+              Expectation(alarms=("heater_open",), no_alarms=_TRIPS, degraded=True)),
+    FaultCase("estop", "e-stop pressed, released 300 s later",
+              "station drops the enable at once; estop trip latched; heaters stay off after the release",
+              (Step(0.0, "station", "set_estop", {"pressed": True}),
+               Step(300.0, "station", "set_estop", {"pressed": False})),
+              Expectation(heaters_off_within_s=1.0, alarms=("estop",), off_at_end=True)),
+    FaultCase("contactor_mismatch", "contactor feedback reads open while enabled",
+              "contactor_mismatch trip after 2 s on the next tick: enable dropped, latched",
+              (Step(0.0, "station", "force_contactor", {"closed": False}),),
+              Expectation(heaters_off_within_s=ONE_TICK_S, alarms=("contactor_mismatch",), off_at_end=True)),
+    FaultCase("stall_5s", "station stalls 5 s (no answers, no refresh)",
+              "ride through: reads retried, no trip, control continues",
+              (Step(0.0, "station", "stall", {"duration_s": 5.0}),),
+              Expectation(no_alarms=_TRIPS, degraded=True)),
+    FaultCase("stall_30s", "station stalls 30 s",
+              "heartbeat stale -> trip; heaters off within the station watchdog (300 s), latched",
+              (Step(0.0, "station", "stall", {"duration_s": 30.0}),),
+              Expectation(heaters_off_within_s=MATRIX_WATCHDOG_S, alarms=("station_stale", "bus_loss",
+                                                                          "control_cycle_failed"),
+                          off_at_end=True)),
+    FaultCase("stall_10min", "station stalls 10 min",
+              "station watchdog drops the heaters within 300 s; trip latched after the stall",
+              (Step(0.0, "station", "stall", {"duration_s": 600.0}),),
+              Expectation(heaters_off_within_s=MATRIX_WATCHDOG_S, alarms=("station_stale", "bus_loss",
+                                                                          "control_cycle_failed",
+                                                                          "watchdog_tripped"),
+                          off_at_end=True), observe_s=1000.0),
+    FaultCase("power_cycle", "station power-cycles (enable off, watchdog 10 s default, heartbeat 0)",
+              "heaters off at once (station defaults); daemon latches a fault and does not re-enable",
+              (Step(0.0, "station", "power_cycle", {}),),
+              Expectation(heaters_off_within_s=1.0, alarms=("",), off_at_end=True)),
+    FaultCase("answer_exception", "station answers every request with Modbus exception 4",
+              "reads and writes fail: trip; the unkicked station watchdog drops the heaters within 300 s",
+              (Step(0.0, "station", "set_answer_mode", {"mode": "exception"}),),
+              Expectation(heaters_off_within_s=MATRIX_WATCHDOG_S,
+                          alarms=("bus_loss", "control_cycle_failed", "station_stale", "watchdog_tripped"),
+                          off_at_end=True)),
+    FaultCase("answer_garbage", "station answers with garbage bytes",
+              "reads and writes fail: trip; the station watchdog drops the heaters within 300 s",
+              (Step(0.0, "station", "set_answer_mode", {"mode": "garbage"}),),
+              Expectation(heaters_off_within_s=MATRIX_WATCHDOG_S,
+                          alarms=("bus_loss", "control_cycle_failed", "station_stale", "watchdog_tripped"),
+                          off_at_end=True)),
+    FaultCase("daemon_kill9", "daemon killed with SIGKILL, restarted 400 s later",
+              "station watchdog drops the heaters within 300 s; no record lost but the cycle in flight; "
+              "the restarted daemon starts idle (bench: no resume), heaters stay off",
+              (Step(0.0, "signal", args={"signal": "SIGKILL"}), Step(400.0, "restart")),
+              Expectation(heaters_off_within_s=MATRIX_WATCHDOG_S, off_at_end=True)),
+    FaultCase("daemon_sigterm", "daemon stopped with SIGTERM",
+              "heaters off at once by the daemon, records flushed, exit 0",
+              (Step(0.0, "signal", args={"signal": "SIGTERM"}),),
+              Expectation(heaters_off_within_s=ONE_TICK_S, off_at_end=True), observe_s=400.0),
+    FaultCase("daemon_hung", "control process hangs (SIGSTOP), continued 400 s later",
+              "station watchdog drops the heaters within 300 s; after SIGCONT the daemon sees the tripped "
+              "watchdog and latches a fault (no re-enable)",
+              (Step(0.0, "signal", args={"signal": "SIGSTOP"}), Step(400.0, "signal", args={"signal": "SIGCONT"})),
+              Expectation(heaters_off_within_s=MATRIX_WATCHDOG_S, alarms=("watchdog_tripped", ""),
+                          off_at_end=True)),
+    FaultCase("rom_corrupt", "corrupt ROM file in the configuration",
+              "daemon refuses to start with a clear error; heaters never enabled",
+              start="corrupt_rom", expect=Expectation(daemon_refuses=True), observe_s=0.0),
+    FaultCase("config_error", "configuration error (unknown key, out-of-range value)",
+              "daemon refuses to start naming the key; heaters never enabled",
+              start="config_error", expect=Expectation(daemon_refuses=True), observe_s=0.0),
+    FaultCase("records_unwritable", "record database cannot be created (its folder is a file)",
+              "daemon refuses to start; heaters never enabled",
+              start="records_unwritable", expect=Expectation(daemon_refuses=True), observe_s=0.0),
+    FaultCase("heater_stuck_on", "cartridge U5 fails on (SSR welded) at the 120 C hold",
+              "heat without command: heater_stuck_on (or runaway/overtemp) trip, contactor dropped, latched",
+              (Step(0.0, "station", "set_heater_fault", {"heater": "U5", "fault": "stuck_on"}),),
+              Expectation(heaters_off_within_s=1200.0, alarms=("heater_stuck_on", "runaway", "overtemp"),
+                          off_at_end=True),
+              fault_after_s=600.0, observe_s=2000.0, hot_start_c=118.0),
+)
+
+
+def case_by_name(name: str) -> FaultCase:
+    """The case called ``name``; a clear error listing the known names otherwise."""
+    for c in CASES:
+        if c.name == name:
+            return c
+    raise ValueError(f"unknown fault case {name!r}; known: {', '.join(c.name for c in CASES)}")
