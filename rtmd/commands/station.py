@@ -87,6 +87,7 @@ async def _serve(args: argparse.Namespace) -> int:
             raise ValueError(f"--plant-state {args.plant_state}: cannot read a saved plant state: {exc}") from exc
     model = build_station_model(args.scenario, resolution=args.resolution, seed=args.seed,
                                 plant_cycles_per_step=args.plant_cycles_per_step, plant_state=plant_state)
+    recorder = TrueTemperatureRecorder(args.record, model, period_s=TRUE_RECORD_PERIOD_S) if args.record else None
     # one plant step now, before the clock runs: the first step factorizes the conduction matrix
     # (about 0.5 s of wall time), which would look like a stalled station at a high time scale
     model.advance(model.plant_cycles_per_step * model.timing.pwm_cycle_s)
@@ -99,7 +100,6 @@ async def _serve(args: argparse.Namespace) -> int:
         tracker = HeaterOutputTracker()
         model.tick_listeners.append(tracker)
         channel = FaultChannelServer(args.control_socket, model, tracker)
-    recorder = TrueTemperatureRecorder(args.record, model, period_s=TRUE_RECORD_PERIOD_S) if args.record else None
     clock = ModelClock(model, time_scale=args.time_scale, tick_wall_s=CLOCK_TICK_WALL_S)
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
