@@ -40,7 +40,7 @@ from drivers.sim import SimStation, StationModel, StationTiming
 from rtmd.daemon.config import DaemonConfig, parse_config
 from rtmd.daemon.records import RecordsReader
 from rtmd.daemon.service import Components, ControlLoop, ExplicitClockDriver, build_components
-from rtmd.experiment.indicators import JOULES_PER_KWH, Indicators, compute_indicators, max_abs_deviation
+from rtmd.experiment.indicators import JOULES_PER_KWH, Indicators, compute_indicators, max_abs_deviation, window_mask
 from rtmd.experiment.overrides import PlantOverrides
 from rtmd.experiment.scenarios import Scenario, final_hold_index, get_scenario
 from rtmd.mold import load_mold
@@ -66,6 +66,8 @@ OVERRUN_FACTOR = 1.5
 #: is 60 ticks of the daemon's 1 s supervision; at the bench's 10 s tick it would be 6 readings, which a
 #: noisy reading quantised to 0.1 C repeats by chance at a steady hold (a false "sensor stuck" alarm).
 FROZEN_WINDOW_TICKS = 60
+#: Duty counted as full in :attr:`RunResult.ramp_saturation` (the station's duty resolution is 1e-4).
+FULL_DUTY = 0.999
 #: Length assumed for a recipe whose end cannot be projected (a guaranteed soak), plant s.
 FALLBACK_LENGTH_S = 86400.0
 #: Plant seconds advanced per call of the driver (the progress bar's granularity).
@@ -165,6 +167,10 @@ class RunResult:
     fitted : the sensor ids the indicators use.
     from_readings, from_truth : the indicators over ``fitted`` (Eqs. RMSE_eq1..4).
     final_hold_max_dev_readings_c, final_hold_max_dev_true_c : max |T - T_ref| in the final hold, C.
+    settled_max_dev_true_c : max |T - T_ref| (true) in the final hold once one prediction horizon
+        (Np Ts) has passed since its start, C: the hold without the ramp's lag carried into it.
+    ramp_saturation : mean fraction of the heaters at full duty over the samples from t_i to the final
+        hold (near 1: the ramp asks more than the heaters can give, its lag is physics, not tuning).
     energy_kwh : electrical energy from the recipe start to t_f, kWh.
     degree_of_cure : at t_f (0 without resin).
     samples : the samples.
@@ -188,6 +194,8 @@ class RunResult:
     from_truth: Indicators
     final_hold_max_dev_readings_c: float
     final_hold_max_dev_true_c: float
+    settled_max_dev_true_c: float
+    ramp_saturation: float
     energy_kwh: float
     degree_of_cure: float
     samples: RunSamples
@@ -218,6 +226,8 @@ class RunResult:
             "from_true_temperatures": self.from_truth.as_dict(),
             "final_hold_max_abs_deviation_readings_c": self.final_hold_max_dev_readings_c,
             "final_hold_max_abs_deviation_true_c": self.final_hold_max_dev_true_c,
+            "final_hold_settled_max_abs_deviation_true_c": self.settled_max_dev_true_c,
+            "ramp_saturation": self.ramp_saturation,
             "energy_kwh": self.energy_kwh,
             "degree_of_cure": self.degree_of_cure,
             "alarms": [f"{a.get('t_s', 0):.0f} s {a.get('code')}: {a.get('message')}" for a in self.alarms],
@@ -360,6 +370,7 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
         summary = loop.last_summary.as_dict() if loop.last_summary is not None else None
         mode, reason = loop.mode, loop.fault_reason
         n_cycles = loop.cycle_no
+        settle_s = loop.horizon * loop.Ts_s
         await loop.shutdown("experiment finished")
         alarms = _alarms(cfg.records.path)
     if mode == "fault":
@@ -382,11 +393,16 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
     for name, temps in (("readings", samples.readings_c), ("truth", samples.true_c)):
         ind[name] = (compute_indicators(samples.t_s, temps[:, cols], samples.reference_c, t_i, t_f),
                      max_abs_deviation(samples.t_s, temps[:, cols], samples.reference_c, hold_start, t_f))
+    settled = max_abs_deviation(samples.t_s, samples.true_c[:, cols], samples.reference_c,
+                                min(hold_start + settle_s, t_f), t_f)
+    ramp = window_mask(samples.t_s, t_i, hold_start)
+    saturation = float(np.mean(samples.duties[ramp] >= FULL_DUTY)) if ramp.any() else 0.0
     return RunResult(
         scenario=sc.name, controller=controller, overrides=overrides, controller_settings=settings,
         window_s=(t_i, t_f), final_hold_s=(float(hold_start), t_f), fitted=tuple(sc.fitted),
         from_readings=ind["readings"][0], from_truth=ind["truth"][0],
         final_hold_max_dev_readings_c=ind["readings"][1], final_hold_max_dev_true_c=ind["truth"][1],
+        settled_max_dev_true_c=settled, ramp_saturation=saturation,
         energy_kwh=float(samples.energy_kwh[at_tf]), degree_of_cure=float(samples.degree_of_cure[at_tf]),
         samples=samples, rated_w=np.asarray(mold.rated_power_w, dtype=float),
         sensor_ids=tuple(mold.sensor_ids), heater_ids=tuple(mold.heater_ids), daemon_summary=summary,

@@ -205,23 +205,26 @@ def write_json(results: Iterable[RunResult], path: str | Path, *, extra: dict[st
 
 def robustness_markdown(pairs: Sequence[tuple[str, RunResult]]) -> str:
     """Per case, scenario and controller: the four indicators (true temperatures), final-hold max dev, energy."""
-    headers = ["case", "scenario", "controller", *INDICATOR_HEADERS, "max dev final hold", "energy kWh", "alarms"]
+    headers = ["case", "scenario", "controller", *INDICATOR_HEADERS, "max dev final hold",
+               "same after Np Ts", "heaters at full on the ramp", "energy kWh", "alarms"]
     lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
     for case, r in pairs:
         lines.append("| " + " | ".join([
             case, r.scenario, r.controller, *[_fmt(v) for v in _values(r.from_truth)],
-            _fmt(r.final_hold_max_dev_true_c), _fmt(r.energy_kwh, DECIMALS_KWH), str(len(r.alarms))]) + " |")
+            _fmt(r.final_hold_max_dev_true_c), _fmt(r.settled_max_dev_true_c), f"{r.ramp_saturation:.0%}",
+            _fmt(r.energy_kwh, DECIMALS_KWH), str(len(r.alarms))]) + " |")
     return "\n".join(lines)
 
 
 def verdicts_markdown(verdicts: Sequence[Any]) -> str:
     """The robustness verdicts of the symmetric MPC (band and PID comparison) as a table."""
-    headers = ["case", "scenario", "symmetric max dev final hold", f"<= {RTM_BAND_C:g} C",
+    headers = ["case", "scenario", "symmetric max dev final hold", f"<= {RTM_BAND_C:g} C", "after Np Ts",
                "symmetric avg,global", "PID avg,global", "below PID"]
     lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
     for v in verdicts:
         lines.append("| " + " | ".join([
             v.case, v.scenario, _fmt(v.final_hold_max_dev_c), "yes" if v.within_band else "**no**",
+            _fmt(v.settled_max_dev_c),
             _fmt(v.avg_global_c), _fmt(v.pid_avg_global_c),
             "-" if v.below_pid is None else ("yes" if v.below_pid else "**no**")]) + " |")
     return "\n".join(lines)

@@ -65,6 +65,8 @@ class RobustnessVerdict:
     ----------
     case, scenario : which.
     final_hold_max_dev_c : symmetric MPC's max |T - T_ref| in the final hold, C.
+    settled_max_dev_c : the same once one prediction horizon has passed in the hold, C.
+    ramp_saturation : mean fraction of the heaters at full duty on the ramp before the hold.
     within_band : ``final_hold_max_dev_c <= RTM_BAND_C``.
     avg_global_c, pid_avg_global_c : RMSE_avg,global of the symmetric MPC and the PID, C (None: no PID run).
     below_pid : symmetric below PID on RMSE_avg,global (None: no PID run).
@@ -73,6 +75,8 @@ class RobustnessVerdict:
     case: str
     scenario: str
     final_hold_max_dev_c: float
+    settled_max_dev_c: float
+    ramp_saturation: float
     within_band: bool
     avg_global_c: float
     pid_avg_global_c: float | None
@@ -90,7 +94,8 @@ def robustness_verdicts(results: Sequence[tuple[str, RunResult]]) -> list[Robust
         hold = r.final_hold_max_dev_true_c
         avg = r.from_truth.rmse_avg_global_c
         pid_avg = None if pid is None else pid.from_truth.rmse_avg_global_c
-        out.append(RobustnessVerdict(case, scenario, hold, hold <= RTM_BAND_C, avg, pid_avg,
+        out.append(RobustnessVerdict(case, scenario, hold, r.settled_max_dev_true_c, r.ramp_saturation,
+                                     hold <= RTM_BAND_C, avg, pid_avg,
                                      None if pid_avg is None else avg < pid_avg))
     return out
 

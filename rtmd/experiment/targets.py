@@ -93,7 +93,8 @@ def check_targets(results: Sequence[RunResult], *, robustness: Sequence[Robustne
         v, vr = sym2.final_hold_max_dev_true_c, sym2.final_hold_max_dev_readings_c
         checks.append(TargetCheck(name, v <= S2_FINAL_HOLD_BAND_C,
                                   f"max |T - T_ref| {v:.2f} C true, {vr:.2f} C readings, "
-                                  f"hold {sym2.final_hold_s[0]:.0f}..{sym2.final_hold_s[1]:.0f} s"))
+                                  f"hold {sym2.final_hold_s[0]:.0f}..{sym2.final_hold_s[1]:.0f} s; "
+                                  f"{sym2.settled_max_dev_true_c:.2f} C true once Np Ts into the hold"))
     name = f"S2: degree of cure >= {S2_MIN_CURE:g} at t_f"
     if sym2 is None:
         checks.append(TargetCheck(name, None, "no nominal S2 symmetric run"))
@@ -105,8 +106,12 @@ def check_targets(results: Sequence[RunResult], *, robustness: Sequence[Robustne
         checks.append(TargetCheck(
             f"robustness: symmetric MPC within {RTM_BAND_C:g} C in the final hold in every case",
             all(v.within_band for v in robustness),
-            f"worst {worst.final_hold_max_dev_c:.2f} C ({worst.case}, {worst.scenario}); "
-            f"{sum(v.within_band for v in robustness)}/{len(robustness)} within"))
+            f"worst {worst.final_hold_max_dev_c:.2f} C ({worst.case}, {worst.scenario}; "
+            f"{worst.settled_max_dev_c:.2f} C once Np Ts into the hold, heaters at full on the ramp "
+            f"{worst.ramp_saturation:.0%}); {sum(v.within_band for v in robustness)}/{len(robustness)} within; "
+            "outside: " + (", ".join(f"{v.case} {v.scenario} {v.final_hold_max_dev_c:.2f} C "
+                                      f"({v.settled_max_dev_c:.2f} settled)" for v in robustness
+                                      if not v.within_band) or "none")))
         compared = [v for v in robustness if v.below_pid is not None]
         fails = [f"{v.case} {v.scenario} ({v.avg_global_c:.2f} vs {v.pid_avg_global_c:.2f})"
                  for v in compared if not v.below_pid]

@@ -71,6 +71,7 @@ def fake_run(scenario: str, controller: str, truth: tuple[float, float, float, f
                      controller_settings=dict(settings or {}), window_s=(0.0, 20.0), final_hold_s=(10.0, 20.0),
                      fitted=fitted, from_readings=ind(tuple(x + 0.01 for x in truth)), from_truth=ind(truth),
                      final_hold_max_dev_readings_c=hold_dev_c + 0.01, final_hold_max_dev_true_c=hold_dev_c,
+                     settled_max_dev_true_c=hold_dev_c / 2, ramp_saturation=0.5,
                      energy_kwh=0.2, degree_of_cure=cure, samples=samples,
                      rated_w=np.asarray(mold.rated_power_w, dtype=float), sensor_ids=tuple(mold.sensor_ids),
                      heater_ids=tuple(mold.heater_ids), daemon_summary=None, alarms=[], n_cycles=1, n_fallbacks=0,

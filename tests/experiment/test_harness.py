@@ -64,3 +64,11 @@ def test_power_and_energy_are_consistent(runs) -> None:
     at_tf = int(np.flatnonzero(s.t_s <= SHORT_T_F_S)[-1])
     assert s.energy_kwh[-1] >= r.energy_kwh == pytest.approx(s.energy_kwh[at_tf])
     assert integral_kwh == pytest.approx(s.energy_kwh[-1], rel=0.02)
+
+
+def test_settled_hold_and_ramp_saturation_are_within_their_definitions(runs) -> None:
+    for r in runs.values():
+        assert r.settled_max_dev_true_c <= r.final_hold_max_dev_true_c
+        assert 0.0 <= r.ramp_saturation <= 1.0
+    # a 2 C/min ramp from 60 to 80 C asks far less than full power of the symmetric MPC
+    assert runs["symmetric"].ramp_saturation < 0.5

@@ -55,7 +55,8 @@ def test_robustness_verdicts_band_and_pid() -> None:
     assert not v["k33"].within_band and v["k33"].below_pid is False
     checks = {c.name: c for c in check_targets([], robustness=list(v.values()))}
     band = next(c for n, c in checks.items() if "within 3 C" in n)
-    assert band.passed is False and "worst 3.10 C (k33, S1)" in band.detail
+    assert band.passed is False and "worst 3.10 C (k33, S1; 1.55 C once Np Ts" in band.detail
+    assert "outside: k33 S1 3.10 C (1.55 settled)" in band.detail
 
 
 def test_reproducibility_spread_is_the_largest_difference_from_the_first_run() -> None:
