@@ -7,6 +7,8 @@ on one line, each answer one line::
 
     {"cmd": "state"}
     {"cmd": "fault", "method": "set_sensor_fault", "args": {"channel": 1, "kind": "open"}}
+    {"cmd": "fault", "method": "set_ambient", "args": {"ambient_c": 28.0}}      # benign disturbances
+    {"cmd": "fault", "method": "set_noise", "args": {"sigma_c": 0.3}}          # of the soak
     -> {"ok": true, "result": {...}}   or   {"ok": false, "error": "..."}
 
 :class:`HeaterOutputTracker` is a tick listener of the model: after every 100 ms station tick
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import os
 import socket
 from dataclasses import dataclass, field
@@ -37,7 +40,7 @@ __all__ = [
 #: The StationModel methods the channel may call (the fault API and the operator-free writes).
 FAULT_METHODS = frozenset({
     "set_sensor_fault", "set_heater_fault", "set_estop", "stall", "power_cycle", "set_answer_mode",
-    "force_contactor",
+    "force_contactor", "set_ambient", "set_noise",
 })
 #: Longest request line accepted, bytes.
 MAX_REQUEST_BYTES = 16 * 1024
@@ -100,6 +103,8 @@ def station_state(model: StationModel, tracker: HeaterOutputTracker | None) -> d
         "heater_faults": {str(k): v for k, v in model.heater_faults.items()},
         "sensor_faults": {str(k + 1): f.kind for k, f in model.sensor_faults.items()},
         "answer_mode": model.answer_mode,
+        "ambient_c": float(model.plant.ambient_c),
+        "noise_sigma_c": float(model.plant.sensors.noise_sigma_c),
         "changes": [] if tracker is None else [[t, e] for t, e in tracker.changes],
     }
 
@@ -119,7 +124,14 @@ def handle_request(model: StationModel, tracker: HeaterOutputTracker | None, req
         if not isinstance(args, dict):
             return {"ok": False, "error": f"fault args must be an object, got {type(args).__name__}"}
         try:
-            if method == "force_contactor":
+            if method == "set_ambient":
+                model.plant.set_ambient(float(args["ambient_c"]))
+            elif method == "set_noise":
+                sigma = float(args["sigma_c"])
+                if not (math.isfinite(sigma) and sigma >= 0):
+                    raise ValueError(f"sigma_c must be a finite noise level >= 0 C, got {sigma}")
+                model.plant.sensors.noise_sigma_c = sigma
+            elif method == "force_contactor":
                 if tracker is None:
                     raise ValueError("no tick listener to force the contactor feedback with")
                 closed = args.get("closed")
@@ -130,7 +142,7 @@ def handle_request(model: StationModel, tracker: HeaterOutputTracker | None, req
                     model.override_image(model.image.with_(contactor_closed=closed))
             else:
                 getattr(model, method)(**args)
-        except (TypeError, ValueError) as err:
+        except (TypeError, ValueError, KeyError) as err:
             return {"ok": False, "error": f"{method}: {err}"}
         return {"ok": True, "result": {"time_s": model.time_s, "method": method, "args": args}}
     return {"ok": False, "error": f"unknown cmd {cmd!r}; known: state, fault"}

@@ -39,7 +39,7 @@ from rtmd.reliability.fault_channel import FaultChannelError, send_request
 from rtmd.reliability.measure import CaseResult, alarms_from_log, heaters_off_delay, judge, records_gaps
 
 __all__ = ["MatrixSettings", "run_case", "run_matrix", "free_port", "write_daemon_config", "hot_plant_state",
-           "records_check", "DEFAULT_TIME_SCALE"]
+           "records_check", "DEFAULT_TIME_SCALE", "ChildProcess", "child_env", "station_args"]
 
 #: Time scale of the matrix: the supervision period (10 s) is 100 ms of wall time and the
 #: heartbeat staleness window (2 ticks) 200 ms, which a loaded 2-core machine keeps; the
@@ -86,8 +86,12 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def write_daemon_config(state: Path, port: int, time_scale: float, start: str = "normal") -> Path:
-    """Write the matrix daemon's config into ``state`` (a broken one for the refusal cases); return its path."""
+def write_daemon_config(state: Path, port: int, time_scale: float, start: str = "normal", *,
+                        recipe: str = "S1", recipes_dir: Path | None = None) -> Path:
+    """Write the matrix daemon's config into ``state`` (a broken one for the refusal cases); return its path.
+
+    ``recipe`` is started at once (a shipped name, or one in ``recipes_dir``).
+    """
     extra_model = ""
     records = "rtmd-records.sqlite"
     extra = ""
@@ -122,8 +126,8 @@ supervision_period_s = {MATRIX_SUPERVISION_S}
 time_scale = {time_scale}
 state_directory = "{state}"
 resume_within_wall_s = 0.0
-autostart_recipe = "S1"
-[metrics]
+autostart_recipe = "{recipe}"
+{'' if recipes_dir is None else f'[recipes]{chr(10)}directory = "{recipes_dir}"{chr(10)}'}[metrics]
 enabled = false
 [records]
 path = "{records}"
@@ -175,8 +179,19 @@ def records_check(db: Path) -> tuple[bool, str]:
     return ok and not gaps_all, ("integrity ok; " if ok else "INTEGRITY FAILED; ") + "; ".join(notes)
 
 
-class _Proc:
-    """A child process with its output in a log file."""
+def station_args(port: int, time_scale: float, control_socket: Path, plant_state: Path | None = None) -> list[str]:
+    """Command line of the simulated station (S1, Modbus TCP on loopback, watchdog off until armed)."""
+    args = [sys.executable, "-m", "rtmd.cli", "station", "--modbus-tcp", f"127.0.0.1:{port}",
+            "--time-scale", f"{time_scale:g}", "--scenario", "S1",
+            "--plant-cycles-per-step", str(STATION_PLANT_CYCLES), "--control-socket", str(control_socket),
+            "--initial-watchdog-s", "0"]
+    if plant_state is not None:
+        args += ["--plant-state", str(plant_state)]
+    return args
+
+
+class ChildProcess:
+    """A child process (run from the repository root) with stdout and stderr in the file ``log``."""
 
     def __init__(self, args: list[str], log: Path, env: dict[str, str]) -> None:
         self.log = log
@@ -202,7 +217,8 @@ class _Proc:
         return self.p.returncode
 
 
-def _env() -> dict[str, str]:
+def child_env() -> dict[str, str]:
+    """The environment of the child processes: unbuffered output, one BLAS thread."""
     return {**os.environ, "PYTHONUNBUFFERED": "1", "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
 
 
@@ -224,14 +240,10 @@ class _Bench:
         self.case, self.state, self.s = case, state, settings
         self.port = free_port()
         self.sock = state / "station.sock"
-        self.daemons: list[_Proc] = []
-        args = [sys.executable, "-m", "rtmd.cli", "station", "--modbus-tcp", f"127.0.0.1:{self.port}",
-                "--time-scale", f"{settings.time_scale:g}", "--scenario", "S1",
-                "--plant-cycles-per-step", str(STATION_PLANT_CYCLES), "--control-socket", str(self.sock),
-                "--initial-watchdog-s", "0"]
-        if case.hot_start_c is not None:
-            args += ["--plant-state", str(hot_plant_state(case.hot_start_c, cache))]
-        self.station = _Proc(args, state / "station.log", _env())
+        self.daemons: list[ChildProcess] = []
+        args = station_args(self.port, settings.time_scale, self.sock,
+                            None if case.hot_start_c is None else hot_plant_state(case.hot_start_c, cache))
+        self.station = ChildProcess(args, state / "station.log", child_env())
         _wait_for(lambda: "ready" in self.station.text() or self.station.p.poll() is not None,
                   START_TIMEOUT_WALL_S, "the station's ready line")
         if self.station.p.poll() is not None:
@@ -241,10 +253,10 @@ class _Bench:
     def state_now(self) -> dict[str, Any]:
         return send_request(self.sock, {"cmd": "state"})
 
-    def start_daemon(self) -> _Proc:
+    def start_daemon(self) -> ChildProcess:
         n = len(self.daemons)
-        d = _Proc([sys.executable, "-m", "rtmd.cli", "run", "--config", str(self.cfg), "--time-scale",
-                   f"{self.s.time_scale:g}", "--allow-root"], self.state / f"daemon{n}.log", _env())
+        d = ChildProcess([sys.executable, "-m", "rtmd.cli", "run", "--config", str(self.cfg), "--time-scale",
+                   f"{self.s.time_scale:g}", "--allow-root"], self.state / f"daemon{n}.log", child_env())
         self.daemons.append(d)
         return d
 

@@ -104,3 +104,15 @@ def test_channel_over_a_unix_socket(tmp_path: Path) -> None:
     assert not path.exists()
     assert json.dumps(b)  # JSON-ready
     assert np.isfinite(b["true_max_c"])
+
+
+def test_benign_disturbances_change_ambient_and_noise_and_refuse_bad_values() -> None:
+    m = _model()
+    tr = HeaterOutputTracker()
+    assert handle_request(m, tr, {"cmd": "fault", "method": "set_ambient", "args": {"ambient_c": 28.5}})["ok"]
+    assert m.plant.ambient_c == 28.5
+    assert handle_request(m, tr, {"cmd": "fault", "method": "set_noise", "args": {"sigma_c": 0.3}})["ok"]
+    assert m.plant.sensors.noise_sigma_c == 0.3
+    bad = handle_request(m, tr, {"cmd": "fault", "method": "set_noise", "args": {"sigma_c": -1}})
+    assert not bad["ok"] and "sigma_c" in bad["error"]
+    assert not handle_request(m, tr, {"cmd": "fault", "method": "set_ambient", "args": {}})["ok"]
