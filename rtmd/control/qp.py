@@ -93,10 +93,12 @@ class ActiveSetRefiner:
         violated constraint is added, else the most wrong-signed multiplier dropped),
         which does not cycle the way simultaneous changes can.
     tol : feasibility tolerance relative to the bounds' scale.
+    time_limit_s : wall-time budget of one refinement, s (it then gives up, uncertified).
     """
 
     def __init__(self, P: NDArray[np.float64] | sp.spmatrix, A: NDArray[np.float64] | sp.spmatrix, *,
-                 max_iter: int = 1000, pdas_iter: int = 12, tol: float = 1e-9) -> None:
+                 max_iter: int = 1000, pdas_iter: int = 12, tol: float = 1e-9,
+                 time_limit_s: float = 1.0) -> None:
         self._P = _as_dense(P)
         self._A = sp.csr_matrix(A)
         self._Ad = self._A.toarray()
@@ -105,6 +107,7 @@ class ActiveSetRefiner:
         self.max_iter = max_iter
         self.pdas_iter = pdas_iter
         self.tol = tol
+        self.time_limit_s = time_limit_s
 
     def _kkt(self, q: NDArray[np.float64], W: NDArray[np.int_], b: NDArray[np.float64]
              ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -174,6 +177,7 @@ class ActiveSetRefiner:
                 x_guess: NDArray[np.float64], x_feas: NDArray[np.float64], tol: float
                 ) -> tuple[NDArray[np.float64], NDArray[np.float64], bool, int]:
         n_c = self._A.shape[0]
+        deadline = time.perf_counter() + self.time_limit_s
         finite_u, finite_l = u < OSQP_INFINITY, l > -OSQP_INFINITY
         x = self._along(x_feas, x_guess - x_feas, l, u, finite_u, finite_l)[0]
         Ax = self._A @ x
@@ -181,6 +185,8 @@ class ActiveSetRefiner:
         lo = finite_l & ~up & (Ax <= l + tol)
         y_full = np.zeros(n_c)
         for it in range(1, self.max_iter + 1):
+            if time.perf_counter() > deadline:
+                return x, y_full, False, it
             W = np.flatnonzero(up | lo)
             x_star, yW = self._kkt(q, W, self._A[W] @ x if W.size else np.zeros(0))
             p = x_star - x
@@ -264,7 +270,7 @@ class OsqpQP:
         refine: bool = True,
     ) -> None:
         self._P_dense = _as_dense(P)
-        self._refiner = ActiveSetRefiner(self._P_dense, A) if refine else None
+        self._refiner = ActiveSetRefiner(self._P_dense, A, time_limit_s=time_limit_s) if refine else None
         self._chol = scipy.linalg.cho_factor(self._P_dense)
         self.skip_if_unconstrained = skip_if_unconstrained
         self.kkt_tol = kkt_tol
