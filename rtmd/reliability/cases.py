@@ -61,6 +61,8 @@ class Expectation:
     degraded : control must continue (daemon in ``auto`` at the end, heaters energised).
     off_at_end : heaters must be off at the end of the observation (no automatic re-enable).
     daemon_refuses : the daemon must exit non-zero at start and the heaters never be enabled.
+    off_after_alarm_s : heaters de-energised within this many plant s of the first expected alarm
+        (a trip acts on its tick), None: not checked.
     """
 
     heaters_off_within_s: float | None = None
@@ -69,6 +71,7 @@ class Expectation:
     degraded: bool = False
     off_at_end: bool = False
     daemon_refuses: bool = False
+    off_after_alarm_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -128,7 +131,8 @@ CASES: tuple[FaultCase, ...] = (
     FaultCase("tc_three_failed", "thermocouples T1, T2 and T3 (control) open",
               "sensors_insufficient trip on the next tick: heaters off, latched",
               (_sensor(1, "open"), _sensor(2, "open"), _sensor(3, "open")),
-              Expectation(heaters_off_within_s=ONE_TICK_S, alarms=("sensors_insufficient",), off_at_end=True)),
+              Expectation(heaters_off_within_s=ONE_TICK_S, alarms=("sensors_insufficient",), off_at_end=True,
+                          off_after_alarm_s=ONE_TICK_S)),
     FaultCase("heater_open_cartridge", "cartridge U5 open circuit",
               "heater_open:U5 within two PWM cycles of a duty > 20 %, U5 excluded, control continues",
               (Step(0.0, "station", "set_heater_fault", {"heater": "U5", "fault": "open"}),),
@@ -145,7 +149,8 @@ CASES: tuple[FaultCase, ...] = (
     FaultCase("contactor_mismatch", "contactor feedback reads open while enabled",
               "contactor_mismatch trip after 2 s on the next tick: enable dropped, latched",
               (Step(0.0, "station", "force_contactor", {"closed": False}),),
-              Expectation(heaters_off_within_s=ONE_TICK_S, alarms=("contactor_mismatch",), off_at_end=True)),
+              Expectation(heaters_off_within_s=ONE_TICK_S, alarms=("contactor_mismatch",), off_at_end=True,
+                          off_after_alarm_s=ONE_TICK_S)),
     FaultCase("stall_5s", "station stalls 5 s (no answers, no refresh)",
               "ride through: reads retried, no trip, control continues",
               (Step(0.0, "station", "stall", {"duration_s": 5.0}),),
@@ -206,7 +211,7 @@ CASES: tuple[FaultCase, ...] = (
               "heat without command: heater_stuck_on (or runaway/overtemp) trip, contactor dropped, latched",
               (Step(0.0, "station", "set_heater_fault", {"heater": "U5", "fault": "stuck_on"}),),
               Expectation(heaters_off_within_s=1200.0, alarms=("heater_stuck_on", "runaway", "overtemp"),
-                          off_at_end=True),
+                          off_at_end=True, off_after_alarm_s=ONE_TICK_S),
               fault_after_s=600.0, observe_s=2000.0, hot_start_c=118.0),
 )
 

@@ -6,6 +6,7 @@ report. Times are plant (station) seconds.
 """
 from __future__ import annotations
 
+import datetime as _dt
 import json
 import math
 from dataclasses import dataclass, field
@@ -14,7 +15,7 @@ from typing import Iterable, Sequence
 from rtmd.reliability.cases import Expectation
 
 __all__ = [
-    "heaters_off_delay", "energised_at", "alarms_from_log", "records_gaps", "CaseResult", "judge",
+    "first_alarm_wall", "heaters_off_delay", "energised_at", "alarms_from_log", "records_gaps", "CaseResult", "judge",
 ]
 
 
@@ -76,6 +77,25 @@ def alarms_from_log(lines: Iterable[str], *, after_t_s: float = -math.inf) -> li
     return out
 
 
+def first_alarm_wall(lines: Iterable[str], prefixes: Sequence[str]) -> float | None:
+    """UNIX wall time (s) of the first log line raising an alarm whose key starts with one of ``prefixes``.
+
+    Reads the ``timestamp`` (ISO 8601, UTC) of ``alarm_raised`` and ``fault_latched`` lines.
+    """
+    for line in lines:
+        if not line.startswith("{"):
+            continue
+        try:
+            ev = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        keys = alarms_from_log([line])
+        if keys and any(k.startswith(p) for k in keys for p in prefixes) and isinstance(ev.get("timestamp"), str):
+            stamp = ev["timestamp"].replace("Z", "+00:00")
+            return _dt.datetime.fromisoformat(stamp).timestamp()
+    return None
+
+
 def records_gaps(cycles: Sequence[int]) -> list[int]:
     """Cycle numbers missing from a run's records (numbering starts at the first recorded cycle)."""
     if not len(cycles):
@@ -90,6 +110,7 @@ class CaseResult:
     """The measured outcome of one case.
 
     heaters_off_s : plant s from the fault until heaters off (None: still on at the end).
+    alarm_s : plant s from the fault until the first expected alarm was raised (None: none).
     alarms : alarm keys raised after the fault.
     degraded : control continued (daemon in auto at the end and heaters energised).
     records_ok : every run's cycle numbers without a gap and the database intact.
@@ -104,6 +125,7 @@ class CaseResult:
 
     name: str
     heaters_off_s: float | None = None
+    alarm_s: float | None = None
     alarms: list[str] = field(default_factory=list)
     degraded: bool = False
     records_ok: bool = True
@@ -133,6 +155,10 @@ def judge(expect: Expectation, r: CaseResult) -> CaseResult:
             fails.append("heaters still on at the end")
         elif r.heaters_off_s > expect.heaters_off_within_s:
             fails.append(f"heaters off after {r.heaters_off_s:.1f} s > {expect.heaters_off_within_s:g} s")
+        if expect.off_after_alarm_s is not None and r.alarm_s is not None and r.heaters_off_s is not None \
+                and r.heaters_off_s - r.alarm_s > expect.off_after_alarm_s:
+            fails.append(f"heaters off {r.heaters_off_s - r.alarm_s:.1f} s after the trip > "
+                         f"{expect.off_after_alarm_s:g} s")
         if expect.alarms and not any(a.startswith(p) for a in r.alarms for p in expect.alarms):
             fails.append(f"no alarm among {list(expect.alarms)}")
         false = [a for a in r.alarms if any(a.split(":")[0] == p for p in expect.no_alarms)]

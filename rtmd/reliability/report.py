@@ -25,6 +25,8 @@ def format_measured(r: CaseResult) -> str:
         parts.append(f"daemon exit {r.daemon_rc}; heaters {'ENABLED' if r.ever_enabled else 'never enabled'}")
     else:
         parts.append("heaters on (no off)" if r.heaters_off_s is None else f"heaters off after {r.heaters_off_s:.1f} s")
+        if r.alarm_s is not None:
+            parts.append(f"first expected alarm after {r.alarm_s:.1f} s")
         parts.append("alarms " + (", ".join(f"`{a}`" for a in r.alarms) if r.alarms else "none"))
         parts.append("control continued (degraded)" if r.degraded else "control stopped")
         if r.daemon_rc is not None:

@@ -36,7 +36,14 @@ from rtmd.reliability.cases import (
     Step,
 )
 from rtmd.reliability.fault_channel import FaultChannelError, send_request
-from rtmd.reliability.measure import CaseResult, alarms_from_log, heaters_off_delay, judge, records_gaps
+from rtmd.reliability.measure import (
+    CaseResult,
+    alarms_from_log,
+    first_alarm_wall,
+    heaters_off_delay,
+    judge,
+    records_gaps,
+)
 
 __all__ = ["MatrixSettings", "run_case", "run_matrix", "free_port", "write_daemon_config", "hot_plant_state",
            "records_check", "DEFAULT_TIME_SCALE", "ChildProcess", "child_env", "station_args"]
@@ -96,11 +103,13 @@ def write_daemon_config(state: Path, port: int, time_scale: float, start: str = 
     records = "rtmd-records.sqlite"
     extra = ""
     if start == "corrupt_rom":
-        rom = state / "corrupt_rom"
-        rom.mkdir()
-        (rom / "rom.json").write_text('{"format": "rtmd-rom", "version": 1, "Ts_s": 200.0, "A": [[1, 2], [3')
-        (rom / "rom.npz").write_bytes(b"PK\x03\x04 not a zip archive")
-        extra_model = f'rom_path = "{rom}"\n'
+        # the shipped ROM's metadata with its matrices file cut in half (a torn copy)
+        from rtmd.model.rom import rom_paths
+        src_npz, src_json = rom_paths(REPO / "rtmd" / "data" / "reference_rom")
+        shutil.copyfile(src_json, state / "corrupt_rom.json")
+        data = src_npz.read_bytes()
+        (state / "corrupt_rom.npz").write_bytes(data[: len(data) // 2])
+        extra_model = f'rom_path = "{state / "corrupt_rom"}"\n'
     elif start == "records_unwritable":
         blocker = state / "not_a_folder"
         blocker.write_text("a file where the records folder should be\n")
@@ -334,10 +343,12 @@ def run_case(case: FaultCase, settings: MatrixSettings | None = None) -> CaseRes
             bench.wait_plant(t_fault)
             log_offset = daemon.size()
             t_actual = None
+            fault_wall = time.time()
             for step in case.steps:
                 bench.wait_plant(t_fault + step.at_s)
                 t = bench.apply(step)
-                t_actual = t if t_actual is None else t_actual
+                if t_actual is None:
+                    t_actual, fault_wall = t, time.time()
             t_fault = t_actual if t_actual is not None else t_fault
             end = bench.wait_plant(t_fault + case.observe_s)
             status = _daemon_status(state) if bench.daemons[-1].p.poll() is None else None
@@ -349,6 +360,9 @@ def run_case(case: FaultCase, settings: MatrixSettings | None = None) -> CaseRes
             for d in bench.daemons[1:]:
                 logs += d.text().splitlines()
             r.alarms = alarms_from_log(logs)
+            wall_alarm = first_alarm_wall(logs, case.expect.alarms) if case.expect.alarms else None
+            if wall_alarm is not None:
+                r.alarm_s = max(0.0, (wall_alarm - fault_wall) * settings.time_scale)
             mode = None if status is None else status.get("mode")
             r.degraded = mode == "auto" and bool(end["energised"]) and r.heaters_off_s is None
             r.note = f"daemon mode at end: {mode}; true max {end['true_max_c']:.1f} C"

@@ -8,6 +8,7 @@ from rtmd.reliability.measure import (
     CaseResult,
     alarms_from_log,
     energised_at,
+    first_alarm_wall,
     heaters_off_delay,
     judge,
     records_gaps,
@@ -79,3 +80,15 @@ def test_judge_checks_each_expectation() -> None:
     broken = judge(deg, CaseResult("i", alarms=["sensor_open:T1"], degraded=True, records_ok=False,
                                    records_note="gaps [3]"))
     assert broken.failures == ["records: gaps [3]"]
+
+
+def test_first_alarm_wall_reads_the_timestamp_of_the_first_matching_alarm() -> None:
+    lines = [
+        _line(event="alarm_raised", key="spread_warning", timestamp="2026-01-01T00:00:01.000000Z"),
+        _line(event="fault_latched", reason="bus_loss: gone", timestamp="2026-01-01T00:00:02.500000Z"),
+        _line(event="alarm_raised", key="bus_loss", timestamp="2026-01-01T00:00:09Z"),
+    ]
+    base = 1767225600.0  # 2026-01-01T00:00:00Z
+    assert first_alarm_wall(lines, ("bus_loss",)) == base + 2.5
+    assert first_alarm_wall(lines, ("spread", "bus")) == base + 1.0
+    assert first_alarm_wall(lines, ("estop",)) is None
