@@ -32,7 +32,7 @@ DRIFT_5C_PER_H = 5.0 / 3600.0
 #: 2 s PWM cycle in which a zero duty takes effect, plant s.
 ONE_TICK_S = MATRIX_SUPERVISION_S + 2.0 * 2.0
 
-StepKind = Literal["station", "signal", "restart"]
+StepKind = Literal["station", "signal", "restart", "clock_jump"]
 StartKind = Literal["normal", "corrupt_rom", "config_error", "records_unwritable"]
 
 
@@ -41,7 +41,9 @@ class Step:
     """One scripted action at ``at_s`` plant s after the fault time.
 
     kind : ``station`` (call ``method(**args)`` of the station's fault API), ``signal`` (send
-        ``args["signal"]``, e.g. ``"SIGKILL"``, to the daemon), ``restart`` (start the daemon again).
+        ``args["signal"]``, e.g. ``"SIGKILL"``, to the daemon), ``restart`` (start the daemon again),
+        ``clock_jump`` (step the daemon's wall clock by ``args["offset_s"]`` wall s:
+        :mod:`rtmd.reliability.clock_jump`).
     """
 
     at_s: float
@@ -207,6 +209,14 @@ CASES: tuple[FaultCase, ...] = (
     FaultCase("records_unwritable", "record database cannot be created (its folder is a file)",
               "daemon refuses to start; heaters never enabled",
               start="records_unwritable", expect=Expectation(daemon_refuses=True), observe_s=0.0),
+    FaultCase("clock_jump_forward", "daemon's wall clock steps 1 h forward",
+              "plant time and the schedule follow the monotonic clock: control continues, no alarm",
+              (Step(0.0, "clock_jump", args={"offset_s": 3600.0}),),
+              Expectation(no_alarms=_TRIPS, degraded=True)),
+    FaultCase("clock_jump_back", "daemon's wall clock steps 1 h back",
+              "plant time and the schedule follow the monotonic clock: control continues, no alarm",
+              (Step(0.0, "clock_jump", args={"offset_s": -3600.0}),),
+              Expectation(no_alarms=_TRIPS, degraded=True)),
     FaultCase("heater_stuck_on", "cartridge U5 fails on (SSR welded) at the 120 C hold",
               "heat without command: heater_stuck_on (or runaway/overtemp) trip, contactor dropped, latched",
               (Step(0.0, "station", "set_heater_fault", {"heater": "U5", "fault": "stuck_on"}),),

@@ -70,6 +70,10 @@ HOT_START_MAX_S = 20000.0
 MATRIX_RATE_LIMIT = 0.5
 #: The repository root (the processes run from it).
 REPO = Path(__file__).resolve().parents[2]
+#: Folder of the wall-clock-jump ``sitecustomize`` (put on the daemon's PYTHONPATH in clock-jump cases).
+CLOCK_JUMP_DIR = Path(__file__).resolve().parent / "clock_jump"
+#: Environment variable naming the jump file of :mod:`rtmd.reliability.clock_jump.sitecustomize`.
+CLOCK_JUMP_VARIABLE = "RTMD_RELIABILITY_CLOCK_JUMP_FILE"
 
 
 @dataclass(frozen=True)
@@ -264,8 +268,12 @@ class _Bench:
 
     def start_daemon(self) -> ChildProcess:
         n = len(self.daemons)
+        env = child_env()
+        if any(st.kind == "clock_jump" for st in self.case.steps):
+            env["PYTHONPATH"] = os.pathsep.join([str(CLOCK_JUMP_DIR), str(REPO), env.get("PYTHONPATH", "")])
+            env[CLOCK_JUMP_VARIABLE] = str(self.state / "clock_jump")
         d = ChildProcess([sys.executable, "-m", "rtmd.cli", "run", "--config", str(self.cfg), "--time-scale",
-                   f"{self.s.time_scale:g}", "--allow-root"], self.state / f"daemon{n}.log", child_env())
+                          f"{self.s.time_scale:g}", "--allow-root"], self.state / f"daemon{n}.log", env)
         self.daemons.append(d)
         return d
 
@@ -290,6 +298,11 @@ class _Bench:
             if sig is signal.SIGKILL:
                 d.p.wait(timeout=STOP_TIMEOUT_WALL_S)
             return t
+        if step.kind == "clock_jump":
+            tmp = self.state / "clock_jump.tmp"
+            tmp.write_text(f"{float(step.args['offset_s'])!r}\n")
+            tmp.replace(self.state / "clock_jump")
+            return float(self.state_now()["time_s"])
         if step.kind == "restart":
             self.start_daemon()
             return float(self.state_now()["time_s"])
