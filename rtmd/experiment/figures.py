@@ -15,7 +15,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
-import numpy as np
 
 from rtmd.experiment.harness import RunResult
 
