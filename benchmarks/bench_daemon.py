@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import json
 import os
 import socket
 import sys
@@ -249,7 +250,10 @@ level = "warning"
     import sqlite3
     con = sqlite3.connect(state / "rtmd-records.sqlite")
     n_cycles = con.execute("SELECT COUNT(*) FROM cycles").fetchone()[0]
-    alarms = [r[0] for r in con.execute("SELECT detail FROM events WHERE kind = 'alarm'")]
+    alarms = [json.loads(r[0]) for r in con.execute("SELECT detail FROM events WHERE kind = 'alarm'")]
+    for a in alarms:
+        print(f"  alarm event at plant {a['t_s']:.0f} s: {a['kind']} {a['code']} {a.get('source') or ''} "
+              f"({a['severity']}): {a['message']}", file=sys.stderr)
     samples.append((-1.0, float(n_cycles)))
     samples.append((-2.0, float(len(alarms))))
     return samples
@@ -264,7 +268,7 @@ def cmd_rss(args: argparse.Namespace) -> None:
     rss = np.array([y for _, y in s])
     late = h >= h.max() / 2
     slope = np.polyfit(h[late], rss[late], 1)[0] if late.sum() >= 2 else float("nan")
-    print(f"- `rtmd run` over Modbus TCP at time scale {args.time_scale:g} (supervision {RSS_SUPERVISION_S:g} s, "
+    print(f"- `rtmd run` (a subprocess; its RSS alone) over Modbus TCP at time scale {args.time_scale:g} (supervision {RSS_SUPERVISION_S:g} s, "
           f"Ts 200 s), {args.plant_hours:g} h of plant time, {n_cycles} cycle records, {n_alarms} alarm events:")
     print(f"  - RSS after start {rss[0]:.1f} MiB, after 1 h {rss[min(1, rss.size - 1)]:.1f} MiB, after "
           f"{h[-1]:.0f} h {rss[-1]:.1f} MiB, max {rss.max():.1f} MiB; slope over the second half "
