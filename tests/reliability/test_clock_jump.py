@@ -37,3 +37,13 @@ def test_wall_clock_steps_back_and_monotonic_does_not(tmp_path: Path) -> None:
 def test_without_the_variable_nothing_changes(tmp_path: Path) -> None:
     dw, dm, dd = _run(tmp_path, False)
     assert abs(dw - dm) < 0.5 and abs(dd - dm) < 0.5
+
+
+def test_now_is_an_instance_of_the_replaced_class(tmp_path: Path) -> None:
+    probe = ("import datetime; n = datetime.datetime.now(datetime.timezone.utc); "
+             "print(isinstance(n, datetime.datetime), isinstance(n + datetime.timedelta(1), datetime.datetime), "
+             "isinstance(datetime.datetime.utcnow(), datetime.datetime))")
+    env = {**os.environ, "PYTHONPATH": str(CLOCK_JUMP_DIR), CLOCK_JUMP_VARIABLE: str(tmp_path / "jump")}
+    out = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, timeout=30,
+                         check=True).stdout.split()
+    assert out == ["True", "True", "True"]

@@ -40,13 +40,15 @@ if _PATH:
         return _real_time() + wall_offset_s()
 
     class _JumpDatetime(_RealDatetime):
+        # instances of this class (not the base class), or isinstance(x, datetime.datetime) fails
+        # in every module that imported the name after this one replaced it (APScheduler)
         @classmethod
         def now(cls, tz=None):  # noqa: ANN001, ANN206 - datetime's signature
-            return _RealDatetime.now(tz) + _datetime.timedelta(seconds=wall_offset_s())
+            return cls.fromtimestamp(_time_with_jump(), tz)
 
         @classmethod
         def utcnow(cls):  # noqa: ANN206
-            return _RealDatetime.utcnow() + _datetime.timedelta(seconds=wall_offset_s())
+            return cls.fromtimestamp(_time_with_jump(), _datetime.timezone.utc).replace(tzinfo=None)
 
     _time.time = _time_with_jump
     _datetime.datetime = _JumpDatetime  # type: ignore[misc]
