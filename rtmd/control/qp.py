@@ -26,11 +26,18 @@ import osqp
 import scipy.linalg
 import scipy.sparse as sp
 from numpy.typing import NDArray
+from scipy.linalg.lapack import dpotrf as _potrf, dpotrs as _potrs, dtrtrs as _trtrs
 
 __all__ = ["QPSolution", "OsqpQP", "HildrethQP", "ActiveSetRefiner", "solve_unconstrained", "OSQP_INFINITY"]
 
 #: OSQP treats bounds beyond this magnitude as infinite.
 OSQP_INFINITY = 1e30
+#: A general row bound is left out of the refiner's working sets when the bound rows keep
+#: the row this far (relative to the bounds' scale) inside it: it cannot bind.
+ROW_IMPLIED_REL = 1e-12
+#: In the dual active-set phase a constraint whose curvature c' P^-1 c left after the
+#: working set is below this fraction of its own is linearly dependent on the working set.
+DEPENDENT_REL = 1e-10
 
 
 @dataclass(frozen=True)
@@ -57,6 +64,26 @@ class QPSolution:
     objective: float
 
 
+def _cholesky_lower(S: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Lower Cholesky factor of a symmetric positive definite S (LAPACK potrf, no checks)."""
+    L, info = _potrf(S, lower=1, clean=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"matrix not positive definite (potrf info {info})")
+    return L
+
+
+def _cho_solve_lower(L: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Solve (L L') x = b for a lower Cholesky factor L (LAPACK potrs)."""
+    x, _ = _potrs(L, b, lower=1)
+    return x
+
+
+def _tri_solve(L: NDArray[np.float64], b: NDArray[np.float64], *, trans: bool) -> NDArray[np.float64]:
+    """Solve L x = b (trans False) or L' x = b (trans True) for lower triangular L (LAPACK trtrs)."""
+    x, _ = _trtrs(L, b, lower=1, trans=int(trans))
+    return x
+
+
 def _as_dense(P: NDArray[np.float64] | sp.spmatrix) -> NDArray[np.float64]:
     return P.toarray() if sp.issparse(P) else np.asarray(P, dtype=np.float64)
 
@@ -71,155 +98,278 @@ def solve_unconstrained(P: NDArray[np.float64] | sp.spmatrix, q: NDArray[np.floa
 
 
 class ActiveSetRefiner:
-    """Exact finish of an approximate QP solution by a primal-dual active-set iteration.
+    """Exact finish of an approximate QP solution: primal-dual active set, then a dual active-set method.
 
     First-order methods (OSQP's ADMM, Hildreth's coordinate ascent) converge slowly on
     the MPC's QP: with 20 heaters for 6 sensors most heater splits are seen only by the
     small increment penalty R, so P's condition number reaches ~1e6 and duties from a
     residual-based stop differ by 1e-2 between solvers although the minimiser is
-    unique. Given a guess of the active set (from the approximate solution's duals and
-    bounds) this solves the equality-constrained KKT system exactly, then drops
-    constraints whose multiplier has the wrong sign and adds violated ones
-    (Hintermueller-Ito-Kunisch primal-dual active set), until the KKT conditions hold.
-    A returned ``solved`` result therefore carries a certificate: primal feasible to
-    ``tol``, multipliers of the right sign, stationarity to round-off.
+    unique. This class finds the exact minimiser and returns it with a certificate:
+    primal feasible to ``tol``, multipliers of the right sign (to ``tol``), stationarity
+    to round-off.
+
+    1. From a guess of the active set (the approximate solution's duals and bounds) a
+       Hintermueller-Ito-Kunisch primal-dual active-set iteration solves the
+       equality-constrained KKT system, then drops constraints whose multiplier has the
+       wrong sign and adds violated ones, for at most ``pdas_iter`` steps (fast when the
+       guess is close).
+    2. If that does not certify (or is skipped), the dual active-set method of Goldfarb & Idnani (1983)
+       finishes: it starts from a dual-feasible subset of the last working set (or the
+       unconstrained minimiser), adds the most violated constraint each step and drops a
+       constraint when its multiplier would turn negative. It terminates for any strictly
+       convex QP, also when active rows are linearly dependent (a pure dual step then
+       exchanges them). The dual-feasible start drops the most negative multiplier one at
+       a time: dropping all negative ones at once cascades to a much smaller set.
+
+    The KKT systems are solved in range space on the working set W with quantities
+    computed once: P^-1 A' and the dual Hessian H = A P^-1 A', so S_W = H[W, W] is a
+    sub-matrix; phase 2 extends the Cholesky factor of S_W by one row per added constraint
+    instead of refactoring it. Rows that are implied by the single-variable (bound) rows
+    of A, such as the MPC's power rows when the box already keeps the power under the
+    limit, are left out of the working sets: they cannot change the minimiser, and as
+    dependent rows they would make the working set degenerate.
 
     Parameters
     ----------
     P : (n, n) positive definite Hessian. A : (n_c, n) constraints.
-    max_iter : KKT solves allowed before giving up.
-    pdas_iter : the first ``pdas_iter`` steps change every offending constraint at once
-        (fast when the guess is close); later steps change one at a time (the most
-        violated constraint is added, else the most wrong-signed multiplier dropped),
-        which does not cycle the way simultaneous changes can.
-    tol : feasibility tolerance relative to the bounds' scale.
+    max_iter : active-set steps allowed in phase 2 before giving up.
+    pdas_iter : steps of phase 1. The default 0 goes straight to phase 2, which was faster
+        from the MPC's warm guesses: simultaneous changes of phase 1 often wander away from
+        a guess that is a few constraints off (``benchmarks/bench_mpc.py``).
+    tol : feasibility and multiplier-sign tolerance relative to the bounds' scale.
     time_limit_s : wall-time budget of one refinement, s (it then gives up, uncertified).
     """
 
     def __init__(self, P: NDArray[np.float64] | sp.spmatrix, A: NDArray[np.float64] | sp.spmatrix, *,
-                 max_iter: int = 1000, pdas_iter: int = 12, tol: float = 1e-9,
+                 max_iter: int = 1000, pdas_iter: int = 0, tol: float = 1e-9,
                  time_limit_s: float = 1.0) -> None:
         self._P = _as_dense(P)
         self._A = sp.csr_matrix(A)
         self._Ad = self._A.toarray()
         self._chol = scipy.linalg.cho_factor(self._P)
-        self._PinvAT = scipy.linalg.cho_solve(self._chol, self._Ad.T)
+        self._PinvAT = scipy.linalg.cho_solve(self._chol, self._Ad.T)  # (n, n_c)
+        H = self._Ad @ self._PinvAT
+        self._H = 0.5 * (H + H.T)  # dual Hessian A P^-1 A'
+        nnz = np.diff(self._A.indptr)
+        self._bound_rows = np.flatnonzero(nnz == 1)
+        self._bound_var = self._A.indices[self._A.indptr[self._bound_rows]]
+        self._bound_coef = self._A.data[self._A.indptr[self._bound_rows]]
+        self._general_rows = np.flatnonzero(nnz > 1)
+        Ag = self._Ad[self._general_rows]
+        self._Ag_pos, self._Ag_neg = np.maximum(Ag, 0.0), np.minimum(Ag, 0.0)
         self.max_iter = max_iter
         self.pdas_iter = pdas_iter
         self.tol = tol
         self.time_limit_s = time_limit_s
 
-    def _kkt(self, q: NDArray[np.float64], W: NDArray[np.int_], b: NDArray[np.float64]
+    # ---- helpers ------------------------------------------------------------
+    def _implied(self, l: NDArray[np.float64], u: NDArray[np.float64], tol: float
+                 ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+        """Masks of upper / lower row bounds that the bound rows already imply (never binding)."""
+        n = self._Ad.shape[1]
+        n_c = self._Ad.shape[0]
+        red_u, red_l = np.zeros(n_c, bool), np.zeros(n_c, bool)
+        if self._general_rows.size == 0:
+            return red_u, red_l
+        c = self._bound_coef
+        lo_b = np.where(c > 0, l[self._bound_rows] / c, u[self._bound_rows] / c)
+        hi_b = np.where(c > 0, u[self._bound_rows] / c, l[self._bound_rows] / c)
+        xl, xu = np.full(n, -np.inf), np.full(n, np.inf)
+        np.maximum.at(xl, self._bound_var, np.where(np.abs(lo_b) < OSQP_INFINITY, lo_b, -np.inf))
+        np.minimum.at(xu, self._bound_var, np.where(np.abs(hi_b) < OSQP_INFINITY, hi_b, np.inf))
+        with np.errstate(invalid="ignore"):
+            xu_f, xl_f = np.where(np.isfinite(xu), xu, 0.0), np.where(np.isfinite(xl), xl, 0.0)
+            ub_inf = (self._Ag_pos != 0) & ~np.isfinite(xu) | (self._Ag_neg != 0) & ~np.isfinite(xl)
+            lb_inf = (self._Ag_pos != 0) & ~np.isfinite(xl) | (self._Ag_neg != 0) & ~np.isfinite(xu)
+            row_max = np.where(ub_inf.any(axis=1), np.inf, self._Ag_pos @ xu_f + self._Ag_neg @ xl_f)
+            row_min = np.where(lb_inf.any(axis=1), -np.inf, self._Ag_pos @ xl_f + self._Ag_neg @ xu_f)
+        g = self._general_rows
+        red_u[g] = row_max <= u[g] - tol
+        red_l[g] = row_min >= l[g] + tol
+        return red_u, red_l
+
+    def _eqp(self, x_unc: NDArray[np.float64], W: NDArray[np.int_], b: NDArray[np.float64]
              ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        x_unc = -scipy.linalg.cho_solve(self._chol, q)
+        """Minimiser and multipliers (OSQP signs) with the rows W held at b."""
         if W.size == 0:
             return x_unc, np.zeros(0)
-        AW = self._Ad[W]
-        S = AW @ self._PinvAT[:, W]
-        rhs = AW @ x_unc - b
+        S = self._H[W][:, W]
+        rhs = self._Ad[W] @ x_unc - b
         try:
-            y = scipy.linalg.cho_solve(scipy.linalg.cho_factor(S), rhs)
+            y = _cho_solve_lower(_cholesky_lower(S), rhs)
         except np.linalg.LinAlgError:
             y = scipy.linalg.lstsq(S, rhs)[0]  # dependent active rows: minimum-norm multipliers
         return x_unc - self._PinvAT[:, W] @ y, y
 
+    # ---- public -------------------------------------------------------------
     def refine(self, q: NDArray[np.float64], l: NDArray[np.float64], u: NDArray[np.float64],
                x0: NDArray[np.float64], y0: NDArray[np.float64] | None,
                x_feasible: NDArray[np.float64] | None = None,
                ) -> tuple[NDArray[np.float64], NDArray[np.float64], bool, int]:
         """Return (x, y, certified, iterations) starting from the guess (x0, y0) (OSQP signs: y > 0 at u).
 
-        When the primal-dual phase does not certify and a feasible point ``x_feasible`` is
-        given, a primal active-set method (Nocedal & Wright, Alg. 16.3) finishes from the
-        feasible point nearest the guess on the segment x_feasible -> x0; it keeps
-        feasibility and terminates with the exact optimum.
+        ``x_feasible`` is accepted for compatibility and not needed: phase 2 (dual active
+        set) starts from a dual-feasible point, which always exists.
         """
-        n_c = self._A.shape[0]
+        deadline = time.perf_counter() + self.time_limit_s
+        n_c = self._Ad.shape[0]
+        q = np.asarray(q, dtype=np.float64)
         finite_u, finite_l = u < OSQP_INFINITY, l > -OSQP_INFINITY
         scale = 1.0 + float(np.max(np.abs(np.concatenate([u[finite_u], l[finite_l], [0.0]]))))
         tol = self.tol * scale
-        Ax0 = self._A @ x0
+        red_u, red_l = self._implied(l, u, ROW_IMPLIED_REL * scale)
+        cand_u, cand_l = finite_u & ~red_u, finite_l & ~red_l
+        x_unc = -scipy.linalg.cho_solve(self._chol, q, check_finite=False)
+        Ax0 = self._Ad @ x0
         gap = 1e-6 * scale
         y_guess = y0 if y0 is not None else np.zeros(n_c)
-        up = finite_u & ((Ax0 >= u - gap) | (y_guess > 0))
-        lo = finite_l & ~up & ((Ax0 <= l + gap) | (y_guess < 0))
+        up = cand_u & ((Ax0 >= u - gap) | (y_guess > 0))
+        lo = cand_l & ~up & ((Ax0 <= l + gap) | (y_guess < 0))
         equal = finite_u & finite_l & (u - l <= tol)
         up |= equal
         lo &= ~equal
-        y_full = np.zeros(n_c)
-        x = x0
-        for it in range(1, self.max_iter + 1):
+        it = 0
+        for it in range(1, self.pdas_iter + 1):
             W = np.flatnonzero(up | lo)
             b = np.where(up[W], u[W], l[W])
-            x, yW = self._kkt(q, W, b)
+            x, yW = self._eqp(x_unc, W, b)
             y_full = np.zeros(n_c)
             y_full[W] = yW  # stationarity P x + q + A' y = 0, as OSQP: y > 0 at u, y < 0 at l
-            Ax = self._A @ x
+            Ax = self._Ad @ x
             wrong_up = up & (y_full < -tol) & ~equal
             wrong_lo = lo & (y_full > tol)
-            viol_up = finite_u & ~up & (Ax > u + tol)
-            viol_lo = finite_l & ~lo & (Ax < l - tol)
+            viol_up = cand_u & ~up & (Ax > u + tol)
+            viol_lo = cand_l & ~lo & (Ax < l - tol)
             feasible = bool(np.all(Ax[finite_u] <= u[finite_u] + tol) and np.all(Ax[finite_l] >= l[finite_l] - tol))
             if feasible and not (wrong_up.any() or wrong_lo.any()):
                 return x, y_full, True, it
             if not (wrong_up.any() or wrong_lo.any() or viol_up.any() or viol_lo.any()):
-                break  # inconsistent working set (dependent rows, least-squares multipliers): give up
-            if it >= self.pdas_iter:
-                break
+                break  # inconsistent working set (dependent rows, least-squares multipliers)
             up = (up & ~wrong_up) | viol_up
             lo = (lo & ~wrong_lo) | viol_lo
-        if x_feasible is not None:
-            return self._primal(q, l, u, x0, x_feasible, tol)
-        return x, y_full, False, self.max_iter
+        x, y_full, ok, n3 = self._dual_active_set(q, l, u, x_unc, cand_u, cand_l, up, lo, equal, tol, deadline)
+        return x, y_full, ok, it + n3
 
 
-    def _primal(self, q: NDArray[np.float64], l: NDArray[np.float64], u: NDArray[np.float64],
-                x_guess: NDArray[np.float64], x_feas: NDArray[np.float64], tol: float
-                ) -> tuple[NDArray[np.float64], NDArray[np.float64], bool, int]:
-        n_c = self._A.shape[0]
-        deadline = time.perf_counter() + self.time_limit_s
-        finite_u, finite_l = u < OSQP_INFINITY, l > -OSQP_INFINITY
-        x = self._along(x_feas, x_guess - x_feas, l, u, finite_u, finite_l)[0]
-        Ax = self._A @ x
-        up = finite_u & (Ax >= u - tol)
-        lo = finite_l & ~up & (Ax <= l + tol)
-        y_full = np.zeros(n_c)
-        for it in range(1, self.max_iter + 1):
-            if time.perf_counter() > deadline:
-                return x, y_full, False, it
-            W = np.flatnonzero(up | lo)
-            x_star, yW = self._kkt(q, W, self._A[W] @ x if W.size else np.zeros(0))
-            p = x_star - x
-            if np.max(np.abs(p)) <= tol:
-                y_full = np.zeros(n_c)
-                y_full[W] = yW
-                wrong = np.where(up, -y_full, 0.0) + np.where(lo, y_full, 0.0)
-                bad = np.flatnonzero(wrong > tol)
-                if bad.size == 0:
-                    return x_star, y_full, True, it
-                k = int(bad[0])  # lowest index (Bland's rule) against cycling on degenerate sets
-                up[k] = lo[k] = False
+    def _dual_active_set(self, q: NDArray[np.float64], l: NDArray[np.float64], u: NDArray[np.float64],
+                         x_unc: NDArray[np.float64], cand_u: NDArray[np.bool_], cand_l: NDArray[np.bool_],
+                         up: NDArray[np.bool_], lo: NDArray[np.bool_], equal: NDArray[np.bool_], tol: float,
+                         deadline: float) -> tuple[NDArray[np.float64], NDArray[np.float64], bool, int]:
+        """Goldfarb-Idnani dual active set from a dual-feasible subset of (up, lo); see the class docstring.
+
+        Working rows are held as c_i x <= d_i with c_i = s_i a_i (s = +1 at u, -1 at l) and
+        multipliers lam_i >= 0 (free for equality rows, l = u); OSQP's y is s * lam.
+        """
+        n_c = self._Ad.shape[0]
+        H = self._H
+        rows = np.flatnonzero(up | lo)
+        sign = np.where(up[rows], 1.0, -1.0)
+        bound = np.where(up[rows], u[rows], l[rows])
+        Ax_unc = self._Ad @ x_unc
+        # Dual-feasible start: drop rows with negative multipliers until none is left.
+        L = None
+        while rows.size:
+            S = H[rows][:, rows] * np.outer(sign, sign)
+            try:
+                L = _cholesky_lower(S)
+            except np.linalg.LinAlgError:
+                keep = equal[rows]  # dependent guess: restart from the equality rows alone
+                rows, sign, bound = rows[keep], sign[keep], bound[keep]
+                L = None
+                if keep.all():
+                    return x_unc, np.zeros(n_c), False, 0
                 continue
-            x, block, at_upper = self._along(x, p, l, u, finite_u & ~up & ~lo, finite_l & ~up & ~lo)
-            if block >= 0:
-                (up if at_upper else lo)[block] = True
-        return x, y_full, False, self.max_iter
+            lam = _cho_solve_lower(L, sign * (Ax_unc[rows] - bound))
+            neg = np.where(equal[rows], 0.0, -lam)
+            k = int(np.argmax(neg))
+            if neg[k] <= 0.0:
+                break
+            keep = np.arange(rows.size) != k  # one at a time: dropping all at once cascades
+            rows, sign, bound = rows[keep], sign[keep], bound[keep]
+            L = None
+        if rows.size == 0:
+            lam = np.zeros(0)
+            L = np.zeros((0, 0))
+        assert L is not None
+        Ax = Ax_unc - H[:, rows] @ (sign * lam)
+        in_u, in_l = np.zeros(n_c, bool), np.zeros(n_c, bool)
+        in_u[rows[sign > 0]] = True
+        in_l[rows[sign < 0]] = True
+        steps = 0
+        while steps < self.max_iter:
+            if time.perf_counter() > deadline:
+                break
+            viol_u = np.where(cand_u & ~in_u, Ax - u, -np.inf)
+            viol_l = np.where(cand_l & ~in_l, l - Ax, -np.inf)
+            ku, kl = int(np.argmax(viol_u)), int(np.argmax(viol_l))
+            if viol_u[ku] >= viol_l[kl]:
+                p, sp_, v = ku, 1.0, float(viol_u[ku])
+            else:
+                p, sp_, v = kl, -1.0, float(viol_l[kl])
+            if v <= tol:
+                return self._certify(x_unc, rows, sign, np.where(sign > 0, u[rows], l[rows]), l, u, equal, tol, steps)
+            t_p = 0.0
+            hpp = float(H[p, p])
+            while True:
+                steps += 1
+                h = sp_ * sign * H[rows, p]
+                if rows.size:
+                    w = _tri_solve(L, h, trans=False)
+                    r = _tri_solve(L, w, trans=True)
+                else:
+                    w = r = np.zeros(0)
+                kappa = hpp - float(w @ w)
+                t2 = v / kappa if kappa > DEPENDENT_REL * hpp else np.inf
+                blocking = (r > 0.0) & ~equal[rows]
+                t1, k = np.inf, -1
+                if blocking.any():
+                    ratios = np.where(blocking, lam / np.where(blocking, r, 1.0), np.inf)
+                    k = int(np.argmin(ratios))
+                    t1 = float(ratios[k])
+                if not np.isfinite(min(t1, t2)):
+                    return self._certify(x_unc, rows, sign, np.where(sign > 0, u[rows], l[rows]), l, u, equal,
+                                         tol, steps, feasible_problem=False)
+                t = min(t1, t2)
+                dAx = sp_ * H[:, p] - H[:, rows] @ (sign * r)
+                Ax = Ax - t * dAx
+                lam = lam - t * r
+                t_p += t
+                v -= t * kappa
+                if t2 <= t1:
+                    n_w = rows.size
+                    L_new = np.zeros((n_w + 1, n_w + 1))
+                    L_new[:n_w, :n_w] = L
+                    L_new[n_w, :n_w] = w
+                    L_new[n_w, n_w] = np.sqrt(kappa)
+                    L = L_new
+                    rows = np.append(rows, p)
+                    sign = np.append(sign, sp_)
+                    lam = np.append(lam, t_p)
+                    (in_u if sp_ > 0 else in_l)[p] = True
+                    break
+                # partial step: row k's multiplier reached zero, drop it and keep adding p
+                (in_u if sign[k] > 0 else in_l)[rows[k]] = False
+                keep = np.arange(rows.size) != k
+                rows, sign, lam = rows[keep], sign[keep], np.maximum(lam[keep], 0.0)
+                L = _cholesky_lower(H[rows][:, rows] * np.outer(sign, sign)) if rows.size else np.zeros((0, 0))
+                if steps >= self.max_iter:
+                    break
+        return x_unc, np.zeros(n_c), False, steps
 
-    def _along(self, x: NDArray[np.float64], p: NDArray[np.float64], l: NDArray[np.float64],
-               u: NDArray[np.float64], check_u: NDArray[np.bool_], check_l: NDArray[np.bool_]
-               ) -> tuple[NDArray[np.float64], int, bool]:
-        """Largest step alpha in [0, 1] along p keeping the checked rows feasible (ratio test)."""
-        Ax, Ap = self._A @ x, self._A @ p
-        alpha, block, at_upper = 1.0, -1, False
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ru = np.where(check_u & (Ap > 0), (u - Ax) / Ap, np.inf)
-            rl = np.where(check_l & (Ap < 0), (l - Ax) / Ap, np.inf)
-        ku, kl = int(np.argmin(ru)), int(np.argmin(rl))
-        if ru[ku] < alpha:
-            alpha, block, at_upper = max(float(ru[ku]), 0.0), ku, True
-        if rl[kl] < alpha:
-            alpha, block, at_upper = max(float(rl[kl]), 0.0), kl, False
-        return x + alpha * p, block, at_upper
+    def _certify(self, x_unc: NDArray[np.float64], rows: NDArray[np.int_], sign: NDArray[np.float64],
+                 b: NDArray[np.float64], l: NDArray[np.float64], u: NDArray[np.float64],
+                 equal: NDArray[np.bool_], tol: float, steps: int, feasible_problem: bool = True,
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64], bool, int]:
+        """Exact KKT solve on the final working set and the certificate check."""
+        n_c = self._Ad.shape[0]
+        x, yW = self._eqp(x_unc, rows, b)
+        y = np.zeros(n_c)
+        y[rows] = yW
+        Ax = self._Ad @ x
+        finite_u, finite_l = u < OSQP_INFINITY, l > -OSQP_INFINITY
+        feasible = bool(np.all(Ax[finite_u] <= u[finite_u] + tol) and np.all(Ax[finite_l] >= l[finite_l] - tol))
+        signs_ok = bool(np.all((sign * yW >= -tol) | equal[rows]))
+        return x, y, feasible and signs_ok and feasible_problem, steps
 
 
 class OsqpQP:
@@ -241,6 +391,12 @@ class OsqpQP:
         (osqp/osqp#785).
     refine : finish a solved result exactly with :class:`ActiveSetRefiner` (the ADMM
         iterate then only has to identify the active set; see that class for why).
+    warm_active_set : when a dual guess ``y0`` is given (the MPC passes the previous cycle's
+        multipliers shifted one step, i.e. its active set) and this instance's previous
+        solve returned solved, first run the exact refinement from (x0, y0); if that
+        certifies, the result is the exact optimum and OSQP is not called this cycle. The
+        first solve after construction (or after a failed one) always goes through OSQP. Otherwise OSQP solves and its iterate seeds the refinement as
+        usual. Needs ``refine`` and ``warm_starting``.
     kkt_tol : a "solved" result is re-checked: the primal violation and the dual residual
         ||Px + q + A'y||_inf must be below ``kkt_tol`` times the problem scale, otherwise it
         is reported as not solved (guards against a bad polish, osqp/osqp#790).
@@ -268,11 +424,14 @@ class OsqpQP:
         skip_if_unconstrained: bool = True,
         kkt_tol: float = 1e-5,
         refine: bool = True,
+        warm_active_set: bool = True,
     ) -> None:
         self._P_dense = _as_dense(P)
         self._refiner = ActiveSetRefiner(self._P_dense, A, time_limit_s=time_limit_s) if refine else None
         self._chol = scipy.linalg.cho_factor(self._P_dense)
         self.skip_if_unconstrained = skip_if_unconstrained
+        self.warm_active_set = warm_active_set
+        self._own_previous = False  # the last solve of this instance returned solved
         self.kkt_tol = kkt_tol
         self.n = self._P_dense.shape[0]
         self._A = sp.csc_matrix(A)
@@ -297,9 +456,22 @@ class OsqpQP:
     ) -> QPSolution:
         """Update q, l, u, optionally warm start from (x0, y0), solve; never raises on failure.
 
-        ``x_feasible``, a point known to satisfy the constraints, lets the exact refinement
-        fall back to its primal active-set phase.
+        ``x_feasible`` (a point satisfying the constraints) is passed on to the refinement.
         """
+        sol = self._solve(q, l, u, x0=x0, y0=y0, x_feasible=x_feasible)
+        self._own_previous = sol.solved
+        return sol
+
+    def _solve(
+        self,
+        q: NDArray[np.float64],
+        l: NDArray[np.float64],
+        u: NDArray[np.float64],
+        *,
+        x0: NDArray[np.float64] | None,
+        y0: NDArray[np.float64] | None,
+        x_feasible: NDArray[np.float64] | None,
+    ) -> QPSolution:
         t0 = time.perf_counter()
         q = np.asarray(q, dtype=np.float64)
         if self.skip_if_unconstrained:
@@ -312,6 +484,14 @@ class OsqpQP:
                                   objective=_objective(self._P_dense, q, x_unc))
         l_c = np.clip(l, -OSQP_INFINITY, OSQP_INFINITY)
         u_c = np.clip(u, -OSQP_INFINITY, OSQP_INFINITY)
+        if (self.warm_active_set and self.warm_starting and self._refiner is not None and self._own_previous
+                and x0 is not None and y0 is not None):
+            xr, yr, certified, n_ref = self._refiner.refine(q, l_c, u_c, x0, y0, x_feasible)
+            if certified and self._kkt_ok(xr, yr, q, l, u)[0]:
+                return QPSolution(x=xr, y=yr, solved=True, iterations=0,
+                                  status=f"solved exactly from the previous active set ({n_ref} active-set steps)",
+                                  solve_time_s=time.perf_counter() - t0,
+                                  objective=_objective(self._P_dense, q, xr))
         if self._solver is None:
             # OSQP classifies rows (loose / inequality / equality) and scales the problem at
             # setup; set up with placeholder infinite bounds and updated later, it can stall
@@ -326,7 +506,6 @@ class OsqpQP:
             else:
                 self._solver.warm_start(x=x0)
         res = self._solver.solve(raise_error=False)
-        elapsed = time.perf_counter() - t0
         solved = res.info.status_val == osqp.SolverStatus.OSQP_SOLVED
         x = np.asarray(res.x, dtype=np.float64)
         if not np.all(np.isfinite(x)):
@@ -345,6 +524,7 @@ class OsqpQP:
             ok, detail = self._kkt_ok(x, y, q, l, u)
             if not ok:
                 solved, status = False, f"{status} but KKT check failed ({detail})"
+        elapsed = time.perf_counter() - t0  # update + solve + refinement + check
         return QPSolution(
             x=x, y=y, solved=bool(solved), status=status, iterations=int(res.info.iter),
             solve_time_s=elapsed, objective=_objective(self._P_dense, q, x),
