@@ -38,6 +38,11 @@ ROW_IMPLIED_REL = 1e-12
 #: In the dual active-set phase a constraint whose curvature c' P^-1 c left after the
 #: working set is below this fraction of its own is linearly dependent on the working set.
 DEPENDENT_REL = 1e-10
+#: Initial working set of the refinement: rows whose multiplier guess exceeds this fraction
+#: of the largest one, or, without a multiplier guess, rows this close (relative to the
+#: bounds' scale) to a bound at the primal guess.
+GUESS_DUAL_REL = 1e-9
+GUESS_GAP_REL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -221,10 +226,17 @@ class ActiveSetRefiner:
         cand_u, cand_l = finite_u & ~red_u, finite_l & ~red_l
         x_unc = -scipy.linalg.cho_solve(self._chol, q, check_finite=False)
         Ax0 = self._Ad @ x0
-        gap = 1e-6 * scale
-        y_guess = y0 if y0 is not None else np.zeros(n_c)
-        up = cand_u & ((Ax0 >= u - gap) | (y_guess > 0))
-        lo = cand_l & ~up & ((Ax0 <= l + gap) | (y_guess < 0))
+        if y0 is not None:
+            # rows whose multiplier has a sign; a row at its bound with a zero multiplier is
+            # left out (the dual method adds it if it binds): guessing it in only to drop it
+            # again costs a refactorisation each.
+            y_min = GUESS_DUAL_REL * (1.0 + float(np.max(np.abs(y0), initial=0.0)))
+            up = cand_u & (y0 > y_min)
+            lo = cand_l & ~up & (y0 < -y_min)
+        else:
+            gap = GUESS_GAP_REL * scale
+            up = cand_u & (Ax0 >= u - gap)
+            lo = cand_l & ~up & (Ax0 <= l + gap)
         equal = finite_u & finite_l & (u - l <= tol)
         up |= equal
         lo &= ~equal
