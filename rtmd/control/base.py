@@ -137,12 +137,15 @@ class ControllerSettings(BaseModel):
     heater's rating) costs 0.01 x 0.1^2 = 1e-4, as much as a 0.01 C error on one
     output for one step.
 
-    ``split_weight`` (default 0) adds ``split_weight * sum_k ||U_k - mean(U_k)||^2``
-    over the control horizon. It is not needed for well-posedness: with
-    ``r_weight > 0`` the Hessian G'QG + R is positive definite, so the QP has a
-    unique minimiser whatever the solver (the 20 heaters for 6 sensors leave
-    splits that the tracking term cannot see; the increment penalty pins them to
-    the previous duties). It is offered as a tie-breaker toward even duties.
+    ``split_weight`` (default 0.01) adds ``split_weight * sum_k ||U_k - mean(U_k)||^2``
+    over the control horizon. With ``r_weight > 0`` alone the Hessian G'QG + R is
+    positive definite, but its smallest eigenvalue (5.8e-4 on the shipped ROM,
+    condition ~1e6) belongs to the power splits between the 20 heaters that the 6
+    sensors cannot see; the QP's answer along them then depends on the solver and
+    its stopping point (the standard MPC's S1 indicators differed by up to 1.0 C
+    between OSQP, OSQP polished and Hildreth). The penalty pins those splits toward
+    even duties and makes the problem well conditioned: the three solvers then
+    agree within 0.01 C (``rtmd experiment reproducibility``).
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -154,7 +157,7 @@ class ControllerSettings(BaseModel):
     q_virtual_weight: float | None = Field(
         default=None, ge=0, description="Q on the virtual nodes (extended variants); None = q_weight")
     r_weight: float = Field(default=0.01, gt=0, description="R on duty increments, per (duty fraction)^2")
-    split_weight: float = Field(default=0.0, ge=0, description="penalty on U_k - mean(U_k), per duty^2")
+    split_weight: float = Field(default=0.01, ge=0, description="penalty on U_k - mean(U_k), per duty^2")
     rate_limit: float | None = Field(default=None, gt=0, le=1, description="max |dU| per cycle, duty/cycle")
     power_limit_w: float | None = Field(default=None, gt=0, description="total power limit W; None = sum rated")
     solver: Literal["osqp", "hildreth"] = "osqp"

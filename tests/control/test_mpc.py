@@ -48,7 +48,7 @@ def _perturbation_hold(model: AugmentedModel) -> np.ndarray:
 @pytest.mark.parametrize("solver", ["osqp", "hildreth"])
 def test_matches_closed_form_when_unconstrained(mold: Mold, rom: AugmentedModel, variant: str, solver: str) -> None:
     r_weight = 10.0  # heavy move penalty: the optimum stays inside 0..1 from the uniform steady state
-    ctrl = build_controller(variant, mold, rom, ControllerSettings(solver=solver, r_weight=r_weight))
+    ctrl = build_controller(variant, mold, rom, ControllerSettings(solver=solver, r_weight=r_weight, split_weight=0.0))
     assert isinstance(ctrl, MPCController)
     u0 = np.full(20, 0.5)
     x = _steady_state(rom, u0)
