@@ -278,31 +278,40 @@ class ActiveSetRefiner:
         sign = np.where(up[rows], 1.0, -1.0)
         bound = np.where(up[rows], u[rows], l[rows])
         Ax_unc = self._Ad @ x_unc
-        # Dual-feasible start: drop rows with negative multipliers until none is left.
-        L = None
-        while rows.size:
-            S = H[rows][:, rows] * np.outer(sign, sign)
+        # Dual-feasible start: drop the most negative multiplier, one at a time, until none
+        # is left (dropping all at once cascades to a much smaller set). The factor of the
+        # guess is kept while dropping: with Z = S^-1 restricted to the dropped columns D,
+        # the multipliers of the kept rows K are lam[K] - Z[K] Z[D]^-1 lam[D] (one solve per
+        # drop instead of one factorisation).
+        try:
+            L = _cholesky_lower(H[rows][:, rows] * np.outer(sign, sign)) if rows.size else np.zeros((0, 0))
+        except np.linalg.LinAlgError:
+            keep = equal[rows]  # dependent guess: start from the equality rows alone
+            rows, sign, bound = rows[keep], sign[keep], bound[keep]
             try:
-                L = _cholesky_lower(S)
+                L = _cholesky_lower(H[rows][:, rows] * np.outer(sign, sign)) if rows.size else np.zeros((0, 0))
             except np.linalg.LinAlgError:
-                keep = equal[rows]  # dependent guess: restart from the equality rows alone
-                rows, sign, bound = rows[keep], sign[keep], bound[keep]
-                L = None
-                if keep.all():
-                    return x_unc, np.zeros(n_c), False, 0
-                continue
-            lam = _cho_solve_lower(L, sign * (Ax_unc[rows] - bound))
-            neg = np.where(equal[rows], 0.0, -lam)
+                return x_unc, np.zeros(n_c), False, 0
+        lam_w = _cho_solve_lower(L, sign * (Ax_unc[rows] - bound)) if rows.size else np.zeros(0)
+        kept = np.ones(rows.size, bool)
+        dropped: list[int] = []
+        Z = np.zeros((rows.size, 0))
+        lam = lam_w
+        while rows.size:
+            neg = np.where(equal[rows] | ~kept, 0.0, -lam)
             k = int(np.argmax(neg))
             if neg[k] <= 0.0:
                 break
-            keep = np.arange(rows.size) != k  # one at a time: dropping all at once cascades
-            rows, sign, bound = rows[keep], sign[keep], bound[keep]
-            L = None
-        if rows.size == 0:
-            lam = np.zeros(0)
-            L = np.zeros((0, 0))
-        assert L is not None
+            kept[k] = False
+            dropped.append(k)
+            e = np.zeros(rows.size)
+            e[k] = 1.0
+            Z = np.column_stack([Z, _cho_solve_lower(L, e)])
+            lam = lam_w - Z @ np.linalg.solve(Z[dropped], lam_w[dropped])
+            lam[~kept] = 0.0
+        if dropped:
+            rows, sign, bound, lam = rows[kept], sign[kept], bound[kept], lam[kept]
+            L = _cholesky_lower(H[rows][:, rows] * np.outer(sign, sign)) if rows.size else np.zeros((0, 0))
         Ax = Ax_unc - H[:, rows] @ (sign * lam)
         in_u, in_l = np.zeros(n_c, bool), np.zeros(n_c, bool)
         in_u[rows[sign > 0]] = True
