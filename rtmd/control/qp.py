@@ -162,6 +162,9 @@ class ActiveSetRefiner:
         self._general_rows = np.flatnonzero(nnz > 1)
         Ag = self._Ad[self._general_rows]
         self._Ag_pos, self._Ag_neg = np.maximum(Ag, 0.0), np.minimum(Ag, 0.0)
+        n_c, n = self._Ad.shape
+        # Cholesky factor buffer of the dual phase (a working set of independent rows has at most n)
+        self._Lbuf = np.empty((min(n_c, n) + 1, min(n_c, n) + 1), order="F")
         self.max_iter = max_iter
         self.pdas_iter = pdas_iter
         self.tol = tol
@@ -263,6 +266,40 @@ class ActiveSetRefiner:
         return x, y_full, ok, it + n3
 
 
+    @staticmethod
+    def _independent_factor(S: NDArray[np.float64]) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
+        """Rows of a working set to keep and the Cholesky factor of S on them.
+
+        S = C P^-1 C' is singular when the rows are dependent (an MPC power row with every
+        heater of its block at a bound, for instance); Cholesky may then still succeed with
+        a tiny pivot and give meaningless multipliers. A pivot below DEPENDENT_REL of its
+        diagonal entry marks that; the rows are then taken one by one and a row dependent
+        on those already kept is left out.
+        """
+        k = S.shape[0]
+        if k == 0:
+            return np.ones(0, bool), np.zeros((0, 0))
+        try:
+            L = _cholesky_lower(S)
+            if np.all(np.diag(L) ** 2 > DEPENDENT_REL * np.diag(S)):
+                return np.ones(k, bool), L
+        except np.linalg.LinAlgError:
+            pass
+        keep = np.zeros(k, bool)
+        L = np.zeros((k, k), order="F")
+        n_w = 0
+        sel: list[int] = []
+        for i in range(k):
+            w = _tri_solve(L[:, :n_w], S[sel, i], trans=False) if n_w else np.zeros(0)
+            d = float(S[i, i] - w @ w)
+            if d > DEPENDENT_REL * float(S[i, i]):
+                L[n_w, :n_w] = w
+                L[n_w, n_w] = np.sqrt(d)
+                n_w += 1
+                sel.append(i)
+                keep[i] = True
+        return keep, np.ascontiguousarray(L[:n_w, :n_w])
+
     def _dual_active_set(self, q: NDArray[np.float64], l: NDArray[np.float64], u: NDArray[np.float64],
                          x_unc: NDArray[np.float64], cand_u: NDArray[np.bool_], cand_l: NDArray[np.bool_],
                          up: NDArray[np.bool_], lo: NDArray[np.bool_], equal: NDArray[np.bool_], tol: float,
@@ -283,15 +320,8 @@ class ActiveSetRefiner:
         # guess is kept while dropping: with Z = S^-1 restricted to the dropped columns D,
         # the multipliers of the kept rows K are lam[K] - Z[K] Z[D]^-1 lam[D] (one solve per
         # drop instead of one factorisation).
-        try:
-            L = _cholesky_lower(H[rows][:, rows] * np.outer(sign, sign)) if rows.size else np.zeros((0, 0))
-        except np.linalg.LinAlgError:
-            keep = equal[rows]  # dependent guess: start from the equality rows alone
-            rows, sign, bound = rows[keep], sign[keep], bound[keep]
-            try:
-                L = _cholesky_lower(H[rows][:, rows] * np.outer(sign, sign)) if rows.size else np.zeros((0, 0))
-            except np.linalg.LinAlgError:
-                return x_unc, np.zeros(n_c), False, 0
+        keep, L = self._independent_factor(H[rows][:, rows] * np.outer(sign, sign))
+        rows, sign, bound = rows[keep], sign[keep], bound[keep]
         lam_w = _cho_solve_lower(L, sign * (Ax_unc[rows] - bound)) if rows.size else np.zeros(0)
         kept = np.ones(rows.size, bool)
         dropped: list[int] = []
@@ -312,16 +342,24 @@ class ActiveSetRefiner:
         if dropped:
             rows, sign, bound, lam = rows[kept], sign[kept], bound[kept], lam[kept]
             L = _cholesky_lower(H[rows][:, rows] * np.outer(sign, sign)) if rows.size else np.zeros((0, 0))
-        Ax = Ax_unc - H[:, rows] @ (sign * lam)
-        in_u, in_l = np.zeros(n_c, bool), np.zeros(n_c, bool)
-        in_u[rows[sign > 0]] = True
-        in_l[rows[sign < 0]] = True
+        # Main loop. The factor lives in the top-left block of a Fortran-ordered buffer, so
+        # adding a row writes one row and the triangular solves read it in place (lda).
+        Lbuf = self._Lbuf
+        n_w = rows.size
+        Lbuf[:n_w, :n_w] = L
+        y_scatter = np.zeros(n_c)
+        y_scatter[rows] = sign * lam
+        Ax = Ax_unc - H @ y_scatter
+        u_open = np.where(cand_u, u, np.inf)  # bounds still to be checked (not in the working set)
+        l_open = np.where(cand_l, l, -np.inf)
+        u_open[rows] = np.inf  # a working row is held at one bound: neither side is a candidate
+        l_open[rows] = -np.inf
+        not_equal = ~equal
         steps = 0
         while steps < self.max_iter:
             if time.perf_counter() > deadline:
                 break
-            viol_u = np.where(cand_u & ~in_u, Ax - u, -np.inf)
-            viol_l = np.where(cand_l & ~in_l, l - Ax, -np.inf)
+            viol_u, viol_l = Ax - u_open, l_open - Ax
             ku, kl = int(np.argmax(viol_u)), int(np.argmax(viol_l))
             if viol_u[ku] >= viol_l[kl]:
                 p, sp_, v = ku, 1.0, float(viol_u[ku])
@@ -330,18 +368,18 @@ class ActiveSetRefiner:
             if v <= tol:
                 return self._certify(x_unc, rows, sign, np.where(sign > 0, u[rows], l[rows]), l, u, equal, tol, steps)
             t_p = 0.0
-            hpp = float(H[p, p])
+            Hp = H[p]
+            hpp = float(Hp[p])
             while True:
                 steps += 1
-                h = sp_ * sign * H[rows, p]
-                if rows.size:
-                    w = _tri_solve(L, h, trans=False)
-                    r = _tri_solve(L, w, trans=True)
+                if n_w:
+                    w = _tri_solve(Lbuf[:, :n_w], sp_ * sign * Hp[rows], trans=False)
+                    r = _tri_solve(Lbuf[:, :n_w], w, trans=True)
                 else:
                     w = r = np.zeros(0)
                 kappa = hpp - float(w @ w)
                 t2 = v / kappa if kappa > DEPENDENT_REL * hpp else np.inf
-                blocking = (r > 0.0) & ~equal[rows]
+                blocking = (r > 0.0) & not_equal[rows]
                 t1, k = np.inf, -1
                 if blocking.any():
                     ratios = np.where(blocking, lam / np.where(blocking, r, 1.0), np.inf)
@@ -351,28 +389,30 @@ class ActiveSetRefiner:
                     return self._certify(x_unc, rows, sign, np.where(sign > 0, u[rows], l[rows]), l, u, equal,
                                          tol, steps, feasible_problem=False)
                 t = min(t1, t2)
-                dAx = sp_ * H[:, p] - H[:, rows] @ (sign * r)
-                Ax = Ax - t * dAx
+                y_scatter[:] = 0.0
+                y_scatter[rows] = sign * r
+                Ax = Ax - t * (sp_ * Hp - H @ y_scatter)
                 lam = lam - t * r
                 t_p += t
                 v -= t * kappa
                 if t2 <= t1:
-                    n_w = rows.size
-                    L_new = np.zeros((n_w + 1, n_w + 1))
-                    L_new[:n_w, :n_w] = L
-                    L_new[n_w, :n_w] = w
-                    L_new[n_w, n_w] = np.sqrt(kappa)
-                    L = L_new
+                    Lbuf[n_w, :n_w] = w
+                    Lbuf[n_w, n_w] = np.sqrt(kappa)
+                    n_w += 1
                     rows = np.append(rows, p)
                     sign = np.append(sign, sp_)
                     lam = np.append(lam, t_p)
-                    (in_u if sp_ > 0 else in_l)[p] = True
+                    u_open[p], l_open[p] = np.inf, -np.inf
                     break
                 # partial step: row k's multiplier reached zero, drop it and keep adding p
-                (in_u if sign[k] > 0 else in_l)[rows[k]] = False
-                keep = np.arange(rows.size) != k
+                j = rows[k]
+                u_open[j] = u[j] if cand_u[j] else np.inf
+                l_open[j] = l[j] if cand_l[j] else -np.inf
+                keep = np.arange(n_w) != k
                 rows, sign, lam = rows[keep], sign[keep], np.maximum(lam[keep], 0.0)
-                L = _cholesky_lower(H[rows][:, rows] * np.outer(sign, sign)) if rows.size else np.zeros((0, 0))
+                n_w -= 1
+                if n_w:
+                    Lbuf[:n_w, :n_w] = _cholesky_lower(H[rows][:, rows] * np.outer(sign, sign))
                 if steps >= self.max_iter:
                     break
         return x_unc, np.zeros(n_c), False, steps
