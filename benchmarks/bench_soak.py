@@ -1,6 +1,6 @@
 """Soak: the daemon against the simulated station (processes, Modbus TCP) for plant days with benign disturbances.
 
-    .venv/bin/python benchmarks/bench_soak.py --plant-days 2 --time-scale 150 --report docs/reliability.md
+    .venv/bin/python benchmarks/bench_soak.py --plant-days 1.5 --time-scale 100 --report docs/reliability.md
 
 Recipe: ramp 2 C/min to 150 C, then hold for the rest of the soak. Every 1-3 plant hours
 (seeded) one benign disturbance: an ambient step to 15..30 C, or a noise burst (sensor noise
