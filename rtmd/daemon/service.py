@@ -55,6 +55,7 @@ from drivers.station import (
     InputSnapshot,
     Station,
     StationError,
+    StationTimeout,
     open_station,
     validate_duties,
 )
@@ -99,6 +100,8 @@ ALARM_PREVIOUS_FAULT = "previous_fault"
 DAEMON_ALARM_CODES = (ALARM_CYCLE_FAILED, ALARM_SUPERVISION_FAILED, ALARM_PREVIOUS_FAULT)
 #: Every code exported as ``rtmd_interlock_active{code}``.
 INTERLOCK_CODES = tuple(c.value for c in AlarmCode) + DAEMON_ALARM_CODES
+#: Longest wall time any single station call may take before the daemon gives up on it, s.
+STATION_CALL_GUARD_WALL_S = 10.0
 #: Plant seconds an operator reset's own evaluation is placed after the last supervision tick
 #: when both fall on the same instant (the supervisor needs strictly increasing time).
 RESET_EVAL_STEP_S = 1e-3
@@ -284,7 +287,7 @@ class ControlLoop:
         await self.station.connect()
         await self.station.arm_watchdog(self.cfg.station.watchdog_timeout_s)
         await self._heaters_off_io()
-        snap = await self.station.read_inputs()
+        snap = await self._guarded(self.station.read_inputs)
         self._seen(snap, t_s)
         self.notifier.ready(f"rtmd {__version__}: first read ok")
         self.ready = True
@@ -418,9 +421,9 @@ class ControlLoop:
         return np.clip(u, 0.0, 1.0)
 
     async def _heaters_off_io(self) -> None:
-        await self.station.write_duties(np.zeros(N_HEATERS))
+        await self._guarded(self.station.write_duties, np.zeros(N_HEATERS))
         self._enabled = False  # believed off from here on, even if the enable write below fails
-        await self.station.set_enable(False)
+        await self._guarded(self.station.set_enable, False)
 
     async def _heaters_off(self, t_s: float) -> None:
         t_s = self._now(t_s)
@@ -428,7 +431,7 @@ class ControlLoop:
             # as for any write: the safety layer's interval closes on the duties in force until now
             # (best effort: a station that cannot be read must still get its heaters switched off)
             try:
-                snap = await self.station.read_inputs()
+                snap = await self._guarded(self.station.read_inputs)
                 self._seen(snap, t_s)
                 await self._supervise(t_s, snap)
             except StationError as err:
@@ -440,6 +443,18 @@ class ControlLoop:
             self._off_confirmed = True
         self.metrics.set_duties(self.u_prev, self.rated_w)
 
+    async def _guarded(self, call: Callable[..., Any], *args: Any) -> Any:
+        """Await one station call, never longer than STATION_CALL_GUARD_WALL_S of wall time.
+
+        The backends have their own timeouts; this guard only makes sure that a call that never
+        completes cannot hold the I/O lock (and with it every heaters-off) or a supervision tick forever.
+        """
+        try:
+            return await asyncio.wait_for(call(*args), STATION_CALL_GUARD_WALL_S)
+        except asyncio.TimeoutError:
+            raise StationTimeout(f"{getattr(call, '__name__', 'station call')} did not complete within "
+                                 f"{STATION_CALL_GUARD_WALL_S:g} s of wall time", where="daemon guard") from None
+
     def _now(self, t_s: float) -> float:
         """Plant time now: the plant clock if the loop has one (never before ``t_s``), else ``t_s``."""
         return t_s if self.plant_clock is None else max(t_s, self.plant_clock())
@@ -450,19 +465,19 @@ class ControlLoop:
         if t_s > self._last_sup_t:
             # close the safety layer's interval on the duties in force until now, so it never takes
             # the new duties for ones that were already on when it judges the heater currents
-            snap = await self.station.read_inputs()
+            snap = await self._guarded(self.station.read_inputs)
             self._seen(snap, t_s)
             await self._supervise(t_s, snap)
         async with self._io:
             if self.mode == "fault":  # a trip came in while this cycle computed: heaters stay off
                 u = np.zeros(N_HEATERS)
             self._off_confirmed = False
-            await self.station.write_duties(u)
+            await self._guarded(self.station.write_duties, u)
             self._note_duties(t_s, u)
             want = bool(np.any(u > 0))
             snap = self.last_snapshot
             if snap is None or snap.enabled is None or snap.enabled != want or self._enabled != want:
-                await self.station.set_enable(want)
+                await self._guarded(self.station.set_enable, want)
             self._enabled = want
         self.metrics.set_duties(u, self.rated_w)
 
@@ -527,7 +542,7 @@ class ControlLoop:
         """Read, run the interlocks, sample for the indicators, kick the watchdogs if the cycle is alive."""
         snap: InputSnapshot | None
         try:
-            snap = await self.station.read_inputs()
+            snap = await self._guarded(self.station.read_inputs)
             self._seen(snap, t_s)
         except StationError as err:
             snap = None
@@ -546,7 +561,7 @@ class ControlLoop:
         # (then the station's watchdog would only add a second latch to outputs that are already 0)
         if self.alive(t_s) or (self.mode == "fault" and self._off_confirmed):
             try:
-                await self.station.kick_watchdog()
+                await self._guarded(self.station.kick_watchdog)
             except StationError as err:
                 self.metrics.bus_errors.labels(kind=type(err).__name__).inc()
             now = self.wall()
@@ -641,7 +656,7 @@ class ControlLoop:
     async def _read_for_cycle(self) -> InputSnapshot:
         for attempt in range(CYCLE_READ_ATTEMPTS):
             try:
-                return await self.station.read_inputs()
+                return await self._guarded(self.station.read_inputs)
             except StationError as err:
                 self.metrics.bus_errors.labels(kind=type(err).__name__).inc()
                 if attempt == CYCLE_READ_ATTEMPTS - 1:
@@ -925,11 +940,11 @@ class ControlLoop:
         if self.mode != "fault" and not self.alarms and not any(a.latching for a in self.supervisor.alarms):
             return {"mode": self.mode, "cleared": []}
         try:
-            snap = await self.station.read_inputs()
+            snap = await self._guarded(self.station.read_inputs)
             self._seen(snap, t_s)
             if snap.watchdog_tripped:
                 await self.station.reset_watchdog()
-                snap = await self.station.read_inputs()
+                snap = await self._guarded(self.station.read_inputs)
                 self._seen(snap, t_s)
         except StationError as err:
             raise RuntimeError(f"reset refused: cannot read the station ({err})") from None
