@@ -195,7 +195,7 @@ class MPCController:
                 self.P, self.A, eps_abs=settings.osqp_eps_abs, eps_rel=settings.osqp_eps_rel,
                 time_limit_s=settings.osqp_time_limit_s, max_iter=settings.osqp_max_iter,
                 polishing=settings.osqp_polishing, warm_starting=settings.warm_start,
-                refine=settings.refine_exact,
+                refine=settings.refine_exact, cold_active_set=settings.warm_start,
             )
         else:
             self._solver = HildrethQP(self.P, self.A, max_sweeps=settings.hildreth_max_sweeps,

@@ -43,6 +43,9 @@ DEPENDENT_REL = 1e-10
 #: bounds' scale) to a bound at the primal guess.
 GUESS_DUAL_REL = 1e-9
 GUESS_GAP_REL = 1e-6
+#: Without a previous plan, OsqpQP first tries the exact dual active-set method from the
+#: unconstrained optimum for this many steps (one added or dropped row each) before OSQP.
+COLD_DUAL_STEPS = 100
 
 
 @dataclass(frozen=True)
@@ -212,12 +215,13 @@ class ActiveSetRefiner:
     # ---- public -------------------------------------------------------------
     def refine(self, q: NDArray[np.float64], l: NDArray[np.float64], u: NDArray[np.float64],
                x0: NDArray[np.float64], y0: NDArray[np.float64] | None,
-               x_feasible: NDArray[np.float64] | None = None,
+               x_feasible: NDArray[np.float64] | None = None, *, max_steps: int | None = None,
                ) -> tuple[NDArray[np.float64], NDArray[np.float64], bool, int]:
         """Return (x, y, certified, iterations) starting from the guess (x0, y0) (OSQP signs: y > 0 at u).
 
         ``x_feasible`` is accepted for compatibility and not needed: phase 2 (dual active
-        set) starts from a dual-feasible point, which always exists.
+        set) starts from a dual-feasible point, which always exists. ``max_steps`` lowers
+        the dual phase's step limit (``max_iter``) for this call.
         """
         deadline = time.perf_counter() + self.time_limit_s
         n_c = self._Ad.shape[0]
@@ -262,7 +266,9 @@ class ActiveSetRefiner:
                 break  # inconsistent working set (dependent rows, least-squares multipliers)
             up = (up & ~wrong_up) | viol_up
             lo = (lo & ~wrong_lo) | viol_lo
-        x, y_full, ok, n3 = self._dual_active_set(q, l, u, x_unc, cand_u, cand_l, up, lo, equal, tol, deadline)
+        limit = self.max_iter if max_steps is None else min(self.max_iter, max_steps)
+        x, y_full, ok, n3 = self._dual_active_set(q, l, u, x_unc, cand_u, cand_l, up, lo, equal, tol, deadline,
+                                                  limit)
         return x, y_full, ok, it + n3
 
 
@@ -303,7 +309,7 @@ class ActiveSetRefiner:
     def _dual_active_set(self, q: NDArray[np.float64], l: NDArray[np.float64], u: NDArray[np.float64],
                          x_unc: NDArray[np.float64], cand_u: NDArray[np.bool_], cand_l: NDArray[np.bool_],
                          up: NDArray[np.bool_], lo: NDArray[np.bool_], equal: NDArray[np.bool_], tol: float,
-                         deadline: float) -> tuple[NDArray[np.float64], NDArray[np.float64], bool, int]:
+                         deadline: float, max_steps: int) -> tuple[NDArray[np.float64], NDArray[np.float64], bool, int]:
         """Goldfarb-Idnani dual active set from a dual-feasible subset of (up, lo); see the class docstring.
 
         Working rows are held as c_i x <= d_i with c_i = s_i a_i (s = +1 at u, -1 at l) and
@@ -356,7 +362,7 @@ class ActiveSetRefiner:
         l_open[rows] = -np.inf
         not_equal = ~equal
         steps = 0
-        while steps < self.max_iter:
+        while steps < max_steps:
             if time.perf_counter() > deadline:
                 break
             viol_u, viol_l = Ax - u_open, l_open - Ax
@@ -413,7 +419,7 @@ class ActiveSetRefiner:
                 n_w -= 1
                 if n_w:
                     Lbuf[:n_w, :n_w] = _cholesky_lower(H[rows][:, rows] * np.outer(sign, sign))
-                if steps >= self.max_iter:
+                if steps >= max_steps:
                     break
         return x_unc, np.zeros(n_c), False, steps
 
@@ -456,7 +462,10 @@ class OsqpQP:
         multipliers shifted one step, i.e. its active set) and this instance's previous
         solve returned solved, first run the exact refinement from (x0, y0); if that
         certifies, the result is the exact optimum and OSQP is not called this cycle. The
-        first solve after construction (or after a failed one) always goes through OSQP. Otherwise OSQP solves and its iterate seeds the refinement as
+        first solve after a restored state or a failed solve goes through OSQP.
+    cold_active_set : without a previous plan (``x0`` None), first try the refinement's
+        dual active-set method from the unconstrained optimum for ``COLD_DUAL_STEPS``
+        steps; OSQP solves only if that does not certify (needs ``refine``). Otherwise OSQP solves and its iterate seeds the refinement as
         usual. Needs ``refine`` and ``warm_starting``.
     kkt_tol : a "solved" result is re-checked: the primal violation and the dual residual
         ||Px + q + A'y||_inf must be below ``kkt_tol`` times the problem scale, otherwise it
@@ -486,12 +495,14 @@ class OsqpQP:
         kkt_tol: float = 1e-5,
         refine: bool = True,
         warm_active_set: bool = True,
+        cold_active_set: bool = False,
     ) -> None:
         self._P_dense = _as_dense(P)
         self._refiner = ActiveSetRefiner(self._P_dense, A, time_limit_s=time_limit_s) if refine else None
         self._chol = scipy.linalg.cho_factor(self._P_dense)
         self.skip_if_unconstrained = skip_if_unconstrained
         self.warm_active_set = warm_active_set
+        self.cold_active_set = cold_active_set
         self._own_previous = False  # the last solve of this instance returned solved
         self.kkt_tol = kkt_tol
         self.n = self._P_dense.shape[0]
@@ -545,6 +556,17 @@ class OsqpQP:
                                   objective=_objective(self._P_dense, q, x_unc))
         l_c = np.clip(l, -OSQP_INFINITY, OSQP_INFINITY)
         u_c = np.clip(u, -OSQP_INFINITY, OSQP_INFINITY)
+        if self.cold_active_set and self._refiner is not None and x0 is None:
+            # cold start: the dual active-set method from the unconstrained optimum, within a step
+            # budget (OSQP is cheaper when very many rows bind; it takes over past the budget)
+            x_unc = -scipy.linalg.cho_solve(self._chol, q)
+            xr, yr, certified, n_ref = self._refiner.refine(q, l_c, u_c, x_unc, np.zeros(self.n_c),
+                                                            max_steps=COLD_DUAL_STEPS)
+            if certified and self._kkt_ok(xr, yr, q, l, u)[0]:
+                return QPSolution(x=xr, y=yr, solved=True, iterations=0,
+                                  status=f"solved exactly from the unconstrained optimum ({n_ref} active-set steps)",
+                                  solve_time_s=time.perf_counter() - t0,
+                                  objective=_objective(self._P_dense, q, xr))
         if (self.warm_active_set and self.warm_starting and self._refiner is not None and self._own_previous
                 and x0 is not None and y0 is not None):
             xr, yr, certified, n_ref = self._refiner.refine(q, l_c, u_c, x0, y0, x_feasible)
