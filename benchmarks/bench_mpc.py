@@ -3,7 +3,7 @@
 Closed-loop S1-like runs (recipe of ``shared/spec/scenarios.md``) with the ROM
 itself as the plant and the true state as the estimate, so only the
 controller is timed (``ControlResult.solve_time_s``: QP update + solve +
-refinement). Paper size: the shipped reference ROM (20 heaters, 14 outputs,
+exact refinement + KKT check). Paper size: the shipped reference ROM (20 heaters, 14 outputs,
 Np = 6). 5x: a lumped-network ROM of a scaled mold (100 heaters, 50 outputs,
 10 control sensors, Np = 20).
 
@@ -28,6 +28,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 from rtmd.control.base import ControlInputs, ControllerSettings, build_controller  # noqa: E402
+from rtmd.control.qp import OsqpQP  # noqa: E402
 from rtmd.control.synthetic import scaled_mold, scaled_rom  # noqa: E402
 from rtmd.estimation.estimate import ObserverEstimate  # noqa: E402
 from rtmd.model.rom import reference_rom  # noqa: E402
@@ -47,14 +48,23 @@ def s1_reference_c(t_s: np.ndarray) -> np.ndarray:
     return np.where(t_s < 10000.0, first, second)
 
 
-def run(mold: Mold, model: AugmentedModel, variant: str, settings: ControllerSettings, n_steps: int
-        ) -> dict[str, float]:
-    """Closed loop over n_steps; per-step solve time (s) and iteration statistics."""
+def run(mold: Mold, model: AugmentedModel, variant: str, settings: ControllerSettings, n_steps: int,
+        *, osqp_every_cycle: bool = False) -> dict[str, float]:
+    """Closed loop over n_steps; per-step solve time (s) and iteration statistics.
+
+    ``osqp_every_cycle`` turns off the OSQP solver's exact shortcuts (warm and cold
+    active set), so that OSQP runs each constrained cycle: this measures OSQP's own warm
+    start against a cold start.
+    """
     ctrl = build_controller(variant, mold, model, settings)
+    if osqp_every_cycle:
+        solver = ctrl._solver  # benchmark-only switch of an OsqpQP option
+        assert isinstance(solver, OsqpQP)
+        solver.warm_active_set = solver.cold_active_set = False
     n_y, m = model.n_outputs, model.n_inputs
     x = x_prev = np.zeros(model.n_states)
     u = np.zeros(m)
-    times, iters, fallbacks = [], [], 0
+    times, iters, fallbacks, uncertified = [], [], 0, 0
     for k in range(n_steps):
         ref = s1_reference_c(model.Ts_s * (k + np.arange(1, settings.horizon + 1)))
         est = ObserverEstimate(x_m=x, dx_m=x - x_prev, y_rise_k=model.C_m @ x, ambient_c=AMBIENT_C,
@@ -64,11 +74,13 @@ def run(mold: Mold, model: AugmentedModel, variant: str, settings: ControllerSet
         times.append(res.solve_time_s)
         iters.append(res.iterations)
         fallbacks += int(res.fallback)
+        uncertified += int("did not certify" in res.message)
         u = res.duties
         x_prev, x = x, model.A_m @ x + model.B_m @ u
     t = np.asarray(times) * 1e3
     return {"median_ms": float(np.median(t)), "p99_ms": float(np.percentile(t, 99)), "max_ms": float(t.max()),
-            "iter_mean": float(np.mean(iters)), "fallbacks": fallbacks, "steps": n_steps}
+            "iter_mean": float(np.mean(iters)), "fallbacks": fallbacks, "uncertified": uncertified,
+            "steps": n_steps}
 
 
 def main() -> int:
@@ -76,27 +88,37 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=100, help="control steps per paper-size run (100 = 20000 s)")
     ap.add_argument("--steps-5x", type=int, default=30, help="control steps per 5x run")
     ap.add_argument("--write", action="store_true", help="update docs/benchmarks.md")
+    ap.add_argument("--split-weight", type=float, default=None,
+                    help="ControllerSettings.split_weight for every run (default: the settings' default)")
     args = ap.parse_args()
+    extra = {} if args.split_weight is None else {"split_weight": args.split_weight}
+
+    def settings(**kw: object) -> ControllerSettings:
+        return ControllerSettings(**kw, **extra)
+
+    load = " / ".join(f"{v:.2f}" for v in os.getloadavg()) + f" (1/5/15 min, {os.cpu_count()} cores)"
     rows = []
     mold = reference_mold()
     rom = reference_rom().augmented()
     for variant in ("standard", "extended", "symmetric"):
         for solver in ("osqp", "hildreth"):
-            r = run(mold, rom, variant, ControllerSettings(solver=solver), args.steps)
+            r = run(mold, rom, variant, settings(solver=solver), args.steps)
             rows.append(("paper (20 u, 14 y, Np 6)", variant, solver, "warm" if solver == "osqp" else "-", r))
             print(rows[-1], flush=True)
-    cold = run(mold, rom, "standard", ControllerSettings(warm_start=False), args.steps)
+    warm_osqp = run(mold, rom, "standard", settings(), args.steps, osqp_every_cycle=True)
+    rows.append(("paper (20 u, 14 y, Np 6)", "standard", "osqp", "warm, OSQP every cycle", warm_osqp))
+    cold = run(mold, rom, "standard", settings(warm_start=False), args.steps)
     rows.append(("paper (20 u, 14 y, Np 6)", "standard", "osqp", "cold", cold))
-    warm_iter = rows[0][4]["iter_mean"]
+    warm_iter = warm_osqp["iter_mean"]
     big = scaled_mold(mold, n_heaters=100, n_outputs=50, n_control=10)
     big_rom = scaled_rom(big)
     for nc in (20, 5):
         for variant in ("standard", "extended", "symmetric"):
-            s = ControllerSettings(horizon=20, control_horizon=nc)
+            s = settings(horizon=20, control_horizon=nc)
             r = run(big, big_rom, variant, s, args.steps_5x)
             rows.append((f"5x (100 u, 50 y, Np 20, Nc {nc})", variant, "osqp", "warm", r))
             print(rows[-1], flush=True)
-    r = run(big, big_rom, "symmetric", ControllerSettings(horizon=20, control_horizon=5, solver="hildreth"),
+    r = run(big, big_rom, "symmetric", settings(horizon=20, control_horizon=5, solver="hildreth"),
             min(args.steps_5x, 10))
     rows.append(("5x (100 u, 50 y, Np 20, Nc 5)", "symmetric", "hildreth", "-", r))
     print(rows[-1], flush=True)
@@ -105,17 +127,23 @@ def main() -> int:
         f"Measured by `python benchmarks/bench_mpc.py --write` ({platform.machine()}, "
         f"Python {platform.python_version()}, OPENBLAS_NUM_THREADS=1, shared 2-core machine). "
         "Closed-loop S1-like runs, ROM as plant, true state as estimate; time per step = QP update + solve "
-        "+ exact active-set refinement. Targets: p99 < 5 ms at paper size, < 50 ms at 5x.", "",
-        "| size | variant | solver | start | steps | median ms | p99 ms | max ms | mean iterations | fallbacks |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "+ exact active-set refinement + KKT check (`ControlResult.solve_time_s`). Default "
+        f"`ControllerSettings` except split_weight {settings().split_weight:g}. "
+        f"Load average at the start: {load}. "
+        "Targets: p99 < 5 ms at paper size, < 50 ms at 5x.", "",
+        "| size | variant | solver | start | steps | median ms | p99 ms | max ms | mean iterations | fallbacks "
+        "| uncertified |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for size, variant, solver, start, r in rows:
         lines.append(f"| {size} | {variant} | {solver} | {start} | {r['steps']} | {r['median_ms']:.2f} | "
-                     f"{r['p99_ms']:.2f} | {r['max_ms']:.2f} | {r['iter_mean']:.1f} | {r['fallbacks']} |")
-    lines += ["", f"Warm vs cold OSQP (standard, paper size, {args.steps} steps): mean iterations "
+                     f"{r['p99_ms']:.2f} | {r['max_ms']:.2f} | {r['iter_mean']:.1f} | {r['fallbacks']} | "
+                     f"{r['uncertified']} |")
+    lines += ["", f"Warm vs cold OSQP (standard, paper size, {args.steps} steps, OSQP every cycle): mean iterations "
               f"{warm_iter:.1f} vs {cold['iter_mean']:.1f}, ratio {warm_iter / max(cold['iter_mean'], 1e-9):.2f}. "
               "Iterations are ADMM iterations (OSQP) or sweeps (Hildreth); steps whose unconstrained optimum is "
-              "feasible count 0.", ""]
+              "feasible, and OSQP steps solved exactly from the previous cycle's active set (OSQP not called), "
+              "count 0. Uncertified: steps whose exact refinement did not certify (ADMM solution applied).", ""]
     text = "\n".join(lines)
     print(text)
     if args.write:
