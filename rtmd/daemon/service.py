@@ -425,9 +425,15 @@ class ControlLoop:
         self._enabled = False  # believed off from here on, even if the enable write below fails
         await self._guarded(self.station.set_enable, False)
 
-    async def _heaters_off(self, t_s: float) -> None:
+    async def _heaters_off(self, t_s: float, *, evaluate: bool = True) -> None:
+        """Write zero duties and drop the enable.
+
+        ``evaluate``: first close the safety layer's interval on the duties in force (as any write
+        does). A trip passes False: its verdict is already in, and evaluating again from inside it
+        (the latched verdict says heaters off again) would recurse instead of switching off.
+        """
         t_s = self._now(t_s)
-        if t_s > self._last_sup_t and np.any(self.u_prev > 0):
+        if evaluate and t_s > self._last_sup_t and np.any(self.u_prev > 0):
             # as for any write: the safety layer's interval closes on the duties in force until now
             # (best effort: a station that cannot be read must still get its heaters switched off)
             try:
@@ -493,7 +499,7 @@ class ControlLoop:
         self.manual_duties = None
         if first or new or not self._off_confirmed:  # while latched and confirmed off, no rewrite per tick
             try:
-                await self._heaters_off(t_s)
+                await self._heaters_off(t_s, evaluate=False)
             except StationError as err:
                 log.error("heaters_off_failed", error=str(err))
         if own:

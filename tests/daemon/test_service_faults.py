@@ -7,7 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.daemon.conftest import make_config, make_loop
+from drivers.sim import SimStation, build_station_model
+from rtmd.daemon.service import ControlLoop, ExplicitClockDriver
+from tests.daemon.conftest import TEST_PLANT_CYCLES, make_config, make_loop
 from tests.daemon.test_service import SHORT
 
 
@@ -156,3 +158,41 @@ def test_exception_in_the_safety_evaluation_is_a_trip_and_supervision_goes_on(tm
     assert st["mode"] == "fault" and "injected supervisor bug" in st["alarms"]["supervision_failed"]
     assert off == (False, 0) and alive
     assert res["mode"] == "idle" and "supervision_failed" in res["cleared"]
+
+
+def test_a_trip_reaches_the_station_when_plant_time_moves_on_during_it(tmp_path: Path, components) -> None:
+    """With a plant clock that advances between calls (the real daemon's scaled wall clock), the
+    trip's heaters-off is written at once: it must not re-evaluate the latched verdict (which
+    recursed instead of switching off, leaving the heaters to the station watchdog)."""
+    cfg = make_config(tmp_path, safety={"overtemp_limit_c": TEST_OVERTEMP_C})
+
+    async def main():
+        model = build_station_model("S1", resolution="test", plant_cycles_per_step=TEST_PLANT_CYCLES)
+        calls = [0]
+
+        def moving_clock() -> float:
+            calls[0] += 1
+            return model.time_s + 1e-3 * calls[0]  # strictly later at every call
+
+        loop = ControlLoop(cfg, SimStation(model, watchdog_timeout_s=cfg.station.watchdog_timeout_s),
+                           components, plant_clock=moving_clock)
+        drv = ExplicitClockDriver(loop, model)
+        await drv.start()
+        loop.start_recipe(SHORT, drv.t_s)
+        await drv.run_until(drv.t_s + 400.0)
+        assert model.enabled and loop.mode == "auto"
+        model.set_sensor_fault(3, "drift", drift_c_per_s=DRIFT_C_PER_S)
+        off_at = []
+
+        def watch(t):
+            if loop.mode == "fault" and not off_at:
+                off_at.append((t, model.enabled, int(np.max(model.duty_counts))))
+
+        await drv.run_until(drv.t_s + 300.0, on_tick=watch)
+        assert off_at, "the over-temperature never tripped"
+        _, enabled, max_count = off_at[0]
+        assert not enabled and max_count == 0  # off on the tick of the trip, by the daemon itself
+        assert not model.watchdog_tripped
+        await loop.shutdown("test")
+
+    asyncio.run(main())
