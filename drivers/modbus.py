@@ -194,9 +194,19 @@ class ModbusStation:
             return False
 
     async def _after_connect(self) -> None:
+        """Make sure the watchdog is armed with our timeout after a (re)connect.
+
+        The timeout is read back first and written only when it differs (a power-cycled station
+        comes back with its default): a write of HR 30 restarts the station's timer, so
+        re-writing it on every reconnect would let a station that keeps answering garbage (and
+        so keeps being reconnected) never trip while the daemon's heaters-off writes fail.
+        """
         self._monitor.reset()
         self._backoff_s = self.backoff_initial_s
-        await self.arm_watchdog(self.watchdog_timeout_s)
+        word = self._watchdog_word(self.watchdog_timeout_s)
+        (current,) = await self._read_registers(3, HR_WATCHDOG_TIMEOUT, 1)
+        if current != word:
+            await self.arm_watchdog(self.watchdog_timeout_s)
 
     async def connect(self) -> None:
         """Connect (``connect_attempts`` tries with backoff) and arm the watchdog.
