@@ -31,6 +31,9 @@ DRIFT_5C_PER_H = 5.0 / 3600.0
 #: A trip the safety layer latches on its tick acts within one supervision period plus the
 #: 2 s PWM cycle in which a zero duty takes effect, plant s.
 ONE_TICK_S = MATRIX_SUPERVISION_S + 2.0 * 2.0
+#: A trip on a condition that must last (contactor feedback 2 s) is seen by the tick after the one
+#: that first saw it: two supervision periods plus the PWM allowance, plant s.
+TWO_TICKS_S = 2.0 * MATRIX_SUPERVISION_S + 2.0 * 2.0
 
 StepKind = Literal["station", "signal", "restart", "clock_jump"]
 StartKind = Literal["normal", "corrupt_rom", "config_error", "records_unwritable"]
@@ -149,9 +152,9 @@ CASES: tuple[FaultCase, ...] = (
                Step(300.0, "station", "set_estop", {"pressed": False})),
               Expectation(heaters_off_within_s=1.0, alarms=("estop",), off_at_end=True)),
     FaultCase("contactor_mismatch", "contactor feedback reads open while enabled",
-              "contactor_mismatch trip after 2 s on the next tick: enable dropped, latched",
+              "contactor_mismatch trip once the mismatch has lasted 2 s (seen by the second tick): enable dropped, latched",
               (Step(0.0, "station", "force_contactor", {"closed": False}),),
-              Expectation(heaters_off_within_s=ONE_TICK_S, alarms=("contactor_mismatch",), off_at_end=True,
+              Expectation(heaters_off_within_s=TWO_TICKS_S, alarms=("contactor_mismatch",), off_at_end=True,
                           off_after_alarm_s=ONE_TICK_S)),
     FaultCase("stall_5s", "station stalls 5 s (no answers, no refresh)",
               "ride through: reads retried, no trip, control continues",
