@@ -153,6 +153,7 @@ class ModbusStation:
         #: counters the daemon can export
         self.reconnects = 0
         self.rearms = 0
+        self._restart_seen = False  # a reconnect found the station's watchdog at another timeout
 
     # ---------------------------------------------------------- connection
     @property
@@ -193,7 +194,7 @@ class ModbusStation:
         except (OSError, ModbusException):
             return False
 
-    async def _after_connect(self) -> None:
+    async def _after_connect(self, *, reconnect: bool = False) -> None:
         """Make sure the watchdog is armed with our timeout after a (re)connect.
 
         The timeout is read back first and written only when it differs (a power-cycled station
@@ -206,6 +207,9 @@ class ModbusStation:
         word = self._watchdog_word(self.watchdog_timeout_s)
         (current,) = await self._read_registers(3, HR_WATCHDOG_TIMEOUT, 1)
         if current != word:
+            # on a reconnect, another timeout means the station restarted with its defaults while
+            # the link was down: the next snapshot reports it (re-arming here must not hide it)
+            self._restart_seen = self._restart_seen or reconnect
             await self.arm_watchdog(self.watchdog_timeout_s)
 
     async def connect(self) -> None:
@@ -243,7 +247,7 @@ class ModbusStation:
             self._backoff_s = min(2 * self._backoff_s, self.backoff_max_s)
             raise StationConnectionError("reconnect failed", where=f"{self.address}, {where}")
         self.reconnects += 1
-        await self._after_connect()
+        await self._after_connect(reconnect=True)
 
     # ------------------------------------------------------------ requests
     async def _call(self, where: str, request: Callable[[Any], Awaitable[Any]]) -> Any:
@@ -323,7 +327,8 @@ class ModbusStation:
                 watchdog_tripped=tail[1] != 0, contactor_closed=di[0], estop_pressed=di[1], enabled=enabled)
         except StationValueError as exc:
             raise StationProtocolError(f"undecodable input image: {exc}", where="inputs") from exc
-        restarted = timeout_word != self.watchdog_timeout_s
+        restarted = timeout_word != self.watchdog_timeout_s or self._restart_seen
+        self._restart_seen = False
         verdict = self._monitor.observe(image.heartbeat, now)
         if restarted or verdict.restarted:
             self.rearms += 1

@@ -211,13 +211,17 @@ def test_power_cycle_detected_and_rearmed(rig: Rig) -> None:
     rig.run(rig.server.power_cycle())
     assert m.watchdog_timeout_s == 10
     rig.run(asyncio.sleep(0.01))      # the link drop reaches the client
+    snap = None
     for _ in range(5):                # the link dropped: reconnect (maybe after a failed call), re-arm
         try:
-            rig.run(client.read_inputs())
+            snap = rig.run(client.read_inputs())
             break
         except (StationConnectionError, StationTimeout):
             rig.run(asyncio.sleep(0.3))
     assert client.reconnects == 1 and m.watchdog_timeout_s == 30
+    # the re-arm on reconnect does not hide the restart from the daemon
+    assert snap is not None and snap.extra["station_restarted"]
+    assert not rig.run(client.read_inputs()).extra["station_restarted"]  # reported once
     rig.run(client.close())
 
 
