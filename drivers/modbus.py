@@ -257,12 +257,6 @@ class ModbusStation:
         rx_before = self._rx_bytes
         try:
             rr = await request(self._client)
-        except asyncio.CancelledError:
-            # cancelled in flight (a guard timeout, SIGTERM): its late answer must not be taken
-            # for the next request's (the heaters-off write), so drop the link as a timeout does
-            await self.close()
-            self._next_attempt_at = 0.0
-            raise
         except ConnectionException as exc:
             await self.close()
             raise StationConnectionError(f"connection lost: {exc}", where=where) from exc
