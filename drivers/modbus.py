@@ -15,7 +15,18 @@ Failure model (every error a :class:`~drivers.station.StationError`):
   -> :class:`StationProtocolError`;
 * connection refused / lost -> :class:`StationConnectionError`; the next call
   reconnects, no sooner than a capped exponential backoff allows;
-* a heartbeat unchanged for ``stale_after_s`` station seconds -> :class:`StaleDataError`.
+* a heartbeat unchanged for ``stale_after_s`` station seconds -> :class:`StaleDataError`;
+* a request cancelled in flight (a daemon guard, SIGTERM) leaves its answer on the way: the
+  next request first waits for that answer and discards it (at most the rest of the cancelled
+  request's ``timeout_s``; if it never comes the link is dropped and remade), so it neither
+  meets the late answer nor reaches a station that is still busy with the cancelled request.
+
+Every request runs under the driver's own I/O lock, one at a time in arrival order: the
+daemon's shutdown heaters-off write waits for the request in flight (or its cancellation and
+drain) and then goes out alone on the link. Why the drain matters: the simulated station
+(pymodbus' server) and many real couplers handle one transaction at a time; a write sent
+while a cancelled request is still unanswered reaches them in the same TCP segment and is
+left unread until the client's retry (one ``timeout_s`` later, measured at 0.5 s).
 
 Duties are validated before anything is sent and go out in one FC16 request.
 The watchdog timeout is written after every connect and reconnect, and again
@@ -25,14 +36,16 @@ that is a station that power-cycled and came back with its defaults.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
-from typing import Any, Awaitable, Callable
+from typing import Any, AsyncIterator, Awaitable, Callable
 
 import numpy as np
 from numpy.typing import NDArray
 from pymodbus.client import AsyncModbusSerialClient, AsyncModbusTcpClient
 from pymodbus.exceptions import ConnectionException, ModbusException, ModbusIOException
 from pymodbus.framer import FramerType
+from pymodbus.pdu import ModbusPDU
 
 from drivers.codec import (
     UINT16_MAX,
@@ -150,9 +163,18 @@ class ModbusStation:
         self._backoff_s = self.backoff_initial_s
         self._next_attempt_at = 0.0
         self._rx_bytes = 0
+        # the driver's I/O lock (bound to the loop it is first used in) and the task holding it
+        self._io_lock: asyncio.Lock | None = None
+        self._io_loop: asyncio.AbstractEventLoop | None = None
+        self._io_owner: asyncio.Task[Any] | None = None
+        # (transaction id, wall monotonic send time) of the request sent and not yet answered
+        self._in_flight: tuple[int, float] | None = None
+        self._drain_waiter: asyncio.Future[None] | None = None
         #: counters the daemon can export
         self.reconnects = 0
         self.rearms = 0
+        self.drained = 0   # late answers of cancelled requests waited for and discarded
+        self.drain_drops = 0   # cancelled requests whose answer never came: link dropped
         self._restart_seen = False  # a reconnect found the station's watchdog at another timeout
 
     # ---------------------------------------------------------- connection
@@ -173,9 +195,20 @@ class ModbusStation:
             self._rx_bytes += len(data)
         return data
 
+    def _trace_pdu(self, sending: bool, pdu: ModbusPDU) -> ModbusPDU:
+        """Track the request on the link: sent (or re-sent by a retry) -> in flight; its answer -> none."""
+        tid = int(pdu.transaction_id)
+        if sending:
+            self._in_flight = (tid, time.monotonic())
+        elif self._in_flight is not None and tid in (self._in_flight[0], 0):   # RTU answers carry tid 0
+            self._in_flight = None
+            if self._drain_waiter is not None and not self._drain_waiter.done():
+                self._drain_waiter.set_result(None)
+        return pdu
+
     def _new_client(self) -> AsyncModbusTcpClient | AsyncModbusSerialClient:
         common: dict[str, Any] = dict(timeout=self.timeout_s, retries=self.retries, reconnect_delay=0,
-                                      trace_packet=self._trace_packet)
+                                      trace_packet=self._trace_packet, trace_pdu=self._trace_pdu)
         if self.host is not None:
             return AsyncModbusTcpClient(self.host, port=self.port, **common)
         return AsyncModbusSerialClient(self.serial_port, framer=FramerType.RTU, **self.line, **common)
@@ -188,6 +221,7 @@ class ModbusStation:
     async def _open_once(self) -> bool:
         if self._client is not None:
             self._client.close()
+        self._in_flight = None   # a fresh link has nothing in flight
         self._client = self._new_client()
         try:
             return bool(await self._client.connect())
@@ -219,9 +253,10 @@ class ModbusStation:
         """
         delay = self.backoff_initial_s
         for attempt in range(1, self.connect_attempts + 1):
-            if await self._open_once():
-                await self._after_connect()
-                return
+            async with self._exclusive():
+                if await self._open_once():
+                    await self._after_connect()
+                    return
             if attempt < self.connect_attempts:
                 await asyncio.sleep(delay)
                 delay = min(2 * delay, self.backoff_max_s)
@@ -230,7 +265,12 @@ class ModbusStation:
                                      where=self.address)
 
     async def close(self) -> None:
-        """Close the connection (no error if already closed)."""
+        """Close the connection (no error if already closed).
+
+        Not under the I/O lock: closing is what ends a request that hangs. The daemon closes
+        only after its heaters-off writes.
+        """
+        self._in_flight = None
         if self._client is not None:
             self._client.close()
             self._client = None
@@ -250,9 +290,57 @@ class ModbusStation:
         await self._after_connect(reconnect=True)
 
     # ------------------------------------------------------------ requests
+    @contextlib.asynccontextmanager
+    async def _exclusive(self) -> AsyncIterator[None]:
+        """Hold the driver's I/O lock (re-entrant within one task: a reconnect inside a request)."""
+        task = asyncio.current_task()
+        if task is not None and task is self._io_owner:
+            yield
+            return
+        loop = asyncio.get_running_loop()
+        if self._io_lock is None or self._io_loop is not loop:
+            self._io_lock, self._io_loop = asyncio.Lock(), loop
+        async with self._io_lock:
+            self._io_owner = task
+            try:
+                yield
+            finally:
+                self._io_owner = None
+
+    async def _drain_cancelled(self) -> None:
+        """Wait for (and discard) the answer of a request cancelled in flight, under the I/O lock.
+
+        Waits at most until the cancelled request's own timeout (``timeout_s`` after it was sent,
+        wall clock); an answer that does not come by then may still come, so the link is dropped
+        and the next request reconnects at once. pymodbus discards the answer itself ("received
+        pdu without a corresponding request"): this only makes the next request wait for it.
+        """
+        pending = self._in_flight
+        if pending is None:
+            return
+        if not self.connected:
+            self._in_flight = None
+            return
+        _, sent_at = pending
+        self._drain_waiter = asyncio.get_running_loop().create_future()
+        try:
+            await asyncio.wait_for(self._drain_waiter, max(0.0, sent_at + self.timeout_s - time.monotonic()))
+            self.drained += 1
+        except asyncio.TimeoutError:
+            self.drain_drops += 1
+            await self.close()
+            self._next_attempt_at = 0.0
+        finally:
+            self._drain_waiter = None
+
     async def _call(self, where: str, request: Callable[[Any], Awaitable[Any]]) -> Any:
-        """Run one request; translate every failure into a StationError naming ``where``."""
-        await self._ensure_connected(where)
+        """Run one request under the I/O lock; translate every failure into a StationError naming ``where``."""
+        async with self._exclusive():
+            await self._drain_cancelled()
+            await self._ensure_connected(where)
+            return await self._request(where, request)
+
+    async def _request(self, where: str, request: Callable[[Any], Awaitable[Any]]) -> Any:
         assert self._client is not None
         rx_before = self._rx_bytes
         try:

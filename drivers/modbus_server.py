@@ -8,6 +8,12 @@ data address), a duty above 10000 or a wrong kick/reset code exception 3
 (illegal data value), and nothing is written. The model's fault modes act here
 too: a stalled station does not answer, the "exception" mode answers its code
 to everything, the "garbage" mode replaces every reply with junk bytes.
+:meth:`StationModbusServer.set_busy` makes the server stop reading its open
+connections (a station busy with its own scan): requests queue in the socket.
+
+Like many couplers, the server handles one transaction at a time: of several
+requests that arrive in one TCP segment only the first is answered, the rest
+wait for the next bytes on the link (pymodbus 3.16.1 server).
 """
 from __future__ import annotations
 
@@ -212,6 +218,23 @@ class StationModbusServer:
         if self._server is not None:
             await self._server.shutdown()
             self._server = None
+
+    def set_busy(self, busy: bool) -> None:
+        """Stop (True) or resume (False) reading requests on the connections open now.
+
+        While busy, requests queue unread in the sockets and are read together on resume;
+        a connection made meanwhile is served normally.
+        """
+        if self._server is None:
+            return
+        for conn in list(self._server.active_connections.values()):
+            transport = getattr(conn, "transport", None)
+            if transport is None or transport.is_closing():
+                continue
+            if busy:
+                transport.pause_reading()
+            else:
+                transport.resume_reading()
 
     async def power_cycle(self) -> None:
         """Power-cycle the station: connections drop, defaults are restored, the server comes back."""

@@ -225,6 +225,75 @@ def test_power_cycle_detected_and_rearmed(rig: Rig) -> None:
     rig.run(client.close())
 
 
+#: Client answer timeout of the cancel tests, s: long, so that one timeout is far from the drain's cost.
+CANCEL_TEST_TIMEOUT_S = 2.0
+
+
+def _cancel_read_in_flight(rig: Rig, client: ModbusStation) -> None:
+    """Heaters on, station busy, a snapshot read sent and then cancelled before its answer."""
+    rig.run(client.write_duties(np.full(20, 0.5)))
+    rig.run(client.set_enable(True))
+    rig.server.set_busy(True)
+
+    async def cancel() -> None:
+        task = asyncio.ensure_future(client.read_inputs())
+        await asyncio.sleep(0.05)                     # the read is on the wire, unanswered
+        assert not task.done()
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+    rig.run(cancel())
+
+
+async def _heaters_off(client: ModbusStation) -> float:
+    """Zero duties, enable off (the daemon's shutdown writes); returns the wall time taken, s."""
+    t0 = time.monotonic()
+    await client.write_duties(np.zeros(20))
+    await client.set_enable(False)
+    return time.monotonic() - t0
+
+
+def test_heaters_off_after_a_cancelled_read_goes_out_at_once(rig: Rig) -> None:
+    # SIGTERM during a supervision read: the shutdown writes meet the read's late answer. Before the
+    # drain, the write reached the busy station in the same segment as the read and waited for the
+    # client's retry (one timeout); now it waits only for the read's answer and goes out alone.
+    client = rig.new_client(timeout_s=CANCEL_TEST_TIMEOUT_S, retries=1)
+    rig.run(client.connect())
+    before = rig.server.datastore.requests
+    rig.run(_heaters_off(client))
+    per_heaters_off = rig.server.datastore.requests - before   # datastore calls of the two writes
+    _cancel_read_in_flight(rig, client)
+    before = rig.server.datastore.requests
+
+    async def release() -> None:
+        await asyncio.sleep(0.02)
+        rig.server.set_busy(False)
+
+    async def shutdown() -> float:
+        asyncio.ensure_future(release())
+        return await _heaters_off(client)
+    elapsed = rig.run(shutdown())
+    assert rig.model.duty_counts.tolist() == [0] * 20 and rig.model.enabled is False
+    # the cancelled read, then the two writes once each: no retry was needed
+    assert rig.server.datastore.requests - before == 1 + per_heaters_off
+    assert (client.drained, client.drain_drops, client.reconnects) == (1, 0, 0)
+    assert elapsed < CANCEL_TEST_TIMEOUT_S / 2
+    assert rig.run(client.read_inputs()).enabled is False   # the link carries on in step
+    rig.run(client.close())
+
+
+def test_cancelled_read_never_answered_drops_the_link_then_heaters_off(rig: Rig) -> None:
+    # the busy station never answers the cancelled read: after its timeout the link is remade and
+    # the heaters-off writes go out on the fresh one (the old connection stays unread)
+    client = rig.new_client(timeout_s=REQUEST_TIMEOUT_S, retries=0)
+    rig.run(client.connect())
+    _cancel_read_in_flight(rig, client)
+    rig.run(_heaters_off(client))
+    assert rig.model.duty_counts.tolist() == [0] * 20 and rig.model.enabled is False
+    assert (client.drained, client.drain_drops, client.reconnects) == (0, 1, 1)
+    rig.run(client.close())
+
+
 def test_server_not_running_at_start_then_comes_up() -> None:
     loop = asyncio.new_event_loop()
     port = free_port()
