@@ -175,7 +175,7 @@ class ModbusStation:
         self.rearms = 0
         self.drained = 0   # late answers of cancelled requests waited for and discarded
         self.drain_drops = 0   # cancelled requests whose answer never came: link dropped
-        self._restart_seen = False  # a reconnect found the station's watchdog at another timeout
+        self._restart_seen = False  # a restart seen (HR 30 or reconnect) and not yet reported
 
     # ---------------------------------------------------------- connection
     @property
@@ -228,6 +228,18 @@ class ModbusStation:
         except (OSError, ModbusException):
             return False
 
+    def _station_restarted(self, timeout_word: int, *, report: bool = True) -> bool:
+        """True if HR 30 reads back another timeout than the one armed (io-map: a station that
+        power-cycled comes back with its default); with ``report``, the next snapshot says so.
+
+        The one place the restart flag is decided: after a reconnect (the link was down while the
+        station restarted) and in every snapshot (a station behind a gateway keeps the link).
+        """
+        restarted = timeout_word != self.watchdog_timeout_s
+        if restarted and report:
+            self._restart_seen = True
+        return restarted
+
     async def _after_connect(self, *, reconnect: bool = False) -> None:
         """Make sure the watchdog is armed with our timeout after a (re)connect.
 
@@ -238,12 +250,9 @@ class ModbusStation:
         """
         self._monitor.reset()
         self._backoff_s = self.backoff_initial_s
-        word = self._watchdog_word(self.watchdog_timeout_s)
         (current,) = await self._read_registers(3, HR_WATCHDOG_TIMEOUT, 1)
-        if current != word:
-            # on a reconnect, another timeout means the station restarted with its defaults while
-            # the link was down: the next snapshot reports it (re-arming here must not hide it)
-            self._restart_seen = self._restart_seen or reconnect
+        # on the first connect another timeout is only the station's default, not a restart
+        if self._station_restarted(current, report=reconnect):
             await self.arm_watchdog(self.watchdog_timeout_s)
 
     async def connect(self) -> None:
@@ -409,8 +418,8 @@ class ModbusStation:
                 watchdog_tripped=tail[1] != 0, contactor_closed=di[0], estop_pressed=di[1], enabled=enabled)
         except StationValueError as exc:
             raise StationProtocolError(f"undecodable input image: {exc}", where="inputs") from exc
-        restarted = timeout_word != self.watchdog_timeout_s or self._restart_seen
-        self._restart_seen = False
+        self._station_restarted(timeout_word)
+        restarted, self._restart_seen = self._restart_seen, False   # reported once, in this snapshot
         verdict = self._monitor.observe(image.heartbeat, now)
         if restarted or verdict.restarted:
             self.rearms += 1

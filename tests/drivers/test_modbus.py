@@ -201,7 +201,8 @@ def test_power_cycle_detected_and_rearmed(rig: Rig) -> None:
     client = rig.new_client(watchdog_timeout_s=30)
     rig.run(client.connect())
     assert m.watchdog_timeout_s == 30
-    rig.run(client.read_inputs())
+    # the first connect found the station at another timeout (10 s): armed, but no restart
+    assert not rig.run(client.read_inputs()).extra["station_restarted"] and client.rearms == 0
     # a station behind a gateway restarts without dropping the TCP link: seen from HR 30
     m.advance(3.0)
     m.power_cycle()
