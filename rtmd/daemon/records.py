@@ -29,6 +29,9 @@ from typing import Any, Iterable, Sequence, TextIO
 import numpy as np
 from numpy.typing import NDArray
 
+from rtmd.experiment import indicators as _experiment
+from rtmd.experiment.indicators import JOULES_PER_KWH, window_mask
+
 __all__ = [
     "CycleRecord",
     "RunInfo",
@@ -36,11 +39,10 @@ __all__ = [
     "RunRecorder",
     "RecordsReader",
     "compute_indicators",
+    "usable_columns",
     "JOULES_PER_KWH",
 ]
 
-#: J per kWh.
-JOULES_PER_KWH = 3.6e6
 #: Run status values.
 RUN_RUNNING = "running"
 
@@ -178,7 +180,7 @@ class RunSummary:
     Attributes
     ----------
     t_i_s, t_f_s : the indicator window, plant s.
-    fitted_sensors : the sensors the indicators use.
+    fitted_sensors : the sensors the indicators use (the fitted ones without a masked reading in the window).
     rmse_avg_stat_c, rmse_ref_stat_c, rmse_avg_global_c, rmse_ref_global_c : C.
     max_abs_deviation_c : largest |reading - reference| over the window and sensors, C.
     energy_kwh : electrical energy of the run (duty x rated power x cycle length), kWh.
@@ -205,14 +207,33 @@ class RunSummary:
         return dict(self.__dict__)
 
 
+def usable_columns(times_s: NDArray[np.float64], readings_c: NDArray[np.float64],
+                   t_i_s: float, t_f_s: float) -> NDArray[np.bool_]:
+    """(n,) True for the sensor columns with a finite reading at every sample of the window.
+
+    A reading the daemon masked (failed sensor, station fault status) is stored as NaN; such a
+    column is left out of the indicators rather than averaged as NaN. Window as
+    :func:`rtmd.experiment.indicators.window_mask` (t_i <= t <= t_f, s).
+    """
+    t = np.asarray(times_s, dtype=float)
+    y = np.asarray(readings_c, dtype=float)
+    if y.ndim != 2 or y.shape[0] != t.size:
+        raise ValueError(f"readings_c must have shape ({t.size}, n_sensors), got {y.shape}")
+    return np.all(np.isfinite(y[window_mask(t, t_i_s, t_f_s)]), axis=0)
+
+
 def compute_indicators(times_s: NDArray[np.float64], readings_c: NDArray[np.float64],
                        reference_c: NDArray[np.float64], t_i_s: float, t_f_s: float) -> dict[str, float]:
-    """The paper's indicators (Eqs. RMSE_eq1..4) from samples.
+    """The paper's indicators (Eqs. RMSE_eq1..4) from recorded samples, masked sensors left out.
+
+    Drops the columns with a NaN reading in the window (:func:`usable_columns`), then delegates
+    to :func:`rtmd.experiment.indicators.compute_indicators`, the harness's computation, so the
+    daemon's run summary and the experiment's tables are the same numbers.
 
     Parameters
     ----------
     times_s : (k,) sample times, s.
-    readings_c : (k, n) readings of the n fitted sensors, C.
+    readings_c : (k, n) readings of the n fitted sensors, C (NaN where masked).
     reference_c : (k,) reference at the sample times, C.
     t_i_s, t_f_s : window; the global indicators use every sample with t_i <= t <= t_f, the
         stationary ones the last sample at or before t_f.
@@ -220,26 +241,19 @@ def compute_indicators(times_s: NDArray[np.float64], readings_c: NDArray[np.floa
     Returns
     -------
     dict with ``rmse_avg_stat_c``, ``rmse_ref_stat_c``, ``rmse_avg_global_c``, ``rmse_ref_global_c``,
-    ``max_abs_deviation_c`` and ``n_samples``.
+    ``max_abs_deviation_c`` (C) and ``n_samples``.
+
+    Raises
+    ------
+    ValueError
+        No sample in the window, every sensor masked in it, or bad shapes.
     """
-    t = np.asarray(times_s, dtype=float)
     y = np.asarray(readings_c, dtype=float)
-    r = np.asarray(reference_c, dtype=float)
-    sel = (t >= t_i_s) & (t <= t_f_s)
-    if not np.any(sel):
-        raise ValueError(f"no samples in the indicator window [{t_i_s}, {t_f_s}] s")
-    yw, rw = y[sel], r[sel]
-    avg = yw.mean(axis=1, keepdims=True)
-    last = np.flatnonzero(sel)[-1]
-    y_f, r_f = y[last], r[last]
-    return {
-        "rmse_avg_stat_c": float(np.sqrt(np.mean((y_f - y_f.mean()) ** 2))),
-        "rmse_ref_stat_c": float(np.sqrt(np.mean((y_f - r_f) ** 2))),
-        "rmse_avg_global_c": float(np.sqrt(np.mean((yw - avg) ** 2))),
-        "rmse_ref_global_c": float(np.sqrt(np.mean((yw - rw[:, None]) ** 2))),
-        "max_abs_deviation_c": float(np.max(np.abs(yw - rw[:, None]))),
-        "n_samples": int(sel.sum()),
-    }
+    keep = usable_columns(times_s, y, t_i_s, t_f_s)
+    if not keep.any():
+        raise ValueError(f"every sensor has a masked (NaN) reading in the indicator window [{t_i_s}, {t_f_s}] s")
+    ind = _experiment.compute_indicators(times_s, y[:, keep], reference_c, t_i_s, t_f_s).as_dict()
+    return {k: ind[k] for k in (*_experiment.INDICATOR_KEYS, "max_abs_deviation_c", "n_samples")}
 
 
 class RunRecorder:
@@ -475,13 +489,15 @@ class RecordsReader:
             ["rmse_avg_stat_c", "rmse_ref_stat_c", "rmse_avg_global_c", "rmse_ref_global_c",
              "max_abs_deviation_c"])
         n_samples = 0
+        used = list(fitted)
         if window is not None:
             ts, ys, refs = self.samples(run_id)
             if len(ts):
                 ind = compute_indicators(ts, ys[:, cols], refs, *window)
                 n_samples = ind.pop("n_samples")
+                used = [s for s, ok in zip(fitted, usable_columns(ts, ys[:, cols], *window)) if ok]
         return RunSummary(t_i_s=None if window is None else window[0], t_f_s=None if window is None else window[1],
-                          fitted_sensors=list(fitted), energy_kwh=energy_j / JOULES_PER_KWH,
+                          fitted_sensors=used, energy_kwh=energy_j / JOULES_PER_KWH,
                           degree_of_cure=cure[-1] if cure else None, n_samples=n_samples,
                           n_cycles=len(cyc["t_s"]), **ind)
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtmd.daemon.records import CycleRecord, RecordsReader, RunRecorder, compute_indicators
+from rtmd.daemon.records import CycleRecord, RecordsReader, RunRecorder, compute_indicators, usable_columns
 
 SENSORS = ["T1", "T2", "T3"]
 HEATERS = ["U1", "U2"]
@@ -35,6 +35,42 @@ def test_indicators_by_hand() -> None:
     assert ind["max_abs_deviation_c"] == 3.0
     with pytest.raises(ValueError, match="no samples"):
         compute_indicators(t, y, r, 20.0, 30.0)
+
+
+def test_masked_sensor_left_out_of_the_indicators() -> None:
+    # three sensors; the third masked (NaN) at t=10: the indicators are those of the first two
+    # (the hand numbers of test_indicators_by_hand), not NaN
+    t = np.array([0.0, 10.0])
+    y = np.array([[99.0, 101.0, 150.0], [100.0, 104.0, np.nan]])
+    r = np.array([100.0, 101.0])
+    ind = compute_indicators(t, y, r, 0.0, 10.0)
+    assert ind["rmse_avg_stat_c"] == pytest.approx(2.0)
+    assert ind["rmse_ref_global_c"] == pytest.approx(math.sqrt((1 + 1 + 1 + 9) / 4))
+    assert ind["max_abs_deviation_c"] == 3.0 and ind["n_samples"] == 2
+    # masked only outside the window: the column counts (window [0, 0]: one sample, 99/101/150)
+    assert usable_columns(t, y, 0.0, 0.0).tolist() == [True, True, True]
+    assert compute_indicators(t, y, r, 0.0, 0.0)["max_abs_deviation_c"] == 50.0
+    with pytest.raises(ValueError, match="every sensor has a masked"):
+        compute_indicators(t, np.full((2, 2), np.nan), r, 0.0, 10.0)
+
+
+def test_summary_equals_the_harness_indicators_with_a_masked_sensor(tmp_path: Path) -> None:
+    from rtmd.experiment.indicators import compute_indicators as harness_indicators
+    rec = RunRecorder(tmp_path / "r.sqlite")
+    run = rec.start_run(controller="symmetric", sensor_ids=SENSORS, heater_ids=HEATERS, rated_w=[500.0, 750.0],
+                        Ts_s=200.0, recipe="S1", fitted_sensors=SENSORS)
+    rows = [[99.0, 101.0, 97.0], [100.0, 104.0, np.nan], [101.0, 102.0, 98.0]]
+    for k, row in enumerate(rows):
+        rec.add_sample(10.0 * k, row, 100.0 + k)
+        rec.record_cycle(_cycle(k, row, [0.5, 0.5]))
+    summary = rec.finish_run("finished", window=(0.0, 20.0))
+    rec.close()
+    assert summary.fitted_sensors == ["T1", "T2"] and summary.n_samples == 3
+    theirs = harness_indicators([0.0, 10.0, 20.0], np.asarray(rows)[:, :2], [100.0, 101.0, 102.0],
+                                0.0, 20.0).as_dict()
+    for k in ("rmse_avg_stat_c", "rmse_ref_stat_c", "rmse_avg_global_c", "rmse_ref_global_c",
+              "max_abs_deviation_c"):
+        assert getattr(summary, k) == pytest.approx(theirs[k], abs=1e-12), k
 
 
 def test_cycles_round_trip_and_summary(tmp_path: Path) -> None:
