@@ -145,7 +145,9 @@ class ServiceConfig(_Section):
     ``min_supervision_wall_s``: the shortest supervision period (wall s) the daemon can keep.
     ``min_watchdog_wall_s``: the shortest station watchdog (wall s) that survives a stall of the
     daemon's event loop (a solve, an fsync); ``station.watchdog_timeout_s / time_scale`` must reach it.
-    ``misfire_grace_wall_s``: APScheduler's grace for a late job, wall s (default: half a period).
+    ``misfire_grace_wall_s``: how late a control cycle may still run, wall s (default: half of Ts
+    in wall time); a later one is skipped and the next, on the grid, accounts for the missed period.
+    The supervision tick always runs when late (once, coalesced). Both run on the monotonic clock.
     ``state_directory``: where relative records, checkpoint and socket paths live (relative to the
     working directory; systemd: ``StateDirectory=``).
     ``autostart_recipe``: start this recipe at once when no run is resumed (benches).
@@ -175,10 +177,13 @@ class RecordsConfig(_Section):
     """Run records database (SQLite, WAL) and the period of the indicator samples, plant s.
 
     The paper's indicators use readings sampled every 10 s (shared/spec/scenarios.md).
+    ``housekeeping_hour``: local wall-clock hour of the daily housekeeping (WAL folded back into the
+    database and truncated, ``PRAGMA optimize``); the one job APScheduler runs.
     """
 
     path: Path = Path("rtmd-records.sqlite")
     sample_period_s: float = Field(default=10.0, gt=0)
+    housekeeping_hour: int = Field(default=3, ge=0, le=23)
 
 
 class CheckpointConfig(_Section):

@@ -16,10 +16,12 @@ from prometheus_client.exposition import start_http_server
 
 from rtmd import __version__
 
-__all__ = ["DaemonMetrics", "CONTROL_STATES", "SOLVE_BUCKETS_S", "CYCLE_BUCKETS_S"]
+__all__ = ["DaemonMetrics", "CONTROL_STATES", "SOLVE_BUCKETS_S", "CYCLE_BUCKETS_S", "SCHEDULED_JOBS"]
 
 #: The states the daemon reports in ``rtmd_control_state``.
 CONTROL_STATES = ("starting", "idle", "auto", "manual", "paused", "fault", "stopping")
+#: The daemon's periodic jobs (``rtmd_schedule_missed_deadlines_total{job}``).
+SCHEDULED_JOBS = ("control_cycle", "supervision")
 #: Histogram buckets of the solve time, s (OSQP solves take 0.1..50 ms).
 SOLVE_BUCKETS_S = (1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 5e-2, 0.1, 0.25, 0.5, 1.0)
 #: Histogram buckets of the whole control cycle's wall time, s (Modbus round trips included).
@@ -59,6 +61,9 @@ class DaemonMetrics:
         self.fallbacks = Counter("rtmd_solver_fallbacks", "Cycles where the solver failed and a fallback was used",
                                  registry=r)
         self.bus_errors = Counter("rtmd_bus_errors", "Station I/O errors by kind", ["kind"], registry=r)
+        self.missed_deadlines = Counter("rtmd_schedule_missed_deadlines",
+                                        "Deadlines of a periodic job that did not run (coalesced or too late)",
+                                        ["job"], registry=r)
         self.interlock = Gauge("rtmd_interlock_active", "Interlock latched (1) or clear (0)", ["code"], registry=r)
         self.alarms = Gauge("rtmd_alarms_active", "Number of active alarms", registry=r)
         self.masked = Gauge("rtmd_sensor_masked", "Channel masked from the observer (1)", ["channel"], registry=r)
@@ -75,6 +80,8 @@ class DaemonMetrics:
             self.duty.labels(heater=h).set(0)
         for ch in self.virtual_ids:
             self.virtual_node.labels(channel=ch).set(float("nan"))
+        for job in SCHEDULED_JOBS:
+            self.missed_deadlines.labels(job=job)
         self.alarms.set(0)
         self.state.state("starting")
         self._server: object | None = None

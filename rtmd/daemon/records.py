@@ -386,6 +386,29 @@ class RunRecorder:
             self._db.execute("UPDATE runs SET status = ?, reason = ?, ended_wall = ? WHERE id = ?",
                              ("stopped", reason, time.time(), run))
 
+    def housekeeping(self) -> dict[str, int]:
+        """Fold the WAL back into the database and truncate it, then refresh the planner's statistics.
+
+        Returns
+        -------
+        dict
+            ``wal_busy`` (1 if a reader kept the checkpoint from completing), ``wal_bytes_before`` and
+            ``wal_bytes_after`` (size of the ``-wal`` file, bytes).
+        """
+        wal = Path(f"{self.path}-wal")
+
+        def size() -> int:
+            try:
+                return wal.stat().st_size
+            except FileNotFoundError:
+                return 0
+
+        with self._lock:
+            before = size()
+            busy = self._db.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchone()[0]
+            self._db.execute("PRAGMA optimize")
+            return {"wal_busy": int(busy), "wal_bytes_before": before, "wal_bytes_after": size()}
+
     def close(self) -> None:
         """Flush and close the database."""
         with self._lock:

@@ -8,12 +8,15 @@ Two layers:
   t_s)``, all with plant time given by the caller. Tests and benchmarks drive it
   with an explicit clock (:class:`ExplicitClockDriver`), the daemon with the wall
   clock.
-- :class:`Daemon` runs a ControlLoop under asyncio and APScheduler 3.x
-  (``AsyncIOScheduler`` started inside the running loop): the control cycle
-  every Ts and the supervision task every ``supervision_period_s`` (both plant
-  seconds, divided by the time scale S for the wall schedule; coalesce,
-  ``max_instances=1``, a misfire grace), the Prometheus exporter, the operator
-  socket, sd_notify and SIGTERM.
+- :class:`Daemon` runs a ControlLoop under asyncio: the control cycle every Ts
+  and the supervision task every ``supervision_period_s`` (both plant seconds,
+  divided by the time scale S for the wall schedule) as
+  :class:`~rtmd.daemon.schedule.PeriodicJob` s on the event loop's monotonic
+  clock (coalesce, ``max_instances=1``, an explicit misfire grace), so a step
+  of the wall clock moves neither; APScheduler 3.x (``AsyncIOScheduler``
+  started inside the running loop) runs the one wall-clock job, the daily
+  records housekeeping. Plus the Prometheus exporter, the operator socket,
+  sd_notify and SIGTERM.
 
 Each control cycle: read -> observer update with the failed sensors masked ->
 controller step with the recipe's reference over the horizon -> validate the
@@ -38,13 +41,12 @@ unless named ``_wall``; temperatures C; duties 0..1.
 from __future__ import annotations
 
 import asyncio
-import datetime as _dt
 import math
 import signal
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Awaitable, Callable
 
 import numpy as np
 import structlog
@@ -66,6 +68,7 @@ from rtmd.daemon.config import DaemonConfig, safety_settings_for
 from rtmd.daemon.metrics import DaemonMetrics
 from rtmd.daemon.notify import SystemdNotifier
 from rtmd.daemon.records import CycleRecord, RunRecorder, RunSummary
+from rtmd.daemon.schedule import PeriodicJob
 from rtmd.estimation.observer import PerturbationObserver
 from rtmd.model.rom import ReducedOrderModel, RomError, load_rom, reference_rom
 from rtmd.mold import Mold, load_mold
@@ -84,6 +87,9 @@ __all__ = [
     "ALIVE_FACTOR",
     "INTERLOCK_CODES",
     "DAEMON_ALARM_CODES",
+    "SUPERVISION_MISFIRE_GRACE_S",
+    "HOUSEKEEPING_GRACE_WALL_S",
+    "STOP_FINISH_WALL_S",
 ]
 
 #: The control cycle is alive while its last success is younger than this many Ts.
@@ -105,8 +111,17 @@ STATION_CALL_GUARD_WALL_S = 10.0
 #: Plant seconds an operator reset's own evaluation is placed after the last supervision tick
 #: when both fall on the same instant (the supervisor needs strictly increasing time).
 RESET_EVAL_STEP_S = 1e-3
-#: Fraction of a period APScheduler may run a job late (misfire grace) when not configured.
+#: Fraction of Ts a control cycle may run late (misfire grace) when not configured: a later cycle is
+#: skipped and the next one, on the grid, accounts for the missed period.
 DEFAULT_MISFIRE_FRACTION = 0.5
+#: Misfire grace of the supervision tick: a late tick always runs (once, coalesced); a late safety
+#: evaluation is better than none, and it judges the plant time it really runs at.
+SUPERVISION_MISFIRE_GRACE_S = math.inf
+#: APScheduler's misfire grace of the daily housekeeping, wall s (a clock step or a busy hour).
+HOUSEKEEPING_GRACE_WALL_S = 3600
+#: Wall time a cycle or tick in flight at stop may take to finish (its record kept) before it is
+#: cancelled, s; the heaters are already off by then.
+STOP_FINISH_WALL_S = 2 * STATION_CALL_GUARD_WALL_S
 
 log = structlog.get_logger("rtmd.daemon")
 
@@ -209,7 +224,10 @@ class ControlLoop:
     components : from :func:`build_components`.
     notifier : systemd notifier (default: from the environment).
     metrics : metrics (default: a fresh registry).
-    wall_clock : UNIX time source (tests may replace it).
+    wall_clock : UNIX time source (tests may replace it): records, checkpoints, the resume window's age
+        and the last-success metric only; nothing is scheduled or timed from it.
+    monotonic_clock : monotonic time source, s: the interval of systemd's WATCHDOG=1 (a step of the
+        wall clock must not hold it back).
     plant_clock : plant time now, s, when the caller's clock runs on while a cycle computes (the
         daemon's wall clock at a time scale); None (explicit clock): the time given to each call.
         Duty writes are stamped with it, so the safety layer knows when duties really changed.
@@ -218,6 +236,7 @@ class ControlLoop:
     def __init__(self, cfg: DaemonConfig, station: Station, components: Components, *,
                  notifier: SystemdNotifier | None = None, metrics: DaemonMetrics | None = None,
                  wall_clock: Callable[[], float] = time.time,
+                 monotonic_clock: Callable[[], float] = time.monotonic,
                  plant_clock: Callable[[], float] | None = None) -> None:
         self.cfg = cfg
         self.station = station
@@ -252,6 +271,7 @@ class ControlLoop:
         self._last_sup_t = -math.inf               # plant time of the last supervisor evaluation
         self.recorder = RunRecorder(cfg.records.path)
         self.wall = wall_clock
+        self.monotonic = monotonic_clock
         self.plant_clock = plant_clock
         # loop state
         self.mode = "idle"
@@ -273,8 +293,10 @@ class ControlLoop:
         self.started_t: float | None = None
         self.ready = False
         self._next_sample_t: float | None = None
-        self._last_wd_wall = -math.inf
+        self._last_wd_mono = -math.inf  # monotonic time of the last WATCHDOG=1
         self.resume_reason = ""
+        #: plant time of the resumed checkpoint's last cycle (the grid the next cycles continue), or None
+        self.resumed_cycle_t_s: float | None = None
         self.closed = False
         self.last_summary: RunSummary | None = None
         self._io = asyncio.Lock()  # orders duty writes against trips (a trip always wins)
@@ -356,17 +378,29 @@ class ControlLoop:
         self.supervisor.set_state(state)
         self._masks_from_alarms()
 
-    async def shutdown(self, reason: str) -> None:
-        """Heaters off, records flushed, STOPPING=1, station closed (idempotent)."""
+    async def shutdown(self, reason: str, *, before_close: Callable[[], Awaitable[Any]] | None = None) -> None:
+        """Heaters off, records flushed, STOPPING=1, station closed (idempotent).
+
+        The heaters-off write takes the I/O lock, and from then on no duty write of a cycle still in
+        flight reaches the station (:meth:`_write` checks ``closed``). ``before_close`` is awaited
+        after the heaters-off and before the records and the station are closed (the daemon lets
+        a cycle in flight finish there, so its record is kept).
+        """
         if self.closed:
             return
         self.closed = True
         self.notifier.stopping(reason)
         self.metrics.state.state("stopping")
         try:
-            await self._heaters_off_io()
+            async with self._io:
+                self._note_duties(self._now(self._now_hint()), np.zeros(N_HEATERS))
+                self._off_confirmed = False
+                await self._heaters_off_io()
+                self._off_confirmed = True
         except StationError as err:
             log.error("heaters_off_failed_at_shutdown", error=str(err))
+        if before_close is not None:
+            await before_close()
         if self.recorder.run_id is not None:
             self.recorder.add_event(self._now_hint(), "stopped", {"reason": reason})
             self.recorder.mark_stopped(reason)
@@ -475,6 +509,8 @@ class ControlLoop:
             self._seen(snap, t_s)
             await self._supervise(t_s, snap)
         async with self._io:
+            if self.closed:  # the daemon stopped while this cycle computed: its heaters-off stands
+                return
             if self.mode == "fault":  # a trip came in while this cycle computed: heaters stay off
                 u = np.zeros(N_HEATERS)
             self._off_confirmed = False
@@ -570,11 +606,11 @@ class ControlLoop:
                 await self._guarded(self.station.kick_watchdog)
             except StationError as err:
                 self.metrics.bus_errors.labels(kind=type(err).__name__).inc()
-            now = self.wall()
+            now = self.monotonic()
             interval = self.notifier.watchdog_interval_s
-            if interval is not None and now - self._last_wd_wall >= interval:
+            if interval is not None and now - self._last_wd_mono >= interval:
                 self.notifier.watchdog()
-                self._last_wd_wall = now
+                self._last_wd_mono = now
 
     def supervision_input(self, t_s: float, snap: InputSnapshot | None) -> SupervisionInput:
         """What the supervisor judges at ``t_s``: the snapshot, the duties and enable written last (in force
@@ -1024,7 +1060,14 @@ class ExplicitClockDriver:
 
 # ---------------------------------------------------------------- the daemon
 class Daemon:
-    """``rtmd run``: a ControlLoop on the wall clock under APScheduler, with socket, metrics, notify.
+    """``rtmd run``: a ControlLoop on the event loop's monotonic clock, with socket, metrics, notify.
+
+    The control cycle and the supervision tick are :class:`~rtmd.daemon.schedule.PeriodicJob` s on
+    ``loop.time()`` (monotonic): deadlines ``start + k * period`` (Ts and the supervision period
+    divided by the time scale), coalesced, never overlapping; a control cycle later than the misfire
+    grace is skipped (the next one accounts for the missed period), a late supervision tick always
+    runs once. APScheduler 3 (``AsyncIOScheduler``) runs only the wall-clock job, the daily records
+    housekeeping, where a step of the wall clock merely shifts it (``docs/operation.md``, "Schedule").
 
     Parameters
     ----------
@@ -1032,10 +1075,14 @@ class Daemon:
     time_scale : plant seconds per wall second (benches); refused when too fast for the supervision.
     station : an already built station (tests); default ``open_station(cfg.station.backend, ...)``.
     components : default :func:`build_components` of ``cfg``.
+    notifier : systemd notifier (default: from the environment).
+    wall_clock : UNIX time source of the records, checkpoints and the resume age (tests inject a
+        stepping one); the schedule never reads it.
     """
 
     def __init__(self, cfg: DaemonConfig, *, time_scale: float | None = None, station: Station | None = None,
-                 components: Components | None = None, notifier: SystemdNotifier | None = None) -> None:
+                 components: Components | None = None, notifier: SystemdNotifier | None = None,
+                 wall_clock: Callable[[], float] = time.time) -> None:
         self.cfg = cfg
         self.time_scale = float(time_scale if time_scale is not None else cfg.service.time_scale)
         check_time_scale(cfg, self.time_scale)
@@ -1048,17 +1095,20 @@ class Daemon:
                 station = open_station(cfg.station.backend, **options)
             except TypeError as err:
                 raise ValueError(f"station.options: {err}") from None
-        self.loop = ControlLoop(cfg, station, self.components, notifier=notifier, plant_clock=self.plant_time)
+        self.wall = wall_clock
+        self.loop = ControlLoop(cfg, station, self.components, notifier=notifier, plant_clock=self.plant_time,
+                                wall_clock=wall_clock)
         self._t0_plant = 0.0
         self._m0 = time.monotonic()
         self._stop = asyncio.Event()
         self.stop_reason = ""
+        self.jobs: dict[str, PeriodicJob] = {}
         self.scheduler: Any = None
         self.server: Any = None
         self.metrics_port: int | None = None
 
     def plant_time(self) -> float:
-        """Plant seconds since the daemon's origin (continues a resumed checkpoint's time)."""
+        """Plant seconds since the daemon's origin (continues a resumed checkpoint's time); monotonic."""
         return self._t0_plant + (time.monotonic() - self._m0) * self.time_scale
 
     def request_stop(self, reason: str) -> None:
@@ -1071,6 +1121,55 @@ class Daemon:
             return
         await fn(self.plant_time())
 
+    def _on_missed(self, job: str, n: int) -> None:
+        self.loop.metrics.missed_deadlines.labels(job=job).inc(n)
+
+    def control_grace_wall_s(self) -> float:
+        """How late a control cycle may still run, wall s: ``service.misfire_grace_wall_s`` or half a period."""
+        g = self.cfg.service.misfire_grace_wall_s
+        return float(g) if g is not None else DEFAULT_MISFIRE_FRACTION * self.loop.Ts_s / self.time_scale
+
+    def first_cycle_delay_wall_s(self) -> float:
+        """Wall seconds from now to the first control cycle: 0, or on a resumed run the rest of the
+        period in progress on the checkpoint's grid (so the observer propagates whole periods)."""
+        grid = self.loop.resumed_cycle_t_s
+        if grid is None:
+            return 0.0
+        ahead = (grid - self.plant_time()) % self.loop.Ts_s
+        return ahead / self.time_scale
+
+    def build_jobs(self) -> dict[str, PeriodicJob]:
+        """The two plant-rate jobs (not started): ``control_cycle`` and ``supervision``."""
+        ts_wall = self.loop.Ts_s / self.time_scale
+        sup_wall = self.cfg.service.supervision_period_s / self.time_scale
+        return {
+            "control_cycle": PeriodicJob("control_cycle", lambda: self._job(self.loop.control_cycle),
+                                         period_s=ts_wall, misfire_grace_s=self.control_grace_wall_s(),
+                                         on_missed=self._on_missed),
+            "supervision": PeriodicJob("supervision", lambda: self._job(self.loop.supervision_tick),
+                                       period_s=sup_wall, misfire_grace_s=SUPERVISION_MISFIRE_GRACE_S,
+                                       on_missed=self._on_missed),
+        }
+
+    async def _housekeeping(self) -> None:
+        """The daily wall-clock job: the records database's WAL folded back and its statistics refreshed."""
+        if self.loop.closed:
+            return
+        try:
+            res = await asyncio.to_thread(self.loop.recorder.housekeeping)
+            log.info("records_housekeeping", **res)
+        except Exception as err:  # noqa: BLE001 - housekeeping must never touch the control
+            log.error("records_housekeeping_failed", error=f"{type(err).__name__}: {err}")
+
+    def _start_wall_clock_jobs(self, aio: asyncio.AbstractEventLoop, scheduler_cls: Any) -> None:
+        from apscheduler.triggers.cron import CronTrigger
+
+        self.scheduler = scheduler_cls(event_loop=aio)
+        self.scheduler.add_job(self._housekeeping, CronTrigger(hour=self.cfg.records.housekeeping_hour, minute=0),
+                               id="records_housekeeping", coalesce=True, max_instances=1,
+                               misfire_grace_time=HOUSEKEEPING_GRACE_WALL_S)
+        self.scheduler.start()
+
     async def _serve(self, aio: asyncio.AbstractEventLoop, scheduler_cls: Any, server_cls: Any) -> None:
         if self.cfg.metrics.enabled:
             self.metrics_port = self.loop.metrics.serve(self.cfg.metrics.address, self.cfg.metrics.port)
@@ -1081,26 +1180,22 @@ class Daemon:
         if self.cfg.service.autostart_recipe and self.loop.mode == "idle" and self.loop.runner is None \
                 and not self.loop.alarms:
             self.loop.start_recipe(self.loop._load_recipe(self.cfg.service.autostart_recipe), self.plant_time())
-        ts_wall = self.loop.Ts_s / self.time_scale
-        sup_wall = self.cfg.service.supervision_period_s / self.time_scale
-        self.scheduler = scheduler_cls(event_loop=aio)
-        now = _dt.datetime.now(_dt.timezone.utc)
-        self.scheduler.add_job(self._job, "interval", args=[self.loop.control_cycle], seconds=ts_wall,
-                               id="control_cycle", coalesce=True, max_instances=1, next_run_time=now,
-                               misfire_grace_time=self._grace(ts_wall))
-        self.scheduler.add_job(self._job, "interval", args=[self.loop.supervision_tick], seconds=sup_wall,
-                               id="supervision", coalesce=True, max_instances=1,
-                               next_run_time=now + _dt.timedelta(seconds=sup_wall),
-                               misfire_grace_time=self._grace(sup_wall))
-        self.scheduler.start()
-        log.info("scheduler_started", Ts_wall_s=ts_wall, supervision_wall_s=sup_wall, time_scale=self.time_scale,
+        self.jobs = self.build_jobs()
+        now = aio.time()
+        first_cycle = now + self.first_cycle_delay_wall_s()
+        self.jobs["control_cycle"].start(first_cycle)
+        self.jobs["supervision"].start(now + self.jobs["supervision"].period_s)
+        self._start_wall_clock_jobs(aio, scheduler_cls)
+        log.info("scheduler_started", clock="monotonic", Ts_wall_s=self.jobs["control_cycle"].period_s,
+                 supervision_wall_s=self.jobs["supervision"].period_s, first_cycle_in_wall_s=first_cycle - now,
+                 control_grace_wall_s=self.jobs["control_cycle"].misfire_grace_s, time_scale=self.time_scale,
                  metrics_port=self.metrics_port, socket=str(self.cfg.operator.socket_path))
         await self._stop.wait()
 
-    def _grace(self, period_wall_s: float) -> int:
-        """APScheduler's misfire grace (whole wall seconds, >= 1): configured, or half a period."""
-        g = self.cfg.service.misfire_grace_wall_s
-        return max(1, math.ceil(g if g is not None else DEFAULT_MISFIRE_FRACTION * period_wall_s))
+    async def _finish_jobs(self) -> None:
+        """Let a cycle or tick in flight finish (its record is kept), then stop the jobs."""
+        for job in self.jobs.values():
+            await job.stop(finish_wall_s=STOP_FINISH_WALL_S)
 
     async def run(self) -> int:
         """Run until SIGTERM/SIGINT or :meth:`request_stop`; return the exit status (0)."""
@@ -1119,18 +1214,20 @@ class Daemon:
         except ValueError:
             cp = None
         if cp is not None and cp.mode in ("auto", "manual"):
-            # plant time continues from the checkpoint across the downtime
-            self._t0_plant = cp.t_s + max(0.0, time.time() - cp.wall) * self.time_scale
+            # plant time continues from the checkpoint across the downtime (the only use of the wall
+            # clock here: the downtime is not on any monotonic clock of this process)
+            self._t0_plant = cp.t_s + max(0.0, self.wall() - cp.wall) * self.time_scale
         self._m0 = time.monotonic()
         await self.loop.startup(self.plant_time())
         try:
             await self._serve(aio, AsyncIOScheduler, ControlServer)
         finally:
+            for job in self.jobs.values():
+                job.halt()  # no new cycle or tick from here on
             if self.scheduler is not None and self.scheduler.running:
                 self.scheduler.shutdown(wait=False)
-            await asyncio.sleep(0)
             if self.server is not None:
                 await self.server.stop()
-            await self.loop.shutdown(self.stop_reason or "stopped")
+            await self.loop.shutdown(self.stop_reason or "stopped", before_close=self._finish_jobs)
             self.loop.metrics.stop()
         return 0

@@ -132,3 +132,22 @@ def test_resume_continues_the_same_run(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="no run 99"):
         b.resume_run(99)
     b.close()
+
+
+def test_housekeeping_folds_the_wal_back_and_keeps_every_cycle(tmp_path: Path) -> None:
+    path = tmp_path / "r.sqlite"
+    rec = RunRecorder(path)
+    run = rec.start_run(controller="standard", sensor_ids=SENSORS, heater_ids=HEATERS, rated_w=[500.0, 750.0],
+                        Ts_s=200.0)
+    for k in range(20):
+        rec.record_cycle(_cycle(k, [100.0 + k, 101.0, 102.0], [0.5, 0.5]))
+    wal = Path(f"{path}-wal")
+    assert wal.stat().st_size > 0
+    res = rec.housekeeping()
+    assert res == {"wal_busy": 0, "wal_bytes_before": res["wal_bytes_before"], "wal_bytes_after": 0}
+    assert res["wal_bytes_before"] > 0 and wal.stat().st_size == 0  # TRUNCATE
+    rec.record_cycle(_cycle(20, [120.0, 101.0, 102.0], [0.5, 0.5]))  # the recorder goes on
+    rec.close()
+    cyc = RecordsReader(path).cycles(run)
+    np.testing.assert_array_equal(cyc["cycle"], np.arange(21))
+    np.testing.assert_array_equal(cyc["readings_c"][:, 0], 100.0 + np.arange(21))

@@ -15,14 +15,10 @@ from rtmd.reliability.runner import MatrixSettings, run_case
 pytestmark = pytest.mark.slow
 
 
-#: Cases that fail for a known, documented reason (docs/reliability.md, "Findings"): APScheduler 3
-#: computes its interval triggers from the wall clock, so a wall-clock step stops (back) or
-#: misfires (forward) the control and supervision jobs. Not strict: the forward jump sometimes
-#: lands between two jobs and passes.
-KNOWN_FAILING = {
-    "clock_jump_forward": "the schedule follows the wall clock (APScheduler 3 interval triggers)",
-    "clock_jump_back": "the schedule follows the wall clock (APScheduler 3 interval triggers)",
-}
+#: Cases that fail for a known, documented reason (docs/reliability.md, "Findings"), as
+#: name -> reason; marked xfail (not strict). None now: the two wall-clock jump cases pass since the
+#: control cycle and the supervision run on the event loop's monotonic clock (rtmd/daemon/schedule.py).
+KNOWN_FAILING: dict[str, str] = {}
 
 
 def _params() -> list:
