@@ -6,6 +6,7 @@ timestamps ``_timestamp_seconds``); ``promtool check metrics`` accepts them.
 """
 from __future__ import annotations
 
+import math
 import threading
 from typing import Sequence
 
@@ -36,10 +37,22 @@ class DaemonMetrics:
     sensor_ids, sensor_roles : thermocouple channel ids and their role (``control``/``auxiliary``).
     heater_ids : heater ids (U1..U20).
     virtual_ids : channels the observer estimates as virtual nodes (T7..T14).
+    interlock_codes : every code of ``rtmd_interlock_active{code}``, exported at 0 from the start.
+    bus_error_kinds : every kind of ``rtmd_bus_errors_total{kind}``, exported at 0 from the start.
+    control_period_s, supervision_period_s : Ts and the supervision period, plant s (NaN: not given).
+    time_scale : plant seconds per wall second (1 in production; :meth:`set_time_scale`).
+
+    Notes
+    -----
+    Every labelled series a dashboard or an alert rule looks at exists from the first scrape (at
+    0, or NaN for a reading not taken yet), so ``rate()``/``increase()`` see the first event and a
+    rule never has to tell an absent series from a clear one.
     """
 
     def __init__(self, *, sensor_ids: Sequence[str], sensor_roles: Sequence[str], heater_ids: Sequence[str],
-                 virtual_ids: Sequence[str] = ()) -> None:
+                 virtual_ids: Sequence[str] = (), interlock_codes: Sequence[str] = (),
+                 bus_error_kinds: Sequence[str] = (), control_period_s: float = math.nan,
+                 supervision_period_s: float = math.nan, time_scale: float = 1.0) -> None:
         self.registry = CollectorRegistry(auto_describe=True)
         r = self.registry
         self.sensor_ids, self.sensor_roles = list(sensor_ids), list(sensor_roles)
@@ -71,6 +84,10 @@ class DaemonMetrics:
                                   "UNIX time of the last successful control cycle", registry=r)
         self.state = Enum("rtmd_control_state", "State of the control loop", states=list(CONTROL_STATES),
                           registry=r)
+        self.control_period = Gauge("rtmd_control_period_seconds", "Control period Ts, plant s", registry=r)
+        self.supervision_period = Gauge("rtmd_supervision_period_seconds", "Supervision period, plant s",
+                                        registry=r)
+        self.time_scale = Gauge("rtmd_time_scale", "Plant seconds per wall second (1 in production)", registry=r)
         self.build = Info("rtmd_build", "Build information", registry=r)
         self.build.info({"version": __version__})
         for ch, role in zip(self.sensor_ids, self.sensor_roles):
@@ -82,12 +99,23 @@ class DaemonMetrics:
             self.virtual_node.labels(channel=ch).set(float("nan"))
         for job in SCHEDULED_JOBS:
             self.missed_deadlines.labels(job=job)
+        for kind in bus_error_kinds:
+            self.bus_errors.labels(kind=kind)
+        for code in interlock_codes:
+            self.interlock.labels(code=code).set(0)
+        self.control_period.set(float(control_period_s))
+        self.supervision_period.set(float(supervision_period_s))
+        self.set_time_scale(time_scale)
         self.alarms.set(0)
         self.state.state("starting")
         self._server: object | None = None
         self._thread: threading.Thread | None = None
 
     # ---- updates ---------------------------------------------------------
+    def set_time_scale(self, time_scale: float) -> None:
+        """Plant seconds per wall second the daemon runs at."""
+        self.time_scale.set(float(time_scale))
+
     def set_readings(self, readings_c: NDArray[np.float64], masked: NDArray[np.bool_]) -> None:
         """Readings (C, NaN when not OK) and the masked channels."""
         for ch, role, v, m in zip(self.sensor_ids, self.sensor_roles, readings_c, masked):

@@ -55,9 +55,14 @@ from numpy.typing import NDArray
 from drivers.station import (
     N_HEATERS,
     InputSnapshot,
+    StaleDataError,
     Station,
+    StationConnectionError,
     StationError,
+    StationExceptionReply,
+    StationProtocolError,
     StationTimeout,
+    StationValueError,
     open_station,
     validate_duties,
 )
@@ -86,6 +91,7 @@ __all__ = [
     "alarm_key",
     "ALIVE_FACTOR",
     "INTERLOCK_CODES",
+    "BUS_ERROR_KINDS",
     "DAEMON_ALARM_CODES",
     "SUPERVISION_MISFIRE_GRACE_S",
     "HOUSEKEEPING_GRACE_WALL_S",
@@ -106,6 +112,10 @@ ALARM_PREVIOUS_FAULT = "previous_fault"
 DAEMON_ALARM_CODES = (ALARM_CYCLE_FAILED, ALARM_SUPERVISION_FAILED, ALARM_PREVIOUS_FAULT)
 #: Every code exported as ``rtmd_interlock_active{code}``.
 INTERLOCK_CODES = tuple(c.value for c in AlarmCode) + DAEMON_ALARM_CODES
+#: Every kind exported as ``rtmd_bus_errors_total{kind}`` (the station error classes' names).
+BUS_ERROR_KINDS = tuple(c.__name__ for c in (StationError, StationConnectionError, StationTimeout,
+                                             StationProtocolError, StationExceptionReply, StaleDataError,
+                                             StationValueError))
 #: Longest wall time any single station call may take before the daemon gives up on it, s.
 STATION_CALL_GUARD_WALL_S = 10.0
 #: Plant seconds an operator reset's own evaluation is placed after the last supervision tick
@@ -256,8 +266,10 @@ class ControlLoop:
         roles = [t.role for t in mold.thermocouples.channels]
         virtual = [self.sensor_ids[i] for i in mold.auxiliary_indices] \
             if components.controller_name in ("extended", "symmetric") else []
-        self.metrics = metrics or DaemonMetrics(sensor_ids=self.sensor_ids, sensor_roles=roles,
-                                                heater_ids=mold.heater_ids, virtual_ids=virtual)
+        self.metrics = metrics or DaemonMetrics(
+            sensor_ids=self.sensor_ids, sensor_roles=roles, heater_ids=mold.heater_ids, virtual_ids=virtual,
+            interlock_codes=INTERLOCK_CODES, bus_error_kinds=BUS_ERROR_KINDS, control_period_s=self.Ts_s,
+            supervision_period_s=cfg.service.supervision_period_s)
         self.aux_idx = np.asarray(mold.auxiliary_indices, dtype=int)
         self.safety_settings = safety_settings_for(cfg.safety, cfg.service.supervision_period_s)
         self.supervisor = Supervisor(self.safety_settings, mold)
@@ -1098,6 +1110,7 @@ class Daemon:
         self.wall = wall_clock
         self.loop = ControlLoop(cfg, station, self.components, notifier=notifier, plant_clock=self.plant_time,
                                 wall_clock=wall_clock)
+        self.loop.metrics.set_time_scale(self.time_scale)
         self._t0_plant = 0.0
         self._m0 = time.monotonic()
         self._stop = asyncio.Event()

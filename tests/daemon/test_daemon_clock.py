@@ -82,6 +82,7 @@ def test_wall_clock_jump_mid_run_keeps_the_plant_rate_and_raises_no_alarm(
         heating = (model.enabled, int(model.duty_counts.max()), model.watchdog_tripped)
         missed = daemon.jobs["control_cycle"].stats.missed
         wall_jobs = [(j.id, str(j.trigger)) for j in daemon.scheduler.get_jobs()]
+        assert "\nrtmd_time_scale 100.0\n" in daemon.loop.metrics.exposition().decode()
         daemon.request_stop("test over")
         rc = await asyncio.wait_for(task, timeout=10.0)
         return rc, st, heating, missed, jumped_at, wall_jobs

@@ -77,3 +77,33 @@ def test_private_registry_and_loopback_exporter() -> None:
         assert "rtmd_build_info" in body
     finally:
         m.stop()
+
+
+def test_labelled_series_exist_at_zero_before_the_first_event_and_periods_are_exported(tmp_path, components) -> None:
+    """Every interlock code and bus-error kind is scraped at 0 from the start, with Ts and the time scale."""
+    import drivers.station as station_mod
+    from drivers.sim import SimStation, build_station_model
+    from rtmd.daemon.service import BUS_ERROR_KINDS, INTERLOCK_CODES, ControlLoop
+    from rtmd.safety.alarms import AlarmCode
+    from tests.daemon.conftest import TEST_SUPERVISION_S, make_config
+
+    # derived independently: every StationError class the station module defines, every safety code
+    kinds = {c.__name__ for c in vars(station_mod).values()
+             if isinstance(c, type) and issubclass(c, station_mod.StationError)}
+    assert set(BUS_ERROR_KINDS) == kinds
+    assert {c.value for c in AlarmCode} <= set(INTERLOCK_CODES)
+    cfg = make_config(tmp_path)
+    loop = ControlLoop(cfg, SimStation(build_station_model("S1", resolution="test")), components)
+    s = _samples(loop.metrics)
+    bus = {x.labels["kind"]: x.value for x in s["rtmd_bus_errors_total"]}
+    assert bus == {k: 0.0 for k in kinds}
+    inter = {x.labels["code"]: x.value for x in s["rtmd_interlock_active"]}
+    assert inter == {c: 0.0 for c in INTERLOCK_CODES}
+    missed = {x.labels["job"]: x.value for x in s["rtmd_schedule_missed_deadlines_total"]}
+    assert missed == {"control_cycle": 0.0, "supervision": 0.0}
+    assert s["rtmd_control_period_seconds"][0].value == 200.0 == cfg.model.Ts_s
+    assert s["rtmd_supervision_period_seconds"][0].value == TEST_SUPERVISION_S
+    assert s["rtmd_time_scale"][0].value == 1.0
+    loop.metrics.set_time_scale(100.0)
+    assert _samples(loop.metrics)["rtmd_time_scale"][0].value == 100.0
+    loop.recorder.close()
