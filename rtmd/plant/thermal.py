@@ -9,11 +9,14 @@ conv_ec2) or the constant h = 15 W/(m2 K) of the nominal model; the cavity
 content (air gap, dry preform, impregnated panel), resin injection and the
 Kamal-Sourour exotherm; thermocouple readings with lag, noise and steps.
 
-Time stepping is backward Euler (stable for any step). The convection
+Time stepping is TR-BDF2 (second order, L-stable: stable for any step and
+damping stiff modes; backward Euler as an option). The convection
 coefficient depends on temperature; it is split into a fixed linear part
 U0 (in the factorized matrix) and a lagged correction (U(T^n) - U0)(T^n - Tamb)
 on the right-hand side, so the matrix is factorized once per step size and
-cavity state, never per step. Energy is accounted exactly for that scheme:
+cavity state, never per step (both TR-BDF2 stages share one matrix). The
+factorization is CHOLMOD's supernodal Cholesky (:mod:`rtmd.plant.factorization`).
+Energy is accounted exactly for either scheme:
 electrical + exotherm + injected enthalpy = stored + lost.
 
 Units: temperatures C, powers W, energies J, times s, lengths m (grid) and
@@ -27,12 +30,12 @@ from typing import Literal, Sequence
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 from numpy.typing import ArrayLike, NDArray
 
 from rtmd.mold import Mold, reference_mold
 from rtmd.plant.convection import FACE_GROUPS, convection_h
 from rtmd.plant.cure import advance_cure, heat_per_volume_j_m3
+from rtmd.plant.factorization import LINEAR_SOLVERS, LinearSolver, factorize_spd
 from rtmd.plant.grid import MM, RESOLUTIONS, Grid, Resolution, build_grid, hat_weights, overlap_lengths
 from rtmd.plant.sensors import ThermocoupleModel
 
@@ -47,10 +50,12 @@ _CONTENT_CODE = {"empty": EMPTY, "dry_preform": DRY, "panel": PANEL}
 AIR_VOLUMETRIC_HEAT_J_M3K = 1.2 * 1005.0
 #: dT (K) at which the fixed linear part U0 of the variable convection is evaluated.
 CONVECTION_LINEARISATION_DT_K = 90.0
-#: Default largest internal time step, s.
-DEFAULT_MAX_SUBSTEP_S = 20.0
-#: Fill-reducing ordering for the symmetric positive definite step matrix (half the fill of COLAMD).
-SPLU_ORDERING = "MMD_AT_PLUS_A"
+#: Default largest internal time step, s (TR-BDF2: within 0.1 C of a 1 s step over 100 random Ts; docs/benchmarks.md).
+DEFAULT_MAX_SUBSTEP_S = 50.0
+#: TR-BDF2 with gamma = 2 - sqrt(2): diagonal d = gamma / 2 and weight w = sqrt(2) / 4 of its ESDIRK form.
+TR_BDF2_D = 1.0 - math.sqrt(2.0) / 2.0
+TR_BDF2_W = math.sqrt(2.0) / 4.0
+Integrator = Literal["tr-bdf2", "backward-euler"]
 #: How many factorizations (per step size and cavity state) are kept.
 FACTOR_CACHE_SIZE = 4
 
@@ -72,6 +77,10 @@ class PlantSettings:
     sensor_offsets_c : calibration offset per thermocouple channel, C.
     seed : seed of the sensor noise.
     max_substep_s : largest internal time step, s.
+    integrator : "tr-bdf2" (second order, L-stable, the default) or
+        "backward-euler" (first order, L-stable); both exactly energy-conserving.
+    linear_solver : factorization of the step matrix, "cholmod" (supernodal
+        Cholesky, fast) or "superlu" (the reference); see :mod:`rtmd.plant.factorization`.
     """
 
     resolution: str | Resolution = "test"
@@ -85,6 +94,8 @@ class PlantSettings:
     sensor_offsets_c: tuple[float, ...] | None = None
     seed: int = 0
     max_substep_s: float = DEFAULT_MAX_SUBSTEP_S
+    integrator: Integrator = "tr-bdf2"
+    linear_solver: LinearSolver = "cholmod"
 
     def resolved(self) -> Resolution:
         """The resolution as a :class:`Resolution`."""
@@ -146,6 +157,12 @@ class ThermalPlant:
             raise ValueError(f"PlantSettings.max_substep_s must be > 0, got {s.max_substep_s}")
         if s.convection not in ("variable", "nominal"):
             raise ValueError(f"PlantSettings.convection must be 'variable' or 'nominal', got {s.convection!r}")
+        if s.linear_solver not in LINEAR_SOLVERS:
+            raise ValueError(
+                f"PlantSettings.linear_solver must be one of {list(LINEAR_SOLVERS)}, got {s.linear_solver!r}"
+            )
+        if s.integrator not in ("tr-bdf2", "backward-euler"):
+            raise ValueError(f"PlantSettings.integrator must be 'tr-bdf2' or 'backward-euler', got {s.integrator!r}")
         if s.cavity not in _CONTENT_CODE:
             raise ValueError(f"PlantSettings.cavity must be one of {sorted(_CONTENT_CODE)}, got {s.cavity!r}")
         self.grid: Grid = build_grid(self.mold, s.resolved())
@@ -176,6 +193,9 @@ class ThermalPlant:
         self.alpha = np.zeros(self._cav_cells.size)
         self._cav_x = np.broadcast_to(g.xc[:, None, None], g.shape).ravel()[self._cav_cells]
         self._boundary = self._build_boundary()
+        self._group_faces = [np.flatnonzero(self._boundary.group == gi) for gi in range(len(FACE_GROUPS))]
+        self._h0 = self._h_linear()
+        self._surface_factor = self._surface_fraction()
         self._heater_matrix = self._build_heater_matrix()
         self.sensor_points_mm = self._sensor_points_mm()
         self._sensor_interp = self.interpolation_matrix(self.sensor_points_mm)
@@ -330,9 +350,9 @@ class ThermalPlant:
         self.capacity_j_k = rc * self._vol
         self._laplacian = self._build_laplacian(k)
         b = self._boundary
-        h0 = self._h_linear()
-        self._u0 = b.area / (b.r_fixed + 1.0 / h0)  # W/K per boundary face
+        self._u0 = b.area / (b.r_fixed + 1.0 / self._h0)  # W/K per boundary face
         self._u0_cells = np.bincount(b.cells, weights=self._u0, minlength=n)
+        self._conductance = (self._laplacian + sp.diags(self._u0_cells)).tocsr()  # A of C dT/dt = -A T + s, W/K
         self._factors.clear()
 
     def _build_laplacian(self, k: NDArray[np.float64]) -> sp.csr_matrix:
@@ -380,30 +400,29 @@ class ThermalPlant:
         if self.settings.convection == "nominal":
             return np.full(b.cells.size, conv.nominal_h_w_m2k)
         T = self.T if T is None else T
-        dT_cell = T[b.cells] - self.ambient_c
+        dT_surf = (T[b.cells] - self.ambient_c) * self._surface_factor
         h = np.empty(b.cells.size)
+        for group, sel in zip(FACE_GROUPS, self._group_faces):
+            h[sel] = convection_h(getattr(conv, group), dT_surf[sel], conv.dT_range_k)
+        return h
+
+    def _surface_fraction(self) -> NDArray[np.float64]:
+        """Per face: (surface - ambient) / (cell centre - ambient) along the series path at h0."""
+        b, ins = self._boundary, self.mold.insulation
         r_half = b.r_fixed - np.where(
             b.group == FACE_GROUPS.index("lateral"),
-            self.mold.insulation["lateral"].resistance_m2k_w,
-            self.mold.insulation["top_bottom"].resistance_m2k_w,
+            ins["lateral"].resistance_m2k_w, ins["top_bottom"].resistance_m2k_w,
         )
-        h_guess = self._h_linear()
-        for gi, group in enumerate(FACE_GROUPS):
-            sel = b.group == gi
-            u = 1.0 / (b.r_fixed[sel] + 1.0 / h_guess[sel])
-            dT_surf = dT_cell[sel] * (1.0 - u * r_half[sel])
-            h[sel] = convection_h(getattr(conv, group), dT_surf, conv.dT_range_k)
-        return h
+        u = 1.0 / (b.r_fixed + 1.0 / self._h0)
+        return 1.0 - u * r_half
 
     def _factor(self, dt: float):
         key = (round(dt, 9), self.content.tobytes())
         for f in self._factors:
             if f.key == key:
                 return f.solve
-        M = (sp.diags(self.capacity_j_k / dt + self._u0_cells) + self._laplacian).tocsc()
-        lu = spla.splu(M, permc_spec=SPLU_ORDERING, diag_pivot_thresh=0.0,
-                       options={"SymmetricMode": True})
-        solve = lu.solve
+        M = sp.diags(self.capacity_j_k / dt + self._u0_cells) + self._laplacian
+        solve = factorize_spd(M, self.settings.linear_solver)
         self._factors.insert(0, _Factor(key, solve))
         del self._factors[FACTOR_CACHE_SIZE:]
         return solve
@@ -523,9 +542,12 @@ class ThermalPlant:
             self.alpha[panel] = a_new
             q_exo[cells] = dE / h
             e_exo = float(dE.sum())
-        rhs = self.capacity_j_k / h * Tn + q_heat + q_exo + self._u0_cells * self.ambient_c - corr
-        T_new = self._factor(h)(rhs)
-        loss = float(np.sum(self._u0 * (T_new[b.cells] - self.ambient_c)) + np.sum(corr_faces))
+        source = q_heat + q_exo + self._u0_cells * self.ambient_c - corr  # W, constant over the step
+        if self.settings.integrator == "backward-euler":
+            T_new = self._factor(h)(self.capacity_j_k / h * Tn + source)
+            loss = self._loss_w(T_new, corr_faces)
+        else:
+            T_new, loss = self._tr_bdf2(Tn, source, corr_faces, h)
         self.T = T_new
         self.time_s += h
         L = self.ledger
@@ -533,6 +555,33 @@ class ThermalPlant:
         L.exotherm_j += e_exo
         L.lost_j += loss * h
         self.sensors.advance(self.true_sensor_temperatures(), h)
+
+    def _loss_w(self, T: NDArray[np.float64], corr_faces: NDArray[np.float64]) -> float:
+        """Heat lost to ambient (W) at cell temperatures ``T`` with the lagged correction."""
+        b = self._boundary
+        return float(np.sum(self._u0 * (T[b.cells] - self.ambient_c)) + np.sum(corr_faces))
+
+    def _tr_bdf2(self, Tn: NDArray[np.float64], source: NDArray[np.float64],
+                 corr_faces: NDArray[np.float64], h: float) -> tuple[NDArray[np.float64], float]:
+        """One TR-BDF2 step of C dT/dt = g(T) = -A T + source; returns T^{n+1} (C) and the mean loss (W).
+
+        Written as the ESDIRK of Hosea and Shampine (gamma = 2 - sqrt 2): stage
+        values T^n, Z (at t + gamma h, trapezoidal) and T^{n+1} (BDF2), weights
+        b = (w, w, d). Both implicit stages solve with C/(d h) + A, the matrix
+        of a backward-Euler step of d h, so one factorization serves both.
+        The update is C (T^{n+1} - T^n) = h (w g1 + w g2 + d g3) exactly, hence
+        the loss over the step is the same weighted sum of the stage losses.
+        """
+        d, w = TR_BDF2_D, TR_BDF2_W
+        solve = self._factor(d * h)
+        c_dh = self.capacity_j_k / (d * h)
+        g1 = source - self._conductance @ Tn
+        Z = solve(c_dh * Tn + g1 + source)
+        g2 = c_dh * (Z - Tn) - g1
+        T_new = solve(c_dh * Tn + (w / d) * (g1 + g2) + source)
+        loss = (w * self._loss_w(Tn, corr_faces) + w * self._loss_w(Z, corr_faces)
+                + d * self._loss_w(T_new, corr_faces))
+        return T_new, loss
 
     # ------------------------------------------------------------------ views
     def stored_energy_j(self) -> float:

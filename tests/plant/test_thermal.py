@@ -14,9 +14,10 @@ def _plant(**kw) -> ThermalPlant:
     return ThermalPlant(settings=PlantSettings(**kw))
 
 
+@pytest.mark.parametrize("integrator", ["tr-bdf2", "backward-euler"])
 @pytest.mark.parametrize("convection", ["variable", "nominal"])
-def test_energy_balance_over_a_heat_up(convection):
-    p = _plant(convection=convection, resolution="test")
+def test_energy_balance_over_a_heat_up(convection, integrator):
+    p = _plant(convection=convection, resolution="test", integrator=integrator)
     e0 = p.stored_energy_j()
     rng = np.random.default_rng(3)
     for _ in range(30):  # 30 cycles of 200 s with changing duties
@@ -29,8 +30,9 @@ def test_energy_balance_over_a_heat_up(convection):
     assert abs(L.electrical_j - stored - L.lost_j) <= 1e-9 * L.electrical_j
 
 
-def test_energy_balance_with_injection_and_exotherm():
-    p = _plant(cavity="dry_preform", initial_temperature_c=170.0, resolution="coarse")
+@pytest.mark.parametrize("integrator", ["tr-bdf2", "backward-euler"])
+def test_energy_balance_with_injection_and_exotherm(integrator):
+    p = _plant(cavity="dry_preform", initial_temperature_c=170.0, resolution="coarse", integrator=integrator)
     p.schedule_injection(100.0)
     e0 = p.stored_energy_j()
     for _ in range(20):
@@ -43,6 +45,34 @@ def test_energy_balance_with_injection_and_exotherm():
     # exotherm is the heat of reaction of the cured fraction: 575 kg/m3 x 450 kJ/kg x alpha x panel volume
     panel_volume = 0.4 * 0.3 * 0.003
     assert L.exotherm_j == pytest.approx(1150 * 0.5 * 450e3 * panel_volume * p.degree_of_cure(), rel=1e-6)
+
+
+def _run_random_duties(integrator: str, substep_s: float, periods: int = 12) -> np.ndarray:
+    p = _plant(convection="nominal", integrator=integrator, max_substep_s=substep_s)
+    rng = np.random.default_rng(11)
+    out = []
+    for _ in range(periods):
+        p.step(rng.uniform(0.2, 1.0, 20), 200.0)
+        out.append(p.true_sensor_temperatures())
+    return np.array(out)
+
+
+@pytest.mark.parametrize(("integrator", "order"), [("tr-bdf2", 2.0), ("backward-euler", 1.0)])
+def test_time_stepping_converges_at_its_order(integrator, order):
+    """Halving the step divides the error by 2**order (error against a much finer step of the same
+    scheme, on the linear nominal plant where the order is not blurred by the lagged convection)."""
+    fine = _run_random_duties(integrator, 200.0 / 64)
+    e_h = np.max(np.abs(_run_random_duties(integrator, 200.0 / 4) - fine))
+    e_h2 = np.max(np.abs(_run_random_duties(integrator, 200.0 / 8) - fine))
+    assert e_h > 1e-6
+    assert 2.0 ** (order - 0.4) <= e_h / e_h2 <= 2.0 ** (order + 0.4)
+
+
+def test_tr_bdf2_is_more_accurate_than_backward_euler_at_the_same_step():
+    fine = _run_random_duties("tr-bdf2", 200.0 / 64)
+    e_tr = np.max(np.abs(_run_random_duties("tr-bdf2", 50.0) - fine))
+    e_be = np.max(np.abs(_run_random_duties("backward-euler", 50.0) - fine))
+    assert e_tr < 0.5 * e_be
 
 
 def _mirror_points(points, axis):
@@ -103,7 +133,7 @@ def _steady_1d_estimate(mold, power_w: float, ambient_c: float) -> float:
 def test_steady_state_agrees_with_1d_loss_path(mold, duty):
     p = _plant(resolution="test", max_substep_s=1.0e6)
     u = np.full(20, duty)
-    for _ in range(60):  # backward Euler with huge steps converges to the steady state
+    for _ in range(60):  # an L-stable scheme with huge steps converges to the steady state
         p.step(u, 1.0e6)
     est = _steady_1d_estimate(mold, duty * 10600.0, mold.ambient_c)
     rise_model = p.mean_steel_temperature_c() - mold.ambient_c
