@@ -314,11 +314,14 @@ class MPCController:
     def solve(self, prob: MPCProblem) -> QPSolution:
         """Solve the cycle's QP with the configured solver (warm start from the shifted plan)."""
         if isinstance(self._solver, OsqpQP):
-            x0 = y0 = None
+            x0 = y0 = y_guess = None
             if self.settings.warm_start and self._plan is not None:
                 x0 = self._shift(self._plan).ravel()
-                y0 = self._shift_dual(self._dual) if (self._dual is not None and self.settings.warm_start_dual) else None
-            return self._solver.solve(prob.q, prob.l, prob.u, x0=x0, y0=y0, x_feasible=self.feasible_plan(prob))
+                if self._dual is not None and self.settings.warm_start_dual:
+                    y0 = self._shift_dual(self._dual)  # OSQP's warm start, consistent with x0
+                    y_guess = self._dual  # active-set guess of the exact shortcut: same move indices
+            return self._solver.solve(prob.q, prob.l, prob.u, x0=x0, y0=y0, x_feasible=self.feasible_plan(prob),
+                                      y_guess=y_guess)
         return self._solver.solve(prob.q, prob.l, prob.u, x_feasible=self.feasible_plan(prob))
 
     def feasible_plan(self, prob: MPCProblem) -> NDArray[np.float64]:

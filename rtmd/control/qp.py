@@ -26,6 +26,7 @@ import osqp
 import scipy.linalg
 import scipy.sparse as sp
 from numpy.typing import NDArray
+from scipy.linalg.blas import dsyrk as _syrk
 from scipy.linalg.lapack import dpotrf as _potrf, dpotrs as _potrs, dtrtrs as _trtrs
 
 __all__ = ["QPSolution", "OsqpQP", "HildrethQP", "ActiveSetRefiner", "solve_unconstrained", "OSQP_INFINITY"]
@@ -43,9 +44,21 @@ DEPENDENT_REL = 1e-10
 #: bounds' scale) to a bound at the primal guess.
 GUESS_DUAL_REL = 1e-9
 GUESS_GAP_REL = 1e-6
-#: Without a previous plan, OsqpQP first tries the exact dual active-set method from the
-#: unconstrained optimum for this many steps (one added or dropped row each) before OSQP.
-COLD_DUAL_STEPS = 100
+#: Without a previous plan, OsqpQP first tries the exact refinement from the unconstrained
+#: optimum clipped to the bounds: COLD_PDAS_STEPS primal-dual active-set steps (each one
+#: KKT solve; they find most of a large active set at once), then up to COLD_DUAL_STEPS
+#: dual active-set steps (one added or dropped row each), before OSQP. With row removal
+#: by downdating (no refactorisation) a dual step costs O(n_w^2 + n_c n_w): 234 steps
+#: took ~25 ms on the 5x problem, against ~160 ms for OSQP's set-up and solve.
+COLD_PDAS_STEPS = 5
+COLD_DUAL_STEPS = 1000
+#: Steps of iterative refinement of the final working set's multipliers (with the
+#: factor kept up to date through the dual steps) before the certificate is checked.
+CERTIFY_REFINEMENTS = 1
+#: Dropping a working row re-factorises R's trailing block of this size or smaller directly
+#: (two BLAS calls and LAPACK potrf, cheapest for small blocks); larger blocks are
+#: re-triangularised by Givens rotations (scipy.linalg.qr_delete, O(m^2)).
+DOWNDATE_REFACTOR_MAX = 40
 
 
 @dataclass(frozen=True)
@@ -92,6 +105,24 @@ def _tri_solve(L: NDArray[np.float64], b: NDArray[np.float64], *, trans: bool) -
     return x
 
 
+def _cholesky_upper(S: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Upper Cholesky factor R (R'R = S) of a symmetric positive definite S (LAPACK potrf)."""
+    R, info = _potrf(S, lower=0, clean=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"matrix not positive definite (potrf info {info})")
+    return R
+
+
+def _tri_solve_upper(R: NDArray[np.float64], b: NDArray[np.float64], *, trans: bool) -> NDArray[np.float64]:
+    """Solve R x = b (trans False) or R' x = b (trans True) for upper triangular R (LAPACK trtrs).
+
+    R may be the first columns of a larger Fortran-ordered buffer: only its leading
+    square block is read (LAPACK's leading dimension), so no copy is made.
+    """
+    x, _ = _trtrs(R, b, lower=0, trans=int(trans))
+    return x
+
+
 def _as_dense(P: NDArray[np.float64] | sp.spmatrix) -> NDArray[np.float64]:
     return P.toarray() if sp.issparse(P) else np.asarray(P, dtype=np.float64)
 
@@ -131,8 +162,13 @@ class ActiveSetRefiner:
 
     The KKT systems are solved in range space on the working set W with quantities
     computed once: P^-1 A' and the dual Hessian H = A P^-1 A', so S_W = H[W, W] is a
-    sub-matrix; phase 2 extends the Cholesky factor of S_W by one row per added constraint
-    instead of refactoring it. Rows that are implied by the single-variable (bound) rows
+    sub-matrix. Phase 2 factorises S_W once, at its start; after that an added row extends
+    the upper Cholesky factor R (R'R = S_W) by one column and a dropped row k only
+    re-triangularises R's trailing block (see :class:`_WorkingSet`), so no dual step
+    refactorises S_W. A step costs two triangular solves of size |W| and one product
+    with the |W| working columns of H. The final working set's KKT system is solved with
+    that factor plus one step of iterative refinement on the actual residual, and the
+    certificate is checked on the result. Rows that are implied by the single-variable (bound) rows
     of A, such as the MPC's power rows when the box already keeps the power under the
     limit, are left out of the working sets: they cannot change the minimiser, and as
     dependent rows they would make the working set degenerate.
@@ -154,8 +190,8 @@ class ActiveSetRefiner:
         self._P = _as_dense(P)
         self._A = sp.csr_matrix(A)
         self._Ad = self._A.toarray()
-        self._chol = scipy.linalg.cho_factor(self._P)
-        self._PinvAT = scipy.linalg.cho_solve(self._chol, self._Ad.T)  # (n, n_c)
+        self._L_P = _cholesky_lower(self._P)
+        self._PinvAT = _cho_solve_lower(self._L_P, self._Ad.T)  # (n, n_c)
         H = self._Ad @ self._PinvAT
         self._H = 0.5 * (H + H.T)  # dual Hessian A P^-1 A'
         nnz = np.diff(self._A.indptr)
@@ -163,11 +199,20 @@ class ActiveSetRefiner:
         self._bound_var = self._A.indices[self._A.indptr[self._bound_rows]]
         self._bound_coef = self._A.data[self._A.indptr[self._bound_rows]]
         self._general_rows = np.flatnonzero(nnz > 1)
+        self._one_bound_row = bool(np.unique(self._bound_var).size == self._bound_var.size)
+        # the MPC's case: one row per variable, coefficient 1, in variable order (x_i's bounds are l_i, u_i)
+        self._plain_box = bool(self._bound_var.size == self._A.shape[1]
+                               and np.array_equal(self._bound_var, np.arange(self._A.shape[1]))
+                               and np.all(self._bound_coef == 1.0))
         Ag = self._Ad[self._general_rows]
         self._Ag_pos, self._Ag_neg = np.maximum(Ag, 0.0), np.minimum(Ag, 0.0)
         n_c, n = self._Ad.shape
-        # Cholesky factor buffer of the dual phase (a working set of independent rows has at most n)
-        self._Lbuf = np.empty((min(n_c, n) + 1, min(n_c, n) + 1), order="F")
+        self._n_c = n_c
+        # Buffers of the dual phase's working set (independent rows: at most n of them):
+        # its Cholesky factor and its columns of H
+        cap = min(n_c, n) + 1
+        self._Rbuf = np.zeros((cap, cap), order="F")
+        self._HWbuf = np.zeros((n_c, cap), order="F")
         self.max_iter = max_iter
         self.pdas_iter = pdas_iter
         self.tol = tol
@@ -177,17 +222,16 @@ class ActiveSetRefiner:
     def _implied(self, l: NDArray[np.float64], u: NDArray[np.float64], tol: float
                  ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
         """Masks of upper / lower row bounds that the bound rows already imply (never binding)."""
-        n = self._Ad.shape[1]
-        n_c = self._Ad.shape[0]
+        n_c = self._n_c
         red_u, red_l = np.zeros(n_c, bool), np.zeros(n_c, bool)
         if self._general_rows.size == 0:
             return red_u, red_l
-        c = self._bound_coef
-        lo_b = np.where(c > 0, l[self._bound_rows] / c, u[self._bound_rows] / c)
-        hi_b = np.where(c > 0, u[self._bound_rows] / c, l[self._bound_rows] / c)
-        xl, xu = np.full(n, -np.inf), np.full(n, np.inf)
-        np.maximum.at(xl, self._bound_var, np.where(np.abs(lo_b) < OSQP_INFINITY, lo_b, -np.inf))
-        np.minimum.at(xu, self._bound_var, np.where(np.abs(hi_b) < OSQP_INFINITY, hi_b, np.inf))
+        xl, xu = self.variable_bounds(l, u)
+        g = self._general_rows
+        if np.all(np.isfinite(xl)) and np.all(np.isfinite(xu)):
+            red_u[g] = self._Ag_pos @ xu + self._Ag_neg @ xl <= u[g] - tol
+            red_l[g] = self._Ag_pos @ xl + self._Ag_neg @ xu >= l[g] + tol
+            return red_u, red_l
         with np.errstate(invalid="ignore"):
             xu_f, xl_f = np.where(np.isfinite(xu), xu, 0.0), np.where(np.isfinite(xl), xl, 0.0)
             ub_inf = (self._Ag_pos != 0) & ~np.isfinite(xu) | (self._Ag_neg != 0) & ~np.isfinite(xl)
@@ -198,6 +242,28 @@ class ActiveSetRefiner:
         red_u[g] = row_max <= u[g] - tol
         red_l[g] = row_min >= l[g] + tol
         return red_u, red_l
+
+    def variable_bounds(self, l: NDArray[np.float64], u: NDArray[np.float64]
+                        ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Per-variable bounds (xl, xu) that the single-variable rows of A impose (+-inf where none)."""
+        n = self._Ad.shape[1]
+        lb, ub = l[self._bound_rows], u[self._bound_rows]
+        if self._plain_box:
+            lo_b, hi_b = lb, ub
+        else:
+            c = self._bound_coef
+            lo_b, hi_b = np.where(c > 0, lb, ub) / c, np.where(c > 0, ub, lb) / c
+        lo_b[np.abs(lo_b) >= OSQP_INFINITY] = -np.inf
+        hi_b[np.abs(hi_b) >= OSQP_INFINITY] = np.inf
+        if self._plain_box:
+            return lo_b, hi_b
+        xl, xu = np.full(n, -np.inf), np.full(n, np.inf)
+        if self._one_bound_row:
+            xl[self._bound_var], xu[self._bound_var] = lo_b, hi_b
+        else:
+            np.maximum.at(xl, self._bound_var, lo_b)
+            np.minimum.at(xu, self._bound_var, hi_b)
+        return xl, xu
 
     def _eqp(self, x_unc: NDArray[np.float64], W: NDArray[np.int_], b: NDArray[np.float64]
              ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -216,12 +282,13 @@ class ActiveSetRefiner:
     def refine(self, q: NDArray[np.float64], l: NDArray[np.float64], u: NDArray[np.float64],
                x0: NDArray[np.float64], y0: NDArray[np.float64] | None,
                x_feasible: NDArray[np.float64] | None = None, *, max_steps: int | None = None,
-               ) -> tuple[NDArray[np.float64], NDArray[np.float64], bool, int]:
+               pdas_steps: int | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64], bool, int]:
         """Return (x, y, certified, iterations) starting from the guess (x0, y0) (OSQP signs: y > 0 at u).
 
         ``x_feasible`` is accepted for compatibility and not needed: phase 2 (dual active
         set) starts from a dual-feasible point, which always exists. ``max_steps`` lowers
-        the dual phase's step limit (``max_iter``) for this call.
+        the dual phase's step limit (``max_iter``) for this call; ``pdas_steps`` replaces
+        ``pdas_iter`` for this call.
         """
         deadline = time.perf_counter() + self.time_limit_s
         n_c = self._Ad.shape[0]
@@ -231,8 +298,9 @@ class ActiveSetRefiner:
         tol = self.tol * scale
         red_u, red_l = self._implied(l, u, ROW_IMPLIED_REL * scale)
         cand_u, cand_l = finite_u & ~red_u, finite_l & ~red_l
-        x_unc = -scipy.linalg.cho_solve(self._chol, q, check_finite=False)
-        Ax0 = self._Ad @ x0
+        x_unc = -_cho_solve_lower(self._L_P, q)
+        Ax_unc = self._A @ x_unc
+        Ax0 = self._A @ x0
         if y0 is not None:
             # rows whose multiplier has a sign; a row at its bound with a zero multiplier is
             # left out (the dual method adds it if it binds): guessing it in only to drop it
@@ -248,33 +316,34 @@ class ActiveSetRefiner:
         up |= equal
         lo &= ~equal
         it = 0
-        for it in range(1, self.pdas_iter + 1):
+        for it in range(1, (self.pdas_iter if pdas_steps is None else pdas_steps) + 1):
             W = np.flatnonzero(up | lo)
             b = np.where(up[W], u[W], l[W])
             x, yW = self._eqp(x_unc, W, b)
             y_full = np.zeros(n_c)
             y_full[W] = yW  # stationarity P x + q + A' y = 0, as OSQP: y > 0 at u, y < 0 at l
-            Ax = self._Ad @ x
+            Ax = self._A @ x
             wrong_up = up & (y_full < -tol) & ~equal
             wrong_lo = lo & (y_full > tol)
             viol_up = cand_u & ~up & (Ax > u + tol)
             viol_lo = cand_l & ~lo & (Ax < l - tol)
             feasible = bool(np.all(Ax[finite_u] <= u[finite_u] + tol) and np.all(Ax[finite_l] >= l[finite_l] - tol))
-            if feasible and not (wrong_up.any() or wrong_lo.any()):
+            at_bound = bool(np.all(np.abs(Ax[W] - b) <= tol))
+            if feasible and at_bound and not (wrong_up.any() or wrong_lo.any()):
                 return x, y_full, True, it
             if not (wrong_up.any() or wrong_lo.any() or viol_up.any() or viol_lo.any()):
                 break  # inconsistent working set (dependent rows, least-squares multipliers)
             up = (up & ~wrong_up) | viol_up
             lo = (lo & ~wrong_lo) | viol_lo
         limit = self.max_iter if max_steps is None else min(self.max_iter, max_steps)
-        x, y_full, ok, n3 = self._dual_active_set(q, l, u, x_unc, cand_u, cand_l, up, lo, equal, tol, deadline,
-                                                  limit)
+        x, y_full, ok, n3 = self._dual_active_set(l, u, x_unc, Ax_unc, cand_u, cand_l, up, lo, equal, tol,
+                                                  deadline, limit)
         return x, y_full, ok, it + n3
 
 
     @staticmethod
     def _independent_factor(S: NDArray[np.float64]) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
-        """Rows of a working set to keep and the Cholesky factor of S on them.
+        """Rows of a working set to keep and the upper Cholesky factor R (R'R = S) on them.
 
         S = C P^-1 C' is singular when the rows are dependent (an MPC power row with every
         heater of its block at a bound, for instance); Cholesky may then still succeed with
@@ -286,28 +355,28 @@ class ActiveSetRefiner:
         if k == 0:
             return np.ones(0, bool), np.zeros((0, 0))
         try:
-            L = _cholesky_lower(S)
-            if np.all(np.diag(L) ** 2 > DEPENDENT_REL * np.diag(S)):
-                return np.ones(k, bool), L
+            R = _cholesky_upper(S)
+            if np.all(np.diag(R) ** 2 > DEPENDENT_REL * np.diag(S)):
+                return np.ones(k, bool), R
         except np.linalg.LinAlgError:
             pass
         keep = np.zeros(k, bool)
-        L = np.zeros((k, k), order="F")
+        R = np.zeros((k, k), order="F")
         n_w = 0
         sel: list[int] = []
         for i in range(k):
-            w = _tri_solve(L[:, :n_w], S[sel, i], trans=False) if n_w else np.zeros(0)
+            w = _tri_solve_upper(R[:, :n_w], S[sel, i], trans=True) if n_w else np.zeros(0)
             d = float(S[i, i] - w @ w)
             if d > DEPENDENT_REL * float(S[i, i]):
-                L[n_w, :n_w] = w
-                L[n_w, n_w] = np.sqrt(d)
+                R[:n_w, n_w] = w
+                R[n_w, n_w] = np.sqrt(d)
                 n_w += 1
                 sel.append(i)
                 keep[i] = True
-        return keep, np.ascontiguousarray(L[:n_w, :n_w])
+        return keep, R[:n_w, :n_w]
 
-    def _dual_active_set(self, q: NDArray[np.float64], l: NDArray[np.float64], u: NDArray[np.float64],
-                         x_unc: NDArray[np.float64], cand_u: NDArray[np.bool_], cand_l: NDArray[np.bool_],
+    def _dual_active_set(self, l: NDArray[np.float64], u: NDArray[np.float64], x_unc: NDArray[np.float64],
+                         Ax_unc: NDArray[np.float64], cand_u: NDArray[np.bool_], cand_l: NDArray[np.bool_],
                          up: NDArray[np.bool_], lo: NDArray[np.bool_], equal: NDArray[np.bool_], tol: float,
                          deadline: float, max_steps: int) -> tuple[NDArray[np.float64], NDArray[np.float64], bool, int]:
         """Goldfarb-Idnani dual active set from a dual-feasible subset of (up, lo); see the class docstring.
@@ -315,128 +384,197 @@ class ActiveSetRefiner:
         Working rows are held as c_i x <= d_i with c_i = s_i a_i (s = +1 at u, -1 at l) and
         multipliers lam_i >= 0 (free for equality rows, l = u); OSQP's y is s * lam.
         """
-        n_c = self._Ad.shape[0]
+        n_c = self._n_c
         H = self._H
         rows = np.flatnonzero(up | lo)
         sign = np.where(up[rows], 1.0, -1.0)
-        bound = np.where(up[rows], u[rows], l[rows])
-        Ax_unc = self._Ad @ x_unc
+        keep, R = self._independent_factor(H[np.ix_(rows, rows)] * np.outer(sign, sign))
+        rows, sign = rows[keep], sign[keep]
+        ws = _WorkingSet(self._Rbuf, self._HWbuf, rows, sign, R, H)
         # Dual-feasible start: drop the most negative multiplier, one at a time, until none
-        # is left (dropping all at once cascades to a much smaller set). The factor of the
-        # guess is kept while dropping: with Z = S^-1 restricted to the dropped columns D,
-        # the multipliers of the kept rows K are lam[K] - Z[K] Z[D]^-1 lam[D] (one solve per
-        # drop instead of one factorisation).
-        keep, L = self._independent_factor(H[rows][:, rows] * np.outer(sign, sign))
-        rows, sign, bound = rows[keep], sign[keep], bound[keep]
-        lam_w = _cho_solve_lower(L, sign * (Ax_unc[rows] - bound)) if rows.size else np.zeros(0)
-        kept = np.ones(rows.size, bool)
-        dropped: list[int] = []
-        Z = np.zeros((rows.size, 0))
-        lam = lam_w
-        while rows.size:
-            neg = np.where(equal[rows] | ~kept, 0.0, -lam)
-            k = int(np.argmax(neg))
-            if neg[k] <= 0.0:
+        # is left (dropping all at once cascades to a much smaller set); each drop is a
+        # downdate of R, not a refactorisation.
+        rhs = sign * (Ax_unc[rows] - np.where(sign > 0, u[rows], l[rows]))
+        lam = ws.solve(rhs)
+        any_equal = bool(equal.any())
+        while ws.n:
+            lam_in = np.where(equal[ws.rows[:ws.n]], 0.0, lam) if any_equal else lam  # equality rows: free sign
+            k = int(lam_in.argmin())
+            if lam_in[k] >= 0.0:
                 break
-            kept[k] = False
-            dropped.append(k)
-            e = np.zeros(rows.size)
-            e[k] = 1.0
-            Z = np.column_stack([Z, _cho_solve_lower(L, e)])
-            lam = lam_w - Z @ np.linalg.solve(Z[dropped], lam_w[dropped])
-            lam[~kept] = 0.0
-        if dropped:
-            rows, sign, bound, lam = rows[kept], sign[kept], bound[kept], lam[kept]
-            L = _cholesky_lower(H[rows][:, rows] * np.outer(sign, sign)) if rows.size else np.zeros((0, 0))
-        # Main loop. The factor lives in the top-left block of a Fortran-ordered buffer, so
-        # adding a row writes one row and the triangular solves read it in place (lda).
-        Lbuf = self._Lbuf
-        n_w = rows.size
-        Lbuf[:n_w, :n_w] = L
-        y_scatter = np.zeros(n_c)
-        y_scatter[rows] = sign * lam
-        Ax = Ax_unc - H @ y_scatter
-        u_open = np.where(cand_u, u, np.inf)  # bounds still to be checked (not in the working set)
-        l_open = np.where(cand_l, l, -np.inf)
-        u_open[rows] = np.inf  # a working row is held at one bound: neither side is a candidate
-        l_open[rows] = -np.inf
-        not_equal = ~equal
+            ws.drop(k)
+            rhs = np.concatenate((rhs[:k], rhs[k + 1:]))
+            lam = ws.solve(rhs)
+        ws.lam[:ws.n] = lam
+        # Violations of the rows not in the working set, as D + [-t; t] with t = sum_i lam_i
+        # s_i H[:, r_i]: D[0] = A x_unc - u (upper side), D[1] = l - A x_unc (lower side),
+        # -inf for a side that is not a candidate or a row in the working set.
+        D = np.stack([np.where(cand_u, Ax_unc - u, -np.inf), np.where(cand_l, l - Ax_unc, -np.inf)])
+        D[:, ws.rows[:ws.n]] = -np.inf
+        side_sign = np.array([[-1.0], [1.0]])
+        ineq = ~equal
+        HW, lam_buf = ws.HW, ws.lam
         steps = 0
         while steps < max_steps:
             if time.perf_counter() > deadline:
                 break
-            viol_u, viol_l = Ax - u_open, l_open - Ax
-            ku, kl = int(np.argmax(viol_u)), int(np.argmax(viol_l))
-            if viol_u[ku] >= viol_l[kl]:
-                p, sp_, v = ku, 1.0, float(viol_u[ku])
-            else:
-                p, sp_, v = kl, -1.0, float(viol_l[kl])
+            n_w = ws.n
+            V = D + side_sign * (HW[:, :n_w] @ lam_buf[:n_w]) if n_w else D
+            idx = int(V.argmax())
+            v = float(V.flat[idx])
             if v <= tol:
-                return self._certify(x_unc, rows, sign, np.where(sign > 0, u[rows], l[rows]), l, u, equal, tol, steps)
+                return self._certify(x_unc, Ax_unc, ws, l, u, equal, tol, steps)
+            side, p = divmod(idx, n_c)
+            s_p = 1.0 if side == 0 else -1.0
             t_p = 0.0
-            Hp = H[p]
-            hpp = float(Hp[p])
+            h_pp = float(H[p, p])
             while True:
                 steps += 1
-                if n_w:
-                    w = _tri_solve(Lbuf[:, :n_w], sp_ * sign * Hp[rows], trans=False)
-                    r = _tri_solve(Lbuf[:, :n_w], w, trans=True)
-                else:
-                    w = r = np.zeros(0)
-                kappa = hpp - float(w @ w)
-                t2 = v / kappa if kappa > DEPENDENT_REL * hpp else np.inf
-                blocking = (r > 0.0) & not_equal[rows]
+                n_w = ws.n
+                w, r = ws.direction(p, s_p)
+                kappa = h_pp - float(w @ w)
+                t2 = v / kappa if kappa > DEPENDENT_REL * h_pp else np.inf
+                lam = lam_buf[:n_w]
+                r_in = r * ineq[ws.rows[:n_w]] if any_equal else r  # equality rows never block
                 t1, k = np.inf, -1
-                if blocking.any():
-                    ratios = np.where(blocking, lam / np.where(blocking, r, 1.0), np.inf)
-                    k = int(np.argmin(ratios))
+                if n_w:
+                    with np.errstate(divide="ignore", invalid="ignore"):
+                        ratios = np.where(r_in > 0.0, lam / r_in, np.inf)  # blocking rows: r_i > 0
+                    k = int(ratios.argmin())
                     t1 = float(ratios[k])
-                if not np.isfinite(min(t1, t2)):
-                    return self._certify(x_unc, rows, sign, np.where(sign > 0, u[rows], l[rows]), l, u, equal,
-                                         tol, steps, feasible_problem=False)
+                if not (t1 < np.inf or t2 < np.inf):
+                    return self._certify(x_unc, Ax_unc, ws, l, u, equal, tol, steps, feasible_problem=False)
                 t = min(t1, t2)
-                y_scatter[:] = 0.0
-                y_scatter[rows] = sign * r
-                Ax = Ax - t * (sp_ * Hp - H @ y_scatter)
-                lam = lam - t * r
+                if n_w:
+                    lam -= t * r
                 t_p += t
                 v -= t * kappa
                 if t2 <= t1:
-                    Lbuf[n_w, :n_w] = w
-                    Lbuf[n_w, n_w] = np.sqrt(kappa)
-                    n_w += 1
-                    rows = np.append(rows, p)
-                    sign = np.append(sign, sp_)
-                    lam = np.append(lam, t_p)
-                    u_open[p], l_open[p] = np.inf, -np.inf
+                    ws.add(p, s_p, w, kappa, t_p)
+                    D[0, p] = D[1, p] = -np.inf
                     break
                 # partial step: row k's multiplier reached zero, drop it and keep adding p
-                j = rows[k]
-                u_open[j] = u[j] if cand_u[j] else np.inf
-                l_open[j] = l[j] if cand_l[j] else -np.inf
-                keep = np.arange(n_w) != k
-                rows, sign, lam = rows[keep], sign[keep], np.maximum(lam[keep], 0.0)
-                n_w -= 1
-                if n_w:
-                    Lbuf[:n_w, :n_w] = _cholesky_lower(H[rows][:, rows] * np.outer(sign, sign))
+                j = int(ws.rows[k])
+                D[0, j] = Ax_unc[j] - u[j] if cand_u[j] else -np.inf
+                D[1, j] = l[j] - Ax_unc[j] if cand_l[j] else -np.inf
+                lam[k] = 0.0
+                ws.drop(k)
                 if steps >= max_steps:
                     break
         return x_unc, np.zeros(n_c), False, steps
 
-    def _certify(self, x_unc: NDArray[np.float64], rows: NDArray[np.int_], sign: NDArray[np.float64],
-                 b: NDArray[np.float64], l: NDArray[np.float64], u: NDArray[np.float64],
-                 equal: NDArray[np.bool_], tol: float, steps: int, feasible_problem: bool = True,
-                 ) -> tuple[NDArray[np.float64], NDArray[np.float64], bool, int]:
-        """Exact KKT solve on the final working set and the certificate check."""
-        n_c = self._Ad.shape[0]
-        x, yW = self._eqp(x_unc, rows, b)
-        y = np.zeros(n_c)
-        y[rows] = yW
-        Ax = self._Ad @ x
+    def _certify(self, x_unc: NDArray[np.float64], Ax_unc: NDArray[np.float64], ws: _WorkingSet,
+                 l: NDArray[np.float64],
+                 u: NDArray[np.float64], equal: NDArray[np.bool_], tol: float, steps: int,
+                 feasible_problem: bool = True) -> tuple[NDArray[np.float64], NDArray[np.float64], bool, int]:
+        """Exact KKT solve on the final working set (with one step of iterative refinement) and the certificate.
+
+        The certificate: every row within ``tol`` of its bounds, every working row at its
+        bound to ``tol`` (complementarity), multipliers of the right sign (to ``tol``);
+        stationarity holds by construction, x = -P^-1 (q + A' y).
+        """
+        n_w = ws.n
+        rows, sign = ws.rows[:n_w].copy(), ws.sign[:n_w].copy()
+        b = np.where(sign > 0, u[rows], l[rows])
+        PW = self._PinvAT[:, rows]
+        y = np.zeros(self._n_c)
+        x = x_unc
+        if n_w:
+            # S lam = C x_unc - d, then refine with the residual C x - d of the computed x
+            lam = ws.solve(sign * (Ax_unc[rows] - b))
+            for _ in range(CERTIFY_REFINEMENTS):
+                x = x_unc - PW @ (sign * lam)
+                lam = lam + ws.solve(sign * ((self._A @ x)[rows] - b))
+            yW = sign * lam
+            x = x_unc - PW @ yW
+            y[rows] = yW
+        Ax = self._A @ x
         finite_u, finite_l = u < OSQP_INFINITY, l > -OSQP_INFINITY
         feasible = bool(np.all(Ax[finite_u] <= u[finite_u] + tol) and np.all(Ax[finite_l] >= l[finite_l] - tol))
-        signs_ok = bool(np.all((sign * yW >= -tol) | equal[rows]))
-        return x, y, feasible and signs_ok and feasible_problem, steps
+        at_bound = bool(np.all(np.abs(Ax[rows] - b) <= tol)) if n_w else True
+        signs_ok = bool(np.all((sign * y[rows] >= -tol) | equal[rows])) if n_w else True
+        return x, y, feasible and at_bound and signs_ok and feasible_problem, steps
+
+
+class _WorkingSet:
+    """The dual active-set method's working set, with its factor kept up to date.
+
+    Holds, for n working rows c_i = s_i a_i: the row indices and signs, the multipliers,
+    the upper Cholesky factor R of S = C P^-1 C' (R'R = S) and the columns s_i H[:, r_i]
+    of the dual Hessian, all in preallocated Fortran buffers (top-left blocks). Adding a
+    row appends a column to R; dropping row k re-triangularises only R's trailing block
+    (Givens rotations, ``scipy.linalg.qr_delete``), so no step refactorises S.
+    """
+
+    __slots__ = ("R", "HW", "rows", "sign", "lam", "n", "_H")
+
+    def __init__(self, Rbuf: NDArray[np.float64], HWbuf: NDArray[np.float64], rows: NDArray[np.int_],
+                 sign: NDArray[np.float64], R: NDArray[np.float64], H: NDArray[np.float64]) -> None:
+        cap = Rbuf.shape[0]
+        n = rows.size
+        self.R, self.HW, self._H = Rbuf, HWbuf, H
+        self.rows = np.zeros(cap, dtype=np.intp)
+        self.sign = np.zeros(cap)
+        self.lam = np.zeros(cap)
+        self.rows[:n], self.sign[:n] = rows, sign
+        self.n = n
+        if n:
+            Rbuf[:n, :n] = R
+            np.multiply(H[rows].T, sign, out=HWbuf[:, :n])  # columns s_i H[:, r_i] (H symmetric)
+
+    def solve(self, b: NDArray[np.float64]) -> NDArray[np.float64]:
+        """S^-1 b for the current working set (two triangular solves)."""
+        if not self.n:
+            return np.zeros(0)
+        Rv = self.R[:, :self.n]
+        return _tri_solve_upper(Rv, _tri_solve_upper(Rv, b, trans=True), trans=False)
+
+    def direction(self, p: int, s_p: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(w, r) with R' w = C P^-1 c_p and r = S^-1 C P^-1 c_p for the row c_p = s_p a_p."""
+        n = self.n
+        if not n:
+            return np.zeros(0), np.zeros(0)
+        Rv = self.R[:, :n]
+        w = _tri_solve_upper(Rv, self.HW[p, :n] if s_p > 0 else -self.HW[p, :n], trans=True)
+        return w, _tri_solve_upper(Rv, w, trans=False)
+
+    def primal_rows(self, Ax_unc: NDArray[np.float64]) -> NDArray[np.float64]:
+        """A x at the current multipliers: A x_unc - sum_i lam_i s_i H[:, r_i]."""
+        if not self.n:
+            return Ax_unc.copy()
+        return Ax_unc - self.HW[:, :self.n] @ self.lam[:self.n]
+
+    def add(self, p: int, s_p: float, w: NDArray[np.float64], kappa: float, lam_p: float) -> None:
+        """Append row p (sign s_p) with multiplier lam_p; w and kappa from :meth:`direction`."""
+        n = self.n
+        self.R[:n, n] = w
+        self.R[n, n] = np.sqrt(kappa)
+        self.HW[:, n] = self._H[p] if s_p > 0 else -self._H[p]
+        self.rows[n], self.sign[n], self.lam[n] = p, s_p, lam_p
+        self.n = n + 1
+
+    def drop(self, k: int) -> None:
+        """Remove working row k: shift the later columns left and re-triangularise R's trailing block."""
+        n = self.n
+        R = self.R
+        m = n - k  # trailing block R[k:n, k:n]
+        if m > 1:
+            if m <= DOWNDATE_REFACTOR_MAX:
+                # small block: factor T'T + rr' (T = R[k+1:n, k+1:n], r = R[k, k+1:n]) directly
+                T = R[k + 1:n, k + 1:n]
+                S = _syrk(1.0, T, trans=1, lower=0)
+                S = _syrk(1.0, R[k:k + 1, k + 1:n], beta=1.0, c=S, trans=1, lower=0, overwrite_c=1)
+                tail = _cholesky_upper(S)
+            else:
+                tail = scipy.linalg.qr_delete(np.eye(m), R[k:n, k:n], 0, 1, which="col",
+                                              overwrite_qr=False, check_finite=False)[1][:m - 1]
+            R[:k, k:n - 1] = R[:k, k + 1:n]
+            R[k:n - 1, k:n - 1] = tail
+            self.HW[:, k:n - 1] = self.HW[:, k + 1:n]
+            self.rows[k:n - 1] = self.rows[k + 1:n]
+            self.sign[k:n - 1] = self.sign[k + 1:n]
+            self.lam[k:n - 1] = self.lam[k + 1:n]
+        self.n = n - 1
 
 
 class OsqpQP:
@@ -499,7 +637,7 @@ class OsqpQP:
     ) -> None:
         self._P_dense = _as_dense(P)
         self._refiner = ActiveSetRefiner(self._P_dense, A, time_limit_s=time_limit_s) if refine else None
-        self._chol = scipy.linalg.cho_factor(self._P_dense)
+        self._L_P = _cholesky_lower(self._P_dense)
         self.skip_if_unconstrained = skip_if_unconstrained
         self.warm_active_set = warm_active_set
         self.cold_active_set = cold_active_set
@@ -507,6 +645,7 @@ class OsqpQP:
         self.kkt_tol = kkt_tol
         self.n = self._P_dense.shape[0]
         self._A = sp.csc_matrix(A)
+        self._AT = self._A.T.tocsr()
         self.n_c = self._A.shape[0]
         if self._A.shape[1] != self.n:
             raise ValueError(f"A has {self._A.shape[1]} columns, P has {self.n}")
@@ -525,12 +664,19 @@ class OsqpQP:
         x0: NDArray[np.float64] | None = None,
         y0: NDArray[np.float64] | None = None,
         x_feasible: NDArray[np.float64] | None = None,
+        y_guess: NDArray[np.float64] | None = None,
     ) -> QPSolution:
         """Update q, l, u, optionally warm start from (x0, y0), solve; never raises on failure.
 
         ``x_feasible`` (a point satisfying the constraints) is passed on to the refinement.
+        ``y_guess``: multipliers (OSQP signs) whose nonzero pattern is the working-set guess
+        of the warm shortcut (``warm_active_set``); default ``y0``. The MPC passes the previous
+        cycle's multipliers unshifted: in a ramp the bounds active at a move index stay active
+        at that index, and this guess needed far fewer active-set steps than the shifted one
+        (``benchmarks/bench_mpc.py``).
         """
-        sol = self._solve(q, l, u, x0=x0, y0=y0, x_feasible=x_feasible)
+        sol = self._solve(q, l, u, x0=x0, y0=y0, x_feasible=x_feasible,
+                          y_guess=y0 if y_guess is None else y_guess)
         self._own_previous = sol.solved
         return sol
 
@@ -543,11 +689,12 @@ class OsqpQP:
         x0: NDArray[np.float64] | None,
         y0: NDArray[np.float64] | None,
         x_feasible: NDArray[np.float64] | None,
+        y_guess: NDArray[np.float64] | None,
     ) -> QPSolution:
         t0 = time.perf_counter()
         q = np.asarray(q, dtype=np.float64)
         if self.skip_if_unconstrained:
-            x_unc = -scipy.linalg.cho_solve(self._chol, q)
+            x_unc = -_cho_solve_lower(self._L_P, q)
             Ax = self._A @ x_unc
             if np.all(Ax <= u) and np.all(Ax >= l):
                 return QPSolution(x=x_unc, y=np.zeros(self.n_c), solved=True,
@@ -559,17 +706,18 @@ class OsqpQP:
         if self.cold_active_set and self._refiner is not None and x0 is None:
             # cold start: the dual active-set method from the unconstrained optimum, within a step
             # budget (OSQP is cheaper when very many rows bind; it takes over past the budget)
-            x_unc = -scipy.linalg.cho_solve(self._chol, q)
-            xr, yr, certified, n_ref = self._refiner.refine(q, l_c, u_c, x_unc, np.zeros(self.n_c),
-                                                            max_steps=COLD_DUAL_STEPS)
+            x_unc = -_cho_solve_lower(self._L_P, q)
+            xl, xu = self._refiner.variable_bounds(l_c, u_c)
+            xr, yr, certified, n_ref = self._refiner.refine(q, l_c, u_c, np.clip(x_unc, xl, xu), None,
+                                                            max_steps=COLD_DUAL_STEPS, pdas_steps=COLD_PDAS_STEPS)
             if certified and self._kkt_ok(xr, yr, q, l, u)[0]:
                 return QPSolution(x=xr, y=yr, solved=True, iterations=0,
                                   status=f"solved exactly from the unconstrained optimum ({n_ref} active-set steps)",
                                   solve_time_s=time.perf_counter() - t0,
                                   objective=_objective(self._P_dense, q, xr))
         if (self.warm_active_set and self.warm_starting and self._refiner is not None and self._own_previous
-                and x0 is not None and y0 is not None):
-            xr, yr, certified, n_ref = self._refiner.refine(q, l_c, u_c, x0, y0, x_feasible)
+                and x0 is not None and y_guess is not None):
+            xr, yr, certified, n_ref = self._refiner.refine(q, l_c, u_c, x0, y_guess, x_feasible)
             if certified and self._kkt_ok(xr, yr, q, l, u)[0]:
                 return QPSolution(x=xr, y=yr, solved=True, iterations=0,
                                   status=f"solved exactly from the previous active set ({n_ref} active-set steps)",
@@ -625,7 +773,7 @@ class OsqpQP:
             return False, f"primal violation {viol:.2e}"
         if y is not None:
             grad = self._P_dense @ x + q
-            dual = float(np.max(np.abs(grad + self._A.T @ y)))
+            dual = float(np.max(np.abs(grad + self._AT @ y)))
             gscale = 1.0 + float(np.max(np.abs(q)))
             if dual > self.kkt_tol * gscale:
                 return False, f"dual residual {dual:.2e}"

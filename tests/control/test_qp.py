@@ -82,3 +82,35 @@ def test_osqp_failure_is_reported_not_solved() -> None:
     P, q, A, l, u = _instance(11, 8, 4, 30.0)
     sol = OsqpQP(P, A, max_iter=1, skip_if_unconstrained=False).solve(q, l, u)
     assert not sol.solved and "maximum iterations" in sol.status
+
+
+def test_working_set_downdate_matches_direct_factor() -> None:
+    """Adding and dropping rows keeps R'R equal to S = H[W, W] (signed) formed directly, small and large blocks."""
+    from rtmd.control.qp import DOWNDATE_REFACTOR_MAX, _WorkingSet
+
+    rng = np.random.default_rng(4)
+    n, n_c = 90, 120
+    M = rng.normal(size=(n_c, n))
+    H = M @ M.T / n  # a dual Hessian of full rank n (rows beyond n would be dependent)
+    cap = n + 1
+    Rbuf, HWbuf = np.zeros((cap, cap), order="F"), np.zeros((n_c, cap), order="F")
+    rows0 = np.arange(70)
+    sign0 = rng.choice([-1.0, 1.0], size=rows0.size)
+    S0 = H[np.ix_(rows0, rows0)] * np.outer(sign0, sign0)
+    ws = _WorkingSet(Rbuf, HWbuf, rows0, sign0, np.linalg.cholesky(S0).T, H)
+    trailing = []
+    for k in (0, 3, 40, -1, 10):  # -1: the last row
+        k = ws.n - 1 if k < 0 else k
+        trailing.append(ws.n - k)
+        ws.drop(k)
+    assert max(trailing) > DOWNDATE_REFACTOR_MAX >= min(t for t in trailing if t > 1)  # both downdate paths
+    for p in (80, 85):  # add rows through the direction/add path
+        w, _ = ws.direction(p, -1.0)
+        ws.add(p, -1.0, w, float(H[p, p] - w @ w), 0.0)
+    rows, sign = ws.rows[:ws.n], ws.sign[:ws.n]
+    S = H[np.ix_(rows, rows)] * np.outer(sign, sign)
+    R = Rbuf[:ws.n, :ws.n]
+    np.testing.assert_allclose(np.triu(R).T @ np.triu(R), S, atol=1e-10 * np.abs(S).max())
+    np.testing.assert_allclose(HWbuf[:, :ws.n], H[:, rows] * sign, rtol=0, atol=0)
+    b = rng.normal(size=ws.n)
+    np.testing.assert_allclose(S @ ws.solve(b), b, atol=1e-9)
