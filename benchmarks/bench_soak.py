@@ -75,6 +75,18 @@ action = "heaters_off"
 """
 
 
+def with_safety_time_scale(cfg: Path, time_scale: float) -> None:
+    """Give the daemon's safety layer the soak's time scale (its current-lag tolerance in wall time).
+
+    ``safety.time_scale`` is not derived from ``service.time_scale`` by the daemon yet
+    (docs/safety.md, "Integration"); the matrix config has no ``[safety]`` table, so one is appended.
+    """
+    text = cfg.read_text()
+    if "[safety]" in text:
+        raise SystemExit(f"{cfg} already has a [safety] table: set time_scale = {time_scale:g} in it")
+    cfg.write_text(text + f"[safety]\ntime_scale = {time_scale}\n")
+
+
 def rss_mb(pid: int) -> float:
     """Resident set size of a process, MB (VmRSS)."""
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
@@ -103,6 +115,7 @@ def main() -> int:
             raise SystemExit(f"station did not start: {station.text()[-2000:]}")
         time.sleep(POLL_WALL_S)
     cfg = write_daemon_config(state, port, args.time_scale, recipe="soak", recipes_dir=state / "recipes")
+    with_safety_time_scale(cfg, args.time_scale)
     daemon = ChildProcess([sys.executable, "-m", "rtmd.cli", "run", "--config", str(cfg), "--time-scale",
                            f"{args.time_scale:g}", "--allow-root"], state / "daemon0.log", child_env())
     wall0 = time.monotonic()
@@ -178,7 +191,8 @@ def main() -> int:
         f"then hold, {args.plant_days:g} plant days in {wall / 60:.1f} min of wall time;",
         f"benign disturbances every 1-3 plant h after a {WARMUP_S / HOUR_S:g} h warm-up: "
         f"{disturbances['ambient']} ambient steps ({AMBIENT_RANGE_C[0]:g}..{AMBIENT_RANGE_C[1]:g} C), "
-        f"{disturbances['noise']} noise bursts ({NOISE_BURST_FACTOR:g}x for {NOISE_BURST_S / 60:g} min).", "",
+        f"{disturbances['noise']} noise bursts ({NOISE_BURST_FACTOR:g}x for {NOISE_BURST_S / 60:g} min); "
+        f"safety layer at `time_scale = {args.time_scale:g}` (docs/safety.md, \"Windows in ticks and in wall time\").", "",
         "| figure | start | end |", "|---|---|---|",
         f"| daemon RSS (VmRSS), MB (after 1 plant h / at the end) | {rss_start:.1f} | {rss_end:.1f} |",
         f"| control cycle wall time p99, ms (first / last {P99_WINDOW_S / HOUR_S:g} plant h of the hold) "

@@ -2,9 +2,11 @@
 the margins of normal runs, and the cost of one supervision tick.
 
 Run: .venv/bin/python benchmarks/safety_margins.py   (about a minute on one core)
+     .venv/bin/python benchmarks/safety_margins.py --frozen-only   (the frozen-sensor figures, a second)
 """
 from __future__ import annotations
 
+import argparse
 import sys
 import time
 from pathlib import Path
@@ -14,6 +16,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from rtmd.mold import reference_mold  # noqa: E402
+from rtmd.safety.frozen import chance_repeat_probability, expected_false_frozen_alarms  # noqa: E402
 from rtmd.safety.interlocks import Supervisor  # noqa: E402
 from rtmd.safety.runaway import derive_runaway_window, mold_thermal_dynamics, step_response_lumped  # noqa: E402
 from rtmd.safety.settings import SafetySettings  # noqa: E402
@@ -21,7 +24,36 @@ from tests.safety.bench import StationBench  # noqa: E402
 from tests.safety.test_normal_runs import S1_SHORT  # noqa: E402
 
 
+#: The reference mold's sensor noise and the contract's reporting step, C (shared/spec).
+SENSOR_NOISE_C, REPORT_STEP_C = 0.1, 0.1
+#: Quieter channels than the reference mold's, to show where the argument stops holding, C.
+QUIETER_NOISE_C = (0.05, 0.02)
+#: The soak's length (plant s) and supervision tick (s); channels judged.
+SOAK_S, SOAK_TICK_S, N_CHANNELS = 1.5 * 86400.0, 10.0, 14
+
+
+def frozen_figures() -> None:
+    """Chance repeats of a live channel for the frozen-sensor windows (docs/safety.md)."""
+    rows = [("60 s at the 10 s tick (old)", 7), ("60 ticks (60 s at 1 s, 600 s at 10 s)", 61)]
+    windows = SOAK_S / SOAK_TICK_S * N_CHANNELS
+    for name, n in rows:
+        p = chance_repeat_probability(n, noise_sigma_c=SENSOR_NOISE_C, resolution_c=REPORT_STEP_C)
+        e = expected_false_frozen_alarms(n, windows, noise_sigma_c=SENSOR_NOISE_C, resolution_c=REPORT_STEP_C)
+        print(f"frozen window {name}: {n} readings, chance repeat {p:.3g} per tick and channel "
+              f"(sigma {SENSOR_NOISE_C} C, step {REPORT_STEP_C} C); over {SOAK_S / 86400:g} plant days x "
+              f"{N_CHANNELS} channels at {SOAK_TICK_S:g} s: {e:.3g} expected")
+    for sig in QUIETER_NOISE_C:
+        p = chance_repeat_probability(rows[-1][1], noise_sigma_c=sig, resolution_c=REPORT_STEP_C)
+        print(f"  61 readings with sigma {sig} C: {p:.3g} per tick and channel")
+
+
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--frozen-only", action="store_true", help="print only the frozen-sensor figures")
+    args = ap.parse_args()
+    frozen_figures()
+    if args.frozen_only:
+        return
     mold = reference_mold()
     s = SafetySettings()
     dyn = mold_thermal_dynamics(mold)

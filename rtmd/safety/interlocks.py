@@ -307,8 +307,9 @@ class Supervisor:
         self.runaway_band_c = float(s.runaway_band_c or self.window.offset_c)
         #: fastest plausible rise of a reading, C/s (the sensors may outrun the mean by runaway_margin)
         self.max_rate_c_per_s = s.runaway_margin * dyn.installed_power_w / dyn.heat_capacity_j_k
-        self.current_window_s = 2.0 * s.pwm_cycle_s
-        longest = max(self.window_s + s.rise_average_s, s.frozen_window_s, self.current_window_s)
+        self.current_window_s = s.current_window_s
+        self.frozen_span_s = s.frozen_span_s
+        longest = max(self.window_s + s.rise_average_s, self.frozen_span_s, self.current_window_s)
         cap = int(math.ceil(longest / s.tick_s)) + HISTORY_MARGIN_TICKS
         self._hist = _Ring(cap, {"temp": self.n_ch, "duty": self.n_h, "power": 1, "tmean": 1, "on": 1})
         self._book = AlarmBook()
@@ -498,8 +499,8 @@ class Supervisor:
     def _dynamic_checks(self, t: float, view: _View,
                         present: dict[AlarmKey, str], healthy: NDArray[np.bool_]) -> None:
         s, dyn = self.settings, self.dynamics
-        # frozen: bit-identical for frozen_window_s while the heaters near it work
-        fz = _since(view, t - s.frozen_window_s)
+        # frozen: bit-identical over the frozen span (>= frozen_min_ticks ticks) while the heaters near it work
+        fz = _since(view, t - self.frozen_span_s)
         if fz is not None:
             _, h = fz
             temp, duty, on = h["temp"], h["duty"], h["on"][:, 0]
@@ -508,7 +509,7 @@ class Supervisor:
             identical = np.all(temp == temp[-1], axis=0) & np.all(np.isfinite(temp), axis=0)
             for i in np.flatnonzero(identical & working & self.fitted):
                 present[(AlarmCode.SENSOR_STUCK, self.sensor_ids[i])] = (
-                    f"{self._sensor_name(i)}: frozen at {temp[-1, i]:.1f} C for {s.frozen_window_s:g} s "
+                    f"{self._sensor_name(i)}: frozen at {temp[-1, i]:.1f} C for {self.frozen_span_s:g} s "
                     f"while its heaters work")
         win = _since(view, t - self.window_s)
         if win is None:

@@ -7,7 +7,11 @@ sensor lag 5 s). Units: temperatures C, times s (plant/station seconds), duties
 and fractions 0..1, currents as a fraction of a heater's rated current, voltage V.
 
 Windows that the mold's dynamics fix (loop break / runaway) default to ``None``
-and are derived by :func:`rtmd.safety.runaway.derive_runaway_window`.
+and are derived by :func:`rtmd.safety.runaway.derive_runaway_window`. Two windows
+depend on the supervision tick and the time scale as well as on plant time
+(:attr:`SafetySettings.frozen_span_s`, :attr:`SafetySettings.current_window_s`):
+a frozen sensor needs a minimum number of identical readings, and the heater
+currents lag the commanded duties by a wall-time delay as well as by PWM cycles.
 """
 from __future__ import annotations
 
@@ -31,7 +35,10 @@ class SafetySettings(BaseModel):
     sensor_min_c, sensor_max_c : valid measuring range, C (contract: -50..400).
     unfitted_channels : channel ids not fitted in this run (never alarmed, never counted).
     min_healthy_control : control continues while at least this many control sensors are healthy.
-    frozen_window_s : a reading bit-identical for this long while its heaters work is stuck, s.
+    frozen_window_s : a reading bit-identical for this long while its heaters work is stuck, s
+        (plant time; the window used is :attr:`frozen_span_s`, at least ``frozen_min_ticks`` ticks).
+    frozen_min_ticks : the frozen window spans at least this many supervision ticks (61 readings
+        at 60): a live 0.1 C-quantised channel with 0.1 C noise repeats 6 readings by chance.
     stuck_max_change_c : a reading changing less than this over the runaway window while its
         heaters work and the other control sensors rise as expected is stuck, C.
     stuck_min_duty : the heaters near a sensor "work" when their mean duty is at least this.
@@ -40,6 +47,12 @@ class SafetySettings(BaseModel):
         the elapsed time) from the last accepted value is an implausible jump, C.
     heartbeat_timeout_s : the station's heartbeat not advancing for this long is stale data, s.
     pwm_cycle_s : the station's PWM cycle, s (contract: 2 s); currents are means over one cycle.
+    current_lag_pwm_cycles : the currents may lag the commanded duties by this many PWM cycles
+        (the station reports the last completed cycle: a change shows fully within two).
+    current_lag_wall_s : and by this much wall time besides (the write's round trip, the station's
+        scan, a busy simulator), s of wall time; ``time_scale`` turns it into plant time.
+    time_scale : plant seconds per wall second of the run supervised (1 on a real mold; a bench's
+        time scale, as ``service.time_scale``).
     supply_voltage_v : heater supply voltage, V (contract: 230 V).
     open_min_duty : open-circuit check applies while the duty is above this (contract: 20 %).
     current_near_zero_fraction : a current below this fraction of the rated current is "near 0".
@@ -71,12 +84,16 @@ class SafetySettings(BaseModel):
     unfitted_channels: tuple[str, ...] = ()
     min_healthy_control: int = Field(default=4, ge=1, le=64)
     frozen_window_s: float = Field(default=60.0, ge=10.0, le=3600.0)
+    frozen_min_ticks: int = Field(default=60, ge=2, le=3600)
     stuck_max_change_c: float = Field(default=0.3, ge=0.05, le=10.0)
     stuck_min_duty: float = Field(default=0.2, ge=0.01, le=1.0)
     neighbour_radius_mm: float = Field(default=120.0, ge=10.0, le=2000.0)
     jump_limit_c: float = Field(default=3.0, ge=0.5, le=100.0)
     heartbeat_timeout_s: float = Field(default=3.0, ge=1.0, le=60.0)
     pwm_cycle_s: float = Field(default=2.0, ge=0.1, le=60.0)
+    current_lag_pwm_cycles: int = Field(default=2, ge=1, le=20)
+    current_lag_wall_s: float = Field(default=0.5, ge=0.0, le=10.0)
+    time_scale: float = Field(default=1.0, gt=0.0, le=10000.0)
     supply_voltage_v: float = Field(default=230.0, ge=12.0, le=690.0)
     open_min_duty: float = Field(default=0.2, ge=0.05, le=1.0)
     current_near_zero_fraction: float = Field(default=0.1, ge=0.01, le=0.5)
@@ -120,6 +137,24 @@ class SafetySettings(BaseModel):
         if len(set(self.unfitted_channels)) != len(self.unfitted_channels):
             raise ValueError("unfitted_channels has duplicates")
         return self
+
+    @property
+    def frozen_span_s(self) -> float:
+        """The frozen-sensor window, plant s: ``frozen_window_s`` or ``frozen_min_ticks`` ticks, the longer.
+
+        A truly frozen reading is reported this long (plus at most one tick) after it froze, while
+        its heaters work; the false-alarm argument for the tick count is in ``docs/safety.md``.
+        """
+        return max(self.frozen_window_s, self.frozen_min_ticks * self.tick_s)
+
+    @property
+    def current_window_s(self) -> float:
+        """How far back the heater-current checks look at the commanded duties, plant s.
+
+        ``current_lag_pwm_cycles`` PWM cycles (plant time) plus ``current_lag_wall_s`` of wall time
+        at ``time_scale``: at S = 100 a 20 ms write latency is already one 2 s PWM cycle.
+        """
+        return self.current_lag_pwm_cycles * self.pwm_cycle_s + self.current_lag_wall_s * self.time_scale
 
 
 def load_safety_settings(data: dict | None = None) -> SafetySettings:

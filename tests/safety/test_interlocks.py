@@ -339,3 +339,132 @@ def test_bad_input_is_rejected_naming_the_field(warm):
     sv.evaluate(inp)
     with pytest.raises(ValueError, match="does not advance"):
         sv.evaluate(inp)
+
+
+# ------------------------------------------ tick-count and wall-time windows (synthetic steady hold)
+from drivers.station import InputSnapshot  # noqa: E402
+from rtmd.mold import reference_mold  # noqa: E402
+from rtmd.safety.interlocks import SupervisionInput, Supervisor  # noqa: E402
+from rtmd.safety.settings import SafetySettings  # noqa: E402
+
+#: The daemon's supervision tick on the benches and the soak, plant s.
+BENCH_TICK_S = 10.0
+#: The contract's reporting step and the reference mold's sensor noise, C.
+RESOLUTION_C, NOISE_C = 0.1, 0.1
+#: A steady hold right on a reporting step: the worst case for a chance repeat of readings.
+HOLD_C = 150.0
+#: Duty of every heater during the synthetic hold: the heaters "work" (>= stuck_min_duty 20 %)
+#: while the commanded power stays under the loop-break threshold (50 % of installed).
+HOLD_DUTY = 0.3
+
+
+def _tick_settings(**kw) -> SafetySettings:
+    return SafetySettings(tick_s=BENCH_TICK_S, heartbeat_timeout_s=2 * BENCH_TICK_S, **kw)
+
+
+def _input(sv: Supervisor, t: float, readings, duties, currents, enabled: bool = True) -> SupervisionInput:
+    n = len(readings)
+    snap = InputSnapshot(temperatures_c=np.asarray(readings, dtype=float), status=(ChannelStatus.OK,) * n,
+                         fault_mask=0, currents_a=np.asarray(currents, dtype=float), heartbeat=int(t) % 65536,
+                         watchdog_tripped=False, contactor_closed=enabled, estop_pressed=False, enabled=enabled)
+    return SupervisionInput(t_s=t, snapshot=snap, duties=np.asarray(duties, dtype=float), enabled=enabled)
+
+
+def _steady_hold(sv: Supervisor, n_ticks: int, *, seed: int, freeze: dict[int, int] | None = None):
+    """Verdicts of a steady hold: 0.1 C-quantised readings with 0.1 C noise, every heater at HOLD_DUTY.
+
+    ``freeze``: channel -> tick index from which its reading stays at the value read then.
+    """
+    rng = np.random.default_rng(seed)
+    duties = np.full(sv.n_h, HOLD_DUTY)
+    currents = duties * sv.rated_a               # the station's mean over a completed PWM cycle
+    held: dict[int, float] = {}
+    out = []
+    for k in range(n_ticks):
+        y = np.round((HOLD_C + rng.normal(0.0, NOISE_C, sv.n_ch)) / RESOLUTION_C) * RESOLUTION_C
+        for ch, k0 in (freeze or {}).items():
+            if k >= k0:
+                y[ch] = held.setdefault(ch, y[ch])
+        out.append(sv.evaluate(_input(sv, BENCH_TICK_S * (k + 1), y, duties, currents)))
+    return out
+
+
+def _stuck_sensors(verdicts) -> set[str]:
+    return {a.source for v in verdicts for a in v.alarms if a.code is AlarmCode.SENSOR_STUCK}
+
+
+def test_live_quantised_sensors_do_not_trip_at_a_10_s_tick():
+    # 1000 ticks (2.8 plant h) of a steady hold: with the old 60 s window (7 readings) a live
+    # channel repeats by chance (P ~ 1e-3 per tick and channel, docs/safety.md); 60 ticks never
+    n = 1000
+    old = Supervisor(_tick_settings(frozen_min_ticks=2), reference_mold())
+    assert old.frozen_span_s == 60.0
+    assert len(_stuck_sensors(_steady_hold(old, n, seed=1))) >= 3     # the soak's false alarms
+    sv = Supervisor(_tick_settings(), reference_mold())
+    assert sv.frozen_span_s == 600.0
+    verdicts = _steady_hold(sv, n, seed=1)
+    assert _stuck_sensors(verdicts) == set() and not any(v.heaters_off for v in verdicts)
+
+
+def test_truly_frozen_sensor_trips_within_its_documented_span_at_a_10_s_tick():
+    sv = Supervisor(_tick_settings(), reference_mold())
+    k0 = 70                                       # frozen from the reading at tick 70 (700 s) on
+    verdicts = _steady_hold(sv, k0 + 70, seed=2, freeze={3: k0})
+    k, v = first(verdicts, AlarmCode.SENSOR_STUCK, "T4")
+    assert k is not None, "a frozen T4 was never reported"
+    after_s = (k - k0) * BENCH_TICK_S
+    # reported once the span (600 s) holds only frozen readings; a live reading may equal the frozen
+    # one by chance just before the freeze (a tick or two earlier), never later than the span
+    assert sv.frozen_span_s - 2 * BENCH_TICK_S <= after_s <= sv.frozen_span_s, after_s
+    assert 3 in v.masked_sensors and _stuck_sensors(verdicts) == {"T4"} and not v.heaters_off
+
+
+def _duty_step(sv: Supervisor, u_from: float, u_to: float, lag_s: float, *, stuck: int | None = None,
+               n_after: int = 8):
+    """Hold ``u_from``, write ``u_to`` at t_w (the daemon evaluates at the write, as ControlLoop._write
+    does), then ticks 5 s after the write and every tick on. The reported currents follow the new
+    duties ``lag_s`` plant s after the write; heater ``stuck`` keeps drawing the old current."""
+    n = sv.n_h
+    y = np.full(sv.n_ch, HOLD_C)
+    old, new = np.full(n, u_from), np.full(n, u_to)
+    out, t = [], 0.0
+    for _ in range(12):                           # settle on u_from
+        t += BENCH_TICK_S
+        out.append(sv.evaluate(_input(sv, t, y + 0.1 * (len(out) % 2), old, old * sv.rated_a)))
+    t_w = t + 3.0
+    out.append(sv.evaluate(_input(sv, t_w, y, old, old * sv.rated_a)))   # the write closes the interval
+    times = [t_w + 5.0 + BENCH_TICK_S * k for k in range(n_after)]
+    for k, tk in enumerate(times):
+        cur = (new if tk - t_w >= lag_s else old) * sv.rated_a
+        if stuck is not None:
+            cur[stuck] = u_from * sv.rated_a[stuck]
+        out.append(sv.evaluate(_input(sv, tk, y + 0.1 * (k % 2), new, cur)))
+    return out[13:], [tk - t_w for tk in times]
+
+
+def _codes(verdicts, code) -> set[str]:
+    return {a.source for v in verdicts for a in v.alarms if a.code is code}
+
+
+@pytest.mark.parametrize("u_from, u_to, code", [(0.0, 0.5, AlarmCode.HEATER_OPEN),
+                                                (0.5, 0.0, AlarmCode.HEATER_STUCK_ON)])
+def test_current_lag_at_a_high_time_scale_is_no_heater_fault(u_from, u_to, code):
+    # the soak's burst at S = 100: currents that follow a duty step 0.2 s of wall time (20 plant s)
+    # plus the PWM cycles late; within the wall-time tolerance (0.5 s) they are no fault
+    lag_s = 20.0 + 2 * PWM_CYCLE_S
+    plant_only = Supervisor(_tick_settings(current_lag_wall_s=0.0, time_scale=100.0), reference_mold())
+    assert _codes(_duty_step(plant_only, u_from, u_to, lag_s)[0], code)      # two PWM cycles: false alarm
+    sv = Supervisor(_tick_settings(time_scale=100.0), reference_mold())
+    verdicts, _ = _duty_step(sv, u_from, u_to, lag_s)
+    assert not _codes(verdicts, code) and not any(v.heaters_off for v in verdicts)
+
+
+def test_stuck_on_heater_still_trips_once_the_lag_tolerance_has_passed():
+    # U12 keeps drawing current after its duty went to 0: a trip on the first tick whose current
+    # window (two PWM cycles + 0.5 wall s at S = 100 = 54 plant s) holds only the zero duty
+    sv = Supervisor(_tick_settings(time_scale=100.0), reference_mold())
+    verdicts, after = _duty_step(sv, 0.5, 0.0, 2 * PWM_CYCLE_S, stuck=11)
+    k, v = first(verdicts, AlarmCode.HEATER_STUCK_ON, "U12")
+    assert k is not None and v.heaters_off
+    assert after[k] >= sv.current_window_s and after[k] < sv.current_window_s + BENCH_TICK_S
+    assert _codes(verdicts, AlarmCode.HEATER_STUCK_ON) == {"U12"}

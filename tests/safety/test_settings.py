@@ -26,3 +26,24 @@ def test_inconsistent_combinations_are_refused():
         load_safety_settings({"deviation_warning_s": 600.0, "deviation_alarm_s": 300.0})
     with pytest.raises(SafetySettingsError, match="current_near_zero_fraction"):
         load_safety_settings({"open_min_duty": 0.1, "current_near_zero_fraction": 0.2})
+
+
+def test_frozen_span_is_the_longer_of_the_plant_window_and_the_tick_count():
+    # 60 s and 60 ticks agree at the 1 s tick; at 10 s the tick count wins (600 s, 61 readings);
+    # an explicit longer plant window still wins over the count
+    assert load_safety_settings().frozen_span_s == 60.0
+    ten = {"tick_s": 10.0, "heartbeat_timeout_s": 20.0}
+    assert load_safety_settings(ten).frozen_span_s == 600.0
+    assert load_safety_settings({**ten, "frozen_window_s": 900.0}).frozen_span_s == 900.0
+    assert load_safety_settings({**ten, "frozen_min_ticks": 30}).frozen_span_s == 300.0
+    with pytest.raises(SafetySettingsError, match="safety.frozen_min_ticks"):
+        load_safety_settings({"frozen_min_ticks": 1})
+
+
+def test_current_window_adds_wall_time_lag_at_the_time_scale():
+    # two 2 s PWM cycles, plus 0.5 s of wall time: 0.5 plant s at S = 1, 50 plant s at S = 100
+    assert load_safety_settings().current_window_s == pytest.approx(4.5)
+    assert load_safety_settings({"time_scale": 100.0}).current_window_s == pytest.approx(54.0)
+    assert load_safety_settings({"current_lag_wall_s": 0.0, "current_lag_pwm_cycles": 3}).current_window_s == 6.0
+    with pytest.raises(SafetySettingsError, match="safety.time_scale"):
+        load_safety_settings({"time_scale": 0.0})
