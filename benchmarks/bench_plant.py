@@ -5,8 +5,8 @@ Run: ``OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_plant.py [--reso
 The duties follow S1's reference with a proportional law on the mean sensor
 temperature, changed every 200 s as the controller would, so the factorization
 reuse is the same as in a closed loop. Also reports the heating headroom of
-full power at 100 C and 180 C, and the time-step error of the paper grid's
-coarser internal step (largest sensor difference against the 20 s step over S1).
+full power at 100 C and 180 C, and the time-step error of each integrator and
+step (open loop, against TR-BDF2 at a 10 s step).
 """
 from __future__ import annotations
 
@@ -18,12 +18,20 @@ import tracemalloc
 
 import numpy as np
 
-from rtmd.plant.thermal import PlantSettings, ThermalPlant
+from rtmd.plant.thermal import DEFAULT_MAX_SUBSTEP_S, PlantSettings, ThermalPlant
 
 S1_DURATION_S = 20_000.0
 TS_S = 200.0
 RAMP_C_PER_S = 2.0 / 60.0
 GAIN_PER_K = 0.3  # duty per K of error of the proportional follower
+#: Time-step accuracy run: seeded random duties in this range, one draw per Ts, against this fine step.
+ACCURACY_SEED = 1
+ACCURACY_DUTY_RANGE = (0.2, 1.0)
+REFERENCE_SUBSTEP_S = 10.0
+#: Configurations timed and checked: (integrator, internal step s); None = the plant's default step.
+CONFIGS: tuple[tuple[str, float | None], ...] = (
+    ("tr-bdf2", None), ("tr-bdf2", 100.0), ("backward-euler", 20.0), ("backward-euler", 100.0),
+)
 
 
 def s1_reference(t_s: float, start_c: float) -> float:
@@ -36,9 +44,9 @@ def s1_reference(t_s: float, start_c: float) -> float:
     return min(180.0, 120.0 + RAMP_C_PER_S * (t_s - 10_000.0))
 
 
-def run_s1(resolution: str, max_substep_s: float | None, solver: str = "cholmod") -> tuple[dict, np.ndarray]:
-    """One S1 run; returns its figures and the true sensor temperatures (C) every Ts."""
-    kw = {"linear_solver": solver}
+def run_s1(resolution: str, integrator: str, max_substep_s: float | None, solver: str) -> dict:
+    """One S1 run with the proportional follower; returns its wall time and memory figures."""
+    kw: dict = {"linear_solver": solver, "integrator": integrator}
     if max_substep_s is not None:
         kw["max_substep_s"] = max_substep_s
     tracemalloc.start()
@@ -46,23 +54,48 @@ def run_s1(resolution: str, max_substep_s: float | None, solver: str = "cholmod"
     plant = ThermalPlant(settings=PlantSettings(resolution=resolution, **kw))
     build_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    trajectory = []
     while plant.time_s < S1_DURATION_S - 1e-9:
         err = s1_reference(plant.time_s + TS_S, 23.0) - float(np.mean(plant.readings()[:6]))
         plant.step(np.full(20, float(np.clip(0.15 + GAIN_PER_K * err, 0.0, 1.0))), TS_S)
-        trajectory.append(plant.true_sensor_temperatures())
     run_s = time.perf_counter() - t0
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     return {
-        "resolution": resolution, "solver": solver, "cells": plant.grid.n_cells,
+        "resolution": resolution, "integrator": integrator, "solver": solver, "cells": plant.grid.n_cells,
         "substep_s": plant.settings.max_substep_s,
         "build_s": round(build_s, 2), "s1_wall_s": round(run_s, 2),
         "real_time_factor": round(S1_DURATION_S / run_s, 0),
         "peak_traced_mb": round(peak / 2**20, 1),
         "max_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
-        "final_mean_c": round(float(np.mean(plant.true_sensor_temperatures())), 2),
-    }, np.array(trajectory)
+    }
+
+
+def open_loop_trajectory(resolution: str, integrator: str, substep_s: float) -> np.ndarray:
+    """True sensor temperatures (C) every Ts over S1's length under seeded random duties (open loop).
+
+    Open loop, so that two step sizes see the same input and differ only by the
+    time-stepping error (the follower above would feed that error back).
+    """
+    rng = np.random.default_rng(ACCURACY_SEED)
+    plant = ThermalPlant(settings=PlantSettings(resolution=resolution, integrator=integrator,
+                                                max_substep_s=substep_s))
+    out = []
+    for _ in range(int(S1_DURATION_S / TS_S)):
+        plant.step(rng.uniform(*ACCURACY_DUTY_RANGE, plant.n_heaters), TS_S)
+        out.append(plant.true_sensor_temperatures())
+    return np.array(out)
+
+
+def time_step_errors(resolution: str, configs: list[tuple[str, float]]) -> list[dict]:
+    """Largest and mean |T - T_ref| (C) over the 14 sensors and 100 Ts, against TR-BDF2 at a fine step."""
+    ref = open_loop_trajectory(resolution, "tr-bdf2", REFERENCE_SUBSTEP_S)
+    rows = []
+    for integrator, h in configs:
+        d = np.abs(open_loop_trajectory(resolution, integrator, h) - ref)
+        rows.append({"resolution": resolution, "integrator": integrator, "substep_s": h,
+                     "reference": f"tr-bdf2 {REFERENCE_SUBSTEP_S:g} s",
+                     "max_error_c": round(float(d.max()), 3), "mean_error_c": round(float(d.mean()), 4)})
+    return rows
 
 
 def headroom() -> dict:
@@ -82,25 +115,18 @@ def headroom() -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--resolutions", nargs="+", default=["test", "paper"])
-    ap.add_argument("--paper-substep", type=float, default=100.0,
-                    help="internal step at paper resolution, s (the test grid uses the default 20 s)")
     ap.add_argument("--solvers", nargs="+", default=["cholmod"], choices=["cholmod", "superlu"],
                     help="step-matrix factorizations to time (rtmd.plant.factorization)")
+    ap.add_argument("--no-accuracy", action="store_true", help="skip the time-step error runs")
     args = ap.parse_args()
-    rows, out = [], {}
-    for solver in args.solvers:
-        for res in args.resolutions:
-            row, traj = run_s1(res, None, solver)
-            rows.append(row)
-            if res == "paper":
-                row_coarse, traj_coarse = run_s1(res, args.paper_substep, solver)
-                rows.append(row_coarse)
-                out["paper_substep_error_c"] = {
-                    "substep_s": args.paper_substep,
-                    "max_abs_sensor_difference_vs_default_c": round(float(np.max(np.abs(traj_coarse - traj))), 3),
-                }
-    out.update({"s1": rows, "headroom": headroom()})
-    print(json.dumps(out, indent=2))
+    rows, errors = [], []
+    for res in args.resolutions:
+        for solver in args.solvers:
+            for integrator, h in CONFIGS:
+                rows.append(run_s1(res, integrator, h, solver))
+        if not args.no_accuracy:
+            errors += time_step_errors(res, [(i, h or DEFAULT_MAX_SUBSTEP_S) for i, h in CONFIGS])
+    print(json.dumps({"s1": rows, "time_step_error": errors, "headroom": headroom()}, indent=2))
 
 
 if __name__ == "__main__":
