@@ -44,7 +44,7 @@ import asyncio
 import math
 import signal
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Awaitable, Callable
 
@@ -68,6 +68,7 @@ from drivers.station import (
 )
 from rtmd import __version__
 from rtmd.control.base import ControlInputs, Controller, build_controller
+from rtmd.daemon.applied_duties import AppliedDuties
 from rtmd.daemon.checkpoint import Checkpoint, read_checkpoint, resume_decision, write_checkpoint
 from rtmd.daemon.config import DaemonConfig, safety_settings_for
 from rtmd.daemon.metrics import DaemonMetrics
@@ -116,6 +117,8 @@ INTERLOCK_CODES = tuple(c.value for c in AlarmCode) + DAEMON_ALARM_CODES
 BUS_ERROR_KINDS = tuple(c.__name__ for c in (StationError, StationConnectionError, StationTimeout,
                                              StationProtocolError, StationExceptionReply, StaleDataError,
                                              StationValueError))
+#: Tolerance of a cycle-grid comparison, in periods (float rounding of plant times).
+GRID_EPS = 1e-6
 #: Longest wall time any single station call may take before the daemon gives up on it, s.
 STATION_CALL_GUARD_WALL_S = 10.0
 #: Plant seconds an operator reset's own evaluation is placed after the last supervision tick
@@ -294,9 +297,10 @@ class ControlLoop:
         self.cycle_no = 0
         self.u_prev = np.zeros(N_HEATERS)          # duties written last
         self.manual_duties: NDArray[np.float64] | None = None
-        self._u_integral = np.zeros(N_HEATERS)     # integral of applied duty since the last cycle, duty s
-        self._u_since_t: float | None = None       # start of the current duty integration window
-        self._u_last_t: float | None = None        # time of the last duty change
+        #: duties really applied since the observer's last period (None before startup)
+        self.applied: AppliedDuties | None = None
+        self._obs_t: float | None = None           # plant time the observer's state is at
+        self._last_cp: Checkpoint | None = None    # the checkpoint written last
         self.last_snapshot: InputSnapshot | None = None
         self.last_estimate: Any = None
         self.last_reference_c: float | None = None
@@ -325,7 +329,8 @@ class ControlLoop:
         self._seen(snap, t_s)
         self.notifier.ready(f"rtmd {__version__}: first read ok")
         self.ready = True
-        self._u_since_t = self._u_last_t = t_s
+        self.applied = AppliedDuties(t_s, np.zeros(N_HEATERS))
+        self._obs_t = t_s
         self._resume_or_idle(t_s, snap)
         if self.mode in ("auto", "manual"):
             await self._write(t_s, self.u_prev)  # a resumed run continues with the checkpoint's duties
@@ -344,13 +349,15 @@ class ControlLoop:
             self.resume_reason = decision.reason
         if decision.resume and cp is not None:
             try:
-                self._restore(cp)
+                self._restore(cp, t_s)
                 return
             except (ValueError, KeyError, TypeError, OSError) as err:
                 self.resume_reason = f"checkpoint could not be restored ({err}): starting idle"
                 self.runner, self.recipe = None, None
                 self.observer = self.c.build_observer()
                 self.controller = self.c.build_controller()
+                self.applied = AppliedDuties(t_s, np.zeros(N_HEATERS))
+                self._obs_t, self.resumed_cycle_t_s = t_s, None
         if cp is not None and cp.faulted:
             self.alarms[ALARM_PREVIOUS_FAULT] = cp.fault_reason or "fault"
         if cp is not None:
@@ -358,7 +365,9 @@ class ControlLoop:
         self.mode = "idle"
         self._init_observer(snap, np.zeros(N_HEATERS))
 
-    def _restore(self, cp: Checkpoint) -> None:
+    def _restore(self, cp: Checkpoint, t_s: float) -> None:
+        """Resume ``cp`` at plant time ``t_s``: recipe, observer, controller, run, and the duties applied
+        over the downtime (the checkpoint's until the heaters went off, then none) for the observer."""
         assert cp.recipe is not None and cp.recipe_state is not None and cp.run_id is not None
         recipe = Recipe.from_dict(cp.recipe_definition, source="checkpoint") \
             if cp.recipe_definition is not None else self._load_recipe(cp.recipe)
@@ -367,6 +376,13 @@ class ControlLoop:
         if cp.observer_state is None:
             raise ValueError("checkpoint has no observer state")
         self.observer.set_state(cp.observer_state)
+        obs_t = float(cp.t_s if cp.extra.get("observer_t_s") is None else cp.extra["observer_t_s"])
+        applied = AppliedDuties.from_dict(cp.extra["applied_duties"]) if cp.extra.get("applied_duties") \
+            else AppliedDuties(obs_t, cp.duties)
+        # a clean stop switched the heaters off and said when; after a kill the station held the
+        # last duties until its own watchdog dropped them
+        t_off = float(cp.extra.get("heaters_off_t_s", cp.t_s + self.cfg.station.watchdog_timeout_s))
+        applied.set(min(t_off, t_s), np.zeros(N_HEATERS))
         if cp.controller_state is not None:
             self.controller.set_state(cp.controller_state)
         self.recorder.resume_run(cp.run_id)
@@ -376,6 +392,7 @@ class ControlLoop:
         self.manual_duties = None if cp.manual_duties is None else np.asarray(cp.manual_duties, dtype=float)
         self.mode = cp.mode
         self._next_sample_t = None
+        self.applied, self._obs_t, self.resumed_cycle_t_s = applied, obs_t, obs_t
         self._restore_safety(cp)
         self.recorder.add_event(cp.t_s, "resumed", {"reason": self.resume_reason})
 
@@ -411,8 +428,10 @@ class ControlLoop:
                 self._off_confirmed = True
         except StationError as err:
             log.error("heaters_off_failed_at_shutdown", error=str(err))
+        t_off = self._now(self._now_hint())
         if before_close is not None:
             await before_close()
+        self._mark_heaters_off_in_checkpoint(t_off)
         if self.recorder.run_id is not None:
             self.recorder.add_event(self._now_hint(), "stopped", {"reason": reason})
             self.recorder.mark_stopped(reason)
@@ -424,7 +443,26 @@ class ControlLoop:
         log.info("daemon_stopped", reason=reason)
 
     def _now_hint(self) -> float:
-        return self.last_cycle_ok_t if self.last_cycle_ok_t is not None else 0.0
+        """The latest plant time the loop was given (last cycle or supervision evaluation), s."""
+        t = self.last_cycle_ok_t if self.last_cycle_ok_t is not None else 0.0
+        return max(t, self._last_sup_t) if math.isfinite(self._last_sup_t) else t
+
+    def _mark_heaters_off_in_checkpoint(self, t_off_s: float) -> None:
+        """At a clean stop: the last checkpoint again, saying when the heaters went off, plant s (for a
+        resume's observer: the checkpoint's duties were applied until then, nothing after)."""
+        cp = self._last_cp
+        if cp is None or cp.mode not in ("auto", "manual"):
+            return
+        self._write_checkpoint(cp.t_s, replace(cp, extra={**cp.extra, "heaters_off_t_s": t_off_s}))
+
+    def next_resumed_cycle_t(self, t_s: float) -> float | None:
+        """Plant time of the first cycle after a resume at ``t_s``: the next point of the checkpoint's
+        cycle grid at least one Ts after its last cycle (None if nothing was resumed)."""
+        grid = self.resumed_cycle_t_s
+        if grid is None:
+            return None
+        k = max(1, math.ceil((t_s - grid) / self.Ts_s - GRID_EPS))
+        return grid + k * self.Ts_s
 
     # ---- helpers -------------------------------------------------------------
     def _seen(self, snap: InputSnapshot, t_s: float) -> None:
@@ -450,21 +488,20 @@ class ControlLoop:
         return load_recipe(name)
 
     def _note_duties(self, t_s: float, u: NDArray[np.float64]) -> None:
-        """Account the duties in force until now, then switch to ``u`` (for the observer's u_applied)."""
-        if self._u_last_t is not None:
-            self._u_integral += self.u_prev * max(0.0, t_s - self._u_last_t)
-        self._u_last_t = t_s
+        """From ``t_s`` on, ``u`` is applied (for the observer's inputs)."""
+        if self.applied is not None:
+            self.applied.set(t_s, u)
         self.u_prev = u
 
-    def _applied_since_last_cycle(self, t_s: float) -> NDArray[np.float64]:
-        """Mean duties applied since the last cycle (time-weighted over manual writes and trips)."""
-        assert self._u_since_t is not None and self._u_last_t is not None
-        span = t_s - self._u_since_t
-        total = self._u_integral + self.u_prev * max(0.0, t_s - self._u_last_t)
-        u = total / span if span > 0 else self.u_prev.copy()
-        self._u_integral = np.zeros(N_HEATERS)
-        self._u_since_t = self._u_last_t = t_s
-        return np.clip(u, 0.0, 1.0)
+    def _applied_periods(self, t_s: float) -> NDArray[np.float64]:
+        """(n, 20) mean duties applied over each control period since the observer's state, n >= 1.
+
+        n is the number of whole periods since then (1 on the grid; more after skipped cycles or a
+        resumed downtime), each a time-weighted mean over manual writes, trips and the downtime.
+        """
+        assert self.applied is not None and self._obs_t is not None
+        n = max(1, round((t_s - self._obs_t) / self.Ts_s))
+        return self.applied.period_means(t_s, n)
 
     async def _heaters_off_io(self) -> None:
         await self._guarded(self.station.write_duties, np.zeros(N_HEATERS))
@@ -723,10 +760,20 @@ class ControlLoop:
         mode_at_start = self.mode
         valid = self._usable(snap)  # the station's status and the safety layer's failed sensors
         readings = snap.temperatures_c
-        u_applied = self._applied_since_last_cycle(t_s)
+        u_periods = self._applied_periods(t_s)
+        if len(u_periods) > 1:
+            log.info("observer_propagated", periods=len(u_periods) - 1, since_t_s=self._obs_t, t_s=t_s)
+
+        def observe() -> Any:
+            # periods without a cycle: the model alone, with the duties applied over each (Eq. Kalman1-2)
+            self.observer.propagate(u_periods[:-1])
+            return self.observer.update(readings[self.control_idx], u_periods[-1], valid[self.control_idx])
+
         # the numerics run in a worker thread so the supervision keeps its period meanwhile
-        est = await asyncio.to_thread(self.observer.update, readings[self.control_idx], u_applied,
-                                      valid[self.control_idx])
+        est = await asyncio.to_thread(observe)
+        self.applied.restart(t_s)  # type: ignore[union-attr]
+        self._obs_t = t_s
+        self.resumed_cycle_t_s = None
         self.last_estimate = est
         state = None
         result = None
@@ -848,11 +895,14 @@ class ControlLoop:
             controller_state=self.controller.get_state(),
             manual_duties=None if self.manual_duties is None else self.manual_duties.tolist(),
             mold_fingerprint=self.mold_fingerprint, controller=self.c.controller_name, wall=self.wall(),
-            extra={"safety_alarms": [a.to_dict() for a in self.supervisor.alarms]})
+            extra={"safety_alarms": [a.to_dict() for a in self.supervisor.alarms], "observer_t_s": self._obs_t,
+                   "applied_duties": None if self.applied is None else self.applied.to_dict()})
 
     def _write_checkpoint(self, t_s: float, cp: Checkpoint | None = None) -> None:
+        cp = cp if cp is not None else self._checkpoint(t_s)
         try:
-            write_checkpoint(self.cfg.checkpoint.path, cp if cp is not None else self._checkpoint(t_s))
+            write_checkpoint(self.cfg.checkpoint.path, cp)
+            self._last_cp = cp
         except OSError as err:
             log.error("checkpoint_failed", error=str(err))
 
@@ -1049,8 +1099,13 @@ class ExplicitClockDriver:
         return float(self.model.time_s)
 
     async def start(self) -> None:
-        """Run the loop's startup at the station's time."""
+        """Run the loop's startup at the station's time, then the first cycle: now, or on a resumed
+        run at the next point of the checkpoint's cycle grid."""
         await self.loop.startup(self.t_s)
+        resumed = self.loop.next_resumed_cycle_t(self.t_s)
+        if resumed is not None:
+            self._next_cycle_t = resumed
+            return
         await self.loop.control_cycle(self.t_s)
         self._next_cycle_t = self.t_s + self.loop.Ts_s
 
@@ -1143,13 +1198,11 @@ class Daemon:
         return float(g) if g is not None else DEFAULT_MISFIRE_FRACTION * self.loop.Ts_s / self.time_scale
 
     def first_cycle_delay_wall_s(self) -> float:
-        """Wall seconds from now to the first control cycle: 0, or on a resumed run the rest of the
-        period in progress on the checkpoint's grid (so the observer propagates whole periods)."""
-        grid = self.loop.resumed_cycle_t_s
-        if grid is None:
-            return 0.0
-        ahead = (grid - self.plant_time()) % self.loop.Ts_s
-        return ahead / self.time_scale
+        """Wall seconds from now to the first control cycle: 0, or on a resumed run the time to the
+        next point of the checkpoint's cycle grid (so the observer propagates whole periods)."""
+        now = self.plant_time()
+        t_next = self.loop.next_resumed_cycle_t(now)
+        return 0.0 if t_next is None else max(0.0, t_next - now) / self.time_scale
 
     def build_jobs(self) -> dict[str, PeriodicJob]:
         """The two plant-rate jobs (not started): ``control_cycle`` and ``supervision``."""

@@ -25,6 +25,20 @@ while every measured channel is valid; when some are masked the time-varying
 recursion runs from the stationary covariance, and the fixed gain returns as
 soon as all channels are valid again.
 
+Periods without a reading (cycles that did not run, a daemon restarted from a
+checkpoint after a downtime): :meth:`PerturbationObserver.propagate` applies
+steps 1 and 2 alone, once per missed period, with the duties applied over each
+(heaters off during a downtime). This is the Kalman filter's own answer to
+missing measurements (the posterior of a step without data is its prediction),
+so the next :meth:`~PerturbationObserver.update` corrects a prior that is at the
+right time and whose covariance has grown by C_q per missed period: the
+measured outputs are pulled to the readings, and the unmeasured virtual nodes
+and the perturbations follow the model's cool-down instead of being held at
+their values of the last cycle. Re-initialising from the readings instead would
+assume a steady state (wrong after a cool-down) and drop the perturbation
+estimate. After a propagation the time-varying recursion runs until the
+covariance is back within :data:`STATIONARY_RETURN_RTOL` of the stationary one.
+
 Units: readings C; the state holds rises above ``ambient_c`` in K, duties
 0..1 and the perturbation powers (W for the ROMs of :mod:`rtmd.model.rom`).
 """
@@ -47,6 +61,7 @@ __all__ = [
     "DEFAULT_P0_OUTPUT_K2",
     "DEFAULT_P0_PERTURBATION",
     "DETECTABILITY_TOL",
+    "STATIONARY_RETURN_RTOL",
 ]
 
 #: Model uncertainty of the one-step output prediction, K^2 per step (diagonal of C_q on Y_t):
@@ -63,6 +78,8 @@ DEFAULT_P0_OUTPUT_K2 = 2.0 ** 2
 DEFAULT_P0_PERTURBATION = 100.0 ** 2
 #: Modes of A_m with modulus above 1 - this are checked for detectability (PBH test).
 DETECTABILITY_TOL = 1e-9
+#: After a propagation, the stationary gain returns once ||P - P_ss|| <= this x ||P_ss|| (Frobenius).
+STATIONARY_RETURN_RTOL = 1e-3
 #: State keys of :meth:`PerturbationObserver.get_state`.
 _STATE_KEYS = ("x", "x_prev", "P", "ambient_c", "n_states", "measured")
 
@@ -154,6 +171,7 @@ class PerturbationObserver:
         self._x: NDArray[np.float64] | None = None
         self._x_prev: NDArray[np.float64] | None = None
         self._P: NDArray[np.float64] | None = None
+        self._off_stationary = False  # a propagation moved P off P_ss: time-varying until it is back
         self.estimate: ObserverEstimate | None = None
 
     # ------------------------------------------------------------ helpers
@@ -282,6 +300,7 @@ class PerturbationObserver:
             S = G @ P0p @ G.T + R
             p = P0p @ G.T @ sla.solve(S, z[ok] - H[ok] @ x_u, assume_a="pos")
         x = np.concatenate([x_u + x_p @ p, p])
+        self._off_stationary = False
         self._x = x
         self._x_prev = x.copy()
         self._P = self._P_ss.copy() if self._P_ss is not None else self._P0.copy()
@@ -291,6 +310,35 @@ class PerturbationObserver:
         """Prior X~ for the next update (Eq. Kalman1), without changing the observer."""
         self._require_init()
         return self._A @ self._x + self._B @ self._check_duties(u_applied, "u_applied")
+
+    def propagate(self, u_periods: ArrayLike) -> ObserverEstimate:
+        """Periods without readings: steps 1 and 2 (Eqs. Kalman1, Kalman2) alone, once per row.
+
+        Parameters
+        ----------
+        u_periods : (n, n_u) duties applied over each missed period, in order, 0..1 (n may be 0).
+
+        Returns
+        -------
+        ObserverEstimate
+            The prediction after the last period (no innovation: every reading is reported invalid).
+        """
+        self._require_init()
+        assert self._x is not None and self._P is not None
+        U = np.asarray(u_periods, dtype=float)
+        if U.ndim != 2 or U.shape[1] != self.model.n_inputs:
+            raise ValueError(f"u_periods must have shape (n, {self.model.n_inputs}), got {U.shape}")
+        for k in range(U.shape[0]):
+            u = self._check_duties(U[k], f"u_periods[{k}]")
+            self._x_prev = self._x
+            self._x = self._A @ self._x + self._B @ u                        # Eq. Kalman1
+            self._P = self._A @ self._P @ self._A.T + self.cq                # Eq. Kalman2
+        if U.shape[0] and self._K_ss is not None:
+            self._off_stationary = True
+        if not (np.all(np.isfinite(self._x)) and np.all(np.isfinite(self._P))):
+            raise FloatingPointError("PerturbationObserver: non-finite state after the propagation")
+        ok = np.zeros(self.n_meas, dtype=bool)
+        return self._make_estimate(np.zeros(self.n_meas), ok)
 
     def update(self, z_c: ArrayLike, u_applied: ArrayLike, valid: ArrayLike | None = None) -> ObserverEstimate:
         """One observer cycle: predict with the duties of the last period, correct with the valid readings.
@@ -312,7 +360,7 @@ class PerturbationObserver:
         x_prior = self._A @ self._x + self._B @ u                       # Eq. Kalman1
         innovation = z - self._H @ x_prior
         all_valid = bool(ok.all())
-        if self._K_ss is not None and all_valid:
+        if self._K_ss is not None and all_valid and not self._off_stationary:
             x_post = x_prior + self._K_ss @ innovation                   # Eq. Kalman4 (stationary gain)
             assert self._P_ss is not None
             P_post = self._P_ss
@@ -330,6 +378,9 @@ class PerturbationObserver:
                 x_post, P_post = x_prior, P_prior
         if not (np.all(np.isfinite(x_post)) and np.all(np.isfinite(P_post))):
             raise FloatingPointError("PerturbationObserver: non-finite state after the update")
+        if self._off_stationary and self._P_ss is not None and \
+                np.linalg.norm(P_post - self._P_ss) <= STATIONARY_RETURN_RTOL * np.linalg.norm(self._P_ss):
+            self._off_stationary = False
         self._x_prev = self._x
         self._x = x_post
         self._P = P_post
@@ -341,7 +392,8 @@ class PerturbationObserver:
         self._require_init()
         assert self._x is not None and self._x_prev is not None and self._P is not None
         return {"x": self._x.tolist(), "x_prev": self._x_prev.tolist(), "P": self._P.tolist(),
-                "ambient_c": self.ambient_c, "n_states": self.n_states, "measured": self.measured.tolist()}
+                "ambient_c": self.ambient_c, "n_states": self.n_states, "measured": self.measured.tolist(),
+                "off_stationary": self._off_stationary}
 
     def set_state(self, state: dict) -> None:
         """Restore a snapshot of :meth:`get_state`; refuses one of another model or sensor set."""
@@ -367,5 +419,6 @@ class PerturbationObserver:
                 and np.isfinite(amb)):
             raise ValueError("observer state contains non-finite values")
         self._x, self._x_prev, self._P = x, x_prev, P
+        self._off_stationary = bool(state.get("off_stationary", False))  # absent in older checkpoints
         self.ambient_c = amb
         self._make_estimate(np.zeros(self.n_meas), np.ones(self.n_meas, dtype=bool))

@@ -204,3 +204,69 @@ def test_bad_inputs_rejected(aug: AugmentedModel) -> None:
 def test_steady_state_refused_when_perturbations_undetectable(aug: AugmentedModel) -> None:
     with pytest.raises(ValueError, match="not detectable from outputs"):
         PerturbationObserver(aug, measured=[0, 1, 2], steady_state=True, ambient_c=AMBIENT_C)
+
+
+#: Periods a resumed observer missed (50 min of downtime at Ts = 200 s, heaters off).
+MISSED_PERIODS = 15
+
+
+def test_resume_after_missed_periods_propagates_instead_of_one_ts(aug: AugmentedModel) -> None:
+    """A converged observer, then MISSED_PERIODS periods of cool-down without readings: propagating
+    them (Eqs. Kalman1-2 per period, heaters off) before the update lands on the plant; treating the
+    gap as one Ts with the last duties (the old resume) is off by kelvins at the virtual nodes and
+    in the perturbations; re-initialising from the readings assumes a steady state."""
+    n_p = aug.n_perturbations
+    p_true = np.full(n_p, -100.0)  # an unmodelled heat loss the observer has estimated
+    u = np.full(20, 0.1)
+    x = steady_state(aug, u, p_true)
+    obs = PerturbationObserver(aug, ambient_c=AMBIENT_C)
+    obs.initialize(aug.C_m[CTRL] @ x + AMBIENT_C, u)
+    for _ in range(40):
+        x = aug.A_m @ x + aug.B_m @ u
+        obs.update(aug.C_m[CTRL] @ x + AMBIENT_C, u)
+    assert np.abs(obs.estimate.y_rise_k - aug.C_m @ x).max() < 0.01  # converged before the downtime
+    state = obs.get_state()
+    for _ in range(MISSED_PERIODS):
+        x = aug.A_m @ x  # heaters off: the truth cools down
+    z = aug.C_m[CTRL] @ x + AMBIENT_C
+    y = aug.C_m @ x
+
+    def fresh() -> PerturbationObserver:
+        o = PerturbationObserver(aug, ambient_c=AMBIENT_C)
+        o.set_state(state)
+        return o
+
+    one_ts = fresh().update(z, u)
+    honest_obs = fresh()
+    pred = honest_obs.propagate(np.zeros((MISSED_PERIODS - 1, 20)))
+    assert not pred.valid.any() and np.all(np.isnan(pred.innovation_c))
+    # the covariance grew by C_q per missed period (the output and perturbation blocks)
+    assert np.trace(honest_obs.covariance) > 2.0 * np.trace(np.asarray(state["P"]))
+    honest = honest_obs.update(z, np.zeros(20))
+    reinit = PerturbationObserver(aug, ambient_c=AMBIENT_C).initialize(z, np.zeros(20))
+    err = {name: np.abs(e.y_rise_k - y)[6:].max() for name, e in
+           [("one_ts", one_ts), ("honest", honest), ("reinit", reinit)]}
+    assert err["honest"] < 0.05 and err["one_ts"] > 20 * err["honest"] and err["reinit"] > 10 * err["honest"], err
+    np.testing.assert_allclose(honest.perturbation, p_true, atol=1.0)
+    assert np.abs(one_ts.perturbation - p_true).max() > 100.0
+
+
+def test_propagation_is_the_open_loop_model_and_the_stationary_gain_returns(aug: AugmentedModel) -> None:
+    u = np.full(20, 0.2)
+    x = steady_state(aug, u)
+    obs = PerturbationObserver(aug, ambient_c=AMBIENT_C, steady_state=True)
+    obs.initialize(aug.C_m[CTRL] @ x + AMBIENT_C, u)
+    us = duty_sequence(5, 3)
+    est = obs.propagate(us)
+    xt = x.copy()
+    for k in range(5):
+        xt = aug.A_m @ xt + aug.B_m @ us[k]
+    np.testing.assert_allclose(est.x_m, xt, atol=1e-9)
+    assert obs.get_state()["off_stationary"]
+    for _ in range(300):
+        xt = aug.A_m @ xt + aug.B_m @ u
+        obs.update(aug.C_m[CTRL] @ xt + AMBIENT_C, u)
+    assert not obs.get_state()["off_stationary"]  # back on the DARE gain once P has converged
+    assert obs.propagate(np.zeros((0, 20))).x_m.shape == xt.shape  # zero periods: nothing changes
+    with pytest.raises(ValueError, match=r"u_periods must have shape \(n, 20\)"):
+        obs.propagate(np.zeros(20))
