@@ -77,17 +77,16 @@ def _random_case(rom: AugmentedModel, seed: int):
     return x, x_prev, ref, u_prev, umax, rng
 
 
-@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(seed=st.integers(0, 2**31 - 1), variant=st.sampled_from(["standard", "extended", "symmetric"]),
-       rate=st.sampled_from([None]), power=st.sampled_from([None, 5000.0]))
+       rate=st.sampled_from([None, 0.05, 0.3]), power=st.sampled_from([None, 5000.0]))
 def test_osqp_and_hildreth_mpc_agree(mold: Mold, rom: AugmentedModel, seed: int, variant: str,
                                      rate: float | None, power: float | None) -> None:
-    # Rate-limited instances are left out: there the exact refinement can stall on degenerate
-    # working sets (dependent box and rate rows) and the Hildreth controller then falls back.
+    # Rate-limited instances included: box and rate rows of a heater are dependent when both bind.
     x, x_prev, ref, u_prev, umax, _ = _random_case(rom, seed)
     out = {}
     for solver in ("osqp", "hildreth"):
-        s = ControllerSettings(solver=solver, rate_limit=rate, power_limit_w=power, hildreth_max_sweeps=300)
+        s = ControllerSettings(solver=solver, rate_limit=rate, power_limit_w=power, hildreth_max_sweeps=100)
         out[solver] = build_controller(variant, mold, rom, s).step(_inputs(rom, x, x_prev, ref, u_prev, umax))
     a, b = out["osqp"], out["hildreth"]
     assert a.status == b.status == "solved"
