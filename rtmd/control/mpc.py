@@ -26,7 +26,11 @@ total power, then the rate limit (which is a comfort constraint: at step 0 it is
 relaxed for a heater whose Umax dropped, for a mirror pair whose previous duties
 differ by more than twice the limit, or entirely when ramping down at the limit
 cannot reach the power limit; the message says so). In the symmetric variant a
-pair's Umax is the smaller of the two (a failed heater switches its partner off).
+pair's Umax is the smaller of the two; a failed heater (Umax 0) is released from its
+pair instead: its row of S is zero (its duty is exactly 0) and its partner keeps the
+pair's column to itself, so it can still heat. S, and with it P, A and the solver,
+then change: the controller builds one QP structure per set of released heaters
+(once, when a heater fails) and keeps it.
 """
 from __future__ import annotations
 
@@ -60,11 +64,14 @@ MPCVariant = Literal["standard", "extended", "symmetric"]
 POWER_MARGIN_REL = 1e-12
 
 
-def symmetry_matrix(n_inputs: int, pairs: list[tuple[int, int]]) -> tuple[NDArray[np.float64], NDArray[np.int_]]:
+def symmetry_matrix(n_inputs: int, pairs: list[tuple[int, int]], released: tuple[int, ...] = ()
+                    ) -> tuple[NDArray[np.float64], NDArray[np.int_]]:
     """S (n_inputs x n_v) with U = S v, one column per mirror pair (Eq. Sym_numeration).
 
     Heaters in no pair get a column of their own. Columns are ordered by their
-    lowest heater index. Returns (S, column_of_heater).
+    lowest heater index. A heater in ``released`` (a failed heater whose partner
+    works) has a zero row (its duty is 0) and ``column_of_heater`` -1; its pair's
+    column then drives the partner alone. Returns (S, column_of_heater).
     """
     col = -np.ones(n_inputs, dtype=int)
     groups: list[list[int]] = []
@@ -84,7 +91,28 @@ def symmetry_matrix(n_inputs: int, pairs: list[tuple[int, int]]) -> tuple[NDArra
         groups.append(members)
     S = np.zeros((n_inputs, len(groups)))
     S[np.arange(n_inputs), col] = 1.0
+    for h in released:
+        if h not in partner or partner[h] in released:
+            raise ValueError(f"heater {h} cannot be released: it needs a mirror partner that is not released")
+        S[h] = 0.0
+        col[h] = -1
     return S, col
+
+
+@dataclass(frozen=True)
+class _QPStructure:
+    """What depends on S: the QP's constant matrices and the solver set up on them."""
+
+    S: NDArray[np.float64]
+    column_of_heater: NDArray[np.int_]
+    T: NDArray[np.float64]
+    P: NDArray[np.float64]
+    A: sp.csc_matrix
+    Kr: NDArray[np.float64]
+    Kx: NDArray[np.float64]
+    Ku: NDArray[np.float64]
+    rated_v: NDArray[np.float64]
+    solver: OsqpQP | HildrethQP
 
 
 @dataclass(frozen=True)
@@ -97,6 +125,7 @@ class MPCProblem:
     x_e : extended state [dX_m; Y_m], K. ref_rise : (Np,) reference rises, K.
     u_prev : previous duties. lo0, hi0 : (n_v,) bounds applied to the first move.
     ambient_c : the estimate's ambient, C. notes : relaxations made this cycle.
+    released : heaters released from their mirror pair (symmetric variant, failed heaters).
     """
 
     q: NDArray[np.float64]
@@ -109,6 +138,7 @@ class MPCProblem:
     hi0: NDArray[np.float64]
     ambient_c: float
     notes: tuple[str, ...]
+    released: tuple[int, ...] = ()
 
 
 class MPCController:
@@ -148,60 +178,85 @@ class MPCController:
             qv = settings.q_virtual_weight if settings.q_virtual_weight is not None else settings.q_weight
             q_out = np.concatenate([np.full(len(ctrl), settings.q_weight), np.full(len(aux), qv)])
         self.output_indices = np.asarray(out_idx, dtype=int)
-        if variant == "symmetric":
-            self.S, self.column_of_heater = symmetry_matrix(m, list(mold.mirror_pairs))
-        else:
-            self.S, self.column_of_heater = np.eye(m), np.arange(m)
-        nv, nc, Np = self.S.shape[1], self.nc, self.horizon
+        self._pairs = list(mold.mirror_pairs) if variant == "symmetric" else []
+        self._partner = {i: j for a, b in self._pairs for i, j in ((a, b), (b, a))}
+        S0, _ = symmetry_matrix(m, self._pairs) if variant == "symmetric" else (np.eye(m), None)
+        nv, nc, Np = S0.shape[1], self.nc, self.horizon
         self.n_v = nv
         self.ext = extended_model(model)
         self.prediction = prediction_matrices(self.ext, Np)
         rows = self.prediction.output_rows(self.output_indices)
         self._qd = np.tile(q_out, Np)
         self._Gc = self.prediction.G_blocked(nc)  # (Np n_y, nc m)
-        D = np.eye(nc) - np.eye(nc, k=-1)
-        self.T = np.kron(D, self.S)  # dU = T z - E0 u_prev
+        self._D = np.eye(nc) - np.eye(nc, k=-1)
         self._E0 = np.zeros((nc * m, m))
         self._E0[:m] = np.eye(m)
-        Gs, Fs = self._Gc[rows], self.prediction.F[rows]
-        M = Gs @ self.T
-        Mq = M.T * self._qd
-        r = settings.r_weight
-        P = Mq @ M + r * (self.T.T @ self.T)
-        if settings.split_weight > 0:
-            centre = np.eye(m) - np.full((m, m), 1.0 / m)
-            P = P + settings.split_weight * np.kron(np.eye(nc), self.S.T @ centre @ self.S)
-        self.P = 0.5 * (P + P.T)
-        # q(X_e, Ref, u_prev) = -Kr Ref + Kx X_e - Ku u_prev  (from J/2 with Y = Fs X_e + Gs dU)
-        self._Kr = Mq
-        self._Kx = Mq @ Fs
-        self._Ku = Mq @ Gs @ self._E0 + r * (self.T.T @ self._E0)
-        self._Fs, self._Gs, self._rows = Fs, Gs, rows
-        # Constraint rows: bounds on z (nc nv), rate rows for k >= 1 ((nc-1) nv), power rows (nc) as fractions of the limit.
-        self.rated_v = self.S.T @ self.rated_w
-        blocks = [sp.identity(nc * nv, format="csr")]
+        self._Fs, self._Gs, self._rows = self.prediction.F[rows], self._Gc[rows], rows
         self._has_rate = settings.rate_limit is not None and nc > 1
-        if self._has_rate:
-            blocks.append(sp.csr_matrix(np.kron(D, np.eye(nv))[nv:]))
-        # power rows scaled by the limit (bound 1) so every constraint row is O(1) for the solvers
-        blocks.append(sp.csr_matrix(np.kron(np.eye(nc), self.rated_v[None, :] / self.power_limit_w)))
-        self.A = sp.vstack(blocks, format="csc")
         n_rate = (nc - 1) * nv if self._has_rate else 0
         self._slices = (slice(0, nc * nv), slice(nc * nv, nc * nv + n_rate),
                         slice(nc * nv + n_rate, nc * nv + n_rate + nc))
-        self._solver: OsqpQP | HildrethQP
+        self._structures: dict[tuple[int, ...], _QPStructure] = {}
+        self._released: tuple[int, ...] = ()
+        self._use_structure(())
+        self._plan: NDArray[np.float64] | None = None  # (nc, nv)
+        self._dual: NDArray[np.float64] | None = None
+
+    def _build_structure(self, released: tuple[int, ...]) -> _QPStructure:
+        """P, A, the q gains and the solver for U = S v with the heaters ``released`` from their pairs."""
+        settings, m, nc = self.settings, self.n_inputs, self.nc
+        if self.variant == "symmetric":
+            S, col = symmetry_matrix(m, self._pairs, released)
+        else:
+            S, col = np.eye(m), np.arange(m)
+        nv = S.shape[1]
+        T = np.kron(self._D, S)  # dU = T z - E0 u_prev
+        M = self._Gs @ T
+        Mq = M.T * self._qd
+        r = settings.r_weight
+        P = Mq @ M + r * (T.T @ T)
+        if settings.split_weight > 0:
+            centre = np.eye(m) - np.full((m, m), 1.0 / m)
+            P = P + settings.split_weight * np.kron(np.eye(nc), S.T @ centre @ S)
+        P = 0.5 * (P + P.T)
+        # q(X_e, Ref, u_prev) = -Kr Ref + Kx X_e - Ku u_prev  (from J/2 with Y = Fs X_e + Gs dU)
+        Ku = Mq @ self._Gs @ self._E0 + r * (T.T @ self._E0)
+        # Constraint rows: bounds on z (nc nv), rate rows for k >= 1 ((nc-1) nv), power rows (nc)
+        rated_v = S.T @ self.rated_w
+        blocks = [sp.identity(nc * nv, format="csr")]
+        if self._has_rate:
+            blocks.append(sp.csr_matrix(np.kron(self._D, np.eye(nv))[nv:]))
+        # power rows scaled by the limit (bound 1) so every constraint row is O(1) for the solvers
+        blocks.append(sp.csr_matrix(np.kron(np.eye(nc), rated_v[None, :] / self.power_limit_w)))
+        A = sp.vstack(blocks, format="csc")
+        solver: OsqpQP | HildrethQP
         if settings.solver == "osqp":
-            self._solver = OsqpQP(
-                self.P, self.A, eps_abs=settings.osqp_eps_abs, eps_rel=settings.osqp_eps_rel,
+            solver = OsqpQP(
+                P, A, eps_abs=settings.osqp_eps_abs, eps_rel=settings.osqp_eps_rel,
                 time_limit_s=settings.osqp_time_limit_s, max_iter=settings.osqp_max_iter,
                 polishing=settings.osqp_polishing, warm_starting=settings.warm_start,
                 refine=settings.refine_exact, cold_active_set=settings.warm_start,
             )
         else:
-            self._solver = HildrethQP(self.P, self.A, max_sweeps=settings.hildreth_max_sweeps,
-                                      tol=settings.hildreth_tol, refine=settings.refine_exact)
-        self._plan: NDArray[np.float64] | None = None  # (nc, nv)
-        self._dual: NDArray[np.float64] | None = None
+            solver = HildrethQP(P, A, max_sweeps=settings.hildreth_max_sweeps,
+                                tol=settings.hildreth_tol, refine=settings.refine_exact)
+        return _QPStructure(S=S, column_of_heater=col, T=T, P=P, A=A, Kr=Mq, Kx=Mq @ self._Fs, Ku=Ku,
+                            rated_v=rated_v, solver=solver)
+
+    def _use_structure(self, released: tuple[int, ...]) -> None:
+        """Switch to the QP structure of ``released`` (built on first use, then kept)."""
+        st = self._structures.get(released)
+        if st is None:
+            st = self._structures[released] = self._build_structure(released)
+        self._released = released
+        self.S, self.column_of_heater, self.T, self.P, self.A = st.S, st.column_of_heater, st.T, st.P, st.A
+        self._Kr, self._Kx, self._Ku, self.rated_v = st.Kr, st.Kx, st.Ku, st.rated_v
+        self._solver = st.solver
+
+    def released_heaters(self, umax: NDArray[np.float64]) -> tuple[int, ...]:
+        """Failed heaters (Umax 0) whose mirror partner is not failed: released from their pair (symmetric)."""
+        return tuple(int(h) for h in np.flatnonzero(umax == 0.0)
+                     if h in self._partner and umax[self._partner[h]] > 0.0)
 
     # ---- formulation --------------------------------------------------------
     def formulate(self, inputs: ControlInputs) -> MPCProblem:
@@ -225,22 +280,30 @@ class MPCController:
         if not np.isfinite(ambient):
             raise ControlInputError("estimate.ambient_c is not finite")
         ref_rise = ref - ambient
+        released = self.released_heaters(umax)
+        if released != self._released:
+            self._use_structure(released)
         nv, nc = self.n_v, self.nc
         notes: list[str] = []
+        if released:
+            notes.append(f"heaters {list(released)} failed: released from their mirror pairs (duty 0, partner free)")
         col = self.column_of_heater
+        on = col >= 0  # heaters driven by a column (a released heater's duty is 0)
+        col_on = col[on]
         umax_v = np.full(nv, np.inf)
-        np.minimum.at(umax_v, col, umax)
+        np.minimum.at(umax_v, col_on, umax[on])
         lo0, hi0 = np.zeros(nv), umax_v.copy()
         rate = self.settings.rate_limit
         if rate is not None:
             up_hi = np.full(nv, -np.inf)
             up_lo = np.full(nv, np.inf)
-            np.maximum.at(up_hi, col, u_prev)
-            np.minimum.at(up_lo, col, u_prev)
+            np.maximum.at(up_hi, col_on, u_prev[on])
+            np.minimum.at(up_lo, col_on, u_prev[on])
             r_lo, r_hi = np.maximum(0.0, up_hi - rate), np.minimum(umax_v, up_lo + rate)
             conflict = r_lo > r_hi
-            if conflict.any():
-                heaters = np.flatnonzero(conflict[col]).tolist()
+            dropped = ~on & (u_prev > rate)  # released heaters go to 0 at once
+            if conflict.any() or dropped.any():
+                heaters = np.flatnonzero(dropped | (on & conflict[np.where(on, col, 0)])).tolist()
                 notes.append(f"rate limit relaxed at step 0 for heaters {heaters} (Umax drop or pair spread)")
             lo0 = np.where(conflict, 0.0, r_lo)
             hi0 = np.where(conflict, umax_v, r_hi)
@@ -261,7 +324,7 @@ class MPCController:
         q = -self._Kr @ ref_stack + self._Kx @ x_e - self._Ku @ u_prev
         return MPCProblem(q=q, l=np.concatenate(parts_l), u=np.concatenate(parts_u), x_e=x_e,
                           ref_rise=ref_rise, u_prev=u_prev, lo0=lo0, hi0=hi0, ambient_c=ambient,
-                          notes=tuple(notes))
+                          notes=tuple(notes), released=released)
 
     # ---- helpers --------------------------------------------------------------
     def project_first_move(self, z0: NDArray[np.float64], lo0: NDArray[np.float64],
@@ -295,8 +358,9 @@ class MPCController:
         return np.concatenate(out)
 
     def duties_from_v(self, v: NDArray[np.float64]) -> NDArray[np.float64]:
-        """U = S v by indexing (paired heaters get the very same float)."""
-        return v[self.column_of_heater].copy()
+        """U = S v by indexing (paired heaters get the very same float; a released heater 0)."""
+        col = self.column_of_heater
+        return np.where(col >= 0, v[np.maximum(col, 0)], 0.0)
 
     def predict(self, prob: MPCProblem, plan: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
         """Predicted temperatures (Np, n_outputs) in C and the cost J of a plan (nc, n_v)."""
@@ -313,6 +377,8 @@ class MPCController:
     # ---- Controller protocol ---------------------------------------------------
     def solve(self, prob: MPCProblem) -> QPSolution:
         """Solve the cycle's QP with the configured solver (warm start from the shifted plan)."""
+        if prob.released != self._released:
+            self._use_structure(prob.released)
         if isinstance(self._solver, OsqpQP):
             x0 = y0 = y_guess = None
             if self.settings.warm_start and self._plan is not None:
@@ -342,8 +408,9 @@ class MPCController:
                 plan = self._shift(self._plan)
             else:
                 hold = np.zeros(self.n_v)
-                np.add.at(hold, self.column_of_heater, prob.u_prev)
-                hold /= np.bincount(self.column_of_heater, minlength=self.n_v)
+                col = self.column_of_heater
+                np.add.at(hold, col[col >= 0], prob.u_prev[col >= 0])
+                hold /= np.maximum(np.bincount(col[col >= 0], minlength=self.n_v), 1)
                 plan = np.tile(hold, (self.nc, 1))
             status, fallback = STATUS_FALLBACK, True
             notes.insert(0, f"solver {self.settings.solver} returned {sol.status!r}; previous plan shifted")

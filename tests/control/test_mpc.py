@@ -8,7 +8,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from rtmd.control.base import ControlInputError, ControlInputs, ControllerSettings, build_controller
-from rtmd.control.mpc import MPCController
+from rtmd.control.mpc import MPCController, symmetry_matrix
 from rtmd.control.prediction import unconstrained_increments
 from rtmd.estimation.estimate import ObserverEstimate
 from rtmd.estimation.observer import PerturbationObserver
@@ -112,7 +112,9 @@ def test_constraints_hold_exactly(mold: Mold, rom: AugmentedModel, seed: int, va
         assert np.all(U >= u_prev - rate) and np.all(U <= u_prev + rate)
     if variant == "symmetric":
         for i, j in mold.mirror_pairs:
-            assert U[i] == U[j]  # bit for bit
+            if (umax[i] == 0) == (umax[j] == 0):
+                assert U[i] == U[j]  # bit for bit
+            # else: the failed one is released from the pair (checked above: its duty is 0)
 
 
 def test_symmetric_pairs_bitwise_over_a_run(mold: Mold, rom: AugmentedModel) -> None:
@@ -126,6 +128,42 @@ def test_symmetric_pairs_bitwise_over_a_run(mold: Mold, rom: AugmentedModel) -> 
         for i, j in mold.mirror_pairs:
             assert u[i] == u[j]
         x_prev, x = x, rom.A_m @ x + rom.B_m @ u
+
+
+@pytest.mark.parametrize("solver", ["osqp", "hildreth"])
+def test_failed_heater_releases_its_mirror_partner(mold: Mold, rom: AugmentedModel, solver: str) -> None:
+    """U3 fails mid-ramp: U3 is 0, its partner U6 keeps heating, every other pair stays equal bit for bit."""
+    failed = mold.heater_ids.index("U3")
+    partner = next(j if i == failed else i for i, j in mold.mirror_pairs if failed in (i, j))
+    assert mold.heater_ids[partner] == "U6"
+    ctrl = build_controller("symmetric", mold, rom, ControllerSettings(solver=solver, rate_limit=0.3))
+    x = x_prev = np.zeros(rom.n_states)
+    u = np.zeros(20)
+    umax = np.ones(20)
+    for k in range(8):
+        if k == 3:
+            umax = umax.copy()
+            umax[failed] = 0.0
+        ref = AMBIENT_C + 6.6 * (k + np.arange(1, NP + 1))  # 2 C/min: every heater is needed
+        res = ctrl.step(_inputs(rom, x, x_prev, ref, u, umax))
+        assert res.status == "solved"
+        u = res.duties
+        if k >= 3:
+            assert u[failed] == 0.0
+            assert u[partner] > 0.1
+            assert "released from their mirror pairs" in res.message
+        for i, j in mold.mirror_pairs:
+            if k < 3 or failed not in (i, j):
+                assert u[i] == u[j]  # bit for bit
+        x_prev, x = x, rom.A_m @ x + rom.B_m @ u
+
+
+def test_symmetry_matrix_release() -> None:
+    S, col = symmetry_matrix(4, [(0, 2), (1, 3)], released=(2,))
+    np.testing.assert_array_equal(S, [[1, 0], [0, 1], [0, 0], [0, 1]])  # U3 = 0, U1 alone in its column
+    assert col.tolist() == [0, 1, -1, 1]
+    with pytest.raises(ValueError, match="cannot be released"):
+        symmetry_matrix(4, [(0, 2), (1, 3)], released=(0, 2))
 
 
 def test_solver_failure_falls_back_to_shifted_plan(mold: Mold, rom: AugmentedModel) -> None:
