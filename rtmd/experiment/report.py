@@ -219,12 +219,15 @@ def robustness_markdown(pairs: Sequence[tuple[str, RunResult]]) -> str:
 def verdicts_markdown(verdicts: Sequence[Any]) -> str:
     """The robustness verdicts of the symmetric MPC (band and PID comparison) as a table."""
     headers = ["case", "scenario", "symmetric max dev final hold", f"<= {RTM_BAND_C:g} C", "after Np Ts",
-               "symmetric avg,global", "PID avg,global", "below PID"]
+               "ramp into hold: kW needed / available", "symmetric avg,global", "PID avg,global", "below PID"]
     lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
     for v in verdicts:
+        b = v.ramp_budget
+        budget = "-" if b is None else (f"{b.needed_w / 1e3:.2f} / {b.available_w / 1e3:.2f}"
+                                        + ("" if b.feasible else " (**infeasible**)"))
         lines.append("| " + " | ".join([
             v.case, v.scenario, _fmt(v.final_hold_max_dev_c), "yes" if v.within_band else "**no**",
-            _fmt(v.settled_max_dev_c),
+            _fmt(v.settled_max_dev_c), budget,
             _fmt(v.avg_global_c), _fmt(v.pid_avg_global_c),
             "-" if v.below_pid is None else ("yes" if v.below_pid else "**no**")]) + " |")
     return "\n".join(lines)

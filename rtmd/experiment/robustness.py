@@ -15,15 +15,22 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
+import numpy as np
+
 from rtmd.experiment.harness import BenchSettings, ProgressCallback, RunResult, run_closed_loop
 from rtmd.experiment.overrides import PlantOverrides, parse_plant_overrides
-from rtmd.experiment.scenarios import RTM_BAND_C
+from rtmd.experiment.scenarios import RTM_BAND_C, final_hold_index, get_scenario
+from rtmd.mold import Mold, reference_mold
+from rtmd.plant.thermal import PlantSettings, ThermalPlant
+from rtmd.recipe import RampSegment
 
 __all__ = [
     "RobustnessCase",
     "ROBUSTNESS_CASES",
     "ROBUSTNESS_CONTROLLERS",
     "RobustnessVerdict",
+    "RampPowerBudget",
+    "ramp_power_budget",
     "robustness_verdicts",
     "run_robustness",
 ]
@@ -58,6 +65,46 @@ ROBUSTNESS_CONTROLLERS: tuple[str, ...] = ("symmetric", "pid")
 
 
 @dataclass(frozen=True)
+class RampPowerBudget:
+    """Can the mold follow the ramp into the final hold at all? (W, C/min, C)
+
+    ``needed_w`` is the heat capacity of the mold and its cavity content times the
+    ramp rate plus the loss of the mold held uniformly at the hold temperature (the
+    ramp's last, hardest instant); ``available_w`` is the power the heaters can give
+    (rated x scale, failed heaters 0). No controller can hold the ramp when
+    ``needed_w > available_w``: the mold then reaches the hold late, whatever the law.
+    """
+
+    rate_c_per_min: float
+    hold_c: float
+    needed_w: float
+    available_w: float
+
+    @property
+    def feasible(self) -> bool:
+        """The heaters can deliver what the ramp needs at its end."""
+        return self.needed_w <= self.available_w
+
+
+def ramp_power_budget(scenario: str, overrides: PlantOverrides, *, mold: Mold | None = None,
+                      resolution: str = "test") -> RampPowerBudget:
+    """The :class:`RampPowerBudget` of ``scenario``'s ramp into its final hold on the overridden plant."""
+    sc = get_scenario(scenario)
+    recipe = sc.load_recipe()
+    i = final_hold_index(recipe)
+    ramp = recipe.segments[i - 1] if i > 0 else None
+    if not isinstance(ramp, RampSegment) or ramp.rate_c_per_min is None:
+        raise ValueError(f"scenario {scenario}: the final hold is not entered by a ramp at a given rate")
+    mold = mold or reference_mold()
+    cavity = "empty" if sc.cavity == "empty" else "panel"  # the preform is impregnated by the last ramp
+    plant = ThermalPlant(mold, overrides.apply(PlantSettings(resolution=resolution, cavity=cavity), mold))
+    plant.T[:] = ramp.target_c
+    needed = plant.total_capacity_j_k * ramp.rate_c_per_min / 60.0 + plant.heat_loss_w()
+    available = float(np.sum(plant.heater_power_w(np.ones(plant.n_heaters))))
+    return RampPowerBudget(ramp.rate_c_per_min, ramp.target_c, float(needed), available)
+
+
+@dataclass(frozen=True)
 class RobustnessVerdict:
     """The symmetric MPC against the targets in one case and scenario (true temperatures).
 
@@ -70,6 +117,7 @@ class RobustnessVerdict:
     within_band : ``final_hold_max_dev_c <= RTM_BAND_C``.
     avg_global_c, pid_avg_global_c : RMSE_avg,global of the symmetric MPC and the PID, C (None: no PID run).
     below_pid : symmetric below PID on RMSE_avg,global (None: no PID run).
+    ramp_budget : whether the heaters can follow the ramp into the hold at all (None: not computed).
     """
 
     case: str
@@ -81,10 +129,15 @@ class RobustnessVerdict:
     avg_global_c: float
     pid_avg_global_c: float | None
     below_pid: bool | None
+    ramp_budget: RampPowerBudget | None = None
 
 
-def robustness_verdicts(results: Sequence[tuple[str, RunResult]]) -> list[RobustnessVerdict]:
-    """Verdicts for every (case, scenario) that has a symmetric run; ``results`` pairs case names and runs."""
+def robustness_verdicts(results: Sequence[tuple[str, RunResult]], *,
+                        with_budget: bool = True) -> list[RobustnessVerdict]:
+    """Verdicts for every (case, scenario) that has a symmetric run; ``results`` pairs case names and runs.
+
+    ``with_budget`` adds each case's :class:`RampPowerBudget` (a plant build per case, about 0.1 s).
+    """
     by_key = {(case, r.scenario, r.controller): r for case, r in results}
     out = []
     for (case, scenario, controller), r in by_key.items():
@@ -94,9 +147,10 @@ def robustness_verdicts(results: Sequence[tuple[str, RunResult]]) -> list[Robust
         hold = r.final_hold_max_dev_true_c
         avg = r.from_truth.rmse_avg_global_c
         pid_avg = None if pid is None else pid.from_truth.rmse_avg_global_c
+        budget = ramp_power_budget(scenario, r.overrides, resolution=r.bench.resolution) if with_budget else None
         out.append(RobustnessVerdict(case, scenario, hold, r.settled_max_dev_true_c, r.ramp_saturation,
                                      hold <= RTM_BAND_C, avg, pid_avg,
-                                     None if pid_avg is None else avg < pid_avg))
+                                     None if pid_avg is None else avg < pid_avg, budget))
     return out
 
 

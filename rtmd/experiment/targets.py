@@ -56,6 +56,15 @@ def _vs_paper(r: RunResult | None, scenario: str, name: str) -> TargetCheck:
     return TargetCheck(name, ok, "; ".join(parts))
 
 
+def _budget_note(v: RobustnessVerdict) -> str:
+    """", ramp infeasible: ..." when the heaters cannot follow the ramp into the hold, else ""."""
+    b = v.ramp_budget
+    if b is None or b.feasible:
+        return ""
+    return (f"; ramp infeasible: {b.rate_c_per_min:g} C/min to {b.hold_c:g} C needs {b.needed_w / 1e3:.2f} kW, "
+            f"the heaters give {b.available_w / 1e3:.2f} kW")
+
+
 def check_targets(results: Sequence[RunResult], *, robustness: Sequence[RobustnessVerdict] = (),
                   reproducibility: ReproducibilitySpread | None = None) -> list[TargetCheck]:
     """The issue's "must show" list evaluated on ``results`` (nominal runs), robustness and reproducibility."""
@@ -110,7 +119,7 @@ def check_targets(results: Sequence[RunResult], *, robustness: Sequence[Robustne
             f"{worst.settled_max_dev_c:.2f} C once Np Ts into the hold, heaters at full on the ramp "
             f"{worst.ramp_saturation:.0%}); {sum(v.within_band for v in robustness)}/{len(robustness)} within; "
             "outside: " + (", ".join(f"{v.case} {v.scenario} {v.final_hold_max_dev_c:.2f} C "
-                                      f"({v.settled_max_dev_c:.2f} settled)" for v in robustness
+                                      f"({v.settled_max_dev_c:.2f} settled{_budget_note(v)})" for v in robustness
                                       if not v.within_band) or "none")))
         compared = [v for v in robustness if v.below_pid is not None]
         fails = [f"{v.case} {v.scenario} ({v.avg_global_c:.2f} vs {v.pid_avg_global_c:.2f})"

@@ -73,3 +73,33 @@ def test_the_robustness_set_is_the_issues() -> None:
     labels = [c.overrides.label() for c in ROBUSTNESS_CASES]
     assert labels == ["nominal", "k=33", "k=35.5", "ambient=15", "ambient=30",
                       "offsets=+0.3,-0.2,+0.4,-0.3,+0.2,-0.4", "power=-10%", "failed=U3"]
+
+
+def test_ramp_power_budget_follows_the_heater_power_and_the_loss() -> None:
+    """Nominal: the mold's 10.6 kW suffice for 2 C/min to 180 C; at -10 % (9.54 kW) they do not.
+
+    Independent check of the needed power: total heat capacity (steel block mass x c, from the
+    plant's capacities) x 2 C/min plus a loss that must lie between the 1D estimate's order of
+    1 kW and 2 kW at 180 C (docs/benchmarks.md: 1,682 W).
+    """
+    from rtmd.experiment.robustness import ramp_power_budget
+
+    nominal = ramp_power_budget("S1", parse_plant_overrides([]))
+    weak = ramp_power_budget("S1", parse_plant_overrides(["power=-10%"]))
+    failed = ramp_power_budget("S1", parse_plant_overrides(["failed=U3"]))
+    assert nominal.available_w == pytest.approx(10_600.0)
+    assert weak.available_w == pytest.approx(0.9 * 10_600.0)
+    assert failed.available_w == pytest.approx(10_600.0 - 500.0)
+    assert nominal.rate_c_per_min == 2.0 and nominal.hold_c == 180.0
+    assert 8_900.0 < nominal.needed_w < 10_300.0
+    assert nominal.feasible and not weak.feasible
+    assert weak.needed_w == pytest.approx(nominal.needed_w)  # power does not change the need
+
+
+def test_an_infeasible_ramp_is_named_in_the_band_verdict() -> None:
+    weak = parse_plant_overrides(["power=-10%"])
+    pairs = [("weak", fake_run("S1", "symmetric", (0.2, 0.2, 0.5, 0.5), hold_dev_c=5.0, overrides=weak))]
+    checks = check_targets([], robustness=robustness_verdicts(pairs))
+    band = next(c for c in checks if "within 3 C" in c.name)
+    assert band.passed is False
+    assert "ramp infeasible: 2 C/min to 180 C needs" in band.detail and "the heaters give 9.54 kW" in band.detail
