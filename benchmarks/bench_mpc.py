@@ -22,6 +22,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import argparse  # noqa: E402
 import platform  # noqa: E402
 import re  # noqa: E402
+import subprocess  # noqa: E402
+import time  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -38,6 +40,16 @@ from rtmd.mold import Mold, reference_mold  # noqa: E402
 AMBIENT_C = 23.0
 RAMP_C_PER_S = 2.0 / 60.0
 SECTION = "## Control: MPC solve time"
+#: the refinement's step count in a solver status ("... (12 active-set steps)")
+ACTIVE_SET_STEPS = re.compile(r"\((\d+) active-set steps\)")
+
+
+def uptime() -> str:
+    """The output of ``uptime`` (load averages over 1, 5, 15 min), or os.getloadavg if it is missing."""
+    try:
+        return subprocess.run(["uptime"], capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "load average: " + ", ".join(f"{v:.2f}" for v in os.getloadavg())
 DOC = Path(__file__).resolve().parents[1] / "docs" / "benchmarks.md"
 
 
@@ -64,23 +76,27 @@ def run(mold: Mold, model: AugmentedModel, variant: str, settings: ControllerSet
     n_y, m = model.n_outputs, model.n_inputs
     x = x_prev = np.zeros(model.n_states)
     u = np.zeros(m)
-    times, iters, fallbacks, uncertified = [], [], 0, 0
+    times, cpu, iters, fallbacks, uncertified, as_steps = [], [], [], 0, 0, []
     for k in range(n_steps):
         ref = s1_reference_c(model.Ts_s * (k + np.arange(1, settings.horizon + 1)))
         est = ObserverEstimate(x_m=x, dx_m=x - x_prev, y_rise_k=model.C_m @ x, ambient_c=AMBIENT_C,
                                perturbation=x[model.n_states - model.n_perturbations:],
                                innovation_c=np.zeros(n_y), valid=np.ones(n_y, bool))
+        c0 = time.process_time()
         res = ctrl.step(ControlInputs(est, model.C_m @ x + AMBIENT_C, np.ones(n_y, bool), ref, u, np.ones(m)))
+        cpu.append(time.process_time() - c0)
         times.append(res.solve_time_s)
         iters.append(res.iterations)
         fallbacks += int(res.fallback)
         uncertified += int("did not certify" in res.message)
+        found = ACTIVE_SET_STEPS.search(res.message)
+        as_steps.append(int(found.group(1)) if found else 0)
         u = res.duties
         x_prev, x = x, model.A_m @ x + model.B_m @ u
     t = np.asarray(times) * 1e3
     return {"median_ms": float(np.median(t)), "p99_ms": float(np.percentile(t, 99)), "max_ms": float(t.max()),
             "iter_mean": float(np.mean(iters)), "fallbacks": fallbacks, "uncertified": uncertified,
-            "steps": n_steps}
+            "cpu_p99_ms": float(np.percentile(np.asarray(cpu) * 1e3, 99)), "steps": n_steps, "as_mean": float(np.mean(as_steps)), "as_max": int(max(as_steps))}
 
 
 def main() -> int:
@@ -96,7 +112,7 @@ def main() -> int:
     def settings(**kw: object) -> ControllerSettings:
         return ControllerSettings(**kw, **extra)
 
-    load = " / ".join(f"{v:.2f}" for v in os.getloadavg()) + f" (1/5/15 min, {os.cpu_count()} cores)"
+    load_start = uptime()
     rows = []
     mold = reference_mold()
     rom = reference_rom().augmented()
@@ -122,28 +138,34 @@ def main() -> int:
             min(args.steps_5x, 10))
     rows.append(("5x (100 u, 50 y, Np 20, Nc 5)", "symmetric", "hildreth", "-", r))
     print(rows[-1], flush=True)
+    load_end = uptime()
     lines = [
         SECTION, "",
-        f"Measured by `python benchmarks/bench_mpc.py --write` ({platform.machine()}, "
+        f"Measured by `OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_mpc.py --write` ({platform.machine()}, "
         f"Python {platform.python_version()}, OPENBLAS_NUM_THREADS=1, shared 2-core machine). "
         "Closed-loop S1-like runs, ROM as plant, true state as estimate; time per step = QP update + solve "
         "+ exact active-set refinement + KKT check (`ControlResult.solve_time_s`). Default "
-        f"`ControllerSettings` except split_weight {settings().split_weight:g}. "
-        f"Load average at the start: {load}. "
-        "Targets: p99 < 5 ms at paper size, < 50 ms at 5x.", "",
-        "| size | variant | solver | start | steps | median ms | p99 ms | max ms | mean iterations | fallbacks "
-        "| uncertified |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        f"`ControllerSettings` (split_weight {settings().split_weight:g}). "
+        f"Machine load ({os.cpu_count()} cores, `uptime`): at the start `{load_start}`; at the end `{load_end}`. "
+        "Targets: p99 < 5 ms at paper size, < 50 ms at 5x (OSQP, the production solver; Hildreth is the "
+        "reference).", "",
+        "| size | variant | solver | start | steps | median ms | p99 ms | max ms | CPU p99 ms | mean iterations "
+        "| active-set steps mean / max | fallbacks | uncertified |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for size, variant, solver, start, r in rows:
         lines.append(f"| {size} | {variant} | {solver} | {start} | {r['steps']} | {r['median_ms']:.2f} | "
-                     f"{r['p99_ms']:.2f} | {r['max_ms']:.2f} | {r['iter_mean']:.1f} | {r['fallbacks']} | "
-                     f"{r['uncertified']} |")
+                     f"{r['p99_ms']:.2f} | {r['max_ms']:.2f} | {r['cpu_p99_ms']:.2f} | {r['iter_mean']:.1f} | "
+                     f"{r['as_mean']:.1f} / {r['as_max']} | {r['fallbacks']} | {r['uncertified']} |")
     lines += ["", f"Warm vs cold OSQP (standard, paper size, {args.steps} steps, OSQP every cycle): mean iterations "
               f"{warm_iter:.1f} vs {cold['iter_mean']:.1f}, ratio {warm_iter / max(cold['iter_mean'], 1e-9):.2f}. "
               "Iterations are ADMM iterations (OSQP) or sweeps (Hildreth); steps whose unconstrained optimum is "
               "feasible, and OSQP steps solved exactly from the previous cycle's active set (OSQP not called), "
-              "count 0. Uncertified: steps whose exact refinement did not certify (ADMM solution applied).", ""]
+              "count 0. CPU p99: this process's CPU time (time.process_time) for the whole `step` "
+              "(formulation and prediction included), which other jobs on the machine do not inflate. "
+              "Active-set steps: the exact refinement's steps (primal-dual steps plus dual steps, one row "
+              "added or dropped each) per control step. Uncertified: steps whose exact refinement did not certify "
+              "(ADMM solution applied).", ""]
     text = "\n".join(lines)
     print(text)
     if args.write:
