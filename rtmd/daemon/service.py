@@ -570,6 +570,9 @@ class ControlLoop:
             if snap is None or snap.enabled is None or snap.enabled != want or self._enabled != want:
                 await self._guarded(self.station.set_enable, want)
             self._enabled = want
+            # zeros with the enable off went through: the heaters are confirmed off (a trip that came
+            # in during the solve made this write all-off; the latched loop keeps kicking then)
+            self._off_confirmed = not want
         self.metrics.set_duties(u, self.rated_w)
 
     async def _trip(self, t_s: float, reasons: dict[str, str], *, own: bool = True) -> None:
