@@ -196,4 +196,3 @@ def test_a_trip_reaches_the_station_when_plant_time_moves_on_during_it(tmp_path:
         await loop.shutdown("test")
 
     asyncio.run(main())
-
