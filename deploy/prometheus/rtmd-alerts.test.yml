@@ -30,6 +30,10 @@ tests:
     input_series:
       - series: 'rtmd_last_successful_cycle_timestamp_seconds{job="rtmd", instance="mold-pc:9810"}'
         values: '0 200 400 600 600 600 600 600'
+      - series: 'rtmd_control_period_seconds{job="rtmd", instance="mold-pc:9810"}'
+        values: '200x7'
+      - series: 'rtmd_time_scale{job="rtmd", instance="mold-pc:9810"}'
+        values: '1x7'
     alert_rule_test:
       - eval_time: 600s
         alertname: RtmdNoSuccessfulCycle
@@ -43,15 +47,40 @@ tests:
           - exp_labels: {severity: critical, job: rtmd, instance: "mold-pc:9810"}
             exp_annotations:
               summary: "rtmd mold-pc:9810: no successful control cycle for 2 Ts"
-              description: "The last successful control cycle is 10m 0s old (Ts = 200 s)."
+              description: "The last successful control cycle is 10m 0s old."
   - interval: 15s              # a healthy daemon: the timestamp follows the clock
     input_series:
       - series: 'rtmd_last_successful_cycle_timestamp_seconds{job="rtmd", instance="mold-pc:9810"}'
         values: '0+15x200'
+      - series: 'rtmd_control_period_seconds{job="rtmd", instance="mold-pc:9810"}'
+        values: '200x200'
+      - series: 'rtmd_time_scale{job="rtmd", instance="mold-pc:9810"}'
+        values: '1x200'
     alert_rule_test:
       - eval_time: 45m
         alertname: RtmdNoSuccessfulCycle
         exp_alerts: []
+
+  # ---- RtmdNoSuccessfulCycle on a bench at time scale 100: 2 Ts = 4 wall s
+  - interval: 1s
+    input_series:
+      - series: 'rtmd_last_successful_cycle_timestamp_seconds{job="rtmd", instance="bench:9810"}'
+        values: '0+2x5 10x120'
+      - series: 'rtmd_control_period_seconds{job="rtmd", instance="bench:9810"}'
+        values: '200x125'
+      - series: 'rtmd_time_scale{job="rtmd", instance="bench:9810"}'
+        values: '100x125'
+    alert_rule_test:
+      - eval_time: 30s           # 20 s old, above 4 s for 16 s only (< 1 min)
+        alertname: RtmdNoSuccessfulCycle
+        exp_alerts: []
+      - eval_time: 90s           # above 4 s since 15 s
+        alertname: RtmdNoSuccessfulCycle
+        exp_alerts:
+          - exp_labels: {severity: critical, job: rtmd, instance: "bench:9810"}
+            exp_annotations:
+              summary: "rtmd bench:9810: no successful control cycle for 2 Ts"
+              description: "The last successful control cycle is 1m 20s old."
 
   # ---- RtmdInterlockActive: overtemp latches at 1 min, reset at 3 min; estop never
   - interval: 15s

@@ -1,6 +1,8 @@
 # Alert rules of the rtmd daemon (promtool check rules; unit tests in rtmd-alerts.test.yml).
 # Metric names: rtmd/daemon/metrics.py. Thresholds and their reasons:
-#   Ts = 200 s (model.Ts_s of the shipped config); "no successful cycle" = 2 Ts = 400 s.
+#   "No successful cycle" = 2 Ts in wall seconds, from the daemon's own gauges
+#   (rtmd_control_period_seconds / rtmd_time_scale), so a config with another Ts or a
+#   bench at a time scale needs no edit here.
 #   Reference band = 3 C: RTM tolerates 2 to 3 C of deviation (shared/spec/scenarios.md);
 #   it must hold 10 min, so a ramp's transient lag does not page anyone.
 #   Bus errors: the driver retries single timeouts; 3 errors in 10 min is a degrading link.
@@ -17,13 +19,15 @@ groups:
           description: "Prometheus has not scraped the rtmd daemon for 1 min: the daemon or its host is down (the station's watchdog switches the heaters off)."
 
       - alert: RtmdNoSuccessfulCycle
-        expr: time() - rtmd_last_successful_cycle_timestamp_seconds > 400
+        expr: |
+          (time() - rtmd_last_successful_cycle_timestamp_seconds)
+            > on(instance, job) (2 * rtmd_control_period_seconds / rtmd_time_scale)
         for: 1m
         labels:
           severity: critical
         annotations:
           summary: "rtmd {{ $labels.instance }}: no successful control cycle for 2 Ts"
-          description: "The last successful control cycle is {{ $value | humanizeDuration }} old (Ts = 200 s)."
+          description: "The last successful control cycle is {{ $value | humanizeDuration }} old."
 
       - alert: RtmdInterlockActive
         expr: rtmd_interlock_active > 0
