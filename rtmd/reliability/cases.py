@@ -16,7 +16,8 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 __all__ = [
-    "MATRIX_WATCHDOG_S", "MATRIX_SUPERVISION_S", "MATRIX_BUS_LOSS_S", "DRIFT_5C_PER_H",
+    "MATRIX_WATCHDOG_S", "MATRIX_SUPERVISION_S", "MATRIX_BUS_LOSS_S", "DRIFT_5C_PER_H", "SATURATED_DUTY",
+    "WEAK_HEATER_POWER_SCALE",
     "Step", "Expectation", "FaultCase", "CASES", "case_by_name",
 ]
 
@@ -34,6 +35,17 @@ ONE_TICK_S = MATRIX_SUPERVISION_S + 2.0 * 2.0
 #: A trip on a condition that must last (contactor feedback 2 s) is seen by the tick after the one
 #: that first saw it: two supervision periods plus the PWM allowance, plant s.
 TWO_TICKS_S = 2.0 * MATRIX_SUPERVISION_S + 2.0 * 2.0
+#: A recorded duty at or above this is full duty (saturated), 0..1.
+SATURATED_DUTY = 0.99
+#: Power factor of the weak-heater case: every heater at 60 % of its rated power. The S1 ramp
+#: (2 C/min) needs C * 2 C/min + L(100 C) = 8.2 + 0.7 = 8.9 kW at 100 C (docs/safety.md: C = 247 kJ/K);
+#: 60 % of the 10.6 kW installed is 6.4 kW, 72 % of that: the mold heats at most 1.4 C/min there.
+WEAK_HEATER_POWER_SCALE = 0.6
+#: The weak-heater case's lag grows all through its observation, so every cycle after the fault asks
+#: for full duty but the ones the duty rate limit (0.5 per cycle) needs to get there: at least 80 %.
+WEAK_MIN_SATURATION = 0.8
+#: The checks a healthy but weak mold must never trip (heat arrives, the currents are not near 0).
+_WEAK_FALSE_TRIPS = ("loop_break", "runaway", "heater_open", "heater_stuck_on", "overtemp")
 
 StepKind = Literal["station", "signal", "restart", "clock_jump"]
 StartKind = Literal["normal", "corrupt_rom", "config_error", "records_unwritable"]
@@ -68,6 +80,8 @@ class Expectation:
     daemon_refuses : the daemon must exit non-zero at start and the heaters never be enabled.
     off_after_alarm_s : heaters de-energised within this many plant s of the first expected alarm
         (a trip acts on its tick), None: not checked.
+    min_saturation : at least this fraction of the heater duties recorded after the fault at full
+        duty (:data:`SATURATED_DUTY`): the controller asks for all the power there is (None: not checked).
     """
 
     heaters_off_within_s: float | None = None
@@ -77,6 +91,7 @@ class Expectation:
     off_at_end: bool = False
     daemon_refuses: bool = False
     off_after_alarm_s: float | None = None
+    min_saturation: float | None = None
 
 
 @dataclass(frozen=True)
@@ -226,6 +241,15 @@ CASES: tuple[FaultCase, ...] = (
               Expectation(heaters_off_within_s=1200.0, alarms=("heater_stuck_on", "runaway", "overtemp"),
                           off_at_end=True, off_after_alarm_s=ONE_TICK_S),
               fault_after_s=600.0, observe_s=2000.0, hot_start_c=118.0),
+    FaultCase("heaters_weak", f"every heater derated to {WEAK_HEATER_POWER_SCALE:.0%} of its rated power early in "
+              "the S1 ramp (total power below what the 2 C/min ramp needs)",
+              "no false trip (loop break, runaway, heater checks: heat arrives, currents not near 0); control "
+              "continues at full duty (saturated); the growing lag raises deviation_warning (300 s beyond the "
+              "10 C ramp band), then deviation_alarm (900 s): reported, not tripped",
+              (Step(0.0, "station", "set_heater_power_scale", {"scale": WEAK_HEATER_POWER_SCALE}),),
+              Expectation(alarms=("deviation_alarm",), no_alarms=_TRIPS + _WEAK_FALSE_TRIPS, degraded=True,
+                          min_saturation=WEAK_MIN_SATURATION),
+              fault_after_s=200.0, observe_s=3000.0),
 )
 
 

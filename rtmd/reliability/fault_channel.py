@@ -9,6 +9,7 @@ on one line, each answer one line::
     {"cmd": "fault", "method": "set_sensor_fault", "args": {"channel": 1, "kind": "open"}}
     {"cmd": "fault", "method": "set_ambient", "args": {"ambient_c": 28.0}}      # benign disturbances
     {"cmd": "fault", "method": "set_noise", "args": {"sigma_c": 0.3}}          # of the soak
+    {"cmd": "fault", "method": "set_heater_power_scale", "args": {"scale": 0.6}}  # weak heaters
     -> {"ok": true, "result": {...}}   or   {"ok": false, "error": "..."}
 
 :class:`HeaterOutputTracker` is a tick listener of the model: after every 100 ms station tick
@@ -33,14 +34,15 @@ import numpy as np
 from drivers.sim import StationModel
 
 __all__ = [
-    "FAULT_METHODS", "HeaterOutputTracker", "heaters_energised", "station_state", "handle_request",
+    "FAULT_METHODS", "HeaterOutputTracker", "heaters_energised", "set_heater_power_scale", "station_state",
+    "handle_request",
     "FaultChannelServer", "send_request", "FaultChannelError",
 ]
 
 #: The StationModel methods the channel may call (the fault API and the operator-free writes).
 FAULT_METHODS = frozenset({
     "set_sensor_fault", "set_heater_fault", "set_estop", "stall", "power_cycle", "set_answer_mode",
-    "force_contactor", "set_ambient", "set_noise",
+    "force_contactor", "set_ambient", "set_noise", "set_heater_power_scale",
 })
 #: Longest request line accepted, bytes.
 MAX_REQUEST_BYTES = 16 * 1024
@@ -57,6 +59,27 @@ def heaters_energised(model: StationModel) -> bool:
     if not model.contactor_closed:
         return False
     return bool(np.any(model.duty_counts > 0)) or "stuck_on" in model.heater_faults.values()
+
+
+def set_heater_power_scale(model: StationModel, scale: float) -> None:
+    """Derate every heater to ``scale`` x its rated power from now on (aged elements: higher resistance).
+
+    The station's current measurement follows the heat delivered (I = P / V at the supply voltage),
+    so a derated heater draws ``scale`` x its rated current: weak, but not open.
+
+    Raises
+    ------
+    ValueError
+        ``scale`` not a finite number in (0, 1].
+    """
+    scale = float(scale)
+    if not (math.isfinite(scale) and 0.0 < scale <= 1.0):
+        raise ValueError(f"scale must be a finite power factor in (0, 1], got {scale}")
+    plant = model.plant
+    plant.power_scale = np.full(plant.n_heaters, scale)
+    # the model keeps the full-power draw for its current counts (drivers/sim.py, StationModel): the
+    # currents must fall with the power, or the station would report rated currents for weak heaters
+    model._full_power_w = plant.heater_power_w(np.ones(plant.n_heaters))
 
 
 @dataclass
@@ -105,6 +128,7 @@ def station_state(model: StationModel, tracker: HeaterOutputTracker | None) -> d
         "answer_mode": model.answer_mode,
         "ambient_c": float(model.plant.ambient_c),
         "noise_sigma_c": float(model.plant.sensors.noise_sigma_c),
+        "heater_power_scale": [float(x) for x in model.plant.power_scale],
         "changes": [] if tracker is None else [[t, e] for t, e in tracker.changes],
     }
 
@@ -131,6 +155,8 @@ def handle_request(model: StationModel, tracker: HeaterOutputTracker | None, req
                 if not (math.isfinite(sigma) and sigma >= 0):
                     raise ValueError(f"sigma_c must be a finite noise level >= 0 C, got {sigma}")
                 model.plant.sensors.noise_sigma_c = sigma
+            elif method == "set_heater_power_scale":
+                set_heater_power_scale(model, args["scale"])
             elif method == "force_contactor":
                 if tracker is None:
                     raise ValueError("no tick listener to force the contactor feedback with")

@@ -12,10 +12,14 @@ import math
 from dataclasses import dataclass, field
 from typing import Iterable, Sequence
 
-from rtmd.reliability.cases import Expectation
+import numpy as np
+from numpy.typing import ArrayLike
+
+from rtmd.reliability.cases import SATURATED_DUTY, Expectation
 
 __all__ = [
-    "first_alarm_wall", "heaters_off_delay", "energised_at", "alarms_from_log", "records_gaps", "CaseResult", "judge",
+    "first_alarm_wall", "heaters_off_delay", "energised_at", "alarms_from_log", "records_gaps", "saturation_fraction",
+    "largest_lag_c", "CaseResult", "judge",
 ]
 
 
@@ -105,6 +109,32 @@ def records_gaps(cycles: Sequence[int]) -> list[int]:
     return [c for c in range(lo, hi + 1) if c not in have]
 
 
+def saturation_fraction(duties: ArrayLike, *, threshold: float = SATURATED_DUTY) -> float | None:
+    """Fraction of the recorded duties (cycles x heaters, 0..1) at full duty (>= ``threshold``); None if none."""
+    u = np.asarray(duties, dtype=float)
+    if u.size == 0:
+        return None
+    return float(np.mean(u >= threshold))
+
+
+def largest_lag_c(reference_c: ArrayLike, control_readings_c: ArrayLike) -> float | None:
+    """Largest lag of the mean control reading behind the reference over the recorded cycles, C.
+
+    reference_c : (n,) reference per cycle, C (NaN: none). control_readings_c : (n, k) control readings,
+    C (NaN: masked). Positive: the mold is colder than the reference. None without a usable cycle.
+    """
+    ref = np.asarray(reference_c, dtype=float)
+    y = np.asarray(control_readings_c, dtype=float)
+    if ref.size == 0:
+        return None
+    with np.errstate(invalid="ignore"):
+        counts = np.sum(np.isfinite(y), axis=1)
+        mean = np.where(counts > 0, np.nansum(y, axis=1) / np.maximum(counts, 1), np.nan)
+    lag = ref - mean
+    lag = lag[np.isfinite(lag)]
+    return float(np.max(lag)) if lag.size else None
+
+
 @dataclass
 class CaseResult:
     """The measured outcome of one case.
@@ -119,6 +149,9 @@ class CaseResult:
     ever_enabled : the heaters were energised at any time (refusal cases).
     off_at_end : heaters off at the end of the observation.
     note : anything else measured (errors, the daemon's last mode).
+    saturation : fraction of the heater duties recorded after the fault at full duty (None: not measured).
+    max_lag_c : largest lag of the mean control reading behind the reference after the fault, C
+        (None: not measured).
     passed, failures : the verdict and the reasons it failed.
     wall_s : wall time of the case, s.
     """
@@ -134,6 +167,8 @@ class CaseResult:
     ever_enabled: bool = False
     off_at_end: bool = False
     note: str = ""
+    saturation: float | None = None
+    max_lag_c: float | None = None
     passed: bool = False
     failures: list[str] = field(default_factory=list)
     wall_s: float = 0.0
@@ -168,6 +203,9 @@ def judge(expect: Expectation, r: CaseResult) -> CaseResult:
             fails.append("control did not continue")
         if expect.off_at_end and not r.off_at_end:
             fails.append("heaters on again at the end")
+        if expect.min_saturation is not None and (r.saturation is None or r.saturation < expect.min_saturation):
+            got = "not measured" if r.saturation is None else f"{r.saturation:.0%}"
+            fails.append(f"duties at full duty after the fault {got} < {expect.min_saturation:.0%}")
     if not r.records_ok:
         fails.append(f"records: {r.records_note}")
     r.failures = fails

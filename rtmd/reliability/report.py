@@ -29,6 +29,10 @@ def format_measured(r: CaseResult) -> str:
             parts.append(f"first expected alarm after {r.alarm_s:.1f} s")
         parts.append("alarms " + (", ".join(f"`{a}`" for a in r.alarms) if r.alarms else "none"))
         parts.append("control continued (degraded)" if r.degraded else "control stopped")
+        if r.saturation is not None:
+            parts.append(f"{r.saturation:.0%} of the duties at full duty after the fault")
+        if r.max_lag_c is not None:
+            parts.append(f"largest lag behind the reference {r.max_lag_c:.1f} C")
         if r.daemon_rc is not None:
             parts.append(f"exit {r.daemon_rc}")
     parts.append(f"records {'intact' if r.records_ok else 'NOT intact'} ({r.records_note})")

@@ -42,11 +42,13 @@ from rtmd.reliability.measure import (
     first_alarm_wall,
     heaters_off_delay,
     judge,
+    largest_lag_c,
     records_gaps,
+    saturation_fraction,
 )
 
 __all__ = ["MatrixSettings", "run_case", "run_matrix", "free_port", "write_daemon_config", "hot_plant_state",
-           "records_check", "DEFAULT_TIME_SCALE", "ChildProcess", "child_env", "station_args"]
+           "records_check", "records_after", "DEFAULT_TIME_SCALE", "ChildProcess", "child_env", "station_args"]
 
 #: Time scale of the matrix: the supervision period (10 s) is 100 ms of wall time and the
 #: heartbeat staleness window (2 ticks) 200 ms, which a loaded 2-core machine keeps; the
@@ -192,6 +194,31 @@ def records_check(db: Path) -> tuple[bool, str]:
     return ok and not gaps_all, ("integrity ok; " if ok else "INTEGRITY FAILED; ") + "; ".join(notes)
 
 
+def records_after(db: Path, wall_after: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The cycles recorded at or after UNIX wall time ``wall_after``, every run, oldest first.
+
+    Returns (duties (n, 20) 0..1, reference (n,) C (NaN: none), control readings (n, k) C (NaN: not OK)),
+    the control channels of the reference mold.
+    """
+    from rtmd.mold import reference_mold
+
+    control = list(reference_mold().control_indices)
+    con = sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5.0)
+    try:
+        rows = con.execute("SELECT duties, reference_c, readings_c FROM cycles WHERE wall >= ? ORDER BY wall",
+                           (wall_after,)).fetchall()
+    finally:
+        con.close()
+
+    def arr(text: str) -> np.ndarray:
+        return np.array([np.nan if v is None else v for v in json.loads(text)], dtype=float)
+
+    duties = np.array([arr(d) for d, _, _ in rows]).reshape(len(rows), -1)
+    ref = np.array([np.nan if r is None else float(r) for _, r, _ in rows])
+    readings = np.array([arr(y)[control] for _, _, y in rows]).reshape(len(rows), len(control))
+    return duties, ref, readings
+
+
 def station_args(port: int, time_scale: float, control_socket: Path, plant_state: Path | None = None) -> list[str]:
     """Command line of the simulated station (S1, Modbus TCP on loopback, watchdog off until armed)."""
     args = [sys.executable, "-m", "rtmd.cli", "station", "--modbus-tcp", f"127.0.0.1:{port}",
@@ -333,6 +360,7 @@ def run_case(case: FaultCase, settings: MatrixSettings | None = None) -> CaseRes
     r = CaseResult(name=case.name)
     wall0 = time.monotonic()
     bench = None
+    fault_wall: float | None = None
     try:
         bench = _Bench(case, state, settings, cache)
         daemon = bench.start_daemon()
@@ -390,6 +418,10 @@ def run_case(case: FaultCase, settings: MatrixSettings | None = None) -> CaseRes
             bench.close()
     r.records_ok, r.records_note = (records_check(state / "rtmd-records.sqlite") if r.records_ok
                                     else (False, r.note))
+    if case.expect.min_saturation is not None and r.records_ok and fault_wall is not None:
+        duties, ref, readings = records_after(state / "rtmd-records.sqlite", fault_wall)
+        r.saturation = saturation_fraction(duties)
+        r.max_lag_c = largest_lag_c(ref, readings)
     r.wall_s = time.monotonic() - wall0
     judge(case.expect, r)
     if not settings.keep and r.passed:

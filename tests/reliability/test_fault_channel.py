@@ -116,3 +116,26 @@ def test_benign_disturbances_change_ambient_and_noise_and_refuse_bad_values() ->
     bad = handle_request(m, tr, {"cmd": "fault", "method": "set_noise", "args": {"sigma_c": -1}})
     assert not bad["ok"] and "sigma_c" in bad["error"]
     assert not handle_request(m, tr, {"cmd": "fault", "method": "set_ambient", "args": {}})["ok"]
+
+
+def test_derated_heaters_deliver_and_draw_the_scaled_power_and_bad_scales_are_refused() -> None:
+    m = _model()
+    tr = HeaterOutputTracker()
+    m.set_enable(True)
+    m.write_duty_counts([10000] * 20)
+    cycle_s = m.plant_cycles_per_step * m.timing.pwm_cycle_s
+    m.advance(2 * cycle_s)  # a full plant step at duty 1
+    full_w = m.plant.last_power_w.copy()
+    full_a = np.asarray(m.image.current_counts, dtype=float) / 100.0  # 0.01 A counts
+    scale = 0.6
+    ok = handle_request(m, tr, {"cmd": "fault", "method": "set_heater_power_scale", "args": {"scale": scale}})
+    assert ok["ok"]
+    m.advance(2 * cycle_s)
+    np.testing.assert_allclose(m.plant.last_power_w, scale * full_w, rtol=1e-12)
+    # the current counts are quantised (contract: 0.01 A): the ratio within one count of each heater
+    np.testing.assert_allclose(np.asarray(m.image.current_counts, dtype=float) / 100.0, scale * full_a, atol=0.011)
+    assert min(full_a) > 0.5  # a real current to compare, not two zeros
+    assert handle_request(m, tr, {"cmd": "state"})["result"]["heater_power_scale"] == [scale] * 20
+    for bad in (0.0, 1.5, float("nan")):
+        r = handle_request(m, tr, {"cmd": "fault", "method": "set_heater_power_scale", "args": {"scale": bad}})
+        assert not r["ok"] and "scale" in r["error"]

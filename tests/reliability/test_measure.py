@@ -3,6 +3,10 @@ from __future__ import annotations
 
 import json
 
+import math
+
+import numpy as np
+
 from rtmd.reliability.cases import Expectation
 from rtmd.reliability.measure import (
     CaseResult,
@@ -11,7 +15,9 @@ from rtmd.reliability.measure import (
     first_alarm_wall,
     heaters_off_delay,
     judge,
+    largest_lag_c,
     records_gaps,
+    saturation_fraction,
 )
 
 CHANGES = [(10.0, True), (50.0, False), (52.0, True), (130.5, False)]
@@ -92,3 +98,26 @@ def test_first_alarm_wall_reads_the_timestamp_of_the_first_matching_alarm() -> N
     assert first_alarm_wall(lines, ("bus_loss",)) == base + 2.5
     assert first_alarm_wall(lines, ("spread", "bus")) == base + 1.0
     assert first_alarm_wall(lines, ("estop",)) is None
+
+
+def test_saturation_is_the_fraction_of_duties_at_full_duty() -> None:
+    u = np.array([[1.0, 0.995, 0.5, 0.0], [1.0, 1.0, 1.0, 0.98]])
+    assert saturation_fraction(u) == 5 / 8  # 0.995 counts (>= 0.99), 0.98 does not
+    assert saturation_fraction(np.empty((0, 20))) is None
+
+
+def test_largest_lag_uses_the_mean_of_the_valid_readings_and_skips_cycles_without_reference() -> None:
+    ref = np.array([50.0, 60.0, np.nan])
+    y = np.array([[45.0, 47.0, np.nan], [40.0, 50.0, 48.0], [0.0, 0.0, 0.0]])
+    assert math.isclose(largest_lag_c(ref, y), 60.0 - 46.0)
+    assert largest_lag_c(np.array([np.nan]), np.array([[1.0]])) is None
+    assert largest_lag_c(np.empty(0), np.empty((0, 6))) is None
+
+
+def test_judge_checks_the_saturation_only_when_expected() -> None:
+    exp = Expectation(degraded=True, min_saturation=0.8)
+    assert judge(exp, CaseResult("w", degraded=True, saturation=0.85)).passed
+    low = judge(exp, CaseResult("w", degraded=True, saturation=0.5))
+    assert not low.passed and "50%" in low.failures[0]
+    assert not judge(exp, CaseResult("w", degraded=True)).passed  # not measured is a failure
+    assert judge(Expectation(degraded=True), CaseResult("w", degraded=True, saturation=0.1)).passed
