@@ -35,7 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 from rtmd.mold import Mold, reference_mold
 from rtmd.plant.convection import FACE_GROUPS, convection_h
 from rtmd.plant.cure import advance_cure, heat_per_volume_j_m3
-from rtmd.plant.factorization import LINEAR_SOLVERS, LinearSolver, factorize_spd
+from rtmd.plant.factorization import LINEAR_SOLVERS, GridMirror, LinearSolver, factorize_spd
 from rtmd.plant.grid import MM, RESOLUTIONS, Grid, Resolution, build_grid, hat_weights, overlap_lengths
 from rtmd.plant.sensors import ThermocoupleModel
 
@@ -56,6 +56,8 @@ DEFAULT_MAX_SUBSTEP_S = 50.0
 TR_BDF2_D = 1.0 - math.sqrt(2.0) / 2.0
 TR_BDF2_W = math.sqrt(2.0) / 4.0
 Integrator = Literal["tr-bdf2", "backward-euler"]
+#: Grid axes (x, y) whose mid-plane is a mirror plane of the mold (rtmd.plant.grid).
+MIRROR_AXES = (0, 1)
 #: How many factorizations (per step size and cavity state) are kept.
 FACTOR_CACHE_SIZE = 4
 
@@ -422,7 +424,9 @@ class ThermalPlant:
             if f.key == key:
                 return f.solve
         M = sp.diags(self.capacity_j_k / dt + self._u0_cells) + self._laplacian
-        solve = factorize_spd(M, self.settings.linear_solver)
+        # the grid's mirror planes x = 0 and y = 0 split M into quarter systems while the
+        # content is symmetric (factorize_spd checks; the resin front mid-fill breaks x)
+        solve = factorize_spd(M, self.settings.linear_solver, mirror=GridMirror(self.grid.shape, MIRROR_AXES))
         self._factors.insert(0, _Factor(key, solve))
         del self._factors[FACTOR_CACHE_SIZE:]
         return solve
