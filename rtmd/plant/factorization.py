@@ -34,8 +34,10 @@ grid) is not split; with no axis left the full matrix is factorized.
 A class whose projected right-hand side is at round-off level (below
 :data:`NEGLIGIBLE_CLASS_REL` of the largest entry of the right-hand side,
 as for mirror-symmetric heater duties on a mirror-symmetric field) is not
-solved: its part of the solution is set to zero, which perturbs the
-right-hand side by no more than the round-off of the solve itself.
+solved: its part of the solution is set to zero. That perturbs the
+right-hand side by a relative 1e-13 at most, far below the 1e-12 already
+allowed in the matrix's symmetry, and keeps a symmetric field exactly
+symmetric (the S1 benchmark's uniform duties need one quarter solve of four).
 
 Units: M in W/K, right-hand sides in W, solutions in C.
 """
@@ -62,8 +64,10 @@ LINEAR_SOLVERS: tuple[str, ...] = ("cholmod", "superlu")
 SUPERLU_ORDERING = "MMD_AT_PLUS_A"
 #: M counts as mirror-symmetric along an axis when max |P M P - M| <= this x max |M|.
 MIRROR_SYMMETRY_RTOL = 1e-12
-#: A symmetry class whose right-hand side is at most this x max |rhs| is not solved (round-off level).
-NEGLIGIBLE_CLASS_REL = 64.0 * float(np.finfo(float).eps)
+#: A symmetry class whose right-hand side is at most this x max |rhs| is not solved: about 450
+#: machine epsilons, well above the round-off (a few epsilons) that the sparse products forming
+#: a step's right-hand side leave in the odd classes of a mirror-symmetric field.
+NEGLIGIBLE_CLASS_REL = 1e-13
 
 Solve = Callable[[NDArray[np.float64]], NDArray[np.float64]]
 
