@@ -17,7 +17,7 @@ from typing import Any, Literal
 
 __all__ = [
     "MATRIX_WATCHDOG_S", "MATRIX_SUPERVISION_S", "MATRIX_BUS_LOSS_S", "DRIFT_5C_PER_H", "SATURATED_DUTY",
-    "WEAK_HEATER_POWER_SCALE",
+    "WEAK_HEATER_POWER_SCALE", "MATRIX_TS_S",
     "Step", "Expectation", "FaultCase", "CASES", "case_by_name",
 ]
 
@@ -41,13 +41,20 @@ SATURATED_DUTY = 0.99
 #: (2 C/min) needs C * 2 C/min + L(100 C) = 8.2 + 0.7 = 8.9 kW at 100 C (docs/safety.md: C = 247 kJ/K);
 #: 60 % of the 10.6 kW installed is 6.4 kW, 72 % of that: the mold heats at most 1.4 C/min there.
 WEAK_HEATER_POWER_SCALE = 0.6
+#: Control period of the matrix daemon (model.Ts_s of the generated config), plant s.
+MATRIX_TS_S = 200.0
+#: A failure found by the next control cycle acts within one Ts plus the PWM cycle, plant s.
+ONE_CYCLE_S = MATRIX_TS_S + 2.0 * 2.0
+#: A fault half-way between two control cycles (plant s after the first write): the next cycle comes
+#: about Ts / 2 later, so "within one Ts" holds with half a period of margin for the cycle's own time.
+MID_PERIOD_FAULT_S = 2.5 * MATRIX_TS_S
 #: The weak-heater case's lag grows all through its observation, so every cycle after the fault asks
 #: for full duty but the ones the duty rate limit (0.5 per cycle) needs to get there: at least 80 %.
 WEAK_MIN_SATURATION = 0.8
 #: The checks a healthy but weak mold must never trip (heat arrives, the currents are not near 0).
 _WEAK_FALSE_TRIPS = ("loop_break", "runaway", "heater_open", "heater_stuck_on", "overtemp")
 
-StepKind = Literal["station", "signal", "restart", "clock_jump"]
+StepKind = Literal["station", "signal", "restart", "clock_jump", "disk_full"]
 StartKind = Literal["normal", "corrupt_rom", "config_error", "records_unwritable"]
 
 
@@ -58,7 +65,9 @@ class Step:
     kind : ``station`` (call ``method(**args)`` of the station's fault API), ``signal`` (send
         ``args["signal"]``, e.g. ``"SIGKILL"``, to the daemon), ``restart`` (start the daemon again),
         ``clock_jump`` (step the daemon's wall clock by ``args["offset_s"]`` wall s:
-        :mod:`rtmd.reliability.clock_jump`).
+        :mod:`rtmd.reliability.clock_jump`), ``disk_full`` (from now on every write of the daemon to
+        a regular file past ``args.get("limit_bytes", 0)`` bytes fails, EFBIG: ``RLIMIT_FSIZE`` set on
+        the running daemon, which binds root too; its stdout is relayed through a pipe, as under systemd).
     """
 
     at_s: float
@@ -107,6 +116,7 @@ class FaultCase:
     observe_s : plant s observed after the fault.
     start : how the daemon is started (a broken configuration, ROM or records path).
     hot_start_c : start the plant from a saved state at about this mean temperature, C (None: ambient).
+    stop_at_end : stop the daemon with SIGTERM at the end of the observation and measure its exit status.
     """
 
     name: str
@@ -118,6 +128,7 @@ class FaultCase:
     observe_s: float = 800.0
     start: StartKind = "normal"
     hot_start_c: float | None = None
+    stop_at_end: bool = False
 
 
 def _sensor(channel: int, kind: str, **extra: Any) -> Step:
@@ -250,6 +261,15 @@ CASES: tuple[FaultCase, ...] = (
               Expectation(alarms=("deviation_alarm",), no_alarms=_TRIPS + _WEAK_FALSE_TRIPS, degraded=True,
                           min_saturation=WEAK_MIN_SATURATION),
               fault_after_s=200.0, observe_s=3000.0),
+    FaultCase("records_disk_full", "the records disk fills mid-run: every write of the daemon to a file fails "
+              "(RLIMIT_FSIZE 0 on the running daemon, EFBIG; root is bound by it too)",
+              "the next cycle's record write fails: control_cycle_failed trip within one Ts, heaters off, "
+              "latched; no cycle recorded before the fault is lost and the database stays intact; "
+              "stopped with SIGTERM at the end (exit status and the alarm's message measured)",
+              (Step(0.0, "disk_full", args={"limit_bytes": 0}),),
+              Expectation(heaters_off_within_s=ONE_CYCLE_S, alarms=("control_cycle_failed",), off_at_end=True,
+                          off_after_alarm_s=ONE_TICK_S),
+              fault_after_s=MID_PERIOD_FAULT_S, stop_at_end=True),
 )
 
 

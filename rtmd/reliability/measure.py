@@ -19,7 +19,7 @@ from rtmd.reliability.cases import SATURATED_DUTY, Expectation
 
 __all__ = [
     "first_alarm_wall", "heaters_off_delay", "energised_at", "alarms_from_log", "records_gaps", "saturation_fraction",
-    "largest_lag_c", "CaseResult", "judge",
+    "largest_lag_c", "first_fault_reason", "last_error_line", "CaseResult", "judge",
 ]
 
 
@@ -100,6 +100,27 @@ def first_alarm_wall(lines: Iterable[str], prefixes: Sequence[str]) -> float | N
     return None
 
 
+def first_fault_reason(lines: Iterable[str]) -> str:
+    """The reason of the daemon's first ``fault_latched`` log line ("" if none): what the operator is told."""
+    for line in lines:
+        if line.startswith("{") and '"fault_latched"' in line:
+            try:
+                ev = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if ev.get("event") == "fault_latched" and isinstance(ev.get("reason"), str):
+                return ev["reason"]
+    return ""
+
+
+def last_error_line(text: str) -> str:
+    """The last line of a Python traceback at the end of a process's output ("" if it ended without one)."""
+    lines = [ln for ln in text.splitlines() if ln.strip()]
+    if not any(ln.startswith("Traceback (most recent call last)") for ln in lines):
+        return ""
+    return lines[-1].strip()
+
+
 def records_gaps(cycles: Sequence[int]) -> list[int]:
     """Cycle numbers missing from a run's records (numbering starts at the first recorded cycle)."""
     if not len(cycles):
@@ -149,6 +170,7 @@ class CaseResult:
     ever_enabled : the heaters were energised at any time (refusal cases).
     off_at_end : heaters off at the end of the observation.
     note : anything else measured (errors, the daemon's last mode).
+    detail : a case's own measured fact in words (the alarm's message, the exit at the stop), "" if none.
     saturation : fraction of the heater duties recorded after the fault at full duty (None: not measured).
     max_lag_c : largest lag of the mean control reading behind the reference after the fault, C
         (None: not measured).
@@ -167,6 +189,7 @@ class CaseResult:
     ever_enabled: bool = False
     off_at_end: bool = False
     note: str = ""
+    detail: str = ""
     saturation: float | None = None
     max_lag_c: float | None = None
     passed: bool = False

@@ -35,6 +35,8 @@ def format_measured(r: CaseResult) -> str:
             parts.append(f"largest lag behind the reference {r.max_lag_c:.1f} C")
         if r.daemon_rc is not None:
             parts.append(f"exit {r.daemon_rc}")
+    if r.detail:
+        parts.append(r.detail)
     parts.append(f"records {'intact' if r.records_ok else 'NOT intact'} ({r.records_note})")
     return "; ".join(parts)
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import resource
 import shutil
 import signal
 import socket
@@ -21,6 +22,7 @@ import sqlite3
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +33,7 @@ import numpy as np
 from rtmd.reliability.cases import (
     MATRIX_BUS_LOSS_S,
     MATRIX_SUPERVISION_S,
+    MATRIX_TS_S,
     MATRIX_WATCHDOG_S,
     FaultCase,
     Step,
@@ -40,9 +43,11 @@ from rtmd.reliability.measure import (
     CaseResult,
     alarms_from_log,
     first_alarm_wall,
+    first_fault_reason,
     heaters_off_delay,
     judge,
     largest_lag_c,
+    last_error_line,
     records_gaps,
     saturation_fraction,
 )
@@ -68,6 +73,8 @@ HOT_START_DUTY = 0.9
 HOT_START_STEP_S = 20.0
 #: Longest hot-start preparation, plant s.
 HOT_START_MAX_S = 20000.0
+#: Bytes per read of a relayed child's output.
+RELAY_CHUNK_BYTES = 65536
 #: Daemon duty rate limit of the matrix, per cycle.
 MATRIX_RATE_LIMIT = 0.5
 #: The repository root (the processes run from it).
@@ -132,7 +139,7 @@ bus_loss_timeout_s = {MATRIX_BUS_LOSS_S}
 host = "127.0.0.1"
 port = {port}
 [model]
-Ts_s = 200.0
+Ts_s = {MATRIX_TS_S}
 {extra_model}[controller]
 variant = "symmetric"
 duty_rate_limit = {MATRIX_RATE_LIMIT}
@@ -231,12 +238,29 @@ def station_args(port: int, time_scale: float, control_socket: Path, plant_state
 
 
 class ChildProcess:
-    """A child process (run from the repository root) with stdout and stderr in the file ``log``."""
+    """A child process (run from the repository root) with stdout and stderr in the file ``log``.
 
-    def __init__(self, args: list[str], log: Path, env: dict[str, str]) -> None:
+    ``relay``: the child writes into a pipe and a thread of this process copies it into ``log``
+    (as under systemd, where stdout is the journal's pipe): a child whose file writes are made to
+    fail (a full disk) still logs.
+    """
+
+    def __init__(self, args: list[str], log: Path, env: dict[str, str], *, relay: bool = False) -> None:
         self.log = log
         self._fh = open(log, "wb")
-        self.p = subprocess.Popen(args, cwd=REPO, env=env, stdout=self._fh, stderr=subprocess.STDOUT)
+        self._relay: threading.Thread | None = None
+        out = subprocess.PIPE if relay else self._fh
+        self.p = subprocess.Popen(args, cwd=REPO, env=env, stdout=out, stderr=subprocess.STDOUT)
+        if relay:
+            self._relay = threading.Thread(target=self._copy, name=f"relay-{log.name}", daemon=True)
+            self._relay.start()
+
+    def _copy(self) -> None:
+        assert self.p.stdout is not None
+        fd = self.p.stdout.fileno()
+        while chunk := os.read(fd, RELAY_CHUNK_BYTES):
+            self._fh.write(chunk)
+            self._fh.flush()
 
     def text(self) -> str:
         return self.log.read_text(errors="replace")
@@ -253,6 +277,9 @@ class ChildProcess:
             except subprocess.TimeoutExpired:
                 self.p.kill()
                 self.p.wait()
+        if self._relay is not None:
+            self._relay.join(timeout=STOP_TIMEOUT_WALL_S)
+            self.p.stdout.close()  # type: ignore[union-attr]
         self._fh.close()
         return self.p.returncode
 
@@ -299,8 +326,9 @@ class _Bench:
         if any(st.kind == "clock_jump" for st in self.case.steps):
             env["PYTHONPATH"] = os.pathsep.join([str(CLOCK_JUMP_DIR), str(REPO), env.get("PYTHONPATH", "")])
             env[CLOCK_JUMP_VARIABLE] = str(self.state / "clock_jump")
+        relay = any(st.kind == "disk_full" for st in self.case.steps)
         d = ChildProcess([sys.executable, "-m", "rtmd.cli", "run", "--config", str(self.cfg), "--time-scale",
-                          f"{self.s.time_scale:g}", "--allow-root"], self.state / f"daemon{n}.log", env)
+                          f"{self.s.time_scale:g}", "--allow-root"], self.state / f"daemon{n}.log", env, relay=relay)
         self.daemons.append(d)
         return d
 
@@ -329,6 +357,13 @@ class _Bench:
             tmp = self.state / "clock_jump.tmp"
             tmp.write_text(f"{float(step.args['offset_s'])!r}\n")
             tmp.replace(self.state / "clock_jump")
+            return float(self.state_now()["time_s"])
+        if step.kind == "disk_full":
+            # RLIMIT_FSIZE binds root too (no capability lifts it): past the limit every write to a
+            # regular file fails with EFBIG (Python ignores SIGXFSZ); pipes and sockets are not files
+            limit = int(step.args.get("limit_bytes", 0))
+            _, hard = resource.prlimit(d.p.pid, resource.RLIMIT_FSIZE)
+            resource.prlimit(d.p.pid, resource.RLIMIT_FSIZE, (limit, hard))
             return float(self.state_now()["time_s"])
         if step.kind == "restart":
             self.start_daemon()
@@ -410,6 +445,12 @@ def run_case(case: FaultCase, settings: MatrixSettings | None = None) -> CaseRes
             if case.name == "daemon_sigterm":
                 r.daemon_rc = bench.daemons[0].p.wait(timeout=STOP_TIMEOUT_WALL_S)
                 r.note += f"; exit status {r.daemon_rc}"
+            if case.stop_at_end:
+                last = bench.daemons[-1]
+                r.daemon_rc = last.stop()
+                reason, tail = first_fault_reason(logs), last_error_line(last.text())
+                r.detail = "; ".join(filter(None, [reason and f"alarm message: {reason}",
+                                                   tail and f"the SIGTERM stop ended in a traceback: {tail}"]))
     except (TimeoutError, RuntimeError, FaultChannelError, OSError, subprocess.SubprocessError) as err:
         r.note = f"runner error: {type(err).__name__}: {err}"
         r.records_ok = False

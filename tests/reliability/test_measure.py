@@ -13,9 +13,11 @@ from rtmd.reliability.measure import (
     alarms_from_log,
     energised_at,
     first_alarm_wall,
+    first_fault_reason,
     heaters_off_delay,
     judge,
     largest_lag_c,
+    last_error_line,
     records_gaps,
     saturation_fraction,
 )
@@ -121,3 +123,14 @@ def test_judge_checks_the_saturation_only_when_expected() -> None:
     assert not low.passed and "50%" in low.failures[0]
     assert not judge(exp, CaseResult("w", degraded=True)).passed  # not measured is a failure
     assert judge(Expectation(degraded=True), CaseResult("w", degraded=True, saturation=0.1)).passed
+
+
+def test_first_fault_reason_and_the_last_traceback_line() -> None:
+    lines = ["not json", json.dumps({"event": "control_cycle", "t_s": 1.0}),
+             json.dumps({"event": "fault_latched", "reason": "control_cycle_failed: OperationalError: disk I/O error"}),
+             json.dumps({"event": "fault_latched", "reason": "later"})]
+    assert first_fault_reason(lines) == "control_cycle_failed: OperationalError: disk I/O error"
+    assert first_fault_reason(lines[:2]) == ""
+    out = "{}\nTraceback (most recent call last):\n  File \"x\", line 1\nsqlite3.OperationalError: boom\n\n"
+    assert last_error_line(out) == "sqlite3.OperationalError: boom"
+    assert last_error_line("{}\nstopped\n") == ""
