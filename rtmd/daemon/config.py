@@ -269,8 +269,12 @@ class DaemonConfig(_Section):
         })
 
 
-def safety_settings_for(safety: SafetySettings, supervision_period_s: float) -> SafetySettings:
+def safety_settings_for(safety: SafetySettings, supervision_period_s: float, *,
+                        time_scale: float = 1.0) -> SafetySettings:
     """The ``[safety]`` settings as the supervisor runs them: its tick is the supervision period.
+
+    ``time_scale`` (plant s per wall s of the run) becomes ``safety.time_scale`` unless the file
+    sets that key itself, so wall-time latency allowances scale with a bench's time scale.
 
     ``tick_s`` follows ``service.supervision_period_s`` (plant s); a ``heartbeat_timeout_s`` left at
     its default is raised to two ticks when the tick is longer than the default allows (a heartbeat
@@ -287,6 +291,8 @@ def safety_settings_for(safety: SafetySettings, supervision_period_s: float) -> 
                          f"({supervision_period_s:g} s) or be left out (it follows the supervision period)")
     data = safety.model_dump()
     data["tick_s"] = float(supervision_period_s)
+    if "time_scale" not in safety.model_fields_set:
+        data["time_scale"] = float(time_scale)
     if "heartbeat_timeout_s" not in safety.model_fields_set:
         data["heartbeat_timeout_s"] = max(safety.heartbeat_timeout_s,
                                           HEARTBEAT_TICKS_WHEN_DERIVED * float(supervision_period_s))

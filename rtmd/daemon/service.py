@@ -244,13 +244,15 @@ class ControlLoop:
     plant_clock : plant time now, s, when the caller's clock runs on while a cycle computes (the
         daemon's wall clock at a time scale); None (explicit clock): the time given to each call.
         Duty writes are stamped with it, so the safety layer knows when duties really changed.
+    time_scale : plant seconds per wall second of the run (1 on a real mold); the safety layer turns
+        its wall-time latency allowances into plant time with it (``safety.time_scale``).
     """
 
     def __init__(self, cfg: DaemonConfig, station: Station, components: Components, *,
                  notifier: SystemdNotifier | None = None, metrics: DaemonMetrics | None = None,
                  wall_clock: Callable[[], float] = time.time,
                  monotonic_clock: Callable[[], float] = time.monotonic,
-                 plant_clock: Callable[[], float] | None = None) -> None:
+                 plant_clock: Callable[[], float] | None = None, time_scale: float = 1.0) -> None:
         self.cfg = cfg
         self.station = station
         self.c = components
@@ -274,7 +276,8 @@ class ControlLoop:
             interlock_codes=INTERLOCK_CODES, bus_error_kinds=BUS_ERROR_KINDS, control_period_s=self.Ts_s,
             supervision_period_s=cfg.service.supervision_period_s)
         self.aux_idx = np.asarray(mold.auxiliary_indices, dtype=int)
-        self.safety_settings = safety_settings_for(cfg.safety, cfg.service.supervision_period_s)
+        self.safety_settings = safety_settings_for(cfg.safety, cfg.service.supervision_period_s,
+                                                   time_scale=time_scale)
         self.supervisor = Supervisor(self.safety_settings, mold)
         self.verdict: SafetyVerdict | None = None
         #: per heater upper duty bound from the safety layer (0: excluded open heater)
@@ -1167,7 +1170,7 @@ class Daemon:
                 raise ValueError(f"station.options: {err}") from None
         self.wall = wall_clock
         self.loop = ControlLoop(cfg, station, self.components, notifier=notifier, plant_clock=self.plant_time,
-                                wall_clock=wall_clock)
+                                wall_clock=wall_clock, time_scale=self.time_scale)
         self.loop.metrics.set_time_scale(self.time_scale)
         self._t0_plant = 0.0
         self._m0 = time.monotonic()

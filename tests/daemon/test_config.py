@@ -89,3 +89,17 @@ def test_output_paths_resolve_against_the_state_directory(tmp_path: Path) -> Non
     assert cfg.records.path == tmp_path / "rtmd-records.sqlite"
     assert cfg.operator.socket_path == tmp_path / "rtmd.sock"
     assert cfg.mold.path == Path("/etc/rtmd/m.toml")
+
+
+def test_the_run_time_scale_reaches_the_safety_layer_unless_the_file_sets_it() -> None:
+    """A bench at S = 100 allows 100x the wall-time latency in plant seconds (heater-current check)."""
+    from rtmd.daemon.config import safety_settings_for
+    from rtmd.safety.settings import SafetySettings
+
+    derived = safety_settings_for(SafetySettings(), 5.0, time_scale=100.0)
+    assert derived.time_scale == 100.0 and derived.tick_s == 5.0
+    assert safety_settings_for(SafetySettings(), 5.0).time_scale == 1.0
+    explicit = safety_settings_for(SafetySettings(time_scale=20.0), 5.0, time_scale=100.0)
+    assert explicit.time_scale == 20.0
+    # the wall-time allowance in plant seconds grows with the time scale
+    assert derived.current_window_s > safety_settings_for(SafetySettings(), 5.0).current_window_s

@@ -36,6 +36,7 @@ def test_daemon_runs_the_schedule_at_a_time_scale_and_stops_with_heaters_off(tmp
 
     async def main():
         daemon = Daemon(cfg, time_scale=TIME_SCALE, station=station, components=components)
+        assert daemon.loop.safety_settings.time_scale == TIME_SCALE  # wall-time allowances scale with S
         task = asyncio.create_task(daemon.run())
         await asyncio.sleep(RUN_WALL_S)
         st = daemon.loop.status(daemon.plant_time())
