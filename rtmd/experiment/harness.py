@@ -62,10 +62,6 @@ __all__ = [
 ProgressCallback = Callable[[float, float], None]
 #: A run that has not finished this many times its expected length is stopped as failed.
 OVERRUN_FACTOR = 1.5
-#: Supervision ticks the frozen-sensor check of the safety layer spans on the bench. Its default (60 s)
-#: is 60 ticks of the daemon's 1 s supervision; at the bench's 10 s tick it would be 6 readings, which a
-#: noisy reading quantised to 0.1 C repeats by chance at a steady hold (a false "sensor stuck" alarm).
-FROZEN_WINDOW_TICKS = 60
 #: Duty counted as full in :attr:`RunResult.ramp_saturation` (the station's duty resolution is 1e-4).
 FULL_DUTY = 0.999
 #: Length assumed for a recipe whose end cannot be projected (a guaranteed soak), plant s.
@@ -101,9 +97,8 @@ class BenchSettings:
     checkpoints : write the daemon's checkpoint every cycle (False: skipped; serialising the
         observer's covariance costs about 0.1 s a cycle and a bench never resumes).
 
-    The safety layer runs as in the daemon, with its tick at the supervision period; its frozen-sensor
-    window is widened to :data:`FROZEN_WINDOW_TICKS` ticks so that it keeps the default's number of
-    readings.
+    The safety layer runs as in the daemon, with its tick at the supervision period (its frozen-sensor
+    window spans at least ``safety.frozen_min_ticks`` ticks by itself, so the 10 s tick needs no override).
     """
 
     resolution: str = "test"
@@ -242,8 +237,7 @@ def _config(state_dir: Path, controller: str, settings: dict[str, Any], bench: B
             unfitted: list[str]) -> DaemonConfig:
     """The daemon configuration of a bench run (state files in ``state_dir``, no exporter).
 
-    The safety layer is told which channels are not fitted (S2: T7..T14), and its frozen-sensor
-    window spans :data:`FROZEN_WINDOW_TICKS` supervision ticks (see :class:`BenchSettings`).
+    The safety layer is told which channels are not fitted (S2: T7..T14).
     """
     return parse_config({
         "service": {"state_directory": str(state_dir), "supervision_period_s": bench.supervision_period_s},
@@ -251,8 +245,7 @@ def _config(state_dir: Path, controller: str, settings: dict[str, Any], bench: B
         "controller": {"variant": controller, "settings": dict(settings)},
         "records": {"sample_period_s": bench.sample_period_s},
         "metrics": {"enabled": False},
-        "safety": {"unfitted_channels": list(unfitted),
-                   "frozen_window_s": FROZEN_WINDOW_TICKS * bench.supervision_period_s},
+        "safety": {"unfitted_channels": list(unfitted)},
     }, base=state_dir)
 
 
