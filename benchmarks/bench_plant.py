@@ -188,11 +188,15 @@ def main() -> None:
     rows, errors, matrices = [], [], []
     for res in args.resolutions:
         for solver in args.solvers:
-            matrices.append(step_matrix_timing(res, solver))
             for integrator, h in CONFIGS:
                 rows.append(run_s1(res, integrator, h, solver))
             for h in ASYMMETRIC_STEPS_S:
                 rows.append(run_s1(res, "tr-bdf2", h, solver, asymmetric=True))
+    # after the S1 runs, whose max RSS would otherwise include both factors held here
+    for res in args.resolutions:
+        for solver in args.solvers:
+            matrices.append(step_matrix_timing(res, solver))
+    for res in args.resolutions:
         if not args.no_accuracy:
             errors += time_step_errors(res, [(i, h or DEFAULT_MAX_SUBSTEP_S) for i, h in CONFIGS])
     print(json.dumps({"load_average_start": [round(v, 2) for v in load_start],
