@@ -1,0 +1,59 @@
+"""The CAN path of the fault matrix: the daemon and the station's CAN node in one process on a virtual bus.
+
+The fast tests check the generated configuration against the daemon's own rules; the slow ones run
+each case (10-45 s of wall time at the CAN time scale of 10).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from drivers.can import CAN_WATCHDOG_S
+from rtmd.daemon.config import load_config
+from rtmd.daemon.service import check_time_scale
+from rtmd.reliability.can_matrix import (
+    CAN_CASES,
+    CAN_LIVENESS_S,
+    CAN_TIME_SCALE,
+    can_case_by_name,
+    can_daemon_config,
+    run_can_case,
+)
+
+#: CAN cases that fail for a known, documented reason (docs/reliability.md), name -> reason (xfail, not strict).
+KNOWN_FAILING: dict[str, str] = {
+    "can_cycle_hung": "with station.options.liveness_s unset (the default) the CAN heartbeat task keeps the head's "
+                      "watchdog fed while the control cycle hangs: the heaters stay on at the last duties",
+}
+
+
+def test_config_is_accepted_at_the_can_time_scale_and_refused_above_it(tmp_path: Path) -> None:
+    cfg = load_config(can_daemon_config(tmp_path, "chan", {"liveness_s": CAN_LIVENESS_S}))
+    assert cfg.station.backend == "can" and cfg.station.watchdog_timeout_s == CAN_WATCHDOG_S
+    assert cfg.station.options["liveness_s"] == CAN_LIVENESS_S and cfg.station.options["interface"] == "virtual"
+    check_time_scale(cfg, CAN_TIME_SCALE)  # the daemon's own floor: the 10 s watchdog is >= 1 s of wall time
+    with pytest.raises(ValueError, match="watchdog"):
+        check_time_scale(cfg, 2 * CAN_TIME_SCALE)
+
+
+def test_case_names_are_unique_and_distinct_from_the_modbus_matrix() -> None:
+    from rtmd.reliability.cases import CASES
+
+    names = [c.name for c in CAN_CASES]
+    assert len(set(names)) == len(names) and not set(names) & {c.name for c in CASES}
+    assert all(can_case_by_name(n).name == n for n in names)
+    with pytest.raises(ValueError, match="known: can_tc_open"):
+        can_case_by_name("nope")
+
+
+def _params() -> list:
+    return [pytest.param(c, id=c.name, marks=pytest.mark.xfail(reason=KNOWN_FAILING[c.name], strict=False))
+            if c.name in KNOWN_FAILING else pytest.param(c, id=c.name) for c in CAN_CASES]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", _params())
+def test_can_fault_case(case, tmp_path: Path) -> None:  # noqa: ANN001 - CanFaultCase
+    r = run_can_case(case, workdir=tmp_path)
+    assert r.passed, f"{case.name}: {r.failures}; measured {r}"
