@@ -70,6 +70,8 @@ CAN_WATCHDOG_OFF_S = CAN_WATCHDOG_S + CAN_SUPERVISION_S + PWM_ALLOWANCE_S
 #: frame went stale at once and tripped sensors_insufficient on a healthy bench); 2 station s is still
 #: a fifth of the CAN watchdog.
 CAN_BENCH_BURST_WALL_S = 0.2
+#: How late the station of the start case begins to send, wall s (5 periods of the 0x184 frame at S = 1).
+STATION_LATE_WALL_S = 0.5
 #: Poll period of the runner (alarms, station state), wall s.
 POLL_WALL_S = 0.02
 #: Wall time allowed for the daemon's start and the first heating, s.
@@ -88,10 +90,12 @@ class CanFaultCase(FaultCase):
 
     Step kinds: ``station`` (the fault API, as on Modbus), ``bus_down`` (the daemon's CAN bus is
     shut down: its cable cut), ``hang_cycle`` (the controller's step blocks in its worker thread
-    until the end of the case).
+    until the end of the case). ``station_late_wall_s``: a start case without steps: the station's
+    CAN node starts sending this long (wall s) after the daemon was started, as when both boot together.
     """
 
     station_options: dict[str, Any] = field(default_factory=dict)
+    station_late_wall_s: float | None = None
 
 
 _TRIPS = ("sensors_insufficient", "bus_loss", "station_stale", "watchdog_tripped", "control_cycle_failed",
@@ -146,6 +150,12 @@ CAN_CASES: tuple[CanFaultCase, ...] = (
                              off_at_end=True),
                  fault_after_s=60.0, observe_s=CAN_ALIVE_S + 3 * CAN_WATCHDOG_OFF_S,
                  station_options={"liveness_s": CAN_LIVENESS_S}),
+    CanFaultCase("can_start_before_station", "CAN: the daemon starts before the station's first frame "
+                 f"(the node starts sending {STATION_LATE_WALL_S:g} s of wall time later, as at a common boot)",
+                 "the daemon waits for (or retries) the station's first frames, then starts the recipe: control "
+                 "runs, no alarm",
+                 (), Expectation(no_alarms=_TRIPS, degraded=True), fault_after_s=0.0, observe_s=CAN_TS_S / 2,
+                 station_late_wall_s=STATION_LATE_WALL_S),
 )
 
 
@@ -238,9 +248,11 @@ async def _run_case(case: CanFaultCase, state: Path) -> CaseResult:
     node = StationCanNode(model, node_bus)
     model.reset_watchdog()
     aio = asyncio.get_running_loop()
-    node.start(aio)
     clock = ModelClock(model, time_scale=CAN_TIME_SCALE, tick_wall_s=CLOCK_TICK_WALL_S)
     clock.on_advance.append(node.pump)
+    if case.station_late_wall_s is not None:
+        return await _run_start_case(case, r, daemon, model, tracker, node, node_bus, clock, state)
+    node.start(aio)
     clock.start()
     hang = threading.Event()
     watch = _AlarmWatch()
@@ -334,6 +346,45 @@ async def _run_case(case: CanFaultCase, state: Path) -> CaseResult:
         r.records_ok, r.records_note = records_check(state / "rtmd-records.sqlite")
     else:
         r.records_note = r.note
+    return r
+
+
+async def _run_start_case(case: CanFaultCase, r: CaseResult, daemon: Any, model: Any, tracker: HeaterOutputTracker,
+                          node: Any, node_bus: Any, clock: Any, state: Path) -> CaseResult:
+    """A start case: the daemon first, the station's node and clock ``case.station_late_wall_s`` later."""
+    aio = asyncio.get_running_loop()
+    task = aio.create_task(daemon.run())
+    watch = _AlarmWatch()
+    await asyncio.sleep(float(case.station_late_wall_s or 0.0))
+    node.start(aio)
+    clock.start()
+    t_start = model.time_s
+    deadline = time.monotonic() + START_TIMEOUT_WALL_S + case.observe_s / CAN_TIME_SCALE
+    while model.time_s < t_start + case.observe_s and not task.done() and time.monotonic() < deadline:
+        watch.poll(daemon.loop, model.time_s)
+        await asyncio.sleep(POLL_WALL_S)
+    r.ever_enabled = bool(tracker.changes)
+    # never enabled: there was nothing to switch off (the measured column says so)
+    r.heaters_off_s = heaters_off_delay(tracker.changes, t_start, model.time_s) if r.ever_enabled else None
+    r.off_at_end = not tracker.energised
+    r.alarms = list(watch.first)
+    r.degraded = daemon.loop.mode == "auto" and tracker.energised and r.heaters_off_s is None
+    if task.done():
+        err = task.exception()
+        r.daemon_rc = 0 if err is None else 1
+        r.detail = "the daemon ended at startup" + ("" if err is None else f": {type(err).__name__}: {err}")
+        r.note = f"heaters {'enabled' if r.ever_enabled else 'never enabled'}"
+    else:
+        r.note = f"daemon mode at end: {daemon.loop.mode}"
+        daemon.request_stop("matrix case over")
+        try:
+            await asyncio.wait_for(task, STOP_TIMEOUT_WALL_S)
+        except Exception as err:  # noqa: BLE001 - the verdict must still be written
+            r.note += f"; daemon stop failed: {type(err).__name__}: {err}"
+    await clock.stop()
+    node.stop()
+    node_bus.shutdown()
+    r.records_ok, r.records_note = records_check(state / "rtmd-records.sqlite")
     return r
 
 
