@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["Checkpoint", "write_checkpoint", "read_checkpoint", "resume_decision", "ResumeDecision",
-           "CHECKPOINT_VERSION", "CheckpointError"]
+           "CHECKPOINT_VERSION", "CheckpointError", "CheckpointWriteError"]
 
 #: Layout version of the checkpoint file.
 CHECKPOINT_VERSION = 1
@@ -35,6 +35,21 @@ CHECKPOINT_VERSION = 1
 
 class CheckpointError(ValueError):
     """A checkpoint file is unreadable or of another layout."""
+
+
+class CheckpointWriteError(OSError):
+    """A checkpoint could not be written (disk full, folder unwritable, ...); the old one is left as it was.
+
+    Attributes
+    ----------
+    path : the checkpoint file.
+    cause : the OS error as raised.
+    """
+
+    def __init__(self, path: Path, cause: OSError) -> None:
+        self.path, self.cause = path, cause
+        super().__init__(cause.errno, f"checkpoint {path}: cannot write: {type(cause).__name__}: "
+                                      f"{cause.strerror or cause}")
 
 
 def _to_json(obj: Any) -> Any:
@@ -107,28 +122,43 @@ class Checkpoint:
 
 
 def write_checkpoint(path: str | Path, cp: Checkpoint) -> None:
-    """Write ``cp`` to ``path`` atomically (temporary file, fsync, rename, fsync of the folder)."""
+    """Write ``cp`` to ``path`` atomically (temporary file, fsync, rename, fsync of the folder).
+
+    Raises
+    ------
+    CheckpointWriteError
+        Any OS error on the way (the file at ``path`` is then the old checkpoint, untouched, and
+        no temporary file is left behind).
+    """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     blob = json.dumps(_to_json(asdict(cp)), separators=(",", ":"))
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as err:
+        raise CheckpointWriteError(path, err) from err
     try:
         with os.fdopen(fd, "w") as f:
             f.write(blob)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as err:
         try:
             os.unlink(tmp)
         except FileNotFoundError:
             pass
+        if isinstance(err, OSError):
+            raise CheckpointWriteError(path, err) from err
         raise
-    dir_fd = os.open(path.parent, os.O_RDONLY)
     try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
+        dir_fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
+    except OSError as err:
+        raise CheckpointWriteError(path, err) from err
 
 
 def read_checkpoint(path: str | Path) -> Checkpoint | None:

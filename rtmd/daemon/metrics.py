@@ -17,7 +17,8 @@ from prometheus_client.exposition import start_http_server
 
 from rtmd import __version__
 
-__all__ = ["DaemonMetrics", "CONTROL_STATES", "SOLVE_BUCKETS_S", "CYCLE_BUCKETS_S", "SCHEDULED_JOBS"]
+__all__ = ["DaemonMetrics", "CONTROL_STATES", "SOLVE_BUCKETS_S", "CYCLE_BUCKETS_S", "SCHEDULED_JOBS",
+           "SATURATED_DUTY", "saturated_fraction"]
 
 #: The states the daemon reports in ``rtmd_control_state``.
 CONTROL_STATES = ("starting", "idle", "auto", "manual", "paused", "fault", "stopping")
@@ -27,6 +28,19 @@ SCHEDULED_JOBS = ("control_cycle", "supervision")
 SOLVE_BUCKETS_S = (1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 5e-2, 0.1, 0.25, 0.5, 1.0)
 #: Histogram buckets of the whole control cycle's wall time, s (Modbus round trips included).
 CYCLE_BUCKETS_S = (1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 5e-2, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0)
+#: A duty at or above this is full duty (the heater is saturated), 0..1; the same threshold as the
+#: fault matrix's saturation measurement (``rtmd.reliability.cases.SATURATED_DUTY``).
+SATURATED_DUTY = 0.99
+
+
+def saturated_fraction(duties: NDArray[np.float64] | Sequence[float]) -> float:
+    """Fraction (0..1) of the heaters at full duty (>= :data:`SATURATED_DUTY`); 0 for no heaters.
+
+    All heaters at full duty means the controller asks for all the power there is: the mold cannot
+    follow a faster reference, and a deviation alarm follows if it lasts.
+    """
+    u = np.asarray(duties, dtype=float)
+    return float(np.mean(u >= SATURATED_DUTY)) if u.size else 0.0
 
 
 class DaemonMetrics:
@@ -64,6 +78,9 @@ class DaemonMetrics:
                                   ["channel"], registry=r)
         self.duty = Gauge("rtmd_heater_duty_ratio", "Heater duty written (0..1)", ["heater"], registry=r)
         self.power = Gauge("rtmd_heater_power_watts", "Total heater power commanded (duty x rated)", registry=r)
+        self.saturated = Gauge("rtmd_heaters_saturated_ratio",
+                               f"Fraction of the heaters at full duty (>= {SATURATED_DUTY:g}) in the duties written last",
+                               registry=r)
         self.solve = Histogram("rtmd_solve_duration_seconds", "Controller solve wall time",
                                buckets=SOLVE_BUCKETS_S, registry=r)
         self.cycle = Histogram("rtmd_cycle_duration_seconds", "Control cycle wall time (read to record)",
@@ -107,6 +124,7 @@ class DaemonMetrics:
         self.supervision_period.set(float(supervision_period_s))
         self.set_time_scale(time_scale)
         self.alarms.set(0)
+        self.saturated.set(0)
         self.state.state("starting")
         self._server: object | None = None
         self._thread: threading.Thread | None = None
@@ -130,10 +148,11 @@ class DaemonMetrics:
             self.virtual_node.labels(channel=ch).set(float(estimates_c[self.sensor_ids.index(ch)]))
 
     def set_duties(self, duties: NDArray[np.float64], rated_w: NDArray[np.float64]) -> None:
-        """Duties written (0..1) and the total power they command, W."""
+        """Duties written (0..1), the total power they command (W) and the fraction at full duty."""
         for h, d in zip(self.heater_ids, duties):
             self.duty.labels(heater=h).set(float(d))
         self.power.set(float(np.dot(duties, rated_w)))
+        self.saturated.set(saturated_fraction(duties))
 
     def set_interlocks(self, active: dict[str, bool]) -> None:
         """Interlock codes and whether each is latched."""

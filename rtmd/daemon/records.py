@@ -22,9 +22,10 @@ import math
 import sqlite3
 import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Sequence, TextIO
+from typing import Any, Iterable, Iterator, Sequence, TextIO
 
 import numpy as np
 from numpy.typing import NDArray
@@ -38,6 +39,7 @@ __all__ = [
     "RunSummary",
     "RunRecorder",
     "RecordsReader",
+    "RecordsWriteError",
     "compute_indicators",
     "usable_columns",
     "JOULES_PER_KWH",
@@ -99,6 +101,27 @@ CREATE TABLE IF NOT EXISTS events (
     detail TEXT
 );
 """
+
+
+#: SQLite errors that are the caller's mistake (a duplicate cycle number, a bad statement), not the
+#: storage's: raised as they are, not as a :class:`RecordsWriteError`.
+_PROGRAMMING_ERRORS = (sqlite3.IntegrityError, sqlite3.ProgrammingError, sqlite3.InterfaceError)
+
+
+class RecordsWriteError(OSError):
+    """A write to the records database failed (disk full, I/O error, read-only file, ...).
+
+    Attributes
+    ----------
+    path : the database file.
+    what : what was being written (``"cycle 12 of run 3"``, ``"buffered samples and events"``, ...).
+    cause : the SQLite (or OS) error as raised, so the real reason ("database or disk is full",
+        "disk I/O error") is never replaced by a follow-up error.
+    """
+
+    def __init__(self, path: Path, what: str, cause: BaseException) -> None:
+        self.path, self.what, self.cause = path, what, cause
+        super().__init__(f"records {path}: cannot write {what}: {type(cause).__name__}: {cause}")
 
 
 def _dump(values: Iterable[Any] | None) -> str | None:
@@ -280,18 +303,52 @@ class RunRecorder:
         self._lock = threading.RLock()
         self.run_id: int | None = None
 
+    @contextmanager
+    def _writing(self, what: str, *, transaction: bool = False) -> Iterator[None]:
+        """Run the writes of the block (in one transaction if ``transaction``); an SQLite error of the
+        storage (full disk, I/O error, read-only or corrupt file, locked) becomes a
+        :class:`RecordsWriteError` naming ``what`` and the file, with the original error.
+
+        On an error the transaction is rolled back only if SQLite still has one open: after a write
+        error (full disk, I/O error) SQLite has usually rolled it back itself, and a second ROLLBACK
+        would raise "cannot rollback - no transaction is active" over the real cause.
+        """
+        with self._lock:
+            try:
+                if transaction:
+                    self._db.execute("BEGIN")
+                yield
+                if transaction:
+                    self._db.execute("COMMIT")
+            except BaseException as err:
+                if self._db.in_transaction:
+                    try:
+                        self._db.execute("ROLLBACK")
+                    except sqlite3.Error:
+                        pass  # the original error below says what went wrong
+                if isinstance(err, sqlite3.Error) and not isinstance(err, _PROGRAMMING_ERRORS):
+                    raise RecordsWriteError(self.path, what, err) from err
+                raise
+
     def start_run(self, *, controller: str, sensor_ids: Sequence[str], heater_ids: Sequence[str],
                   rated_w: Sequence[float], Ts_s: float, recipe: str | None = None,
                   fitted_sensors: Sequence[str] | None = None, mold_fingerprint: str | None = None,
                   meta: dict[str, Any] | None = None) -> int:
-        """Open a new run and return its id."""
-        cur = self._db.execute(
-            "INSERT INTO runs (started_wall, recipe, controller, mold_fingerprint, sensor_ids, heater_ids, "
-            "rated_w, fitted_sensors, Ts_s, status, meta) VALUES (?,?,?,?,?,?,?,?,?,?,?)",
-            (time.time(), recipe, controller, mold_fingerprint, json.dumps(list(sensor_ids)),
-             json.dumps(list(heater_ids)), json.dumps([float(w) for w in rated_w]),
-             None if fitted_sensors is None else json.dumps(list(fitted_sensors)), float(Ts_s),
-             RUN_RUNNING, json.dumps(meta or {})))
+        """Open a new run and return its id.
+
+        Raises
+        ------
+        RecordsWriteError
+            The run's row could not be written.
+        """
+        with self._writing("a new run"):
+            cur = self._db.execute(
+                "INSERT INTO runs (started_wall, recipe, controller, mold_fingerprint, sensor_ids, heater_ids, "
+                "rated_w, fitted_sensors, Ts_s, status, meta) VALUES (?,?,?,?,?,?,?,?,?,?,?)",
+                (time.time(), recipe, controller, mold_fingerprint, json.dumps(list(sensor_ids)),
+                 json.dumps(list(heater_ids)), json.dumps([float(w) for w in rated_w]),
+                 None if fitted_sensors is None else json.dumps(list(fitted_sensors)), float(Ts_s),
+                 RUN_RUNNING, json.dumps(meta or {})))
         self.run_id = int(cur.lastrowid)  # type: ignore[arg-type]
         return self.run_id
 
@@ -300,7 +357,8 @@ class RunRecorder:
         row = self._db.execute("SELECT id FROM runs WHERE id = ?", (run_id,)).fetchone()
         if row is None:
             raise ValueError(f"records {self.path}: no run {run_id} to resume")
-        self._db.execute("UPDATE runs SET status = ?, ended_wall = NULL WHERE id = ?", (RUN_RUNNING, run_id))
+        with self._writing(f"the resumed status of run {run_id}"):
+            self._db.execute("UPDATE runs SET status = ?, ended_wall = NULL WHERE id = ?", (RUN_RUNNING, run_id))
         self.run_id = run_id
 
     def _require_run(self) -> int:
@@ -333,7 +391,14 @@ class RunRecorder:
             self._db.executemany("INSERT INTO events VALUES (?,?,?,?,?)", self._events)
 
     def record_cycle(self, rec: CycleRecord) -> None:
-        """Append one cycle with the buffered samples and events, in one transaction."""
+        """Append one cycle with the buffered samples and events, in one transaction.
+
+        Raises
+        ------
+        RecordsWriteError
+            The transaction failed (nothing of it is written; the buffered samples and events are
+            kept and go with the next cycle that can be written).
+        """
         run = self._require_run()
         row = (run, rec.cycle, float(rec.t_s), float(rec.wall), rec.mode, rec.segment_index, rec.segment_name,
                None if rec.reference_c is None else float(rec.reference_c), _dump(rec.readings_c),
@@ -341,29 +406,26 @@ class RunRecorder:
                rec.solver_status, rec.solve_time_s, rec.cycle_time_s, json.dumps(list(rec.alarms)),
                rec.degree_of_cure)
         with self._lock:
-            self._db.execute("BEGIN")
-            try:
+            with self._writing(f"cycle {rec.cycle} of run {run}", transaction=True):
                 self._write_buffers()
                 self._db.execute("INSERT INTO cycles VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)", row)
-                self._db.execute("COMMIT")
-            except BaseException:
-                self._db.execute("ROLLBACK")
-                raise
             self._samples.clear()
             self._events.clear()
 
     def flush(self) -> None:
-        """Write the buffered samples and events now (one transaction)."""
+        """Write the buffered samples and events now (one transaction).
+
+        Raises
+        ------
+        RecordsWriteError
+            The transaction failed (the buffers are kept).
+        """
         with self._lock:
             if not (self._samples or self._events):
                 return
-            self._db.execute("BEGIN")
-            try:
+            with self._writing(f"{len(self._samples)} buffered samples and {len(self._events)} events",
+                               transaction=True):
                 self._write_buffers()
-                self._db.execute("COMMIT")
-            except BaseException:
-                self._db.execute("ROLLBACK")
-                raise
             self._samples.clear()
             self._events.clear()
 
@@ -373,8 +435,9 @@ class RunRecorder:
         run = self._require_run()
         self.flush()
         summary = RecordsReader(self.path, connection=self._db).summary(run, window=window)
-        self._db.execute("UPDATE runs SET status = ?, reason = ?, ended_wall = ?, summary = ? WHERE id = ?",
-                         (status, reason, time.time(), json.dumps(summary.as_dict()), run))
+        with self._writing(f"the end ({status}) of run {run}"):
+            self._db.execute("UPDATE runs SET status = ?, reason = ?, ended_wall = ?, summary = ? WHERE id = ?",
+                             (status, reason, time.time(), json.dumps(summary.as_dict()), run))
         self.run_id = None
         return summary
 
@@ -383,8 +446,9 @@ class RunRecorder:
         with self._lock:
             run = self._require_run()
             self.flush()
-            self._db.execute("UPDATE runs SET status = ?, reason = ?, ended_wall = ? WHERE id = ?",
-                             ("stopped", reason, time.time(), run))
+            with self._writing(f"the stopped status of run {run}"):
+                self._db.execute("UPDATE runs SET status = ?, reason = ?, ended_wall = ? WHERE id = ?",
+                                 ("stopped", reason, time.time(), run))
 
     def housekeeping(self) -> dict[str, int]:
         """Fold the WAL back into the database and truncate it, then refresh the planner's statistics.
@@ -410,11 +474,19 @@ class RunRecorder:
             return {"wal_busy": int(busy), "wal_bytes_before": before, "wal_bytes_after": size()}
 
     def close(self) -> None:
-        """Flush and close the database."""
+        """Flush and close the database; the connection is closed even when the flush fails.
+
+        Raises
+        ------
+        RecordsWriteError
+            The buffered samples and events could not be written (raised after closing).
+        """
         with self._lock:
-            if self.run_id is not None:
-                self.flush()
-            self._db.close()
+            try:
+                if self.run_id is not None:
+                    self.flush()
+            finally:
+                self._db.close()
 
 
 class RecordsReader:

@@ -69,11 +69,17 @@ from drivers.station import (
 from rtmd import __version__
 from rtmd.control.base import ControlInputs, Controller, build_controller
 from rtmd.daemon.applied_duties import AppliedDuties
-from rtmd.daemon.checkpoint import Checkpoint, read_checkpoint, resume_decision, write_checkpoint
+from rtmd.daemon.checkpoint import (
+    Checkpoint,
+    CheckpointWriteError,
+    read_checkpoint,
+    resume_decision,
+    write_checkpoint,
+)
 from rtmd.daemon.config import DaemonConfig, safety_settings_for
-from rtmd.daemon.metrics import DaemonMetrics
+from rtmd.daemon.metrics import SATURATED_DUTY, DaemonMetrics, saturated_fraction
 from rtmd.daemon.notify import SystemdNotifier
-from rtmd.daemon.records import CycleRecord, RunRecorder, RunSummary
+from rtmd.daemon.records import CycleRecord, RecordsWriteError, RunRecorder, RunSummary
 from rtmd.daemon.schedule import PeriodicJob
 from rtmd.estimation.observer import PerturbationObserver
 from rtmd.model.rom import ReducedOrderModel, RomError, load_rom, reference_rom
@@ -94,6 +100,9 @@ __all__ = [
     "INTERLOCK_CODES",
     "BUS_ERROR_KINDS",
     "DAEMON_ALARM_CODES",
+    "ALARM_RECORDS_UNWRITABLE",
+    "RECORDS_WRITE_ERRORS",
+    "EXIT_RECORDS_UNWRITABLE",
     "SUPERVISION_MISFIRE_GRACE_S",
     "HOUSEKEEPING_GRACE_WALL_S",
     "STOP_FINISH_WALL_S",
@@ -109,8 +118,16 @@ ALARM_CYCLE_FAILED = "control_cycle_failed"
 ALARM_SUPERVISION_FAILED = "supervision_failed"
 #: Alarm code of a checkpoint that says the previous run ended in a fault.
 ALARM_PREVIOUS_FAULT = "previous_fault"
+#: Alarm code of a records or checkpoint write that failed (disk full, I/O error): a cure that cannot
+#: be recorded does not go on, heaters off, latched; one alarm, not one per Ts.
+ALARM_RECORDS_UNWRITABLE = "records_unwritable"
 #: The daemon's own alarm codes (the safety layer's are :class:`~rtmd.safety.alarms.AlarmCode`).
-DAEMON_ALARM_CODES = (ALARM_CYCLE_FAILED, ALARM_SUPERVISION_FAILED, ALARM_PREVIOUS_FAULT)
+DAEMON_ALARM_CODES = (ALARM_CYCLE_FAILED, ALARM_SUPERVISION_FAILED, ALARM_PREVIOUS_FAULT, ALARM_RECORDS_UNWRITABLE)
+#: The errors of a failed records or checkpoint write (each names the file and the OS/SQLite error).
+RECORDS_WRITE_ERRORS = (RecordsWriteError, CheckpointWriteError)
+#: Exit status of ``rtmd run`` when the stop could not write the records or the checkpoint (heaters
+#: off all the same); 0 is a clean stop, 2 (the CLI's) a configuration error.
+EXIT_RECORDS_UNWRITABLE = 3
 #: Every code exported as ``rtmd_interlock_active{code}``.
 INTERLOCK_CODES = tuple(c.value for c in AlarmCode) + DAEMON_ALARM_CODES
 #: Every kind exported as ``rtmd_bus_errors_total{kind}`` (the station error classes' names).
@@ -320,6 +337,8 @@ class ControlLoop:
         self.last_summary: RunSummary | None = None
         self._io = asyncio.Lock()  # orders duty writes against trips (a trip always wins)
         self._off_confirmed = False  # the last heaters-off write went through
+        #: every distinct records/checkpoint write failure since startup (file and OS/SQLite error)
+        self.records_errors: list[str] = []
 
     # ---- life cycle ----------------------------------------------------------
     async def startup(self, t_s: float) -> None:
@@ -417,6 +436,11 @@ class ControlLoop:
         flight reaches the station (:meth:`_write` checks ``closed``). ``before_close`` is awaited
         after the heaters-off and before the records and the station are closed (the daemon lets
         a cycle in flight finish there, so its record is kept).
+
+        Every step after the heaters-off runs in its own guard: one that fails (a full disk under
+        the records, a station gone) is logged with what failed and where, and the others still
+        run. A records or checkpoint write that failed sets :attr:`records_lost` (the daemon then
+        exits with :data:`EXIT_RECORDS_UNWRITABLE`).
         """
         if self.closed:
             return
@@ -433,17 +457,50 @@ class ControlLoop:
             log.error("heaters_off_failed_at_shutdown", error=str(err))
         t_off = self._now(self._now_hint())
         if before_close is not None:
-            await before_close()
-        self._mark_heaters_off_in_checkpoint(t_off)
+            try:
+                await before_close()
+            except Exception as err:  # noqa: BLE001 - the records and the station must still be closed
+                log.error("shutdown_step_failed", step="finish cycle in flight", error=f"{type(err).__name__}: {err}")
+        self._shutdown_step("checkpoint heaters-off time", lambda: self._mark_heaters_off_in_checkpoint(t_off))
         if self.recorder.run_id is not None:
-            self.recorder.add_event(self._now_hint(), "stopped", {"reason": reason})
-            self.recorder.mark_stopped(reason)
-        self.recorder.close()
+            run = self.recorder.run_id
+
+            def stop_run() -> None:
+                self.recorder.add_event(self._now_hint(), "stopped", {"reason": reason})
+                self.recorder.mark_stopped(reason)
+
+            self._shutdown_step(f"mark run {run} stopped", stop_run)
+        self._shutdown_step("close records", self.recorder.close)
         try:
             await self.station.close()
-        except StationError:
-            pass
-        log.info("daemon_stopped", reason=reason)
+        except Exception as err:  # noqa: BLE001 - heaters are off already; the stop must complete
+            log.error("shutdown_step_failed", step="close station", error=f"{type(err).__name__}: {err}")
+        if self.records_lost:
+            log.error("daemon_stopped", reason=reason, records_lost=True,
+                      error="the records or the checkpoint could not be written at the stop (heaters off): "
+                            + "; ".join(self.records_errors))
+        else:
+            log.info("daemon_stopped", reason=reason)
+
+    @property
+    def records_lost(self) -> bool:
+        """Whether a records or checkpoint write failed since startup (see :attr:`records_errors`)."""
+        return bool(self.records_errors)
+
+    def _shutdown_step(self, step: str, fn: Callable[[], Any]) -> None:
+        """Run one step of the stop; log a failure naming the step (a records failure is remembered)."""
+        try:
+            fn()
+        except RECORDS_WRITE_ERRORS as err:
+            self._note_records_error(err)
+            log.error("shutdown_step_failed", step=step, error=str(err))
+        except Exception as err:  # noqa: BLE001 - the next steps must still run
+            log.error("shutdown_step_failed", step=step, error=f"{type(err).__name__}: {err}")
+
+    def _note_records_error(self, err: BaseException) -> None:
+        msg = str(err)
+        if msg not in self.records_errors:
+            self.records_errors.append(msg)
 
     def _now_hint(self) -> float:
         """The latest plant time the loop was given (last cycle or supervision evaluation), s."""
@@ -604,7 +661,25 @@ class ControlLoop:
         self._publish_alarms()
         self.metrics.state.state("fault")
         if first or new:
-            self._write_checkpoint(t_s)
+            try:
+                self._write_checkpoint(t_s)
+            except CheckpointWriteError as err:
+                self._latch_records_alarm(t_s, err)
+
+    def _latch_records_alarm(self, t_s: float, err: BaseException) -> None:
+        """Latch :data:`ALARM_RECORDS_UNWRITABLE` for a records/checkpoint write that failed while the
+        loop is already latched in a fault (heaters off): once, with the file and the error."""
+        self._note_records_error(err)
+        if ALARM_RECORDS_UNWRITABLE in self.alarms:
+            log.debug("records_still_unwritable", error=str(err), t_s=t_s)
+            return
+        self.alarms[ALARM_RECORDS_UNWRITABLE] = str(err)
+        log.error("alarm_raised", key=ALARM_RECORDS_UNWRITABLE, code=ALARM_RECORDS_UNWRITABLE, message=str(err),
+                  t_s=t_s)
+        if self.recorder.run_id is not None:
+            self.recorder.add_event(t_s, "alarm", {"kind": "raised", "code": ALARM_RECORDS_UNWRITABLE,
+                                                   "message": str(err)})
+        self._publish_alarms()
 
     def _publish_alarms(self) -> None:
         """Interlock gauges, the active-alarm count and the masked channels, from both alarm sources."""
@@ -743,6 +818,18 @@ class ControlLoop:
         try:
             await self._cycle(t_s, wall0)
         except Exception as err:  # noqa: BLE001 - every failure must end with heaters off
+            if isinstance(err, RECORDS_WRITE_ERRORS):
+                # a cure that cannot be recorded does not go on: its own latched alarm, heaters off
+                self._note_records_error(err)
+                if ALARM_RECORDS_UNWRITABLE in self.alarms and self.mode == "fault":
+                    # the same failure again while latched: one alarm and one log line, not one per Ts
+                    log.debug("records_still_unwritable", error=str(err), t_s=t_s)
+                    await self._trip(t_s, {ALARM_RECORDS_UNWRITABLE: str(err)})
+                    return
+                self.metrics.cycle_failures.inc()
+                log.error("control_cycle_failed", code=ALARM_RECORDS_UNWRITABLE, error=str(err), t_s=t_s)
+                await self._trip(t_s, {ALARM_RECORDS_UNWRITABLE: str(err)})
+                return
             self.metrics.cycle_failures.inc()
             if isinstance(err, StationError):
                 self.metrics.bus_errors.labels(kind=type(err).__name__).inc()
@@ -846,6 +933,7 @@ class ControlLoop:
                  reference_c=None if state is None else round(state.reference_c, 2),
                  readings_c=[None if not v else round(float(r), 1) for r, v in zip(readings, valid)][:len(self.control_idx)],
                  duty_mean=round(float(self.u_prev.mean()), 4),
+                 saturated=round(saturated_fraction(self.u_prev), 4),
                  solver=None if result is None else result.status,
                  solve_ms=None if result is None else round(result.solve_time_s * 1e3, 3),
                  cycle_ms=round(cycle_time * 1e3, 3))
@@ -875,6 +963,8 @@ class ControlLoop:
                 duties=self.u_prev, solver_status=None, solve_time_s=None,
                 cycle_time_s=time.perf_counter() - wall0, alarms=sorted(self.alarm_messages()), wall=self.wall()))
             self.cycle_no += 1
+        except RecordsWriteError as err:
+            self._latch_records_alarm(t_s, err)
         except Exception as err:  # noqa: BLE001 - the records must not stop the supervision
             log.error("record_failed", error=str(err))
 
@@ -905,12 +995,22 @@ class ControlLoop:
                    "applied_duties": None if self.applied is None else self.applied.to_dict()})
 
     def _write_checkpoint(self, t_s: float, cp: Checkpoint | None = None) -> None:
+        """Write ``cp`` (default: the loop's state now) as the checkpoint.
+
+        Raises
+        ------
+        CheckpointWriteError
+            Naming the file and the OS error (remembered in :attr:`records_errors`); the callers
+            turn it into :data:`ALARM_RECORDS_UNWRITABLE`.
+        """
         cp = cp if cp is not None else self._checkpoint(t_s)
         try:
             write_checkpoint(self.cfg.checkpoint.path, cp)
-            self._last_cp = cp
-        except OSError as err:
-            log.error("checkpoint_failed", error=str(err))
+        except CheckpointWriteError as err:
+            self._note_records_error(err)
+            log.error("checkpoint_failed", path=str(err.path), error=str(err), t_s=t_s)
+            raise
+        self._last_cp = cp
 
     # ---- operator commands -------------------------------------------------------
     async def command(self, cmd: str, args: dict[str, Any], t_s: float) -> dict[str, Any]:
@@ -918,12 +1018,20 @@ class ControlLoop:
         handler = getattr(self, f"_cmd_{cmd}", None)
         if handler is None:
             raise ValueError(f"unknown command {cmd!r}")
-        result = await handler(args, t_s)
+        try:
+            result = await handler(args, t_s)
+        except RECORDS_WRITE_ERRORS as err:
+            # the command's records write failed (a run's start or end): heaters off, latched alarm
+            await self._trip(t_s, {ALARM_RECORDS_UNWRITABLE: str(err)})
+            raise RuntimeError(f"{cmd}: {err}; heaters off ({ALARM_RECORDS_UNWRITABLE})") from None
         if cmd != "status":
             log.info("operator_command", cmd=cmd, args=args, t_s=t_s, mode=self.mode)
             if self.recorder.run_id is not None:
                 self.recorder.add_event(t_s, "operator", {"cmd": cmd, **args})
-            self._write_checkpoint(t_s)
+            try:
+                self._write_checkpoint(t_s)
+            except CheckpointWriteError as err:
+                await self._trip(t_s, {ALARM_RECORDS_UNWRITABLE: str(err)})
         return result
 
     async def _cmd_status(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
@@ -945,6 +1053,8 @@ class ControlLoop:
             dict(zip(self.sensor_ids, self.last_estimate.temperatures_c.tolist())),
             "duties": dict(zip(self.mold.heater_ids, self.u_prev.tolist())),
             "power_w": float(self.u_prev @ self.rated_w),
+            "saturated": saturated_fraction(self.u_prev),
+            "saturated_heaters": [h for h, d in zip(self.mold.heater_ids, self.u_prev) if d >= SATURATED_DUTY],
             "alarms": self.alarm_messages(), "run_id": self.recorder.run_id, "cycle": self.cycle_no,
             "masked_sensors": [self.sensor_ids[i] for i in np.flatnonzero(self.failed)],
             "excluded_heaters": [self.mold.heater_ids[j] for j in np.flatnonzero(self.umax == 0)],
@@ -1270,7 +1380,9 @@ class Daemon:
             await job.stop(finish_wall_s=STOP_FINISH_WALL_S)
 
     async def run(self) -> int:
-        """Run until SIGTERM/SIGINT or :meth:`request_stop`; return the exit status (0)."""
+        """Run until SIGTERM/SIGINT or :meth:`request_stop`; return the exit status: 0, or
+        :data:`EXIT_RECORDS_UNWRITABLE` when a records or checkpoint write failed during the run or
+        at the stop (logged with the file and the error; heaters off all the same)."""
         from apscheduler.schedulers.asyncio import AsyncIOScheduler
 
         from rtmd.daemon.control_socket import ControlServer
@@ -1302,4 +1414,4 @@ class Daemon:
                 await self.server.stop()
             await self.loop.shutdown(self.stop_reason or "stopped", before_close=self._finish_jobs)
             self.loop.metrics.stop()
-        return 0
+        return EXIT_RECORDS_UNWRITABLE if self.loop.records_lost else 0
