@@ -1,13 +1,21 @@
 """Checkpoints: atomic round trip with arrays and NaN, and the resume decision."""
 from __future__ import annotations
 
+import errno
 import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from rtmd.daemon.checkpoint import Checkpoint, CheckpointError, read_checkpoint, resume_decision, write_checkpoint
+from rtmd.daemon.checkpoint import (
+    Checkpoint,
+    CheckpointError,
+    CheckpointWriteError,
+    read_checkpoint,
+    resume_decision,
+    write_checkpoint,
+)
 
 
 def _cp(**kw) -> Checkpoint:
@@ -60,3 +68,24 @@ def test_resume_decision(cp_kw: dict, now: float, resume: bool, why: str) -> Non
 def test_no_checkpoint_starts_idle() -> None:
     d = resume_decision(None, now_wall=0.0, resume_within_wall_s=600.0, mold_fingerprint=None, controller="pid")
     assert not d.resume and "no checkpoint" in d.reason
+
+
+def test_a_failed_write_names_the_file_and_leaves_the_old_checkpoint(tmp_path: Path, monkeypatch) -> None:
+    path = tmp_path / "cp.json"
+    write_checkpoint(path, _cp(cycle=1))
+
+    def full(_fd: int) -> None:
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(os, "fsync", full)
+    with pytest.raises(CheckpointWriteError) as exc:
+        write_checkpoint(path, _cp(cycle=2))
+    assert str(path) in str(exc.value) and os.strerror(errno.ENOSPC) in str(exc.value)
+    assert exc.value.errno == errno.ENOSPC and exc.value.path == path
+    monkeypatch.undo()
+    assert read_checkpoint(path).cycle == 1  # the old one, whole
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cp.json"]  # no temporary file left
+    # a folder that cannot be created (its parent is a file: root is refused too)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(CheckpointWriteError, match="file/sub/cp.json"):
+        write_checkpoint(tmp_path / "file" / "sub" / "cp.json", _cp())

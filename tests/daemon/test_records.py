@@ -4,12 +4,22 @@ from __future__ import annotations
 import io
 import math
 import sqlite3
+import subprocess
+import sys
+import textwrap
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from rtmd.daemon.records import CycleRecord, RecordsReader, RunRecorder, compute_indicators, usable_columns
+from rtmd.daemon.records import (
+    CycleRecord,
+    RecordsReader,
+    RecordsWriteError,
+    RunRecorder,
+    compute_indicators,
+    usable_columns,
+)
 
 SENSORS = ["T1", "T2", "T3"]
 HEATERS = ["U1", "U2"]
@@ -151,3 +161,121 @@ def test_housekeeping_folds_the_wal_back_and_keeps_every_cycle(tmp_path: Path) -
     cyc = RecordsReader(path).cycles(run)
     np.testing.assert_array_equal(cyc["cycle"], np.arange(21))
     np.testing.assert_array_equal(cyc["readings_c"][:, 0], 100.0 + np.arange(21))
+
+
+#: What SQLite says when a page cannot be written for lack of space (SQLITE_FULL).
+DISK_FULL = "database or disk is full"
+#: Statements a full disk refuses (BEGIN itself writes nothing).
+_WRITES = ("INSERT", "UPDATE", "DELETE", "COMMIT")
+
+
+class FullDiskConnection:
+    """A real sqlite3 connection whose writes fail as on a full disk.
+
+    As SQLite does on SQLITE_FULL / SQLITE_IOERR, the open transaction is rolled back by the
+    library before the error reaches the caller, so ``in_transaction`` is False afterwards.
+    """
+
+    def __init__(self, db: sqlite3.Connection) -> None:
+        self.db = db
+
+    def _check(self, sql: str) -> None:
+        if sql.lstrip().split()[0].upper() in _WRITES:
+            if self.db.in_transaction:
+                self.db.execute("ROLLBACK")
+            raise sqlite3.OperationalError(DISK_FULL)
+
+    def execute(self, sql: str, *args):
+        self._check(sql)
+        return self.db.execute(sql, *args)
+
+    def executemany(self, sql: str, *args):
+        self._check(sql)
+        return self.db.executemany(sql, *args)
+
+    @property
+    def in_transaction(self) -> bool:
+        return self.db.in_transaction
+
+    def close(self) -> None:
+        self.db.close()
+
+
+def test_a_full_disk_raises_its_own_error_with_the_path_and_keeps_the_buffers(tmp_path: Path) -> None:
+    path = tmp_path / "r.sqlite"
+    rec = RunRecorder(path)
+    run = rec.start_run(controller="pid", sensor_ids=SENSORS, heater_ids=HEATERS, rated_w=[1.0, 1.0], Ts_s=200.0)
+    rec.record_cycle(_cycle(0, [1.0, 2.0, 3.0], [0.0, 0.0]))
+    rec.add_sample(5.0, [1.0, 2.0, 3.0], 1.0)
+    rec.add_event(6.0, "alarm", {"code": "x"})
+    real = rec._db
+    rec._db = FullDiskConnection(real)  # type: ignore[assignment]
+    for write in (lambda: rec.record_cycle(_cycle(1, [1.0, 2.0, 3.0], [0.0, 0.0])), rec.flush,
+                  lambda: rec.mark_stopped("test")):
+        with pytest.raises(RecordsWriteError) as exc:
+            write()
+        msg = str(exc.value)
+        # the real cause and the file, not SQLite's "cannot rollback - no transaction is active"
+        assert DISK_FULL in msg and str(path) in msg and "rollback" not in msg, msg
+        assert isinstance(exc.value.cause, sqlite3.OperationalError) and exc.value.path == path
+        assert not real.in_transaction
+    assert "cycle 1 of run" in str(RecordsWriteError(path, "cycle 1 of run 1", sqlite3.OperationalError(DISK_FULL)))
+    # the disk has room again: nothing was lost from the buffers, the next cycle takes them along
+    rec._db = real
+    rec.record_cycle(_cycle(1, [1.0, 2.0, 3.0], [0.0, 0.0]))
+    reader = RecordsReader(path)
+    assert list(reader.cycles(run)["cycle"]) == [0, 1]
+    assert len(reader.samples(run)[0]) == 1 and [e[1] for e in reader.events(run)] == ["alarm"]
+    reader.close()
+    rec.close()
+
+
+def test_close_closes_the_database_even_when_its_flush_fails(tmp_path: Path) -> None:
+    rec = RunRecorder(tmp_path / "r.sqlite")
+    rec.start_run(controller="pid", sensor_ids=SENSORS, heater_ids=HEATERS, rated_w=[1.0, 1.0], Ts_s=200.0)
+    rec.add_event(1.0, "operator", {"cmd": "pause"})
+    real = rec._db
+    rec._db = FullDiskConnection(real)  # type: ignore[assignment]
+    with pytest.raises(RecordsWriteError, match=DISK_FULL):
+        rec.close()
+    with pytest.raises(sqlite3.ProgrammingError, match="closed"):
+        real.execute("SELECT 1")
+
+
+#: Child process: records two cycles, then with RLIMIT_FSIZE = 0 (every file write past the current
+#: size fails with EFBIG, root included) a third cycle and the close; prints what was raised.
+_FSIZE_CHILD = textwrap.dedent("""
+    import resource, sys
+    from rtmd.daemon.records import CycleRecord, RecordsWriteError, RunRecorder
+    rec = RunRecorder(sys.argv[1])
+    rec.start_run(controller="pid", sensor_ids=["T1"], heater_ids=["U1"], rated_w=[1.0], Ts_s=200.0)
+    def cycle(k):
+        return CycleRecord(cycle=k, t_s=200.0 * k, mode="auto", segment_index=0, segment_name="hold",
+                           reference_c=20.0, readings_c=[20.0], status=[0], estimates_c=None, duties=[0.5],
+                           solver_status=None, solve_time_s=None, cycle_time_s=None)
+    rec.record_cycle(cycle(0))
+    rec.record_cycle(cycle(1))
+    rec.add_event(300.0, "note", "x" * 200000)  # far more than the WAL has room for
+    resource.setrlimit(resource.RLIMIT_FSIZE, (0, resource.getrlimit(resource.RLIMIT_FSIZE)[1]))
+    for name, write in (("cycle", lambda: rec.record_cycle(cycle(2))), ("close", rec.close)):
+        try:
+            write()
+            print(name, "ok")
+        except RecordsWriteError as err:
+            print(name, "RecordsWriteError", err)
+""")
+
+
+def test_a_file_size_limit_of_zero_gives_the_real_sqlite_error_and_keeps_the_records(tmp_path: Path) -> None:
+    path = tmp_path / "r.sqlite"
+    out = subprocess.run([sys.executable, "-c", _FSIZE_CHILD, str(path)], capture_output=True, text=True,
+                         timeout=60, cwd=Path(__file__).resolve().parents[2])
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    assert [ln.split()[:2] for ln in lines] == [["cycle", "RecordsWriteError"], ["close", "RecordsWriteError"]], lines
+    for ln in lines:
+        assert str(path) in ln and "OperationalError" in ln and "rollback" not in ln, ln
+        assert "disk I/O error" in ln or DISK_FULL in ln, ln
+    reader = RecordsReader(path)
+    assert list(reader.cycles(reader.run(-1).id)["cycle"]) == [0, 1]  # intact: nothing before the limit lost
+    reader.close()
