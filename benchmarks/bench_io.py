@@ -115,7 +115,7 @@ def bench_can(frames: int) -> tuple[float, float]:
     async def go() -> tuple[float, float]:
         node_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
         node = StationCanNode(model, node_bus)
-        client = CanStation(interface="virtual", channel=channel)
+        client = CanStation(interface="virtual", channel=channel, first_frames_timeout_s=0)  # node sends later
         await client.connect()
         await client.stop_heartbeat()
         publications = frames // 10

@@ -12,11 +12,20 @@ The frame periods come from the DBC's ``GenMsgCycleTime``.
   a frame older than ``stale_factor`` (3) x its period marks its channels
   STALE (temperatures NaN, currents NaN) and the frozen heartbeat raises
   :class:`~drivers.station.StaleDataError` as on every backend.
+* :meth:`CanStation.connect` returns once the first frame of every station
+  frame (0x181..0x184, 0x281..0x285, 0x701) has arrived, so the first
+  :meth:`~CanStation.read_inputs` has data; a station that stays silent for
+  ``first_frames_timeout_s`` raises :class:`~drivers.station.StationTimeout`
+  naming the missing frames (and the bus is closed again).
 * Duties go out on change and at least every second; 0x206 (enable, reset)
   on each call; the controller heartbeat 0x710 every second from a task that
-  :meth:`stop_heartbeat` stops -- and that stops by itself when ``liveness_s``
-  is set and :meth:`kick_watchdog` has not been called within it, so a dead
-  control loop lets the station's watchdog (fixed 10 s on CAN) trip.
+  :meth:`stop_heartbeat` stops -- and that sends only while
+  :meth:`kick_watchdog` (or :meth:`arm_watchdog`) was called within
+  ``liveness_s`` station seconds: the controller's kicks are its liveness, as
+  on Modbus, so a dead or hung control loop that stops kicking lets the
+  station's watchdog (fixed 10 s on CAN) trip. ``liveness_s=None`` sends
+  unconditionally (the watchdog then only sees the process die: unsafe for a
+  controller, kept for benches that never kick).
 
 Works on any python-can interface (socketcan ``can0``/``vcan0``, ``virtual``
 in tests, ``udp_multicast`` between processes); ``ignore_config=True`` always.
@@ -46,6 +55,7 @@ from drivers.station import (
     InputSnapshot,
     StaleDataError,
     StationConnectionError,
+    StationTimeout,
     StationValueError,
     validate_duties,
 )
@@ -53,7 +63,8 @@ from drivers.station import (
 __all__ = [
     "DBC_PATH", "load_dbc", "ID_TEMPERATURES", "ID_CURRENTS", "ID_DUTIES", "ID_COMMAND",
     "ID_STATION_HEARTBEAT", "ID_CONTROLLER_HEARTBEAT", "STATE_OPERATIONAL", "STATE_TRIPPED",
-    "CAN_WATCHDOG_S", "DEFAULT_BITRATE", "FrameStore", "CanStation", "encode_frame",
+    "CAN_WATCHDOG_S", "DEFAULT_BITRATE", "DEFAULT_LIVENESS_S", "DEFAULT_FIRST_FRAMES_TIMEOUT_S", "FrameStore",
+    "CanStation", "encode_frame",
 ]
 
 log = logging.getLogger(__name__)
@@ -81,6 +92,15 @@ NOTIFIER_POLL_S = 0.05
 BURST_ALLOWANCE_WALL_S = 0.02
 #: Signals per 8-byte frame of four values.
 VALUES_PER_FRAME = 4
+#: Default window after the last kick in which the heartbeat task keeps sending 0x710, station s: half the
+#: head's fixed watchdog, so a controller kicking at least every 5 s never leaves a gap, and one that stops
+#: kicking is tripped at most this + one heartbeat period + the watchdog after its last kick.
+DEFAULT_LIVENESS_S = CAN_WATCHDOG_S / 2
+#: Default wait of :meth:`CanStation.connect` for the station's first frames, station s: ten periods of the
+#: slowest station frame (1 s), long enough for a station that boots together with the controller.
+DEFAULT_FIRST_FRAMES_TIMEOUT_S = 10.0
+#: Poll period of connect's wait for the first frames, wall s.
+FIRST_FRAMES_POLL_WALL_S = 0.005
 
 
 @lru_cache(maxsize=1)
@@ -169,26 +189,37 @@ class CanStation:
     stale_after_s : heartbeat freshness limit, station s.
     watchdog_timeout_s : the timeout the daemon asks for; the CAN head's is fixed at 10 s, so
         any other value is logged as not applicable (the heartbeat keeps the station alive).
-    liveness_s : if set, the heartbeat task sends 0x710 only while :meth:`kick_watchdog`
-        was called within this many station seconds (a dead control loop stops it).
+    liveness_s : the heartbeat task sends 0x710 only while :meth:`kick_watchdog` (or
+        :meth:`arm_watchdog`) was called within this many station seconds, so a control loop
+        that stops kicking lets the station trip (default :data:`DEFAULT_LIVENESS_S`; the daemon
+        derives it from its supervision period). None: send unconditionally (unsafe; benches only).
+    first_frames_timeout_s : how long :meth:`connect` waits for the first frame of every station
+        frame, station s (converted to wall time with ``time_scale``); 0: do not wait.
     """
 
     def __init__(self, *, interface: str = "socketcan", channel: str = "can0", bitrate: int = DEFAULT_BITRATE,
                  bus: can.BusABC | None = None, time_scale: float = 1.0, clock: Callable[[], float] = time.monotonic,
                  stale_factor: float = DEFAULT_STALE_FACTOR, stale_margin_s: float | None = None,
-                 stale_after_s: float = DEFAULT_STALE_AFTER_S, liveness_s: float | None = None,
-                 watchdog_timeout_s: float = CAN_WATCHDOG_S) -> None:
+                 stale_after_s: float = DEFAULT_STALE_AFTER_S, liveness_s: float | None = DEFAULT_LIVENESS_S,
+                 watchdog_timeout_s: float = CAN_WATCHDOG_S,
+                 first_frames_timeout_s: float = DEFAULT_FIRST_FRAMES_TIMEOUT_S) -> None:
         if stale_margin_s is None:
             stale_margin_s = time_scale * BURST_ALLOWANCE_WALL_S
         if not (time_scale > 0 and stale_factor > 0 and stale_margin_s >= 0):
             raise ValueError("need time_scale > 0, stale_factor > 0, stale_margin_s >= 0")
+        if liveness_s is not None and not (math.isfinite(liveness_s) and liveness_s > 0):
+            raise ValueError(f"liveness_s must be a finite number of station s > 0 (or None), got {liveness_s!r}")
+        if not (math.isfinite(first_frames_timeout_s) and first_frames_timeout_s >= 0):
+            raise ValueError(f"first_frames_timeout_s must be a finite number of station s >= 0, "
+                             f"got {first_frames_timeout_s!r}")
         self.interface, self.channel, self.bitrate = interface, channel, int(bitrate)
         self._external_bus = bus
         self.bus: can.BusABC | None = None
         self.time_scale = float(time_scale)
         self._clock = clock
         self.stale_factor, self.stale_margin_s = float(stale_factor), float(stale_margin_s)
-        self.liveness_s = liveness_s
+        self.liveness_s = None if liveness_s is None else float(liveness_s)
+        self.first_frames_timeout_s = float(first_frames_timeout_s)
         self.requested_watchdog_s = float(watchdog_timeout_s)
         self._monitor = HeartbeatMonitor(stale_after_s=stale_after_s, time_scale=time_scale)
         self.store = FrameStore(STATION_FRAMES, clock)
@@ -209,7 +240,14 @@ class CanStation:
         return f"{self.interface}:{self.channel}"
 
     async def connect(self) -> None:
-        """Open the bus, start the listener and the controller heartbeat (arms the station watchdog)."""
+        """Open the bus, start the listener, wait for the station's first frames, start the tasks.
+
+        Returns once every station frame (:data:`STATION_FRAMES`) has been received since the call,
+        so the first :meth:`read_inputs` has data. Raises :class:`StationTimeout` naming the frames
+        still missing after ``first_frames_timeout_s`` station s (the bus is closed again, nothing
+        is left running), :class:`StationConnectionError` if the bus cannot be opened.
+        """
+        since = self._clock()
         if self.bus is None:
             if self._external_bus is not None:
                 self.bus = self._external_bus
@@ -221,9 +259,31 @@ class CanStation:
                     raise StationConnectionError(f"cannot open CAN bus: {exc}", where=self.address) from exc
             self._notifier = can.Notifier(self.bus, [self.store], timeout=NOTIFIER_POLL_S,
                                           loop=asyncio.get_running_loop())
+        missing = await self._await_first_frames(since)
+        if missing:
+            await self.close()
+            wait_wall_s = self._wall(self.first_frames_timeout_s)
+            raise StationTimeout(
+                f"no frame {', '.join(f'0x{fid:03X}' for fid in missing)} from the station within "
+                f"{self.first_frames_timeout_s:g} station s ({wait_wall_s:g} s wall) of connecting",
+                where=self.address)
         self._monitor.reset()
         self._start_task("duties", self._duty_refresher)
         self.start_heartbeat()
+
+    def missing_frames(self, since: float) -> list[int]:
+        """Station frames not received at or after ``since`` (reader's clock, s)."""
+        latest = self.store.latest
+        return [fid for fid in STATION_FRAMES if fid not in latest or latest[fid].at < since]
+
+    async def _await_first_frames(self, since: float) -> list[int]:
+        """Wait (wall-clock bound, the reader's clock may be a frozen model) for every station frame."""
+        deadline = time.monotonic() + self._wall(self.first_frames_timeout_s)
+        missing = self.missing_frames(since)
+        while missing and self.first_frames_timeout_s > 0 and time.monotonic() < deadline:
+            await asyncio.sleep(FIRST_FRAMES_POLL_WALL_S)
+            missing = self.missing_frames(since)
+        return missing if self.first_frames_timeout_s > 0 else []
 
     async def close(self) -> None:
         """Stop the tasks and the listener; shut the bus down if we opened it."""
@@ -278,6 +338,7 @@ class CanStation:
         return t is not None and not t.done()
 
     def _alive(self) -> bool:
+        """Whether the controller kicked within ``liveness_s`` (its liveness, as the daemon kicks only while alive)."""
         if self.liveness_s is None:
             return True
         if self._last_kick is None:
@@ -372,7 +433,7 @@ class CanStation:
         self._send(encode_frame(ID_COMMAND, {"MasterEnable": int(self._enable), "WatchdogReset": 0}))
 
     async def arm_watchdog(self, timeout_s: float) -> None:
-        """Start the controller heartbeat. The CAN head's watchdog is fixed at 10 s (no frame sets it).
+        """Start the controller heartbeat (arming counts as a kick). The CAN head's watchdog is fixed at 10 s.
 
         A different ``timeout_s`` cannot be applied; it is logged once and recorded in
         ``requested_watchdog_s``. Negative or non-finite values are refused.
@@ -384,6 +445,7 @@ class CanStation:
             self._warned_watchdog = True
             log.warning("CAN station watchdog is fixed at %d s; requested %g s not applicable", CAN_WATCHDOG_S,
                         timeout_s)
+        self._last_kick = self._clock()
         self.start_heartbeat()
 
     async def kick_watchdog(self) -> None:

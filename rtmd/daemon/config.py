@@ -44,6 +44,7 @@ __all__ = [
     "load_config",
     "parse_config",
     "ENV_PREFIX",
+    "CAN_LIVENESS_SUPERVISION_PERIODS",
 ]
 
 #: Prefix of the environment overrides.
@@ -56,6 +57,11 @@ PAPER_TS_S = 200.0
 MAX_PORT = 65535
 #: A derived heartbeat timeout spans this many supervision ticks when the tick is long.
 HEARTBEAT_TICKS_WHEN_DERIVED = 2
+#: Default ``station.options.liveness_s`` of the CAN backend, in supervision periods: the daemon kicks once a
+#: supervision tick while its control cycle is alive, so the CAN heartbeat task sends 0x710 only until one
+#: tick (plus half a tick of jitter) after the last kick and the station's watchdog trips on a loss of control
+#: as on Modbus (drivers/can.py).
+CAN_LIVENESS_SUPERVISION_PERIODS = 1.5
 
 
 #: A validator's message naming a sub-key path of its section ("settings.horizon: ...").
@@ -81,6 +87,8 @@ class StationConfig(_Section):
     station, station (plant) seconds; it must outlast a few supervision periods.
     ``bus_loss_timeout_s``: how long reads may fail before the daemon declares
     the bus lost and latches heaters off, plant s.
+    On the CAN backend ``options.liveness_s`` defaults to
+    ``CAN_LIVENESS_SUPERVISION_PERIODS`` x ``service.supervision_period_s``.
     """
 
     backend: Literal["sim", "modbus", "can"] = "sim"
@@ -250,6 +258,11 @@ class DaemonConfig(_Section):
         if self.service.supervision_period_s > self.model.Ts_s:
             raise ValueError("service.supervision_period_s must not exceed model.Ts_s")
         safety_settings_for(self.safety, self.service.supervision_period_s)
+        if self.station.backend == "can" and "liveness_s" not in self.station.options:
+            # the CAN heartbeat must stop with the daemon's kicks (issue: a hung cycle kept the heaters on)
+            options = {**self.station.options,
+                       "liveness_s": CAN_LIVENESS_SUPERVISION_PERIODS * self.service.supervision_period_s}
+            return self.model_copy(update={"station": self.station.model_copy(update={"options": options})})
         return self
 
     def resolve_paths(self, base: Path) -> "DaemonConfig":

@@ -15,7 +15,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from drivers.can import (
+    CAN_WATCHDOG_S,
     DBC_PATH,
+    DEFAULT_LIVENESS_S,
     ID_COMMAND,
     ID_CONTROLLER_HEARTBEAT,
     ID_CURRENTS,
@@ -29,7 +31,15 @@ from drivers.can import (
 from drivers.can_node import StationCanNode
 from drivers.codec import InputImage
 from drivers.sim import ModelClock, StationModel, build_station_model
-from drivers.station import ChannelStatus, StaleDataError, StationValueError, open_station
+from drivers.station import (
+    ChannelStatus,
+    InputSnapshot,
+    StaleDataError,
+    StationTimeout,
+    StationValueError,
+    open_station,
+)
+from rtmd.daemon.config import CAN_LIVENESS_SUPERVISION_PERIODS, parse_config
 from tests.drivers.contract import expected_channel, expected_status, temperature_words
 
 _channels = itertools.count()
@@ -46,6 +56,15 @@ def wait_until(loop: asyncio.AbstractEventLoop, cond: Callable[[], bool], timeou
     loop.run_until_complete(go())
 
 
+async def connect_while_station_sends(client: CanStation, node: StationCanNode) -> None:
+    """Connect ``client``; once its bus is open (connect's first step), the node sends a full set of frames."""
+    task = asyncio.ensure_future(client.connect())
+    while client.bus is None and not task.done():
+        await asyncio.sleep(0)
+    node.pump(force=True)
+    await task
+
+
 class CanRig:
     """A station node and a client on a fresh virtual channel, in one private loop."""
 
@@ -60,7 +79,7 @@ class CanRig:
                                     stale_margin_s=0.0)
         opts.update(client_kw)
         self.client = CanStation(**opts)
-        self.run(self.client.connect())
+        self.run(connect_while_station_sends(self.client, self.node))
         self.sync()
 
     def run(self, coro: Any) -> Any:
@@ -328,3 +347,159 @@ def test_heartbeat_task_stops_with_a_dead_control_loop() -> None:
 def test_registered_backend_with_daemon_options() -> None:
     st_ = open_station("can", interface="virtual", channel="x", watchdog_timeout_s=300.0, time_scale=20.0)
     assert isinstance(st_, CanStation) and st_.stale_margin_s == pytest.approx(20.0 * 0.02)
+
+
+# ------------------------------------------------- liveness: a hung control cycle trips the station
+def test_hung_control_cycle_stops_the_heartbeat_and_the_station_drops_the_outputs() -> None:
+    """The daemon's default CAN options: once the kicks stop (a hung cycle, event loop alive), the
+    heartbeat task falls silent within ``liveness_s`` and the station's fixed 10 s watchdog trips."""
+    scale, sup_s, hb_period_s, slack_s = 20.0, 1.0, 1.0, 1.0
+    loop = asyncio.new_event_loop()
+    channel = f"rtmd-test-{next(_channels)}"
+    cfg = parse_config({"station": {"backend": "can", "options": {"interface": "virtual", "channel": channel}},
+                        "service": {"supervision_period_s": sup_s}}, env={})
+    liveness_s = cfg.station.options["liveness_s"]
+    assert liveness_s == pytest.approx(CAN_LIVENESS_SUPERVISION_PERIODS * sup_s)
+    m = build_station_model("S1", resolution="coarse")
+    trips: list[float] = []
+    m.tick_listeners.append(lambda mm: trips.append(mm.time_s) if mm.watchdog_tripped and not trips else None)
+    bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    node = StationCanNode(m, bus)
+    node.start(loop)
+    clock = ModelClock(m, time_scale=scale, on_advance=[node.pump])
+    # as the daemon builds it (rtmd.daemon.service.Daemon: watchdog and time scale by default)
+    c = open_station("can", **{"watchdog_timeout_s": cfg.station.watchdog_timeout_s, "time_scale": scale,
+                               **cfg.station.options})
+
+    async def go() -> tuple[bool, float]:
+        clock.start()
+        await c.connect()
+        await c.arm_watchdog(cfg.station.watchdog_timeout_s)
+        await c.set_enable(True)
+        await c.write_duties(np.full(20, 0.5))
+        t_end = m.time_s + 10.0
+        while m.time_s < t_end:                       # alive: one kick per supervision period
+            await c.kick_watchdog()
+            await asyncio.sleep(sup_s / scale)
+        last_kick = m.time_s
+        heating = m.enabled and not m.watchdog_tripped and bool(np.all(m.duty_counts == 5000))
+        while not m.watchdog_tripped and m.time_s < last_kick + 30.0:   # hung: no kick, the loop lives on
+            await asyncio.sleep(0.01)
+        assert c.heartbeat_running                    # the task lives on, silent
+        await c.close()
+        await clock.stop()
+        return heating, last_kick
+
+    heating, last_kick = loop.run_until_complete(go())
+    last_heartbeat = node.store.latest[ID_CONTROLLER_HEARTBEAT].at
+    node.stop()
+    bus.shutdown()
+    loop.close()
+    assert heating and trips, "the station must trip once the kicks stop"
+    assert not m.enabled and np.all(m.duty_counts == 0)
+    assert last_heartbeat <= last_kick + liveness_s + hb_period_s + slack_s
+    assert CAN_WATCHDOG_S <= trips[0] - last_heartbeat <= CAN_WATCHDOG_S + slack_s
+    assert trips[0] - last_kick <= liveness_s + hb_period_s + CAN_WATCHDOG_S + slack_s
+
+
+def test_liveness_must_be_positive_or_none() -> None:
+    with pytest.raises(ValueError, match="liveness_s"):
+        CanStation(bus=None, liveness_s=0.0)
+    with pytest.raises(ValueError, match="first_frames_timeout_s"):
+        CanStation(bus=None, first_frames_timeout_s=-1.0)
+    assert CanStation(bus=None).liveness_s == DEFAULT_LIVENESS_S and CanStation(bus=None, liveness_s=None)
+
+
+# ------------------------------------------------------ connect waits for the station's first frames
+def test_connect_waits_for_the_first_frames_of_a_station_that_starts_late() -> None:
+    scale, late_wall_s = 10.0, 0.3
+    loop = asyncio.new_event_loop()
+    channel = f"rtmd-test-{next(_channels)}"
+    m = build_station_model("S1", resolution="coarse")
+    bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    node = StationCanNode(m, bus)
+    clock = ModelClock(m, time_scale=scale, on_advance=[node.pump])
+    c = CanStation(interface="virtual", channel=channel, time_scale=scale, stale_margin_s=2.0)
+
+    async def go() -> tuple[bool, float, InputSnapshot]:
+        t0 = time.monotonic()
+        connecting = asyncio.ensure_future(c.connect())
+        await asyncio.sleep(late_wall_s)
+        waiting = not connecting.done()
+        node.start(loop)
+        clock.start()
+        await connecting
+        elapsed = time.monotonic() - t0
+        snap = await c.read_inputs()                 # at once: no StaleDataError, nothing stale
+        await c.close()
+        await clock.stop()
+        return waiting, elapsed, snap
+
+    waiting, elapsed, snap = loop.run_until_complete(go())
+    node.stop()
+    bus.shutdown()
+    loop.close()
+    assert waiting and elapsed >= late_wall_s
+    assert snap.extra["stale_frames"] == []
+    assert all(s == ChannelStatus.OK for s in snap.status)
+    assert np.all(np.isfinite(snap.currents_a)) and np.all(np.isfinite(snap.temperatures_c))
+
+
+def test_connect_to_a_silent_station_fails_after_the_timeout_naming_the_frames_and_can_be_retried() -> None:
+    scale, timeout_s = 10.0, 2.0
+    loop = asyncio.new_event_loop()
+    channel = f"rtmd-test-{next(_channels)}"
+    c = CanStation(interface="virtual", channel=channel, time_scale=scale, first_frames_timeout_s=timeout_s)
+
+    async def silent() -> tuple[str, float]:
+        t0 = time.monotonic()
+        with pytest.raises(StationTimeout) as err:
+            await c.connect()
+        return str(err.value), time.monotonic() - t0
+
+    msg, elapsed = loop.run_until_complete(silent())
+    assert elapsed >= timeout_s / scale
+    for fid in (*ID_TEMPERATURES, *ID_CURRENTS, ID_STATION_HEARTBEAT):
+        assert f"0x{fid:03X}" in msg
+    assert f"{timeout_s:g} station s" in msg and channel in msg
+    assert c.bus is None and not c.heartbeat_running      # nothing left open or running
+
+    # the station comes up: the same client connects
+    m = build_station_model("S1", resolution="coarse")
+    bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    node = StationCanNode(m, bus)
+    node.start(loop)
+    loop.run_until_complete(connect_while_station_sends(c, node))
+    assert c.bus is not None and c.missing_frames(float("-inf")) == []
+    loop.run_until_complete(c.close())
+    node.stop()
+    bus.shutdown()
+    loop.close()
+
+
+def test_connect_error_names_only_the_frames_still_missing() -> None:
+    scale, timeout_s = 10.0, 1.0
+    loop = asyncio.new_event_loop()
+    channel = f"rtmd-test-{next(_channels)}"
+    half = can.Bus(interface="virtual", channel=channel, ignore_config=True)   # a head sending temperatures only
+    c = CanStation(interface="virtual", channel=channel, time_scale=scale, first_frames_timeout_s=timeout_s)
+
+    async def go() -> str:
+        async def temperatures_only() -> None:
+            while True:
+                for fid in ID_TEMPERATURES:
+                    half.send(can.Message(arbitration_id=fid, data=bytes(8), is_extended_id=False))
+                await asyncio.sleep(0.1 / scale)
+        sender = asyncio.ensure_future(temperatures_only())
+        try:
+            with pytest.raises(StationTimeout) as err:
+                await c.connect()
+        finally:
+            sender.cancel()
+        return str(err.value)
+
+    msg = loop.run_until_complete(go())
+    half.shutdown()
+    loop.close()
+    assert all(f"0x{fid:03X}" in msg for fid in (*ID_CURRENTS, ID_STATION_HEARTBEAT))
+    assert not any(f"0x{fid:03X}" in msg for fid in ID_TEMPERATURES)

@@ -110,8 +110,10 @@ def run_can() -> Any:
     client.write_duties = write_and_remember  # type: ignore[method-assign]
 
     async def go() -> Any:
-        await client.connect()
+        connecting = asyncio.ensure_future(client.connect())   # waits for the station's first frames
+        await asyncio.sleep(0)           # ...once its bus is open, the station sends them
         await after_step()               # first image of the station reaches the client
+        await connecting
         return await asyncio.wait_for(closed_loop(client, m, after_write, after_step), LOOP_TIMEOUT_S)
     try:
         return loop.run_until_complete(go())
