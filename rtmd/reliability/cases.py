@@ -136,7 +136,7 @@ def _sensor(channel: int, kind: str, **extra: Any) -> Step:
 
 
 _TRIPS = ("sensors_insufficient", "bus_loss", "station_stale", "watchdog_tripped", "control_cycle_failed",
-          "supervision_failed")
+          "supervision_failed", "records_unwritable")
 
 CASES: tuple[FaultCase, ...] = (
     FaultCase("tc_open", "thermocouple T1 (control) open circuit",
@@ -263,11 +263,12 @@ CASES: tuple[FaultCase, ...] = (
               fault_after_s=200.0, observe_s=3000.0),
     FaultCase("records_disk_full", "the records disk fills mid-run: every write of the daemon to a file fails "
               "(RLIMIT_FSIZE 0 on the running daemon, EFBIG; root is bound by it too)",
-              "the next cycle's record write fails: control_cycle_failed trip within one Ts, heaters off, "
-              "latched; no cycle recorded before the fault is lost and the database stays intact; "
-              "stopped with SIGTERM at the end (exit status and the alarm's message measured)",
+              "the next cycle's record write fails: records_unwritable trip (the file and the SQLite error) "
+              "within one Ts, heaters off, latched, one alarm; no cycle recorded before the fault is lost and "
+              "the database stays intact; stopped with SIGTERM at the end: every stop step runs, exit status 3 "
+              "(records could not be written), no traceback",
               (Step(0.0, "disk_full", args={"limit_bytes": 0}),),
-              Expectation(heaters_off_within_s=ONE_CYCLE_S, alarms=("control_cycle_failed",), off_at_end=True,
+              Expectation(heaters_off_within_s=ONE_CYCLE_S, alarms=("records_unwritable",), off_at_end=True,
                           off_after_alarm_s=ONE_TICK_S),
               fault_after_s=MID_PERIOD_FAULT_S, stop_at_end=True),
 )
