@@ -48,8 +48,11 @@ class CheckpointWriteError(OSError):
 
     def __init__(self, path: Path, cause: OSError) -> None:
         self.path, self.cause = path, cause
-        super().__init__(cause.errno, f"checkpoint {path}: cannot write: {type(cause).__name__}: "
-                                      f"{cause.strerror or cause}")
+        self.message = f"checkpoint {path}: cannot write: {type(cause).__name__}: {cause.strerror or cause}"
+        super().__init__(cause.errno, self.message)
+
+    def __str__(self) -> str:
+        return self.message
 
 
 def _to_json(obj: Any) -> Any:

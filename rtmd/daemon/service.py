@@ -477,7 +477,7 @@ class ControlLoop:
             log.error("shutdown_step_failed", step="close station", error=f"{type(err).__name__}: {err}")
         if self.records_lost:
             log.error("daemon_stopped", reason=reason, records_lost=True,
-                      error="the records or the checkpoint could not be written at the stop (heaters off): "
+                      error="records or checkpoint writes failed during the run or at the stop (heaters off): "
                             + "; ".join(self.records_errors))
         else:
             log.info("daemon_stopped", reason=reason)
