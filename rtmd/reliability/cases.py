@@ -148,7 +148,8 @@ CASES: tuple[FaultCase, ...] = (
               (_sensor(2, "short"),),
               Expectation(alarms=("sensor_short",), no_alarms=_TRIPS, degraded=True)),
     FaultCase("tc_stuck", "thermocouple T3 (control) stuck at its last count",
-              "sensor_stuck:T3 within the 60 s frozen window while its heaters work, masked, control continues",
+              "sensor_stuck:T3 within the frozen window (60 ticks: 600 s at the 10 s tick) while its heaters work, "
+              "masked, control continues",
               (_sensor(3, "stuck"),),
               Expectation(alarms=("sensor_stuck",), no_alarms=_TRIPS, degraded=True)),
     FaultCase("tc_drift", "thermocouple T4 (control) drifting +5 C/h for 1 h",
