@@ -107,6 +107,9 @@ def _print_status(s: dict) -> None:
           + ("  PAUSED" if s.get("paused") else ""))
     print("readings  " + " ".join(f"{k}={f(v)}" for k, v in s["readings_c"].items()))
     print("duties    " + " ".join(f"{k}={v:.2f}" for k, v in s["duties"].items()) + f"  ({s['power_w']:.0f} W)")
+    if s.get("saturated_heaters"):
+        print(f"saturated {', '.join(s['saturated_heaters'])} at full duty ({s['saturated']:.0%} of the heaters): "
+              "the mold may not follow the reference")
     print("alarms    " + ("\n          ".join(f"{k}: {v}" for k, v in s["alarms"].items()) or "none"))
     if s.get("masked_sensors") or s.get("excluded_heaters"):
         print(f"masked    {', '.join(s.get('masked_sensors') or []) or 'none'}  (failed thermocouples, not used)")

@@ -1,0 +1,34 @@
+"""`rtmd ctl`: duty parsing and the status text an operator reads."""
+from __future__ import annotations
+
+import pytest
+
+from rtmd.commands.ctl import _print_status, parse_duties
+
+
+def _status(**kw) -> dict:
+    s = {"mode": "auto", "alive": True, "t_s": 400.0, "run_id": 1, "cycle": 2, "recipe": "S1",
+         "segment": "ramp to 120", "reference_c": 36.3, "readings_c": {"T1": 35.0},
+         "duties": {f"U{i}": 1.0 if i in (1, 2) else 0.5 for i in range(1, 21)}, "power_w": 6000.0,
+         "alarms": {}}
+    s.update(kw)
+    return s
+
+
+def test_status_names_the_saturated_heaters(capsys: pytest.CaptureFixture[str]) -> None:
+    _print_status(_status(saturated=0.1, saturated_heaters=["U1", "U2"]))
+    out = capsys.readouterr().out
+    assert "saturated U1, U2 at full duty (10% of the heaters)" in out
+
+
+def test_status_without_saturation_says_nothing_of_it(capsys: pytest.CaptureFixture[str]) -> None:
+    _print_status(_status(saturated=0.0, saturated_heaters=[]))
+    assert "saturated" not in capsys.readouterr().out
+
+
+def test_parse_duties_forms_and_errors() -> None:
+    assert parse_duties("0.3") == [0.3] * 20
+    d = parse_duties("U1=0.3,U5=0.2")
+    assert d[0] == 0.3 and d[4] == 0.2 and sum(d) == pytest.approx(0.5)
+    with pytest.raises(ValueError, match="outside 0..1"):
+        parse_duties("30")
