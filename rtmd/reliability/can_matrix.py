@@ -35,7 +35,7 @@ from typing import Any
 
 import structlog
 
-from drivers.can import CAN_WATCHDOG_S, ID_STATION_HEARTBEAT, ID_TEMPERATURES
+from drivers.can import CAN_WATCHDOG_S
 from rtmd.reliability.cases import Expectation, FaultCase, Step
 from rtmd.reliability.fault_channel import HeaterOutputTracker, handle_request
 from rtmd.reliability.measure import CaseResult, heaters_off_delay, judge
@@ -256,16 +256,6 @@ async def _run_case(case: CanFaultCase, state: Path) -> CaseResult:
     clock.start()
     hang = threading.Event()
     watch = _AlarmWatch()
-    # the daemon's station is connected, and the station's first frames awaited, before the daemon
-    # starts: its startup reads once right after connecting and fails (StaleDataError) if no 0x184
-    # has arrived yet (a finding of this matrix, docs/reliability.md)
-    station = daemon.loop.station
-    await station.connect()
-    t0 = time.monotonic()
-    while not (ID_TEMPERATURES[-1] in station.store.latest and ID_STATION_HEARTBEAT in station.store.latest):
-        if time.monotonic() - t0 > START_TIMEOUT_WALL_S:
-            raise TimeoutError("no frame of the CAN station reached the daemon's bus")
-        await asyncio.sleep(POLL_WALL_S)
     task = aio.create_task(daemon.run())
 
     async def until(pred: Any, timeout_wall_s: float, what: str) -> None:

@@ -22,12 +22,7 @@ from rtmd.reliability.can_matrix import (
 )
 
 #: CAN cases that fail for a known, documented reason (docs/reliability.md), name -> reason (xfail, not strict).
-KNOWN_FAILING: dict[str, str] = {
-    "can_cycle_hung": "with station.options.liveness_s unset (the default) the CAN heartbeat task keeps the head's "
-                      "watchdog fed while the control cycle hangs: the heaters stay on at the last duties",
-    "can_start_before_station": "the daemon's startup reads once right after connecting: before the station's "
-                                "first 0x184 frame it raises StaleDataError and exits (heaters never enabled)",
-}
+KNOWN_FAILING: dict[str, str] = {}
 
 
 def test_config_is_accepted_at_the_can_time_scale_and_refused_above_it(tmp_path: Path) -> None:
