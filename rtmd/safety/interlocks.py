@@ -50,6 +50,10 @@ __all__ = ["SupervisionInput", "SafetyVerdict", "ResetResult", "Supervisor", "ne
 MM = 1e-3
 #: Heartbeat counter modulus (contract: wraps at 65535).
 HEARTBEAT_MODULUS = 65536
+#: Two snapshots further apart than this many ticks leave a gap in the observation (reads that
+#: failed or took long, ticks that did not run): the station-staleness check credits such a gap as
+#: one tick only, since the daemon saw no answer with a frozen heartbeat over it.
+OBSERVATION_GAP_TICKS = 1.5
 #: Extra slots in the history ring buffers beyond the longest window.
 HISTORY_MARGIN_TICKS = 8
 #: Numerical tolerance on duties (a duty below this is "zero").
@@ -250,6 +254,8 @@ class _Timers:
 
     heartbeat: int | None = None
     heartbeat_changed_s: float = -math.inf
+    heartbeat_unchanged_answered_s: float = 0.0
+    last_snapshot_s: float = -math.inf
     mismatch_since_s: float | None = None
     deviation_since_s: float | None = None
     spread_since_s: float | None = None
@@ -375,13 +381,23 @@ class Supervisor:
             present[(AlarmCode.ESTOP, None)] = "emergency stop pressed"
         if snap.watchdog_tripped:
             present[(AlarmCode.WATCHDOG_TRIPPED, None)] = "station watchdog tripped (outputs forced off)"
+        # Station staleness: the heartbeat unchanged over heartbeat_timeout_s of answers. A gap in
+        # the observation counts as one tick: a station that stalled (no answers, no refresh) and
+        # answers first from its old image when it resumes is not judged stale on that one answer,
+        # while one that answers from a frozen image keeps accumulating (also between gaps).
         hb = int(snap.heartbeat) % HEARTBEAT_MODULUS
+        since_last = t - tm.last_snapshot_s
+        tm.last_snapshot_s = t
         if tm.heartbeat is None or hb != tm.heartbeat:
-            tm.heartbeat, tm.heartbeat_changed_s = hb, t
-        stale = t - tm.heartbeat_changed_s >= s.heartbeat_timeout_s
+            tm.heartbeat, tm.heartbeat_changed_s, tm.heartbeat_unchanged_answered_s = hb, t, 0.0
+        else:
+            tm.heartbeat_unchanged_answered_s += (
+                since_last if since_last <= OBSERVATION_GAP_TICKS * s.tick_s else s.tick_s)
+        stale = tm.heartbeat_unchanged_answered_s >= s.heartbeat_timeout_s - 1e-9
         if stale:
             present[(AlarmCode.STATION_STALE, None)] = (
-                f"station heartbeat stuck at {hb} for {t - tm.heartbeat_changed_s:.0f} s")
+                f"station heartbeat stuck at {hb} for {t - tm.heartbeat_changed_s:.0f} s "
+                f"({tm.heartbeat_unchanged_answered_s:.0f} s of answers)")
         if bool(snap.contactor_closed) != on:
             tm.mismatch_since_s = t if tm.mismatch_since_s is None else tm.mismatch_since_s
             if t - tm.mismatch_since_s >= s.contactor_settle_s:
@@ -645,6 +661,8 @@ class Supervisor:
             "alarms": self._book.get_state(),
             "history": self._hist.get_state(),
             "timers": {"heartbeat": tm.heartbeat, "heartbeat_changed_s": tm.heartbeat_changed_s,
+                       "heartbeat_unchanged_answered_s": tm.heartbeat_unchanged_answered_s,
+                       "last_snapshot_s": tm.last_snapshot_s,
                        "mismatch_since_s": tm.mismatch_since_s, "deviation_since_s": tm.deviation_since_s,
                        "spread_since_s": tm.spread_since_s, "last_t_s": tm.last_t_s,
                        "accepted_c": tm.accepted_c.copy(), "accepted_t_s": tm.accepted_t_s.copy()},
@@ -667,6 +685,8 @@ class Supervisor:
         self._tm = _Timers(
             heartbeat=None if tmd["heartbeat"] is None else int(tmd["heartbeat"]),
             heartbeat_changed_s=float(tmd["heartbeat_changed_s"]),
+            heartbeat_unchanged_answered_s=float(tmd.get("heartbeat_unchanged_answered_s", 0.0)),
+            last_snapshot_s=float(tmd.get("last_snapshot_s", -math.inf)),
             mismatch_since_s=None if tmd["mismatch_since_s"] is None else float(tmd["mismatch_since_s"]),
             deviation_since_s=None if tmd["deviation_since_s"] is None else float(tmd["deviation_since_s"]),
             spread_since_s=None if tmd["spread_since_s"] is None else float(tmd["spread_since_s"]),

@@ -171,6 +171,39 @@ def test_station_heartbeat_stopped_trips_after_timeout(warm):
     assert v.heaters_off and not any(x.heaters_off for x in vs[:k])
 
 
+def test_station_that_stalled_is_not_stale_on_its_first_answer_from_the_old_image(warm):
+    """A stall (no answers, no refresh) longer than the timeout, then one answer from the pre-stall
+    image (the heartbeat not yet refreshed): the gap counts one tick, so no trip; the next answers
+    carry a moving heartbeat again (fault matrix case stall_30s)."""
+    bench, sv = warm.restore()
+    timeout = sv.settings.heartbeat_timeout_s
+    run_hooked(bench, sv, 2)
+    bench.heartbeat_frozen = True
+    for _ in range(int(2 * timeout / bench.tick_s)):  # the stall: ticks that never reach the supervisor
+        bench.tick()
+    after = sv.evaluate(bench.tick())                  # first answer: old heartbeat
+    assert not after.has(AlarmCode.STATION_STALE) and not after.heaters_off
+    bench.heartbeat_frozen = False
+    later = run_hooked(bench, sv, 3)
+    assert not any(v.has(AlarmCode.STATION_STALE) for v in later)
+
+
+def test_frozen_station_answering_between_gaps_still_trips(warm):
+    """A frozen image answered only every other tick (a gap before each answer): each gap counts one
+    tick, so the stale trip comes after timeout / tick answers, not never."""
+    bench, sv = warm.restore()
+    timeout = sv.settings.heartbeat_timeout_s
+    run_hooked(bench, sv, 1)
+    bench.heartbeat_frozen = True
+    answers = []
+    for _ in range(int(timeout / bench.tick_s) + 2):
+        bench.tick()                                   # a tick whose read was lost
+        answers.append(sv.evaluate(bench.tick()))
+    k, v = first(answers, AlarmCode.STATION_STALE)
+    assert k is not None and v.heaters_off
+    assert k + 1 <= timeout / bench.tick_s + 1
+
+
 # ---------------------------------------------------------------- heaters
 @pytest.mark.parametrize("phase", [0.0, 1.0])
 def test_open_cartridge_detected_within_two_pwm_cycles_and_excluded(warm, phase):
