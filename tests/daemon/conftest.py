@@ -79,3 +79,20 @@ def make_loop(cfg: DaemonConfig, components: Components, scenario: str = "S1",
     model = model or build_station_model(scenario, resolution="test", plant_cycles_per_step=TEST_PLANT_CYCLES)
     loop = ControlLoop(cfg, SimStation(model, watchdog_timeout_s=cfg.station.watchdog_timeout_s), components)
     return loop, ExplicitClockDriver(loop, model), model
+
+
+def timed_daemon_bench(tmp_path: Path, *, watchdog_s: float, time_scale: float,
+                       **sections: Any) -> tuple[DaemonConfig, Any, SimStation]:
+    """A config that autostarts the short recipe, and a warm sim station running at ``time_scale``.
+
+    For tests of the whole :class:`~rtmd.daemon.service.Daemon` on its own clock: returns the
+    config (state in ``tmp_path``; ``sections`` merged in), the station model (to look at what the
+    heaters did) and the :class:`SimStation` over it (watchdog ``watchdog_s`` plant s).
+    """
+    recipes = tmp_path / "recipes"
+    recipes.mkdir()
+    (recipes / "short.toml").write_text(SHORT_TOML)
+    cfg = make_config(tmp_path, station={"watchdog_timeout_s": watchdog_s},
+                      service={"autostart_recipe": "short"}, recipes={"directory": str(recipes)}, **sections)
+    model = warm_model(build_station_model("S1", resolution="test", plant_cycles_per_step=TEST_PLANT_CYCLES))
+    return cfg, model, SimStation(model, watchdog_timeout_s=watchdog_s, time_scale=time_scale)

@@ -10,10 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.sim import SimStation, build_station_model
 from rtmd.daemon.records import RecordsReader
 from rtmd.daemon.service import Daemon
-from tests.daemon.conftest import SHORT_TOML, TEST_PLANT_CYCLES, make_config, warm_model
+from tests.daemon.conftest import timed_daemon_bench
 
 #: Plant seconds per wall second: Ts = 200 s is 2 s of wall time, supervision 5 s is 50 ms.
 TIME_SCALE = 100.0
@@ -26,13 +25,7 @@ CYCLE_JITTER_S = 0.02 * TIME_SCALE
 
 
 def test_daemon_runs_the_schedule_at_a_time_scale_and_stops_with_heaters_off(tmp_path: Path, components) -> None:
-    recipes = tmp_path / "recipes"
-    recipes.mkdir()
-    (recipes / "short.toml").write_text(SHORT_TOML)
-    cfg = make_config(tmp_path, station={"watchdog_timeout_s": WATCHDOG_S},
-                      service={"autostart_recipe": "short"}, recipes={"directory": str(recipes)})
-    model = warm_model(build_station_model("S1", resolution="test", plant_cycles_per_step=TEST_PLANT_CYCLES))
-    station = SimStation(model, watchdog_timeout_s=WATCHDOG_S, time_scale=TIME_SCALE)
+    cfg, model, station = timed_daemon_bench(tmp_path, watchdog_s=WATCHDOG_S, time_scale=TIME_SCALE)
 
     async def main():
         daemon = Daemon(cfg, time_scale=TIME_SCALE, station=station, components=components)

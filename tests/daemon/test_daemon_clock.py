@@ -14,11 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drivers.sim import SimStation, build_station_model
 from rtmd.daemon.notify import SystemdNotifier
 from rtmd.daemon.records import RecordsReader
 from rtmd.daemon.service import Daemon
-from tests.daemon.conftest import SHORT_TOML, TEST_PLANT_CYCLES, make_config, warm_model
+from tests.daemon.conftest import timed_daemon_bench
 
 #: Plant seconds per wall second: Ts = 200 s is 2 s of wall time, supervision 5 s is 50 ms.
 TIME_SCALE = 100.0
@@ -59,13 +58,7 @@ class RecordingNotifier(SystemdNotifier):
 @pytest.mark.parametrize("jump_s", [3600.0, -3600.0], ids=["forward_1h", "back_1h"])
 def test_wall_clock_jump_mid_run_keeps_the_plant_rate_and_raises_no_alarm(
         tmp_path: Path, components, monkeypatch: pytest.MonkeyPatch, jump_s: float) -> None:
-    recipes = tmp_path / "recipes"
-    recipes.mkdir()
-    (recipes / "short.toml").write_text(SHORT_TOML)
-    cfg = make_config(tmp_path, station={"watchdog_timeout_s": WATCHDOG_S},
-                      service={"autostart_recipe": "short"}, recipes={"directory": str(recipes)})
-    model = warm_model(build_station_model("S1", resolution="test", plant_cycles_per_step=TEST_PLANT_CYCLES))
-    station = SimStation(model, watchdog_timeout_s=WATCHDOG_S, time_scale=TIME_SCALE)
+    cfg, model, station = timed_daemon_bench(tmp_path, watchdog_s=WATCHDOG_S, time_scale=TIME_SCALE)
     wall = SteppedWallClock()
     monkeypatch.setattr(time, "time", wall)
     notifier = RecordingNotifier()

@@ -11,11 +11,10 @@ from pathlib import Path
 import numpy as np
 import structlog
 
-from drivers.sim import SimStation, build_station_model
 from rtmd.daemon import checkpoint as checkpoint_module
 from rtmd.daemon.metrics import SATURATED_DUTY, DaemonMetrics, saturated_fraction
 from rtmd.daemon.service import ALARM_RECORDS_UNWRITABLE, EXIT_RECORDS_UNWRITABLE, Daemon
-from tests.daemon.conftest import SHORT, SHORT_TOML, TEST_PLANT_CYCLES, make_config, make_loop, warm_model
+from tests.daemon.conftest import SHORT, make_config, make_loop, timed_daemon_bench
 from tests.daemon.test_records import DISK_FULL, FullDiskConnection
 
 #: Control cycles run while the records stay unwritable (each would have logged once before the fix).
@@ -103,13 +102,7 @@ AFTER_WALL_S = 3.0
 
 
 def test_the_daemon_exits_with_the_records_status_when_its_records_fail(tmp_path: Path, components) -> None:
-    recipes = tmp_path / "recipes"
-    recipes.mkdir()
-    (recipes / "short.toml").write_text(SHORT_TOML)
-    cfg = make_config(tmp_path, station={"watchdog_timeout_s": WATCHDOG_S},
-                      service={"autostart_recipe": "short"}, recipes={"directory": str(recipes)})
-    model = warm_model(build_station_model("S1", resolution="test", plant_cycles_per_step=TEST_PLANT_CYCLES))
-    station = SimStation(model, watchdog_timeout_s=WATCHDOG_S, time_scale=TIME_SCALE)
+    cfg, model, station = timed_daemon_bench(tmp_path, watchdog_s=WATCHDOG_S, time_scale=TIME_SCALE)
 
     async def main():
         daemon = Daemon(cfg, time_scale=TIME_SCALE, station=station, components=components)
