@@ -73,6 +73,14 @@ class CanRig:
         self.channel = f"rtmd-test-{next(_channels)}"
         self.model: StationModel = build_station_model("S1", resolution="coarse")
         self.node_bus = can.Bus(interface="virtual", channel=self.channel, ignore_config=True)
+        self.last_sent: dict[int, bytes] = {}   # the node's latest payload per frame id (what sync waits for)
+        send = self.node_bus.send
+
+        def recording_send(msg: can.Message, timeout: float | None = None) -> None:
+            self.last_sent[msg.arbitration_id] = bytes(msg.data)
+            send(msg, timeout)
+
+        self.node_bus.send = recording_send  # type: ignore[method-assign]
         self.node = StationCanNode(self.model, self.node_bus)
         self.node.start(self.loop)
         opts: dict[str, Any] = dict(interface="virtual", channel=self.channel, clock=lambda: self.model.time_s,
@@ -86,13 +94,27 @@ class CanRig:
         return self.loop.run_until_complete(coro)
 
     def sync(self) -> None:
-        """Pump the node and wait until the client holds the latest 0x184 of this station time."""
+        """Pump the node and wait until the client holds, for every station frame, what the node sent
+        last, received at this station time.
+
+        Content as well as arrival time: frames of an earlier pump still queued when the station
+        time moved on arrive stamped with the new time while carrying the old image.
+        """
         self.node.pump(force=True)
+        store = self.client.store
         now = self.model.time_s
-        wait_until(self.loop, lambda: ID_TEMPERATURES[-1] in self.client.store.latest
-                   and self.client.store.latest[ID_TEMPERATURES[-1]].at == now
-                   and self.client.store.latest.get(ID_STATION_HEARTBEAT, None) is not None
-                   and self.client.store.latest[ID_STATION_HEARTBEAT].at == now)
+
+        def caught_up() -> bool:
+            for fid in (*ID_TEMPERATURES, *ID_CURRENTS, ID_STATION_HEARTBEAT):
+                got, data = store.latest.get(fid), self.last_sent.get(fid)
+                if got is None or data is None or got.at != now:
+                    return False
+                want = store.accept[fid].decode(data, decode_choices=False, scaling=False)
+                if got.signals != {k: int(v) for k, v in want.items()}:
+                    return False
+            return True
+
+        wait_until(self.loop, caught_up)
 
     def step(self, dt: float) -> None:
         self.model.advance(dt)
