@@ -50,12 +50,14 @@ _CONTENT_CODE = {"empty": EMPTY, "dry_preform": DRY, "panel": PANEL}
 AIR_VOLUMETRIC_HEAT_J_M3K = 1.2 * 1005.0
 #: dT (K) at which the fixed linear part U0 of the variable convection is evaluated.
 CONVECTION_LINEARISATION_DT_K = 90.0
-#: Default largest internal time step, s (TR-BDF2: within 0.1 C of a 1 s step over 100 random Ts; docs/benchmarks.md).
+#: Default largest internal time step, s (TR-BDF2: 0.05 C from a 10 s step over 100 random Ts; docs/benchmarks.md).
 DEFAULT_MAX_SUBSTEP_S = 50.0
 #: TR-BDF2 with gamma = 2 - sqrt(2): diagonal d = gamma / 2 and weight w = sqrt(2) / 4 of its ESDIRK form.
 TR_BDF2_D = 1.0 - math.sqrt(2.0) / 2.0
 TR_BDF2_W = math.sqrt(2.0) / 4.0
 Integrator = Literal["tr-bdf2", "backward-euler"]
+#: The integrators :class:`PlantSettings` accepts.
+INTEGRATORS: tuple[str, ...] = ("tr-bdf2", "backward-euler")
 #: Grid axes (x, y) whose mid-plane is a mirror plane of the mold (rtmd.plant.grid).
 MIRROR_AXES = (0, 1)
 #: How many factorizations (per step size and cavity state) are kept.
@@ -163,8 +165,8 @@ class ThermalPlant:
             raise ValueError(
                 f"PlantSettings.linear_solver must be one of {list(LINEAR_SOLVERS)}, got {s.linear_solver!r}"
             )
-        if s.integrator not in ("tr-bdf2", "backward-euler"):
-            raise ValueError(f"PlantSettings.integrator must be 'tr-bdf2' or 'backward-euler', got {s.integrator!r}")
+        if s.integrator not in INTEGRATORS:
+            raise ValueError(f"PlantSettings.integrator must be one of {list(INTEGRATORS)}, got {s.integrator!r}")
         if s.cavity not in _CONTENT_CODE:
             raise ValueError(f"PlantSettings.cavity must be one of {sorted(_CONTENT_CODE)}, got {s.cavity!r}")
         self.grid: Grid = build_grid(self.mold, s.resolved())
@@ -423,7 +425,7 @@ class ThermalPlant:
         for f in self._factors:
             if f.key == key:
                 return f.solve
-        M = sp.diags(self.capacity_j_k / dt + self._u0_cells) + self._laplacian
+        M = sp.diags(self.capacity_j_k / dt) + self._conductance
         # the grid's mirror planes x = 0 and y = 0 split M into quarter systems while the
         # content is symmetric (factorize_spd checks; the resin front mid-fill breaks x)
         solve = factorize_spd(M, self.settings.linear_solver, mirror=GridMirror(self.grid.shape, MIRROR_AXES))
