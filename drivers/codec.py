@@ -214,7 +214,8 @@ class InputImage:
 
 
 def decode_image(image: InputImage, *, received_at: float = 0.0,
-                 extra: dict[str, Any] | None = None) -> InputSnapshot:
+                 extra: dict[str, Any] | None = None, watchdog_timeout_s: float | None = None,
+                 watchdog_expected_s: float | None = None) -> InputSnapshot:
     """Raw image -> :class:`InputSnapshot` in engineering units (C, A).
 
     A channel is flagged by its own value (special values, range) or by the
@@ -236,6 +237,8 @@ def decode_image(image: InputImage, *, received_at: float = 0.0,
         contactor_closed=bool(image.contactor_closed),
         estop_pressed=bool(image.estop_pressed),
         enabled=image.enabled,
+        watchdog_timeout_s=watchdog_timeout_s,
+        watchdog_expected_s=watchdog_expected_s,
         received_at=float(received_at),
         extra=dict(extra or {}),
     )

@@ -52,6 +52,7 @@ from drivers.codec import (
     WATCHDOG_KICK_CODE,
     WATCHDOG_RESET_CODE,
     InputImage,
+    counts_to_duties,
     decode_image,
     duties_to_counts,
     register_to_int16,
@@ -420,11 +421,18 @@ class ModbusStation:
             raise StationProtocolError(f"undecodable input image: {exc}", where="inputs") from exc
         self._station_restarted(timeout_word)
         restarted, self._restart_seen = self._restart_seen, False   # reported once, in this snapshot
+        expected = self.watchdog_timeout_s
         verdict = self._monitor.observe(image.heartbeat, now)
         if restarted or verdict.restarted:
             self.rearms += 1
             await self.arm_watchdog(self.watchdog_timeout_s)
-        return decode_image(image, received_at=now, extra={"station_restarted": restarted or verdict.restarted})
+        return decode_image(image, received_at=now, extra={"station_restarted": restarted or verdict.restarted},
+                            watchdog_timeout_s=float(timeout_word), watchdog_expected_s=float(expected))
+
+    async def read_duties(self) -> NDArray[np.float64]:
+        """Read the 20 duty registers back (FC3 HR 0..19), 0..1: what the station will drive."""
+        regs = await self._read_registers(3, HR_DUTIES, N_HEATERS)
+        return counts_to_duties(np.asarray(regs, dtype=np.int64))
 
     async def write_duties(self, duties: NDArray[np.float64]) -> None:
         """Write all 20 duties (0..1) in one FC16 request; refused before sending if any is invalid."""

@@ -149,6 +149,9 @@ class StationDatastore(ModbusServerContext):
         if not span or any(a not in _ADDRESSES[table] for a in span):
             return ExcCodes.ILLEGAL_ADDRESS
         m = self.model
+        refusal = m.output_write_refusal()
+        if refusal is not None and (table == "coil" or any(HR_DUTIES <= a < HR_DUTIES + N_HEATERS for a in span)):
+            return ExcCodes(refusal)
         if table == "coil":
             m.set_enable(bool(values[-1]))
             return None

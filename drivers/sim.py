@@ -68,12 +68,22 @@ from drivers.station import (
 from rtmd.plant.thermal import PlantSettings, ThermalPlant
 
 __all__ = [
-    "StationTiming", "SensorFaultKind", "AnswerMode", "SensorFault", "StationScenario", "SCENARIOS",
+    "StationTiming", "SensorFaultKind", "AnswerMode", "Misbehaviour", "MISBEHAVIOURS", "SensorFault", "StationScenario", "SCENARIOS",
     "StationModel", "build_station_model", "ModelClock", "SimStation",
 ]
 
 SensorFaultKind = Literal["open", "short", "stuck", "drift"]
 AnswerMode = Literal["normal", "exception", "garbage"]
+#: The hostile or broken stations the model can play (fault matrix, issue 14):
+#: ``refuse_output_writes`` answers every duty and enable write with an exception (kicks accepted);
+#: ``force_outputs_on`` is a second master that keeps the enable on at a duty while not tripped;
+#: ``freeze_heartbeat`` answers from an image whose heartbeat no longer changes;
+#: ``watchdog_timeout_ignored`` reads back 0 in HR 30 (watchdog disabled) and ignores writes to it.
+Misbehaviour = Literal["refuse_output_writes", "force_outputs_on", "freeze_heartbeat", "watchdog_timeout_ignored"]
+MISBEHAVIOURS: tuple[str, ...] = ("refuse_output_writes", "force_outputs_on", "freeze_heartbeat",
+                                  "watchdog_timeout_ignored")
+#: Duty a ``force_outputs_on`` second master writes, 0..1.
+DEFAULT_FORCED_DUTY = 0.5
 #: Modbus exception code answered in "exception" mode unless told otherwise (device failure).
 DEFAULT_ANSWER_EXCEPTION_CODE = 4
 #: Relative tolerance when counting whole ticks in an advance (float time steps).
@@ -181,6 +191,8 @@ class StationModel:
         self.answer_mode: AnswerMode = "normal"
         self.answer_code = DEFAULT_ANSWER_EXCEPTION_CODE
         self.stall_until_s: float | None = None
+        #: active misbehaviours (see :data:`MISBEHAVIOURS`) -> their parameter (exception code, duty)
+        self.misbehaviours: dict[str, float] = {}
         #: called with the model after every 100 ms tick (recorders; keep them cheap)
         self.tick_listeners: list[Callable[[StationModel], Any]] = []
         self._restore_defaults()
@@ -260,6 +272,8 @@ class StationModel:
         t = int(timeout_s)
         if not 0 <= t <= UINT16_MAX:
             raise StationValueError(f"watchdog timeout {timeout_s} outside 0..65535 s", where="watchdog timeout")
+        if "watchdog_timeout_ignored" in self.misbehaviours:
+            return
         self.watchdog_timeout_s = t
         self._watchdog_start_s = self.time_s
 
@@ -322,7 +336,11 @@ class StationModel:
         self.power_cycles += 1
         self.stall_until_s = None
         self.answer_mode = "normal"
+        broken_hr30 = "watchdog_timeout_ignored" in self.misbehaviours
+        self.misbehaviours = {"watchdog_timeout_ignored": 0.0} if broken_hr30 else {}
         self._restore_defaults()
+        if broken_hr30:
+            self.watchdog_timeout_s = 0
         self._refresh_image()
 
     def set_answer_mode(self, mode: AnswerMode, *, code: int = DEFAULT_ANSWER_EXCEPTION_CODE) -> None:
@@ -331,6 +349,40 @@ class StationModel:
             raise ValueError(f"answer mode must be normal, exception or garbage, got {mode!r}")
         self.answer_mode = mode
         self.answer_code = int(code)
+
+    def set_misbehaviour(self, kind: Misbehaviour, on: bool = True, *, code: int = DEFAULT_ANSWER_EXCEPTION_CODE,
+                         duty: float = DEFAULT_FORCED_DUTY) -> None:
+        """Make the station misbehave as ``kind`` (:data:`MISBEHAVIOURS`) from now on, or stop (``on=False``).
+
+        ``code``: the exception of ``refuse_output_writes``; ``duty``: what ``force_outputs_on`` drives.
+        A power cycle ends every misbehaviour but ``watchdog_timeout_ignored`` (a broken HR 30 stays broken).
+        """
+        if kind not in MISBEHAVIOURS:
+            raise ValueError(f"unknown misbehaviour {kind!r}; known: {', '.join(MISBEHAVIOURS)}")
+        if not on:
+            self.misbehaviours.pop(kind, None)
+            return
+        if kind == "force_outputs_on" and not (math.isfinite(duty) and 0.0 < duty <= 1.0):
+            raise ValueError(f"force_outputs_on duty must be within (0, 1], got {duty}")
+        self.misbehaviours[kind] = float(code if kind == "refuse_output_writes" else duty)
+        if kind == "watchdog_timeout_ignored":
+            self.watchdog_timeout_s = 0
+            self._watchdog_start_s = self.time_s
+        if kind == "force_outputs_on":
+            self._force_outputs()
+
+    def output_write_refusal(self) -> int | None:
+        """The exception code a duty or enable write gets now (``refuse_output_writes``), else None."""
+        code = self.misbehaviours.get("refuse_output_writes")
+        return None if code is None else int(code)
+
+    def _force_outputs(self) -> None:
+        """A second master: enable on and every duty at the forced duty (ignored while tripped or e-stopped)."""
+        duty = self.misbehaviours.get("force_outputs_on")
+        if duty is None or self.watchdog_tripped or self.estop:
+            return
+        self.enabled = True
+        self.duty_counts[:] = int(round(duty * DUTY_FULL_COUNTS))
 
     def override_image(self, image: InputImage) -> None:
         """Publish ``image`` as the input image until the next refresh (tests of the encoding)."""
@@ -366,13 +418,15 @@ class StationModel:
         if self.watchdog_timeout_s > 0 and not self.watchdog_tripped \
                 and now - self._watchdog_start_s >= self.watchdog_timeout_s - _TICK_EPS:
             self._trip()
+        if "force_outputs_on" in self.misbehaviours:
+            self._force_outputs()
         self._cycle_sum += self._physical_duties()
         if self.tick % self._ticks_per_cycle == 0:
             self._end_pwm_cycle()
         stalled = self.stalled
         if self.stall_until_s is not None and not stalled:
             self.stall_until_s = None
-        if self.tick % self._ticks_per_beat == 0 and not stalled:
+        if self.tick % self._ticks_per_beat == 0 and not stalled and "freeze_heartbeat" not in self.misbehaviours:
             self.heartbeat = (self.heartbeat + 1) % HEARTBEAT_MODULUS
         if not stalled:
             self._refresh_image()
@@ -563,7 +617,8 @@ class SimStation:
         """One consistent snapshot of the input image, in engineering units."""
         self._answer("inputs")
         m = self.model
-        restarted = m.watchdog_timeout_s != self.watchdog_timeout_s
+        read_back = m.watchdog_timeout_s
+        restarted = read_back != self.watchdog_timeout_s
         verdict = self._monitor.observe(m.image.heartbeat, m.time_s)
         if restarted or verdict.restarted:
             self.rearms += 1
@@ -571,17 +626,30 @@ class SimStation:
         extra: dict[str, Any] = {"station_restarted": restarted or verdict.restarted}
         if m.plant.settings.cavity != "empty":  # the plant reports the resin's cure (records, run summary)
             extra["degree_of_cure"] = m.plant.degree_of_cure()
-        return decode_image(m.image, received_at=m.time_s, extra=extra)
+        return decode_image(m.image, received_at=m.time_s, extra=extra, watchdog_timeout_s=float(read_back),
+                            watchdog_expected_s=float(self.watchdog_timeout_s))
+
+    async def read_duties(self) -> NDArray[np.float64]:
+        """The 20 duty registers read back, 0..1."""
+        self._answer("duties read-back")
+        return counts_to_duties(self.model.duty_counts)
+
+    def _refuse_output_write(self, where: str) -> None:
+        code = self.model.output_write_refusal()
+        if code is not None:
+            raise StationExceptionReply("simulated station refused the output write", code=code, where=where)
 
     async def write_duties(self, duties: NDArray[np.float64]) -> None:
         """Write all 20 duties (0..1) at once."""
         u = validate_duties(duties)
         self._answer("duties")
+        self._refuse_output_write("duties")
         self.model.write_duty_counts(duties_to_counts(u))
 
     async def set_enable(self, enabled: bool) -> None:
         """Drive the master heater enable."""
         self._answer("enable")
+        self._refuse_output_write("enable")
         self.model.set_enable(bool(enabled))
 
     async def arm_watchdog(self, timeout_s: float) -> None:

@@ -21,7 +21,7 @@ __all__ = [
     "ChannelStatus", "InputSnapshot",
     "StationError", "StationTimeout", "StationConnectionError", "StationProtocolError",
     "StationExceptionReply", "StaleDataError", "StationValueError",
-    "Station", "register_backend", "open_station", "BACKENDS",
+    "Station", "register_backend", "open_station", "BACKENDS", "read_duties_if_supported",
 ]
 
 #: Thermocouple channels T1..T14 and heater outputs U1..U20 of the contract.
@@ -57,6 +57,11 @@ class InputSnapshot:
     contactor_closed : contactor feedback.
     estop_pressed : emergency-stop input (pressed = True).
     enabled : master heater enable as last read back (None if the backend cannot read it).
+    watchdog_timeout_s : the communication watchdog timeout the station reads back (Modbus HR 30),
+        station s; None if the backend cannot read it (CAN: fixed 10 s).
+    watchdog_expected_s : the timeout the driver armed and expects to read back, station s (None: as
+        above). The two differ after a station restart (its default) or when a write of HR 30 does
+        not stick; the driver re-arms on every such read.
     received_at : monotonic time (s, the reader's clock) the snapshot was taken.
     """
 
@@ -69,6 +74,8 @@ class InputSnapshot:
     contactor_closed: bool
     estop_pressed: bool
     enabled: bool | None = None
+    watchdog_timeout_s: float | None = None
+    watchdog_expected_s: float | None = None
     received_at: float = 0.0
     extra: dict[str, Any] = field(default_factory=dict, compare=False)
 
@@ -122,6 +129,10 @@ class Station(Protocol):
     communication watchdog timeout (seconds of station time), ``kick_watchdog``
     restarts it, ``reset_watchdog`` clears a trip. ``read_inputs`` returns one
     consistent :class:`InputSnapshot`. Errors are :class:`StationError` subclasses.
+
+    A backend that can read its duty outputs back also has ``read_duties() -> (20,) duties 0..1``
+    (Modbus: HR 0..19; the simulated station); the daemon uses it to confirm a heaters-off while a
+    trip is latched (:func:`read_duties_if_supported`).
     """
 
     async def connect(self) -> None: ...
@@ -158,6 +169,15 @@ def open_station(backend: str, **options: Any) -> Station:
     module_name, cls_name = target.split(":")
     cls: Callable[..., Station] = getattr(importlib.import_module(module_name), cls_name)
     return cls(**options)
+
+
+async def read_duties_if_supported(station: Station) -> NDArray[np.float64] | None:
+    """The station's duty registers read back (0..1), or None when its backend cannot read them (CAN)."""
+    reader = getattr(station, "read_duties", None)
+    if reader is None:
+        return None
+    out: NDArray[np.float64] = np.asarray(await reader(), dtype=float)
+    return out
 
 
 def validate_duties(duties: Any) -> NDArray[np.float64]:

@@ -94,6 +94,13 @@ class DaemonMetrics:
         self.missed_deadlines = Counter("rtmd_schedule_missed_deadlines",
                                         "Deadlines of a periodic job that did not run (coalesced or too late)",
                                         ["job"], registry=r)
+        self.watchdog_rearm_failures = Counter(
+            "rtmd_watchdog_rearm_failures", "Station watchdog re-arms whose timeout did not read back (HR 30)",
+            registry=r)
+        self.outputs_off_confirmed = Gauge(
+            "rtmd_outputs_off_confirmed",
+            "While a trip is latched: 1 when the station read every output back off at the last tick, else 0",
+            registry=r)
         self.interlock = Gauge("rtmd_interlock_active", "Interlock latched (1) or clear (0)", ["code"], registry=r)
         self.alarms = Gauge("rtmd_alarms_active", "Number of active alarms", registry=r)
         self.masked = Gauge("rtmd_sensor_masked", "Channel masked from the observer (1)", ["channel"], registry=r)

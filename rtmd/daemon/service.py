@@ -64,6 +64,7 @@ from drivers.station import (
     StationTimeout,
     StationValueError,
     open_station,
+    read_duties_if_supported,
     validate_duties,
 )
 from rtmd import __version__
@@ -101,6 +102,7 @@ __all__ = [
     "BUS_ERROR_KINDS",
     "DAEMON_ALARM_CODES",
     "ALARM_RECORDS_UNWRITABLE",
+    "ALARM_OUTPUTS_NOT_OFF",
     "RECORDS_WRITE_ERRORS",
     "EXIT_RECORDS_UNWRITABLE",
     "SUPERVISION_MISFIRE_GRACE_S",
@@ -121,8 +123,13 @@ ALARM_PREVIOUS_FAULT = "previous_fault"
 #: Alarm code of a records or checkpoint write that failed (disk full, I/O error): a cure that cannot
 #: be recorded does not go on, heaters off, latched; one alarm, not one per Ts.
 ALARM_RECORDS_UNWRITABLE = "records_unwritable"
+#: Alarm code of a latched trip whose heaters-off the station does not read back (enable coil, duty
+#: registers or heater currents still on): the daemon writes off again every tick and stops kicking the
+#: station's watchdog, so the station's own watchdog drops the outputs.
+ALARM_OUTPUTS_NOT_OFF = "outputs_not_off"
 #: The daemon's own alarm codes (the safety layer's are :class:`~rtmd.safety.alarms.AlarmCode`).
-DAEMON_ALARM_CODES = (ALARM_CYCLE_FAILED, ALARM_SUPERVISION_FAILED, ALARM_PREVIOUS_FAULT, ALARM_RECORDS_UNWRITABLE)
+DAEMON_ALARM_CODES = (ALARM_CYCLE_FAILED, ALARM_SUPERVISION_FAILED, ALARM_PREVIOUS_FAULT, ALARM_RECORDS_UNWRITABLE,
+                      ALARM_OUTPUTS_NOT_OFF)
 #: The errors of a failed records or checkpoint write (each names the file and the OS/SQLite error).
 RECORDS_WRITE_ERRORS = (RecordsWriteError, CheckpointWriteError)
 #: Exit status of ``rtmd run`` when the stop could not write the records or the checkpoint (heaters
@@ -337,6 +344,12 @@ class ControlLoop:
         self.last_summary: RunSummary | None = None
         self._io = asyncio.Lock()  # orders duty writes against trips (a trip always wins)
         self._off_confirmed = False  # the last heaters-off write went through
+        #: while latched: the station read back every output off at the last supervision tick (enable
+        #: coil, duty registers, heater currents); only then is its watchdog kicked
+        self.off_read_back = False
+        #: plant time of the trip's heaters-off write (the read-back is judged after it; currents lag it)
+        self._off_written_t: float | None = None
+        self._wd_mismatch_seen = 0  # the supervisor's failed-re-arm count already exported
         #: every distinct records/checkpoint write failure since startup (file and OS/SQLite error)
         self.records_errors: list[str] = []
 
@@ -645,6 +658,8 @@ class ControlLoop:
         first = self.mode != "fault"
         self.mode = "fault"
         self.manual_duties = None
+        if first:  # the read-back is judged from the next tick on, the currents' lag from now
+            self.off_read_back, self._off_written_t = False, t_s
         if first or new or not self._off_confirmed:  # while latched and confirmed off, no rewrite per tick
             try:
                 await self._heaters_off(t_s, evaluate=False)
@@ -711,27 +726,39 @@ class ControlLoop:
 
     # ---- supervision ---------------------------------------------------------
     async def supervision_tick(self, t_s: float) -> None:
-        """Read, run the interlocks, sample for the indicators, kick the watchdogs if the cycle is alive."""
+        """Read, run the interlocks, sample for the indicators, kick the watchdogs.
+
+        Kick rule: outside a fault, while the control cycle is alive; while a trip is latched, only
+        when this tick read every output back off (:meth:`_confirm_off_latched`), so a station that
+        refuses the heaters-off or turns its outputs back on is left to its own watchdog.
+        """
         snap: InputSnapshot | None
+        stale: str | None = None
         try:
             snap = await self._guarded(self.station.read_inputs)
             self._seen(snap, t_s)
         except StationError as err:
             snap = None
+            if isinstance(err, StaleDataError):
+                stale = str(err)
             self.metrics.bus_errors.labels(kind=type(err).__name__).inc()
             log.warning("supervision_read_failed", error=str(err), t_s=t_s)
         # a failed read is a bus loss for the safety layer once reads have failed for bus_loss_timeout_s
-        # (the client already retried; the station's own watchdog covers the gap)
+        # (the client already retried; the station's own watchdog covers the gap); a read the driver
+        # refused as stale (frozen heartbeat) is judged station_stale at once
         lost = snap is None and (self._last_read_ok_t is None
                                  or t_s - self._last_read_ok_t >= self.cfg.station.bus_loss_timeout_s)
-        if snap is not None or lost:
-            await self._supervise(t_s, snap)
+        if snap is not None or lost or stale is not None:
+            await self._supervise(t_s, snap, stale=stale)
         if snap is not None:
             self.metrics.set_readings(snap.temperatures_c, ~self._usable(snap))
             self._sample(t_s, snap)
-        # kick only while the control cycle is alive, or while latched with the heaters confirmed off
-        # (then the station's watchdog would only add a second latch to outputs that are already 0)
-        if self.alive(t_s) or (self.mode == "fault" and self._off_confirmed):
+            self._export_watchdog_rearms()
+        if self.mode == "fault":
+            kick = await self._confirm_off_latched(t_s, snap)
+        else:
+            kick = self.alive(t_s)
+        if kick:
             try:
                 await self._guarded(self.station.kick_watchdog)
             except StationError as err:
@@ -741,6 +768,97 @@ class ControlLoop:
             if interval is not None and now - self._last_wd_mono >= interval:
                 self.notifier.watchdog()
                 self._last_wd_mono = now
+
+    def _export_watchdog_rearms(self) -> None:
+        """Count each station-watchdog re-arm that did not read back (``rtmd_watchdog_rearm_failures_total``)."""
+        failed = max(0, self.supervisor.watchdog_mismatch_reads - 1)
+        if failed > self._wd_mismatch_seen:
+            self.metrics.watchdog_rearm_failures.inc(failed - self._wd_mismatch_seen)
+        self._wd_mismatch_seen = failed
+
+    def outputs_on(self, t_s: float, snap: InputSnapshot | None,
+                   duties: NDArray[np.float64] | None) -> list[str]:
+        """What the station reads back on (empty: every output confirmed off) at plant time ``t_s``.
+
+        ``snap``: the tick's inputs (None: nothing could be read, so nothing is confirmed);
+        ``duties``: the duty registers read back (None: the backend cannot read them, CAN). A heater
+        current counts as on once the currents' lag (:attr:`SafetySettings.current_window_s`) after
+        the last heaters-off write has passed; before that it only withholds the confirmation.
+        """
+        if snap is None:
+            return ["inputs unreadable"]
+        on: list[str] = []
+        if snap.enabled:
+            on.append("enable coil reads 1")
+        if snap.contactor_closed:
+            on.append("contactor feedback reads closed")
+        if duties is not None:
+            hot = np.flatnonzero(np.asarray(duties) > 0)
+            if hot.size:
+                on.append("duty registers " + ", ".join(
+                    f"{self.mold.heater_ids[j]}={duties[j]:.2f}" for j in hot[:8]) + (" ..." if hot.size > 8 else ""))
+        amps = np.asarray(snap.currents_a, dtype=float)
+        rated_a = self.rated_w / self.safety_settings.supply_voltage_v
+        live = np.flatnonzero(~(amps < self.safety_settings.current_near_zero_fraction * rated_a))
+        if live.size:
+            on.append("heater currents " + ", ".join(
+                f"{self.mold.heater_ids[j]}={amps[j]:.2f} A" for j in live[:8]) + (" ..." if live.size > 8 else ""))
+        return on
+
+    async def _confirm_off_latched(self, t_s: float, snap: InputSnapshot | None) -> bool:
+        """While latched: read the outputs back; if any reads on, write off again and raise
+        :data:`ALARM_OUTPUTS_NOT_OFF` once. Returns whether the watchdog may be kicked (all off)."""
+        duties: NDArray[np.float64] | None = None
+        read_error: str | None = None
+        if self._off_written_t is not None and self._off_written_t >= t_s:
+            # the trip of this very tick wrote off after ``snap`` was read (and the station's inputs
+            # refresh every 100 ms): not confirmed yet, no kick; the next tick judges the read-back
+            self.off_read_back = False
+            self.metrics.outputs_off_confirmed.set(0.0)
+            return False
+        if snap is not None:
+            try:
+                duties = await self._guarded(read_duties_if_supported, self.station)
+            except StationError as err:
+                read_error = f"duty registers unreadable ({err})"
+        on = self.outputs_on(t_s, snap, duties)
+        if read_error is not None:
+            on.append(read_error)
+        self.off_read_back = not on
+        self.metrics.outputs_off_confirmed.set(1.0 if self.off_read_back else 0.0)
+        if self.off_read_back:
+            return True
+        settle = self.safety_settings.current_window_s
+        lagging = self._off_written_t is not None and t_s - self._off_written_t < settle
+        if lagging and all(item.startswith("heater currents") for item in on):
+            return False  # enable and duties read off, the currents' mean still covers the last PWM cycle
+        if snap is not None:
+            what = "; ".join(on)
+            if ALARM_OUTPUTS_NOT_OFF not in self.alarms:
+                self.alarms[ALARM_OUTPUTS_NOT_OFF] = f"heaters-off not confirmed by the station: {what}"
+                log.error("alarm_raised", key=ALARM_OUTPUTS_NOT_OFF, code=ALARM_OUTPUTS_NOT_OFF,
+                          message=self.alarms[ALARM_OUTPUTS_NOT_OFF], t_s=t_s)
+                if self.recorder.run_id is not None:
+                    self.recorder.add_event(t_s, "alarm", {"kind": "raised", "code": ALARM_OUTPUTS_NOT_OFF,
+                                                           "message": self.alarms[ALARM_OUTPUTS_NOT_OFF]})
+                self._publish_alarms()
+            else:
+                log.debug("outputs_still_not_off", what=what, t_s=t_s)
+        await self._rewrite_off(t_s)
+        return False
+
+    async def _rewrite_off(self, t_s: float) -> None:
+        """Duties 0, then enable 0 (each attempted even if the other fails); failures logged, not raised."""
+        async with self._io:
+            self._note_duties(t_s, np.zeros(N_HEATERS))
+            self._enabled = False
+            for what, call, arg in (("duties", self.station.write_duties, np.zeros(N_HEATERS)),
+                                    ("enable", self.station.set_enable, False)):
+                try:
+                    await self._guarded(call, arg)
+                except StationError as err:
+                    self.metrics.bus_errors.labels(kind=type(err).__name__).inc()
+                    log.debug("heaters_off_rewrite_failed", output=what, error=str(err), t_s=t_s)
 
     def supervision_input(self, t_s: float, snap: InputSnapshot | None) -> SupervisionInput:
         """What the supervisor judges at ``t_s``: the snapshot, the duties and enable written last (in force
@@ -755,7 +873,8 @@ class ControlLoop:
         return SupervisionInput(t_s=t_s, snapshot=snap, duties=self.u_prev.copy(), enabled=self._enabled,
                                 estimates_c=est, reference_c=ref, in_ramp=in_ramp)
 
-    async def _supervise(self, t_s: float, snap: InputSnapshot | None) -> SafetyVerdict | None:
+    async def _supervise(self, t_s: float, snap: InputSnapshot | None, *,
+                         stale: str | None = None) -> SafetyVerdict | None:
         """Evaluate the safety layer once and act on its verdict; an evaluation that raises is a trip.
 
         Returns the verdict (the last one when ``t_s`` is not after the last evaluation: a write's
@@ -764,7 +883,7 @@ class ControlLoop:
         if t_s <= self._last_sup_t:
             return self.verdict
         try:
-            verdict = self.supervisor.evaluate(self.supervision_input(t_s, snap))
+            verdict = self.supervisor.evaluate(replace(self.supervision_input(t_s, snap), station_stale=stale))
         except Exception as err:  # noqa: BLE001 - nothing judges the plant any more: heaters off
             self.metrics.cycle_failures.inc()
             log.error("supervision_failed", error=f"{type(err).__name__}: {err}", t_s=t_s)
@@ -834,6 +953,13 @@ class ControlLoop:
             if isinstance(err, StationError):
                 self.metrics.bus_errors.labels(kind=type(err).__name__).inc()
             log.error("control_cycle_failed", error=f"{type(err).__name__}: {err}", t_s=t_s)
+            if isinstance(err, StaleDataError):
+                # a frozen heartbeat is the safety layer's station_stale, whichever read saw it first
+                t_eval = max(t_s, self._last_sup_t + RESET_EVAL_STEP_S)
+                verdict = await self._supervise(t_eval, None, stale=str(err))
+                if verdict is not None and any(a.code is AlarmCode.STATION_STALE for a in verdict.trips):
+                    self._record_failed_cycle(t_s, wall0)
+                    return
             await self._trip(t_s, {ALARM_CYCLE_FAILED: f"{type(err).__name__}: {err}"})
             self._record_failed_cycle(t_s, wall0)
 

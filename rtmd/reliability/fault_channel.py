@@ -42,7 +42,7 @@ __all__ = [
 #: The StationModel methods the channel may call (the fault API and the operator-free writes).
 FAULT_METHODS = frozenset({
     "set_sensor_fault", "set_heater_fault", "set_estop", "stall", "power_cycle", "set_answer_mode",
-    "force_contactor", "set_ambient", "set_noise", "set_heater_power_scale",
+    "force_contactor", "set_ambient", "set_noise", "set_heater_power_scale", "set_misbehaviour",
 })
 #: Longest request line accepted, bytes.
 MAX_REQUEST_BYTES = 16 * 1024

@@ -57,6 +57,8 @@ class AlarmCode(str, enum.Enum):
     WATCHDOG_TRIPPED = "watchdog_tripped"
     BUS_LOSS = "bus_loss"
     STATION_STALE = "station_stale"
+    WATCHDOG_REARM_FAILED = "watchdog_rearm_failed"
+    WATCHDOG_NOT_ARMED = "watchdog_not_armed"
 
     def __str__(self) -> str:
         return self.value
@@ -94,6 +96,8 @@ ALARM_SPECS: dict[AlarmCode, AlarmSpec] = {
     AlarmCode.WATCHDOG_TRIPPED: AlarmSpec(Severity.TRIP, True),
     AlarmCode.BUS_LOSS: AlarmSpec(Severity.TRIP, True),
     AlarmCode.STATION_STALE: AlarmSpec(Severity.TRIP, True),
+    AlarmCode.WATCHDOG_REARM_FAILED: AlarmSpec(Severity.ALARM, False),
+    AlarmCode.WATCHDOG_NOT_ARMED: AlarmSpec(Severity.TRIP, True),
 }
 assert set(ALARM_SPECS) == set(AlarmCode), "every AlarmCode needs an AlarmSpec"
 assert all(s.latching for s in ALARM_SPECS.values() if s.severity is Severity.TRIP), "trips must latch"

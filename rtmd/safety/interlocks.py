@@ -73,6 +73,7 @@ _SNAPSHOT_CODES = (
     AlarmCode.HEATER_OPEN, AlarmCode.HEATER_STUCK_ON, AlarmCode.LOOP_BREAK, AlarmCode.RUNAWAY,
     AlarmCode.DEVIATION_WARNING, AlarmCode.DEVIATION_ALARM, AlarmCode.SPREAD_WARNING, AlarmCode.SPREAD_ALARM,
     AlarmCode.ESTOP, AlarmCode.CONTACTOR_MISMATCH, AlarmCode.WATCHDOG_TRIPPED, AlarmCode.STATION_STALE,
+    AlarmCode.WATCHDOG_REARM_FAILED, AlarmCode.WATCHDOG_NOT_ARMED,
 )
 
 
@@ -91,6 +92,9 @@ class SupervisionInput:
         auxiliary channel, or one per channel (all outputs), or any length; NaN = none.
     reference_c : current process reference, C (None: no process running).
     in_ramp : whether the reference is ramping (True) or holding (False).
+    station_stale : with no snapshot, the driver's reason for refusing the read as stale (a
+        heartbeat that stopped changing over its freshness limit): judged ``station_stale`` at once,
+        not as a bus loss after ``station.bus_loss_timeout_s`` (None: the read failed otherwise).
     """
 
     t_s: float
@@ -100,6 +104,7 @@ class SupervisionInput:
     estimates_c: NDArray[np.float64] | None = None
     reference_c: float | None = None
     in_ramp: bool = False
+    station_stale: str | None = None
 
 
 @dataclass(frozen=True)
@@ -257,6 +262,7 @@ class _Timers:
     heartbeat_unchanged_answered_s: float = 0.0
     last_snapshot_s: float = -math.inf
     mismatch_since_s: float | None = None
+    watchdog_mismatch_reads: int = 0
     deviation_since_s: float | None = None
     spread_since_s: float | None = None
     last_t_s: float = -math.inf
@@ -345,6 +351,33 @@ class Supervisor:
                 raise ValueError(f"snapshot must carry {self.n_h} currents")
         return t, u
 
+    @property
+    def watchdog_mismatch_reads(self) -> int:
+        """Reads in a row whose watchdog timeout (HR 30) differed from the one the driver armed."""
+        return self._tm.watchdog_mismatch_reads
+
+    def _check_watchdog_armed(self, snap: InputSnapshot, present: dict[AlarmKey, str]) -> None:
+        """The station's watchdog timeout read back against the one armed (issue 14, item 5).
+
+        The first read that differs is a station restart (its default); the driver re-arms on it.
+        Every further read that still differs is a re-arm that did not stick: ``watchdog_rearm_failed``
+        at once, ``watchdog_not_armed`` (trip) after ``watchdog_rearm_max_failures`` in a row.
+        """
+        tm, s = self._tm, self.settings
+        got, want = snap.watchdog_timeout_s, snap.watchdog_expected_s
+        if got is None or want is None or math.isclose(got, want):
+            tm.watchdog_mismatch_reads = 0
+            return
+        tm.watchdog_mismatch_reads += 1
+        failed = tm.watchdog_mismatch_reads - 1
+        if failed < 1:
+            return
+        msg = (f"station watchdog timeout reads back {got:g} s after {failed} re-arm(s) to {want:g} s in a row")
+        present[(AlarmCode.WATCHDOG_REARM_FAILED, None)] = msg
+        if failed >= s.watchdog_rearm_max_failures:
+            present[(AlarmCode.WATCHDOG_NOT_ARMED, None)] = (
+                f"{msg} (limit {s.watchdog_rearm_max_failures}): the station's watchdog cannot be relied on")
+
     def _sensor_name(self, i: int) -> str:
         role = "control" if self.control[i] else "auxiliary"
         return f"{self.sensor_ids[i]} ({role})"
@@ -368,9 +401,12 @@ class Supervisor:
         excluded[[self.heater_ids.index(h) for h in book.sources(AlarmCode.HEATER_OPEN)]] = True
         power = float(np.sum(u * self.rated_w * ~excluded)) if on else 0.0
         if snap is None:
-            present[(AlarmCode.BUS_LOSS, None)] = "bus loss: no answer from the I/O station"
+            if inp.station_stale is not None:
+                present[(AlarmCode.STATION_STALE, None)] = f"station data stale: {inp.station_stale}"
+            else:
+                present[(AlarmCode.BUS_LOSS, None)] = "bus loss: no answer from the I/O station"
             self._hist.push(t, temp=np.full(self.n_ch, np.nan), duty=u, power=[power], tmean=[np.nan], on=[on])
-            events = book.update(t, present, [AlarmCode.BUS_LOSS])
+            events = book.update(t, present, [AlarmCode.BUS_LOSS, AlarmCode.STATION_STALE])
             tm.last_t_s = t
             self._last_input = inp
             return self._verdict(t, events)
@@ -398,6 +434,7 @@ class Supervisor:
             present[(AlarmCode.STATION_STALE, None)] = (
                 f"station heartbeat stuck at {hb} for {t - tm.heartbeat_changed_s:.0f} s "
                 f"({tm.heartbeat_unchanged_answered_s:.0f} s of answers)")
+        self._check_watchdog_armed(snap, present)
         if bool(snap.contactor_closed) != on:
             tm.mismatch_since_s = t if tm.mismatch_since_s is None else tm.mismatch_since_s
             if t - tm.mismatch_since_s >= s.contactor_settle_s:

@@ -72,6 +72,10 @@ class SafetySettings(BaseModel):
     spread_band_c : spread (max - min) of the healthy control sensors above which the timer runs, C.
     spread_warning_s, spread_alarm_s : time above the spread band before a warning, an alarm, s.
     contactor_settle_s : contactor feedback may differ from the enable for this long, s.
+    watchdog_rearm_max_failures : the station's watchdog timeout (HR 30) read back other than the driver
+        armed it is re-armed on that read; this many re-arms in a row that do not read back trip
+        ``watchdog_not_armed`` (heaters off: the station's last line of defence is gone). Each one that
+        does not stick raises ``watchdog_rearm_failed`` at once.
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -112,6 +116,7 @@ class SafetySettings(BaseModel):
     spread_warning_s: float = Field(default=300.0, ge=0.0, le=7200.0)
     spread_alarm_s: float = Field(default=900.0, ge=0.0, le=14400.0)
     contactor_settle_s: float = Field(default=2.0, ge=0.1, le=30.0)
+    watchdog_rearm_max_failures: int = Field(default=3, ge=1, le=100)
 
     @model_validator(mode="after")
     def _check(self) -> "SafetySettings":
