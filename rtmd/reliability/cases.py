@@ -17,7 +17,7 @@ from typing import Any, Literal
 
 __all__ = [
     "MATRIX_WATCHDOG_S", "MATRIX_SUPERVISION_S", "MATRIX_BUS_LOSS_S", "DRIFT_5C_PER_H", "SATURATED_DUTY",
-    "WEAK_HEATER_POWER_SCALE", "MATRIX_TS_S",
+    "WEAK_HEATER_POWER_SCALE", "MATRIX_TS_S", "WATCHDOG_PLUS_TICK_S", "HOSTILE_CASES",
     "Step", "Expectation", "FaultCase", "CASES", "case_by_name",
 ]
 
@@ -35,6 +35,14 @@ ONE_TICK_S = MATRIX_SUPERVISION_S + 2.0 * 2.0
 #: A trip on a condition that must last (contactor feedback 2 s) is seen by the tick after the one
 #: that first saw it: two supervision periods plus the PWM allowance, plant s.
 TWO_TICKS_S = 2.0 * MATRIX_SUPERVISION_S + 2.0 * 2.0
+#: Issue 14: after any fault that makes the mold unsafe the heaters are off within the station's
+#: watchdog timeout plus one supervision tick (and the 2 s PWM cycles in which a zero duty takes effect),
+#: even when the station refuses the daemon's off-writes or turns its outputs back on.
+WATCHDOG_PLUS_TICK_S = MATRIX_WATCHDOG_S + ONE_TICK_S
+#: Plant s between the trip and a second master forcing the outputs back on (case outputs_forced_on).
+FORCED_ON_AFTER_TRIP_S = 100.0
+#: The simulated station's default re-arm limit of the safety layer (safety.watchdog_rearm_max_failures).
+REARM_LIMIT = 3
 #: A recorded duty at or above this is full duty (saturated), 0..1.
 SATURATED_DUTY = 0.99
 #: Power factor of the weak-heater case: every heater at 60 % of its rated power. The S1 ramp
@@ -117,6 +125,8 @@ class FaultCase:
     start : how the daemon is started (a broken configuration, ROM or records path).
     hot_start_c : start the plant from a saved state at about this mean temperature, C (None: ambient).
     stop_at_end : stop the daemon with SIGTERM at the end of the observation and measure its exit status.
+    fault_step : index of the step that is the fault the heaters-off time is measured from (the steps
+        before it set the scene, e.g. a trip before a second master forces the outputs on).
     """
 
     name: str
@@ -129,6 +139,7 @@ class FaultCase:
     start: StartKind = "normal"
     hot_start_c: float | None = None
     stop_at_end: bool = False
+    fault_step: int = 0
 
 
 def _sensor(channel: int, kind: str, **extra: Any) -> Step:
@@ -273,6 +284,43 @@ CASES: tuple[FaultCase, ...] = (
                           off_after_alarm_s=ONE_TICK_S),
               fault_after_s=MID_PERIOD_FAULT_S, stop_at_end=True),
 )
+
+
+def _misbehave(kind: str, at_s: float = 0.0, **extra: Any) -> Step:
+    return Step(at_s, "station", "set_misbehaviour", {"kind": kind, **extra})
+
+
+#: Issue 14: a station that lies or refuses. Each must end with the heaters off within the station's
+#: watchdog timeout plus one supervision tick of its fault.
+HOSTILE_CASES: tuple[FaultCase, ...] = (
+    FaultCase("off_writes_refused", "three control thermocouples open (sensors_insufficient trip) while the station "
+              "refuses every duty and enable write (exception 4) but accepts the watchdog kicks",
+              "the trip's heaters-off is refused: outputs_not_off alarm naming what reads on, no kick while they "
+              "read on, so the station's watchdog drops the heaters within its timeout + one tick",
+              (_misbehave("refuse_output_writes"), _sensor(1, "open"), _sensor(2, "open"), _sensor(3, "open")),
+              Expectation(heaters_off_within_s=WATCHDOG_PLUS_TICK_S, alarms=("outputs_not_off",), off_at_end=True),
+              observe_s=MATRIX_WATCHDOG_S + 400.0),
+    FaultCase("outputs_forced_on", "after a trip confirmed off, a second master turns the enable back on at 50 % duty",
+              "outputs_not_off alarm; the daemon writes off again every tick and stops kicking, the station's "
+              "watchdog drops the heaters within its timeout + one tick of the forcing",
+              (_sensor(1, "open"), _sensor(2, "open"), _sensor(3, "open"),
+               _misbehave("force_outputs_on", FORCED_ON_AFTER_TRIP_S, duty=0.5)),
+              Expectation(heaters_off_within_s=WATCHDOG_PLUS_TICK_S, alarms=("outputs_not_off",), off_at_end=True),
+              observe_s=FORCED_ON_AFTER_TRIP_S + MATRIX_WATCHDOG_S + 400.0, fault_step=3),
+    FaultCase("heartbeat_frozen", "the station keeps answering but its heartbeat stops",
+              "station_stale trip (not bus_loss) once the driver's freshness limit has passed: heaters off "
+              "within two ticks",
+              (_misbehave("freeze_heartbeat"),),
+              Expectation(heaters_off_within_s=TWO_TICKS_S, alarms=("station_stale",), no_alarms=("bus_loss",),
+                          off_at_end=True, off_after_alarm_s=ONE_TICK_S)),
+    FaultCase("watchdog_rearm_ignored", "the station's watchdog timeout (HR 30) reads 0 and ignores every write",
+              f"watchdog_rearm_failed on the first re-arm that does not read back, watchdog_not_armed trip after "
+              f"{REARM_LIMIT} in a row: heaters off within {REARM_LIMIT + 1} ticks",
+              (_misbehave("watchdog_timeout_ignored"),),
+              Expectation(heaters_off_within_s=(REARM_LIMIT + 1) * MATRIX_SUPERVISION_S + 2.0 * 2.0,
+                          alarms=("watchdog_rearm_failed", "watchdog_not_armed"), off_at_end=True)),
+)
+CASES = CASES + HOSTILE_CASES
 
 
 def case_by_name(name: str) -> FaultCase:

@@ -420,10 +420,10 @@ def run_case(case: FaultCase, settings: MatrixSettings | None = None) -> CaseRes
             log_offset = daemon.size()
             t_actual = None
             fault_wall = time.time()
-            for step in case.steps:
+            for k, step in enumerate(case.steps):
                 bench.wait_plant(t_fault + step.at_s)
                 t = bench.apply(step)
-                if t_actual is None:
+                if k == case.fault_step:
                     t_actual, fault_wall = t, time.time()
             t_fault = t_actual if t_actual is not None else t_fault
             end = bench.wait_plant(t_fault + case.observe_s)
