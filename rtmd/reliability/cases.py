@@ -63,7 +63,7 @@ WEAK_MIN_SATURATION = 0.8
 _WEAK_FALSE_TRIPS = ("loop_break", "runaway", "heater_open", "heater_stuck_on", "overtemp")
 
 StepKind = Literal["station", "signal", "restart", "clock_jump", "disk_full"]
-StartKind = Literal["normal", "corrupt_rom", "config_error", "records_unwritable"]
+StartKind = Literal["normal", "corrupt_rom", "config_error", "records_unwritable", "station_late"]
 
 
 @dataclass(frozen=True)
@@ -319,6 +319,10 @@ HOSTILE_CASES: tuple[FaultCase, ...] = (
               (_misbehave("watchdog_timeout_ignored"),),
               Expectation(heaters_off_within_s=(REARM_LIMIT + 1) * MATRIX_SUPERVISION_S + 2.0 * 2.0,
                           alarms=("watchdog_rearm_failed", "watchdog_not_armed"), off_at_end=True)),
+    FaultCase("station_late", "the I/O station comes up 5 s (wall) after the daemon, as when the PC boots faster",
+              "the daemon waits for it with a capped backoff (heaters never written meanwhile), then connects and "
+              "runs the recipe: control continues, no trip",
+              start="station_late", expect=Expectation(no_alarms=_TRIPS, degraded=True)),
 )
 CASES = CASES + HOSTILE_CASES
 

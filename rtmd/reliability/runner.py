@@ -65,6 +65,8 @@ STATION_PLANT_CYCLES = 10
 START_TIMEOUT_WALL_S = 90.0
 #: Wall time allowed for a process to stop, s.
 STOP_TIMEOUT_WALL_S = 20.0
+#: Case ``station_late``: wall s between the daemon's start and the station's.
+LATE_STATION_WALL_S = 5.0
 #: Poll period of the station's state, wall s.
 POLL_WALL_S = 0.05
 #: Heating duty of the hot-start preparation (all heaters), 0..1.
@@ -308,14 +310,22 @@ class _Bench:
         self.port = free_port()
         self.sock = state / "station.sock"
         self.daemons: list[ChildProcess] = []
-        args = station_args(self.port, settings.time_scale, self.sock,
-                            None if case.hot_start_c is None else hot_plant_state(case.hot_start_c, cache))
-        self.station = ChildProcess(args, state / "station.log", child_env())
-        _wait_for(lambda: "ready" in self.station.text() or self.station.p.poll() is not None,
-                  START_TIMEOUT_WALL_S, "the station's ready line")
-        if self.station.p.poll() is not None:
-            raise RuntimeError(f"station exited: {self.station.text()[-2000:]}")
+        self._station_args = station_args(self.port, settings.time_scale, self.sock,
+                                          None if case.hot_start_c is None else
+                                          hot_plant_state(case.hot_start_c, cache))
+        self.station: ChildProcess | None = None
+        if case.start != "station_late":
+            self.start_station()
         self.cfg = write_daemon_config(state, self.port, settings.time_scale, case.start)
+
+    def start_station(self) -> None:
+        """Start the station process and wait for its ready line."""
+        self.station = ChildProcess(self._station_args, self.state / "station.log", child_env())
+        station = self.station
+        _wait_for(lambda: "ready" in station.text() or station.p.poll() is not None,
+                  START_TIMEOUT_WALL_S, "the station's ready line")
+        if station.p.poll() is not None:
+            raise RuntimeError(f"station exited: {station.text()[-2000:]}")
 
     def state_now(self) -> dict[str, Any]:
         return send_request(self.sock, {"cmd": "state"})
@@ -373,7 +383,8 @@ class _Bench:
     def close(self) -> None:
         for d in self.daemons:
             d.stop()
-        self.station.stop()
+        if self.station is not None:
+            self.station.stop()
 
 
 def _daemon_status(state: Path) -> dict[str, Any] | None:
@@ -399,6 +410,11 @@ def run_case(case: FaultCase, settings: MatrixSettings | None = None) -> CaseRes
     try:
         bench = _Bench(case, state, settings, cache)
         daemon = bench.start_daemon()
+        if case.start == "station_late":
+            time.sleep(LATE_STATION_WALL_S)  # the daemon starts first, as when a PC boots faster than its station
+            if daemon.p.poll() is not None:
+                raise RuntimeError(f"the daemon exited before the station came up: {daemon.text()[-500:]}")
+            bench.start_station()
         if case.expect.daemon_refuses:
             try:
                 daemon.p.wait(timeout=START_TIMEOUT_WALL_S)
