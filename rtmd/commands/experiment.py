@@ -43,7 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--controller", choices=[*CONTROLLER_NAMES, "all"], default="all",
                    help="controller(s) of S1/S2/all runs (default all)")
     p.add_argument("--plant", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
-                   help="plant overrides of S1/S2/all runs: " + ", ".join(f"{k} ({v})" for k, v in OVERRIDE_KEYS.items()))
+                   help="plant overrides of S1/S2/all runs: " + ", ".join(f"{k} ({v})" for k, v in OVERRIDE_KEYS.items()).replace("%", "%%"))
     p.add_argument("--scenario", action="append", choices=["S1", "S2"],
                    help="scenarios of the robustness set (default S1 and S2)")
     p.add_argument("--resolution", choices=["coarse", "test", "paper"], default="test",
