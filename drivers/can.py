@@ -39,18 +39,21 @@ import time
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, ClassVar
 
 import can
+import can.interfaces
 import cantools
 import numpy as np
 from numpy.typing import NDArray
+from pydantic import Field, field_validator
 
 from drivers.codec import CAN_WATCHDOG_RESET_BYTE, InputImage, decode_image, duties_to_counts
 from drivers.heartbeat import DEFAULT_STALE_AFTER_S, HeartbeatMonitor
 from drivers.station import (
     N_HEATERS,
     N_TEMPERATURES,
+    BackendOptions,
     ChannelStatus,
     InputSnapshot,
     StaleDataError,
@@ -64,7 +67,7 @@ __all__ = [
     "DBC_PATH", "load_dbc", "ID_TEMPERATURES", "ID_CURRENTS", "ID_DUTIES", "ID_COMMAND",
     "ID_STATION_HEARTBEAT", "ID_CONTROLLER_HEARTBEAT", "STATE_OPERATIONAL", "STATE_TRIPPED",
     "CAN_WATCHDOG_S", "DEFAULT_BITRATE", "DEFAULT_LIVENESS_S", "DEFAULT_FIRST_FRAMES_TIMEOUT_S", "FrameStore",
-    "CanStation", "encode_frame",
+    "CanOptions", "CanStation", "encode_frame",
 ]
 
 log = logging.getLogger(__name__)
@@ -174,6 +177,33 @@ class FrameStore(can.Listener):
         self.undecodable += 1
 
 
+class CanOptions(BackendOptions):
+    """The options a configuration may give the "can" backend (``station.options``).
+
+    The keyword arguments of :class:`CanStation` that a file can set, with the same defaults;
+    ``interface`` is one of python-can's. ``liveness_s`` left out: the daemon derives it from its
+    supervision period. The time scale is the daemon's (``service.time_scale``), and the CAN head's
+    watchdog is fixed.
+    """
+
+    interface: str = "socketcan"
+    channel: str = Field(default="can0", min_length=1)
+    bitrate: int = Field(default=DEFAULT_BITRATE, gt=0)
+    stale_factor: float = Field(default=DEFAULT_STALE_FACTOR, gt=0)
+    stale_margin_s: float | None = Field(default=None, ge=0)
+    stale_after_s: float = Field(default=DEFAULT_STALE_AFTER_S, gt=0)
+    liveness_s: float | None = Field(default=DEFAULT_LIVENESS_S, gt=0)
+    first_frames_timeout_s: float = Field(default=DEFAULT_FIRST_FRAMES_TIMEOUT_S, ge=0)
+
+    @field_validator("interface")
+    @classmethod
+    def _interface(cls, v: str) -> str:
+        known = sorted(can.interfaces.VALID_INTERFACES)
+        if v not in known:
+            raise ValueError(f"{v!r} is not a python-can interface; known: {', '.join(known)}")
+        return v
+
+
 class CanStation:
     """The I/O station over CAN. Keyword-only.
 
@@ -196,6 +226,9 @@ class CanStation:
     first_frames_timeout_s : how long :meth:`connect` waits for the first frame of every station
         frame, station s (converted to wall time with ``time_scale``); 0: do not wait.
     """
+
+    #: What a configuration file may set (``station.options``).
+    OPTIONS: ClassVar[type[BackendOptions]] = CanOptions
 
     def __init__(self, *, interface: str = "socketcan", channel: str = "can0", bitrate: int = DEFAULT_BITRATE,
                  bus: can.BusABC | None = None, time_scale: float = 1.0, clock: Callable[[], float] = time.monotonic,

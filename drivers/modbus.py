@@ -38,10 +38,11 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import time
-from typing import Any, AsyncIterator, Awaitable, Callable
+from typing import Any, AsyncIterator, Awaitable, Callable, ClassVar, Literal
 
 import numpy as np
 from numpy.typing import NDArray
+from pydantic import Field, field_validator, model_validator
 from pymodbus.client import AsyncModbusSerialClient, AsyncModbusTcpClient
 from pymodbus.exceptions import ConnectionException, ModbusException, ModbusIOException
 from pymodbus.framer import FramerType
@@ -60,12 +61,14 @@ from drivers.heartbeat import DEFAULT_STALE_AFTER_S, HeartbeatMonitor
 from drivers.station import (
     N_HEATERS,
     N_TEMPERATURES,
+    BackendOptions,
     InputSnapshot,
     StationConnectionError,
     StationExceptionReply,
     StationProtocolError,
     StationTimeout,
     StationValueError,
+    check_host,
     validate_duties,
 )
 
@@ -75,10 +78,12 @@ __all__ = [
     "HR_DUTIES", "HR_WATCHDOG_TIMEOUT", "HR_WATCHDOG_KICK", "HR_WATCHDOG_RESET",
     "COIL_ENABLE", "DI_CONTACTOR", "DI_ESTOP",
     "INPUT_REGISTERS", "HOLDING_REGISTERS", "COILS", "DISCRETE_INPUTS",
-    "ModbusStation",
+    "ModbusOptions", "ModbusStation",
 ]
 
 DEFAULT_UNIT_ID = 1
+#: Highest Modbus unit id (0 is broadcast, 248..255 reserved).
+MAX_UNIT_ID = 247
 DEFAULT_TCP_PORT = 502
 #: RTU line settings of the datasheet: 19200 baud, 8 data bits, even parity, 1 stop bit.
 RTU_BAUDRATE, RTU_BYTESIZE, RTU_PARITY, RTU_STOPBITS = 19200, 8, "E", 1
@@ -115,6 +120,44 @@ DEFAULT_BACKOFF_INITIAL_S = 0.2
 DEFAULT_BACKOFF_MAX_S = 5.0
 
 
+class ModbusOptions(BackendOptions):
+    """The options a configuration may give the "modbus" backend (``station.options``).
+
+    The keyword arguments of :class:`ModbusStation` that a file can set, with the same defaults:
+    give ``host`` (TCP; an IP address or host name) or ``serial_port`` (RTU), not both. The watchdog
+    timeout and the time scale are the daemon's (``station.watchdog_timeout_s``, ``service.time_scale``).
+    """
+
+    host: str | None = None
+    port: int = Field(default=DEFAULT_TCP_PORT, ge=1, le=UINT16_MAX)
+    serial_port: str | None = Field(default=None, min_length=1)
+    baudrate: int = Field(default=RTU_BAUDRATE, gt=0)
+    bytesize: Literal[5, 6, 7, 8] = RTU_BYTESIZE
+    parity: Literal["N", "E", "O"] = RTU_PARITY
+    stopbits: Literal[1, 2] = RTU_STOPBITS
+    device_id: int = Field(default=DEFAULT_UNIT_ID, ge=0, le=MAX_UNIT_ID)
+    timeout_s: float = Field(default=DEFAULT_TIMEOUT_S, gt=0)
+    retries: int = Field(default=DEFAULT_RETRIES, ge=0)
+    connect_attempts: int = Field(default=DEFAULT_CONNECT_ATTEMPTS, ge=1)
+    backoff_initial_s: float = Field(default=DEFAULT_BACKOFF_INITIAL_S, gt=0)
+    backoff_max_s: float = Field(default=DEFAULT_BACKOFF_MAX_S, gt=0)
+    stale_after_s: float = Field(default=DEFAULT_STALE_AFTER_S, gt=0)
+
+    @field_validator("host")
+    @classmethod
+    def _host(cls, v: str | None) -> str | None:
+        return None if v is None else check_host(v)
+
+    @model_validator(mode="after")
+    def _check(self) -> "ModbusOptions":
+        if (self.host is None) == (self.serial_port is None):
+            raise ValueError("the modbus backend needs exactly one of host (Modbus TCP) or serial_port (RTU)")
+        if self.backoff_initial_s > self.backoff_max_s:
+            raise ValueError(f"backoff_initial_s {self.backoff_initial_s:g} s exceeds backoff_max_s "
+                             f"{self.backoff_max_s:g} s")
+        return self
+
+
 class ModbusStation:
     """The I/O station over Modbus (TCP or RTU). Keyword-only; give ``host`` or ``serial_port``.
 
@@ -134,6 +177,9 @@ class ModbusStation:
     clock : the reader's monotonic clock, s (snapshot timestamps and staleness).
     """
 
+    #: What a configuration file may set (``station.options``).
+    OPTIONS: ClassVar[type[BackendOptions]] = ModbusOptions
+
     def __init__(self, *, host: str | None = None, port: int = DEFAULT_TCP_PORT, serial_port: str | None = None,
                  baudrate: int = RTU_BAUDRATE, bytesize: int = RTU_BYTESIZE, parity: str = RTU_PARITY,
                  stopbits: int = RTU_STOPBITS, device_id: int = DEFAULT_UNIT_ID,
@@ -144,7 +190,7 @@ class ModbusStation:
                  time_scale: float = 1.0, clock: Callable[[], float] = time.monotonic) -> None:
         if (host is None) == (serial_port is None):
             raise ValueError("ModbusStation needs exactly one of host= (TCP) or serial_port= (RTU)")
-        if not 0 <= device_id <= 247:
+        if not 0 <= device_id <= MAX_UNIT_ID:
             raise ValueError(f"device_id must be 0..247, got {device_id}")
         if not (timeout_s > 0 and retries >= 0 and connect_attempts >= 1
                 and 0 < backoff_initial_s <= backoff_max_s):

@@ -34,10 +34,11 @@ import asyncio
 import math
 import time
 from dataclasses import dataclass, replace
-from typing import Any, Callable, Literal
+from typing import Any, Callable, ClassVar, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from pydantic import Field, field_validator
 
 from drivers.codec import (
     DUTY_FULL_COUNTS,
@@ -57,6 +58,7 @@ from drivers.heartbeat import DEFAULT_STALE_AFTER_S, HeartbeatMonitor
 from drivers.station import (
     N_HEATERS,
     N_TEMPERATURES,
+    BackendOptions,
     InputSnapshot,
     StationConnectionError,
     StationExceptionReply,
@@ -65,11 +67,12 @@ from drivers.station import (
     StationValueError,
     validate_duties,
 )
+from rtmd.plant.grid import RESOLUTIONS
 from rtmd.plant.thermal import PlantSettings, ThermalPlant
 
 __all__ = [
     "StationTiming", "SensorFaultKind", "AnswerMode", "SensorFault", "StationScenario", "SCENARIOS",
-    "StationModel", "build_station_model", "ModelClock", "SimStation",
+    "StationModel", "build_station_model", "ModelClock", "SimOptions", "SimStation",
 ]
 
 SensorFaultKind = Literal["open", "short", "stuck", "drift"]
@@ -505,6 +508,33 @@ class ModelClock:
                 cb()
 
 
+class SimOptions(BackendOptions):
+    """The options a configuration may give the "sim" backend (``station.options``).
+
+    The keyword arguments of :class:`SimStation` that a file can set, with the same defaults: the
+    scenario of the simulated plant (one of :data:`SCENARIOS`) and its resolution. The watchdog
+    timeout and the time scale are the daemon's (``station.watchdog_timeout_s``, ``service.time_scale``).
+    """
+
+    scenario: str | None = "S1"
+    resolution: str = "test"
+    stale_after_s: float = Field(default=DEFAULT_STALE_AFTER_S, gt=0)
+
+    @field_validator("scenario")
+    @classmethod
+    def _scenario(cls, v: str | None) -> str | None:
+        if v is not None and v not in SCENARIOS:
+            raise ValueError(f"unknown scenario {v!r}; known: {', '.join(sorted(SCENARIOS))}")
+        return v
+
+    @field_validator("resolution")
+    @classmethod
+    def _resolution(cls, v: str) -> str:
+        if v not in RESOLUTIONS:
+            raise ValueError(f"unknown resolution {v!r}; known: {', '.join(sorted(RESOLUTIONS))}")
+        return v
+
+
 class SimStation:
     """In-process backend "sim": the :class:`~drivers.station.Station` protocol over a StationModel.
 
@@ -523,6 +553,9 @@ class SimStation:
     time_scale : if given, a :class:`ModelClock` drives the model at this scale
         while connected; otherwise the owner advances the model explicitly.
     """
+
+    #: What a configuration file may set (``station.options``).
+    OPTIONS: ClassVar[type[BackendOptions]] = SimOptions
 
     def __init__(self, model: StationModel | None = None, *, scenario: str | None = "S1",
                  resolution: str = "test", watchdog_timeout_s: float = 10.0,

@@ -146,9 +146,11 @@ class ControllerSettings(BaseModel):
     between OSQP, OSQP polished and Hildreth). The penalty pins those splits toward
     even duties and makes the problem well conditioned: the three solvers then
     agree within 0.01 C (``rtmd experiment reproducibility``).
+
+    Every number must be finite (``q_weight = inf`` is refused naming the key).
     """
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     horizon: int = Field(default=6, ge=1, le=200, description="prediction horizon Np, steps")
     control_horizon: int | None = Field(

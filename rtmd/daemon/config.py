@@ -22,8 +22,9 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal, Mapping
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
 
+from drivers.station import check_host, validate_backend_options
 from rtmd.safety.settings import SafetySettings
 
 __all__ = [
@@ -64,8 +65,6 @@ HEARTBEAT_TICKS_WHEN_DERIVED = 2
 CAN_LIVENESS_SUPERVISION_PERIODS = 1.5
 
 
-#: A validator's message naming a sub-key path of its section ("settings.horizon: ...").
-_NESTED_KEY = re.compile(r"^((?:settings|options)(?:\.\w+)+): (.*)$", re.S)
 #: A key that TOML writes bare (anything else is quoted in messages, so an odd key stays visible).
 _BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
 #: A whole-file validator's message naming a full key path ("safety.tick_s: ...").
@@ -76,8 +75,15 @@ class ConfigError(ValueError):
     """The configuration is invalid; the message names each key path and the reason."""
 
 
+#: Keyword arguments of a station backend that the daemon sets itself, and the key that sets them.
+DAEMON_STATION_OPTIONS = {
+    "watchdog_timeout_s": "set by station.watchdog_timeout_s (the daemon passes it to the backend); remove it here",
+    "time_scale": "set by service.time_scale or --time-scale (the daemon passes it to the backend); remove it here",
+}
+
+
 class _Section(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
 
 class StationConfig(_Section):
@@ -92,9 +98,18 @@ class StationConfig(_Section):
     """
 
     backend: Literal["sim", "modbus", "can"] = "sim"
-    options: dict[str, Any] = Field(default_factory=dict)
+    options: dict[str, Any] = Field(default_factory=dict, validate_default=True)
     watchdog_timeout_s: float = Field(default=10.0, gt=0, le=3600)
     bus_loss_timeout_s: float = Field(default=5.0, gt=0, le=3600)
+
+    @field_validator("options")
+    @classmethod
+    def _backend_options(cls, v: dict[str, Any], info: ValidationInfo) -> dict[str, Any]:
+        """Each key checked by the backend's own options model (``drivers.station.BackendOptions``)."""
+        backend = info.data.get("backend")
+        if backend is None:  # the backend itself is invalid: reported on its own
+            return v
+        return validate_backend_options(backend, v, reserved=DAEMON_STATION_OPTIONS)
 
 
 class MoldConfig(_Section):
@@ -125,25 +140,29 @@ class ControllerConfig(_Section):
     duty_rate_limit: float = Field(default=1.0, gt=0, le=1)
     settings: dict[str, Any] = Field(default_factory=dict)
 
-    @model_validator(mode="after")
-    def _check_settings(self) -> "ControllerConfig":
-        self.controller_settings()
-        return self
+    @field_validator("settings")
+    @classmethod
+    def _check_settings(cls, v: dict[str, Any], info: ValidationInfo) -> dict[str, Any]:
+        """Every key validated by ControllerSettings; its errors keep their path (``controller.settings.horizon``)."""
+        _controller_settings(v, info.data.get("duty_rate_limit", 1.0))
+        return v
 
     def controller_settings(self) -> Any:
         """The validated :class:`~rtmd.control.base.ControllerSettings` (rate limit filled in)."""
-        from rtmd.control.base import ControllerSettings
+        return _controller_settings(self.settings, self.duty_rate_limit)
 
-        data = dict(self.settings)
-        if "rate_limit" not in data and self.duty_rate_limit < 1.0:
-            data["rate_limit"] = self.duty_rate_limit
-        try:
-            return ControllerSettings.model_validate(data)
-        except ValidationError as err:
-            e = err.errors()[0]
-            loc = ".".join(str(p) for p in e["loc"]) or "<root>"
-            msg = "unknown key" if e["type"] == "extra_forbidden" else e["msg"].removeprefix("Value error, ")
-            raise ValueError(f"settings.{loc}: {msg}") from None
+
+def _controller_settings(settings: Mapping[str, Any], duty_rate_limit: float) -> Any:
+    """ControllerSettings of ``settings``; ``rate_limit`` from ``duty_rate_limit`` unless given.
+
+    Raises pydantic's ValidationError, each error at its key (the config names it ``controller.settings.KEY``).
+    """
+    from rtmd.control.base import ControllerSettings
+
+    data = dict(settings)
+    if "rate_limit" not in data and duty_rate_limit < 1.0:
+        data["rate_limit"] = duty_rate_limit
+    return ControllerSettings.model_validate(data)
 
 
 class ServiceConfig(_Section):
@@ -174,11 +193,17 @@ class ServiceConfig(_Section):
 
 
 class MetricsConfig(_Section):
-    """Prometheus exporter: ``enabled``, bind ``address`` (loopback by default) and ``port`` (0: any free)."""
+    """Prometheus exporter: ``enabled``, bind ``address`` (an IP address or host name; loopback by default)
+    and ``port`` (0: any free)."""
 
     enabled: bool = True
     address: str = "127.0.0.1"
     port: int = Field(default=9810, ge=0, le=MAX_PORT)
+
+    @field_validator("address")
+    @classmethod
+    def _address(cls, v: str) -> str:
+        return check_host(v)
 
 
 class RecordsConfig(_Section):
@@ -235,7 +260,7 @@ class LoggingConfig(_Section):
 class DaemonConfig(_Section):
     """The whole configuration file."""
 
-    station: StationConfig = StationConfig()
+    station: StationConfig = Field(default_factory=StationConfig)
     mold: MoldConfig = MoldConfig()
     model: ModelConfig = ModelConfig()
     controller: ControllerConfig = ControllerConfig()
@@ -361,10 +386,7 @@ def _format(err: ValidationError, source: str) -> str:
         msg = e["msg"].removeprefix("Value error, ")
         if e["type"] == "extra_forbidden":
             msg = "unknown key"
-        nested = _NESTED_KEY.match(msg)
-        if nested:  # a nested model validated inside a validator names its own sub-path
-            loc, msg = f"{loc}.{nested.group(1)}", nested.group(2)
-        elif loc == "<root>" and (rooted := _ROOT_KEY.match(msg)):
+        if loc == "<root>" and (rooted := _ROOT_KEY.match(msg)):
             loc, msg = rooted.group(1), rooted.group(2)
         lines.append(f"  {loc}: {msg}")
     return "\n".join(lines)

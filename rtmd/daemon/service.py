@@ -87,6 +87,7 @@ from rtmd.mold import Mold, load_mold
 from rtmd.recipe import Recipe, RecipeRunner, load_recipe
 from rtmd.safety.alarms import Alarm, AlarmCode, AlarmEvent
 from rtmd.safety.interlocks import SENSOR_FAULT_CODES, SafetyVerdict, SupervisionInput, Supervisor
+from rtmd.safety.settings import check_settings_for_mold
 
 __all__ = [
     "Components",
@@ -179,13 +180,15 @@ def build_components(cfg: DaemonConfig) -> Components:
     Raises
     ------
     ValueError
-        Naming the key: ``mold.path`` (bad definition), ``model.rom_path`` (missing, corrupt, another
+        Naming the key: ``mold.path`` (bad definition), ``safety.*`` (settings that do not fit the
+        mold: :func:`~rtmd.safety.settings.check_settings_for_mold`), ``model.rom_path`` (missing, corrupt, another
         mold's or another Ts's ROM), ``controller`` (the controller refuses the model).
     """
     try:
         mold = load_mold(cfg.mold.path)
     except (ValueError, OSError) as err:
         raise ValueError(f"mold.path: {err}") from None
+    check_settings_for_mold(cfg.safety, mold)  # safety.unfitted_channels, safety.min_healthy_control
     try:
         if cfg.model.rom_path is None:
             rom = reference_rom(Ts_s=cfg.model.Ts_s)

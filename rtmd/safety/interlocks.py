@@ -43,7 +43,7 @@ from rtmd.safety.runaway import (
     RunawayWindow, StepResponse, ThermalDynamics, derive_runaway_window, mold_thermal_dynamics,
     step_response_lumped,
 )
-from rtmd.safety.settings import SafetySettings
+from rtmd.safety.settings import SafetySettings, check_settings_for_mold
 
 __all__ = ["SupervisionInput", "SafetyVerdict", "ResetResult", "Supervisor", "neighbour_heaters"]
 
@@ -279,8 +279,9 @@ class Supervisor:
     Raises
     ------
     ValueError
-        If the settings do not fit the mold (unknown unfitted channel, more healthy control
-        sensors required than the mold has).
+        If the settings do not fit the mold (:func:`~rtmd.safety.settings.check_settings_for_mold`:
+        an unknown or a control channel unfitted, more healthy control sensors required than the
+        mold has).
     """
 
     def __init__(self, settings: SafetySettings, mold: Mold, *, dynamics: ThermalDynamics | None = None,
@@ -291,16 +292,12 @@ class Supervisor:
         self.sensor_ids = mold.sensor_ids
         self.heater_ids = mold.heater_ids
         self.n_ch, self.n_h = len(self.sensor_ids), len(self.heater_ids)
-        unknown = sorted(set(s.unfitted_channels) - set(self.sensor_ids))
-        if unknown:
-            raise ValueError(f"safety.unfitted_channels: unknown channel(s) {unknown}; mold has {self.sensor_ids}")
-        self.fitted = np.array([c not in s.unfitted_channels for c in self.sensor_ids])
+        check_settings_for_mold(s, mold)  # no control channel unfitted, enough control sensors
         self.control = np.zeros(self.n_ch, dtype=bool)
         self.control[mold.control_indices] = True
-        n_ctrl_fitted = int(np.sum(self.control & self.fitted))
-        if s.min_healthy_control > n_ctrl_fitted:
-            raise ValueError(f"safety.min_healthy_control {s.min_healthy_control} exceeds the "
-                             f"{n_ctrl_fitted} fitted control channels")
+        # every reading that feeds the observer and the controller passes every check below: a
+        # control channel is always fitted (refused above; and never skipped, whatever the settings)
+        self.fitted = np.array([c not in s.unfitted_channels for c in self.sensor_ids]) | self.control
         self.aux_indices = mold.auxiliary_indices
         self.rated_w = np.asarray(mold.rated_power_w, dtype=float)
         self.rated_a = self.rated_w / s.supply_voltage_v

@@ -15,9 +15,14 @@ currents lag the commanded duties by a wall-time delay as well as by PWM cycles.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-__all__ = ["SafetySettings", "SafetySettingsError", "load_safety_settings"]
+if TYPE_CHECKING:
+    from rtmd.mold import Mold
+
+__all__ = ["SafetySettings", "SafetySettingsError", "load_safety_settings", "check_settings_for_mold"]
 
 
 class SafetySettingsError(ValueError):
@@ -33,8 +38,11 @@ class SafetySettings(BaseModel):
     overtemp_limit_c : hard limit on any reading or virtual-node estimate, C (latching trip).
     overtemp_reset_margin_c : a reset is refused until every reading is this far below the limit, C.
     sensor_min_c, sensor_max_c : valid measuring range, C (contract: -50..400).
-    unfitted_channels : channel ids not fitted in this run (never alarmed, never counted).
-    min_healthy_control : control continues while at least this many control sensors are healthy.
+    unfitted_channels : channel ids not fitted in this run (never alarmed, never counted); auxiliary
+        channels only: a control channel feeds the observer and the controller, so every safety check
+        must see it (:func:`check_settings_for_mold` refuses one).
+    min_healthy_control : control continues while at least this many control sensors are healthy
+        (at most the mold's number of control sensors).
     frozen_window_s : a reading bit-identical for this long while its heaters work is stuck, s
         (plant time; the window used is :attr:`frozen_span_s`, at least ``frozen_min_ticks`` ticks).
     frozen_min_ticks : the frozen window spans at least this many supervision ticks (61 readings
@@ -173,3 +181,39 @@ def load_safety_settings(data: dict | None = None) -> SafetySettings:
             loc = ".".join(str(p) for p in e["loc"]) or "<root>"
             lines.append(f"  safety.{loc}: {e['msg'].removeprefix('Value error, ')}")
         raise SafetySettingsError("\n".join(lines)) from None
+
+
+def check_settings_for_mold(settings: SafetySettings, mold: "Mold") -> None:
+    """Refuse settings that do not fit the mold: checks that need the mold definition.
+
+    - ``unfitted_channels``: every id is a channel of the mold, and none is a control channel (a
+      control channel feeds the observer and the controller: an unfitted one would skip every
+      over-temperature and plausibility check while its readings still drive the heaters);
+    - ``min_healthy_control``: at most the mold's number of control sensors.
+
+    Raises
+    ------
+    SafetySettingsError
+        One line per problem, each naming the key (``safety.unfitted_channels``), the channel(s)
+        and the numbers involved.
+    """
+    ids = list(mold.sensor_ids)
+    control = [ids[i] for i in mold.control_indices]
+    problems = []
+    unknown = [c for c in settings.unfitted_channels if c not in ids]
+    if unknown:
+        problems.append(f"safety.unfitted_channels: unknown channel(s) {', '.join(unknown)}; "
+                        f"mold {mold.name} has {', '.join(ids)}")
+    fed = [c for c in settings.unfitted_channels if c in control]
+    if fed:
+        aux = [ids[i] for i in mold.auxiliary_indices]
+        what = "is a control channel" if len(fed) == 1 else "are control channels"
+        problems.append(
+            f"safety.unfitted_channels: {', '.join(fed)} {what} of mold {mold.name} (control: {', '.join(control)}): "
+            "a control channel feeds the observer and the controller, so it cannot be unfitted; only auxiliary "
+            f"channels can ({', '.join(aux) or 'none'})")
+    if settings.min_healthy_control > len(control):
+        problems.append(f"safety.min_healthy_control: {settings.min_healthy_control} exceeds the {len(control)} "
+                        f"control sensors of mold {mold.name} ({', '.join(control)})")
+    if problems:
+        raise SafetySettingsError("\n".join(problems))

@@ -57,9 +57,9 @@ def test_env_override_of_unknown_key_is_rejected() -> None:
 
 
 def test_parse_does_not_mutate_the_input() -> None:
-    data = {"station": {"options": {"port": 5020}}}
+    data = {"station": {"backend": "modbus", "options": {"port": 5020}}}
     parse_config(data, env={"RTMD_STATION__OPTIONS__HOST": "h"})
-    assert data == {"station": {"options": {"port": 5020}}}
+    assert data == {"station": {"backend": "modbus", "options": {"port": 5020}}}
 
 
 def test_toml_syntax_error_and_missing_file(tmp_path: Path) -> None:
@@ -103,3 +103,76 @@ def test_the_run_time_scale_reaches_the_safety_layer_unless_the_file_sets_it() -
     assert explicit.time_scale == 20.0
     # the wall-time allowance in plant seconds grows with the time scale
     assert derived.current_window_s > safety_settings_for(SafetySettings(), 5.0).current_window_s
+
+
+def test_run_refuses_an_unfitted_control_channel_before_touching_the_station() -> None:
+    # `rtmd run` builds a Daemon from the loaded config: the same check as check-config refuses it
+    from rtmd.daemon.service import Daemon
+
+    cfg = parse_config({"safety": {"unfitted_channels": ["T1"]}, "metrics": {"enabled": False}})
+    with pytest.raises(ValueError, match=r"safety\.unfitted_channels: T1 is a control channel"):
+        Daemon(cfg)
+
+
+# ---------------------------------------------------------------- issue 14 item 9: gaps in the check
+def test_a_mistyped_backend_option_is_named_with_the_backend_and_the_known_options(tmp_path: Path) -> None:
+    path = tmp_path / "rtmd.toml"
+    path.write_text('[station]\nbackend = "modbus"\n[station.options]\nhots = "10.0.0.5"\nport = "502"\n')
+    with pytest.raises(ConfigError) as err:
+        load_config(path, env={})
+    lines = str(err.value).splitlines()
+    assert lines[0] == f"invalid configuration {path}:"
+    assert any(line.startswith("  station.options.hots: unknown option for backend modbus; known: host, port, "
+                               "serial_port, ") for line in lines)
+    assert "  station.options.port: Input should be a valid integer" in lines
+
+
+def test_backend_options_are_checked_even_when_none_are_given() -> None:
+    with pytest.raises(ConfigError, match=r"station\.options: the modbus backend needs exactly one of host"):
+        parse_config({"station": {"backend": "modbus"}})
+    with pytest.raises(ConfigError, match=r"station\.options\.port: unknown option for backend sim"):
+        parse_config({"station": {"options": {"port": 5020}}})
+
+
+def test_options_the_daemon_sets_itself_are_refused_with_the_key_that_sets_them() -> None:
+    with pytest.raises(ConfigError) as err:
+        parse_config({"station": {"options": {"watchdog_timeout_s": 100.0, "time_scale": 2.0}}})
+    text = str(err.value)
+    assert "station.options.watchdog_timeout_s: set by station.watchdog_timeout_s" in text
+    assert "station.options.time_scale: set by service.time_scale or --time-scale" in text
+
+
+@pytest.mark.parametrize("weight", ["q_weight", "r_weight", "split_weight", "q_virtual_weight"])
+def test_a_non_finite_weight_is_refused_naming_the_key(tmp_path: Path, weight: str) -> None:
+    for value in ("inf", "-inf", "nan"):
+        path = tmp_path / "rtmd.toml"
+        path.write_text(f"[controller.settings]\n{weight} = {value}\n")
+        with pytest.raises(ConfigError, match=rf"controller\.settings\.{weight}: Input should be a finite number"):
+            load_config(path, env={})
+
+
+def test_every_controller_settings_error_is_named_not_only_the_first() -> None:
+    with pytest.raises(ConfigError) as err:
+        parse_config({"controller": {"settings": {"horizon": 0, "horizn": 6}}})
+    text = str(err.value)
+    assert "controller.settings.horizon: Input should be greater" in text
+    assert "controller.settings.horizn: unknown key" in text
+
+
+@pytest.mark.parametrize("address", ["", "every interface", "999.1.1.1", "http://0.0.0.0"])
+def test_metrics_address_must_be_an_ip_address_or_a_host_name(address: str) -> None:
+    with pytest.raises(ConfigError, match=r"metrics\.address: .* IP address"):
+        parse_config({"metrics": {"address": address}})
+
+
+@pytest.mark.parametrize("address", ["127.0.0.1", "::1", "0.0.0.0", "localhost", "metrics.plant.example"])
+def test_metrics_address_accepts_addresses_and_host_names(address: str) -> None:
+    assert parse_config({"metrics": {"address": address}}).metrics.address == address
+
+
+def test_non_finite_numbers_are_refused_in_every_section() -> None:
+    with pytest.raises(ConfigError) as err:
+        parse_config({"service": {"time_scale": float("inf")}, "records": {"sample_period_s": float("nan")}})
+    text = str(err.value)
+    assert "service.time_scale: Input should be a finite number" in text
+    assert "records.sample_period_s: Input should be a finite number" in text

@@ -13,6 +13,7 @@ import pytest
 
 from drivers.station import ChannelStatus
 from rtmd.safety.alarms import AlarmCode, Severity
+from rtmd.safety.settings import SafetySettings
 
 from .bench import PWM_CYCLE_S, first, run_hooked
 
@@ -65,6 +66,37 @@ def test_overtemp_just_below_limit_does_not_trip(warm):
         return y, status
     bench.sensor_hook = hook
     assert not any(v.has(AlarmCode.OVERTEMP) for v in run_hooked(bench, sv, 5))
+
+
+#: Channels not fitted in a molding run (S2): the auxiliary ones, T7..T14 (0-based 6..13).
+MOLDING_UNFITTED = tuple(f"T{i}" for i in range(7, 15))
+#: A reading far above the 220 C limit and inside the 400 C measuring range, C.
+HOT_READING_C = 300.0
+
+
+@pytest.mark.parametrize("channel", range(6))
+def test_every_control_channel_is_checked_for_overtemp_when_the_auxiliaries_are_unfitted(warm, channel):
+    # issue 14 item 3: a channel that feeds the observer and the controller is never skipped
+    settings = SafetySettings(unfitted_channels=MOLDING_UNFITTED)
+    bench, sv = warm.restore(settings)
+    assert sv.control[channel] and sv.fitted[channel]
+
+    def hook(t, y, status):
+        y[channel] = HOT_READING_C
+        return y, status
+    bench.sensor_hook = hook
+    v = run_hooked(bench, sv, 1)[0]
+    name = f"T{channel + 1}"
+    assert v.heaters_off and v.has(AlarmCode.OVERTEMP, name)
+    assert f"{name} at {HOT_READING_C:.1f} C" in next(a.message for a in v.alarms if a.code is AlarmCode.OVERTEMP)
+    # the same reading on an unfitted auxiliary channel (not wired: nothing to judge) raises nothing
+    bench2, sv2 = warm.restore(settings)
+
+    def aux_hook(t, y, status):
+        y[6] = HOT_READING_C
+        return y, status
+    bench2.sensor_hook = aux_hook
+    assert not run_hooked(bench2, sv2, 1)[0].has(AlarmCode.OVERTEMP)
 
 
 # ---------------------------------------------------------------- sensors

@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import pytest
 
-from rtmd.safety.settings import SafetySettingsError, load_safety_settings
+from rtmd.safety.interlocks import Supervisor
+from rtmd.safety.settings import SafetySettingsError, check_settings_for_mold, load_safety_settings
 
 
 def test_defaults_are_the_documented_ones():
@@ -47,3 +48,33 @@ def test_current_window_adds_wall_time_lag_at_the_time_scale():
     assert load_safety_settings({"current_lag_wall_s": 0.0, "current_lag_pwm_cycles": 3}).current_window_s == 6.0
     with pytest.raises(SafetySettingsError, match="safety.time_scale"):
         load_safety_settings({"time_scale": 0.0})
+
+
+# ---------------------------------------------------------------- settings against the mold
+def test_a_control_channel_listed_as_unfitted_is_refused_naming_the_key_and_the_channel(mold):
+    # T1 is a control sensor of the reference mold: it feeds the observer and the controller
+    with pytest.raises(SafetySettingsError) as err:
+        check_settings_for_mold(load_safety_settings({"unfitted_channels": ["T7", "T1"]}), mold)
+    text = str(err.value)
+    assert text.startswith("safety.unfitted_channels: T1 is a control channel")
+    assert "T7" not in text.split("(control:")[0]  # the auxiliary channel is not the complaint
+    # the supervisor refuses it too, with the same message
+    with pytest.raises(ValueError, match=r"safety\.unfitted_channels: T1 is a control channel"):
+        Supervisor(load_safety_settings({"unfitted_channels": ["T1"]}), mold)
+
+
+def test_auxiliary_channels_can_be_unfitted_and_unknown_ones_are_named(mold):
+    aux = [mold.sensor_ids[i] for i in mold.auxiliary_indices]
+    assert aux == [f"T{i}" for i in range(7, 15)]
+    check_settings_for_mold(load_safety_settings({"unfitted_channels": aux}), mold)  # molding (S2)
+    with pytest.raises(SafetySettingsError, match=r"safety\.unfitted_channels: unknown channel\(s\) T15"):
+        check_settings_for_mold(load_safety_settings({"unfitted_channels": ["T15"]}), mold)
+
+
+def test_more_healthy_control_sensors_than_the_mold_has_is_refused_with_both_numbers(mold):
+    n_control = len(mold.control_indices)
+    assert n_control == 6
+    check_settings_for_mold(load_safety_settings({"min_healthy_control": n_control}), mold)
+    with pytest.raises(SafetySettingsError,
+                       match=r"safety\.min_healthy_control: 7 exceeds the 6 control sensors of mold"):
+        check_settings_for_mold(load_safety_settings({"min_healthy_control": 7}), mold)
