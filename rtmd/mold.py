@@ -8,6 +8,11 @@ negative power, ...) raises :class:`MoldDefinitionError` naming the field.
 
 Lengths in the file are mm; the objects expose them in mm too (``*_mm``) and
 the plant converts to SI. Temperatures in C, powers in W.
+
+``[limits]`` holds what the mold itself tolerates (its highest temperature and
+fastest ramp); the safety over-temperature limit and every recipe are checked
+against them (:mod:`rtmd.limits`). They are not part of the thermal model, so
+:meth:`Mold.fingerprint` (which ties a ROM to its mold) leaves them out.
 """
 from __future__ import annotations
 
@@ -34,6 +39,7 @@ __all__ = [
     "ThermocoupleSet",
     "CavityContent",
     "Resin",
+    "MoldLimits",
     "Mold",
     "load_mold",
     "reference_mold",
@@ -248,6 +254,16 @@ class Resin(_Frozen):
     fill_time_s: float = Field(gt=0)
 
 
+class MoldLimits(_Frozen):
+    """What the mold tolerates: the highest temperature any of its parts may reach, C, and the
+    fastest ramp a recipe may ask of it, C/min (heating or cooling). Finite numbers only."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    max_temperature_c: float = Field(gt=0)
+    max_ramp_rate_c_per_min: float = Field(gt=0)
+
+
 class Mold(_Frozen):
     """A complete, validated mold definition."""
 
@@ -261,10 +277,14 @@ class Mold(_Frozen):
     thermocouples: ThermocoupleSet
     cavity_content: CavityContent
     resin: Resin
+    limits: MoldLimits
 
     @model_validator(mode="after")
     def _check(self) -> "Mold":
         st = self.steel
+        if not self.limits.max_temperature_c > self.ambient_c:
+            raise ValueError(f"limits.max_temperature_c {self.limits.max_temperature_c:g} C must be above "
+                             f"ambient_c {self.ambient_c:g} C")
         for key in ("top_bottom", "lateral"):
             if key not in self.insulation:
                 raise ValueError(f"insulation.{key} is missing")
@@ -347,8 +367,12 @@ class Mold(_Frozen):
         return sorted(pairs)  # type: ignore[arg-type]
 
     def fingerprint(self) -> str:
-        """SHA-256 of the canonical JSON of the definition (ties a ROM to its mold)."""
-        blob = json.dumps(self.model_dump(mode="json"), sort_keys=True).encode()
+        """SHA-256 of the canonical JSON of the definition (ties a ROM to its mold).
+
+        ``limits`` is left out: it bounds what the mold may be asked to do, not how it responds, so a
+        ROM stays valid when a limit changes.
+        """
+        blob = json.dumps(self.model_dump(mode="json", exclude={"limits"}), sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()
 
     def with_overrides(self, **changes: object) -> "Mold":

@@ -56,6 +56,8 @@ __all__ = [
     "RecipeState",
     "RecipeEvent",
     "RecipeRunner",
+    "PlannedSegment",
+    "plan_recipe",
     "load_recipe",
     "shipped_recipes",
     "RECIPE_TEMP_MIN_C",
@@ -79,7 +81,8 @@ class RecipeError(ValueError):
 
 
 class _Frozen(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    # finite numbers only: a ramp rate (or a duration, a time) of inf is refused with its key
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
 
 class _SegmentBase(_Frozen):
@@ -276,6 +279,70 @@ def shipped_recipes() -> list[str]:
     return sorted(p.name.removesuffix(".toml") for p in root.iterdir() if p.name.endswith(".toml"))
 
 
+def _ramp_duration_s(seg: RampSegment, from_c: float) -> float:
+    """How long a ramp from ``from_c`` (C) takes, s: the span at its rate, or its duration."""
+    if seg.rate_c_per_min is not None:
+        return abs(seg.target_c - from_c) / seg.rate_c_per_min * SECONDS_PER_MINUTE
+    return float(seg.duration_s)  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class PlannedSegment:
+    """One segment as the recipe plays it from a start temperature, without pauses.
+
+    Attributes
+    ----------
+    index, name, kind : the segment (``name`` as :attr:`Recipe.segment_names` gives it).
+    start_s, end_s : recipe time the segment starts and ends, s; ``end_s`` is None for the ``end``
+        segment. A wait for the operator is planned as released at once (``open_ended``); a
+        guaranteed soak as in band all along (``end_s`` is then its earliest end).
+    from_c, to_c : reference at the start and at the end of the segment, C.
+    rate_c_per_min : a ramp's rate, C/min, signed (negative when it cools); None for other kinds.
+    open_ended : a wait for the operator (its real length is the operator's).
+    """
+
+    index: int
+    name: str
+    kind: str
+    start_s: float
+    end_s: float | None
+    from_c: float
+    to_c: float
+    rate_c_per_min: float | None = None
+    open_ended: bool = False
+
+
+def plan_recipe(recipe: Recipe, start_temp_c: float) -> list[PlannedSegment]:
+    """The segment timeline of ``recipe`` started at recipe time 0 from ``start_temp_c`` (C).
+
+    Pure arithmetic over the segments, as :class:`RecipeRunner` plays them: a ramp takes its span at
+    its rate (or its duration), a hold its duration (or until its absolute ``until_s``), a wait for
+    the operator is taken as released at once, a soak as in band.
+    """
+    if not math.isfinite(start_temp_c):
+        raise RecipeError(f"start_temp_c must be a finite temperature, got {start_temp_c!r}")
+    out: list[PlannedSegment] = []
+    ref, clock = float(start_temp_c), 0.0
+    for i, (seg, name) in enumerate(zip(recipe.segments, recipe.segment_names)):
+        if isinstance(seg, RampSegment):
+            dur = _ramp_duration_s(seg, ref)
+            rate = (seg.target_c - ref) / dur * SECONDS_PER_MINUTE if dur > 0 else 0.0
+            out.append(PlannedSegment(i, name, seg.kind, clock, clock + dur, ref, seg.target_c, rate))
+            ref, clock = seg.target_c, clock + dur
+        elif isinstance(seg, HoldSegment):
+            if seg.duration_s is not None:
+                end = clock + float(seg.duration_s)
+            else:
+                end = max(clock, float(seg.until_s))  # type: ignore[arg-type]
+            out.append(PlannedSegment(i, name, seg.kind, clock, end, ref, ref))
+            clock = end
+        elif isinstance(seg, WaitSegment):
+            out.append(PlannedSegment(i, name, seg.kind, clock, clock, ref, ref, open_ended=True))
+        else:
+            out.append(PlannedSegment(i, name, seg.kind, clock, None, ref, ref))
+    return out
+
+
 @dataclass(frozen=True)
 class RecipeEvent:
     """Something that happened in the recipe: a segment start (``segment_start``) or a segment's event."""
@@ -380,11 +447,7 @@ class RecipeRunner:
         for seg in self.recipe.segments:
             self._seg_start_ref.append(ref)
             if isinstance(seg, RampSegment):
-                span = abs(seg.target_c - ref)
-                if seg.rate_c_per_min is not None:
-                    self._seg_duration.append(span / seg.rate_c_per_min * SECONDS_PER_MINUTE)
-                else:
-                    self._seg_duration.append(float(seg.duration_s))  # type: ignore[arg-type]
+                self._seg_duration.append(_ramp_duration_s(seg, ref))
                 ref = seg.target_c
             elif isinstance(seg, HoldSegment) and seg.duration_s is not None:
                 self._seg_duration.append(float(seg.duration_s))

@@ -87,3 +87,39 @@ def test_missing_section_is_named(tmp_path):
     text = REFERENCE_TEXT.split("[resin]")[0]
     with pytest.raises(MoldDefinitionError, match="resin"):
         load_mold(_write(tmp_path, text))
+
+
+# ---------------------------------------------------------------- issue 14 item 6: the mold's limits
+def test_reference_mold_limits_and_the_installed_power_they_come_from(mold):
+    assert mold.limits.max_temperature_c == 230.0
+    assert mold.limits.max_ramp_rate_c_per_min == 2.5
+    # the ramp limit sits below the loss-free full-power rate P / C of the steel (spec: 10.6 kW, ~247 kJ/K)
+    st = mold.steel
+    capacity_j_k = 475.0 * st.specific_heat_j_kgk  # the spec's "about 475 kg" of steel
+    assert mold.limits.max_ramp_rate_c_per_min < sum(mold.rated_power_w) / capacity_j_k * 60.0
+
+
+def test_limits_are_not_part_of_the_fingerprint(mold):
+    # a ROM identified on the mold stays valid when a limit changes; a physical change still shows
+    looser = mold.with_overrides(**{"limits.max_temperature_c": 250.0, "limits.max_ramp_rate_c_per_min": 3.0})
+    assert looser.limits.max_temperature_c == 250.0
+    assert looser.fingerprint() == mold.fingerprint()
+
+
+@pytest.mark.parametrize(("old", "new", "field"), [
+    ("max_temperature_c = 230.0", "max_temperature_c = inf", "limits.max_temperature_c: Input should be a finite"),
+    ("max_ramp_rate_c_per_min = 2.5", "max_ramp_rate_c_per_min = 0.0", "limits.max_ramp_rate_c_per_min"),
+    ("max_temperature_c = 230.0", "max_temperature_c = 20.0", "limits.max_temperature_c 20 C must be above"),
+    ("max_temperature_c = 230.0", "max_temperatur_c = 230.0", "limits.max_temperatur_c"),
+])
+def test_bad_limits_are_named(tmp_path, old, new, field):
+    p = _write(tmp_path, _replace_once(REFERENCE_TEXT, old, new))
+    with pytest.raises(MoldDefinitionError) as err:
+        load_mold(p)
+    assert field in str(err.value) and str(p) in str(err.value)
+
+
+def test_a_mold_without_limits_is_refused(tmp_path):
+    start, end = REFERENCE_TEXT.index("[limits]"), REFERENCE_TEXT.index("[steel]")
+    with pytest.raises(MoldDefinitionError, match=r"  limits: Field required"):
+        load_mold(_write(tmp_path, REFERENCE_TEXT[:start] + REFERENCE_TEXT[end:]))

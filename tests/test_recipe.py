@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from rtmd.recipe import Recipe, RecipeError, RecipeRunner, load_recipe, shipped_recipes
+from rtmd.recipe import Recipe, RecipeError, RecipeRunner, load_recipe, plan_recipe, shipped_recipes
 
 # S1 from 23 C at 2 C/min = 1/30 C/s: 97 C take 2910 s; 120 -> 180 C take 1800 s.
 S1_RAMP1_END_S = 2910.0
@@ -228,3 +228,54 @@ def test_recipe_errors_name_the_segment_and_key(toml: str, where: str) -> None:
 def test_unknown_recipe_name() -> None:
     with pytest.raises(FileNotFoundError, match="S1"):
         load_recipe("S9")
+
+
+# ---------------------------------------------------------------- issue 14 item 6: finite numbers, timeline
+@pytest.mark.parametrize("value", ["inf", "-inf", "nan"])
+@pytest.mark.parametrize(("segment", "key"), [
+    ('kind = "ramp"\ntarget_c = 100.0\nrate_c_per_min = {v}', "segments[0] (ramp).rate_c_per_min"),
+    ('kind = "ramp"\ntarget_c = 100.0\nduration_s = {v}', "segments[0] (ramp).duration_s"),
+    ('kind = "hold"\nduration_s = {v}', "segments[0] (hold).duration_s"),
+    ('kind = "hold"\nuntil_s = {v}', "segments[0] (hold).until_s"),
+])
+def test_a_non_finite_number_is_refused_at_load_naming_the_key(tmp_path, value: str, segment: str, key: str) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(f'name = "bad"\n[[segments]]\n{segment.format(v=value)}\n[[segments]]\nkind = "end"\n')
+    with pytest.raises(RecipeError) as err:
+        load_recipe(path)
+    assert f"invalid recipe {path}:" in str(err.value)
+    assert f"{key}: Input should be a finite number" in str(err.value)
+
+
+def test_plan_of_s1_is_the_hand_computed_timeline() -> None:
+    plan = plan_recipe(load_recipe("S1"), 23.0)
+    assert [(p.kind, p.start_s, p.end_s, p.from_c, p.to_c) for p in plan] == [
+        ("ramp", 0.0, S1_RAMP1_END_S, 23.0, 120.0), ("hold", S1_RAMP1_END_S, 10000.0, 120.0, 120.0),
+        ("ramp", 10000.0, 11800.0, 120.0, 180.0), ("hold", 11800.0, 20000.0, 180.0, 180.0),
+        ("end", 20000.0, None, 180.0, 180.0)]
+    assert [p.rate_c_per_min for p in plan] == [2.0, None, 2.0, None, None]
+
+
+def test_plan_agrees_with_the_runner_on_every_segment_start() -> None:
+    # a descending ramp by duration, a duration hold, a wait released at once, an until hold
+    recipe = Recipe.from_toml('name = "mix"\n'
+                              '[[segments]]\nkind = "ramp"\ntarget_c = 80.0\nrate_c_per_min = 1.5\n'
+                              '[[segments]]\nkind = "ramp"\ntarget_c = 50.0\nduration_s = 900.0\n'
+                              '[[segments]]\nkind = "hold"\nduration_s = 300.0\n'
+                              '[[segments]]\nkind = "wait_for_operator"\n'
+                              '[[segments]]\nkind = "hold"\nuntil_s = 9000.0\n'
+                              '[[segments]]\nkind = "end"\n')
+    plan = plan_recipe(recipe, 20.0)
+    assert plan[0].end_s == pytest.approx(60.0 / 1.5 * 60.0)            # 60 C at 1.5 C/min: 2400 s
+    assert plan[1].rate_c_per_min == pytest.approx(-30.0 / 15.0)         # 30 C down in 15 min
+    assert plan[3].open_ended and plan[3].start_s == plan[3].end_s
+    run = RecipeRunner(recipe)
+    run.start(0.0, 20.0)
+    for p in plan[:3]:
+        st = run.advance(p.start_s + 1e-6)
+        assert st.segment_index == p.index and st.reference_c == pytest.approx(p.from_c, abs=1e-4)
+    run.advance(plan[3].start_s + 1e-6)
+    run.release()
+    st = run.advance(8000.0)
+    assert st.segment_index == 4 and plan[4].end_s == 9000.0
+    assert run.advance(9000.0 + 1e-6).segment_index == plan[5].index

@@ -1,4 +1,4 @@
-"""``rtmd check-config FILE``: validate a daemon configuration (and its mold, ROM, controller) without starting."""
+"""``rtmd check-config FILE``: validate a daemon configuration (mold, ROM, controller, recipes) without starting."""
 from __future__ import annotations
 
 import argparse
@@ -16,19 +16,17 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Validate keys, ranges, the mold, the ROM against the mold and Ts, the controller and the time scale."""
+    """Validate keys, ranges, the mold, the ROM against the mold and Ts, the controller, the time scale,
+    and the configured recipes (``service.autostart_recipe``, every file of ``recipes.directory``)
+    against the mold's and the safety layer's limits (:mod:`rtmd.limits`)."""
     from rtmd.daemon.config import load_config
-    from rtmd.daemon.service import build_components, check_time_scale
+    from rtmd.daemon.service import build_components, check_configured_recipes, check_time_scale
 
     cfg = load_config(args.file)
     comp = build_components(cfg)
     check_time_scale(cfg, args.time_scale if args.time_scale is not None else cfg.service.time_scale)
-    if cfg.service.autostart_recipe:
-        from rtmd.recipe import load_recipe
-        try:
-            load_recipe(cfg.service.autostart_recipe)
-        except (ValueError, OSError) as err:
-            raise ValueError(f"service.autostart_recipe: {err}") from None
+    recipes = check_configured_recipes(cfg, comp.mold)
     print(f"{args.file}: ok (station {cfg.station.backend}, controller {cfg.controller.variant}, "
-          f"mold {comp.mold.name}, ROM Ts {comp.rom.Ts_s:g} s, records {cfg.records.path})")
+          f"mold {comp.mold.name}, ROM Ts {comp.rom.Ts_s:g} s, records {cfg.records.path}"
+          + (f", recipes {', '.join(recipes)}" if recipes else "") + ")")
     return 0

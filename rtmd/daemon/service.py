@@ -41,6 +41,7 @@ unless named ``_wall``; temperatures C; duties 0..1.
 from __future__ import annotations
 
 import asyncio
+import functools
 import math
 import signal
 import time
@@ -82,6 +83,7 @@ from rtmd.daemon.notify import SystemdNotifier
 from rtmd.daemon.records import CycleRecord, RecordsWriteError, RunRecorder, RunSummary
 from rtmd.daemon.schedule import PeriodicJob
 from rtmd.estimation.observer import PerturbationObserver
+from rtmd.limits import RecipeLimits, check_recipe_limits
 from rtmd.model.rom import ReducedOrderModel, RomError, load_rom, reference_rom
 from rtmd.mold import Mold, load_mold
 from rtmd.recipe import Recipe, RecipeRunner, load_recipe
@@ -92,6 +94,8 @@ from rtmd.safety.settings import check_settings_for_mold
 __all__ = [
     "Components",
     "build_components",
+    "find_recipe",
+    "check_configured_recipes",
     "ControlLoop",
     "ExplicitClockDriver",
     "Daemon",
@@ -181,14 +185,17 @@ def build_components(cfg: DaemonConfig) -> Components:
     ------
     ValueError
         Naming the key: ``mold.path`` (bad definition), ``safety.*`` (settings that do not fit the
-        mold: :func:`~rtmd.safety.settings.check_settings_for_mold`), ``model.rom_path`` (missing, corrupt, another
-        mold's or another Ts's ROM), ``controller`` (the controller refuses the model).
+        mold: :func:`~rtmd.safety.settings.check_settings_for_mold`), ``service.autostart_recipe`` (a
+        recipe that does not load or breaks the limits, :func:`check_configured_recipes`),
+        ``model.rom_path`` (missing, corrupt, another mold's or another Ts's ROM), ``controller`` (the
+        controller refuses the model).
     """
     try:
         mold = load_mold(cfg.mold.path)
     except (ValueError, OSError) as err:
         raise ValueError(f"mold.path: {err}") from None
-    check_settings_for_mold(cfg.safety, mold)  # safety.unfitted_channels, safety.min_healthy_control
+    check_settings_for_mold(cfg.safety, mold)  # safety.unfitted_channels, .min_healthy_control, .overtemp_limit_c
+    check_configured_recipes(cfg, mold, directory=False)  # service.autostart_recipe within the limits
     try:
         if cfg.model.rom_path is None:
             rom = reference_rom(Ts_s=cfg.model.Ts_s)
@@ -216,6 +223,56 @@ def build_components(cfg: DaemonConfig) -> Components:
         raise ValueError(f"controller: {err}") from None
     return Components(mold=mold, rom=rom, controller_name=name, build_controller=make_controller,
                       build_observer=make_observer)
+
+
+def find_recipe(cfg: DaemonConfig, name: str) -> Recipe:
+    """The recipe ``rtmd ctl start NAME`` means: ``NAME.toml`` in ``recipes.directory``, else a file or a
+    shipped recipe of that name (:func:`~rtmd.recipe.load_recipe`)."""
+    d = cfg.recipes.directory
+    if d is not None and (d / f"{name}.toml").is_file():
+        return load_recipe(d / f"{name}.toml")
+    return load_recipe(name)
+
+
+def check_configured_recipes(cfg: DaemonConfig, mold: Mold, *, directory: bool = True) -> list[str]:
+    """Load the configured recipes and check each against the limits (:mod:`rtmd.limits`); their names.
+
+    ``service.autostart_recipe`` always; with ``directory`` also every ``*.toml`` of ``recipes.directory``.
+    Each is checked from the mold's ambient temperature (a cold start: the first ramp's span is
+    then the longest).
+
+    Raises
+    ------
+    ValueError
+        ``service.autostart_recipe: ...`` or ``recipes.directory: FILE: ...``, one line per problem,
+        each naming the segment and field.
+    """
+    limits = RecipeLimits.of(mold, cfg.safety)
+    problems: list[str] = []
+    checked: list[str] = []
+
+    def check(key: str, load: Callable[[], Recipe]) -> None:
+        try:
+            recipe = load()
+            check_recipe_limits(recipe, limits, start_temp_c=mold.ambient_c)
+        except (ValueError, OSError) as err:
+            problems.append(f"{key}: {err}")
+        else:
+            checked.append(recipe.name)
+
+    if cfg.service.autostart_recipe:
+        name = cfg.service.autostart_recipe
+        check("service.autostart_recipe", lambda: find_recipe(cfg, name))
+    d = cfg.recipes.directory
+    if directory and d is not None:
+        if not d.is_dir():
+            problems.append(f"recipes.directory: {d} is not a directory")
+        else:
+            for path in sorted(d.glob("*.toml")):
+                check(f"recipes.directory: {path}", functools.partial(load_recipe, path))
+    if problems:
+        raise ValueError("\n".join(problems))
+    return checked
 
 
 def check_time_scale(cfg: DaemonConfig, time_scale: float) -> None:
@@ -545,10 +602,7 @@ class ControlLoop:
                                                       valid[self.control_idx])
 
     def _load_recipe(self, name: str) -> Recipe:
-        d = self.cfg.recipes.directory
-        if d is not None and (d / f"{name}.toml").is_file():
-            return load_recipe(d / f"{name}.toml")
-        return load_recipe(name)
+        return find_recipe(self.cfg, name)
 
     def _note_duties(self, t_s: float, u: NDArray[np.float64]) -> None:
         """From ``t_s`` on, ``u`` is applied (for the observer's inputs)."""
@@ -1079,7 +1133,12 @@ class ControlLoop:
         return self.start_recipe(self._load_recipe(name), t_s)
 
     def start_recipe(self, recipe: Recipe, t_s: float) -> dict[str, Any]:
-        """Open a run and start ``recipe`` at ``t_s`` from the mean valid control reading (auto mode)."""
+        """Open a run and start ``recipe`` at ``t_s`` from the mean valid control reading (auto mode).
+
+        Refused (:class:`~rtmd.limits.RecipeLimitError`, naming each segment and field) when the
+        recipe breaks the limits: a target above ``safety.overtemp_limit_c - safety.recipe_margin_c``,
+        a ramp faster than the mold's ``limits.max_ramp_rate_c_per_min`` (from this start temperature).
+        """
         snap = self.last_snapshot
         if snap is None:
             raise RuntimeError("no reading of the station yet")
@@ -1087,6 +1146,7 @@ class ControlLoop:
         if not valid.any():
             raise RuntimeError("no valid control thermocouple: cannot start a recipe")
         start_c = float(np.mean(snap.temperatures_c[self.control_idx][valid]))
+        check_recipe_limits(recipe, RecipeLimits.of(self.mold, self.safety_settings), start_temp_c=start_c)
         runner = RecipeRunner(recipe)
         st = runner.start(t_s, start_c)
         fitted = list(recipe.indicators.fitted_sensors) if recipe.indicators else None

@@ -15,12 +15,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
-import numpy as np
-
 from rtmd.experiment.harness import BenchSettings, ProgressCallback, RunResult, run_closed_loop
 from rtmd.experiment.overrides import PlantOverrides, parse_plant_overrides
 from rtmd.experiment.scenarios import RTM_BAND_C, final_hold_index, get_scenario
 from rtmd.mold import Mold, reference_mold
+from rtmd.plant.budget import RampPowerBudget, ramp_power_budget_of
 from rtmd.plant.thermal import PlantSettings, ThermalPlant
 from rtmd.recipe import RampSegment
 
@@ -64,31 +63,10 @@ ROBUSTNESS_CASES: tuple[RobustnessCase, ...] = (
 ROBUSTNESS_CONTROLLERS: tuple[str, ...] = ("symmetric", "pid")
 
 
-@dataclass(frozen=True)
-class RampPowerBudget:
-    """Can the mold follow the ramp into the final hold at all? (W, C/min, C)
-
-    ``needed_w`` is the heat capacity of the mold and its cavity content times the
-    ramp rate plus the loss of the mold held uniformly at the hold temperature (the
-    ramp's last, hardest instant); ``available_w`` is the power the heaters can give
-    (rated x scale, failed heaters 0). No controller can hold the ramp when
-    ``needed_w > available_w``: the mold then reaches the hold late, whatever the law.
-    """
-
-    rate_c_per_min: float
-    hold_c: float
-    needed_w: float
-    available_w: float
-
-    @property
-    def feasible(self) -> bool:
-        """The heaters can deliver what the ramp needs at its end."""
-        return self.needed_w <= self.available_w
-
-
 def ramp_power_budget(scenario: str, overrides: PlantOverrides, *, mold: Mold | None = None,
                       resolution: str = "test") -> RampPowerBudget:
-    """The :class:`RampPowerBudget` of ``scenario``'s ramp into its final hold on the overridden plant."""
+    """The :class:`~rtmd.plant.budget.RampPowerBudget` of ``scenario``'s ramp into its final hold on the
+    overridden plant (:func:`~rtmd.plant.budget.ramp_power_budget_of`)."""
     sc = get_scenario(scenario)
     recipe = sc.load_recipe()
     i = final_hold_index(recipe)
@@ -98,10 +76,7 @@ def ramp_power_budget(scenario: str, overrides: PlantOverrides, *, mold: Mold | 
     mold = mold or reference_mold()
     cavity = "empty" if sc.cavity == "empty" else "panel"  # the preform is impregnated by the last ramp
     plant = ThermalPlant(mold, overrides.apply(PlantSettings(resolution=resolution, cavity=cavity), mold))
-    plant.T[:] = ramp.target_c
-    needed = plant.total_capacity_j_k * ramp.rate_c_per_min / 60.0 + plant.heat_loss_w()
-    available = float(np.sum(plant.heater_power_w(np.ones(plant.n_heaters))))
-    return RampPowerBudget(ramp.rate_c_per_min, ramp.target_c, float(needed), available)
+    return ramp_power_budget_of(plant, ramp.rate_c_per_min, ramp.target_c)
 
 
 @dataclass(frozen=True)

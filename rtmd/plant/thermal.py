@@ -623,11 +623,12 @@ class ThermalPlant:
         """Fraction of the cavity cells impregnated with resin."""
         return float(np.mean(self.content == PANEL))
 
-    def heat_loss_w(self) -> float:
-        """Instantaneous loss to ambient at the current state, W."""
+    def heat_loss_w(self, T: NDArray[np.float64] | None = None) -> float:
+        """Instantaneous loss to ambient at the current state (or at cell temperatures ``T``, C), W."""
         b = self._boundary
-        u = b.area / (b.r_fixed + 1.0 / self.boundary_h())
-        return float(np.sum(u * (self.T[b.cells] - self.ambient_c)))
+        T = self.T if T is None else T
+        u = b.area / (b.r_fixed + 1.0 / self.boundary_h(T))
+        return float(np.sum(u * (T[b.cells] - self.ambient_c)))
 
     def mean_steel_temperature_c(self) -> float:
         """Capacity-weighted mean temperature, C."""

@@ -37,6 +37,9 @@ class SafetySettings(BaseModel):
     tick_s : supervision tick, s (plant time); sizes the history buffers.
     overtemp_limit_c : hard limit on any reading or virtual-node estimate, C (latching trip).
     overtemp_reset_margin_c : a reset is refused until every reading is this far below the limit, C.
+    recipe_margin_c : every recipe target must lie at least this far below ``overtemp_limit_c``, C
+        (:mod:`rtmd.limits`): a normal run's control sensors depart from the reference by up to
+        6.6 C (``docs/safety.md``), so a hold 10 C below the limit never trips on its own overshoot.
     sensor_min_c, sensor_max_c : valid measuring range, C (contract: -50..400).
     unfitted_channels : channel ids not fitted in this run (never alarmed, never counted); auxiliary
         channels only: a control channel feeds the observer and the controller, so every safety check
@@ -87,6 +90,7 @@ class SafetySettings(BaseModel):
     tick_s: float = Field(default=1.0, ge=0.1, le=60.0)
     overtemp_limit_c: float = Field(default=220.0, ge=50.0, le=400.0)
     overtemp_reset_margin_c: float = Field(default=10.0, ge=0.0, le=100.0)
+    recipe_margin_c: float = Field(default=10.0, ge=0.0, le=100.0)
     sensor_min_c: float = Field(default=-50.0, ge=-50.0, le=100.0)
     sensor_max_c: float = Field(default=400.0, ge=100.0, le=400.0)
     unfitted_channels: tuple[str, ...] = ()
@@ -189,7 +193,8 @@ def check_settings_for_mold(settings: SafetySettings, mold: "Mold") -> None:
     - ``unfitted_channels``: every id is a channel of the mold, and none is a control channel (a
       control channel feeds the observer and the controller: an unfitted one would skip every
       over-temperature and plausibility check while its readings still drive the heaters);
-    - ``min_healthy_control``: at most the mold's number of control sensors.
+    - ``min_healthy_control``: at most the mold's number of control sensors;
+    - ``overtemp_limit_c``: at or below the mold's ``limits.max_temperature_c``.
 
     Raises
     ------
@@ -215,5 +220,8 @@ def check_settings_for_mold(settings: SafetySettings, mold: "Mold") -> None:
     if settings.min_healthy_control > len(control):
         problems.append(f"safety.min_healthy_control: {settings.min_healthy_control} exceeds the {len(control)} "
                         f"control sensors of mold {mold.name} ({', '.join(control)})")
+    if settings.overtemp_limit_c > mold.limits.max_temperature_c:
+        problems.append(f"safety.overtemp_limit_c: {settings.overtemp_limit_c:g} C is above the maximum temperature "
+                        f"of mold {mold.name} (limits.max_temperature_c = {mold.limits.max_temperature_c:g} C)")
     if problems:
         raise SafetySettingsError("\n".join(problems))

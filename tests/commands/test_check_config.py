@@ -49,3 +49,45 @@ def test_a_typo_in_the_backend_options_is_refused_by_check_config(
     assert code == EXIT_USER_ERROR and out == ""
     assert f"invalid configuration {path}:" in err
     assert "station.options.hots: unknown option for backend modbus; known: host, port, " in err
+
+
+HOT_RECIPE = 'name = "hot"\n[[segments]]\nkind = "ramp"\nname = "up"\ntarget_c = 300.0\nrate_c_per_min = 2.0\n' \
+             '[[segments]]\nkind = "end"\n'
+
+
+def test_recipes_of_the_directory_are_checked_against_the_limits_naming_file_segment_and_field(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    recipes = tmp_path / "recipes"
+    recipes.mkdir()
+    (recipes / "hot.toml").write_text(HOT_RECIPE)
+    (recipes / "inf.toml").write_text(HOT_RECIPE.replace("rate_c_per_min = 2.0", "rate_c_per_min = inf"))
+    code, out, err = _check(_config(tmp_path, f'[recipes]\ndirectory = "{recipes}"\n'), capsys)
+    assert code == EXIT_USER_ERROR and out == ""
+    assert (f"recipes.directory: {recipes / 'hot.toml'}: recipe hot breaks the limits:\n"
+            "  segments[0] (up).target_c: 300 C is above 210 C, safety.overtemp_limit_c 220 C minus "
+            "safety.recipe_margin_c 10 C") in err
+    assert f"recipes.directory: {recipes / 'inf.toml'}: invalid recipe {recipes / 'inf.toml'}:" in err
+    assert "segments[0] (ramp).rate_c_per_min: Input should be a finite number" in err
+
+
+def test_the_autostart_recipe_is_checked_and_a_valid_directory_passes(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    recipes = tmp_path / "recipes"
+    recipes.mkdir()
+    (recipes / "mild.toml").write_text(HOT_RECIPE.replace('"hot"', '"mild"').replace("300.0", "150.0"))
+    path = _config(tmp_path, f'[recipes]\ndirectory = "{recipes}"\n[service]\nautostart_recipe = "S2"\n')
+    code, out, _ = _check(path, capsys)
+    assert code == 0 and out.rstrip().endswith("recipes S2, mild)")
+    # the limit lowered under S2's 185 C cure: the autostart recipe is refused, by its key
+    path = _config(tmp_path, '[service]\nautostart_recipe = "S2"\n[safety]\novertemp_limit_c = 190.0\n')
+    code, _, err = _check(path, capsys)
+    assert code == EXIT_USER_ERROR
+    assert "service.autostart_recipe: recipe S2 breaks the limits:" in err
+    assert "segments[3] (ramp to 185).target_c: 185 C is above 180 C" in err
+
+
+def test_an_overtemp_limit_above_the_molds_maximum_is_refused(tmp_path: Path, capsys) -> None:
+    code, _, err = _check(_config(tmp_path, "[safety]\novertemp_limit_c = 399.0\n"), capsys)
+    assert code == EXIT_USER_ERROR
+    assert "safety.overtemp_limit_c: 399 C is above the maximum temperature of mold reference-rtm-400x300 " \
+           "(limits.max_temperature_c = 230 C)" in err

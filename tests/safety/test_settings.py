@@ -78,3 +78,18 @@ def test_more_healthy_control_sensors_than_the_mold_has_is_refused_with_both_num
     with pytest.raises(SafetySettingsError,
                        match=r"safety\.min_healthy_control: 7 exceeds the 6 control sensors of mold"):
         check_settings_for_mold(load_safety_settings({"min_healthy_control": 7}), mold)
+
+
+def test_an_overtemp_limit_above_the_molds_maximum_is_refused_naming_both_keys(mold):
+    assert mold.limits.max_temperature_c == 230.0
+    check_settings_for_mold(load_safety_settings({"overtemp_limit_c": 230.0}), mold)
+    with pytest.raises(SafetySettingsError) as err:
+        check_settings_for_mold(load_safety_settings({"overtemp_limit_c": 399.0}), mold)
+    assert str(err.value) == ("safety.overtemp_limit_c: 399 C is above the maximum temperature of mold "
+                              f"{mold.name} (limits.max_temperature_c = 230 C)")
+
+
+def test_recipe_margin_is_a_setting_with_a_documented_default():
+    assert load_safety_settings().recipe_margin_c == 10.0
+    with pytest.raises(SafetySettingsError, match="safety.recipe_margin_c"):
+        load_safety_settings({"recipe_margin_c": -1.0})
