@@ -34,7 +34,7 @@ name = "hold45"
 kind = "ramp"
 name = "ramp"
 target_c = 70.0
-rate_c_per_min = 3.0
+rate_c_per_min = 2.5
 [[segments]]
 kind = "hold"
 name = "hold"
@@ -87,6 +87,6 @@ def test_resume_after_a_downtime_propagates_the_observer_over_the_missed_periods
     z = rec["readings_c"][k_first][loop2.control_idx]
     est_old = old.update(z, np.asarray(cp.duties), np.isfinite(z))
     one_ts = float(np.nanmax(np.abs(est_old.temperatures_c[aux] - rec["readings_c"][k_first][aux])))
-    # measured: 0.28 C before, 0.26 C propagated, 1.74 C one-Ts (docs/operation.md, "Restart")
+    # measured: 0.17 C before, 0.30 C propagated, 1.81 C one-Ts (docs/operation.md, "Restart")
     assert honest < 0.5 * one_ts
     assert honest < before + 0.5
