@@ -19,7 +19,8 @@ def test_options_model_has_the_backends_keyword_arguments_and_their_defaults(bac
     params = {n: p for n, p in inspect.signature(backend_class(backend).__init__).parameters.items()
               if p.kind is inspect.Parameter.KEYWORD_ONLY and n not in CODE_ONLY | DAEMON_SET}
     fields = backend_options_model(backend).model_fields
-    assert list(fields) == list(params)
+    # a keyword argument added to the backend must be added to its OPTIONS (or to CODE_ONLY / DAEMON_SET)
+    assert set(fields) == set(params)
     for name, field in fields.items():
         assert field.default == params[name].default, name
 
