@@ -100,6 +100,11 @@ def _print_status(s: dict) -> None:
         return "-" if v is None else f"{v:.1f}" if isinstance(v, float) else str(v)
 
     print(f"mode {s['mode']}  alive {s['alive']}  t {f(s['t_s'])} s  run {f(s['run_id'])}  cycle {s['cycle']}")
+    station = s.get("station") or {}
+    if station.get("waiting"):
+        tries = f"{station['attempts']} tries, {station['waited_wall_s']:.0f} s" if station.get("attempts") else "first try"
+        print(f"WAITING FOR THE STATION {station.get('address', '?')} ({tries}; heaters off, nothing written)"
+              + (f": {station['last_error']}" if station.get("last_error") else ""))
     if s.get("fault_reason"):
         print(f"fault: {s['fault_reason']}")
     print(f"recipe {f(s['recipe'])}  segment {f(s['segment'])}  reference {f(s['reference_c'])} C"

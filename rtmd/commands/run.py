@@ -28,9 +28,18 @@ REEXEC_MARK = "RTMD_BLAS_REEXEC"
 ROOT_UID = 0
 
 
+def _exit_codes_text() -> str:
+    from rtmd.daemon.exit_codes import EXIT_CODES
+
+    return "exit status:\n" + "\n".join(f"  {code}  {what}" for code, what in sorted(EXIT_CODES.items()))
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``run`` subcommand."""
-    p = sub.add_parser("run", help="run the control daemon")
+    p = sub.add_parser("run", help="run the control daemon", epilog=_exit_codes_text(),
+                       description="Run the control daemon until SIGTERM. A start-up failure is one line on "
+                                   "stderr naming the file or address and the cause.",
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--config", type=Path, required=True, help="daemon configuration TOML")
     p.add_argument("--time-scale", type=float, default=None,
                    help="plant seconds per wall second (benches; default service.time_scale)")
@@ -69,11 +78,20 @@ def _one_blas_thread() -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Load and check the configuration, then run the daemon until SIGTERM (exit 0)."""
+    """Load and check the configuration, then run the daemon until SIGTERM (exit 0).
+
+    Exit status (:data:`rtmd.daemon.service.EXIT_CODES`): 2 for a configuration error (raised as
+    ``ValueError``/``OSError`` to the CLI, which prints it), the :class:`StartupError`'s code for a
+    start-up failure (one line on stderr naming the file or address), 3 when records were lost
+    during the run, 1 for an unexpected error (one line on stderr, the traceback in the log).
+    """
     _one_blas_thread()
+    import structlog
+
     from rtmd.daemon.config import load_config
+    from rtmd.daemon.exit_codes import EXIT_INTERNAL_ERROR
     from rtmd.daemon.logging import configure_logging
-    from rtmd.daemon.service import Daemon
+    from rtmd.daemon.service import Daemon, StartupError
 
     cfg = load_config(args.config)
     check_not_root(os.geteuid(), allowed=bool(getattr(args, "allow_root", False)) or cfg.service.allow_root)
@@ -83,4 +101,16 @@ def run(args: argparse.Namespace) -> int:
         daemon = Daemon(cfg, time_scale=args.time_scale)
         return await daemon.run()
 
-    return asyncio.run(main())
+    try:
+        return asyncio.run(main())
+    except StartupError as err:
+        structlog.get_logger("rtmd.daemon").error("daemon_start_failed", error=str(err), exit_code=err.exit_code)
+        print(f"rtmd run: {err}", file=sys.stderr)
+        return err.exit_code
+    except (ValueError, OSError):
+        raise  # a configuration error: the CLI prints it on one line, exit 2
+    except Exception as err:  # noqa: BLE001 - one line on stderr, the traceback in the log
+        structlog.get_logger("rtmd.daemon").error("daemon_failed", error=f"{type(err).__name__}: {err}",
+                                                  exc_info=True)
+        print(f"rtmd run: internal error: {type(err).__name__}: {err} (traceback in the log)", file=sys.stderr)
+        return EXIT_INTERNAL_ERROR

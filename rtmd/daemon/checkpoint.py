@@ -27,10 +27,17 @@ from typing import Any
 import numpy as np
 
 __all__ = ["Checkpoint", "write_checkpoint", "read_checkpoint", "resume_decision", "ResumeDecision",
-           "CHECKPOINT_VERSION", "CheckpointError", "CheckpointWriteError"]
+           "CHECKPOINT_VERSION", "CheckpointError", "CheckpointWriteError", "set_aside_checkpoint",
+           "check_checkpoint_writable", "REJECTED_SUFFIX", "CHECKPOINT_MODES"]
 
 #: Layout version of the checkpoint file.
 CHECKPOINT_VERSION = 1
+#: A rejected checkpoint is renamed to ``<name><REJECTED_SUFFIX><UTC time>`` (kept for inspection).
+REJECTED_SUFFIX = ".rejected-"
+#: strftime format of the UTC time in a rejected checkpoint's name.
+REJECTED_TIME_FORMAT = "%Y%m%dT%H%M%SZ"
+#: The loop modes a checkpoint may hold.
+CHECKPOINT_MODES = ("idle", "auto", "manual", "fault")
 
 
 class CheckpointError(ValueError):
@@ -171,20 +178,143 @@ def read_checkpoint(path: str | Path) -> Checkpoint | None:
     ------
     CheckpointError
         If the file exists but is not a checkpoint of this layout.
+
+    The file must be a JSON object of this layout: every field of :class:`Checkpoint` of its type
+    (``[]``, ``"hello"``, a string ``t_s``, a missing or an unknown key are each refused, naming the
+    key), so a checkpoint that was read is safe to use.
     """
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         return None
+    except (OSError, UnicodeDecodeError) as err:
+        why = err.strerror if isinstance(err, OSError) and err.strerror else str(err)
+        raise CheckpointError(f"checkpoint {path}: unreadable ({why})") from None
     try:
-        data = _from_json(json.loads(text))
-        if data.get("version") != CHECKPOINT_VERSION:
-            raise CheckpointError(f"checkpoint {path}: layout version {data.get('version')!r}, "
-                                  f"expected {CHECKPOINT_VERSION}")
-        return Checkpoint(**data)
-    except (json.JSONDecodeError, TypeError) as err:
+        raw = json.loads(text)
+    except (ValueError, RecursionError) as err:
         raise CheckpointError(f"checkpoint {path}: unreadable ({err})") from None
+    if not isinstance(raw, dict):
+        raise CheckpointError(f"checkpoint {path}: not a JSON object (a JSON {_json_kind(raw)})")
+    if raw.get("version") != CHECKPOINT_VERSION:
+        raise CheckpointError(f"checkpoint {path}: layout version {raw.get('version')!r}, "
+                              f"expected {CHECKPOINT_VERSION}")
+    try:
+        data = _from_json(raw)
+    except (KeyError, TypeError, ValueError, RecursionError) as err:
+        raise CheckpointError(f"checkpoint {path}: a numpy array in it is malformed "
+                              f"({type(err).__name__}: {err})") from None
+    problems = _shape_problems(data)
+    if problems:
+        raise CheckpointError(f"checkpoint {path}: wrong shape: " + "; ".join(problems))
+    return Checkpoint(**data)
+
+
+def _json_kind(v: Any) -> str:
+    return {list: "array", str: "string", bool: "boolean", int: "number", float: "number"}.get(
+        type(v), "null" if v is None else type(v).__name__)
+
+
+def _is_real(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_dict_or_none(v: Any) -> bool:
+    return v is None or isinstance(v, dict)
+
+
+def _is_str_or_none(v: Any) -> bool:
+    return v is None or isinstance(v, str)
+
+
+def _is_duties(v: Any) -> bool:
+    return isinstance(v, list) and all(_is_real(d) for d in v)
+
+
+#: Each field of a checkpoint and what it must be (checked by :func:`read_checkpoint`).
+_FIELD_CHECKS: dict[str, tuple[Any, str]] = {
+    "run_id": (lambda v: v is None or _is_int(v), "an integer or null"),
+    "cycle": (_is_int, "an integer"),
+    "t_s": (_is_real, "a finite number (plant s)"),
+    "mode": (lambda v: v in CHECKPOINT_MODES, "one of " + ", ".join(CHECKPOINT_MODES)),
+    "duties": (_is_duties, "a list of finite duties"),
+    "faulted": (lambda v: isinstance(v, bool), "true or false"),
+    "fault_reason": (_is_str_or_none, "a string or null"),
+    "recipe": (_is_str_or_none, "a string or null"),
+    "recipe_state": (_is_dict_or_none, "an object or null"),
+    "recipe_definition": (_is_dict_or_none, "an object or null"),
+    "observer_state": (_is_dict_or_none, "an object or null"),
+    "controller_state": (_is_dict_or_none, "an object or null"),
+    "manual_duties": (lambda v: v is None or _is_duties(v), "a list of finite duties or null"),
+    "mold_fingerprint": (_is_str_or_none, "a string or null"),
+    "controller": (_is_str_or_none, "a string or null"),
+    "extra": (lambda v: isinstance(v, dict), "an object"),
+    "wall": (_is_real, "a finite number (UNIX s)"),
+    "version": (_is_int, "an integer"),
+}
+#: Fields a checkpoint must have (the others have defaults).
+_REQUIRED_FIELDS = ("run_id", "cycle", "t_s", "mode", "duties")
+
+
+def _shape_problems(data: dict[str, Any]) -> list[str]:
+    """What is wrong with a decoded checkpoint object, one text per key (empty: a checkpoint)."""
+    out = [f"missing key {k!r}" for k in _REQUIRED_FIELDS if k not in data]
+    out += [f"unknown key {k!r}" for k in data if k not in _FIELD_CHECKS]
+    for k, (ok, what) in _FIELD_CHECKS.items():
+        if k in data and not ok(data[k]):
+            out.append(f"{k} must be {what}, got {_short(data[k])}")
+    return out
+
+
+def _short(v: Any, limit: int = 40) -> str:
+    text = repr(v)
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
+def set_aside_checkpoint(path: str | Path, now_wall: float) -> Path:
+    """Rename a rejected checkpoint to ``<name>.rejected-<UTC time>`` beside it; return the new path.
+
+    The next start then finds no checkpoint (starts idle) instead of the same bad file again;
+    the file is kept for inspection. A name already taken gets ``-1``, ``-2``, ... appended.
+
+    Raises
+    ------
+    OSError
+        If the file cannot be renamed (the caller reports it; the first checkpoint write replaces it).
+    """
+    path = Path(path)
+    stamp = time.strftime(REJECTED_TIME_FORMAT, time.gmtime(now_wall))
+    target = path.with_name(f"{path.name}{REJECTED_SUFFIX}{stamp}")
+    n = 0
+    while target.exists():
+        n += 1
+        target = path.with_name(f"{path.name}{REJECTED_SUFFIX}{stamp}-{n}")
+    os.rename(path, target)
+    return target
+
+
+def check_checkpoint_writable(path: str | Path) -> None:
+    """Make sure a checkpoint can be written at ``path``: its folder exists (created) and takes a file.
+
+    Raises
+    ------
+    CheckpointWriteError
+        Naming the file and the OS error (checked at start, so a daemon that could not checkpoint
+        its first cycle does not start).
+    """
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".probe", dir=path.parent)
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as err:
+        raise CheckpointWriteError(path, err) from err
 
 
 @dataclass(frozen=True)

@@ -160,6 +160,10 @@ class ServiceConfig(_Section):
     working directory; systemd: ``StateDirectory=``).
     ``autostart_recipe``: start this recipe at once when no run is resumed (benches).
     ``allow_root``: let ``rtmd run`` start as root (refused by default; ``--allow-root`` does the same).
+    ``station_wait_initial_wall_s``, ``station_wait_max_wall_s``: while the station does not answer at
+    start, the daemon tries again after the first interval, doubling it up to the cap (wall s); heaters
+    stay off meanwhile, nothing is written. ``station_wait_give_up_wall_s``: stop trying after this long
+    (wall s) and exit (:data:`rtmd.daemon.service.EXIT_STATION_UNREACHABLE`); empty: wait forever.
     """
 
     supervision_period_s: float = Field(default=1.0, gt=0, le=60)
@@ -171,6 +175,9 @@ class ServiceConfig(_Section):
     misfire_grace_wall_s: float | None = Field(default=None, gt=0)
     autostart_recipe: str | None = None
     allow_root: bool = False
+    station_wait_initial_wall_s: float = Field(default=1.0, gt=0, le=3600)
+    station_wait_max_wall_s: float = Field(default=30.0, gt=0, le=3600)
+    station_wait_give_up_wall_s: float | None = Field(default=None, gt=0)
 
 
 class MetricsConfig(_Section):
@@ -200,11 +207,27 @@ class CheckpointConfig(_Section):
     path: Path = Path("rtmd-checkpoint.json")
 
 
+#: Most operator connections the config allows at once (each is a file descriptor of the daemon).
+MAX_OPERATOR_CONNECTIONS = 256
+#: Longest operator request line the config allows, bytes.
+MAX_OPERATOR_REQUEST_BYTES = 1024 * 1024
+#: Shortest operator request line limit the config allows, bytes (a manual command with 20 duties).
+MIN_OPERATOR_REQUEST_BYTES = 1024
+
+
 class OperatorConfig(_Section):
-    """Operator socket: a Unix socket path; its file mode is the access control (octal string)."""
+    """Operator socket: a Unix socket path; its file mode is the access control (octal string).
+
+    ``max_connections``: operator connections served at once (one more is refused with a one-line
+    answer and closed at once). ``idle_timeout_wall_s``: a connection without a request for this long
+    (wall s), or that does not read its answer, is closed. ``max_request_bytes``: longest request line.
+    """
 
     socket_path: Path = Path("rtmd.sock")
     socket_mode: str = Field(default="0660", pattern=r"^0?[0-7]{3}$")
+    max_connections: int = Field(default=16, ge=1, le=MAX_OPERATOR_CONNECTIONS)
+    idle_timeout_wall_s: float = Field(default=30.0, gt=0, le=3600)
+    max_request_bytes: int = Field(default=64 * 1024, ge=MIN_OPERATOR_REQUEST_BYTES, le=MAX_OPERATOR_REQUEST_BYTES)
 
     @field_validator("socket_mode")
     @classmethod
@@ -255,6 +278,9 @@ class DaemonConfig(_Section):
                 f"station.watchdog_timeout_s ({self.station.watchdog_timeout_s} s) must exceed twice "
                 f"service.supervision_period_s ({self.service.supervision_period_s} s), or the station "
                 "trips between two kicks")
+        if self.service.station_wait_initial_wall_s > self.service.station_wait_max_wall_s:
+            raise ValueError(f"service.station_wait_initial_wall_s: {self.service.station_wait_initial_wall_s:g} s "
+                             f"exceeds service.station_wait_max_wall_s ({self.service.station_wait_max_wall_s:g} s)")
         if self.service.supervision_period_s > self.model.Ts_s:
             raise ValueError("service.supervision_period_s must not exceed model.Ts_s")
         safety_settings_for(self.safety, self.service.supervision_period_s)

@@ -3,7 +3,15 @@
 Each request is one JSON object on one line, ``{"cmd": "status"}``,
 ``{"cmd": "start", "recipe": "S1"}``, ``{"cmd": "manual", "duties": [...]}``;
 each answer one line, ``{"ok": true, "result": {...}}`` or
-``{"ok": false, "error": "..."}``. Nothing listens on the network: the socket
+``{"ok": false, "error": "..."}``. Every request gets an answer, whatever the handler raises:
+an unexpected exception is an ``{"ok": false}`` answer naming it (logged once, its traceback at
+debug level), and the connection stays open for the next request.
+
+Connections are bounded: at most ``max_connections`` at a time (one more is answered with a
+one-line refusal and closed at once), each closed after ``idle_timeout_s`` of wall time without a
+request (or with an answer the client does not read), requests at most ``max_request_bytes``.
+So no number of idle or slow clients can use up the daemon's file descriptors or hold its event
+loop. Nothing listens on the network: the socket
 is a file (mode 0660 by default: the service's user and group only; put it in
 a folder only they can enter, such as systemd's ``RuntimeDirectory=``).
 
@@ -24,12 +32,20 @@ from typing import Any, Awaitable, Callable
 import structlog
 
 __all__ = ["ControlServer", "send_command", "COMMANDS", "ControlError", "MAX_REQUEST_BYTES",
-           "DEFAULT_SOCKET_MODE", "check_socket_mode", "check_socket_directory"]
+           "DEFAULT_SOCKET_MODE", "DEFAULT_MAX_CONNECTIONS", "DEFAULT_IDLE_TIMEOUT_WALL_S",
+           "REFUSAL_ERRORS", "check_socket_mode", "check_socket_directory"]
 
 #: The commands the daemon understands.
 COMMANDS = ("status", "start", "release", "pause", "resume", "abort", "manual", "auto", "reset")
-#: Longest request line accepted, bytes.
+#: Longest request line accepted by default, bytes (``operator.max_request_bytes``).
 MAX_REQUEST_BYTES = 64 * 1024
+#: Operator connections open at once by default (``operator.max_connections``).
+DEFAULT_MAX_CONNECTIONS = 16
+#: Wall seconds a connection may stay without a request by default (``operator.idle_timeout_wall_s``).
+DEFAULT_IDLE_TIMEOUT_WALL_S = 30.0
+#: Exceptions a handler raises to refuse a command (its message is the answer, logged at info).
+#: Anything else is unexpected: answered as an internal error naming it, traceback at debug level.
+REFUSAL_ERRORS: tuple[type[BaseException], ...] = (ValueError, RuntimeError, LookupError, TypeError, OSError)
 #: Client timeout for one request, s.
 DEFAULT_CLIENT_TIMEOUT_S = 10.0
 
@@ -55,15 +71,37 @@ class ControlServer:
     ----------
     path : the socket file.
     mode : its permission bits (0o660 by default).
-    handler : ``await handler(cmd, args) -> result dict``; raise ``ValueError``/``RuntimeError`` to refuse.
+    handler : ``await handler(cmd, args) -> result dict``; raise ``ValueError``/``RuntimeError`` to refuse
+        (any other exception is answered too, as an internal error).
+    max_connections : connections served at once; one more is refused with a one-line answer and closed.
+    idle_timeout_s : wall seconds a connection may wait for its next request (or take to read an
+        answer) before it is closed with a one-line answer.
+    max_request_bytes : longest request line, bytes (a longer one is refused and the connection closed).
     """
 
-    def __init__(self, path: str | Path, handler: Handler, *, mode: int = DEFAULT_SOCKET_MODE) -> None:
+    def __init__(self, path: str | Path, handler: Handler, *, mode: int = DEFAULT_SOCKET_MODE,
+                 max_connections: int = DEFAULT_MAX_CONNECTIONS,
+                 idle_timeout_s: float = DEFAULT_IDLE_TIMEOUT_WALL_S,
+                 max_request_bytes: int = MAX_REQUEST_BYTES) -> None:
         check_socket_mode(mode)
+        if max_connections < 1 or not idle_timeout_s > 0 or max_request_bytes < 1:
+            raise ValueError("ControlServer needs max_connections >= 1, idle_timeout_s > 0, max_request_bytes >= 1")
         self.path = Path(path)
         self.mode = mode
+        self.max_connections = int(max_connections)
+        self.idle_timeout_s = float(idle_timeout_s)
+        self.max_request_bytes = int(max_request_bytes)
         self._handler = handler
         self._server: asyncio.AbstractServer | None = None
+        self._open: set[asyncio.StreamWriter] = set()
+        #: connections refused over the cap, and closed for idling, since start (for tests and logs)
+        self.refused = 0
+        self.timed_out = 0
+
+    @property
+    def connections(self) -> int:
+        """Operator connections open now (served, not counting refused ones)."""
+        return len(self._open)
 
     async def start(self) -> None:
         """Bind the socket (removing a stale one; refusing if another daemon listens) and serve."""
@@ -82,7 +120,7 @@ class ControlServer:
             os.fchmod(sock.fileno(), self.mode)
             sock.bind(str(self.path))
             os.chmod(self.path, self.mode)
-            self._server = await asyncio.start_unix_server(self._serve, sock=sock, limit=MAX_REQUEST_BYTES)
+            self._server = await asyncio.start_unix_server(self._serve, sock=sock, limit=self.max_request_bytes)
         except BaseException:
             sock.close()
             raise
@@ -91,6 +129,8 @@ class ControlServer:
         """Stop serving and remove the socket file."""
         if self._server is not None:
             self._server.close()
+            for w in list(self._open):
+                w.close()
             await self._server.wait_closed()
             self._server = None
         try:
@@ -99,20 +139,44 @@ class ControlServer:
             pass
 
     async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        if len(self._open) >= self.max_connections:
+            self.refused += 1
+            log.warning("operator_connection_refused", open=len(self._open), max_connections=self.max_connections)
+            try:
+                writer.write(_line({"ok": False, "error": f"too many operator connections ({len(self._open)} open, "
+                                                         f"operator.max_connections = {self.max_connections}): "
+                                                         "connection refused, try again later"}))
+            except (ConnectionError, RuntimeError):
+                pass
+            writer.close()  # at once: its file descriptor is not held (no drain, no wait)
+            return
+        self._open.add(writer)
         try:
             while True:
                 try:
-                    line = await reader.readline()
+                    line = await asyncio.wait_for(reader.readline(), self.idle_timeout_s)
+                except asyncio.TimeoutError:
+                    self.timed_out += 1
+                    await self._reply(writer, {"ok": False, "error": f"no request for {self.idle_timeout_s:g} s "
+                                                                     "(operator.idle_timeout_wall_s): connection closed"})
+                    break
                 except (asyncio.LimitOverrunError, ValueError):
-                    await _reply(writer, {"ok": False, "error": f"request longer than {MAX_REQUEST_BYTES} bytes"})
+                    await self._reply(writer, {"ok": False, "error": f"request longer than {self.max_request_bytes} "
+                                                                     "bytes (operator.max_request_bytes)"})
                     break
                 if not line:
                     break
-                await _reply(writer, await self._dispatch(line))
-        except (ConnectionError, asyncio.IncompleteReadError):
+                await self._reply(writer, await self._dispatch(line))
+        except (ConnectionError, asyncio.IncompleteReadError, asyncio.TimeoutError):
             pass
         finally:
+            self._open.discard(writer)
             writer.close()
+
+    async def _reply(self, writer: asyncio.StreamWriter, obj: dict[str, Any]) -> None:
+        """Write one answer line; a client that does not read it within the idle timeout is dropped."""
+        writer.write(_line(obj))
+        await asyncio.wait_for(writer.drain(), self.idle_timeout_s)
 
     async def _dispatch(self, line: bytes) -> dict[str, Any]:
         try:
@@ -126,10 +190,21 @@ class ControlServer:
             return {"ok": False, "error": f"unknown command {cmd!r}; known: {', '.join(COMMANDS)}"}
         try:
             result = await self._handler(cmd, req)
-        except (ValueError, RuntimeError, KeyError, TypeError) as err:
-            log.info("operator_command_refused", cmd=cmd, error=str(err))
-            return {"ok": False, "error": str(err)}
+        except REFUSAL_ERRORS as err:
+            log.info("operator_command_refused", cmd=cmd, error=_reason(err))
+            log.debug("operator_command_refused_traceback", cmd=cmd, exc_info=True)
+            return {"ok": False, "error": _reason(err)}
+        except Exception as err:  # noqa: BLE001 - every command gets an answer; the daemon goes on
+            log.warning("operator_command_failed", cmd=cmd, error=f"{type(err).__name__}: {err}")
+            log.debug("operator_command_failed_traceback", cmd=cmd, exc_info=True)
+            return {"ok": False, "error": f"{cmd}: internal error: {type(err).__name__}: {err}"}
         return {"ok": True, "result": result}
+
+
+def _reason(err: BaseException) -> str:
+    """The text of a refusal: the message (a KeyError's without its quotes), or the type if empty."""
+    text = str(err.args[0]) if isinstance(err, KeyError) and err.args else str(err)
+    return text or type(err).__name__
 
 
 def check_socket_mode(mode: int) -> None:
@@ -162,9 +237,9 @@ def check_socket_directory(folder: Path) -> None:
                               "can write, e.g. /run/rtmd (systemd RuntimeDirectory=)")
 
 
-async def _reply(writer: asyncio.StreamWriter, obj: dict[str, Any]) -> None:
-    writer.write(json.dumps(_plain(obj), allow_nan=False).encode() + b"\n")
-    await writer.drain()
+def _line(obj: dict[str, Any]) -> bytes:
+    """One answer line: JSON (arrays as lists, NaN/inf as null) and a newline."""
+    return json.dumps(_plain(obj), allow_nan=False).encode() + b"\n"
 
 
 def _plain(o: Any) -> Any:

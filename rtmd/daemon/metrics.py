@@ -21,7 +21,7 @@ __all__ = ["DaemonMetrics", "CONTROL_STATES", "SOLVE_BUCKETS_S", "CYCLE_BUCKETS_
            "SATURATED_DUTY", "saturated_fraction"]
 
 #: The states the daemon reports in ``rtmd_control_state``.
-CONTROL_STATES = ("starting", "idle", "auto", "manual", "paused", "fault", "stopping")
+CONTROL_STATES = ("starting", "waiting_for_station", "idle", "auto", "manual", "paused", "fault", "stopping")
 #: The daemon's periodic jobs (``rtmd_schedule_missed_deadlines_total{job}``).
 SCHEDULED_JOBS = ("control_cycle", "supervision")
 #: Histogram buckets of the solve time, s (OSQP solves take 0.1..50 ms).
@@ -101,6 +101,9 @@ class DaemonMetrics:
                                   "UNIX time of the last successful control cycle", registry=r)
         self.state = Enum("rtmd_control_state", "State of the control loop", states=list(CONTROL_STATES),
                           registry=r)
+        self.waiting_for_station = Gauge("rtmd_waiting_for_station",
+                                         "1 while the daemon waits at start for the station to answer "
+                                         "(heaters off, nothing written), else 0", registry=r)
         self.control_period = Gauge("rtmd_control_period_seconds", "Control period Ts, plant s", registry=r)
         self.supervision_period = Gauge("rtmd_supervision_period_seconds", "Supervision period, plant s",
                                         registry=r)
@@ -125,6 +128,7 @@ class DaemonMetrics:
         self.set_time_scale(time_scale)
         self.alarms.set(0)
         self.saturated.set(0)
+        self.waiting_for_station.set(0)
         self.state.state("starting")
         self._server: object | None = None
         self._thread: threading.Thread | None = None

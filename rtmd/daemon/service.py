@@ -41,8 +41,10 @@ unless named ``_wall``; temperatures C; duties 0..1.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import signal
+import sqlite3
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -71,12 +73,23 @@ from rtmd.control.base import ControlInputs, Controller, build_controller
 from rtmd.daemon.applied_duties import AppliedDuties
 from rtmd.daemon.checkpoint import (
     Checkpoint,
+    CheckpointError,
     CheckpointWriteError,
+    check_checkpoint_writable,
     read_checkpoint,
     resume_decision,
+    set_aside_checkpoint,
     write_checkpoint,
 )
 from rtmd.daemon.config import DaemonConfig, safety_settings_for
+from rtmd.daemon.exit_codes import (
+    EXIT_CODES,
+    EXIT_CONFIG_ERROR,
+    EXIT_INTERNAL_ERROR,
+    EXIT_LISTEN_FAILED,
+    EXIT_RECORDS_UNWRITABLE,
+    EXIT_STATION_UNREACHABLE,
+)
 from rtmd.daemon.metrics import SATURATED_DUTY, DaemonMetrics, saturated_fraction
 from rtmd.daemon.notify import SystemdNotifier
 from rtmd.daemon.records import CycleRecord, RecordsWriteError, RunRecorder, RunSummary
@@ -84,7 +97,7 @@ from rtmd.daemon.schedule import PeriodicJob
 from rtmd.estimation.observer import PerturbationObserver
 from rtmd.model.rom import ReducedOrderModel, RomError, load_rom, reference_rom
 from rtmd.mold import Mold, load_mold
-from rtmd.recipe import Recipe, RecipeRunner, load_recipe
+from rtmd.recipe import Recipe, RecipeRunner, load_recipe, shipped_recipes
 from rtmd.safety.alarms import Alarm, AlarmCode, AlarmEvent
 from rtmd.safety.interlocks import SENSOR_FAULT_CODES, SafetyVerdict, SupervisionInput, Supervisor
 
@@ -103,6 +116,14 @@ __all__ = [
     "ALARM_RECORDS_UNWRITABLE",
     "RECORDS_WRITE_ERRORS",
     "EXIT_RECORDS_UNWRITABLE",
+    "EXIT_INTERNAL_ERROR",
+    "EXIT_CONFIG_ERROR",
+    "EXIT_STATION_UNREACHABLE",
+    "EXIT_LISTEN_FAILED",
+    "EXIT_CODES",
+    "StartupError",
+    "ALARM_COMMAND_FAILED",
+    "WAITING_FOR_STATION",
     "SUPERVISION_MISFIRE_GRACE_S",
     "HOUSEKEEPING_GRACE_WALL_S",
     "STOP_FINISH_WALL_S",
@@ -121,13 +142,19 @@ ALARM_PREVIOUS_FAULT = "previous_fault"
 #: Alarm code of a records or checkpoint write that failed (disk full, I/O error): a cure that cannot
 #: be recorded does not go on, heaters off, latched; one alarm, not one per Ts.
 ALARM_RECORDS_UNWRITABLE = "records_unwritable"
+#: Alarm code of an operator command whose station write failed (the station refused it or did not
+#: answer): the outputs are in doubt, so heaters off is attempted and the loop latched.
+ALARM_COMMAND_FAILED = "operator_command_failed"
 #: The daemon's own alarm codes (the safety layer's are :class:`~rtmd.safety.alarms.AlarmCode`).
-DAEMON_ALARM_CODES = (ALARM_CYCLE_FAILED, ALARM_SUPERVISION_FAILED, ALARM_PREVIOUS_FAULT, ALARM_RECORDS_UNWRITABLE)
+DAEMON_ALARM_CODES = (ALARM_CYCLE_FAILED, ALARM_SUPERVISION_FAILED, ALARM_PREVIOUS_FAULT, ALARM_RECORDS_UNWRITABLE,
+                      ALARM_COMMAND_FAILED)
 #: The errors of a failed records or checkpoint write (each names the file and the OS/SQLite error).
 RECORDS_WRITE_ERRORS = (RecordsWriteError, CheckpointWriteError)
-#: Exit status of ``rtmd run`` when the stop could not write the records or the checkpoint (heaters
-#: off all the same); 0 is a clean stop, 2 (the CLI's) a configuration error.
-EXIT_RECORDS_UNWRITABLE = 3
+#: Mode of the loop while it waits at start for the station to answer (heaters off, nothing written).
+WAITING_FOR_STATION = "waiting_for_station"
+#: Poll period of the station wait when systemd's watchdog is off, wall s (a stop request ends a
+#: wait at once; this only bounds how late a WATCHDOG=1 could be when the interval is unknown).
+STATION_WAIT_POLL_WALL_S = 1.0
 #: Every code exported as ``rtmd_interlock_active{code}``.
 INTERLOCK_CODES = tuple(c.value for c in AlarmCode) + DAEMON_ALARM_CODES
 #: Every kind exported as ``rtmd_bus_errors_total{kind}`` (the station error classes' names).
@@ -154,6 +181,28 @@ HOUSEKEEPING_GRACE_WALL_S = 3600
 STOP_FINISH_WALL_S = 2 * STATION_CALL_GUARD_WALL_S
 
 log = structlog.get_logger("rtmd.daemon")
+
+
+class StartupError(RuntimeError):
+    """``rtmd run`` cannot start: one line naming the file or address and the cause, and its exit status.
+
+    Attributes
+    ----------
+    exit_code : one of :data:`EXIT_CODES`.
+    """
+
+    def __init__(self, exit_code: int, message: str) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
+def _short(v: Any, limit: int = 60) -> str:
+    """``repr(v)``, cut to ``limit`` characters (an operator's bad value quoted back in an error)."""
+    try:
+        text = repr(v)
+    except ValueError:  # an integer too long to print
+        return f"<{type(v).__name__}>"
+    return text if len(text) <= limit else text[:limit] + "..."
 
 
 def alarm_key(alarm: Alarm) -> str:
@@ -339,15 +388,33 @@ class ControlLoop:
         self._off_confirmed = False  # the last heaters-off write went through
         #: every distinct records/checkpoint write failure since startup (file and OS/SQLite error)
         self.records_errors: list[str] = []
+        #: the station answered at start (connect, watchdog armed, heaters off, first read)
+        self.station_up = False
+        #: while waiting for the station at start: address, tries, last error, wall s waited (else None)
+        self.station_wait: dict[str, Any] | None = None
+        self._first_snapshot: InputSnapshot | None = None
+        self._cp_loaded = False
+        self._startup_cp: Checkpoint | None = None
 
     # ---- life cycle ----------------------------------------------------------
+    @property
+    def station_address(self) -> str:
+        """The station as logs and errors name it: backend and address (``modbus 10.0.0.5:502``)."""
+        addr = getattr(self.station, "address", None)
+        return f"{self.cfg.station.backend} {addr}" if addr else self.cfg.station.backend
+
     async def startup(self, t_s: float) -> None:
-        """Connect, arm the watchdog, heaters off, first read (READY=1), then resume or idle."""
+        """Wait for the station (connect, arm the watchdog, heaters off, first read: READY=1), then
+        resume or idle.
+
+        :meth:`wait_for_station` is awaited first unless the caller did (the daemon does, with the
+        operator socket and the metrics already up).
+        """
+        if not self.station_up:
+            await self.wait_for_station()
+        snap = self._first_snapshot
+        assert snap is not None
         self.started_t = t_s
-        await self.station.connect()
-        await self.station.arm_watchdog(self.cfg.station.watchdog_timeout_s)
-        await self._heaters_off_io()
-        snap = await self._guarded(self.station.read_inputs)
         self._seen(snap, t_s)
         self.notifier.ready(f"rtmd {__version__}: first read ok")
         self.ready = True
@@ -359,12 +426,147 @@ class ControlLoop:
         self.last_cycle_ok_t = t_s
         log.info("daemon_started", mode=self.mode, reason=self.resume_reason, t_s=t_s)
 
-    def _resume_or_idle(self, t_s: float, snap: InputSnapshot) -> None:
+    async def _first_contact(self) -> InputSnapshot:
+        """Connect, arm the station's watchdog, heaters off, one read: the station answers."""
+        await self.station.connect()  # not guarded: the backends bound it (CAN waits for first frames)
+        await self._guarded(self.station.arm_watchdog, self.cfg.station.watchdog_timeout_s)
+        await self._heaters_off_io()
+        return await self._guarded(self.station.read_inputs)
+
+    async def wait_for_station(self, *, stop: asyncio.Event | None = None) -> bool:
+        """Bring the station up, trying again with a capped exponential backoff until it answers.
+
+        One try is :meth:`_first_contact` (connect, arm the watchdog, heaters off, first read); a
+        failed try is logged (``station_wait``: address, try, error, next try in) and the next one
+        follows after ``service.station_wait_initial_wall_s``, doubling up to
+        ``service.station_wait_max_wall_s`` (wall s). Meanwhile the mode is
+        :data:`WAITING_FOR_STATION` (``status`` gives the address and the last error; the
+        ``rtmd_waiting_for_station`` gauge is 1), nothing but those tries goes to the station, and
+        systemd's watchdog gets WATCHDOG=1 at its interval (READY=1 only comes with the first read).
+
+        Returns True once the station answered, False if ``stop`` was set first.
+
+        Raises
+        ------
+        StartupError
+            :data:`EXIT_STATION_UNREACHABLE`, naming the address, the tries and the last error, once
+            ``service.station_wait_give_up_wall_s`` has passed without an answer.
+        """
+        svc = self.cfg.service
+        addr = self.station_address
+        give_up = svc.station_wait_give_up_wall_s
+        delay = svc.station_wait_initial_wall_s
+        t0, since_wall = self.monotonic(), self.wall()
+        self.mode = WAITING_FOR_STATION
+        self.metrics.state.state(WAITING_FOR_STATION)
+        self.metrics.waiting_for_station.set(1)
+        attempt = 0
         try:
-            cp = read_checkpoint(self.cfg.checkpoint.path)
-        except ValueError as err:
-            cp = None
-            self.resume_reason = f"checkpoint unusable ({err}): starting idle"
+            while True:
+                attempt += 1
+                contact = asyncio.ensure_future(self._first_contact())
+                if not await self._wait_kicking(contact, stop, None):
+                    contact.cancel()
+                    with contextlib.suppress(BaseException):
+                        await contact
+                    return False
+                err = contact.exception()
+                if err is None:
+                    self._first_snapshot = contact.result()
+                    break
+                if not isinstance(err, (StationError, OSError)):
+                    raise err
+                with contextlib.suppress(Exception):
+                    await self.station.close()  # a half-made link is remade whole on the next try
+                waited = self.monotonic() - t0
+                error = f"{type(err).__name__}: {err}"
+                self.station_wait = {"address": addr, "attempts": attempt, "last_error": error,
+                                     "waited_wall_s": waited, "since_wall": since_wall,
+                                     "give_up_wall_s": give_up}
+                if give_up is not None and waited >= give_up:
+                    log.error("station_unreachable", address=addr, attempts=attempt, waited_wall_s=round(waited, 3),
+                              error=error)
+                    raise StartupError(EXIT_STATION_UNREACHABLE,
+                                       f"station {addr}: no answer after {attempt} tries over {waited:.1f} s "
+                                       f"(service.station_wait_give_up_wall_s = {give_up:g}): {error}")
+                pause = delay if give_up is None else min(delay, give_up - waited)
+                log.warning("station_wait", address=addr, attempt=attempt, error=error,
+                            retry_in_wall_s=round(pause, 3), waited_wall_s=round(waited, 3))
+                self.notifier.status(f"waiting for the station {addr} (try {attempt}): {error}")
+                if not await self._wait_kicking(None, stop, pause):
+                    return False
+                delay = min(2.0 * delay, svc.station_wait_max_wall_s)
+        finally:
+            self.metrics.waiting_for_station.set(0)
+        if attempt > 1:
+            log.info("station_answered", address=addr, attempts=attempt,
+                     waited_wall_s=round(self.monotonic() - t0, 3))
+        self.station_wait = None
+        self.station_up = True
+        self.mode = "idle"
+        return True
+
+    async def _wait_kicking(self, task: "asyncio.Future[Any] | None", stop: asyncio.Event | None,
+                            timeout_s: float | None) -> bool:
+        """Wait for ``task`` to finish (or ``timeout_s`` wall s to pass) while sending systemd's
+        WATCHDOG=1 at its interval; False as soon as ``stop`` is set."""
+        end = None if timeout_s is None else self.monotonic() + timeout_s
+        stopper = asyncio.ensure_future(stop.wait()) if stop is not None else None
+        try:
+            while True:
+                now = self.monotonic()
+                interval = self.notifier.watchdog_interval_s
+                if interval is not None and now - self._last_wd_mono >= interval:
+                    self.notifier.watchdog()
+                    self._last_wd_mono = now
+                if stop is not None and stop.is_set():
+                    return False
+                if (task is not None and task.done()) or (end is not None and now >= end):
+                    return True
+                chunk = interval if interval is not None else STATION_WAIT_POLL_WALL_S
+                if end is not None:
+                    chunk = min(chunk, end - now)
+                waiters = [w for w in (task, stopper) if w is not None]
+                if waiters:
+                    await asyncio.wait(waiters, timeout=chunk, return_when=asyncio.FIRST_COMPLETED)
+                else:
+                    await asyncio.sleep(chunk)
+        finally:
+            if stopper is not None:
+                stopper.cancel()
+
+    def load_checkpoint(self) -> Checkpoint | None:
+        """The checkpoint to start from, read once; one that is not a checkpoint is set aside.
+
+        A file that is unreadable or of the wrong shape (``[]``, ``"hello"``, a string ``t_s``, a
+        missing key) is logged (``checkpoint_rejected``, with the file and the reason), renamed to
+        ``<name>.rejected-<UTC time>`` (kept for inspection, so the next start is not blocked by
+        it) and the loop starts idle; :attr:`resume_reason` says so.
+        """
+        if self._cp_loaded:
+            return self._startup_cp
+        self._cp_loaded = True
+        path = self.cfg.checkpoint.path
+        try:
+            self._startup_cp = read_checkpoint(path)
+        except CheckpointError as err:
+            self._startup_cp = None
+            self._reject_checkpoint(str(err))
+        return self._startup_cp
+
+    def _reject_checkpoint(self, why: str) -> None:
+        """Set the checkpoint file aside (renamed) and say why in the log and :attr:`resume_reason`."""
+        path = self.cfg.checkpoint.path
+        try:
+            moved = set_aside_checkpoint(path, self.wall())
+            where = f"set aside as {moved}"
+        except OSError as err:
+            moved, where = None, f"could not be set aside ({err.strerror or err})"
+        log.error("checkpoint_rejected", path=str(path), error=why, set_aside=None if moved is None else str(moved))
+        self.resume_reason = f"checkpoint rejected: {why}; {where}: starting idle, heaters off"
+
+    def _resume_or_idle(self, t_s: float, snap: InputSnapshot) -> None:
+        cp = self.load_checkpoint()
         decision = resume_decision(cp, now_wall=self.wall(), resume_within_wall_s=self.cfg.service.resume_within_wall_s,
                                    mold_fingerprint=self.mold_fingerprint, controller=self.c.controller_name)
         if not self.resume_reason:
@@ -373,8 +575,9 @@ class ControlLoop:
             try:
                 self._restore(cp, t_s)
                 return
-            except (ValueError, KeyError, TypeError, OSError) as err:
-                self.resume_reason = f"checkpoint could not be restored ({err}): starting idle"
+            except (ValueError, KeyError, TypeError, OSError, sqlite3.Error) as err:
+                self._reject_checkpoint(f"checkpoint {self.cfg.checkpoint.path} could not be restored "
+                                        f"({type(err).__name__}: {err})")
                 self.runner, self.recipe = None, None
                 self.observer = self.c.build_observer()
                 self.controller = self.c.build_controller()
@@ -383,7 +586,12 @@ class ControlLoop:
         if cp is not None and cp.faulted:
             self.alarms[ALARM_PREVIOUS_FAULT] = cp.fault_reason or "fault"
         if cp is not None:
-            self._restore_safety(cp)
+            try:
+                self._restore_safety(cp)  # a trip latched before the restart stays latched
+            except (ValueError, KeyError, TypeError) as err:
+                self.supervisor = Supervisor(self.safety_settings, self.mold)
+                self._reject_checkpoint(f"checkpoint {self.cfg.checkpoint.path}: its safety alarms cannot be "
+                                        f"restored ({type(err).__name__}: {err})")
         self.mode = "idle"
         self._init_observer(snap, np.zeros(N_HEATERS))
 
@@ -542,10 +750,26 @@ class ControlLoop:
                                                       valid[self.control_idx])
 
     def _load_recipe(self, name: str) -> Recipe:
+        """A recipe by name: ``recipes.directory/NAME.toml``, a file path, or a shipped recipe.
+
+        Raises
+        ------
+        FileNotFoundError
+            Naming the recipe and every place it was looked for.
+        RecipeError
+            If the file found is not a valid recipe (with its position or keys).
+        """
         d = self.cfg.recipes.directory
         if d is not None and (d / f"{name}.toml").is_file():
             return load_recipe(d / f"{name}.toml")
-        return load_recipe(name)
+        try:
+            return load_recipe(name)
+        except FileNotFoundError:
+            looked = [f"a file {name!r} (from the daemon's folder {Path.cwd()})"]
+            looked.append(f"{d / (name + '.toml')} (recipes.directory)" if d is not None
+                          else "no recipes.directory configured")
+            looked.append(f"the shipped recipes ({', '.join(shipped_recipes())})")
+            raise FileNotFoundError(f"recipe {name!r} not found: looked for " + "; ".join(looked)) from None
 
     def _note_duties(self, t_s: float, u: NDArray[np.float64]) -> None:
         """From ``t_s`` on, ``u`` is applied (for the observer's inputs)."""
@@ -1014,16 +1238,37 @@ class ControlLoop:
 
     # ---- operator commands -------------------------------------------------------
     async def command(self, cmd: str, args: dict[str, Any], t_s: float) -> dict[str, Any]:
-        """Execute an operator command at plant time ``t_s``; raise ValueError/RuntimeError to refuse."""
+        """Execute an operator command at plant time ``t_s``; raise ValueError/RuntimeError to refuse.
+
+        While the loop waits for the station only ``status`` is served (the others are refused
+        with the address and the last error: nothing is written before the station answers). A
+        station write of a command that fails (the station refuses it, or does not answer) latches
+        :data:`ALARM_COMMAND_FAILED` with heaters off attempted, and the command is refused with
+        the station's error.
+        """
         handler = getattr(self, f"_cmd_{cmd}", None)
         if handler is None:
             raise ValueError(f"unknown command {cmd!r}")
+        if self.mode == WAITING_FOR_STATION and cmd != "status":
+            w = self.station_wait or {}
+            raise RuntimeError(f"{cmd} refused: waiting for the station {self.station_address} to answer"
+                               + (f" (last error: {w['last_error']})" if w.get("last_error") else "")
+                               + "; nothing is written to it until it does")
         try:
             result = await handler(args, t_s)
         except RECORDS_WRITE_ERRORS as err:
             # the command's records write failed (a run's start or end): heaters off, latched alarm
             await self._trip(t_s, {ALARM_RECORDS_UNWRITABLE: str(err)})
             raise RuntimeError(f"{cmd}: {err}; heaters off ({ALARM_RECORDS_UNWRITABLE})") from None
+        except StationError as err:
+            if isinstance(err, StationValueError):  # refused before anything was written
+                raise
+            error = f"{type(err).__name__}: {err}"
+            log.error("operator_command_station_failed", cmd=cmd, address=self.station_address, error=error, t_s=t_s)
+            await self._trip(t_s, {ALARM_COMMAND_FAILED: f"{cmd}: {error}"})
+            raise RuntimeError(f"{cmd}: the station {self.station_address} failed the command's write ({error}); "
+                               f"the loop is latched in fault ({ALARM_COMMAND_FAILED}), heaters off attempted; "
+                               "'reset' once the station answers") from None
         if cmd != "status":
             log.info("operator_command", cmd=cmd, args=args, t_s=t_s, mode=self.mode)
             if self.recorder.run_id is not None:
@@ -1060,6 +1305,10 @@ class ControlLoop:
             "excluded_heaters": [self.mold.heater_ids[j] for j in np.flatnonzero(self.umax == 0)],
             "safety_alarms": [a.to_dict() for a in self.supervisor.alarms],
             "resume_reason": self.resume_reason,
+            "station": {"address": self.station_address, "answered": self.station_up,
+                        "waiting": self.station_wait is not None or self.mode == WAITING_FOR_STATION,
+                        **({k: v for k, v in self.station_wait.items() if k != "address"}
+                           if self.station_wait else {})},
         }
 
     def _require_not_fault(self) -> None:
@@ -1129,9 +1378,26 @@ class ControlLoop:
             self.mode = "idle"
         return {"aborted_run": run}
 
+    def _manual_duties(self, raw: Any) -> NDArray[np.float64]:
+        """The ``duties`` of a manual command: 20 real numbers in 0..1; ValueError naming the heater."""
+        if not isinstance(raw, list) or len(raw) != N_HEATERS:
+            got = f"a list of {len(raw)}" if isinstance(raw, list) else f"{type(raw).__name__} {_short(raw)}"
+            raise ValueError(f"manual needs \"duties\": a list of {N_HEATERS} duties 0..1, got {got}")
+        out = np.empty(N_HEATERS)
+        for i, (h, v) in enumerate(zip(self.mold.heater_ids, raw)):
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ValueError(f"manual: duty of {h} is not a number: {_short(v)}")
+            try:
+                out[i] = float(v)
+            except OverflowError:
+                digits = int(abs(v).bit_length() * math.log10(2)) + 1
+                raise ValueError(f"manual: duty of {h} is an integer of about {digits} digits, "
+                                 "not a duty 0..1") from None
+        return validate_duties(out)
+
     async def _cmd_manual(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
         self._require_not_fault()
-        u = validate_duties(np.asarray(args.get("duties"), dtype=float))
+        u = self._manual_duties(args.get("duties"))
         self.manual_duties = u
         self.mode = "manual"
         await self._write(t_s, u)
@@ -1279,8 +1545,13 @@ class Daemon:
             except TypeError as err:
                 raise ValueError(f"station.options: {err}") from None
         self.wall = wall_clock
-        self.loop = ControlLoop(cfg, station, self.components, notifier=notifier, plant_clock=self.plant_time,
-                                wall_clock=wall_clock, time_scale=self.time_scale)
+        try:
+            self.loop = ControlLoop(cfg, station, self.components, notifier=notifier, plant_clock=self.plant_time,
+                                    wall_clock=wall_clock, time_scale=self.time_scale)
+        except (sqlite3.Error, OSError) as err:  # the records database is the loop's only I/O at creation
+            why = getattr(err, "strerror", None) or str(err)
+            raise StartupError(EXIT_RECORDS_UNWRITABLE, f"records {cfg.records.path}: cannot open for writing: "
+                                                        f"{type(err).__name__}: {why}") from None
         self.loop.metrics.set_time_scale(self.time_scale)
         self._t0_plant = 0.0
         self._m0 = time.monotonic()
@@ -1352,16 +1623,41 @@ class Daemon:
                                misfire_grace_time=HOUSEKEEPING_GRACE_WALL_S)
         self.scheduler.start()
 
-    async def _serve(self, aio: asyncio.AbstractEventLoop, scheduler_cls: Any, server_cls: Any) -> None:
+    async def _listen(self, server_cls: Any) -> None:
+        """Start the metrics exporter and the operator socket (before the station is waited for).
+
+        Raises
+        ------
+        StartupError
+            :data:`EXIT_LISTEN_FAILED`, naming the address or the socket file and the OS error.
+        """
         if self.cfg.metrics.enabled:
-            self.metrics_port = self.loop.metrics.serve(self.cfg.metrics.address, self.cfg.metrics.port)
-        self.server = server_cls(self.cfg.operator.socket_path,
-                                 lambda cmd, args: self.loop.command(cmd, args, self.plant_time()),
-                                 mode=self.cfg.operator.mode)
-        await self.server.start()
+            m = self.cfg.metrics
+            try:
+                self.metrics_port = self.loop.metrics.serve(m.address, m.port)
+            except OSError as err:
+                raise StartupError(EXIT_LISTEN_FAILED, f"metrics {m.address}:{m.port}: cannot listen: "
+                                                       f"{err.strerror or err}") from None
+        op = self.cfg.operator
+        server = server_cls(op.socket_path, lambda cmd, args: self.loop.command(cmd, args, self.plant_time()),
+                            mode=op.mode, max_connections=op.max_connections, idle_timeout_s=op.idle_timeout_wall_s,
+                            max_request_bytes=op.max_request_bytes)
+        try:
+            await server.start()
+        except OSError as err:
+            raise StartupError(EXIT_LISTEN_FAILED, f"operator socket {op.socket_path}: cannot listen: "
+                                                   f"{err.strerror}" if err.strerror else str(err)) from None
+        self.server = server
+
+    async def _schedule(self, aio: asyncio.AbstractEventLoop, scheduler_cls: Any) -> None:
+        """Autostart, the plant-rate jobs and the wall-clock job; then wait for the stop."""
         if self.cfg.service.autostart_recipe and self.loop.mode == "idle" and self.loop.runner is None \
                 and not self.loop.alarms:
-            self.loop.start_recipe(self.loop._load_recipe(self.cfg.service.autostart_recipe), self.plant_time())
+            try:
+                recipe = self.loop._load_recipe(self.cfg.service.autostart_recipe)
+            except (OSError, ValueError) as err:
+                raise ValueError(f"service.autostart_recipe: {err}") from None
+            self.loop.start_recipe(recipe, self.plant_time())
         self.jobs = self.build_jobs()
         now = aio.time()
         first_cycle = now + self.first_cycle_delay_wall_s()
@@ -1382,7 +1678,18 @@ class Daemon:
     async def run(self) -> int:
         """Run until SIGTERM/SIGINT or :meth:`request_stop`; return the exit status: 0, or
         :data:`EXIT_RECORDS_UNWRITABLE` when a records or checkpoint write failed during the run or
-        at the stop (logged with the file and the error; heaters off all the same)."""
+        at the stop (logged with the file and the error; heaters off all the same).
+
+        Start-up: the checkpoint is read (one of the wrong shape is set aside, the loop starts
+        idle), its folder checked writable, the metrics and the operator socket started, and then
+        the station waited for (:meth:`ControlLoop.wait_for_station`; ``status`` answers meanwhile);
+        only then READY=1 and the schedule. A stop request during the wait ends it (exit 0).
+
+        Raises
+        ------
+        StartupError
+            When the daemon cannot start: its exit status and one line naming the file or address.
+        """
         from apscheduler.schedulers.asyncio import AsyncIOScheduler
 
         from rtmd.daemon.control_socket import ControlServer
@@ -1393,18 +1700,21 @@ class Daemon:
                 aio.add_signal_handler(sig, self.request_stop, signal.Signals(sig).name)
             except (NotImplementedError, RuntimeError):
                 pass
-        try:
-            cp = read_checkpoint(self.cfg.checkpoint.path)
-        except ValueError:
-            cp = None
+        cp = self.loop.load_checkpoint()
         if cp is not None and cp.mode in ("auto", "manual"):
             # plant time continues from the checkpoint across the downtime (the only use of the wall
             # clock here: the downtime is not on any monotonic clock of this process)
             self._t0_plant = cp.t_s + max(0.0, self.wall() - cp.wall) * self.time_scale
         self._m0 = time.monotonic()
-        await self.loop.startup(self.plant_time())
         try:
-            await self._serve(aio, AsyncIOScheduler, ControlServer)
+            try:
+                check_checkpoint_writable(self.cfg.checkpoint.path)
+            except CheckpointWriteError as err:
+                raise StartupError(EXIT_RECORDS_UNWRITABLE, str(err)) from None
+            await self._listen(ControlServer)
+            if await self.loop.wait_for_station(stop=self._stop):
+                await self.loop.startup(self.plant_time())
+                await self._schedule(aio, AsyncIOScheduler)
         finally:
             for job in self.jobs.values():
                 job.halt()  # no new cycle or tick from here on
