@@ -192,7 +192,6 @@ class ControlServer:
             result = await self._handler(cmd, req)
         except REFUSAL_ERRORS as err:
             log.info("operator_command_refused", cmd=cmd, error=_reason(err))
-            log.debug("operator_command_refused_traceback", cmd=cmd, exc_info=True)
             return {"ok": False, "error": _reason(err)}
         except Exception as err:  # noqa: BLE001 - every command gets an answer; the daemon goes on
             log.warning("operator_command_failed", cmd=cmd, error=f"{type(err).__name__}: {err}")

@@ -1390,8 +1390,11 @@ class ControlLoop:
             try:
                 out[i] = float(v)
             except OverflowError:
-                digits = int(abs(v).bit_length() * math.log10(2)) + 1
-                raise ValueError(f"manual: duty of {h} is an integer of about {digits} digits, "
+                try:
+                    digits = f"{len(str(abs(v)))}"
+                except ValueError:  # longer than Python prints an integer
+                    digits = f"about {int(abs(v).bit_length() * math.log10(2)) + 1}"
+                raise ValueError(f"manual: duty of {h} is an integer of {digits} digits, "
                                  "not a duty 0..1") from None
         return validate_duties(out)
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import errno
+import json
 import os
 from pathlib import Path
 
@@ -12,8 +13,10 @@ from rtmd.daemon.checkpoint import (
     Checkpoint,
     CheckpointError,
     CheckpointWriteError,
+    check_checkpoint_writable,
     read_checkpoint,
     resume_decision,
+    set_aside_checkpoint,
     write_checkpoint,
 )
 
@@ -89,3 +92,62 @@ def test_a_failed_write_names_the_file_and_leaves_the_old_checkpoint(tmp_path: P
     (tmp_path / "file").write_text("x")
     with pytest.raises(CheckpointWriteError, match="file/sub/cp.json"):
         write_checkpoint(tmp_path / "file" / "sub" / "cp.json", _cp())
+
+
+def _valid_fields() -> dict:
+    return {"version": 1, "run_id": 3, "cycle": 7, "t_s": 1400.0, "mode": "auto", "duties": [0.1] * 20}
+
+
+@pytest.mark.parametrize(("content", "why"), [
+    ("[]", "not a JSON object (a JSON array)"),
+    ('"hello"', "not a JSON object (a JSON string)"),
+    ("42", "not a JSON object (a JSON number)"),
+    ('{"version": 1}', "missing key 'run_id'; missing key 'cycle'; missing key 't_s'; missing key 'mode'; "
+                       "missing key 'duties'"),
+    (json.dumps({**_valid_fields(), "t_s": "x"}), "t_s must be a finite number (plant s), got 'x'"),
+    (json.dumps({**_valid_fields(), "cycle": 1.5}), "cycle must be an integer, got 1.5"),
+    (json.dumps({**_valid_fields(), "mode": "boil"}), "mode must be one of idle, auto, manual, fault, got 'boil'"),
+    (json.dumps({**_valid_fields(), "duties": [0.1, "a"]}), "duties must be a list of finite duties"),
+    (json.dumps({**_valid_fields(), "extra": []}), "extra must be an object, got []"),
+    (json.dumps({**_valid_fields(), "faulted": "no"}), "faulted must be true or false, got 'no'"),
+    (json.dumps({**_valid_fields(), "colour": "red"}), "unknown key 'colour'"),
+    (json.dumps({**_valid_fields(), "observer_state": {"x": {"__ndarray__": [1, 2], "dtype": "float64",
+                                                             "shape": [3]}}}), "a numpy array in it is malformed"),
+])
+def test_a_checkpoint_of_the_wrong_shape_is_refused_naming_the_file_and_the_key(
+        tmp_path: Path, content: str, why: str) -> None:
+    p = tmp_path / "cp.json"
+    p.write_text(content)
+    with pytest.raises(CheckpointError) as err:
+        read_checkpoint(p)
+    assert str(err.value).startswith(f"checkpoint {p}: ")
+    assert why in str(err.value)
+
+
+def test_every_field_the_daemon_writes_passes_the_shape_check(tmp_path: Path) -> None:
+    p = tmp_path / "cp.json"
+    write_checkpoint(p, _cp(faulted=True, fault_reason="x", recipe="S1", recipe_state={"a": 1},
+                            recipe_definition={"name": "S1"}, manual_duties=[0.2] * 20, extra={"k": None}))
+    back = read_checkpoint(p)
+    assert back is not None and back.manual_duties == [0.2] * 20 and back.extra == {"k": None}
+
+
+def test_set_aside_renames_with_the_utc_time_and_never_overwrites(tmp_path: Path) -> None:
+    p = tmp_path / "cp.json"
+    p.write_text("[]")
+    first = set_aside_checkpoint(p, now_wall=0.0)
+    assert first == tmp_path / "cp.json.rejected-19700101T000000Z" and first.read_text() == "[]"
+    assert not p.exists()
+    p.write_text('"hello"')
+    second = set_aside_checkpoint(p, now_wall=0.0)
+    assert second == tmp_path / "cp.json.rejected-19700101T000000Z-1" and second.read_text() == '"hello"'
+    assert first.read_text() == "[]"
+
+
+def test_an_unwritable_checkpoint_folder_is_reported_at_start_naming_the_file(tmp_path: Path) -> None:
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("")
+    check_checkpoint_writable(tmp_path / "state" / "cp.json")  # a missing folder is created
+    assert (tmp_path / "state").is_dir() and not list((tmp_path / "state").iterdir())  # no probe left
+    with pytest.raises(CheckpointWriteError, match=f"checkpoint {blocker / 'cp.json'}: cannot write: "):
+        check_checkpoint_writable(blocker / "cp.json")
