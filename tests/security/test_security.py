@@ -200,3 +200,91 @@ def test_no_secrets() -> None:
             if SECRET_TEXT.search(p.read_bytes().decode("latin-1")):
                 found.append(f)
     assert not found, found
+
+
+# ---------------------------------------------------------------- bounded operator connections
+#: Operator connection cap of the flood test (the default of ``operator.max_connections``).
+FLOOD_CAP = 16
+#: Connections opened beyond the cap.
+FLOOD_EXTRA = 10
+#: Idle timeout of the flood test, wall s (longer than Ts in wall time: the flood spans a control cycle).
+FLOOD_IDLE_WALL_S = 3.0
+#: Plant seconds per wall second of the flood test (Ts = 200 s is 2 s of wall time).
+FLOOD_TIME_SCALE = 100.0
+#: Wall time a client or the test waits for a state, s (a bound, not a measurement).
+FLOOD_WAIT_WALL_S = 30.0
+
+
+def _read_until_closed(s: socket.socket) -> bytes:
+    buf = b""
+    while chunk := s.recv(65536):
+        buf += chunk
+    return buf
+
+
+def test_a_flood_of_idle_operator_connections_is_bounded_and_the_control_loop_runs_on(tmp_path: Path) -> None:
+    """cap + 10 idle connections: the 10 extra are refused at once with one line, the idle ones closed
+    after the idle timeout, a fresh command then works, and the control cycles and checkpoint writes
+    went on all along (issue 14, item 8: 140 idle connections used to exhaust the descriptors and
+    fail the next checkpoint write, tripping a running cure)."""
+    from rtmd.daemon.checkpoint import read_checkpoint
+    from rtmd.daemon.control_socket import send_command
+    from rtmd.daemon.service import Daemon, build_components
+    from tests.daemon.conftest import timed_daemon_bench
+
+    cfg, model, station = timed_daemon_bench(
+        tmp_path, watchdog_s=100.0, time_scale=FLOOD_TIME_SCALE,
+        operator={"max_connections": FLOOD_CAP, "idle_timeout_wall_s": FLOOD_IDLE_WALL_S})
+    components = build_components(DaemonConfig())
+    path = cfg.operator.socket_path
+
+    def connect() -> socket.socket:
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        s.settimeout(FLOOD_WAIT_WALL_S)
+        s.connect(str(path))
+        return s
+
+    async def main() -> dict[str, Any]:
+        daemon = Daemon(cfg, time_scale=FLOOD_TIME_SCALE, station=station, components=components)
+        task = asyncio.create_task(daemon.run())
+        aio = asyncio.get_running_loop()
+        deadline = aio.time() + FLOOD_WAIT_WALL_S
+        while not (daemon.server is not None and daemon.loop.mode == "auto" and cfg.checkpoint.path.exists()):
+            assert not task.done() and aio.time() < deadline, "the daemon did not start its recipe"
+            await asyncio.sleep(0.02)
+        cycles0, cp0 = daemon.loop.cycle_no, read_checkpoint(cfg.checkpoint.path)
+        idle = [await aio.run_in_executor(None, connect) for _ in range(FLOOD_CAP)]
+        while daemon.server.connections < FLOOD_CAP:
+            assert aio.time() < deadline, "the idle connections were not all accepted"
+            await asyncio.sleep(0.01)
+
+        def extra() -> list[bytes]:
+            out = []
+            for _ in range(FLOOD_EXTRA):
+                with connect() as s:
+                    out.append(_read_until_closed(s))
+            return out
+
+        refused = await aio.run_in_executor(None, extra)
+        closed = await aio.run_in_executor(None, lambda: [_read_until_closed(s) for s in idle])
+        for s in idle:
+            s.close()
+        fresh = await aio.run_in_executor(None, lambda: send_command(path, "status"))
+        cycles1, cp1 = daemon.loop.cycle_no, read_checkpoint(cfg.checkpoint.path)
+        open_after = daemon.server.connections
+        daemon.request_stop("test over")
+        rc = await asyncio.wait_for(task, FLOOD_WAIT_WALL_S)
+        return dict(refused=refused, closed=closed, fresh=fresh, cycles=(cycles0, cycles1), cps=(cp0, cp1),
+                    open_after=open_after, rc=rc)
+
+    r = asyncio.run(main())
+    assert len(r["refused"]) == FLOOD_EXTRA
+    for answer in r["refused"]:  # one line each, then closed by the daemon
+        assert answer.count(b"\n") == 1 and b'"ok": false' in answer
+        assert f"operator.max_connections = {FLOOD_CAP}".encode() in answer
+    for answer in r["closed"]:
+        assert answer.count(b"\n") == 1 and b"operator.idle_timeout_wall_s" in answer
+    assert r["fresh"]["mode"] == "auto" and not r["fresh"]["alarms"], r["fresh"]
+    # the loop was never starved: cycles and checkpoints went on through the flood (> 1 Ts of wall time)
+    assert r["cycles"][1] > r["cycles"][0] and r["cps"][1].cycle > r["cps"][0].cycle
+    assert r["open_after"] <= 1 and r["rc"] == 0
