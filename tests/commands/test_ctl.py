@@ -32,3 +32,20 @@ def test_parse_duties_forms_and_errors() -> None:
     assert d[0] == 0.3 and d[4] == 0.2 and sum(d) == pytest.approx(0.5)
     with pytest.raises(ValueError, match="outside 0..1"):
         parse_duties("30")
+
+
+def test_status_while_waiting_for_the_station_names_it_and_its_last_error(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    _print_status(_status(mode="waiting_for_station", alive=False, run_id=None, recipe=None, segment=None,
+                          reference_c=None, readings_c={}, station={
+                              "address": "modbus 10.0.0.5:502", "answered": False, "waiting": True, "attempts": 7,
+                              "waited_wall_s": 93.2, "last_error": "StationConnectionError: refused"}))
+    out = capsys.readouterr().out
+    assert out.startswith("mode waiting_for_station  alive False")
+    assert ("WAITING FOR THE STATION modbus 10.0.0.5:502 (7 tries, 93 s; heaters off, nothing written): "
+            "StationConnectionError: refused") in out
+
+
+def test_status_of_a_station_that_answered_says_nothing_of_waiting(capsys: pytest.CaptureFixture[str]) -> None:
+    _print_status(_status(station={"address": "sim", "answered": True, "waiting": False}))
+    assert "WAITING" not in capsys.readouterr().out
