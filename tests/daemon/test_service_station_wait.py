@@ -11,17 +11,19 @@ exit status 4 and one line naming the address.
 from __future__ import annotations
 
 import asyncio
+import json
+import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
-import pytest
 from structlog.testing import capture_logs
 
 from drivers.modbus_server import StationModbusServer
 from drivers.sim import ModelClock, build_station_model
-from rtmd.cli import main as cli_main
 from rtmd.daemon.control_socket import ControlError, send_command
 from rtmd.daemon.exit_codes import EXIT_STATION_UNREACHABLE
 from rtmd.daemon.service import WAITING_FOR_STATION, Daemon
@@ -42,6 +44,9 @@ WAIT_MAX_WALL_S = 0.4
 TRIES_BEFORE_UP = 4
 #: Wall time allowed for a state to be reached, s (a bound, not a measurement).
 WAIT_WALL_S = 60.0
+#: Wall time ``rtmd run`` as a process may take to give up (imports, ROM, 1 s of waiting), s (a bound).
+SUBPROCESS_WAIT_WALL_S = 120.0
+REPO = Path(__file__).resolve().parents[2]
 
 
 async def _until(cond: Callable[[], bool], task: "asyncio.Task[Any]", what: str) -> None:
@@ -158,7 +163,8 @@ def test_a_stop_while_waiting_for_the_station_ends_cleanly(tmp_path: Path, compo
 
 
 def test_rtmd_run_gives_up_after_the_configured_wait_with_exit_4_and_one_line_naming_the_address(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+        tmp_path: Path) -> None:
+    """``rtmd run`` as a process: its whole stderr is the one line (the JSON log goes to stdout)."""
     port = free_port()  # nothing listens there
     cfg = tmp_path / "rtmd.toml"
     cfg.write_text(f"""
@@ -177,9 +183,15 @@ station_wait_give_up_wall_s = 1.0
 [metrics]
 enabled = false
 """)
-    rc = cli_main(["run", "--config", str(cfg), "--allow-root"])  # the tests run as root in CI
-    err = capsys.readouterr().err.splitlines()
-    assert rc == EXIT_STATION_UNREACHABLE
-    assert len(err) == 1, err
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run([sys.executable, "-m", "rtmd.cli", "run", "--config", str(cfg), "--allow-root"],  # CI: root
+                          cwd=REPO, env=env, capture_output=True, text=True, timeout=SUBPROCESS_WAIT_WALL_S)
+    err = proc.stderr.splitlines()
+    assert proc.returncode == EXIT_STATION_UNREACHABLE, proc.stderr[-3000:] + proc.stdout[-3000:]
+    assert len(err) == 1, proc.stderr
     assert err[0].startswith(f"rtmd run: station modbus 127.0.0.1:{port}: no answer after ")
     assert "(service.station_wait_give_up_wall_s = 1): StationConnectionError: " in err[0]
+    events = [json.loads(line) for line in proc.stdout.splitlines() if line.startswith("{")]
+    tries = [e for e in events if e.get("event") == "station_wait"]
+    assert len(tries) >= 2 and all(e["address"] == f"modbus 127.0.0.1:{port}" for e in tries)
+    assert not cfg.with_name("rtmd.sock").exists()  # the socket it served while waiting is removed
