@@ -1,7 +1,9 @@
 """systemd notifications (sd_notify) over the ``NOTIFY_SOCKET`` Unix datagram socket, no dependency.
 
 ``READY=1`` after the first successful read, ``WATCHDOG=1`` only while the
-control cycle is alive, ``STOPPING=1`` on shutdown, ``STATUS=...`` free text.
+control cycle is alive (and while waiting for the station at start), ``STOPPING=1`` on shutdown,
+``STATUS=...`` free text, ``EXTEND_TIMEOUT_USEC=...`` while waiting for the station at start (so
+``TimeoutStartSec=`` does not kill a daemon that waits for a station booting slower than the PC).
 Without ``NOTIFY_SOCKET`` (not under systemd) every call is a no-op.
 An address starting with ``@`` is an abstract socket.
 """
@@ -73,6 +75,10 @@ class SystemdNotifier:
     def watchdog(self) -> bool:
         """``WATCHDOG=1``: the control loop is alive."""
         return self.notify("WATCHDOG=1")
+
+    def extend_timeout(self, seconds: float) -> bool:
+        """``EXTEND_TIMEOUT_USEC``: the start (or stop) may take ``seconds`` more from now, s."""
+        return self.notify(f"EXTEND_TIMEOUT_USEC={int(round(seconds * USEC_PER_S))}")
 
     def stopping(self, status: str | None = None) -> bool:
         """``STOPPING=1``."""

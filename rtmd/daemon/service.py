@@ -152,9 +152,13 @@ DAEMON_ALARM_CODES = (ALARM_CYCLE_FAILED, ALARM_SUPERVISION_FAILED, ALARM_PREVIO
 RECORDS_WRITE_ERRORS = (RecordsWriteError, CheckpointWriteError)
 #: Mode of the loop while it waits at start for the station to answer (heaters off, nothing written).
 WAITING_FOR_STATION = "waiting_for_station"
-#: Poll period of the station wait when systemd's watchdog is off, wall s (a stop request ends a
-#: wait at once; this only bounds how late a WATCHDOG=1 could be when the interval is unknown).
+#: Longest pause of the station wait's loop, wall s: systemd's WATCHDOG=1 (at its own interval) and
+#: EXTEND_TIMEOUT_USEC are sent from it; a stop request or the end of a try ends a pause at once.
 STATION_WAIT_POLL_WALL_S = 1.0
+#: While waiting for the station, systemd's start timeout is extended by this much (EXTEND_TIMEOUT_USEC),
+#: wall s, re-sent every :data:`STATION_WAIT_POLL_WALL_S` at most: a daemon that waits is not killed by
+#: ``TimeoutStartSec=``, one that hangs while waiting is, this long after its last extension.
+STATION_WAIT_EXTEND_WALL_S = 30.0
 #: Every code exported as ``rtmd_interlock_active{code}``.
 INTERLOCK_CODES = tuple(c.value for c in AlarmCode) + DAEMON_ALARM_CODES
 #: Every kind exported as ``rtmd_bus_errors_total{kind}`` (the station error classes' names).
@@ -379,6 +383,7 @@ class ControlLoop:
         self.ready = False
         self._next_sample_t: float | None = None
         self._last_wd_mono = -math.inf  # monotonic time of the last WATCHDOG=1
+        self._last_extend_mono = -math.inf  # monotonic time of the last EXTEND_TIMEOUT_USEC (station wait)
         self.resume_reason = ""
         #: plant time of the resumed checkpoint's last cycle (the grid the next cycles continue), or None
         self.resumed_cycle_t_s: float | None = None
@@ -509,7 +514,7 @@ class ControlLoop:
     async def _wait_kicking(self, task: "asyncio.Future[Any] | None", stop: asyncio.Event | None,
                             timeout_s: float | None) -> bool:
         """Wait for ``task`` to finish (or ``timeout_s`` wall s to pass) while sending systemd's
-        WATCHDOG=1 at its interval; False as soon as ``stop`` is set."""
+        WATCHDOG=1 at its interval and extending its start timeout; False as soon as ``stop`` is set."""
         end = None if timeout_s is None else self.monotonic() + timeout_s
         stopper = asyncio.ensure_future(stop.wait()) if stop is not None else None
         try:
@@ -519,11 +524,14 @@ class ControlLoop:
                 if interval is not None and now - self._last_wd_mono >= interval:
                     self.notifier.watchdog()
                     self._last_wd_mono = now
+                if now - self._last_extend_mono >= STATION_WAIT_POLL_WALL_S:
+                    self.notifier.extend_timeout(STATION_WAIT_EXTEND_WALL_S)
+                    self._last_extend_mono = now
                 if stop is not None and stop.is_set():
                     return False
                 if (task is not None and task.done()) or (end is not None and now >= end):
                     return True
-                chunk = interval if interval is not None else STATION_WAIT_POLL_WALL_S
+                chunk = min(interval, STATION_WAIT_POLL_WALL_S) if interval is not None else STATION_WAIT_POLL_WALL_S
                 if end is not None:
                     chunk = min(chunk, end - now)
                 waiters = [w for w in (task, stopper) if w is not None]

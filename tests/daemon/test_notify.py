@@ -18,6 +18,8 @@ def test_messages_reach_the_socket(tmp_path: Path) -> None:
     assert rx.recv(1024) == b"READY=1\nSTATUS=first read ok"
     assert n.watchdog()
     assert rx.recv(1024) == b"WATCHDOG=1"
+    assert n.extend_timeout(30.0)
+    assert rx.recv(1024) == b"EXTEND_TIMEOUT_USEC=30000000"
     assert n.stopping()
     assert rx.recv(1024) == b"STOPPING=1"
     n.close()

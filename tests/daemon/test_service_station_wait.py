@@ -4,7 +4,7 @@ The daemon over Modbus TCP against the project's simulated station (``drivers/mo
 in this process) that starts only after the daemon: the daemon tries again with a capped
 exponential backoff, logging each try with the address and the error; meanwhile ``status`` (over the
 operator socket) says ``waiting_for_station`` with the last error, the ``rtmd_waiting_for_station``
-gauge is 1, nothing is written, systemd gets WATCHDOG=1 but no READY=1. Once the station is up the
+gauge is 1, nothing is written, systemd gets WATCHDOG=1 and EXTEND_TIMEOUT_USEC but no READY=1. Once the station is up the
 daemon connects and runs its recipe. With ``service.station_wait_give_up_wall_s`` it gives up with
 exit status 4 and one line naming the address.
 """
@@ -26,7 +26,7 @@ from drivers.modbus_server import StationModbusServer
 from drivers.sim import ModelClock, build_station_model
 from rtmd.daemon.control_socket import ControlError, send_command
 from rtmd.daemon.exit_codes import EXIT_STATION_UNREACHABLE
-from rtmd.daemon.service import WAITING_FOR_STATION, Daemon
+from rtmd.daemon.service import STATION_WAIT_EXTEND_WALL_S, WAITING_FOR_STATION, Daemon
 from tests.daemon.conftest import SHORT_TOML, TEST_PLANT_CYCLES, make_config, warm_model
 from tests.daemon.test_daemon_clock import RecordingNotifier
 from tests.daemon.test_service_modbus import free_port
@@ -139,6 +139,9 @@ def test_the_daemon_waits_for_a_late_modbus_station_with_heaters_off_then_runs_n
     kicks_waiting = [t for t, f in notifier.sent if "WATCHDOG=1" in f and t < r["t_up"]]
     assert len(ready) == 1 and ready[0] > r["t_up"]
     assert len(kicks_waiting) >= 2
+    # and TimeoutStartSec= is extended while waiting (systemd would kill a start that takes too long)
+    extends = [f for t, f in notifier.sent if t < r["t_up"] and any(x.startswith("EXTEND_TIMEOUT_USEC=") for x in f)]
+    assert extends and all(f == (f"EXTEND_TIMEOUT_USEC={int(STATION_WAIT_EXTEND_WALL_S * 1e6)}",) for f in extends)
     # then the daemon works normally: the recipe runs, heating, no alarm, the gauge back at 0
     run = r["running"]
     assert run["mode"] == "auto" and run["recipe"] == "short" and not run["alarms"] and run["station"]["answered"]
