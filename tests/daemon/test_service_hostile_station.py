@@ -47,6 +47,17 @@ class StationWatch:
         return on[-1] if on else None
 
 
+async def _heating(cfg: Any, components: Any) -> tuple[Any, Any, Any, StationWatch]:
+    """A loop running the short recipe for WARM_S (heaters energised), with a watch on its station."""
+    loop, drv, model = make_loop(cfg, components)
+    watch = StationWatch(model)
+    await drv.start()
+    loop.start_recipe(SHORT, drv.t_s)
+    await drv.run_until(drv.t_s + WARM_S)
+    assert model.enabled and np.any(model.duty_counts > 0), "heating before the fault"
+    return loop, drv, model, watch
+
+
 def _trip_three_sensors(model: Any) -> None:
     for ch in (1, 2, 3):  # min_healthy_control = 4 of 6: sensors_insufficient, a latched trip
         model.set_sensor_fault(ch, "open")
@@ -57,12 +68,7 @@ def test_station_refusing_the_off_writes_is_not_kicked_and_its_watchdog_drops_th
     cfg = make_config(tmp_path, station={"watchdog_timeout_s": WATCHDOG_S})
 
     async def main() -> tuple[Any, ...]:
-        loop, drv, model = make_loop(cfg, components)
-        watch = StationWatch(model)
-        await drv.start()
-        loop.start_recipe(SHORT, drv.t_s)
-        await drv.run_until(drv.t_s + WARM_S)
-        assert model.enabled and np.any(model.duty_counts > 0), "heating before the fault"
+        loop, drv, model, watch = await _heating(cfg, components)
         model.set_misbehaviour("refuse_output_writes")
         _trip_three_sensors(model)
         t_fault = drv.t_s
@@ -91,11 +97,7 @@ def test_outputs_forced_back_on_while_latched_are_written_off_and_left_to_the_wa
     cfg = make_config(tmp_path, station={"watchdog_timeout_s": WATCHDOG_S})
 
     async def main() -> tuple[Any, ...]:
-        loop, drv, model = make_loop(cfg, components)
-        watch = StationWatch(model)
-        await drv.start()
-        loop.start_recipe(SHORT, drv.t_s)
-        await drv.run_until(drv.t_s + WARM_S)
+        loop, drv, model, watch = await _heating(cfg, components)
         _trip_three_sensors(model)
         await drv.run_until(drv.t_s + 3 * TEST_SUPERVISION_S)
         assert loop.mode == "fault" and loop.off_read_back and not model.enabled
@@ -132,11 +134,7 @@ def test_frozen_heartbeat_is_station_stale_within_its_timeout_not_bus_loss(tmp_p
     cfg = make_config(tmp_path, station={"watchdog_timeout_s": WATCHDOG_S, "bus_loss_timeout_s": 200.0})
 
     async def main() -> tuple[Any, ...]:
-        loop, drv, model = make_loop(cfg, components)
-        watch = StationWatch(model)
-        await drv.start()
-        loop.start_recipe(SHORT, drv.t_s)
-        await drv.run_until(drv.t_s + WARM_S)
+        loop, drv, model, watch = await _heating(cfg, components)
         model.set_misbehaviour("freeze_heartbeat")
         t_fault = drv.t_s
         await drv.run_until(t_fault + 60.0)
@@ -158,10 +156,7 @@ def test_watchdog_rearm_that_never_reads_back_alarms_counts_and_trips(tmp_path: 
     n = 3
 
     async def main() -> tuple[Any, ...]:
-        loop, drv, model = make_loop(cfg, components)
-        await drv.start()
-        loop.start_recipe(SHORT, drv.t_s)
-        await drv.run_until(drv.t_s + WARM_S)
+        loop, drv, model, _ = await _heating(cfg, components)
         model.set_misbehaviour("watchdog_timeout_ignored")  # HR 30 reads 0 and ignores writes
         t_fault = drv.t_s
         seen: list[tuple[float, list[str], str]] = []
