@@ -70,6 +70,7 @@ __all__ = [
     "ExplicitClock",
     "ScaledClock",
     "CommissioningRunner",
+    "commission",
     "REST_PERIODS",
     "TAIL_PERIODS",
     "CURRENT_CHECK_S",
@@ -686,3 +687,32 @@ def _design_dict(d: ExcitationDesign) -> dict:
 
 def _design_from(d: dict) -> ExcitationDesign:
     return ExcitationDesign(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
+
+
+async def commission(*, station: Station, mold: Mold, prior: ReducedOrderModel, safety: SafetySettings,
+                     settings: CommissionSettings, out_dir: str | Path, clock: PlantClock,
+                     stop: asyncio.Event | None = None, resume: bool = False) -> tuple[RunOutcome, Any]:
+    """The whole of ``rtmd commission``: run (a) and (b), then (c)-(f) on the data if the run completed.
+
+    Returns
+    -------
+    (the run's outcome, the :class:`~rtmd.commissioning.pipeline.CommissionResult` or None)
+    """
+    from rtmd.commissioning.pipeline import commission_from_data
+
+    runner = CommissioningRunner(station=station, mold=mold, prior=prior, safety=safety, settings=settings,
+                                 out_dir=out_dir, clock=clock, stop=stop)
+    outcome = await runner.run(resume=resume)
+    if outcome.status != "complete":
+        return outcome, None
+    assert outcome.levels_c is not None
+    fitted = np.isfinite(outcome.levels_c) & np.array([c not in settings.unfitted for c in mold.sensor_ids])
+    run_info = {"budget_h": settings.budget_s / HOUR_S, "max_c": settings.max_c, "hottest_c": outcome.hottest_c,
+                "guard_cuts": outcome.guard_cuts, "wall_s": outcome.wall_s, "design": outcome.design,
+                "heaters_off": outcome.heaters_off, "plant_hours_used": outcome.plant_s / HOUR_S}
+    result = commission_from_data(outcome.segments, prior, mold, levels_c=outcome.levels_c,
+                                  levels_se_c=outcome.levels_se_c, fitted=fitted, out_dir=out_dir,
+                                  source="rtmd commission", electrical_ratio=outcome.electrical_ratio,
+                                  ambient_c=settings.ambient_c, checks=outcome.checks, run_info=run_info,
+                                  seed=settings.seed)
+    return outcome, result

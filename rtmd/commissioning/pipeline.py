@@ -1,0 +1,141 @@
+"""Steps (c) to (f) on a data set: grey-box fit, held-out validation, zone tunings, artifact and report.
+
+:func:`commission_from_data` is shared by ``rtmd commission`` (on the data it
+has just gathered) and ``rtmd identify --from-records`` (on recorded runs).
+It writes, into the output folder:
+
+- ``commissioned_rom.npz`` / ``.json``: the :class:`~rtmd.model.rom.ReducedOrderModel`
+  that ``[model] rom_path`` loads (same mold fingerprint, same Ts, the prior's
+  perturbation groups), with ``extra.sensor_offsets_c`` ({channel: C}),
+  ``extra.ambient_c`` (C) and ``extra.commissioning`` (provenance: source,
+  data SHA-256, budget, plant hours, fit figures, validation);
+- ``pid_tunings.json``: the per-zone tunings and the per-heater ``pid_gains``;
+- ``report.md`` and ``report.png``.
+
+Units: C, K, s, duty 0..1.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rtmd.commissioning.checks import CheckReport
+from rtmd.commissioning.data import Segment, data_digest, split_holdout
+from rtmd.commissioning.greybox import DEFAULT_HORIZON, GreyBoxFit, apply_parameters, commissioned_rom, fit_greybox
+from rtmd.commissioning.tuning import ZoneTuning, pid_gains_per_heater, tune_zones
+from rtmd.commissioning.validation import ModelUnderTest, ValidationTable, validate_models
+from rtmd.model.rom import ReducedOrderModel
+from rtmd.mold import Mold
+
+__all__ = ["CommissionResult", "commission_from_data", "HOLDOUT_FRACTION", "ROM_NAME", "TUNINGS_FILE",
+           "REPORT_FILE", "FIGURE_FILE"]
+
+#: Fraction of the run held out for validation (its end).
+HOLDOUT_FRACTION = 0.25
+#: Output names in the folder.
+ROM_NAME = "commissioned_rom"
+TUNINGS_FILE = "pid_tunings.json"
+REPORT_FILE = "report.md"
+FIGURE_FILE = "report.png"
+#: Shortest held-out piece, control periods (the lag plus a horizon).
+MIN_HELDOUT_PERIODS = 12
+
+
+@dataclass
+class CommissionResult:
+    """Everything steps (c)-(f) produced."""
+
+    rom: ReducedOrderModel
+    fit: GreyBoxFit
+    validation: ValidationTable
+    zones: list[ZoneTuning]
+    train: list[Segment]
+    held: list[Segment]
+    paths: dict[str, Path] = field(default_factory=dict)
+    provenance: dict = field(default_factory=dict)
+
+
+def commission_from_data(segments: Sequence[Segment], prior: ReducedOrderModel, mold: Mold, *,
+                         levels_c: NDArray[np.float64], levels_se_c: NDArray[np.float64] | None,
+                         fitted: NDArray[np.bool_], out_dir: str | Path, source: str,
+                         electrical_ratio: NDArray[np.float64] | None = None, ambient_c: float | None = None,
+                         checks: CheckReport | None = None, run_info: dict | None = None,
+                         horizon: int = DEFAULT_HORIZON, holdout_fraction: float = HOLDOUT_FRACTION,
+                         seed: int = 0) -> CommissionResult:
+    """Fit, validate, tune and write the artifacts (module docstring).
+
+    Parameters
+    ----------
+    segments : the data set (Ts samples).
+    prior : the FE-derived ROM.
+    mold : the mold definition (fingerprint, heaters, sensors).
+    levels_c, levels_se_c : each channel's reading at zero rise and its error, C.
+    fitted : channels used as outputs.
+    out_dir : output folder.
+    source : what the data are ("rtmd commission", "records run 3, 4").
+    electrical_ratio : per heater the measured power ratio (current check), prior of its gain.
+    ambient_c : the ambient if known, C.
+    checks : step (a)'s tables (for the report).
+    run_info : budget, plant hours, hottest reading, guard cuts, design, wall time (for provenance).
+    horizon, holdout_fraction : fit horizon (steps) and held-out fraction.
+    seed : data seed recorded in the ROM.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    train, held = split_holdout(segments, holdout_fraction, min_samples=MIN_HELDOUT_PERIODS)
+    if not held:
+        raise ValueError(f"the data ({sum(s.n_samples for s in segments)} periods) are too short to hold out "
+                         f"{holdout_fraction:.0%} for validation (at least {MIN_HELDOUT_PERIODS} periods)")
+    gain_prior = None
+    if electrical_ratio is not None:
+        gain_prior = np.where(np.isfinite(electrical_ratio), electrical_ratio, 1.0)
+    fit = fit_greybox(prior, train, fitted=fitted, levels_c=levels_c, levels_se_c=levels_se_c,
+                      gain_prior=gain_prior, ambient_c=ambient_c, horizon=horizon)
+    ids_y, ids_u = list(mold.sensor_ids), list(mold.heater_ids)
+    refined = apply_parameters(prior.arx, fit.params.gains, fit.params.loss)
+    models = [
+        ModelUnderTest("shipped", prior.arx, np.full(len(ids_y), float(mold.ambient_c))),
+        ModelUnderTest("shipped+ambient", prior.arx, np.full(len(ids_y), fit.ambient_c)),
+        ModelUnderTest("commissioned", refined, fit.params.levels_c),
+    ]
+    validation = validate_models(models, held, channel_ids=ids_y, fitted=fit.fitted)
+    digest = data_digest(segments)
+    provenance = {
+        "source": source, "mold_name": mold.name, "mold_fingerprint": mold.fingerprint(),
+        "date": _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat(),
+        "data_sha256": digest, "n_segments": len(segments),
+        "n_periods": int(sum(s.n_samples for s in segments)), "Ts_s": prior.Ts_s,
+        "plant_hours": float(sum(s.n_samples for s in segments) * prior.Ts_s / 3600.0),
+        "train_periods": int(sum(s.n_samples for s in train)), "heldout_periods": int(sum(s.n_samples for s in held)),
+        "prior_rom": {"created": prior.created, "data_seed": prior.data_seed, "ambient_ref_c": prior.ambient_ref_c,
+                      "arrays_sha256": prior.metadata()["arrays_sha256"]},
+        "run": run_info or {},
+    }
+    fit_summary = fit.summary(ids_y, ids_u)
+    metrics = {"commissioning": {"fit": fit_summary, "validation": validation.as_dict()}}
+    rom = commissioned_rom(prior, fit, mold_fingerprint=mold.fingerprint(), data_seed=seed, metrics=metrics,
+                           extra={"commissioning": provenance, "mold_name": mold.name,
+                                  "checks": None if checks is None else checks.as_dict()})
+    npz, js = rom.save(out / ROM_NAME)
+    zones = tune_zones(mold, rom)
+    tunings = {"zones": [z.as_dict() for z in zones], "pid_gains": pid_gains_per_heater(mold, zones),
+               "rom": str(js.name), "note": "[controller.settings] pid_gains = [Kc duty/K, tau_I s, tau_D s] per heater"}
+    tpath = out / TUNINGS_FILE
+    tmp = tpath.with_name(tpath.name + f".tmp{os.getpid()}")
+    tmp.write_text(json.dumps(tunings, indent=2))
+    os.replace(tmp, tpath)
+    result = CommissionResult(rom=rom, fit=fit, validation=validation, zones=zones, train=train, held=held,
+                              paths={"rom_npz": npz, "rom_json": js, "tunings": tpath}, provenance=provenance)
+    from rtmd.commissioning.report import write_report
+
+    md, png = write_report(out, result, mold=mold, prior=prior, checks=checks,
+                           electrical_ratio=electrical_ratio)
+    result.paths.update({"report": md, "figure": png})
+    return result
