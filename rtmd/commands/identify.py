@@ -7,6 +7,10 @@ figure "ROM validation with respect to Finite Element Model, before and after
 the implementation of Kalman filter perturbation estimator".
 
 The shipped ROM was made with ``rtmd identify --out rtmd/data/reference_rom``.
+
+``rtmd identify --from-records RUN... [--records FILE] --out DIR`` instead refines the ROM
+(``--rom``, default the shipped one) from recorded runs of the daemon: steps (c) to (f) of
+``rtmd commission`` (:mod:`rtmd.commissioning`), with ``--out`` the output folder.
 """
 from __future__ import annotations
 
@@ -19,7 +23,7 @@ from rich.progress import Progress
 from rtmd.model.identification import DEFAULT_SEED, S1Validation, identify_reference
 from rtmd.mold import load_mold
 
-__all__ = ["register", "run", "plot_validation"]
+__all__ = ["register", "run", "run_from_records", "plot_validation"]
 
 #: Channels drawn in the validation figure: two control sensors and two virtual nodes per face.
 PLOT_CHANNELS = ("T1", "T5", "T7", "T11")
@@ -33,7 +37,38 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mold", type=Path, default=None, help="mold definition TOML (default: reference mold)")
     p.add_argument("--out", type=Path, default=Path("out/rom"), help="ROM path without extension")
     p.add_argument("--plot", type=Path, default=None, help="validation figure PNG (default: <out>.png)")
+    p.add_argument("--from-records", type=int, nargs="+", default=None, metavar="RUN",
+                   help="refine the ROM from these recorded runs (-1: the latest) instead; --out is then a folder")
+    p.add_argument("--records", type=Path, default=Path("rtmd-records.sqlite"),
+                   help="records database of --from-records (default rtmd-records.sqlite)")
+    p.add_argument("--rom", type=Path, default=None, help="prior ROM of --from-records (default: the shipped one)")
+    p.add_argument("--ambient-c", type=float, default=None,
+                   help="ambient of the recorded runs if known, C (--from-records)")
     p.set_defaults(func=run)
+
+
+def run_from_records(args: argparse.Namespace) -> int:
+    """Steps (c)-(f) of commissioning on recorded runs; print the fit and validation figures."""
+    from rtmd.commissioning.pipeline import commission_from_data
+    from rtmd.commissioning.records import segments_from_records
+    from rtmd.model.rom import load_rom, reference_rom
+
+    mold = load_mold(args.mold)
+    prior = reference_rom() if args.rom is None else load_rom(args.rom, mold=mold)
+    ds = segments_from_records(args.records, args.from_records, mold, Ts_s=prior.Ts_s, ambient_c=args.ambient_c)
+    result = commission_from_data(ds.segments, prior, mold, levels_c=ds.levels_c, levels_se_c=None,
+                                  fitted=ds.fitted, out_dir=args.out, ambient_c=args.ambient_c,
+                                  source=f"records {args.records} runs {', '.join(map(str, ds.runs))}; "
+                                         f"levels from the {ds.levels_source}")
+    f, v = result.fit, result.validation
+    print(f"{sum(s.n_samples for s in ds.segments)} periods in {len(ds.segments)} segments from runs "
+          f"{list(ds.runs)}; levels from the {ds.levels_source}")
+    print(f"ambient {f.ambient_c:.2f} C; loss x {1 + f.params.loss:.3f}; gains "
+          + " ".join(f"{h}={g:.3f}" for h, g in zip(mold.heater_ids, f.params.gains)))
+    print(v.markdown())
+    for k, p in result.paths.items():
+        print(f"wrote {k}: {p}")
+    return 0
 
 
 def plot_validation(path: str | Path, v: S1Validation, channels: tuple[str, ...] = PLOT_CHANNELS) -> None:
@@ -74,6 +109,8 @@ def plot_validation(path: str | Path, v: S1Validation, channels: tuple[str, ...]
 
 def run(args: argparse.Namespace) -> int:
     """Run the identification pipeline as the arguments say; write the ROM and the figure."""
+    if getattr(args, "from_records", None):
+        return run_from_records(args)
     mold = load_mold(args.mold)
     with Progress() as bar:
         tasks: dict[str, int] = {}

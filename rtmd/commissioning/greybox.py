@@ -69,6 +69,7 @@ __all__ = [
     "simulate_segment",
     "multistep_errors",
     "levels_at_rest",
+    "fill_unmeasured",
     "DEFAULT_HORIZON",
     "GAIN_PRIOR_SIGMA",
     "LOSS_PRIOR_SIGMA",
@@ -138,7 +139,7 @@ def simulate_segment(model: ArxModel, seg: Segment, levels_c: NDArray[np.float64
         u = np.vstack([np.zeros((L, model.n_u)), seg.duties])
         sim = model.simulate(np.zeros((L + 1, model.n_y)), u)[L:]
         return sim + lv
-    y = np.where(np.isfinite(seg.readings_c), seg.readings_c - lv, 0.0)
+    y = fill_unmeasured(seg.readings_c - np.where(np.isfinite(levels_c), levels_c, np.nan))
     sim = model.simulate(y[:L + 1], seg.duties)
     return sim + lv
 
@@ -198,6 +199,21 @@ class GreyBoxFit:
         }
 
 
+def fill_unmeasured(rise_k: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Rises with every missing channel (NaN) replaced by the mean rise of the channels read at that sample, K.
+
+    The ARX state holds every channel's past; a channel not fitted (molding: T7..T14) has no reading,
+    and the mean of its neighbours' rises is a closer guess than zero (the cavity is near uniform).
+    """
+    y = np.asarray(rise_k, dtype=float)
+    ok = np.isfinite(y)
+    if ok.all():
+        return y
+    n = ok.sum(axis=1)
+    mean = np.where(n > 0, np.where(ok, y, 0.0).sum(axis=1) / np.maximum(n, 1), 0.0)
+    return np.where(ok, y, mean[:, None])
+
+
 def _window_states(y: NDArray[np.float64], u: NDArray[np.float64], r: int, s: int, lag: int, horizon: int,
                    at_rest: bool) -> tuple[NDArray[np.float64], NDArray[np.int_], NDArray[np.float64]]:
     """ARX states (n_x, n_windows) at every window start, the starts, and the padded duties.
@@ -228,7 +244,7 @@ def multistep_errors(model: ArxModel, seg: Segment, levels_c: NDArray[np.float64
     L = model.lag
     y = seg.readings_c - levels_c
     yp_all = np.vstack([np.zeros((L, y.shape[1])), y]) if seg.at_rest else y
-    X, starts, up = _window_states(np.where(np.isfinite(y), y, 0.0), seg.duties, model.r, model.s, L, horizon,
+    X, starts, up = _window_states(fill_unmeasured(y), seg.duties, model.r, model.s, L, horizon,
                                    seg.at_rest)
     ny = model.n_y
     out = np.empty((starts.size, horizon, ny))
@@ -276,14 +292,13 @@ def fit_greybox(prior: ReducedOrderModel, segments: Sequence[Segment], *, fitted
     g0 = np.ones(n_u) if gain_prior is None else np.asarray(gain_prior, dtype=float)
     fit_idx = np.flatnonzero(fitted)
     levels = np.where(fitted, np.asarray(levels_c, dtype=float), np.nan)
-    lv = np.where(fitted, levels, 0.0)
     sigma = max(float(noise_k), RESIDUAL_FLOOR_K)
 
     def data_residuals(theta: NDArray[np.float64]) -> NDArray[np.float64]:
         model = apply_parameters(arx0, theta[:n_u], float(theta[n_u]))
         out = []
         for seg in segs:
-            err = multistep_errors(model, seg, lv, horizon)[:, :, fit_idx]
+            err = multistep_errors(model, seg, levels, horizon)[:, :, fit_idx]
             out.append(np.where(np.isfinite(err), err, 0.0).ravel())
         return np.concatenate(out)
 

@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rtmd.commissioning.data import Segment
-from rtmd.commissioning.greybox import simulate_segment
+from rtmd.commissioning.greybox import fill_unmeasured, simulate_segment
 from rtmd.model.arx import ArxModel
 
 __all__ = ["ModelUnderTest", "ValidationTable", "validate_models"]
@@ -98,7 +98,7 @@ def validate_models(models: Sequence[ModelUnderTest], held: Sequence[Segment], *
                                     m.levels_c)
             e_free.append((free[lag + 1:] - seg.readings_c[lag + 1:])[:, fit_idx])
             y = seg.readings_c - m.levels_c
-            one = m.arx.predict_one_step(np.where(np.isfinite(y), y, 0.0)[:-1], seg.duties)
+            one = m.arx.predict_one_step(fill_unmeasured(y)[:-1], seg.duties)
             e_one.append((one[lag - L:] + m.levels_c - seg.readings_c[lag + 1:])[:, fit_idx])
         ef = np.vstack(e_free)
         eo = np.vstack(e_one)
