@@ -38,9 +38,10 @@ is untouched by a few biased ones); each channel's offset is c_i - ambient.
 Uncertainty
 -----------
 Standard errors from the Gauss-Newton covariance s^2 (J^T J)^-1 at the
-solution, with s^2 the data residuals' variance inflated by (1 + rho)/(1 - rho)
-for their lag-1 autocorrelation rho (free-run residuals are correlated; the
-plain formula would be optimistic). The ambient's error is the median's,
+solution (priors included as information), with s^2 the data residuals'
+variance inflated by horizon x (1 + rho)/(1 - rho): the windows overlap (each
+reading is the target of up to ``horizon`` of them) and rho is the lag-1
+autocorrelation of the one-step errors; the plain formula would be optimistic. The ambient's error is the median's,
 1.2533 x 1.4826 MAD / sqrt(n).
 
 Units: temperatures C, rises K, duties 0..1, times s.
@@ -314,9 +315,11 @@ def fit_greybox(prior: ReducedOrderModel, segments: Sequence[Segment], *, fitted
     theta = res.x
     gains, loss = theta[:n_u], float(theta[n_u])
     r_data = data_residuals(theta)
-    # one-step residuals carry the autocorrelation of the innovations; pooled lag-1 over the windows
+    # the windows overlap: each reading is the target of up to `horizon` windows (and in the states
+    # of the next ones), so the residuals hold ~1/horizon as much independent information as their
+    # count says; and the one-step errors may be autocorrelated themselves (lag-1 rho over windows)
     rho = _lag1_autocorrelation(r_data, horizon, fit_idx.size)
-    inflate = (1.0 + rho) / (1.0 - rho)
+    inflate = horizon * (1.0 + rho) / (1.0 - rho)
     s2 = float(np.sum(r_data ** 2) / max(r_data.size - theta.size, 1)) * inflate
     J = res.jac
     n_prior = n_u + 1
@@ -359,9 +362,12 @@ def levels_at_rest(readings_c: NDArray[np.float64]) -> tuple[NDArray[np.float64]
     readings_c : (n, n_y) readings of a mold at rest (heaters off long enough), C; NaN where not answering.
     """
     r = np.asarray(readings_c, dtype=float)
-    n = np.sum(np.isfinite(r), axis=0)
-    mean = np.where(n > 0, np.nanmean(np.where(np.isfinite(r), r, np.nan), axis=0) if r.size else np.nan, np.nan)
-    sd = np.nanstd(r, axis=0, ddof=1) if r.shape[0] > 1 else np.full(r.shape[1], np.nan)
+    ok = np.isfinite(r)
+    n = ok.sum(axis=0)
+    z = np.where(ok, r, 0.0)
+    mean = np.where(n > 0, z.sum(axis=0) / np.maximum(n, 1), np.nan)
+    dev = np.where(ok, r - mean, 0.0)
+    sd = np.where(n > 1, np.sqrt((dev ** 2).sum(axis=0) / np.maximum(n - 1, 1)), np.nan)
     return mean, sd / np.sqrt(np.maximum(n, 1))
 
 

@@ -1,0 +1,124 @@
+"""Grey-box refinement: the parameter algebra and recovery of known parameters from ROM-generated data."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+
+from rtmd.commissioning.data import Segment
+from rtmd.commissioning.greybox import (
+    apply_parameters,
+    commissioned_rom,
+    fill_unmeasured,
+    fit_greybox,
+    levels_at_rest,
+    multistep_errors,
+)
+from rtmd.model.arx import static_gain, arx_state_matrices
+from rtmd.model.rom import load_rom, reference_rom
+from rtmd.mold import reference_mold
+
+
+@pytest.fixture(scope="module")
+def prior():
+    return reference_rom()
+
+
+def _static(arx):
+    return static_gain(*arx_state_matrices(arx))
+
+
+def test_gains_scale_columns_and_loss_scales_the_leak(prior):
+    arx = prior.arx
+    g = np.linspace(0.8, 1.2, arx.n_u)
+    lam = 0.25
+    m = apply_parameters(arx, g, lam)
+    # input coefficients: column j times g_j, every lag
+    np.testing.assert_allclose(m.b, arx.b * g[None, None, :])
+    # leak I - sum a becomes (1 + lambda) times the prior's
+    leak0 = np.eye(arx.n_y) - arx.a.sum(axis=0)
+    np.testing.assert_allclose(np.eye(arx.n_y) - m.a.sum(axis=0), (1 + lam) * leak0, atol=1e-12)
+    # so the static gain is (leak)^-1 sum b: the prior's, columns x g, all / (1 + lambda)
+    expect = sla.solve(leak0, arx.b.sum(axis=0)) * g[None, :] / (1 + lam)
+    np.testing.assert_allclose(_static(m), expect, rtol=1e-8, atol=1e-10)
+
+
+def _synthetic(prior, gains, loss, levels, *, n=120, seed=0, noise=0.05):
+    """Readings of the ROM with known parameters under random per-heater duties, from rest."""
+    rng = np.random.default_rng(seed)
+    base = np.clip(np.repeat(rng.uniform(0.1, 0.6, n // 8), 8)[:n], 0, 1)
+    u = np.clip(base[:, None] + rng.choice([-0.3, -0.15, 0, 0.15, 0.3], size=(n, prior.arx.n_u)), 0, 1)
+    m = apply_parameters(prior.arx, gains, loss)
+    L = m.lag
+    y = m.simulate(np.zeros((L + 1, m.n_y)), np.vstack([np.zeros((L, m.n_u)), u]))[L:]
+    y = y + levels + rng.normal(0, noise, y.shape)
+    return Segment(t_s=np.arange(n + 1) * prior.Ts_s, readings_c=y, duties=u, at_rest=True)
+
+
+def test_fit_recovers_known_gains_and_loss(prior):
+    n_u, n_y = prior.arx.n_u, prior.arx.n_y
+    true_g = np.ones(n_u)
+    true_g[2] = 0.9
+    true_g[16] = 1.08
+    lam = 0.12
+    levels = 18.0 + np.r_[0.3, 0.0, -0.4, 0.0, 0.35, np.zeros(n_y - 5)]
+    seg = _synthetic(prior, true_g, lam, levels)
+    fit = fit_greybox(prior, [seg], fitted=np.ones(n_y, bool), levels_c=levels, noise_k=0.05)
+    np.testing.assert_allclose(fit.params.gains, true_g, atol=0.02)
+    assert abs(fit.params.loss - lam) < 0.02
+    assert fit.ambient_c == pytest.approx(18.0)  # median of the levels: 11 of 14 unbiased
+    np.testing.assert_allclose(fit.offsets_c, levels - 18.0, atol=1e-12)
+    # the standard errors cover the errors (within 4 sigma), and are not absurdly small or large
+    assert np.all(np.abs(fit.params.gains - true_g) <= 4 * fit.gains_se + 1e-3)
+    assert np.all(fit.gains_se < 0.05)
+    assert fit.rms_train_k["commissioned"] < fit.rms_train_k["prior"]
+
+
+def test_prior_holds_an_unexcited_heater(prior):
+    n_u, n_y = prior.arx.n_u, prior.arx.n_y
+    seg = _synthetic(prior, np.ones(n_u), 0.0, np.full(n_y, 20.0))
+    u = seg.duties.copy()
+    u[:, 5] = 0.0  # heater U6 never on: only its prior speaks for it
+    m = prior.arx
+    L = m.lag
+    y = m.simulate(np.zeros((L + 1, n_y)), np.vstack([np.zeros((L, n_u)), u]))[L:] + 20.0
+    seg = Segment(seg.t_s, y, u, at_rest=True)
+    prior_g = np.ones(n_u)
+    prior_g[5] = 0.93
+    fit = fit_greybox(prior, [seg], fitted=np.ones(n_y, bool), levels_c=np.full(n_y, 20.0), gain_prior=prior_g)
+    assert fit.params.gains[5] == pytest.approx(0.93, abs=1e-3)
+    assert fit.gains_se[5] == pytest.approx(0.1, rel=0.05)  # posterior = prior sigma without data
+
+
+def test_multistep_errors_vanish_for_the_generating_model(prior):
+    levels = np.full(prior.arx.n_y, 21.0)
+    seg = _synthetic(prior, np.ones(prior.arx.n_u), 0.0, levels, noise=0.0)
+    e = multistep_errors(prior.arx, seg, levels, 6)
+    assert e.shape[1:] == (6, prior.arx.n_y)
+    assert np.max(np.abs(e)) < 1e-9
+
+
+def test_levels_at_rest_and_fill_unmeasured():
+    r = np.array([[20.0, 21.0, np.nan], [20.2, 21.2, np.nan]])
+    mean, se = levels_at_rest(r)
+    np.testing.assert_allclose(mean[:2], [20.1, 21.1])
+    assert np.isnan(mean[2])
+    np.testing.assert_allclose(se[:2], [0.1, 0.1])  # sd 0.1414 / sqrt(2)
+    f = fill_unmeasured(np.array([[1.0, 3.0, np.nan]]))
+    np.testing.assert_allclose(f, [[1.0, 3.0, 2.0]])
+
+
+def test_commissioned_rom_loads_with_offsets_and_ambient(prior, tmp_path):
+    mold = reference_mold()
+    n_u, n_y = prior.arx.n_u, prior.arx.n_y
+    levels = 18.0 + np.r_[0.3, np.zeros(n_y - 1)]
+    seg = _synthetic(prior, np.ones(n_u), 0.05, levels)
+    fit = fit_greybox(prior, [seg], fitted=np.ones(n_y, bool), levels_c=levels)
+    rom = commissioned_rom(prior, fit, mold_fingerprint=mold.fingerprint(), data_seed=3, metrics={}, extra={})
+    rom.save(tmp_path / "rom")
+    back = load_rom(tmp_path / "rom", mold=mold, Ts_s=prior.Ts_s)
+    assert back.extra["sensor_offsets_c"]["T1"] == pytest.approx(0.3, abs=1e-9)
+    assert back.extra["ambient_c"] == pytest.approx(18.0)
+    assert back.ambient_ref_c == pytest.approx(18.0)
+    assert back.perturbation_labels == prior.perturbation_labels
+    np.testing.assert_allclose(back.arx.b, apply_parameters(prior.arx, fit.params.gains, fit.params.loss).b)
