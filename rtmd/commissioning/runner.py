@@ -12,7 +12,9 @@ force), applies the :class:`~rtmd.commissioning.excitation.TemperatureGuard`,
 writes the duties the plan wants (excluded heaters at 0, the enable on only
 while some duty is), and kicks the watchdog. Any trip, a failed read past the
 bus-loss timeout, or a stop request ends with every heater off, confirmed by
-reading the station back (:meth:`CommissioningRunner.heaters_off_confirmed`).
+reading the station back (:meth:`CommissioningRunner.heaters_off_confirmed`). At
+start the heaters are written off and a latched station watchdog (left by the
+previous stop: nobody kicked it) is reset, as an operator's reset would.
 
 The plan, in control periods of Ts:
 
@@ -401,6 +403,14 @@ class CommissioningRunner:
                 k = 0  # a stop during the check restarts the check
                 segments, fine = [], {"t": [], "y": []}
         await self.station.connect()
+        # start from heaters off; a watchdog latched by the last stop (no kicks while nobody ran) is
+        # cleared, as the operator's reset would: starting the command is the operator's request
+        await self.station.write_duties(np.zeros(N_HEATERS))
+        await self.station.set_enable(False)
+        first = await self.station.read_inputs()
+        self.watchdog_reset_at_start = bool(first.watchdog_tripped)
+        if first.watchdog_tripped:
+            await self.station.reset_watchdog()
         status, reason = "complete", ""
         self.seg_t: list[float] = []
         self.seg_y: list[NDArray[np.float64]] = []
@@ -576,7 +586,7 @@ class CommissioningRunner:
         return CheckReport(hc, tuple(sc))
 
     def _close_segment(self, segments: list[Segment], at_rest: bool) -> None:
-        if len(self.seg_y) == len(self.seg_u):  # stopped between a period's end and the next sample
+        if self.seg_u and len(self.seg_y) == len(self.seg_u):  # stopped between a period's end and the next sample
             self.seg_u.pop()
             self.seg_phase.pop()
         n = len(self.seg_u)

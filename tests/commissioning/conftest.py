@@ -1,0 +1,81 @@
+"""A simulated station over a (perturbed) plant, driven in lock step, for the commissioning tests.
+
+Fast timing for tests: 1 s input refresh (the contract's is 100 ms; nothing here depends on it),
+the plant integrated every ten 2 s PWM cycles, supervision every 10 s.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drivers.codec import encode_temperatures
+from drivers.sim import SimStation, StationModel, StationTiming
+from rtmd.commissioning.runner import CommissionSettings, ExplicitClock
+from rtmd.daemon.config import safety_settings_for
+from rtmd.model.rom import reference_rom
+from rtmd.mold import reference_mold
+from rtmd.plant.thermal import PlantSettings, ThermalPlant
+from rtmd.safety.settings import SafetySettings
+
+SUPERVISION_S = 10.0
+REFRESH_S = 1.0
+CYCLES_PER_STEP = 10
+WATCHDOG_S = 60.0
+
+
+class SwappedWiringModel(StationModel):
+    """A station whose thermocouple inputs ``a`` and ``b`` (0-based) are wired to each other's sensor."""
+
+    def __init__(self, plant: ThermalPlant, *, swap: tuple[int, int], **kw) -> None:
+        self.swap = swap
+        super().__init__(plant, **kw)
+
+    def _temperature_counts(self):  # noqa: D401 - the wiring, not the physics
+        counts = super()._temperature_counts()
+        a, b = self.swap
+        counts[[a, b]] = counts[[b, a]]
+        return counts
+
+
+@pytest.fixture(scope="session")
+def prior():
+    return reference_rom()
+
+
+@pytest.fixture(scope="session")
+def mold():
+    return reference_mold()
+
+
+def make_station(settings: PlantSettings, *, swap: tuple[int, int] | None = None):
+    """(station, model, clock) over a plant of ``settings``."""
+    plant = ThermalPlant(None, settings)
+    kw = dict(timing=StationTiming(refresh_s=REFRESH_S), plant_cycles_per_step=CYCLES_PER_STEP)
+    model = SwappedWiringModel(plant, swap=swap, **kw) if swap else StationModel(plant, **kw)
+    return SimStation(model, watchdog_timeout_s=WATCHDOG_S), model, ExplicitClock(model)
+
+
+def run_settings(budget_h: float, *, max_c: float = 185.0, **kw) -> tuple[CommissionSettings, SafetySettings]:
+    safety = safety_settings_for(SafetySettings(), SUPERVISION_S)
+    return CommissionSettings(budget_s=budget_h * 3600.0, max_c=max_c, supervision_s=SUPERVISION_S,
+                              current_window_s=safety.current_window_s, **kw), safety
+
+
+class TruthWatch:
+    """Tick listener: the hottest true temperature at any thermocouple and the duties/enable seen."""
+
+    def __init__(self, model: StationModel) -> None:
+        self.hottest_true_c = -np.inf
+        model.tick_listeners.append(self)
+
+    def __call__(self, model: StationModel) -> None:
+        self.hottest_true_c = max(self.hottest_true_c, float(np.max(model.true_temperatures())))
+
+
+def station_off(model: StationModel) -> bool:
+    """Read back from the station model itself: enable off, every duty register 0, no current."""
+    return (not model.enabled and not model.contactor_closed and not np.any(model.duty_counts)
+            and not np.any(model.current_counts))
+
+
+__all__ = ["make_station", "run_settings", "TruthWatch", "station_off", "encode_temperatures"]

@@ -1,0 +1,71 @@
+"""The commissioning run on a simulated station: wiring faults stop at step (a); stop and resume."""
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+import pytest
+
+from rtmd.commissioning.runner import REST_PERIODS, CommissioningRunner, commission
+from rtmd.plant.thermal import PlantSettings
+from tests.commissioning.conftest import TruthWatch, make_station, run_settings, station_off
+
+
+def _runner(station, clock, mold, prior, settings, safety, out, stop=None):
+    return CommissioningRunner(station=station, mold=mold, prior=prior, safety=safety, settings=settings,
+                               out_dir=out, clock=clock, stop=stop)
+
+
+def test_open_heater_stops_at_the_check(tmp_path, mold, prior):
+    station, model, clock = make_station(PlantSettings(resolution="coarse", failed_heaters=("U7",), seed=2))
+    s, safety = run_settings(4.0)
+    r = _runner(station, clock, mold, prior, s, safety, tmp_path)
+    out = asyncio.run(r.run())
+    assert out.status == "wiring fault"
+    assert "heater U7: open" in out.reason and "U8" not in out.reason
+    assert [h.heater for h in out.checks.heaters if h.fault] == ["U7"]
+    assert "| U7 | 0.50 | 1.09 | 0.00 | 0.000 | open |" in out.checks.markdown()
+    # stopped right after the current check: no pulse, no excitation
+    assert out.plant_s <= (REST_PERIODS + r.n_current_periods) * s.Ts_s
+    assert out.heaters_off["confirmed"] and station_off(model)
+
+
+def test_swapped_thermocouples_stop_at_the_check(tmp_path, mold, prior):
+    station, model, clock = make_station(PlantSettings(resolution="coarse", seed=3), swap=(1, 4))
+    s, safety = run_settings(4.0)
+    out = asyncio.run(_runner(station, clock, mold, prior, s, safety, tmp_path).run())
+    assert out.status == "wiring fault"
+    bad = {c.channel: (c.status, c.swapped_with) for c in out.checks.sensors if c.fault}
+    assert bad == {"T2": ("swapped", "T5"), "T5": ("swapped", "T2")}
+    assert not any(h.fault for h in out.checks.heaters)
+    assert out.heaters_off["confirmed"] and station_off(model)
+    assert (tmp_path / "progress.json").is_file()
+
+
+def test_stop_and_resume_completes_within_budget(tmp_path, mold, prior):
+    station, model, clock = make_station(PlantSettings(resolution="coarse", ambient_c=21.0, seed=4))
+    watch = TruthWatch(model)
+    budget_h = 2.8
+    s, safety = run_settings(budget_h, max_c=150.0)
+    stop = asyncio.Event()
+    first = _runner(station, clock, mold, prior, s, safety, tmp_path, stop)
+    t_stop = (first.n_check_periods + 6) * s.Ts_s
+    model.tick_listeners.append(lambda m: stop.set() if m.time_s >= t_stop else None)
+    out1 = asyncio.run(first.run())
+    assert out1.status == "stopped" and out1.heaters_off["confirmed"] and station_off(model)
+    model.tick_listeners.pop()
+    model.advance(1800.0)  # half an hour off: the mold cools
+    out2, result = asyncio.run(commission(station=station, mold=mold, prior=prior, safety=safety, settings=s,
+                                          out_dir=tmp_path, clock=clock, resume=True))
+    assert out2.status == "complete" and station_off(model)
+    assert len(out2.segments) == 2 and out2.segments[0].at_rest and not out2.segments[1].at_rest
+    assert out2.plant_s <= budget_h * 3600.0
+    assert out2.hottest_c <= 150.0 and watch.hottest_true_c <= 150.0
+    # the commissioned artifact loads as [model] rom_path does, with the ambient found at rest
+    from rtmd.model.rom import load_rom
+
+    rom = load_rom(result.paths["rom_json"], mold=mold, Ts_s=prior.Ts_s)
+    assert rom.extra["ambient_c"] == pytest.approx(21.0, abs=0.1)
+    assert set(rom.extra["sensor_offsets_c"]) == set(mold.sensor_ids)
+    assert (tmp_path / "report.md").read_text().count("| T14 |") >= 2
+    assert (tmp_path / "report.png").stat().st_size > 10_000
