@@ -63,7 +63,8 @@ def run_from_records(args: argparse.Namespace) -> int:
     f, v = result.fit, result.validation
     print(f"{sum(s.n_samples for s in ds.segments)} periods in {len(ds.segments)} segments from runs "
           f"{list(ds.runs)}; levels from the {ds.levels_source}")
-    print(f"ambient {f.ambient_c:.2f} C; loss x {1 + f.params.loss:.3f}; gains "
+    print(f"ambient {f.ambient_c:.2f} C; losses "
+          + ", ".join(f"{lab} x {1 + lam:.3f}" for lab, lam in zip(f.params.loss_labels, f.params.loss)) + "; gains "
           + " ".join(f"{h}={g:.3f}" for h, g in zip(mold.heater_ids, f.params.gains)))
     print(v.markdown())
     for k, p in result.paths.items():

@@ -8,10 +8,13 @@ identified on the FE plant) is the prior; the refinement fits
 - a gain factor gamma_j per heater (the heater's real power and thermal
   coupling against its rating): every input coefficient of heater j is scaled,
   b_i[:, j] <- gamma_j b_i[:, j] (i = 0..s);
-- one loss coefficient lambda scaling the ambient coupling (the free
-  response): with L = I - sum_i a_i the "leak" of Eq. ARX_eq (its static
-  gain is L^-1 sum_i b_i), a_0 <- a_0 - lambda L makes the leak (1 + lambda) L:
-  the losses scale by 1 + lambda, the conduction between the channels stays;
+- a loss coefficient lambda_g per group of channels (``rtmd commission``: one
+  per block, upper and lower, whose faces lose heat by different convection
+  laws), scaling the ambient coupling (the free response): with
+  L = I - sum_i a_i the "leak" of Eq. ARX_eq (its static gain is
+  L^-1 sum_i b_i), row i of a_0 loses lambda_g(i) times row i of L, so row i
+  of the leak becomes (1 + lambda_g(i)) times the prior's: those channels'
+  losses scale, the conduction stays;
 by least squares (``scipy.optimize.least_squares``, trust-region reflective,
 bounded) on the multi-step prediction error of every fitted channel: from
 every sample, the model runs ``horizon`` steps (default the paper's MPC
@@ -109,21 +112,35 @@ class GreyBoxParameters:
     Attributes
     ----------
     gains : (n_u,) gain factor per heater (1 = as the prior ROM).
-    loss : lambda, the losses scale by 1 + lambda.
+    loss : (n_groups,) lambda per loss group, the losses of its channels scale by 1 + lambda.
     levels_c : (n_y,) reading at zero rise per channel (ambient + offset), C; NaN where not fitted.
+    loss_groups : (n_y,) loss group of each channel. loss_labels : name of each group.
     """
 
     gains: NDArray[np.float64]
-    loss: float
+    loss: NDArray[np.float64]
     levels_c: NDArray[np.float64]
+    loss_groups: NDArray[np.int_]
+    loss_labels: tuple[str, ...] = ("all channels",)
+
+    def model(self, prior: ArxModel) -> ArxModel:
+        """The prior's ARX model with these parameters (:func:`apply_parameters`)."""
+        return apply_parameters(prior, self.gains, self.loss, self.loss_groups)
 
 
-def apply_parameters(prior: ArxModel, gains: NDArray[np.float64], loss: float) -> ArxModel:
-    """The prior ARX model with heater gains and loss coefficient applied (module docstring)."""
+def apply_parameters(prior: ArxModel, gains: NDArray[np.float64], loss: float | NDArray[np.float64],
+                     loss_groups: NDArray[np.int_] | None = None) -> ArxModel:
+    """The prior ARX model with heater gains and loss coefficient(s) applied (module docstring).
+
+    ``loss`` is one lambda, or one per loss group with ``loss_groups`` (n_y,) naming each channel's
+    group: row i of the leak scales by 1 + lambda of its group.
+    """
     a = np.array(prior.a, dtype=float, copy=True)
     b = np.asarray(prior.b, dtype=float) * np.asarray(gains, dtype=float)[None, None, :]
     leak = np.eye(prior.n_y) - a.sum(axis=0)
-    a[0] = a[0] - float(loss) * leak
+    lam = np.atleast_1d(np.asarray(loss, dtype=float))
+    groups = np.zeros(prior.n_y, dtype=int) if loss_groups is None else np.asarray(loss_groups, dtype=int)
+    a[0] = a[0] - lam[groups][:, None] * leak
     return ArxModel(a=a, b=b)
 
 
@@ -165,7 +182,7 @@ class GreyBoxFit:
 
     params: GreyBoxParameters
     gains_se: NDArray[np.float64]
-    loss_se: float
+    loss_se: NDArray[np.float64]
     levels_se_c: NDArray[np.float64]
     ambient_c: float
     ambient_se_c: float
@@ -188,7 +205,9 @@ class GreyBoxFit:
             "gains": {h: float(g) for h, g in zip(input_ids, self.params.gains)},
             "gains_se": {h: float(g) for h, g in zip(input_ids, self.gains_se)},
             "gain_prior": {h: float(g) for h, g in zip(input_ids, self.gain_prior)},
-            "loss": float(self.params.loss), "loss_se": float(self.loss_se),
+            "loss": {k: float(v) for k, v in zip(self.params.loss_labels, self.params.loss)},
+            "loss_se": {k: float(v) for k, v in zip(self.params.loss_labels, self.loss_se)},
+            "loss_groups": {output_ids[i]: self.params.loss_labels[g] for i, g in enumerate(self.params.loss_groups)},
             "ambient_c": float(self.ambient_c), "ambient_se_c": float(self.ambient_se_c),
             "ambient_source": self.ambient_source,
             "sensor_offsets_c": {output_ids[i]: float(self.offsets_c[i]) for i in fit},
@@ -258,7 +277,8 @@ def multistep_errors(model: ArxModel, seg: Segment, levels_c: NDArray[np.float64
 def fit_greybox(prior: ReducedOrderModel, segments: Sequence[Segment], *, fitted: NDArray[np.bool_],
                 levels_c: NDArray[np.float64], levels_se_c: NDArray[np.float64] | None = None,
                 gain_prior: NDArray[np.float64] | None = None, ambient_c: float | None = None,
-                horizon: int = DEFAULT_HORIZON, gain_prior_sigma: float = GAIN_PRIOR_SIGMA,
+                horizon: int = DEFAULT_HORIZON, loss_groups: NDArray[np.int_] | None = None,
+                loss_labels: Sequence[str] | None = None, gain_prior_sigma: float = GAIN_PRIOR_SIGMA,
                 loss_prior_sigma: float = LOSS_PRIOR_SIGMA, noise_k: float = 0.1) -> GreyBoxFit:
     """Least-squares grey-box fit of the heater gains and the loss coefficient on multi-step prediction error.
 
@@ -272,7 +292,9 @@ def fit_greybox(prior: ReducedOrderModel, segments: Sequence[Segment], *, fitted
     levels_se_c : their standard errors, C (default 0).
     gain_prior : (n_u,) prior centre of each gain factor (default 1; e.g. the electrical power ratio).
     ambient_c : the ambient if known (operator, config); default the median of the fitted levels.
-    horizon : prediction steps of every window (default: the MPC's horizon of the paper, 6).
+    horizon : prediction steps of every window (default: the paper's MPC horizon, 6).
+    loss_groups, loss_labels : (n_y,) loss group of each channel and the groups' names (default one
+        group: one lambda for the whole mold).
     gain_prior_sigma, loss_prior_sigma : prior standard deviations.
     noise_k : the readings' noise, K: data residuals are divided by it (priors then weigh as such).
 
@@ -294,9 +316,17 @@ def fit_greybox(prior: ReducedOrderModel, segments: Sequence[Segment], *, fitted
     fit_idx = np.flatnonzero(fitted)
     levels = np.where(fitted, np.asarray(levels_c, dtype=float), np.nan)
     sigma = max(float(noise_k), RESIDUAL_FLOOR_K)
+    groups = np.zeros(n_y, dtype=int) if loss_groups is None else np.asarray(loss_groups, dtype=int)
+    n_g = int(groups.max()) + 1
+    labels = tuple(loss_labels) if loss_labels is not None else \
+        (("all channels",) if n_g == 1 else tuple(f"group {g}" for g in range(n_g)))
+    if groups.shape != (n_y,) or len(labels) != n_g or set(groups.tolist()) != set(range(n_g)):
+        raise ValueError(f"fit_greybox: loss_groups must map the {n_y} channels onto groups 0..n-1 "
+                         f"with one label each")
+    n_p = n_u + n_g
 
     def data_residuals(theta: NDArray[np.float64]) -> NDArray[np.float64]:
-        model = apply_parameters(arx0, theta[:n_u], float(theta[n_u]))
+        model = apply_parameters(arx0, theta[:n_u], theta[n_u:n_p], groups)
         out = []
         for seg in segs:
             err = multistep_errors(model, seg, levels, horizon)[:, :, fit_idx]
@@ -304,16 +334,16 @@ def fit_greybox(prior: ReducedOrderModel, segments: Sequence[Segment], *, fitted
         return np.concatenate(out)
 
     def residuals(theta: NDArray[np.float64]) -> NDArray[np.float64]:
-        prior_r = np.concatenate([(theta[:n_u] - g0) / gain_prior_sigma, [theta[n_u] / loss_prior_sigma]])
+        prior_r = np.concatenate([(theta[:n_u] - g0) / gain_prior_sigma, theta[n_u:n_p] / loss_prior_sigma])
         return np.concatenate([data_residuals(theta) / sigma, prior_r])
 
-    theta0 = np.concatenate([np.clip(g0, GAIN_BOUNDS[0] + 1e-6, GAIN_BOUNDS[1] - 1e-6), [0.0]])
-    lo = np.concatenate([np.full(n_u, GAIN_BOUNDS[0]), [LOSS_BOUNDS[0]]])
-    hi = np.concatenate([np.full(n_u, GAIN_BOUNDS[1]), [LOSS_BOUNDS[1]]])
-    rms_before = float(np.sqrt(np.mean(data_residuals(np.concatenate([np.ones(n_u), [0.0]])) ** 2)))
+    theta0 = np.concatenate([np.clip(g0, GAIN_BOUNDS[0] + 1e-6, GAIN_BOUNDS[1] - 1e-6), np.zeros(n_g)])
+    lo = np.concatenate([np.full(n_u, GAIN_BOUNDS[0]), np.full(n_g, LOSS_BOUNDS[0])])
+    hi = np.concatenate([np.full(n_u, GAIN_BOUNDS[1]), np.full(n_g, LOSS_BOUNDS[1])])
+    rms_before = float(np.sqrt(np.mean(data_residuals(np.concatenate([np.ones(n_u), np.zeros(n_g)])) ** 2)))
     res = least_squares(residuals, theta0, bounds=(lo, hi), x_scale="jac", method="trf", max_nfev=MAX_NFEV)
     theta = res.x
-    gains, loss = theta[:n_u], float(theta[n_u])
+    gains, loss = theta[:n_u], theta[n_u:n_p]
     r_data = data_residuals(theta)
     # the windows overlap: each reading is the target of up to `horizon` windows (and in the states
     # of the next ones), so the residuals hold ~1/horizon as much independent information as their
@@ -322,7 +352,7 @@ def fit_greybox(prior: ReducedOrderModel, segments: Sequence[Segment], *, fitted
     inflate = horizon * (1.0 + rho) / (1.0 - rho)
     s2 = float(np.sum(r_data ** 2) / max(r_data.size - theta.size, 1)) * inflate
     J = res.jac
-    n_prior = n_u + 1
+    n_prior = n_p
     Jd = J[:-n_prior] * sigma  # data rows back in K per parameter unit
     Jp = J[-n_prior:]
     info = Jd.T @ Jd / s2 + Jp.T @ Jp
@@ -340,12 +370,13 @@ def fit_greybox(prior: ReducedOrderModel, segments: Sequence[Segment], *, fitted
         source = "median of the levels at rest"
     else:
         amb, amb_se, source = float(ambient_c), 0.0, "given"
-    model = apply_parameters(arx0, gains, loss)
+    model = apply_parameters(arx0, gains, loss, groups)
     ss = build_statespace(model, prior.pattern, Ts_s=prior.Ts_s, output_ids=prior.statespace.output_ids,
                           input_ids=prior.statespace.input_ids)
     check_physical(ss.A, ss.B, ss.C, output_ids=list(ss.output_ids), input_ids=list(ss.input_ids))
     return GreyBoxFit(
-        params=GreyBoxParameters(gains=gains, loss=loss, levels_c=levels), gains_se=se[:n_u], loss_se=float(se[n_u]),
+        params=GreyBoxParameters(gains=gains, loss=loss, levels_c=levels, loss_groups=groups, loss_labels=labels),
+        gains_se=se[:n_u], loss_se=se[n_u:n_p],
         levels_se_c=lse, ambient_c=amb, ambient_se_c=amb_se, ambient_source=source, offsets_c=levels - amb,
         fitted=fitted, gain_prior=g0,
         rms_train_k={"prior": rms_before, "commissioned": float(np.sqrt(np.mean(r_data ** 2))),
@@ -388,7 +419,7 @@ def commissioned_rom(prior: ReducedOrderModel, fit: GreyBoxFit, *, mold_fingerpr
     ROM's ``ambient_ref_c`` is the fitted ambient.
     """
     ids_y, ids_u = prior.statespace.output_ids, prior.statespace.input_ids
-    model = apply_parameters(prior.arx, fit.params.gains, fit.params.loss)
+    model = fit.params.model(prior.arx)
     ss = build_statespace(model, prior.pattern, Ts_s=prior.Ts_s, output_ids=ids_y, input_ids=ids_u)
     summary = fit.summary(ids_y, ids_u)
     ext = dict(extra)

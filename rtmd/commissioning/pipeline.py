@@ -28,13 +28,13 @@ from numpy.typing import NDArray
 
 from rtmd.commissioning.checks import CheckReport
 from rtmd.commissioning.data import Segment, data_digest, split_holdout
-from rtmd.commissioning.greybox import DEFAULT_HORIZON, GreyBoxFit, apply_parameters, commissioned_rom, fit_greybox
+from rtmd.commissioning.greybox import DEFAULT_HORIZON, GreyBoxFit, commissioned_rom, fit_greybox
 from rtmd.commissioning.tuning import ZoneTuning, pid_gains_per_heater, tune_zones
 from rtmd.commissioning.validation import ModelUnderTest, ValidationTable, validate_models
 from rtmd.model.rom import ReducedOrderModel
 from rtmd.mold import Mold
 
-__all__ = ["CommissionResult", "commission_from_data", "HOLDOUT_FRACTION", "ROM_NAME", "TUNINGS_FILE",
+__all__ = ["CommissionResult", "commission_from_data", "loss_groups_by_face", "HOLDOUT_FRACTION", "ROM_NAME", "TUNINGS_FILE",
            "REPORT_FILE", "FIGURE_FILE"]
 
 #: Fraction of the run held out for validation (its end).
@@ -46,6 +46,13 @@ REPORT_FILE = "report.md"
 FIGURE_FILE = "report.png"
 #: Shortest held-out piece, control periods (the lag plus a horizon).
 MIN_HELDOUT_PERIODS = 12
+
+
+def loss_groups_by_face(mold: Mold) -> tuple[NDArray[np.int_], tuple[str, ...]]:
+    """One loss group per block: each channel's group (the face its tip sits behind) and the labels."""
+    faces = [tc.face for tc in mold.thermocouples.channels]
+    labels = tuple(dict.fromkeys(faces))
+    return np.array([labels.index(f) for f in faces], dtype=int), tuple(f"{f} block" for f in labels)
 
 
 @dataclass
@@ -96,10 +103,12 @@ def commission_from_data(segments: Sequence[Segment], prior: ReducedOrderModel, 
     gain_prior = None
     if electrical_ratio is not None:
         gain_prior = np.where(np.isfinite(electrical_ratio), electrical_ratio, 1.0)
+    groups, labels = loss_groups_by_face(mold)
     fit = fit_greybox(prior, train, fitted=fitted, levels_c=levels_c, levels_se_c=levels_se_c,
-                      gain_prior=gain_prior, ambient_c=ambient_c, horizon=horizon)
+                      gain_prior=gain_prior, ambient_c=ambient_c, horizon=horizon, loss_groups=groups,
+                      loss_labels=labels)
     ids_y, ids_u = list(mold.sensor_ids), list(mold.heater_ids)
-    refined = apply_parameters(prior.arx, fit.params.gains, fit.params.loss)
+    refined = fit.params.model(prior.arx)
     models = [
         ModelUnderTest("shipped", prior.arx, np.full(len(ids_y), float(mold.ambient_c))),
         ModelUnderTest("shipped+ambient", prior.arx, np.full(len(ids_y), fit.ambient_c)),

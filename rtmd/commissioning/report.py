@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rtmd.commissioning.checks import CheckReport
-from rtmd.commissioning.greybox import apply_parameters, simulate_segment
+from rtmd.commissioning.greybox import simulate_segment
 from rtmd.model.rom import ReducedOrderModel
 from rtmd.mold import Mold
 
@@ -67,7 +67,9 @@ def render_markdown(result: "CommissionResult", *, mold: Mold, prior: ReducedOrd
               f"steps) with {fit.n_parameters} parameters, {fit.nfev} evaluations, {fit.wall_s:.1f} s; training RMS "
               f"{fit.rms_train_k['prior']:.3f} K (prior ROM) -> {fit.rms_train_k['commissioned']:.3f} K. Standard "
               f"errors inflated for residual lag-1 autocorrelation {fit.rho:.2f}.", "",
-              f"- loss coefficient lambda: {fit.params.loss:+.4f} +- {fit.loss_se:.4f} (losses x {1 + fit.params.loss:.3f})",
+              "- loss coefficients lambda: " + "; ".join(
+                  f"{lab} {lam:+.4f} +- {se:.4f} (losses x {1 + lam:.3f})"
+                  for lab, lam, se in zip(fit.params.loss_labels, fit.params.loss, fit.loss_se)),
               f"- ambient: {fit.ambient_c:.2f} +- {fit.ambient_se_c:.2f} C ({fit.ambient_source})", "",
               "| heater | gain | s.e. | prior | electrical ratio |", "|---|---|---|---|---|"]
     for j, h in enumerate(ids_u):
@@ -114,7 +116,7 @@ def plot_run(path: Path, result: "CommissionResult", *, mold: Mold, prior: Reduc
     axes[1].set_ylabel("mean duty")
     fit = result.fit
     models = {"shipped": (prior.arx, np.full(len(ids), float(mold.ambient_c))),
-              "commissioned": (apply_parameters(prior.arx, fit.params.gains, fit.params.loss), fit.params.levels_c)}
+              "commissioned": (fit.params.model(prior.arx), fit.params.levels_c)}
     for n, ch in enumerate(PLOT_CHANNELS):
         i = ids.index(ch)
         for seg in result.held:

@@ -65,13 +65,38 @@ def test_fit_recovers_known_gains_and_loss(prior):
     seg = _synthetic(prior, true_g, lam, levels)
     fit = fit_greybox(prior, [seg], fitted=np.ones(n_y, bool), levels_c=levels, noise_k=0.05)
     np.testing.assert_allclose(fit.params.gains, true_g, atol=0.02)
-    assert abs(fit.params.loss - lam) < 0.02
+    assert abs(fit.params.loss[0] - lam) < 0.02
     assert fit.ambient_c == pytest.approx(18.0)  # median of the levels: 11 of 14 unbiased
     np.testing.assert_allclose(fit.offsets_c, levels - 18.0, atol=1e-12)
     # the standard errors cover the errors (within 4 sigma), and are not absurdly small or large
     assert np.all(np.abs(fit.params.gains - true_g) <= 4 * fit.gains_se + 1e-3)
     assert np.all(fit.gains_se < 0.05)
     assert fit.rms_train_k["commissioned"] < fit.rms_train_k["prior"]
+
+
+def test_loss_per_group_scales_its_rows_of_the_leak(prior):
+    arx = prior.arx
+    groups = np.array([0] * 4 + [1] * 2 + [0] * 4 + [1] * 4)
+    m = apply_parameters(arx, np.ones(arx.n_u), np.array([0.2, -0.1]), groups)
+    leak0 = np.eye(arx.n_y) - arx.a.sum(axis=0)
+    scale = np.where(groups == 0, 1.2, 0.9)
+    np.testing.assert_allclose(np.eye(arx.n_y) - m.a.sum(axis=0), scale[:, None] * leak0, atol=1e-12)
+
+
+def test_fit_recovers_two_loss_groups(prior):
+    n_u, n_y = prior.arx.n_u, prior.arx.n_y
+    groups = np.array([0] * 4 + [1] * 2 + [0] * 4 + [1] * 4)
+    true_loss = np.array([-0.15, 0.1])
+    m = apply_parameters(prior.arx, np.ones(n_u), true_loss, groups)
+    seg = _synthetic(prior, np.ones(n_u), 0.0, np.full(n_y, 19.0))
+    L = m.lag
+    y = m.simulate(np.zeros((L + 1, n_y)), np.vstack([np.zeros((L, n_u)), seg.duties]))[L:] + 19.0
+    seg = Segment(seg.t_s, y + np.random.default_rng(2).normal(0, 0.05, y.shape), seg.duties, at_rest=True)
+    fit = fit_greybox(prior, [seg], fitted=np.ones(n_y, bool), levels_c=np.full(n_y, 19.0), loss_groups=groups,
+                      loss_labels=("upper block", "lower block"), noise_k=0.05)
+    np.testing.assert_allclose(fit.params.loss, true_loss, atol=0.02)
+    assert fit.summary(list(prior.statespace.output_ids), list(prior.statespace.input_ids))["loss_groups"]["T5"] \
+        == "lower block"
 
 
 def test_prior_holds_an_unexcited_heater(prior):
@@ -121,4 +146,4 @@ def test_commissioned_rom_loads_with_offsets_and_ambient(prior, tmp_path):
     assert back.extra["ambient_c"] == pytest.approx(18.0)
     assert back.ambient_ref_c == pytest.approx(18.0)
     assert back.perturbation_labels == prior.perturbation_labels
-    np.testing.assert_allclose(back.arx.b, apply_parameters(prior.arx, fit.params.gains, fit.params.loss).b)
+    np.testing.assert_allclose(back.arx.b, fit.params.model(prior.arx).b)
