@@ -272,6 +272,15 @@ class CommissioningRunner:
         self._last_read_ok: float | None = None
         self._last_sup_t = -math.inf
         self.last_snapshot: InputSnapshot | None = None
+        self.watchdog_reset_at_start = False
+        # refuse a budget that cannot hold the check and an excitation before touching the mold
+        ambient = settings.ambient_c if settings.ambient_c is not None else float(mold.ambient_c)
+        left = settings.budget_s - self.n_check_periods * settings.Ts_s
+        try:
+            plan_excitation(budget_s=left, ambient_c=ambient, max_c=settings.max_c, Ts_s=settings.Ts_s)
+        except ValueError as err:
+            raise ValueError(f"--budget-h {settings.budget_s / HOUR_S:g} / --max-c {settings.max_c:g}: the check "
+                             f"takes {self.n_check_periods * settings.Ts_s / HOUR_S:.2f} h; {err}") from None
 
     # ------------------------------------------------------------------ plan
     @property

@@ -69,3 +69,14 @@ def test_stop_and_resume_completes_within_budget(tmp_path, mold, prior):
     assert set(rom.extra["sensor_offsets_c"]) == set(mold.sensor_ids)
     assert (tmp_path / "report.md").read_text().count("| T14 |") >= 2
     assert (tmp_path / "report.png").stat().st_size > 10_000
+
+
+def test_bad_budget_or_max_c_refused_before_touching_the_mold(tmp_path, mold, prior):
+    station, model, clock = make_station(PlantSettings(resolution="coarse"))
+    s, safety = run_settings(1.0)
+    with pytest.raises(ValueError, match="--budget-h 1: the check takes"):
+        _runner(station, clock, mold, prior, s, safety, tmp_path)
+    s, safety = run_settings(6.0, max_c=230.0)
+    with pytest.raises(ValueError, match="overtemp_limit_c = 220"):
+        _runner(station, clock, mold, prior, s, safety, tmp_path)
+    assert not station.connected and not model.enabled
