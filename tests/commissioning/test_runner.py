@@ -74,7 +74,7 @@ def test_stop_and_resume_completes_within_budget(tmp_path, mold, prior):
 def test_bad_budget_or_max_c_refused_before_touching_the_mold(tmp_path, mold, prior):
     station, model, clock = make_station(PlantSettings(resolution="coarse"))
     s, safety = run_settings(1.0)
-    with pytest.raises(ValueError, match="--budget-h 1: the check takes"):
+    with pytest.raises(ValueError, match="--budget-h 1 / --max-c 185: the check takes 1.56 h"):
         _runner(station, clock, mold, prior, s, safety, tmp_path)
     s, safety = run_settings(6.0, max_c=230.0)
     with pytest.raises(ValueError, match="overtemp_limit_c = 220"):
