@@ -21,7 +21,7 @@ The plan, in control periods of Ts:
 ==========  =====================================================================
 rest        :data:`REST_PERIODS`, heaters off: channel status and levels
 currents    each heater alone at the check duty for one check window
-pulses      each heater alone at full duty for one period, in order
+pulses      each heater alone at full duty for one period (faces in turn)
 tail        :data:`TAIL_PERIODS` periods off
 excitation  the profile of :func:`~rtmd.commissioning.excitation.plan_excitation`
 ==========  =====================================================================
@@ -284,6 +284,23 @@ class CommissioningRunner:
 
     # ------------------------------------------------------------------ plan
     @property
+    def pulse_order(self) -> list[int]:
+        """Heaters in pulse order: round robin over upper cartridges, lower cartridges and belts.
+
+        Consecutive pulses heat different faces, so no group of sensors sees several in a row (the
+        safety layer's runaway check compares the median control-sensor rise with the lumped mold's).
+        """
+        groups: dict[str, list[int]] = {}
+        for j, h in enumerate(self.mold.heaters):
+            key = h.kind if h.kind != "cartridge" else ("upper" if (h.z_mm or 0.0) > 0 else "lower")
+            groups.setdefault(key, []).append(j)
+        lists = list(groups.values())
+        order: list[int] = []
+        for i in range(max(len(g) for g in lists)):
+            order += [g[i] for g in lists if i < len(g)]
+        return order
+
+    @property
     def n_current_periods(self) -> int:
         """Control periods of the current check."""
         return int(math.ceil(self.n_u * self.s.check_window_s / self.s.Ts_s))
@@ -316,7 +333,7 @@ class CommissioningRunner:
             if j < self.n_u:
                 u[j] = CURRENT_CHECK_DUTY
         elif ph == "pulses":
-            u[k - REST_PERIODS - self.n_current_periods] = 1.0
+            u[self.pulse_order[k - REST_PERIODS - self.n_current_periods]] = 1.0
         return u
 
     # ------------------------------------------------------------------ station I/O
@@ -501,8 +518,10 @@ class CommissioningRunner:
                     u_period = controller.next_duties(mean_ctrl)
                 else:
                     u_period = None
-                if phase == "pulses" and math.isnan(pulse_start[k - REST_PERIODS - self.n_current_periods]):
-                    pulse_start[k - REST_PERIODS - self.n_current_periods] = t_k
+                if phase == "pulses":
+                    j = self.pulse_order[k - REST_PERIODS - self.n_current_periods]
+                    if math.isnan(pulse_start[j]):
+                        pulse_start[j] = t_k
                 # ---- the period's ticks
                 integral = np.zeros(self.n_u)
                 t = t_k

@@ -47,17 +47,20 @@ def mold():
     return reference_mold()
 
 
-def make_station(settings: PlantSettings, *, swap: tuple[int, int] | None = None):
+def make_station(settings: PlantSettings, *, swap: tuple[int, int] | None = None,
+                 cycles_per_step: int = CYCLES_PER_STEP, refresh_s: float = REFRESH_S):
     """(station, model, clock) over a plant of ``settings``."""
     plant = ThermalPlant(None, settings)
-    kw = dict(timing=StationTiming(refresh_s=REFRESH_S), plant_cycles_per_step=CYCLES_PER_STEP)
+    timing = StationTiming(refresh_s=refresh_s, heartbeat_period_s=max(1.0, refresh_s))
+    kw = dict(timing=timing, plant_cycles_per_step=cycles_per_step)
     model = SwappedWiringModel(plant, swap=swap, **kw) if swap else StationModel(plant, **kw)
     return SimStation(model, watchdog_timeout_s=WATCHDOG_S), model, ExplicitClock(model)
 
 
-def run_settings(budget_h: float, *, max_c: float = 185.0, **kw) -> tuple[CommissionSettings, SafetySettings]:
-    safety = safety_settings_for(SafetySettings(), SUPERVISION_S)
-    return CommissionSettings(budget_s=budget_h * 3600.0, max_c=max_c, supervision_s=SUPERVISION_S,
+def run_settings(budget_h: float, *, max_c: float = 185.0, supervision_s: float = SUPERVISION_S,
+                 **kw) -> tuple[CommissionSettings, SafetySettings]:
+    safety = safety_settings_for(SafetySettings(), supervision_s)
+    return CommissionSettings(budget_s=budget_h * 3600.0, max_c=max_c, supervision_s=supervision_s,
                               current_window_s=safety.current_window_s, **kw), safety
 
 

@@ -43,16 +43,20 @@ def test_swapped_thermocouples_stop_at_the_check(tmp_path, mold, prior):
 
 
 def test_stop_and_resume_completes_within_budget(tmp_path, mold, prior):
-    station, model, clock = make_station(PlantSettings(resolution="coarse", ambient_c=21.0, seed=4))
+    # plant integrated every 50 s, inputs refreshed every 2 s, supervision every 20 s: this test is
+    # about the run (stop, heaters off, resume), not the physics
+    station, model, clock = make_station(PlantSettings(resolution="coarse", ambient_c=21.0, seed=4),
+                                         cycles_per_step=25, refresh_s=2.0)
     watch = TruthWatch(model)
     budget_h = 2.8
-    s, safety = run_settings(budget_h, max_c=150.0)
+    s, safety = run_settings(budget_h, max_c=150.0, supervision_s=20.0)
     stop = asyncio.Event()
     first = _runner(station, clock, mold, prior, s, safety, tmp_path, stop)
     t_stop = (first.n_check_periods + 6) * s.Ts_s
     model.tick_listeners.append(lambda m: stop.set() if m.time_s >= t_stop else None)
     out1 = asyncio.run(first.run())
-    assert out1.status == "stopped" and out1.heaters_off["confirmed"] and station_off(model)
+    assert out1.status == "stopped", out1.reason
+    assert out1.heaters_off["confirmed"] and station_off(model)
     model.tick_listeners.pop()
     model.advance(1800.0)  # half an hour off: the mold cools
     out2, result = asyncio.run(commission(station=station, mold=mold, prior=prior, safety=safety, settings=s,
@@ -80,3 +84,32 @@ def test_bad_budget_or_max_c_refused_before_touching_the_mold(tmp_path, mold, pr
     with pytest.raises(ValueError, match="overtemp_limit_c = 220"):
         _runner(station, clock, mold, prior, s, safety, tmp_path)
     assert not station.connected and not model.enabled
+
+
+@pytest.mark.slow
+def test_twelve_hour_commissioning_of_a_perturbed_mold(tmp_path, mold, prior):
+    """The brief's plant: k = 33, offsets on three control sensors, U3 10 % weak, ambient 18 C; 12 h budget."""
+    offsets = (0.3, 0.0, -0.4, 0.0, 0.35) + (0.0,) * 9
+    power = tuple(0.9 if h == "U3" else 1.0 for h in mold.heater_ids)
+    station, model, clock = make_station(PlantSettings(resolution="test", steel_conductivity_w_mk=33.0,
+                                                       ambient_c=18.0, sensor_offsets_c=offsets,
+                                                       heater_power_scale=power, seed=5))
+    watch = TruthWatch(model)
+    s, safety = run_settings(12.0)
+    out, result = asyncio.run(commission(station=station, mold=mold, prior=prior, safety=safety, settings=s,
+                                         out_dir=tmp_path, clock=clock))
+    assert out.status == "complete"
+    assert out.plant_s <= 12 * 3600.0
+    assert out.hottest_c <= 185.0 and watch.hottest_true_c <= 185.0
+    assert out.heaters_off["confirmed"] and station_off(model)
+    f = result.fit
+    np.testing.assert_allclose(f.offsets_c, offsets, atol=0.1)
+    assert abs(f.ambient_c - 18.0) < 0.5
+    # the current check measures every heater's power (P = V I): the weak one within 1 %
+    np.testing.assert_allclose(out.electrical_ratio, power, atol=0.01)
+    # the thermal fit finds it too, within a few %
+    assert f.params.gains[2] == pytest.approx(0.9, abs=0.03)
+    v = result.validation
+    assert v.models[0] == "shipped" and v.models[-1] == "commissioned"
+    assert v.free_run_overall_k[-1] < v.free_run_overall_k[0]
+    assert v.one_step_overall_k[-1] < v.one_step_overall_k[0]
