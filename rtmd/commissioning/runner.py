@@ -194,7 +194,8 @@ class RunOutcome:
 
     Attributes
     ----------
-    status : "complete", "stopped", "tripped", "wiring fault" or "bus lost".
+    status : "complete", "stopped", "tripped", "wiring fault", "bus lost" ("failed" is only saved in
+        the progress file: the error propagates).
     reason : why it ended (trip messages, stop reason, the wiring faults).
     segments : the Ts data gathered (all segments of the run, resumed ones included).
     checks : the check tables (None if the check did not finish).
@@ -437,7 +438,8 @@ class CommissioningRunner:
         self.watchdog_reset_at_start = bool(first.watchdog_tripped)
         if first.watchdog_tripped:
             await self.station.reset_watchdog()
-        status, reason = "complete", ""
+        # until the run completes or stops on purpose, an exception is a failure (heaters off all the same)
+        status, reason = "failed", "unexpected error"
         self.seg_t: list[float] = []
         self.seg_y: list[NDArray[np.float64]] = []
         self.seg_u: list[NDArray[np.float64]] = []
@@ -499,6 +501,7 @@ class CommissioningRunner:
                     await self.clock.sleep_until(t_next)
                     self.seg_t.append(t_next)
                     self.seg_y.append(_readings(await self._tick(t_next, None)))
+                    status, reason = "complete", ""
                     break
                 # ---- sample at the start of period k
                 t_k = t_next
@@ -569,6 +572,9 @@ class CommissioningRunner:
                         raise _Stop("wiring fault", "; ".join(checks.faults()))
         except _Stop as stop:
             status, reason = stop.status, stop.reason
+        except BaseException as err:  # a bug or a station error: heaters off below, then it propagates
+            status, reason = "failed", f"{type(err).__name__}: {err}"
+            raise
         finally:
             off = await self.heaters_off_confirmed()
             self._close_segment(segments, at_rest)
