@@ -126,16 +126,17 @@ def markdown(rows: list[dict], *, budget_h: float, resolution: str, command: str
              f"max-c {MAX_C:g} C). The FE-derived prior is the shipped ROM (identified on the nominal-convection "
              "plant at `test` resolution); every plant here has the variable convection laws.", "",
              "## Recovered parameters", "",
-             "| plant | ambient C (true) | max offset error C | weakened heater gain (true power) | "
-             "gain / nominal's, worst heater | losses x (upper, lower) |", "|---|---|---|---|---|---|"]
+             "| plant | ambient C (true) | max offset error C | weakened heater: thermal gain, electrical ratio "
+             "(true power) | gain / nominal's - true power, worst heater | losses x (upper, lower) |",
+             "|---|---|---|---|---|---|"]
     for r in rows:
         if "gains" not in r:
             lines.append(f"| {r['plant'].label} | {r['status']}: {r.get('reason', '')} | | | | |")
             continue
         p = r["plant"]
         weak = [j for j, h in enumerate(ids_u) if h in p.power]
-        wtxt = ", ".join(f"{ids_u[j]} {r['gains'][j]:.3f} +- {r['gains_se'][j]:.3f} ({r['true_power'][j]:.2f})"
-                         for j in weak) or "-"
+        wtxt = ", ".join(f"{ids_u[j]} {r['gains'][j]:.3f} +- {r['gains_se'][j]:.3f}, {r['electrical'][j]:.3f} "
+                         f"({r['true_power'][j]:.2f})" for j in weak) or "-"
         ratio = r["gains"] / nominal["gains"] - r["true_power"]
         jw = int(np.argmax(np.abs(ratio)))
         rtxt = "-" if r is nominal else f"{ids_u[jw]} {ratio[jw]:+.3f}"
