@@ -448,7 +448,10 @@ class CommissioningRunner:
         levels = None if state.get("levels_c") is None else np.array(state["levels_c"], dtype=float)
         levels_se = None if state.get("levels_se_c") is None else np.array(state["levels_se_c"], dtype=float)
         elec = None if state.get("electrical_ratio") is None else np.array(state["electrical_ratio"], dtype=float)
-        at_rest = k == 0
+        # a check restarted by a resume runs on a mold that is no longer at rest: the levels measured
+        # at the first attempt's rest (same mold, same sensors) are kept, and the segment is not at rest
+        keep_levels = resume and levels is not None
+        at_rest = k == 0 and not keep_levels
         controller: ExcitationController | None = None
         if "design" in state and k >= self.n_check_periods:
             controller = ExcitationController.build(_design_from(state["design"]), start_c=state["excitation_start_c"],
@@ -550,7 +553,8 @@ class CommissioningRunner:
                 k += 1
                 # ---- end-of-phase checks
                 if phase == "rest" and self.phase_of(k) != "rest":
-                    levels, levels_se = levels_at_rest(np.asarray(rest_reads))
+                    if not keep_levels:
+                        levels, levels_se = levels_at_rest(np.asarray(rest_reads))
                 if phase == "currents" and self.phase_of(k) != "currents":
                     means = np.array([np.mean(currents[j], axis=0)[j] if j in currents else math.nan
                                       for j in range(self.n_u)])

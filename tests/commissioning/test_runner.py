@@ -113,3 +113,25 @@ def test_twelve_hour_commissioning_of_a_perturbed_mold(tmp_path, mold, prior):
     assert v.models[0] == "shipped" and v.models[-1] == "commissioned"
     assert v.free_run_overall_k[-1] < v.free_run_overall_k[0]
     assert v.one_step_overall_k[-1] < v.one_step_overall_k[0]
+
+
+@pytest.mark.slow
+def test_stop_during_the_check_restarts_it_with_the_first_rest_levels(tmp_path, mold, prior):
+    station, model, clock = make_station(PlantSettings(resolution="coarse", ambient_c=20.0, seed=6,
+                                                       sensor_offsets_c=(0.4,) + (0.0,) * 13),
+                                         cycles_per_step=25, refresh_s=2.0)
+    s, safety = run_settings(2.8, max_c=150.0, supervision_s=20.0)
+    stop = asyncio.Event()
+    first = _runner(station, clock, mold, prior, s, safety, tmp_path, stop)
+    t_stop = (REST_PERIODS + first.n_current_periods + 4) * s.Ts_s  # during the pulses
+    model.tick_listeners.append(lambda m: stop.set() if m.time_s >= t_stop else None)
+    out1 = asyncio.run(first.run())
+    assert out1.status == "stopped" and out1.checks is None and station_off(model)
+    model.tick_listeners.pop()
+    model.advance(600.0)
+    out2 = asyncio.run(_runner(station, clock, mold, prior, s, safety, tmp_path).run(resume=True))
+    assert out2.status == "complete", out2.reason
+    np.testing.assert_array_equal(out2.levels_c, out1.levels_c)  # the first attempt's rest
+    assert len(out2.segments) == 1 and not out2.segments[0].at_rest
+    assert out2.segments[0].phase[:REST_PERIODS] == ("rest",) * REST_PERIODS
+    assert out2.levels_c[0] - np.median(out2.levels_c) == pytest.approx(0.4, abs=0.05)
