@@ -400,15 +400,18 @@ class CommissioningRunner:
                 "max_current_a": max_i, "write_errors": errors}
 
     # ------------------------------------------------------------------ progress
-    def _save(self, state: dict, segments: list[Segment], fine: dict[str, list]) -> None:
+    def _save(self, state_text: str, segments: list[Segment], fine_t: NDArray[np.float64],
+              fine_y: NDArray[np.float64]) -> None:
+        """Write the progress files (runs in a worker thread: an fsync must not stall the event loop,
+        where a simulated station's clock and the supervision run)."""
         self.out.mkdir(parents=True, exist_ok=True)
         save_segments(self.out / DATA_FILE, segments)
         tmp = self.out / (FINE_FILE + f".tmp{os.getpid()}.npz")
-        np.savez(tmp, t_s=np.asarray(fine["t"], float), readings_c=np.asarray(fine["y"], float).reshape(-1, len(self.ids_y)))
+        np.savez(tmp, t_s=fine_t, readings_c=fine_y)
         os.replace(tmp, self.out / FINE_FILE)
         p = self.out / PROGRESS_FILE
         tmp_json = p.with_name(p.name + f".tmp{os.getpid()}")
-        tmp_json.write_text(json.dumps(state, indent=1, sort_keys=True))
+        tmp_json.write_text(state_text)
         os.replace(tmp_json, p)
 
     def _base_state(self) -> dict:
@@ -515,7 +518,8 @@ class CommissioningRunner:
                 self.seg_t.append(t_k)
                 self.seg_y.append(y)
                 if len(self.seg_t) > 1:
-                    self._save_progress(state, segments, fine, k, at_rest, controller, checks, levels, levels_se, elec)
+                    await self._save_progress(state, segments, fine, k, at_rest, controller, checks, levels,
+                                              levels_se, elec)
                 if phase == "excitation":
                     assert controller is not None
                     mean_ctrl = float(np.nanmean(y[self.ctrl])) if np.any(np.isfinite(y[self.ctrl])) else math.nan
@@ -583,7 +587,7 @@ class CommissioningRunner:
             off = await self.heaters_off_confirmed()
             self._close_segment(segments, at_rest)
             state["status"] = status
-            self._save_progress(state, segments, fine, k, at_rest, controller, checks, levels, levels_se, elec,
+            await self._save_progress(state, segments, fine, k, at_rest, controller, checks, levels, levels_se, elec,
                                 closed=True)
             try:
                 await self.station.close()
@@ -636,7 +640,7 @@ class CommissioningRunner:
             segments.append(seg)
         self.seg_t, self.seg_y, self.seg_u, self.seg_phase = [], [], [], []
 
-    def _save_progress(self, state: dict, segments: list[Segment], fine: dict[str, list], k: int, at_rest: bool,
+    async def _save_progress(self, state: dict, segments: list[Segment], fine: dict[str, list], k: int, at_rest: bool,
                        controller: ExcitationController | None, checks: CheckReport | None,
                        levels: NDArray[np.float64] | None, levels_se: NDArray[np.float64] | None,
                        elec: NDArray[np.float64] | None, *, closed: bool = False) -> None:
@@ -654,7 +658,11 @@ class CommissioningRunner:
                       "electrical_ratio": None if elec is None else _list(elec),
                       "hottest_c": self.guard.hottest_c if math.isfinite(self.guard.hottest_c) else None,
                       "guard_cuts": self.guard.cuts})
-        self._save(state, segments + open_seg, fine)
+        # snapshot here (the loop appends to the lists), write in a worker thread
+        text = json.dumps(state, indent=1, sort_keys=True)
+        fine_t = np.asarray(fine["t"], float)
+        fine_y = np.asarray(fine["y"], float).reshape(-1, len(self.ids_y))
+        await asyncio.to_thread(self._save, text, list(segments) + open_seg, fine_t, fine_y)
 
     def _load_progress(self) -> tuple[dict, list[Segment], dict[str, list]]:
         p = self.out / PROGRESS_FILE

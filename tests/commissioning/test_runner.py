@@ -69,6 +69,11 @@ def test_stop_and_resume_completes_within_budget(tmp_path, mold, prior):
     from rtmd.model.rom import load_rom
 
     rom = load_rom(result.paths["rom_json"], mold=mold, Ts_s=prior.Ts_s)
+    from rtmd.daemon.config import parse_config
+    from rtmd.daemon.service import build_components
+
+    comp = build_components(parse_config({"model": {"rom_path": str(result.paths["rom_json"])}}))
+    assert comp.rom.extra["ambient_c"] == rom.extra["ambient_c"]  # the daemon takes it, controller and all
     assert rom.extra["ambient_c"] == pytest.approx(21.0, abs=0.1)
     assert set(rom.extra["sensor_offsets_c"]) == set(mold.sensor_ids)
     assert (tmp_path / "report.md").read_text().count("| T14 |") >= 2
