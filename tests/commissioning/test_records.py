@@ -18,7 +18,7 @@ OFFSETS = {0: 0.3, 2: -0.4, 4: 0.35}
 TRUE_GAINS = {2: 0.9}
 
 
-def _record(path, n_runs=2, n=110, gap_at=None):
+def _record(path, n_runs=2, n=110, gap_at=None, fitted=14):
     """Runs whose readings are the ROM with known gains and offsets under random duties, from rest."""
     rom = reference_rom()
     mold = reference_mold()
@@ -45,6 +45,7 @@ def _record(path, n_runs=2, n=110, gap_at=None):
             y = m.simulate(last_y, np.vstack([last_u, u]))[L:]
         last_y, last_u = y[-L - 1:], u[-L:]
         readings = y + lv + rng.normal(0, 0.05, y.shape)
+        readings[:, fitted:] = np.nan  # molding: the auxiliary thermocouples are not fitted
         t0 = run * (n + 1) * rom.Ts_s
         for k in range(n):
             t = t0 + k * rom.Ts_s + (rom.Ts_s if gap_at is not None and k >= gap_at else 0.0)
@@ -91,3 +92,17 @@ def test_identify_from_records_bad_run_is_a_user_error(tmp_path, capsys):
     _record(db, n_runs=1, n=20)
     assert main(["identify", "--from-records", "9", "--records", str(db), "--out", str(tmp_path / "o")]) == 2
     assert "no run 9" in capsys.readouterr().err
+
+
+def test_identify_from_records_with_only_the_control_sensors(tmp_path):
+    db = tmp_path / "r.sqlite"
+    _record(db, n_runs=1, n=140, fitted=6)
+    out = tmp_path / "out"
+    assert main(["identify", "--from-records", "-1", "--records", str(db), "--out", str(out)]) == 0
+    rom = load_rom(out / "commissioned_rom", mold=reference_mold(), Ts_s=200.0)
+    assert sorted(rom.extra["sensor_offsets_c"]) == sorted(f"T{i}" for i in range(1, 7))
+    assert rom.extra["sensor_offsets_c"]["T3"] == pytest.approx(-0.4, abs=0.15)
+    val = rom.metrics["commissioning"]["validation"]
+    assert val["channels"] == [f"T{i}" for i in range(1, 7)]
+    # the unread channels enter the ARX state as their neighbours' mean rise: the fit still beats the prior
+    assert val["one_step_overall_k"][-1] < val["one_step_overall_k"][0]
