@@ -29,7 +29,12 @@ channel's dominant heater (largest predicted rise) until its reading has risen
 by :data:`DELAY_RISE_K`, from the readings of every supervision tick.
 
 Heater outputs wired to another heater are not told apart by the currents (the
-current is measured at the output); the thermal test does not name them either.
+current is measured at the output); :func:`check_heater_outputs` names them from
+the pulse test: for each output, the ROM's prediction with that output's pulse
+given to each heater in turn, against the measured rises, and the best
+assignment of outputs to heaters. Heaters that no thermocouple sees apart (the
+mirror images of each other through the sensors' positions) may not be told
+apart; the residual ratio must be clear.
 
 Units: C, K, A, W, s, duty 0..1.
 """
@@ -51,6 +56,7 @@ __all__ = [
     "CheckReport",
     "check_heater_currents",
     "check_sensors",
+    "check_heater_outputs",
     "predicted_pulse_rises",
     "CURRENT_CHECK_DUTY",
     "CURRENT_OPEN_FRACTION",
@@ -72,6 +78,8 @@ CURRENT_RATIO_TOLERANCE = 0.2
 SWAP_RESIDUAL_RATIO = 0.5
 #: A channel must answer when the ROM predicts a peak rise above this in the pulse test, K.
 MIN_PREDICTED_RISE_K = 1.0
+#: An output's pulse is judged over the samples from its end to this many periods later.
+HEATER_WINDOW_PERIODS = 2
 #: Below this gain (measured over predicted rise) a channel does not answer.
 MIN_RESPONSE_GAIN = 0.3
 #: The delay is measured to this rise above the reading at the start of the dominant pulse, K
@@ -88,12 +96,13 @@ class HeaterCheck:
     expected_a: float
     measured_a: float
     ratio: float
-    status: str  # "ok", "open", "off rating"
+    status: str  # "ok", "open", "off rating", "swapped"
+    drives: str = ""  # the heater this output heats, by the pulse test ("" = not judged)
 
     @property
     def fault(self) -> bool:
         """Whether this is a wiring fault that stops commissioning."""
-        return self.status == "open"
+        return self.status in ("open", "swapped")
 
 
 @dataclass(frozen=True)
@@ -124,7 +133,8 @@ class CheckReport:
 
     def faults(self) -> list[str]:
         """One line per wiring fault (empty: the mold may be commissioned)."""
-        out = [f"heater {h.heater}: {h.status} (current {h.measured_a:.2f} A, expected {h.expected_a:.2f} A)"
+        out = [f"heater {h.heater}: open (current {h.measured_a:.2f} A, expected {h.expected_a:.2f} A)"
+               if h.status == "open" else f"heater output {h.heater}: swapped, heats {h.drives}"
                for h in self.heaters if h.fault]
         for s in self.sensors:
             if s.fault:
@@ -134,10 +144,11 @@ class CheckReport:
 
     def markdown(self) -> str:
         """The two tables as markdown."""
-        lines = ["| heater | duty | expected A | measured A | ratio | status |", "|---|---|---|---|---|---|"]
+        lines = ["| heater | duty | expected A | measured A | ratio | heats (pulse test) | status |",
+                 "|---|---|---|---|---|---|---|"]
         for h in self.heaters:
             lines.append(f"| {h.heater} | {h.duty:.2f} | {h.expected_a:.2f} | {h.measured_a:.2f} | "
-                         f"{_f(h.ratio, 3)} | {h.status} |")
+                         f"{_f(h.ratio, 3)} | {h.drives or '-'} | {h.status} |")
         lines += ["", "| channel | status | level C | gain | delay s | residual K | dominant heater |",
                   "|---|---|---|---|---|---|---|"]
         for s in self.sensors:
@@ -193,6 +204,49 @@ def predicted_pulse_rises(model: ArxModel, duties: NDArray[np.float64]) -> tuple
         uj[:, j] = u[:, j]
         own[j] = model.simulate(np.zeros((L + 1, model.n_y)), uj)[L:]
     return total, own
+
+
+def check_heater_outputs(model: ArxModel, *, heaters: Sequence[HeaterCheck], answering: NDArray[np.bool_],
+                         levels_c: NDArray[np.float64], readings_c: NDArray[np.float64],
+                         duties: NDArray[np.float64]) -> list[HeaterCheck]:
+    """Which heater each output heats, from the pulse test (the heater checks with ``drives`` set).
+
+    For output j, the ROM's prediction of the test with j's own contribution replaced by heater
+    k's response to j's duties is compared with the measured rises of the answering channels
+    over the :data:`HEATER_WINDOW_PERIODS` + 1 samples after j's full-duty pulse (RMS residual r_jk); the assignment of outputs to heaters with the smallest total
+    residual (``linear_sum_assignment``) names outputs wired to another heater: j heats k when the
+    assignment says so and r_jk < :data:`SWAP_RESIDUAL_RATIO` x r_jj. Open outputs are not judged.
+    """
+    u = np.asarray(duties, dtype=float)
+    n_u = u.shape[1]
+    L = model.lag
+    total, own = predicted_pulse_rises(model, u)
+    ch = np.flatnonzero(np.asarray(answering, dtype=bool))
+    measured = (np.asarray(readings_c, dtype=float) - np.asarray(levels_c, dtype=float))[:, ch]
+    judged = [j for j in range(n_u) if heaters[j].status != "open" and np.any(u[:, j] >= 1.0)]
+    resid = np.full((n_u, n_u), 1e9)
+    for j in judged:
+        p0 = int(np.flatnonzero(u[:, j] >= 1.0)[0])  # the pulse (full duty) of output j
+        win = slice(p0 + 1, min(p0 + 2 + HEATER_WINDOW_PERIODS, u.shape[0] + 1))
+        rest = total - own[j]
+        for k in judged:
+            uk = np.zeros((L + u.shape[0], n_u))
+            uk[L:, k] = u[:, j]
+            resp = model.simulate(np.zeros((L + 1, model.n_y)), uk)[L:]
+            resid[j, k] = float(np.sqrt(np.mean((measured[win] - (rest + resp)[win][:, ch]) ** 2)))
+    out = list(heaters)
+    if not judged or ch.size == 0:
+        return out
+    rows, cols = linear_sum_assignment(resid[np.ix_(judged, judged)])
+    for r_, c_ in zip(rows, cols):
+        j, k = judged[r_], judged[c_]
+        h = out[j]
+        if k != j and resid[j, k] < SWAP_RESIDUAL_RATIO * resid[j, j]:
+            out[j] = HeaterCheck(h.heater, h.duty, h.expected_a, h.measured_a, h.ratio, "swapped",
+                                 drives=heaters[k].heater)
+        else:
+            out[j] = HeaterCheck(h.heater, h.duty, h.expected_a, h.measured_a, h.ratio, h.status, drives=h.heater)
+    return out
 
 
 def check_sensors(model: ArxModel, *, channel_ids: Sequence[str], heater_ids: Sequence[str],

@@ -53,6 +53,7 @@ from rtmd.commissioning.checks import (
     CURRENT_CHECK_DUTY,
     CheckReport,
     check_heater_currents,
+    check_heater_outputs,
     check_sensors,
 )
 from rtmd.commissioning.data import Segment, load_segments, save_segments
@@ -625,6 +626,9 @@ class CommissioningRunner:
                            duties=u, pulse_start_s=pulse_start, fine_t_s=np.asarray(fine["t"][fine0:]),
                            fine_readings_c=np.asarray(fine["y"][fine0:]).reshape(-1, len(self.ids_y)),
                            unfitted=self.s.unfitted)
+        answering = np.array([c.status in ("ok", "swapped", "no response") for c in sc])
+        hc = tuple(check_heater_outputs(self.prior.arx, heaters=hc, answering=answering, levels_c=levels,
+                                        readings_c=y, duties=u))
         return CheckReport(hc, tuple(sc))
 
     def _close_segment(self, segments: list[Segment], at_rest: bool) -> None:

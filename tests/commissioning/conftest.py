@@ -37,6 +37,22 @@ class SwappedWiringModel(StationModel):
         return counts
 
 
+class SwappedOutputsModel(StationModel):
+    """A station whose heater outputs ``a`` and ``b`` (0-based) are wired to each other's heater.
+
+    The load currents are measured at the outputs (they stay where they are: both heaters have
+    the same rating here); the plant gets the duties on the heaters they are wired to.
+    """
+
+    def __init__(self, plant: ThermalPlant, *, swap_outputs: tuple[int, int], **kw) -> None:
+        a, b = swap_outputs
+        perm = np.arange(plant.n_heaters)
+        perm[[a, b]] = [b, a]
+        step = plant.step
+        plant.step = lambda u, dt: step(np.asarray(u)[perm], dt)  # type: ignore[method-assign]
+        super().__init__(plant, **kw)
+
+
 @pytest.fixture(scope="session")
 def prior():
     return reference_rom()
@@ -48,12 +64,18 @@ def mold():
 
 
 def make_station(settings: PlantSettings, *, swap: tuple[int, int] | None = None,
-                 cycles_per_step: int = CYCLES_PER_STEP, refresh_s: float = REFRESH_S):
+                 swap_outputs: tuple[int, int] | None = None, cycles_per_step: int = CYCLES_PER_STEP,
+                 refresh_s: float = REFRESH_S):
     """(station, model, clock) over a plant of ``settings``."""
     plant = ThermalPlant(None, settings)
     timing = StationTiming(refresh_s=refresh_s, heartbeat_period_s=max(1.0, refresh_s))
     kw = dict(timing=timing, plant_cycles_per_step=cycles_per_step)
-    model = SwappedWiringModel(plant, swap=swap, **kw) if swap else StationModel(plant, **kw)
+    if swap:
+        model = SwappedWiringModel(plant, swap=swap, **kw)
+    elif swap_outputs:
+        model = SwappedOutputsModel(plant, swap_outputs=swap_outputs, **kw)
+    else:
+        model = StationModel(plant, **kw)
     return SimStation(model, watchdog_timeout_s=WATCHDOG_S), model, ExplicitClock(model)
 
 

@@ -85,3 +85,24 @@ def test_dead_channel_and_open_channel(pulse_test):
     by = {s.channel: s.status for s in sc}
     assert by["T9"] == "no response" and by["T13"] == "open"
     assert sum(s.fault for s in sc) == 2
+
+
+def test_swapped_heater_outputs_are_named(pulse_test):
+    from rtmd.commissioning.checks import HeaterCheck, check_heater_outputs
+
+    rom, u, y, levels, t, starts = pulse_test
+    mold = reference_mold()
+    heaters = [HeaterCheck(h, 0.5, 1.0, 1.0, 1.0, "ok") for h in mold.heater_ids]
+    # outputs U2 and U12 wired to each other's heater: pulse U2 heats U12 and the other way round
+    u_phys = u.copy()
+    u_phys[:, [1, 11]] = u[:, [11, 1]]
+    total, _ = predicted_pulse_rises(rom.arx, u_phys)
+    y_swapped = total + levels + np.random.default_rng(5).normal(0, 0.1, total.shape)
+    out = check_heater_outputs(rom.arx, heaters=heaters, answering=np.ones(14, bool), levels_c=levels,
+                               readings_c=y_swapped, duties=u)
+    assert {h.heater: h.drives for h in out if h.fault} == {"U2": "U12", "U12": "U2"}
+    assert "heater output U2: swapped, heats U12" in CheckReport(tuple(out), ()).faults()
+    # and the healthy wiring is confirmed output by output
+    ok = check_heater_outputs(rom.arx, heaters=heaters, answering=np.ones(14, bool), levels_c=levels,
+                              readings_c=y, duties=u)
+    assert all(h.drives == h.heater and not h.fault for h in ok)

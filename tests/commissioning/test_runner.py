@@ -24,7 +24,7 @@ def test_open_heater_stops_at_the_check(tmp_path, mold, prior):
     assert out.status == "wiring fault"
     assert "heater U7: open" in out.reason and "U8" not in out.reason
     assert [h.heater for h in out.checks.heaters if h.fault] == ["U7"]
-    assert "| U7 | 0.50 | 1.09 | 0.00 | 0.000 | open |" in out.checks.markdown()
+    assert "| U7 | 0.50 | 1.09 | 0.00 | 0.000 | - | open |" in out.checks.markdown()
     # stopped right after the current check: no pulse, no excitation
     assert out.plant_s <= (REST_PERIODS + r.n_current_periods) * s.Ts_s
     assert out.heaters_off["confirmed"] and station_off(model)
@@ -40,6 +40,15 @@ def test_swapped_thermocouples_stop_at_the_check(tmp_path, mold, prior):
     assert not any(h.fault for h in out.checks.heaters)
     assert out.heaters_off["confirmed"] and station_off(model)
     assert (tmp_path / "progress.json").is_file()
+
+
+def test_swapped_heater_outputs_stop_at_the_check(tmp_path, mold, prior):
+    station, model, clock = make_station(PlantSettings(resolution="coarse", seed=8), swap_outputs=(3, 12))
+    s, safety = run_settings(4.0)
+    out = asyncio.run(_runner(station, clock, mold, prior, s, safety, tmp_path).run())
+    assert out.status == "wiring fault"
+    assert {h.heater: h.drives for h in out.checks.heaters if h.fault} == {"U4": "U13", "U13": "U4"}
+    assert out.heaters_off["confirmed"] and station_off(model)
 
 
 def test_stop_and_resume_completes_within_budget(tmp_path, mold, prior):
