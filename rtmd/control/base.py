@@ -178,17 +178,26 @@ class ControllerSettings(BaseModel):
         default=None, gt=0, description="closed-loop time constant, s; None = rule default (SIMC: theta)")
     pid_derivative: bool = Field(default=True, description="add derivative tau_D = theta/3 (improved SIMC)")
     pid_derivative_filter_n: float = Field(default=10.0, gt=0, description="derivative filter N (tau_f = tau_D/N)")
-    pid_gains: tuple[tuple[float, float, float], ...] | None = Field(
-        default=None, description="explicit (Kc duty/K, tau_I s, tau_D s) per heater; None = tune from the model")
+    pid_feedforward: bool = Field(
+        default=True, description="ramp feedforward (r - T_amb + (T_ar - Ts) dr/dt) / K from the tuning fit")
+    pid_gains: tuple[tuple[float, ...], ...] | None = Field(
+        default=None, description="explicit (Kc duty/K, tau_I s, tau_D s[, K K/duty, T_ar s]) per heater, as "
+                                  "rtmd.control.tuning.tune_zones_from_data gives them; None = tune from the model")
 
     @model_validator(mode="after")
     def _check(self) -> "ControllerSettings":
         if self.control_horizon is not None and self.control_horizon > self.horizon:
             raise ValueError(f"control_horizon {self.control_horizon} exceeds horizon {self.horizon}")
         if self.pid_gains is not None:
-            for k, (kc, ti, td) in enumerate(self.pid_gains):
-                if not (np.isfinite([kc, ti, td]).all() and kc >= 0 and ti > 0 and td >= 0):
-                    raise ValueError(f"pid_gains[{k}] = {(kc, ti, td)}: need Kc >= 0, tau_I > 0, tau_D >= 0")
+            for k, g in enumerate(self.pid_gains):
+                if len(g) not in (3, 5):
+                    raise ValueError(f"pid_gains[{k}] has {len(g)} numbers: need (Kc, tau_I, tau_D) or "
+                                     f"(Kc, tau_I, tau_D, K, T_ar)")
+                kc, ti, td = g[:3]
+                if not (np.isfinite(g).all() and kc >= 0 and ti > 0 and td >= 0):
+                    raise ValueError(f"pid_gains[{k}] = {tuple(g)}: need Kc >= 0, tau_I > 0, tau_D >= 0")
+                if len(g) == 5 and not (g[3] > 0 and g[4] >= 0):
+                    raise ValueError(f"pid_gains[{k}] = {tuple(g)}: need the feedforward gain K > 0 and T_ar >= 0")
         return self
 
     @property
