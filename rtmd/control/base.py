@@ -176,7 +176,10 @@ class ControllerSettings(BaseModel):
     pid_tuning: Literal["simc", "lambda"] = "simc"
     pid_tau_c_s: float | None = Field(
         default=None, gt=0, description="closed-loop time constant, s; None = rule default (SIMC: theta)")
-    pid_derivative: bool = Field(default=True, description="add derivative tau_D = theta/3 (improved SIMC)")
+    pid_derivative: bool = Field(
+        default=False, description="add derivative tau_D = theta/3 (improved SIMC); off by default: theta/3 "
+                                   "(35-65 s on the reference mold) is below Ts = 200 s, the sampled derivative "
+                                   "only kicks (S1 true ref,global 1.20 C with it, 1.02 C without)")
     pid_derivative_filter_n: float = Field(default=10.0, gt=0, description="derivative filter N (tau_f = tau_D/N)")
     pid_feedforward: bool = Field(
         default=True, description="ramp feedforward (r - T_amb + (T_ar - Ts) dr/dt) / K from the tuning fit")

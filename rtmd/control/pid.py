@@ -27,11 +27,12 @@ and the fallback controller when the MPC cannot run:
   step after a build or reset, manual -> auto, a start from a running state, a
   sensor that comes back, the duties in force differ from what it last asked
   by more than :data:`TRACKING_TOL`), a loop's integrator takes the duty in
-  force (``u_prev``) as the load it carries: I = u_prev - u_ff,static - P - D,
-  with u_ff,static = (r - T_amb)/K. In a hold the first duty is then exactly the
-  duty in force; on a ramp it is the duty in force plus the ramp's own need
-  (T_ar - Ts) dr/dt / K, which nobody was giving (a start from rest on a ramp
-  would otherwise spend that need winding the integrator up).
+  force (``u_prev``) as the load it carries at the present reference:
+  I = u_prev - u_ff,static(r(t)) - P - D, with u_ff,static(r) = (r - T_amb)/K.
+  In a hold the first duty is then exactly the duty in force; on a ramp it is
+  the duty in force plus what the ramp itself needs over the period,
+  u_ff(r(t + Ts), dr/dt) - u_ff,static(r(t)), which nobody was giving (a start
+  from rest on a ramp would otherwise spend that need winding the integrator up).
 
 The feedback's setpoint is the reference at t (the last step's ``reference_c[0]``,
 or on a first step ``reference_c[0]`` less one period of the preview's slope),
@@ -232,13 +233,13 @@ class PIDController:
         Ts = self.Ts_s
         ambient = self._ambient_c(inputs)
         rate = self._reference_rate(inputs, r)
-        ff_static = self.feedforward(r, 0.0, ambient)
-        ff = self.feedforward(r, rate, ambient)
-        if self._y_prev is None:
-            self._y_prev = np.where(ok, y, np.nan)
         # feedback compares like with like: the reading at t with the reference at t (on a ramp,
         # r(t + Ts) - y(t) would carry one period's rise as a standing error)
         r_now = r - rate * Ts
+        ff_static = self.feedforward(r_now, 0.0, ambient)  # the load that the duty in force carries
+        ff = self.feedforward(r, rate, ambient)
+        if self._y_prev is None:
+            self._y_prev = np.where(ok, y, np.nan)
         e = np.where(ok, r_now - y, 0.0)
         p = self.kc * e
         dy = np.where(ok & np.isfinite(self._y_prev), y - self._y_prev, 0.0)
