@@ -2,11 +2,14 @@
 
     rtmd experiment S1|S2|all --controller pid|standard|extended|symmetric|all
                     [--json FILE] [--report docs/results.md] [--plant k=33 ...] [--resolution test]
-    rtmd experiment robustness [--scenario S1 ...]
+    rtmd experiment robustness [--set family|faults] [--scenario S1 ...] [--jobs N] [--report docs/robustness.md]
     rtmd experiment reproducibility
 
 ``S1``/``S2`` run one scenario with the chosen controllers; ``all`` runs both,
-then the robustness set and the solver reproducibility check (the full set).
+then the robustness set of faults and the solver reproducibility check (the full set).
+``robustness`` runs a robustness set alone (default ``family``: the perturbed family of
+issue 16, symmetric and extended MPC and the PID; ``faults``: the set ``all`` runs);
+its ``--report`` is the robustness page.
 Every run writes a CSV of its samples and two PNG figures under ``--out``; the
 table (with the paper's figures beside) is printed; ``--json`` writes the
 figures machine-readable; ``--report`` writes the results page and copies its
@@ -43,9 +46,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--controller", choices=[*CONTROLLER_NAMES, "all"], default="all",
                    help="controller(s) of S1/S2/all runs (default all)")
     p.add_argument("--plant", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
-                   help="plant overrides of S1/S2/all runs: " + ", ".join(f"{k} ({v})" for k, v in OVERRIDE_KEYS.items()))
+                   help="plant overrides of S1/S2/all runs: " + ", ".join(
+                       f"{k} ({v})" for k, v in OVERRIDE_KEYS.items()).replace("%", "%%"))  # argparse formats help
     p.add_argument("--scenario", action="append", choices=["S1", "S2"],
                    help="scenarios of the robustness set (default S1 and S2)")
+    p.add_argument("--set", dest="robustness_set", choices=["family", "faults"], default="family",
+                   help="robustness set of the 'robustness' target (default family; 'all' runs faults)")
+    p.add_argument("--jobs", type=int, default=1, help="closed loops run at once by 'robustness' (default 1)")
     p.add_argument("--resolution", choices=["coarse", "test", "paper"], default="test",
                    help="plant resolution (the shipped ROM was identified at 'test')")
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
@@ -120,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
     from rtmd.experiment import report as rep
     from rtmd.experiment.overrides import parse_plant_overrides
     from rtmd.experiment.reproducibility import reproducibility_spread, run_reproducibility
-    from rtmd.experiment.robustness import robustness_verdicts, run_robustness
+    from rtmd.experiment.robustness import ROBUSTNESS_SETS, robustness_verdicts, run_robustness
     from rtmd.experiment.targets import check_targets
 
     overrides = parse_plant_overrides(args.plant)  # bad overrides fail before anything runs
@@ -136,9 +143,12 @@ def run(args: argparse.Namespace) -> int:
         for sc in scenarios:
             for c in controllers:
                 results.append(runner.one(sc, c, overrides))
+        set_name = args.robustness_set if args.target == "robustness" else "faults"
+        cases, rob_controllers = ROBUSTNESS_SETS[set_name]
         if args.target in ("all", "robustness"):
             robustness = run_robustness(
-                scenarios=args.scenario or ("S1", "S2"), bench=runner.bench, known=results,
+                scenarios=args.scenario or ("S1", "S2"), controllers=rob_controllers, cases=cases,
+                bench=runner.bench, known=results, jobs=max(1, args.jobs),
                 on_start=lambda case, sc, c: runner.callback(f"robustness {sc} {c}: {case}"),
                 on_done=lambda case, r: runner.finished(r))
         if args.target in ("all", "reproducibility"):
@@ -156,6 +166,8 @@ def run(args: argparse.Namespace) -> int:
     if robustness:
         console.print(rep.rich_table(rep.table_rows([r for _, r in robustness], paper=False),
                                      title="robustness (C)", with_plant=True))
+        if args.target == "robustness":
+            console.print(rep.family_markdown(robustness))
     checks = check_targets(results, robustness=verdicts, reproducibility=spread)
     if args.target in ("all", "robustness", "reproducibility") or (args.target in ("S1", "S2") and
                                                                    args.controller == "all"):
@@ -169,7 +181,12 @@ def run(args: argparse.Namespace) -> int:
                  "reproducibility": [dict(r.as_dict(), solver=name) for name, r in reproducibility],
                  "targets": [{"name": c.name, "passed": c.passed, "detail": c.detail} for c in checks]}
         console.print(f"JSON: {rep.write_json(results, args.json, extra=extra)}")
-    if args.report is not None:
+    if args.report is not None and args.target == "robustness":
+        command = "rtmd experiment " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
+            if len(sys.argv) > 2 and sys.argv[1] == "experiment" else "rtmd experiment robustness"
+        page = rep.robustness_page(command=command, bench=runner.bench, pairs=robustness, cases=cases)
+        console.print(f"report: {rep.write_text_atomic(args.report, page)}")
+    elif args.report is not None:
         page_dir = args.report.parent
         fig_dir = page_dir / REPORT_FIGURES
         rel: dict[str, list[str]] = {}

@@ -176,6 +176,7 @@ class RunResult:
     n_cycles, n_fallbacks : control cycles, and those whose QP fell back.
     max_solve_s : slowest controller step, wall s.
     wall_s : wall time of the run, s.
+    rom : which ROM the daemon ran ("nominal": the shipped one; else the ``rom_path`` given).
     """
 
     scenario: str
@@ -204,6 +205,7 @@ class RunResult:
     max_solve_s: float
     wall_s: float
     bench: BenchSettings = field(default_factory=BenchSettings)
+    rom: str = "nominal"
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready figures of the run (no samples): keys named after the indicators."""
@@ -211,6 +213,7 @@ class RunResult:
             "scenario": self.scenario,
             "controller": self.controller,
             "plant": self.overrides.label(),
+            "rom": self.rom,
             "controller_settings": dict(self.controller_settings),
             "resolution": self.bench.resolution,
             "fitted_sensors": list(self.fitted),
@@ -234,12 +237,14 @@ class RunResult:
 
 
 def _config(state_dir: Path, controller: str, settings: dict[str, Any], bench: BenchSettings,
-            unfitted: list[str]) -> DaemonConfig:
+            unfitted: list[str], rom_path: Path | None = None) -> DaemonConfig:
     """The daemon configuration of a bench run (state files in ``state_dir``, no exporter).
 
-    The safety layer is told which channels are not fitted (S2: T7..T14).
+    The safety layer is told which channels are not fitted (S2: T7..T14). ``rom_path``: the
+    ``[model] rom_path`` (None: the shipped ROM).
     """
-    return parse_config({
+    model: dict[str, Any] = {} if rom_path is None else {"model": {"rom_path": str(Path(rom_path).resolve())}}
+    return parse_config({**model,
         "service": {"state_directory": str(state_dir), "supervision_period_s": bench.supervision_period_s},
         "station": {"watchdog_timeout_s": bench.watchdog_timeout_s},
         "controller": {"variant": controller, "settings": dict(settings)},
@@ -298,7 +303,8 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
                                 controller_settings: dict[str, Any] | None = None,
                                 bench: BenchSettings | None = None,
                                 progress: ProgressCallback | None = None,
-                                state_dir: str | Path | None = None) -> RunResult:
+                                state_dir: str | Path | None = None,
+                                rom_path: str | Path | None = None) -> RunResult:
     """Run ``scenario`` with ``controller`` in closed loop (coroutine; see :func:`run_closed_loop`)."""
     sc = get_scenario(scenario) if isinstance(scenario, str) else scenario
     bench = bench or BenchSettings()
@@ -309,7 +315,8 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
     with tempfile.TemporaryDirectory(prefix="rtmd-experiment-", dir=state_dir) as tmp:
         mold = load_mold(None)
         unfitted = [s for s in mold.sensor_ids if s not in sc.fitted]
-        cfg = _config(Path(tmp), controller, settings, bench, unfitted)
+        cfg = _config(Path(tmp), controller, settings, bench, unfitted,
+                      None if rom_path is None else Path(rom_path))
         components = build_components(cfg)
         mold = components.mold
         model = _station(components, sc, overrides, bench)
@@ -400,12 +407,13 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
         samples=samples, rated_w=np.asarray(mold.rated_power_w, dtype=float),
         sensor_ids=tuple(mold.sensor_ids), heater_ids=tuple(mold.heater_ids), daemon_summary=summary,
         alarms=alarms, n_cycles=n_cycles, n_fallbacks=n_fallbacks, max_solve_s=max(solve_times, default=0.0),
-        wall_s=time.perf_counter() - wall0, bench=bench)
+        wall_s=time.perf_counter() - wall0, bench=bench, rom="nominal" if rom_path is None else str(rom_path))
 
 
 def run_closed_loop(scenario: str | Scenario, controller: str, *, overrides: PlantOverrides | None = None,
                     controller_settings: dict[str, Any] | None = None, bench: BenchSettings | None = None,
-                    progress: ProgressCallback | None = None, state_dir: str | Path | None = None) -> RunResult:
+                    progress: ProgressCallback | None = None, state_dir: str | Path | None = None,
+                    rom_path: str | Path | None = None) -> RunResult:
     """Run ``scenario`` ("S1", "S2") with ``controller`` ("pid", "standard", "extended", "symmetric").
 
     Parameters
@@ -417,6 +425,8 @@ def run_closed_loop(scenario: str | Scenario, controller: str, *, overrides: Pla
     bench : bench settings (resolution, periods, seed).
     progress : called every 200 plant s with (elapsed, expected total), s.
     state_dir : where the run's temporary records and checkpoint live (default: the system's temp).
+    rom_path : the ROM artifact the daemon loads (``[model] rom_path``; None: the shipped ROM), e.g.
+        one commissioned on the plant under test.
 
     Raises
     ------
@@ -427,4 +437,4 @@ def run_closed_loop(scenario: str | Scenario, controller: str, *, overrides: Pla
     """
     return asyncio.run(run_closed_loop_async(scenario, controller, overrides=overrides,
                                              controller_settings=controller_settings, bench=bench,
-                                             progress=progress, state_dir=state_dir))
+                                             progress=progress, state_dir=state_dir, rom_path=rom_path))

@@ -8,12 +8,29 @@ its model. The verdict per case and scenario (:func:`robustness_verdicts`) is wh
 issue asks of the symmetric MPC: the max deviation in the final hold within the RTM band
 (3 C), and RMSE_avg,global below the PID's (both from the true temperatures).
 
+Two sets (:data:`ROBUSTNESS_SETS`):
+
+- ``faults`` (:data:`ROBUSTNESS_CASES`, issue 5): single changes and faults, the
+  symmetric MPC against the PID; ``rtmd experiment all`` runs it;
+- ``family`` (:data:`ROBUSTNESS_FAMILY`, issue 16 item 7): how a real mold differs
+  from its model, one factor at a time and combined: conductivity 33 and 35.5,
+  ambient 15 and 30 C, calibration offsets up to +-0.5 C of mixed signs on several
+  control sensors, one belt and one cartridge 10 % under rated power, convection
+  +-20 %, three combined cases; the symmetric and extended MPC and the tuned PID
+  (:data:`FAMILY_CONTROLLERS`); ``rtmd experiment robustness`` runs it.
+
+Nothing is tuned per plant. A ROM per plant (commissioned on it) comes in through
+``rom_for_plant`` of :func:`run_robustness`: given the case and the scenario it
+returns the ROM artifact's path (None: the shipped ROM).
+
 Temperatures C.
 """
 from __future__ import annotations
 
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from pathlib import Path
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -28,6 +45,10 @@ __all__ = [
     "RobustnessCase",
     "ROBUSTNESS_CASES",
     "ROBUSTNESS_CONTROLLERS",
+    "ROBUSTNESS_FAMILY",
+    "FAMILY_CONTROLLERS",
+    "ROBUSTNESS_SETS",
+    "RomForPlant",
     "RobustnessVerdict",
     "RampPowerBudget",
     "ramp_power_budget",
@@ -62,6 +83,36 @@ ROBUSTNESS_CASES: tuple[RobustnessCase, ...] = (
 )
 #: Controllers the robustness report compares.
 ROBUSTNESS_CONTROLLERS: tuple[str, ...] = ("symmetric", "pid")
+
+#: The perturbed family of issue 16 item 7 (mold: k 34 nominal, ambient 23 C). The heaters
+#: under rated: U12 (lower cartridge, follows T5) and U17 (belt y-, follows T3). Offsets on
+#: T1..T6 in order, C. The combined cases put several changes of a real mold together.
+ROBUSTNESS_FAMILY: tuple[RobustnessCase, ...] = (
+    RobustnessCase("nominal", ()),
+    RobustnessCase("steel k = 33 W/(m K)", ("k=33",)),
+    RobustnessCase("steel k = 35.5 W/(m K)", ("k=35.5",)),
+    RobustnessCase("ambient 15 C", ("ambient=15",)),
+    RobustnessCase("ambient 30 C", ("ambient=30",)),
+    RobustnessCase("offsets T1 +0.5, T3 -0.4, T5 +0.3, T6 -0.5 C", ("offsets=0.5,0,-0.4,0,0.3,-0.5",)),
+    RobustnessCase("belt U17 and cartridge U12 -10 %", ("power=U17:-10%,U12:-10%",)),
+    RobustnessCase("convection +20 %", ("hscale=+20%",)),
+    RobustnessCase("convection -20 %", ("hscale=-20%",)),
+    RobustnessCase("combined A: k 33, ambient 15, offsets, U3 and U18 -10 %",
+                   ("k=33", "ambient=15", "offsets=0.4,-0.3,0,0.35,0,-0.2", "power=U3:-10%,U18:-10%")),
+    RobustnessCase("combined B: k 35.5, ambient 30, convection -20 %, offsets",
+                   ("k=35.5", "ambient=30", "hscale=-20%", "offsets=-0.5,0.3,0.4,0,-0.3,0")),
+    RobustnessCase("combined C: k 33, convection +20 %, U12 and U17 -10 %, offsets",
+                   ("k=33", "hscale=+20%", "power=U12:-10%,U17:-10%", "offsets=0,0.5,0,-0.5,0,0.3")),
+)
+#: Controllers of the family: the two MPCs that estimate the field and the tuned PID.
+FAMILY_CONTROLLERS: tuple[str, ...] = ("symmetric", "extended", "pid")
+#: The named robustness sets: (cases, controllers).
+ROBUSTNESS_SETS: dict[str, tuple[tuple[RobustnessCase, ...], tuple[str, ...]]] = {
+    "faults": (ROBUSTNESS_CASES, ROBUSTNESS_CONTROLLERS),
+    "family": (ROBUSTNESS_FAMILY, FAMILY_CONTROLLERS),
+}
+#: ``rom_for_plant(case, scenario)``: the ROM artifact to run that plant with (None: the shipped ROM).
+RomForPlant = Callable[[RobustnessCase, str], "str | Path | None"]
 
 
 @dataclass(frozen=True)
@@ -154,32 +205,64 @@ def robustness_verdicts(results: Sequence[tuple[str, RunResult]], *,
     return out
 
 
+def _run_one(args: tuple[str, str, PlantOverrides, BenchSettings | None, str | None]) -> RunResult:
+    """One run in a worker process (:func:`run_robustness` with ``jobs`` > 1)."""
+    from rtmd.daemon.logging import configure_logging
+
+    scenario, controller, overrides, bench, rom_path = args
+    configure_logging("error")
+    return run_closed_loop(scenario, controller, overrides=overrides, bench=bench, rom_path=rom_path)
+
+
 def run_robustness(*, scenarios: Sequence[str] = ("S1", "S2"),
                    controllers: Sequence[str] = ROBUSTNESS_CONTROLLERS,
                    cases: Sequence[RobustnessCase] = ROBUSTNESS_CASES, bench: BenchSettings | None = None,
                    on_start: Callable[[str, str, str], ProgressCallback | None] | None = None,
                    on_done: Callable[[str, RunResult], None] | None = None,
-                   known: Sequence[RunResult] = ()) -> list[tuple[str, RunResult]]:
+                   known: Sequence[RunResult] = (), rom_for_plant: RomForPlant | None = None,
+                   jobs: int = 1) -> list[tuple[str, RunResult]]:
     """Run every case x scenario x controller; return (case name, result) pairs in that order.
 
-    ``on_start(case, scenario, controller)`` may return a progress callback for the run;
-    ``on_done(case, result)`` is called after each run. A run of ``known`` with the same
-    scenario, controller, plant overrides and bench (and default controller settings) is
-    reused instead of being run again.
+    ``on_start(case, scenario, controller)`` may return a progress callback for the run
+    (in-process runs only); ``on_done(case, result)`` is called after each run. A run of
+    ``known`` with the same scenario, controller, plant overrides, bench and ROM (and default
+    controller settings) is reused instead of being run again. ``rom_for_plant(case,
+    scenario)`` gives the ROM artifact of that plant (None or no hook: the shipped ROM), e.g.
+    one commissioned on it. ``jobs`` > 1 runs that many closed loops at once in worker
+    processes (each run is independent and seeded: the figures do not depend on ``jobs``).
     """
-    reuse = {(r.scenario, r.controller, r.overrides): r for r in known
+    if jobs < 1:
+        raise ValueError(f"jobs must be >= 1, got {jobs}")
+    reuse = {(r.scenario, r.controller, r.overrides, r.rom): r for r in known
              if not r.controller_settings and r.bench == (bench or BenchSettings())}
-    out: list[tuple[str, RunResult]] = []
+    plan: list[tuple[str, str, str, PlantOverrides, str | None]] = []
     for case in cases:
         for scenario in scenarios:
+            rom = rom_for_plant(case, scenario) if rom_for_plant is not None else None
             for controller in controllers:
-                hit = reuse.get((scenario, controller, case.overrides))
-                if hit is not None:
-                    out.append((case.name, hit))
-                    continue
-                progress = on_start(case.name, scenario, controller) if on_start is not None else None
-                r = run_closed_loop(scenario, controller, overrides=case.overrides, bench=bench, progress=progress)
-                out.append((case.name, r))
+                plan.append((case.name, scenario, controller, case.overrides, None if rom is None else str(rom)))
+    results: dict[int, RunResult] = {}
+    todo = []
+    for i, (name, scenario, controller, overrides, rom) in enumerate(plan):
+        hit = reuse.get((scenario, controller, overrides, "nominal" if rom is None else rom))
+        if hit is not None:
+            results[i] = hit
+        else:
+            todo.append(i)
+    if jobs == 1:
+        for i in todo:
+            name, scenario, controller, overrides, rom = plan[i]
+            progress = on_start(name, scenario, controller) if on_start is not None else None
+            results[i] = run_closed_loop(scenario, controller, overrides=overrides, bench=bench,
+                                         progress=progress, rom_path=rom)
+            if on_done is not None:
+                on_done(name, results[i])
+    else:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            futures: dict[Any, int] = {
+                pool.submit(_run_one, (plan[i][1], plan[i][2], plan[i][3], bench, plan[i][4])): i for i in todo}
+            for fut, i in futures.items():
+                results[i] = fut.result()
                 if on_done is not None:
-                    on_done(case.name, r)
-    return out
+                    on_done(plan[i][0], results[i])
+    return [(plan[i][0], results[i]) for i in range(len(plan))]

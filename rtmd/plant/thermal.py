@@ -72,6 +72,8 @@ class PlantSettings:
     ----------
     resolution : "coarse", "test", "paper" or a :class:`Resolution`.
     convection : "variable" (the laws of the mold) or "nominal" (constant h of the ROM).
+    convection_scale : factor on the convection coefficient h of every outer face (either
+        law; 1.2 = +20 %), for a shop whose air moves more or less than the laws' fit.
     ambient_c : ambient temperature, C (None: the mold's).
     steel_conductivity_w_mk : overrides the steel conductivity, W/(m K).
     heater_power_scale : factor on every rated power (scalar or one per heater).
@@ -89,6 +91,7 @@ class PlantSettings:
 
     resolution: str | Resolution = "test"
     convection: Literal["variable", "nominal"] = "variable"
+    convection_scale: float = 1.0
     ambient_c: float | None = None
     steel_conductivity_w_mk: float | None = None
     heater_power_scale: float | tuple[float, ...] = 1.0
@@ -161,6 +164,8 @@ class ThermalPlant:
             raise ValueError(f"PlantSettings.max_substep_s must be > 0, got {s.max_substep_s}")
         if s.convection not in ("variable", "nominal"):
             raise ValueError(f"PlantSettings.convection must be 'variable' or 'nominal', got {s.convection!r}")
+        if not (math.isfinite(s.convection_scale) and s.convection_scale > 0):
+            raise ValueError(f"PlantSettings.convection_scale must be > 0, got {s.convection_scale}")
         if s.linear_solver not in LINEAR_SOLVERS:
             raise ValueError(
                 f"PlantSettings.linear_solver must be one of {list(LINEAR_SOLVERS)}, got {s.linear_solver!r}"
@@ -386,13 +391,14 @@ class ThermalPlant:
     def _h_linear(self) -> NDArray[np.float64]:
         """h (W/(m2 K)) per boundary face used in the factorized matrix."""
         b, conv = self._boundary, self.mold.convection
+        scale = self.settings.convection_scale
         if self.settings.convection == "nominal":
-            return np.full(b.cells.size, conv.nominal_h_w_m2k)
+            return np.full(b.cells.size, conv.nominal_h_w_m2k * scale)
         h = np.empty(b.cells.size)
         for gi, group in enumerate(FACE_GROUPS):
             sel = b.group == gi
             h[sel] = convection_h(getattr(conv, group), CONVECTION_LINEARISATION_DT_K, conv.dT_range_k)
-        return h
+        return h * scale
 
     def boundary_h(self, T: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
         """Convection coefficient per boundary face (W/(m2 K)) at cell temperatures ``T``.
@@ -401,14 +407,15 @@ class ThermalPlant:
         estimated from the cell centre through the half-cell steel resistance.
         """
         b, conv = self._boundary, self.mold.convection
+        scale = self.settings.convection_scale
         if self.settings.convection == "nominal":
-            return np.full(b.cells.size, conv.nominal_h_w_m2k)
+            return np.full(b.cells.size, conv.nominal_h_w_m2k * scale)
         T = self.T if T is None else T
         dT_surf = (T[b.cells] - self.ambient_c) * self._surface_factor
         h = np.empty(b.cells.size)
         for group, sel in zip(FACE_GROUPS, self._group_faces):
             h[sel] = convection_h(getattr(conv, group), dT_surf[sel], conv.dT_range_k)
-        return h
+        return h * scale
 
     def _surface_fraction(self) -> NDArray[np.float64]:
         """Per face: (surface - ambient) / (cell centre - ambient) along the series path at h0."""

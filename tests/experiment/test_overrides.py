@@ -27,7 +27,8 @@ def test_power_as_a_factor_and_nominal_label(mold) -> None:
 @pytest.mark.parametrize("item, match", [
     ("k", "expected key=value"), ("rho=3", "unknown key 'rho'"), ("k=-1", "must be > 0"),
     ("ambient=warm", "not a number"), ("power=-200%", ">= 0"), ("convection=forced", "variable or nominal"),
-    ("seed=1.5", "not an integer"),
+    ("seed=1.5", "not an integer"), ("power=:0.9", "expected HEATER:FACTOR"), ("hscale=0", "must be > 0"),
+    ("hscale=-120%", "must be > 0"),
 ])
 def test_bad_items_are_named(item: str, match: str) -> None:
     with pytest.raises(ValueError, match=match):
@@ -39,3 +40,15 @@ def test_unknown_heater_and_too_many_offsets_are_refused(mold) -> None:
         parse_plant_overrides(["failed=U99"]).apply(PlantSettings(), mold)
     with pytest.raises(ValueError, match="15 values for 14"):
         parse_plant_overrides(["offsets=" + ",".join(["0.1"] * 15)]).apply(PlantSettings(), mold)
+
+
+def test_per_heater_power_and_convection_scale(mold) -> None:
+    o = parse_plant_overrides(["power=-5%", "power=U12:-10%,u17:0.8", "hscale=+20%"])
+    s = o.apply(PlantSettings(), mold)
+    scale = dict(zip(mold.heater_ids, s.heater_power_scale))
+    assert scale["U12"] == pytest.approx(0.95 * 0.9) and scale["U17"] == pytest.approx(0.95 * 0.8)
+    assert all(v == pytest.approx(0.95) for h, v in scale.items() if h not in ("U12", "U17"))
+    assert s.convection_scale == pytest.approx(1.2)
+    assert o.label() == "power=-5% power=U12:-10%,U17:-20% hscale=+20%"
+    with pytest.raises(ValueError, match="unknown heater"):
+        parse_plant_overrides(["power=U99:0.9"]).apply(PlantSettings(), mold)

@@ -241,3 +241,20 @@ def test_grid_convergence_test_vs_paper_resolution():
     rise = traces["paper"][-1] - 23.0
     assert rise.min() > 80.0  # a real heat-up, not a trivial one
     assert np.abs(traces["test"] - traces["paper"]).max() < 1.0
+
+
+@pytest.mark.parametrize("convection", ["variable", "nominal"])
+def test_convection_scale_multiplies_h_and_the_insulation_keeps_the_loss_below_it(convection):
+    """h x 1.2 on every face (the variable laws at the surface temperature they then see); the loss through
+    insulation in series, A dT / (R + 1/h), rises by less than 20 %."""
+    base, more = _plant(convection=convection), _plant(convection=convection, convection_scale=1.2)
+    for p in (base, more):
+        p.T[:] = p.ambient_c + 100.0
+    if convection == "nominal":
+        np.testing.assert_allclose(more.boundary_h(), 1.2 * base.boundary_h(), rtol=1e-12)
+    else:  # a higher h cools the surface a little: the law is read at a lower dT
+        assert np.all(more.boundary_h() > base.boundary_h()) and np.all(more.boundary_h() <= 1.2 * base.boundary_h())
+    ratio = more.heat_loss_w() / base.heat_loss_w()
+    assert 1.0 < ratio < 1.2
+    with pytest.raises(ValueError, match="convection_scale must be > 0"):
+        _plant(convection_scale=0.0)
