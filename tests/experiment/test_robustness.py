@@ -1,4 +1,4 @@
-"""The robustness family (issue 16 item 7): its plants, and how run_robustness plans, reuses and takes a ROM per plant."""
+"""The robustness family (issue 16 item 7): its plants; run_robustness plans, reuses, takes a ROM per plant."""
 from __future__ import annotations
 
 from pathlib import Path
