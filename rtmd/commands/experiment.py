@@ -53,6 +53,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--set", dest="robustness_set", choices=["family", "faults"], default="family",
                    help="robustness set of the 'robustness' target (default family; 'all' runs faults)")
     p.add_argument("--jobs", type=int, default=1, help="closed loops run at once by 'robustness' (default 1)")
+    p.add_argument("--commissioned", action="store_true",
+                   help="robustness: also run every plant with a ROM commissioned on it (rtmd commission in "
+                        "process, empty mold, within --commission-budget-h), beside the shipped ROM's rows")
+    p.add_argument("--commission-budget-h", type=float, default=12.0,
+                   help="plant hours of each plant's commissioning (default 12)")
+    p.add_argument("--commission-cache", type=Path, default=Path(".rtmd-commissioned"),
+                   help="folder of the commissioned ROMs, one per plant, reused (default .rtmd-commissioned)")
     p.add_argument("--resolution", choices=["coarse", "test", "paper"], default="test",
                    help="plant resolution (the shipped ROM was identified at 'test')")
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
@@ -151,6 +158,17 @@ def run(args: argparse.Namespace) -> int:
                 bench=runner.bench, known=results, jobs=max(1, args.jobs),
                 on_start=lambda case, sc, c: runner.callback(f"robustness {sc} {c}: {case}"),
                 on_done=lambda case, r: runner.finished(r))
+            if args.commissioned:
+                from rtmd.experiment.commissioned import CommissionBench, commissioned_rom_for
+
+                cbench = CommissionBench(budget_h=args.commission_budget_h, resolution=args.resolution,
+                                         cache_dir=args.commission_cache)
+                robustness += run_robustness(
+                    scenarios=args.scenario or ("S1", "S2"), controllers=rob_controllers, cases=cases,
+                    bench=runner.bench, jobs=max(1, args.jobs),
+                    rom_for_plant=lambda case, sc: commissioned_rom_for(case, sc, bench=cbench),
+                    on_start=lambda case, sc, c: runner.callback(f"commissioned {sc} {c}: {case}"),
+                    on_done=lambda case, r: runner.finished(r))
         if args.target in ("all", "reproducibility"):
             def start(name: str) -> Callable[[float, float], None]:
                 return runner.callback(f"S1 standard, {name}")
