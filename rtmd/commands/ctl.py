@@ -1,6 +1,6 @@
 """``rtmd ctl``: talk to the running daemon over its Unix socket.
 
-``status | start RECIPE | release | pause | resume | abort | manual DUTIES | auto | reset``.
+``status | start RECIPE | release | pause | resume | abort | manual DUTIES | auto | reset | ambient C``.
 DUTIES is one duty for every heater (``0.3``), 20 comma-separated duties, or
 ``U1=0.3,U5=0.2`` (unnamed heaters 0); duties are fractions 0..1.
 """
@@ -55,8 +55,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--socket", type=Path, default=None, help="operator socket path (overrides --config)")
     p.add_argument("--json", action="store_true", help="print the raw JSON answer")
     p.add_argument("cmd", choices=["status", "start", "release", "pause", "resume", "abort", "manual", "auto",
-                                   "reset"])
-    p.add_argument("arg", nargs="?", help="RECIPE for start, DUTIES for manual")
+                                   "reset", "ambient"])
+    p.add_argument("arg", nargs="?", help="RECIPE for start, DUTIES for manual, C for ambient")
     p.set_defaults(func=run)
 
 
@@ -81,6 +81,11 @@ def run(args: argparse.Namespace) -> int:
         if not args.arg:
             raise ValueError("ctl manual needs DUTIES")
         extra["duties"] = parse_duties(args.arg)
+    elif args.cmd == "ambient":
+        try:
+            extra["ambient_c"] = float(args.arg)
+        except (TypeError, ValueError):
+            raise ValueError(f"ctl ambient needs a temperature in C, got {args.arg!r}") from None
     elif args.arg:
         raise ValueError(f"ctl {args.cmd} takes no argument")
     try:
@@ -110,6 +115,16 @@ def _print_status(s: dict) -> None:
     if s.get("saturated_heaters"):
         print(f"saturated {', '.join(s['saturated_heaters'])} at full duty ({s['saturated']:.0%} of the heaters): "
               "the mold may not follow the reference")
+    if "ambient_c" in s:
+        print(f"ambient   {f(s['ambient_c'])} C ({s.get('ambient_source')})"
+              + (f"  WARNING: {s['ambient_note']}" if s.get("ambient_note") else ""))
+    if s.get("sensor_bias_c"):
+        print("offsets   " + " ".join(f"{k}={v:+.2f}" for k, v in s["sensor_bias_c"].items())
+              + "  C (estimated calibration offsets, reading - true)")
+    h = s.get("model_health") or {}
+    if h:
+        print(f"model     NIS {f(h.get('nis'))} ({h.get('nis_dof')} readings), window NIS "
+              f"{f(h.get('nis_ratio'))}x, whiteness {f(h.get('whiteness_ratio'))}x of the thresholds")
     print("alarms    " + ("\n          ".join(f"{k}: {v}" for k, v in s["alarms"].items()) or "none"))
     if s.get("masked_sensors") or s.get("excluded_heaters"):
         print(f"masked    {', '.join(s.get('masked_sensors') or []) or 'none'}  (failed thermocouples, not used)")

@@ -108,6 +108,14 @@ class ModelConfig(_Section):
 
     rom_path: Path | None = None
     Ts_s: float = Field(default=PAPER_TS_S, gt=0, le=3600)
+    #: Shop ambient the observer's operating point is relative to, C (None: estimated at a cold start
+    #: from a mold at rest, else the checkpoint's, else the mold definition's).
+    ambient_c: float | None = Field(default=None, ge=-40, le=80)
+    #: Prior standard deviation of each thermocouple's calibration offset, C (None: no offset states).
+    sensor_bias_std_c: float | None = Field(default=0.5, gt=0, le=5)
+    #: Model-health window, control periods, and the false-alarm probability of its chi-square tests.
+    health_window: int = Field(default=36, ge=12, le=10000)
+    health_alpha: float = Field(default=1e-3, gt=0, lt=0.5)
 
 
 class ControllerConfig(_Section):

@@ -27,7 +27,7 @@ __all__ = ["ControlServer", "send_command", "COMMANDS", "ControlError", "MAX_REQ
            "DEFAULT_SOCKET_MODE", "check_socket_mode", "check_socket_directory"]
 
 #: The commands the daemon understands.
-COMMANDS = ("status", "start", "release", "pause", "resume", "abort", "manual", "auto", "reset")
+COMMANDS = ("status", "start", "release", "pause", "resume", "abort", "manual", "auto", "reset", "ambient")
 #: Longest request line accepted, bytes.
 MAX_REQUEST_BYTES = 64 * 1024
 #: Client timeout for one request, s.

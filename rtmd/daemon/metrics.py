@@ -105,6 +105,20 @@ class DaemonMetrics:
         self.supervision_period = Gauge("rtmd_supervision_period_seconds", "Supervision period, plant s",
                                         registry=r)
         self.time_scale = Gauge("rtmd_time_scale", "Plant seconds per wall second (1 in production)", registry=r)
+        self.ambient = Gauge("rtmd_ambient_celsius", "Ambient the observer's operating point is relative to, C",
+                             registry=r)
+        self.sensor_bias = Gauge("rtmd_sensor_bias_celsius",
+                                 "Observer's estimate of a thermocouple's calibration offset (reading - true), C",
+                                 ["sensor"], registry=r)
+        self.observer_nis = Gauge("rtmd_observer_nis",
+                                  "Normalized innovation squared of the last observer update (chi-square, dof = "
+                                  "readings used)", registry=r)
+        self.observer_nis_ratio = Gauge("rtmd_observer_nis_window_ratio",
+                                        "Windowed NIS sum over its chi-square threshold (> 1: model mismatch)",
+                                        registry=r)
+        self.observer_whiteness = Gauge("rtmd_observer_residual_whiteness_ratio",
+                                        "Windowed Ljung-Box statistic of the innovations over its chi-square "
+                                        "threshold (> 1: correlated residuals, model mismatch)", registry=r)
         self.build = Info("rtmd_build", "Build information", registry=r)
         self.build.info({"version": __version__})
         for ch, role in zip(self.sensor_ids, self.sensor_roles):
@@ -120,6 +134,8 @@ class DaemonMetrics:
             self.bus_errors.labels(kind=kind)
         for code in interlock_codes:
             self.interlock.labels(code=code).set(0)
+        for g in (self.ambient, self.observer_nis, self.observer_nis_ratio, self.observer_whiteness):
+            g.set(float("nan"))
         self.control_period.set(float(control_period_s))
         self.supervision_period.set(float(supervision_period_s))
         self.set_time_scale(time_scale)
@@ -146,6 +162,16 @@ class DaemonMetrics:
             return
         for ch in self.virtual_ids:
             self.virtual_node.labels(channel=ch).set(float(estimates_c[self.sensor_ids.index(ch)]))
+
+    def set_observer(self, ambient_c: float, bias_c: dict[str, float], nis: float, nis_ratio: float,
+                     whiteness_ratio: float) -> None:
+        """Ambient (C), the offsets per sensor (C) and the model-health figures (NaN: not yet)."""
+        self.ambient.set(float(ambient_c))
+        for ch, b in bias_c.items():
+            self.sensor_bias.labels(sensor=ch).set(float(b))
+        self.observer_nis.set(float(nis))
+        self.observer_nis_ratio.set(float(nis_ratio))
+        self.observer_whiteness.set(float(whiteness_ratio))
 
     def set_duties(self, duties: NDArray[np.float64], rated_w: NDArray[np.float64]) -> None:
         """Duties written (0..1), the total power they command (W) and the fraction at full duty."""

@@ -81,11 +81,13 @@ from rtmd.daemon.metrics import SATURATED_DUTY, DaemonMetrics, saturated_fractio
 from rtmd.daemon.notify import SystemdNotifier
 from rtmd.daemon.records import CycleRecord, RecordsWriteError, RunRecorder, RunSummary
 from rtmd.daemon.schedule import PeriodicJob
+from rtmd.estimation.ambient import rest_check
+from rtmd.estimation.health import MISMATCH_ADVICE, ModelHealth
 from rtmd.estimation.observer import PerturbationObserver
 from rtmd.model.rom import ReducedOrderModel, RomError, load_rom, reference_rom
 from rtmd.mold import Mold, load_mold
 from rtmd.recipe import Recipe, RecipeRunner, load_recipe
-from rtmd.safety.alarms import Alarm, AlarmCode, AlarmEvent
+from rtmd.safety.alarms import Alarm, AlarmBook, AlarmCode, AlarmEvent
 from rtmd.safety.interlocks import SENSOR_FAULT_CODES, SafetyVerdict, SupervisionInput, Supervisor
 
 __all__ = [
@@ -134,6 +136,8 @@ INTERLOCK_CODES = tuple(c.value for c in AlarmCode) + DAEMON_ALARM_CODES
 BUS_ERROR_KINDS = tuple(c.__name__ for c in (StationError, StationConnectionError, StationTimeout,
                                              StationProtocolError, StationExceptionReply, StaleDataError,
                                              StationValueError))
+#: Range an operator's ambient may have, C (the mold definition's own bounds).
+AMBIENT_MIN_C, AMBIENT_MAX_C = -40.0, 80.0
 #: Tolerance of a cycle-grid comparison, in periods (float rounding of plant times).
 GRID_EPS = 1e-6
 #: Longest wall time any single station call may take before the daemon gives up on it, s.
@@ -203,8 +207,19 @@ def build_components(cfg: DaemonConfig) -> Components:
     def make_controller() -> Controller:
         return build_controller(name, mold, aug, settings)
 
+    # every fitted thermocouple is a measurement (issue 16): the channels the configuration does not
+    # name unfitted; a run's recipe may narrow them (ControlLoop), the valid mask drops failed ones
+    measured = [i for i, ch in enumerate(mold.sensor_ids) if ch not in cfg.safety.unfitted_channels]
+    bias_std = cfg.model.sensor_bias_std_c
+    try:
+        bias_prior = rom.sensor_offsets([mold.sensor_ids[i] for i in measured]) if bias_std is not None else None
+    except ValueError as err:
+        raise ValueError(f"model.rom_path: {err}") from None
+    ambient = mold.ambient_c if cfg.model.ambient_c is None else cfg.model.ambient_c
+
     def make_observer() -> PerturbationObserver:
-        return PerturbationObserver(aug, measured=mold.control_indices, ambient_c=mold.ambient_c)
+        return PerturbationObserver(aug, measured=measured, ambient_c=ambient, bias_std_c=bias_std,
+                                    bias_prior_c=bias_prior)
 
     try:
         make_controller()
@@ -284,6 +299,16 @@ class ControlLoop:
         self.control_idx = np.asarray(mold.control_indices, dtype=int)
         self.controller = components.build_controller()
         self.observer = components.build_observer()
+        #: channels the observer measures (every fitted one) and those fitted now (config, narrowed by a run's recipe)
+        self.meas_idx = np.asarray(self.observer.measured, dtype=int)
+        self.fitted_cfg = np.array([ch not in cfg.safety.unfitted_channels for ch in self.sensor_ids])
+        self.fitted_now = self.fitted_cfg.copy()
+        #: where the ambient came from (see rtmd.estimation.ambient) and any warning about it
+        self.ambient_source = "config" if cfg.model.ambient_c is not None else "mold"
+        self.ambient_note = ""
+        self._cp_ambient: float | None = None
+        self.health = ModelHealth(window=cfg.model.health_window, alpha=cfg.model.health_alpha)
+        self.model_alarms = AlarmBook()  # the model_mismatch warning (not the safety layer's: never a trip)
         self.notifier = notifier or SystemdNotifier()
         roles = [t.role for t in mold.thermocouples.channels]
         virtual = [self.sensor_ids[i] for i in mold.auxiliary_indices] \
@@ -365,6 +390,8 @@ class ControlLoop:
         except ValueError as err:
             cp = None
             self.resume_reason = f"checkpoint unusable ({err}): starting idle"
+        amb = (cp.observer_state or {}).get("ambient_c") if cp is not None else None
+        self._cp_ambient = float(amb) if isinstance(amb, (int, float)) and math.isfinite(amb) else None
         decision = resume_decision(cp, now_wall=self.wall(), resume_within_wall_s=self.cfg.service.resume_within_wall_s,
                                    mold_fingerprint=self.mold_fingerprint, controller=self.c.controller_name)
         if not self.resume_reason:
@@ -398,6 +425,10 @@ class ControlLoop:
         if cp.observer_state is None:
             raise ValueError("checkpoint has no observer state")
         self.observer.set_state(cp.observer_state)
+        if self.cfg.model.ambient_c is not None:
+            self.observer.set_ambient(self.cfg.model.ambient_c)
+        else:
+            self.ambient_source = "checkpoint"
         obs_t = float(cp.t_s if cp.extra.get("observer_t_s") is None else cp.extra["observer_t_s"])
         applied = AppliedDuties.from_dict(cp.extra["applied_duties"]) if cp.extra.get("applied_duties") \
             else AppliedDuties(obs_t, cp.duties)
@@ -537,9 +568,59 @@ class ControlLoop:
         return snap.valid_mask()
 
     def _init_observer(self, snap: InputSnapshot, u: NDArray[np.float64]) -> None:
-        valid = self._valid(snap)
-        self.last_estimate = self.observer.initialize(snap.temperatures_c[self.control_idx], u,
-                                                      valid[self.control_idx])
+        """Start the observer from a read: the ambient first (rtmd.estimation.ambient), then the state,
+        at rest (offsets, not heat, explain the spread) when the fitted readings say the mold is."""
+        z, ok = self._observer_readings(snap.temperatures_c, self._valid(snap))
+        known = self.cfg.model.ambient_c if self.ambient_source in ("config", "operator") else None
+        if known is not None and self.ambient_source == "operator":
+            known = self.observer.ambient_c
+        rest = rest_check(z, ok, ambient_c=known)
+        self.ambient_note = ""
+        if known is not None:
+            amb = known
+        elif rest.at_rest:
+            amb, self.ambient_source = rest.estimate_c, "rest_estimate"
+        elif self._cp_ambient is not None:
+            amb, self.ambient_source = self._cp_ambient, "checkpoint"
+            self.ambient_note = f"mold not at rest ({rest.reason}): ambient {amb:.2f} C from the last checkpoint"
+        else:
+            amb, self.ambient_source = self.mold.ambient_c, "mold"
+            self.ambient_note = (f"mold not at rest ({rest.reason}) and no checkpoint: ambient {amb:.2f} C from "
+                                 "the mold definition; set [model] ambient_c or 'rtmd ctl ambient C'")
+        if self.ambient_note:
+            log.warning("ambient_unknown", note=self.ambient_note)
+        self.observer.set_ambient(amb)
+        self.health.reset()
+        self.last_estimate = self.observer.initialize(z, u, ok, at_rest=rest.at_rest and not np.any(u))
+        log.info("observer_initialized", ambient_c=round(amb, 2), ambient_source=self.ambient_source,
+                 at_rest=rest.at_rest, spread_c=None if not math.isfinite(rest.spread_c) else round(rest.spread_c, 2))
+
+    def _observer_readings(self, readings: NDArray[np.float64], usable: NDArray[np.bool_]
+                           ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """The observer's readings and mask: fitted channels only (unfitted ones read garbage), usable ones."""
+        ok = (usable & self.fitted_now)[self.meas_idx]
+        return np.where(ok, readings[self.meas_idx], np.nan), ok
+
+    def _observe_health(self, t_s: float, est: Any) -> None:
+        """Model health of this update: metrics, and the model_mismatch warning (never a trip)."""
+        h = self.health.update(est)
+        present = {}
+        if h.mismatch:
+            present[(AlarmCode.MODEL_MISMATCH, None)] = (
+                f"innovations over the last {self.health.window} cycles: NIS {h.nis_ratio:.2f}x and whiteness "
+                f"{h.whiteness_ratio:.2f}x their chi-square thresholds; {MISMATCH_ADVICE}")
+        events = self.model_alarms.update(t_s, present, [AlarmCode.MODEL_MISMATCH])
+        if events:
+            self._log_alarm_events(events)
+            self._publish_alarms()
+        self.metrics.set_observer(self.observer.ambient_c, self._bias_by_channel(), h.nis, h.nis_ratio,
+                                  h.whiteness_ratio)
+
+    def _bias_by_channel(self) -> dict[str, float]:
+        """The observer's offset estimate per measured channel, C."""
+        if not self.observer.initialized:
+            return {}
+        return {self.sensor_ids[i]: float(b) for i, b in zip(self.meas_idx, self.observer.bias_c)}
 
     def _load_recipe(self, name: str) -> Recipe:
         d = self.cfg.recipes.directory
@@ -683,7 +764,7 @@ class ControlLoop:
 
     def _publish_alarms(self) -> None:
         """Interlock gauges, the active-alarm count and the masked channels, from both alarm sources."""
-        sup = self.supervisor.alarms
+        sup = self.supervisor.alarms + self.model_alarms.active
         active = {a.code.value for a in sup} | set(self.alarms)
         self.metrics.set_interlocks({c: c in active for c in INTERLOCK_CODES})
         self.metrics.alarms.set(len(sup) + len(self.alarms))
@@ -703,6 +784,7 @@ class ControlLoop:
         """Every active alarm, the daemon's and the safety layer's: key (``code[:source]``) -> message."""
         out = dict(self.alarms)
         out.update({alarm_key(a): f"{a.severity}: {a.message}" for a in self.supervisor.alarms})
+        out.update({alarm_key(a): f"{a.severity}: {a.message}" for a in self.model_alarms.active})
         return out
 
     def alive(self, t_s: float) -> bool:
@@ -860,7 +942,8 @@ class ControlLoop:
         def observe() -> Any:
             # periods without a cycle: the model alone, with the duties applied over each (Eq. Kalman1-2)
             self.observer.propagate(u_periods[:-1])
-            return self.observer.update(readings[self.control_idx], u_periods[-1], valid[self.control_idx])
+            z, ok = self._observer_readings(readings, valid)
+            return self.observer.update(z, u_periods[-1], ok)
 
         # the numerics run in a worker thread so the supervision keeps its period meanwhile
         est = await asyncio.to_thread(observe)
@@ -868,6 +951,7 @@ class ControlLoop:
         self._obs_t = t_s
         self.resumed_cycle_t_s = None
         self.last_estimate = est
+        self._observe_health(t_s, est)
         state = None
         result = None
         events: list[Any] = []
@@ -976,6 +1060,7 @@ class ControlLoop:
             log.info("run_summary", status=status, **self.last_summary.as_dict())
         self.runner, self.recipe = None, None
         self.manual_duties = None
+        self.fitted_now = self.fitted_cfg.copy()
         if self.mode != "fault":
             self.mode = "idle"
 
@@ -1060,6 +1145,23 @@ class ControlLoop:
             "excluded_heaters": [self.mold.heater_ids[j] for j in np.flatnonzero(self.umax == 0)],
             "safety_alarms": [a.to_dict() for a in self.supervisor.alarms],
             "resume_reason": self.resume_reason,
+            **self.observer_status(),
+        }
+
+    def observer_status(self) -> dict[str, Any]:
+        """Ambient (C, and where it came from), offsets per sensor (C), the channels used and model health."""
+        est = self.last_estimate
+        used = [] if est is None or est.measured is None else \
+            [self.sensor_ids[i] for i, v in zip(est.measured, est.valid) if v]
+        init = self.observer.initialized
+        return {
+            "ambient_c": self.observer.ambient_c, "ambient_source": self.ambient_source,
+            "ambient_note": self.ambient_note,
+            "sensor_bias_c": self._bias_by_channel(),
+            "sensor_bias_std_c": {} if not init else
+            {self.sensor_ids[i]: float(s) for i, s in zip(self.meas_idx, self.observer.bias_std_c)},
+            "observer_channels": used,
+            "model_health": None if self.health.last is None else self.health.last.as_dict(),
         }
 
     def _require_not_fault(self) -> None:
@@ -1087,11 +1189,17 @@ class ControlLoop:
         runner = RecipeRunner(recipe)
         st = runner.start(t_s, start_c)
         fitted = list(recipe.indicators.fitted_sensors) if recipe.indicators else None
+        if fitted is not None:  # the recipe says which thermocouples this run has: only those reach the observer
+            self.fitted_now = self.fitted_cfg & np.array([ch in fitted for ch in self.sensor_ids])
+        obs = self.observer_status()
         run_id = self.recorder.start_run(
             controller=self.c.controller_name, sensor_ids=self.sensor_ids, heater_ids=self.mold.heater_ids,
             rated_w=self.rated_w.tolist(), Ts_s=self.Ts_s, recipe=recipe.name, fitted_sensors=fitted,
             mold_fingerprint=self.mold_fingerprint, meta={"start_temp_c": start_c, "t0_s": t_s,
-                                                            "version": __version__})
+                                                            "version": __version__,
+                                                            "ambient_c": obs["ambient_c"],
+                                                            "ambient_source": obs["ambient_source"],
+                                                            "sensor_bias_c": obs["sensor_bias_c"]})
         for e in st.events:
             self.recorder.add_event(e.t_s, e.name, {"segment_index": e.segment_index})
         self.recipe, self.runner = recipe, runner
@@ -1101,6 +1209,18 @@ class ControlLoop:
         self.mode = "auto"
         log.info("run_started", run_id=run_id, recipe=recipe.name, start_temp_c=start_c, t_s=t_s)
         return {"run_id": run_id, "recipe": recipe.name, "start_temp_c": start_c}
+
+    async def _cmd_ambient(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
+        """Operator's ambient, C: the observer's operating point moves to it (temperatures kept)."""
+        v = args.get("ambient_c")
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (AMBIENT_MIN_C <= float(v) <= AMBIENT_MAX_C):
+            raise ValueError(f"ambient needs ambient_c, a temperature in {AMBIENT_MIN_C:g}..{AMBIENT_MAX_C:g} C, "
+                             f"got {v!r}")
+        old = self.observer.ambient_c
+        self.observer.set_ambient(float(v))
+        self.ambient_source, self.ambient_note = "operator", ""
+        self.metrics.ambient.set(float(v))
+        return {"ambient_c": float(v), "previous_ambient_c": old}
 
     async def _cmd_release(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
         if self.runner is None:

@@ -1,7 +1,7 @@
 """What the observer hands to the controllers each cycle."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,6 +22,12 @@ class ObserverEstimate:
     perturbation : the estimated perturbation states P.
     innovation_c : (n_measured,) measurement minus prediction, C (NaN where masked).
     valid : (n_measured,) which measurements were used.
+    bias_c : (n_measured,) estimated calibration offsets of the measured channels, C (zeros when the
+        observer has no offset states).
+    measured : output indices of the measured channels, in the order of ``innovation_c``.
+    nis : normalized innovation squared nu^T S^-1 nu of this update (NaN: no update with readings).
+    nis_dof : number of readings in ``nis`` (its chi-square degrees of freedom).
+    standardized_innovation : (n_measured,) nu_i / sqrt(S_ii) (NaN where masked).
     """
 
     x_m: NDArray[np.float64]
@@ -31,6 +37,11 @@ class ObserverEstimate:
     perturbation: NDArray[np.float64]
     innovation_c: NDArray[np.float64]
     valid: NDArray[np.bool_]
+    bias_c: NDArray[np.float64] | None = None
+    measured: tuple[int, ...] | None = None
+    nis: float = float("nan")
+    nis_dof: int = 0
+    standardized_innovation: NDArray[np.float64] | None = field(default=None)
 
     @property
     def temperatures_c(self) -> NDArray[np.float64]:

@@ -39,8 +39,35 @@ assume a steady state (wrong after a cool-down) and drop the perturbation
 estimate. After a propagation the time-varying recursion runs until the
 covariance is back within :data:`STATIONARY_RETURN_RTOL` of the stationary one.
 
+Sensor bias (issue 16): with ``bias_std_c`` set, the filter state is
+[X_m; b], b one calibration offset per measured channel (a random constant:
+prior N(``bias_prior_c``, ``bias_std_c``^2), random-walk variance
+``cq_bias_k2`` per step), and a reading is z_i = C_m,i X_m + b_i + noise. With
+T1..T6 alone a constant b is not separable from a perturbation P at a steady
+state (both move the readings by a constant); what separates them is when it
+shows: a calibration offset is there when the mold is at rest at ambient, where
+no heat is flowing and the perturbation heat (the convection the nominal model
+gets wrong, the exotherm) is zero. ``initialize(..., at_rest=True)`` is that
+start: outputs at ambient within ``p0_rest_output_k2``, P within
+``p0_rest_perturbation``, so the spread of the readings goes into b, and b,
+known to about the sensor noise from then on, is not re-explained as heat when
+the perturbations start to move. Neighbours separate them too: when T7..T14 are
+fitted they are measured channels like T1..T6 (``measured`` = every fitted
+channel, the ``valid`` mask says which read this cycle), and a biased sensor
+stands out against them. A commissioning run's offsets are carried in by
+``bias_prior_c`` (and its covariance ``bias_cov_k2``). The controllers see the
+model's part (``x_m``, and ``y_rise_k`` = C_m X_m: temperatures without the
+offsets); the offsets are in ``ObserverEstimate.bias_c``.
+
+Model health (issue 16, item 6): each update reports the normalized innovation
+squared NIS = nu^T S^-1 nu (S = H P~ H^T + C_s over the valid channels), which
+is chi-square with as many degrees of freedom as valid readings when the model
+and its covariances are right (:mod:`rtmd.estimation.health` judges it over a
+window), and the standardized innovations nu_i / sqrt(S_ii).
+
 Units: readings C; the state holds rises above ``ambient_c`` in K, duties
-0..1 and the perturbation powers (W for the ROMs of :mod:`rtmd.model.rom`).
+0..1, the perturbation powers (W for the ROMs of :mod:`rtmd.model.rom`) and
+the offsets b in K.
 """
 from __future__ import annotations
 
@@ -60,6 +87,10 @@ __all__ = [
     "DEFAULT_CS_K2",
     "DEFAULT_P0_OUTPUT_K2",
     "DEFAULT_P0_PERTURBATION",
+    "DEFAULT_BIAS_STD_C",
+    "DEFAULT_CQ_BIAS_K2",
+    "DEFAULT_P0_REST_OUTPUT_K2",
+    "DEFAULT_P0_REST_PERTURBATION",
     "DETECTABILITY_TOL",
     "STATIONARY_RETURN_RTOL",
 ]
@@ -76,12 +107,25 @@ DEFAULT_CS_K2 = 0.1 ** 2 + 0.1 ** 2 / 12.0
 DEFAULT_P0_OUTPUT_K2 = 2.0 ** 2
 #: Initial variance of each perturbation state (W^2 for P in W).
 DEFAULT_P0_PERTURBATION = 100.0 ** 2
+#: Prior standard deviation of a thermocouple's calibration offset, C (a good thermocouple on a real
+#: mold is calibrated to +-0.5 C, issue 16: that bound is taken as one standard deviation).
+DEFAULT_BIAS_STD_C = 0.5
+#: Random-walk variance of each offset per step, K^2: 0.05 C of drift over a day of 200 s steps.
+DEFAULT_CQ_BIAS_K2 = 0.05 ** 2 / (86400.0 / 200.0)
+#: Initial variance of the outputs at a start at rest, K^2: a mold at rest sits at ambient within the
+#: noise of one reading (0.1 C).
+DEFAULT_P0_REST_OUTPUT_K2 = 0.1 ** 2
+#: Initial variance of each perturbation at a start at rest, W^2: no heat flows at ambient, so the
+#: heat the nominal model gets wrong is ~0 (1 W against the ~100 W the groups carry in a hold).
+DEFAULT_P0_REST_PERTURBATION = 1.0 ** 2
 #: Modes of A_m with modulus above 1 - this are checked for detectability (PBH test).
 DETECTABILITY_TOL = 1e-9
 #: After a propagation, the stationary gain returns once ||P - P_ss|| <= this x ||P_ss|| (Frobenius).
 STATIONARY_RETURN_RTOL = 1e-3
 #: State keys of :meth:`PerturbationObserver.get_state`.
 _STATE_KEYS = ("x", "x_prev", "P", "ambient_c", "n_states", "measured")
+#: Layout version of :meth:`PerturbationObserver.get_state` (absent: the model states only, no offsets).
+STATE_VERSION = 2
 
 
 def _as_covariance(value: ArrayLike, n: int, name: str) -> NDArray[np.float64]:
@@ -105,12 +149,13 @@ def _as_covariance(value: ArrayLike, n: int, name: str) -> NDArray[np.float64]:
 
 
 class PerturbationObserver:
-    """Kalman filter of Eqs. Kalman1..5 on an :class:`AugmentedModel`.
+    """Kalman filter of Eqs. Kalman1..5 on an :class:`AugmentedModel`, optionally with sensor offsets.
 
     Parameters
     ----------
     model : the augmented ROM (Eq. ROM_ss_eq_ext); outputs are rises above ambient, K.
-    measured : output indices that have a sensor (default T1..T6, indices 0..5).
+    measured : output indices that have a sensor (default T1..T6, indices 0..5); every fitted channel
+        belongs here, the ``valid`` mask of each update says which ones read.
     cq : model covariance C_q: a full (n, n) matrix or its (n,) diagonal over the augmented
         state. None builds it from ``cq_output_k2`` on the current outputs (the rows of C_m)
         and ``cq_perturbation`` on each perturbation state (the lag states are exact shifts).
@@ -119,6 +164,12 @@ class PerturbationObserver:
     ambient_c : ambient temperature the rises are relative to, C.
     cq_output_k2, cq_perturbation : the structured default of ``cq`` (K^2, and the P units squared).
     p0_output_k2, p0_perturbation : initial covariance on the current outputs and on P.
+    bias_std_c : prior standard deviation of each measured channel's calibration offset, C; None: no
+        offset states (the paper's filter).
+    bias_prior_c : (n_meas,) prior mean of the offsets, C (a commissioning run's); None: zeros.
+    bias_cov_k2 : prior covariance of the offsets, K^2 (scalar, (n_meas,) or full); None: bias_std_c^2.
+    cq_bias_k2 : random-walk variance of each offset per step, K^2.
+    p0_rest_output_k2, p0_rest_perturbation : initial variances of a start at rest (``initialize``).
     """
 
     def __init__(self, model: AugmentedModel, *, measured: Sequence[int] = range(6),
@@ -126,7 +177,11 @@ class PerturbationObserver:
                  ambient_c: float, cq_output_k2: float = DEFAULT_CQ_OUTPUT_K2,
                  cq_perturbation: float = DEFAULT_CQ_PERTURBATION,
                  p0_output_k2: float = DEFAULT_P0_OUTPUT_K2,
-                 p0_perturbation: float = DEFAULT_P0_PERTURBATION) -> None:
+                 p0_perturbation: float = DEFAULT_P0_PERTURBATION,
+                 bias_std_c: float | None = None, bias_prior_c: ArrayLike | None = None,
+                 bias_cov_k2: ArrayLike | None = None, cq_bias_k2: float = DEFAULT_CQ_BIAS_K2,
+                 p0_rest_output_k2: float = DEFAULT_P0_REST_OUTPUT_K2,
+                 p0_rest_perturbation: float = DEFAULT_P0_REST_PERTURBATION) -> None:
         self.model = model
         n, n_p = model.n_states, model.n_perturbations
         self.measured = np.asarray(list(measured), dtype=int)
@@ -138,25 +193,60 @@ class PerturbationObserver:
                              f"got {self.measured.tolist()}")
         if not np.isfinite(ambient_c):
             raise ValueError(f"PerturbationObserver.ambient_c must be finite, got {ambient_c}")
+        self._kwargs = dict(measured=self.measured.tolist(), cq=cq, cs=cs, steady_state=steady_state,
+                            ambient_c=float(ambient_c), cq_output_k2=cq_output_k2,
+                            cq_perturbation=cq_perturbation, p0_output_k2=p0_output_k2,
+                            p0_perturbation=p0_perturbation, bias_std_c=bias_std_c, bias_prior_c=bias_prior_c,
+                            bias_cov_k2=bias_cov_k2, cq_bias_k2=cq_bias_k2, p0_rest_output_k2=p0_rest_output_k2,
+                            p0_rest_perturbation=p0_rest_perturbation)
         self.ambient_c = float(ambient_c)
         self.n_meas = int(self.measured.size)
-        self._A = model.A_m
-        self._B = model.B_m
+        m = self.n_meas
+        # offset states: one per measured channel, or none
+        has_bias = bias_std_c is not None or bias_prior_c is not None or bias_cov_k2 is not None
+        self.n_bias = m if has_bias else 0
+        nb = self.n_bias
+        if has_bias:
+            if bias_cov_k2 is None:
+                std = DEFAULT_BIAS_STD_C if bias_std_c is None else float(bias_std_c)
+                if not (np.isfinite(std) and std > 0):
+                    raise ValueError(f"PerturbationObserver.bias_std_c must be a positive number of C, got {bias_std_c}")
+                bias_cov_k2 = std ** 2
+            self._bias_cov0 = _as_covariance(bias_cov_k2, m, "bias_cov_k2")
+            b0 = np.zeros(m) if bias_prior_c is None else np.asarray(bias_prior_c, dtype=float)
+            if b0.shape != (m,) or not np.all(np.isfinite(b0)):
+                raise ValueError(f"PerturbationObserver.bias_prior_c must be {m} finite offsets in C (outputs "
+                                 f"{self.measured.tolist()}), got {np.asarray(bias_prior_c).tolist()}")
+            self._bias0 = b0
+            if not (np.isfinite(cq_bias_k2) and cq_bias_k2 >= 0):
+                raise ValueError(f"PerturbationObserver.cq_bias_k2 must be >= 0, got {cq_bias_k2}")
+        else:
+            self._bias_cov0 = np.zeros((0, 0))
+            self._bias0 = np.zeros(0)
+        self._n_f = n + nb                                   # filter state [X_m; b]
+        self._Am = model.A_m
         self._C = model.C_m
-        self._H = model.C_m[self.measured]
+        self._A = sla.block_diag(model.A_m, np.eye(nb)) if nb else model.A_m
+        self._B = np.vstack([model.B_m, np.zeros((nb, model.n_inputs))]) if nb else model.B_m
+        self._H = np.hstack([model.C_m[self.measured], np.eye(m)]) if nb else model.C_m[self.measured]
         out_diag = np.clip(np.diag(self._C.T @ self._C), 0.0, 1.0)
         p_diag = np.zeros(n)
         p_diag[n - n_p:] = 1.0
-        self.cq = (_as_covariance(cq, n, "cq") if cq is not None
-                   else np.diag(cq_output_k2 * out_diag + cq_perturbation * p_diag))
+        cq_m = (_as_covariance(cq, n, "cq") if cq is not None
+                else np.diag(cq_output_k2 * out_diag + cq_perturbation * p_diag))
+        self.cq = sla.block_diag(cq_m, cq_bias_k2 * np.eye(nb)) if nb else cq_m
         self.cs = _as_covariance(DEFAULT_CS_K2 if cs is None else cs, self.n_meas, "cs")
         # Initial uncertainty: an unknown level per output, shared by its current value and all its
         # delayed copies (a steady state with unknown temperatures), plus the perturbations.
         V = self._output_lag_indicator()
-        self._P0 = p0_output_k2 * (V @ V.T) + np.diag(p0_perturbation * p_diag)
+        self._V = V
+        self._p_diag = p_diag
+        self._P0 = self._pad_bias(p0_output_k2 * (V @ V.T) + np.diag(p0_perturbation * p_diag))
+        self._P0_rest = self._pad_bias(p0_rest_output_k2 * (V @ V.T) + np.diag(p0_rest_perturbation * p_diag))
         self.steady_state = bool(steady_state)
         self._K_ss: NDArray[np.float64] | None = None
         self._P_ss: NDArray[np.float64] | None = None
+        self._S_ss: NDArray[np.float64] | None = None
         if self.steady_state:
             self._check_detectable()
             try:
@@ -165,8 +255,9 @@ class PerturbationObserver:
                 raise ValueError(f"PerturbationObserver: no stationary Kalman gain for this model and "
                                  f"sensor set (not detectable from outputs {self.measured.tolist()}?): {err}") from None
             S = self._H @ P_prior @ self._H.T + self.cs
+            self._S_ss = 0.5 * (S + S.T)
             self._K_ss = sla.solve(S, self._H @ P_prior, assume_a="pos").T
-            I_KH = np.eye(n) - self._K_ss @ self._H
+            I_KH = np.eye(self._n_f) - self._K_ss @ self._H
             self._P_ss = I_KH @ P_prior @ I_KH.T + self._K_ss @ self.cs @ self._K_ss.T
         self._x: NDArray[np.float64] | None = None
         self._x_prev: NDArray[np.float64] | None = None
@@ -175,9 +266,16 @@ class PerturbationObserver:
         self.estimate: ObserverEstimate | None = None
 
     # ------------------------------------------------------------ helpers
+    def construction_kwargs(self) -> dict:
+        """The keyword arguments this observer was built with (to build a twin with some changed)."""
+        return {**self._kwargs, "ambient_c": self.ambient_c}
+
+    def _pad_bias(self, P_m: NDArray[np.float64]) -> NDArray[np.float64]:
+        return sla.block_diag(P_m, self._bias_cov0) if self.n_bias else P_m
+
     def _check_detectable(self) -> None:
-        """PBH test: every mode of A_m with |lambda| >= 1 must be seen by the measured outputs."""
-        n = self.n_states
+        """PBH test: every mode of the filter model with |lambda| >= 1 must be seen by the measured outputs."""
+        n = self._n_f
         lam = np.linalg.eigvals(self._A)
         marginal = lam[np.abs(lam) >= 1.0 - DETECTABILITY_TOL]
         for mu in np.unique(np.round(marginal, 9)):
@@ -185,7 +283,8 @@ class PerturbationObserver:
             if np.linalg.matrix_rank(M) < n:
                 raise ValueError(f"PerturbationObserver: no stationary Kalman gain, the mode at {mu:.6g} of the "
                                  f"augmented model is not detectable from outputs {self.measured.tolist()} "
-                                 f"({self.model.n_perturbations} perturbations need at least as many "
+                                 f"({self.model.n_perturbations} perturbations"
+                                 f"{f' and {self.n_bias} offsets' if self.n_bias else ''} need at least as many "
                                  f"independent sensors)")
 
     def _output_lag_indicator(self) -> NDArray[np.float64]:
@@ -197,7 +296,7 @@ class PerturbationObserver:
         """
         n = self.n_states
         V = np.zeros((n, self.model.n_outputs))
-        A, B = self._A, self._B
+        A, B = self.model.A_m, self.model.B_m
         unit = (np.count_nonzero(A, axis=1) == 1) & (np.count_nonzero(B, axis=1) == 0)
         source = np.where(unit, np.argmax(A != 0, axis=1), -1)
         shift = unit & (A[np.arange(n), np.maximum(source, 0)] == 1.0)
@@ -216,7 +315,7 @@ class PerturbationObserver:
 
     @property
     def n_states(self) -> int:
-        """Augmented state dimension."""
+        """Augmented model state dimension (X_m, without the offsets)."""
         return self.model.n_states
 
     @property
@@ -226,10 +325,25 @@ class PerturbationObserver:
 
     @property
     def covariance(self) -> NDArray[np.float64]:
-        """Posterior state covariance P (copy)."""
+        """Posterior covariance of the filter state [X_m; b] (copy)."""
         self._require_init()
         assert self._P is not None
         return self._P.copy()
+
+    @property
+    def bias_c(self) -> NDArray[np.float64]:
+        """(n_meas,) estimated calibration offsets of the measured channels, C (zeros without offset states)."""
+        self._require_init()
+        assert self._x is not None
+        return self._x[self.n_states:].copy() if self.n_bias else np.zeros(self.n_meas)
+
+    @property
+    def bias_std_c(self) -> NDArray[np.float64]:
+        """(n_meas,) posterior standard deviation of the offsets, C (zeros without offset states)."""
+        self._require_init()
+        assert self._P is not None
+        n = self.n_states
+        return np.sqrt(np.clip(np.diag(self._P)[n:], 0.0, None)) if self.n_bias else np.zeros(self.n_meas)
 
     def _require_init(self) -> None:
         if self._x is None:
@@ -256,60 +370,117 @@ class PerturbationObserver:
             raise ValueError(f"{name} contains non-finite duties")
         return a
 
-    def _make_estimate(self, innovation_k: NDArray[np.float64], ok: NDArray[np.bool_]) -> ObserverEstimate:
+    def _make_estimate(self, innovation_k: NDArray[np.float64], ok: NDArray[np.bool_],
+                       S: NDArray[np.float64] | None = None) -> ObserverEstimate:
+        """The estimate of the current state; ``S`` is the innovation covariance over the ``ok`` channels."""
         assert self._x is not None and self._x_prev is not None
+        n = self.n_states
         n_p = self.model.n_perturbations
+        nis = float("nan")
+        std = np.full(self.n_meas, np.nan)
+        if S is not None and ok.any():
+            nu = innovation_k[ok]
+            nis = float(nu @ sla.solve(S, nu, assume_a="pos"))
+            std[ok] = nu / np.sqrt(np.diag(S))
+        x_m = self._x[:n]
         est = ObserverEstimate(
-            x_m=self._x.copy(), dx_m=self._x - self._x_prev, y_rise_k=self._C @ self._x,
-            ambient_c=self.ambient_c, perturbation=self._x[self.n_states - n_p:].copy(),
+            x_m=x_m.copy(), dx_m=x_m - self._x_prev[:n], y_rise_k=self._C @ x_m,
+            ambient_c=self.ambient_c, perturbation=x_m[n - n_p:].copy(),
             innovation_c=np.where(ok, innovation_k, np.nan), valid=ok.copy(),
+            bias_c=self._x[n:].copy() if self.n_bias else np.zeros(self.n_meas),
+            measured=tuple(int(i) for i in self.measured), nis=nis, nis_dof=int(ok.sum()) if S is not None else 0,
+            standardized_innovation=std,
         )
         self.estimate = est
         return est
 
     # --------------------------------------------------------- life cycle
-    def initialize(self, readings_c: ArrayLike, u_prev: ArrayLike, valid: ArrayLike | None = None) -> ObserverEstimate:
+    def initialize(self, readings_c: ArrayLike, u_prev: ArrayLike, valid: ArrayLike | None = None, *,
+                   at_rest: bool = False) -> ObserverEstimate:
         """Start at the steady state of the model that matches the readings.
 
-        With duties ``u_prev`` held, the perturbations P are the Bayesian least-squares
-        fit (readings weighted by C_s, P by its initial covariance) of the steady-state
-        outputs to the valid readings; the whole state is the steady state with that P.
+        With duties ``u_prev`` held, the perturbations P (and the offsets b, with offset states) are
+        the Bayesian least-squares fit (readings weighted by C_s, P and b by their prior covariances)
+        of the steady-state outputs to the valid readings; the whole state is the steady state with
+        that P.
 
         Parameters
         ----------
         readings_c : (n_meas,) readings of the measured channels, C (NaN = unavailable).
         u_prev : (n_u,) duties held before the start, 0..1.
         valid : optional boolean mask of usable readings.
+        at_rest : the mold has been at rest at ``ambient_c`` (heaters off, readings close together and
+            steady; the daemon's cold start): P starts within ``p0_rest_perturbation`` of 0 and the
+            outputs within ``p0_rest_output_k2`` of ambient, so the spread of the readings is taken as
+            the channels' offsets (with offset states) rather than as heat.
         """
         z, ok = self._check_readings(readings_c, valid)
         u = self._check_duties(u_prev, "u_prev")
-        n, n_p = self.n_states, self.model.n_perturbations
+        n, n_p, nb = self.n_states, self.model.n_perturbations, self.n_bias
         n_x = n - n_p
-        A, Bp, B = self._A[:n_x, :n_x], self._A[:n_x, n_x:], self._B[:n_x]
+        A, Bp, B = self._Am[:n_x, :n_x], self._Am[:n_x, n_x:], self.model.B_m[:n_x]
         M = np.eye(n_x) - A
         x_u = sla.solve(M, B @ u)
         x_p = sla.solve(M, Bp) if n_p else np.zeros((n_x, 0))
         H = self._C[self.measured][:, :n_x]
-        p = np.zeros(n_p)
-        if ok.any() and n_p:
-            # Bayesian least squares: readings weighted by C_s^-1, P pulled to 0 by its initial
-            # covariance, so directions the sensors barely see are not fitted to noise.
-            G = H[ok] @ x_p
+        P0 = self._P0_rest if at_rest else self._P0
+        # unknowns theta = [P; b] with prior N([0; b0], blockdiag(P0_P, P0_b)); readings
+        # z = H x_u + [G, I] theta + v, v ~ N(0, C_s + the output-level spread of a start at rest)
+        G_full = np.hstack([H @ x_p, np.eye(self.n_meas)[:, :nb]])
+        idx = np.r_[np.arange(n_x, n), np.arange(n, n + nb)]
+        Pth = P0[np.ix_(idx, idx)]
+        th0 = np.concatenate([np.zeros(n_p), self._bias0])
+        theta = th0.copy()
+        Pth_post = Pth.copy()
+        if ok.any() and theta.size:
+            G = G_full[ok]
             R = self.cs[np.ix_(ok, ok)]
-            P0p = self._P0[n_x:, n_x:]
-            S = G @ P0p @ G.T + R
-            p = P0p @ G.T @ sla.solve(S, z[ok] - H[ok] @ x_u, assume_a="pos")
-        x = np.concatenate([x_u + x_p @ p, p])
+            if at_rest:
+                # the outputs themselves are known to p0_rest_output_k2 only (a mold at rest is not
+                # exactly uniform); that spread is noise on the offsets' fit
+                R = R + self._kwargs["p0_rest_output_k2"] * np.eye(int(ok.sum()))
+            S = G @ Pth @ G.T + R
+            Kth = sla.solve(S, G @ Pth, assume_a="pos").T
+            theta = th0 + Kth @ (z[ok] - H[ok] @ x_u - G @ th0)
+            Pth_post = Pth - Kth @ G @ Pth
+            Pth_post = 0.5 * (Pth_post + Pth_post.T)
+        p, b = theta[:n_p], theta[n_p:]
+        x = np.concatenate([x_u + x_p @ p, p, b])
         self._off_stationary = False
         self._x = x
         self._x_prev = x.copy()
-        self._P = self._P_ss.copy() if self._P_ss is not None else self._P0.copy()
+        if self._P_ss is not None and not at_rest:
+            self._P = self._P_ss.copy()
+        else:
+            P_init = P0.copy()
+            if nb:
+                # the offsets leave the fit known as well as the readings told
+                bi = np.arange(n, n + nb)
+                P_init[np.ix_(bi, bi)] = Pth_post[n_p:, n_p:]
+            self._P = P_init
+            self._off_stationary = self._P_ss is not None
         return self._make_estimate(np.where(ok, z - self._H @ x, 0.0), ok)
 
+    def set_ambient(self, ambient_c: float) -> None:
+        """Move the operating point to a new ambient, C, keeping the estimated temperatures.
+
+        The state holds rises above ambient: every output level and its delayed copies shift by
+        old - new ambient; the model's rise then decays towards the new ambient.
+        """
+        if not np.isfinite(ambient_c):
+            raise ValueError(f"ambient_c must be finite, got {ambient_c}")
+        if self._x is not None:
+            assert self._x_prev is not None
+            shift = np.zeros(self._n_f)
+            shift[:self.n_states] = self._V.sum(axis=1) * (self.ambient_c - float(ambient_c))
+            self._x = self._x + shift
+            self._x_prev = self._x_prev + shift
+        self.ambient_c = float(ambient_c)
+
     def predict(self, u_applied: ArrayLike) -> NDArray[np.float64]:
-        """Prior X~ for the next update (Eq. Kalman1), without changing the observer."""
+        """Prior X~ for the next update (Eq. Kalman1), without changing the observer (X_m part)."""
         self._require_init()
-        return self._A @ self._x + self._B @ self._check_duties(u_applied, "u_applied")
+        return (self._A @ self._x + self._B @ self._check_duties(u_applied, "u_applied"))[:self.n_states]
 
     def propagate(self, u_periods: ArrayLike) -> ObserverEstimate:
         """Periods without readings: steps 1 and 2 (Eqs. Kalman1, Kalman2) alone, once per row.
@@ -347,11 +518,12 @@ class PerturbationObserver:
         ----------
         z_c : (n_meas,) readings now, C; NaN entries are ignored.
         u_applied : (n_u,) duties applied over the last period, 0..1.
-        valid : optional boolean mask; False entries are ignored (failed sensors).
+        valid : optional boolean mask; False entries are ignored (failed or unfitted sensors).
 
         Returns
         -------
         ObserverEstimate
+            With the NIS and the standardized innovations of this update (model health).
         """
         self._require_init()
         assert self._x is not None and self._P is not None
@@ -360,18 +532,22 @@ class PerturbationObserver:
         x_prior = self._A @ self._x + self._B @ u                       # Eq. Kalman1
         innovation = z - self._H @ x_prior
         all_valid = bool(ok.all())
+        S_used: NDArray[np.float64] | None = None
         if self._K_ss is not None and all_valid and not self._off_stationary:
             x_post = x_prior + self._K_ss @ innovation                   # Eq. Kalman4 (stationary gain)
             assert self._P_ss is not None
             P_post = self._P_ss
+            S_used = self._S_ss
         else:
             P_prior = self._A @ self._P @ self._A.T + self.cq            # Eq. Kalman2
             if ok.any():
                 H, R = self._H[ok], self.cs[np.ix_(ok, ok)]
                 S = H @ P_prior @ H.T + R
+                S = 0.5 * (S + S.T)
+                S_used = S
                 K = sla.solve(S, H @ P_prior, assume_a="pos").T          # Eq. Kalman3
                 x_post = x_prior + K @ innovation[ok]                    # Eq. Kalman4
-                I_KH = np.eye(self.n_states) - K @ H
+                I_KH = np.eye(self._n_f) - K @ H
                 P_post = I_KH @ P_prior @ I_KH.T + K @ R @ K.T           # Eq. Kalman5 (Joseph form)
                 P_post = 0.5 * (P_post + P_post.T)
             else:
@@ -384,19 +560,33 @@ class PerturbationObserver:
         self._x_prev = self._x
         self._x = x_post
         self._P = P_post
-        return self._make_estimate(innovation, ok)
+        return self._make_estimate(innovation, ok, S_used)
 
     # -------------------------------------------------------- checkpoints
     def get_state(self) -> dict:
-        """Plain, JSON-serializable snapshot (lists and floats) for a daemon checkpoint."""
+        """Plain, JSON-serializable snapshot (lists and floats) for a daemon checkpoint.
+
+        ``x``, ``x_prev`` and ``P`` are the model part (X_m); the offsets, their covariance and
+        their cross-covariance with X_m are ``bias``, ``bias_P`` and ``bias_cross`` (one per
+        channel of ``measured``).
+        """
         self._require_init()
         assert self._x is not None and self._x_prev is not None and self._P is not None
-        return {"x": self._x.tolist(), "x_prev": self._x_prev.tolist(), "P": self._P.tolist(),
-                "ambient_c": self.ambient_c, "n_states": self.n_states, "measured": self.measured.tolist(),
-                "off_stationary": self._off_stationary}
+        n = self.n_states
+        return {"version": STATE_VERSION, "x": self._x[:n].tolist(), "x_prev": self._x_prev[:n].tolist(),
+                "P": self._P[:n, :n].tolist(), "ambient_c": self.ambient_c, "n_states": n,
+                "measured": self.measured.tolist(), "off_stationary": self._off_stationary,
+                "bias": self._x[n:].tolist(), "bias_P": self._P[n:, n:].tolist(),
+                "bias_cross": self._P[:n, n:].tolist()}
 
     def set_state(self, state: dict) -> None:
-        """Restore a snapshot of :meth:`get_state`; refuses one of another model or sensor set."""
+        """Restore a snapshot of :meth:`get_state`; refuses one of another model.
+
+        A snapshot without offsets (an older checkpoint, or an observer without offset states)
+        restores X_m and starts the offsets at their prior. The offsets are kept per output
+        channel: a channel measured in the snapshot and here keeps its estimate, one new here
+        starts at its prior; a snapshot of another sensor set is accepted (X_m is the model's).
+        """
         if not isinstance(state, dict):
             raise ValueError("observer state must be a dict")
         missing = [k for k in _STATE_KEYS if k not in state]
@@ -405,9 +595,7 @@ class PerturbationObserver:
         n = self.n_states
         if int(state["n_states"]) != n:
             raise ValueError(f"observer state has {state['n_states']} states, this model has {n}")
-        if list(state["measured"]) != self.measured.tolist():
-            raise ValueError(f"observer state was for outputs {state['measured']}, this observer measures "
-                             f"{self.measured.tolist()}")
+        old_meas = [int(i) for i in state["measured"]]
         x = np.asarray(state["x"], dtype=float)
         x_prev = np.asarray(state["x_prev"], dtype=float)
         P = np.asarray(state["P"], dtype=float)
@@ -415,10 +603,32 @@ class PerturbationObserver:
             raise ValueError(f"observer state arrays have shapes {x.shape}, {x_prev.shape}, {P.shape}; "
                              f"expected ({n},), ({n},), ({n}, {n})")
         amb = float(state["ambient_c"])
+        ob = np.asarray(state.get("bias", []), dtype=float)
+        obP = np.asarray(state.get("bias_P", np.zeros((0, 0))), dtype=float).reshape(ob.size, ob.size)
+        obX = np.asarray(state.get("bias_cross", np.zeros((n, 0))), dtype=float).reshape(n, ob.size)
+        if ob.size not in (0, len(old_meas)):
+            raise ValueError(f"observer state has {ob.size} offsets for {len(old_meas)} measured outputs")
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(x_prev)) and np.all(np.isfinite(P))
-                and np.isfinite(amb)):
+                and np.isfinite(amb) and np.all(np.isfinite(ob)) and np.all(np.isfinite(obP))
+                and np.all(np.isfinite(obX))):
             raise ValueError("observer state contains non-finite values")
-        self._x, self._x_prev, self._P = x, x_prev, P
+        nb = self.n_bias
+        bias, bias_prev = self._bias0.copy(), self._bias0.copy()
+        Pf = self._pad_bias(P)
+        if nb and ob.size:
+            here = [k for k, ch in enumerate(self.measured.tolist()) if ch in old_meas]
+            there = [old_meas.index(self.measured[k]) for k in here]
+            hi = n + np.asarray(here, dtype=int)
+            bias[here] = ob[there]
+            bias_prev[here] = ob[there]
+            Pf[np.ix_(hi, hi)] = obP[np.ix_(there, there)]
+            Pf[:n, hi] = obX[:, there]
+            Pf[hi, :n] = obX[:, there].T
+        self._x = np.concatenate([x, bias]) if nb else x
+        self._x_prev = np.concatenate([x_prev, bias_prev]) if nb else x_prev
+        self._P = Pf
         self._off_stationary = bool(state.get("off_stationary", False))  # absent in older checkpoints
+        if self._K_ss is not None and (old_meas != self.measured.tolist() or ob.size != nb):
+            self._off_stationary = True
         self.ambient_c = amb
         self._make_estimate(np.zeros(self.n_meas), np.ones(self.n_meas, dtype=bool))

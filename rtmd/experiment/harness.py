@@ -137,6 +137,7 @@ class RunSamples:
     duties : (k, 20) duties in force, 0..1.
     energy_kwh : (k,) electrical energy since the recipe start, kWh.
     degree_of_cure : (k,) volume-averaged degree of cure of the panel (0 before injection).
+    estimates_c : (k, 14) the observer's estimates at the 14 channels, C (None if not sampled).
     """
 
     t_s: NDArray[np.float64]
@@ -146,6 +147,7 @@ class RunSamples:
     duties: NDArray[np.float64]
     energy_kwh: NDArray[np.float64]
     degree_of_cure: NDArray[np.float64]
+    estimates_c: NDArray[np.float64] | None = None
 
 
 @dataclass
@@ -323,7 +325,7 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
         runner = loop.runner
         assert runner is not None
         e0 = plant.ledger.electrical_j
-        rows: dict[str, list[Any]] = {k: [] for k in ("t", "y", "true", "ref", "u", "e", "cure")}
+        rows: dict[str, list[Any]] = {k: [] for k in ("t", "y", "true", "ref", "u", "e", "cure", "est")}
         next_sample = t0
         released = sc.release_s is None
         solve_times: list[float] = []
@@ -349,6 +351,8 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
                 rows["u"].append(loop.u_prev.copy())
                 rows["e"].append((plant.ledger.electrical_j - e0) / JOULES_PER_KWH)
                 rows["cure"].append(plant.degree_of_cure())
+                est = loop.last_estimate
+                rows["est"].append(np.full(len(mold.sensor_ids), np.nan) if est is None else est.temperatures_c)
                 next_sample += bench.sample_period_s
 
         await on_tick(t0)
@@ -376,7 +380,8 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
     samples = RunSamples(
         t_s=np.asarray(rows["t"]), readings_c=np.asarray(rows["y"]), true_c=np.asarray(rows["true"]),
         reference_c=np.asarray(rows["ref"]), duties=np.asarray(rows["u"]),
-        energy_kwh=np.asarray(rows["e"]), degree_of_cure=np.asarray(rows["cure"]))
+        energy_kwh=np.asarray(rows["e"]), degree_of_cure=np.asarray(rows["cure"]),
+        estimates_c=np.asarray(rows["est"]))
     cols = sc.fitted_indices(mold)
     t_i, t_f = window
     hold_start = runner.segment_start_times()[final_hold_index(recipe)]

@@ -88,6 +88,7 @@ __all__ = [
     "REFERENCE_ROM_NAME",
     "TS_MATCH_TOL_S",
     "MAX_PARTITION_ATOMS",
+    "SENSOR_OFFSETS_KEY",
 ]
 
 #: Version of the on-disk layout; bumped when the arrays or required keys change.
@@ -101,6 +102,8 @@ TS_MATCH_TOL_S = 1e-9
 MAX_PARTITION_ATOMS = 11
 #: Arrays stored in the .npz (all required).
 _ARRAY_NAMES = ("A", "B", "C", "Bp", "arx_a", "arx_b", "perturbation_pattern")
+#: Key of the per-channel calibration offsets a commissioning run stores ({channel id: C}).
+SENSOR_OFFSETS_KEY = "sensor_offsets_c"
 #: Metadata keys a ROM file must carry.
 _REQUIRED_KEYS = ("format_version", "arrays_sha256", "mold_fingerprint", "Ts_s", "r", "s", "n_p",
                   "ambient_ref_c", "data_seed", "output_ids", "input_ids", "perturbation_labels",
@@ -353,6 +356,34 @@ class ReducedOrderModel:
         """Number of perturbation states."""
         return self.statespace.n_perturbations
 
+    def sensor_offsets(self, channel_ids: Sequence[str]) -> list[float] | None:
+        """Calibration offsets (reading - true, C) of ``channel_ids`` from a commissioning run, or None.
+
+        Read from ``extra["sensor_offsets_c"]`` ({channel id: offset C}; the artifact's top-level
+        ``sensor_offsets_c`` lands there on load). A channel the map does not name gets 0.
+
+        Raises
+        ------
+        ValueError
+            The map is not {known channel id: finite number}.
+        """
+        raw = self.extra.get(SENSOR_OFFSETS_KEY)
+        if raw is None:
+            return None
+        if not isinstance(raw, dict):
+            raise ValueError(f"ROM {SENSOR_OFFSETS_KEY} must be a table {{channel: offset C}}, got {type(raw).__name__}")
+        unknown = sorted(set(raw) - set(self.statespace.output_ids))
+        if unknown:
+            raise ValueError(f"ROM {SENSOR_OFFSETS_KEY} names unknown channel(s) {unknown}; the ROM's outputs are "
+                             f"{list(self.statespace.output_ids)}")
+        out = []
+        for ch in channel_ids:
+            v = raw.get(ch, 0.0)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"ROM {SENSOR_OFFSETS_KEY}[{ch!r}] must be a finite number of C, got {v!r}")
+            out.append(float(v))
+        return out
+
     def augmented(self) -> AugmentedModel:
         """The model with the perturbations as states (Eq. ROM_ss_eq_ext), with provenance in ``meta``."""
         aug = self.statespace.augmented()
@@ -522,7 +553,9 @@ def load_rom(path: str | Path, *, mold: Mold | None = None, Ts_s: float | None =
         perturbation_labels=tuple(meta["perturbation_labels"]), mold_fingerprint=str(meta["mold_fingerprint"]),
         ambient_ref_c=float(meta["ambient_ref_c"]), data_seed=int(meta["data_seed"]),
         metrics=dict(meta.get("metrics") or {}), package_version=str(meta["package_version"]),
-        created=str(meta["created"]), extra=dict(meta.get("extra") or {}),
+        created=str(meta["created"]),
+        extra={**({SENSOR_OFFSETS_KEY: meta[SENSOR_OFFSETS_KEY]} if SENSOR_OFFSETS_KEY in meta else {}),
+               **dict(meta.get("extra") or {})},
     )
 
 

@@ -57,6 +57,7 @@ class AlarmCode(str, enum.Enum):
     WATCHDOG_TRIPPED = "watchdog_tripped"
     BUS_LOSS = "bus_loss"
     STATION_STALE = "station_stale"
+    MODEL_MISMATCH = "model_mismatch"
 
     def __str__(self) -> str:
         return self.value
@@ -94,6 +95,9 @@ ALARM_SPECS: dict[AlarmCode, AlarmSpec] = {
     AlarmCode.WATCHDOG_TRIPPED: AlarmSpec(Severity.TRIP, True),
     AlarmCode.BUS_LOSS: AlarmSpec(Severity.TRIP, True),
     AlarmCode.STATION_STALE: AlarmSpec(Severity.TRIP, True),
+    # the observer's innovations say the ROM no longer explains the mold (rtmd.estimation.health):
+    # advice to re-commission, never a trip; clears when the innovations are consistent again
+    AlarmCode.MODEL_MISMATCH: AlarmSpec(Severity.WARNING, False),
 }
 assert set(ALARM_SPECS) == set(AlarmCode), "every AlarmCode needs an AlarmSpec"
 assert all(s.latching for s in ALARM_SPECS.values() if s.severity is Severity.TRIP), "trips must latch"

@@ -1,0 +1,155 @@
+"""Model health online (issue 16, item 6): is the ROM still explaining the mold?
+
+Two statistics of the observer's innovations over a sliding window of N updates:
+
+- **NIS**: when the model and its covariances are right, each update's
+  normalized innovation squared nu^T S^-1 nu is chi-square with d degrees of
+  freedom (d = readings used), independent from update to update, so the sum
+  over the window is chi-square with sum(d) degrees of freedom. The window's
+  mean NIS per reading is reported; above the (1 - alpha) quantile of that
+  chi-square (divided by sum(d)) the innovations are larger than the model says.
+- **Whiteness**: innovations of a right model are white. Per channel, the
+  Ljung-Box statistic of the standardized innovations nu_i / sqrt(S_ii),
+  Q_i = N (N + 2) sum_{l=1..L} r_l^2 / (N - l), is chi-square with L degrees
+  of freedom; the channels' Q_i add up to a chi-square with L n_channels. A model
+  whose dynamics are wrong leaves its error in the innovations for several
+  periods (the random-walk perturbations follow it with a lag): correlated.
+
+Either statistic above its chi-square threshold, for a whole window, means the
+ROM no longer explains the mold: :meth:`ModelHealth.update` returns
+``mismatch=True`` and the daemon raises the ``model_mismatch`` warning (advice:
+re-commission). Both statistics are reported as ratios to their thresholds (1 =
+the threshold).
+"""
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import stats
+
+from rtmd.estimation.estimate import ObserverEstimate
+
+__all__ = ["HealthStatus", "ModelHealth", "DEFAULT_WINDOW", "DEFAULT_LAGS", "DEFAULT_ALPHA",
+           "MISMATCH_ADVICE"]
+
+#: Updates in the window (36 periods of 200 s: 2 h of plant time).
+DEFAULT_WINDOW = 36
+#: Lags of the Ljung-Box statistic.
+DEFAULT_LAGS = 3
+#: False-alarm probability of each window's test under a right model.
+DEFAULT_ALPHA = 1e-3
+#: Fewest valid innovations a channel needs in the window to enter the whiteness statistic.
+MIN_CHANNEL_SAMPLES = 12
+#: What the operator is told when the model does not explain the mold.
+MISMATCH_ADVICE = "the ROM no longer explains the mold: re-commission it (rtmd commission)"
+
+
+@dataclass(frozen=True)
+class HealthStatus:
+    """The model-health figures after one update.
+
+    Attributes
+    ----------
+    nis : this update's NIS (NaN without readings).
+    nis_dof : its degrees of freedom.
+    nis_mean : the window's sum of NIS / its degrees of freedom (1 expected), NaN before any data.
+    nis_ratio : the window's NIS sum / its chi-square threshold (> 1: too large), NaN until the window is full.
+    whiteness_q : the window's summed Ljung-Box statistic (NaN until the window is full).
+    whiteness_ratio : whiteness_q / its chi-square threshold (> 1: correlated), NaN until the window is full.
+    window_full : whether N updates with readings are in the window.
+    mismatch : a full window with either ratio above 1.
+    """
+
+    nis: float
+    nis_dof: int
+    nis_mean: float
+    nis_ratio: float
+    whiteness_q: float
+    whiteness_ratio: float
+    window_full: bool
+    mismatch: bool
+
+    def as_dict(self) -> dict:
+        """JSON-ready (NaN -> None)."""
+        def f(v: float) -> float | None:
+            return None if not np.isfinite(v) else float(v)
+        return {"nis": f(self.nis), "nis_dof": self.nis_dof, "nis_mean": f(self.nis_mean),
+                "nis_ratio": f(self.nis_ratio), "whiteness_q": f(self.whiteness_q),
+                "whiteness_ratio": f(self.whiteness_ratio), "window_full": self.window_full,
+                "mismatch": self.mismatch}
+
+
+def ljung_box(x: NDArray[np.float64], lags: int) -> float:
+    """Ljung-Box Q = N (N + 2) sum_{l=1..L} r_l^2 / (N - l) of a series (its sample autocorrelations r_l)."""
+    x = np.asarray(x, dtype=float)
+    n = x.size
+    if n <= lags + 1:
+        raise ValueError(f"ljung_box: {n} samples are too few for {lags} lags")
+    d = x - x.mean()
+    c0 = float(d @ d)
+    if c0 <= 0.0:
+        return 0.0
+    q = 0.0
+    for lag in range(1, lags + 1):
+        r = float(d[lag:] @ d[:-lag]) / c0
+        q += r * r / (n - lag)
+    return n * (n + 2) * q
+
+
+class ModelHealth:
+    """Sliding-window NIS and whiteness tests of the observer's innovations (module docstring).
+
+    Parameters
+    ----------
+    window : updates in the window, N.
+    lags : Ljung-Box lags, L.
+    alpha : false-alarm probability of each test under a right model.
+    """
+
+    def __init__(self, *, window: int = DEFAULT_WINDOW, lags: int = DEFAULT_LAGS,
+                 alpha: float = DEFAULT_ALPHA) -> None:
+        if window < MIN_CHANNEL_SAMPLES or lags < 1 or lags >= window // 2:
+            raise ValueError(f"ModelHealth: need window >= {MIN_CHANNEL_SAMPLES} and 1 <= lags < window / 2, "
+                             f"got window {window}, lags {lags}")
+        if not (0.0 < alpha < 1.0):
+            raise ValueError(f"ModelHealth: alpha must be in (0, 1), got {alpha}")
+        self.window, self.lags, self.alpha = int(window), int(lags), float(alpha)
+        self._nis: deque[tuple[float, int]] = deque(maxlen=self.window)
+        self._std: deque[NDArray[np.float64]] = deque(maxlen=self.window)
+        self.last: HealthStatus | None = None
+
+    def reset(self) -> None:
+        """Forget the window (a new model, a restart of the observer)."""
+        self._nis.clear()
+        self._std.clear()
+        self.last = None
+
+    def update(self, est: ObserverEstimate) -> HealthStatus:
+        """Add one update's innovations and test the window."""
+        nis, dof = float(est.nis), int(est.nis_dof)
+        if dof > 0 and np.isfinite(nis) and est.standardized_innovation is not None:
+            self._nis.append((nis, dof))
+            self._std.append(np.asarray(est.standardized_innovation, dtype=float))
+        full = len(self._nis) == self.window
+        tot = sum(v for v, _ in self._nis)
+        tot_dof = sum(d for _, d in self._nis)
+        nis_mean = tot / tot_dof if tot_dof else float("nan")
+        nis_ratio = q = q_ratio = float("nan")
+        if full:
+            nis_ratio = tot / float(stats.chi2.ppf(1.0 - self.alpha, tot_dof))
+            widths = {s.size for s in self._std}
+            if len(widths) == 1:
+                Z = np.vstack(list(self._std))
+                qs = [ljung_box(col[np.isfinite(col)], self.lags) for col in Z.T
+                      if np.isfinite(col).sum() >= MIN_CHANNEL_SAMPLES]
+                if qs:
+                    q = float(sum(qs))
+                    q_ratio = q / float(stats.chi2.ppf(1.0 - self.alpha, self.lags * len(qs)))
+        mismatch = full and ((np.isfinite(nis_ratio) and nis_ratio > 1.0) or (np.isfinite(q_ratio) and q_ratio > 1.0))
+        self.last = HealthStatus(nis=nis if dof > 0 else float("nan"), nis_dof=dof, nis_mean=nis_mean,
+                                 nis_ratio=nis_ratio, whiteness_q=q, whiteness_ratio=q_ratio, window_full=full,
+                                 mismatch=bool(mismatch))
+        return self.last
