@@ -116,6 +116,8 @@ class ModelConfig(_Section):
     #: Model-health window, control periods, and the false-alarm probability of its chi-square tests.
     health_window: int = Field(default=36, ge=12, le=10000)
     health_alpha: float = Field(default=1e-3, gt=0, lt=0.5)
+    #: Factor on the strict NIS threshold before model_mismatch is raised (rtmd.estimation.health).
+    health_nis_allowance: float = Field(default=2.0, ge=1, le=100)
 
 
 class ControllerConfig(_Section):

@@ -307,7 +307,8 @@ class ControlLoop:
         self.ambient_source = "config" if cfg.model.ambient_c is not None else "mold"
         self.ambient_note = ""
         self._cp_ambient: float | None = None
-        self.health = ModelHealth(window=cfg.model.health_window, alpha=cfg.model.health_alpha)
+        self.health = ModelHealth(window=cfg.model.health_window, alpha=cfg.model.health_alpha,
+                                  nis_allowance=cfg.model.health_nis_allowance)
         self.model_alarms = AlarmBook()  # the model_mismatch warning (not the safety layer's: never a trip)
         self.notifier = notifier or SystemdNotifier()
         roles = [t.role for t in mold.thermocouples.channels]
@@ -440,6 +441,7 @@ class ControlLoop:
             self.controller.set_state(cp.controller_state)
         self.recorder.resume_run(cp.run_id)
         self.recipe, self.runner = recipe, runner
+        self._set_fitted(recipe)
         self.cycle_no = self.recorder.next_cycle_number()
         self.u_prev = np.asarray(cp.duties, dtype=float)
         self.manual_duties = None if cp.manual_duties is None else np.asarray(cp.manual_duties, dtype=float)
@@ -595,6 +597,12 @@ class ControlLoop:
         log.info("observer_initialized", ambient_c=round(amb, 2), ambient_source=self.ambient_source,
                  at_rest=rest.at_rest, spread_c=None if not math.isfinite(rest.spread_c) else round(rest.spread_c, 2))
 
+    def _set_fitted(self, recipe: Recipe | None) -> None:
+        """Channels fitted now: the configuration's, narrowed by the run's recipe (its fitted_sensors)."""
+        fitted = list(recipe.indicators.fitted_sensors) if recipe is not None and recipe.indicators else None
+        self.fitted_now = self.fitted_cfg.copy() if fitted is None else \
+            self.fitted_cfg & np.array([ch in fitted for ch in self.sensor_ids])
+
     def _observer_readings(self, readings: NDArray[np.float64], usable: NDArray[np.bool_]
                            ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
         """The observer's readings and mask: fitted channels only (unfitted ones read garbage), usable ones."""
@@ -607,8 +615,9 @@ class ControlLoop:
         present = {}
         if h.mismatch:
             present[(AlarmCode.MODEL_MISMATCH, None)] = (
-                f"innovations over the last {self.health.window} cycles: NIS {h.nis_ratio:.2f}x and whiteness "
-                f"{h.whiteness_ratio:.2f}x their chi-square thresholds; {MISMATCH_ADVICE}")
+                f"innovations over the last {self.health.window} cycles: NIS {h.nis_ratio:.2f}x its chi-square "
+                f"threshold (allowed {self.health.nis_allowance:g}x), whiteness {h.whiteness_ratio:.2f}x; "
+                f"{MISMATCH_ADVICE}")
         events = self.model_alarms.update(t_s, present, [AlarmCode.MODEL_MISMATCH])
         if events:
             self._log_alarm_events(events)
@@ -1060,7 +1069,7 @@ class ControlLoop:
             log.info("run_summary", status=status, **self.last_summary.as_dict())
         self.runner, self.recipe = None, None
         self.manual_duties = None
-        self.fitted_now = self.fitted_cfg.copy()
+        self._set_fitted(None)
         if self.mode != "fault":
             self.mode = "idle"
 
@@ -1189,8 +1198,7 @@ class ControlLoop:
         runner = RecipeRunner(recipe)
         st = runner.start(t_s, start_c)
         fitted = list(recipe.indicators.fitted_sensors) if recipe.indicators else None
-        if fitted is not None:  # the recipe says which thermocouples this run has: only those reach the observer
-            self.fitted_now = self.fitted_cfg & np.array([ch in fitted for ch in self.sensor_ids])
+        self._set_fitted(recipe)
         obs = self.observer_status()
         run_id = self.recorder.start_run(
             controller=self.c.controller_name, sensor_ids=self.sensor_ids, heater_ids=self.mold.heater_ids,

@@ -15,11 +15,21 @@ Two statistics of the observer's innovations over a sliding window of N updates:
   whose dynamics are wrong leaves its error in the innovations for several
   periods (the random-walk perturbations follow it with a lag): correlated.
 
-Either statistic above its chi-square threshold, for a whole window, means the
-ROM no longer explains the mold: :meth:`ModelHealth.update` returns
-``mismatch=True`` and the daemon raises the ``model_mismatch`` warning (advice:
-re-commission). Both statistics are reported as ratios to their thresholds (1 =
-the threshold).
+The alarm test is the NIS one, with an allowance: a full window whose NIS sum
+exceeds ``nis_allowance`` times the (1 - alpha) chi-square quantile means the
+innovations' variance is more than ``nis_allowance`` times what the model's
+covariances say: the ROM no longer explains the mold, :meth:`ModelHealth.update`
+returns ``mismatch=True`` and the daemon raises the ``model_mismatch`` warning
+(advice: re-commission). The allowance is there because a ROM is never exact:
+the shipped one, on the nominal plant (variable convection, where the ROM was
+identified with a constant h), runs at a window NIS of up to 1.3 times the strict threshold in S1
+and S2, and at 6 times it on a plant with k = 33, 10 % less heater power and
+offsets (``benchmarks/observer_family.py``, docs/rom.md); 2 sits between with a
+margin on both sides. The whiteness statistic is reported beside it (a model
+whose dynamics are wrong shows there first) but does not raise the alarm: with
+the random-walk perturbations following every ramp with a lag, the shipped ROM
+on its own plant is not white (up to 2 times its strict threshold). Both are
+reported as ratios to their strict thresholds (1 = the threshold, no allowance).
 """
 from __future__ import annotations
 
@@ -32,8 +42,8 @@ from scipy import stats
 
 from rtmd.estimation.estimate import ObserverEstimate
 
-__all__ = ["HealthStatus", "ModelHealth", "DEFAULT_WINDOW", "DEFAULT_LAGS", "DEFAULT_ALPHA",
-           "MISMATCH_ADVICE"]
+__all__ = ["HealthStatus", "ModelHealth", "ljung_box", "DEFAULT_WINDOW", "DEFAULT_LAGS", "DEFAULT_ALPHA",
+           "DEFAULT_NIS_ALLOWANCE", "MISMATCH_ADVICE"]
 
 #: Updates in the window (36 periods of 200 s: 2 h of plant time).
 DEFAULT_WINDOW = 36
@@ -43,6 +53,9 @@ DEFAULT_LAGS = 3
 DEFAULT_ALPHA = 1e-3
 #: Fewest valid innovations a channel needs in the window to enter the whiteness statistic.
 MIN_CHANNEL_SAMPLES = 12
+#: Factor on the strict NIS threshold before a window is a mismatch (the innovations' variance may be
+#: up to this many times the model's before the ROM is said not to explain the mold; module docstring).
+DEFAULT_NIS_ALLOWANCE = 2.0
 #: What the operator is told when the model does not explain the mold.
 MISMATCH_ADVICE = "the ROM no longer explains the mold: re-commission it (rtmd commission)"
 
@@ -60,7 +73,7 @@ class HealthStatus:
     whiteness_q : the window's summed Ljung-Box statistic (NaN until the window is full).
     whiteness_ratio : whiteness_q / its chi-square threshold (> 1: correlated), NaN until the window is full.
     window_full : whether N updates with readings are in the window.
-    mismatch : a full window with either ratio above 1.
+    mismatch : a full window whose NIS ratio is above the allowance.
     """
 
     nis: float
@@ -107,10 +120,14 @@ class ModelHealth:
     window : updates in the window, N.
     lags : Ljung-Box lags, L.
     alpha : false-alarm probability of each test under a right model.
+    nis_allowance : factor on the strict NIS threshold before a window is a mismatch (>= 1).
     """
 
     def __init__(self, *, window: int = DEFAULT_WINDOW, lags: int = DEFAULT_LAGS,
-                 alpha: float = DEFAULT_ALPHA) -> None:
+                 alpha: float = DEFAULT_ALPHA, nis_allowance: float = DEFAULT_NIS_ALLOWANCE) -> None:
+        if not (np.isfinite(nis_allowance) and nis_allowance >= 1.0):
+            raise ValueError(f"ModelHealth: nis_allowance must be >= 1, got {nis_allowance}")
+        self.nis_allowance = float(nis_allowance)
         if window < MIN_CHANNEL_SAMPLES or lags < 1 or lags >= window // 2:
             raise ValueError(f"ModelHealth: need window >= {MIN_CHANNEL_SAMPLES} and 1 <= lags < window / 2, "
                              f"got window {window}, lags {lags}")
@@ -148,7 +165,7 @@ class ModelHealth:
                 if qs:
                     q = float(sum(qs))
                     q_ratio = q / float(stats.chi2.ppf(1.0 - self.alpha, self.lags * len(qs)))
-        mismatch = full and ((np.isfinite(nis_ratio) and nis_ratio > 1.0) or (np.isfinite(q_ratio) and q_ratio > 1.0))
+        mismatch = full and bool(np.isfinite(nis_ratio) and nis_ratio > self.nis_allowance)
         self.last = HealthStatus(nis=nis if dof > 0 else float("nan"), nis_dof=dof, nis_mean=nis_mean,
                                  nis_ratio=nis_ratio, whiteness_q=q, whiteness_ratio=q_ratio, window_full=full,
                                  mismatch=bool(mismatch))

@@ -170,6 +170,9 @@ class PerturbationObserver:
     bias_cov_k2 : prior covariance of the offsets, K^2 (scalar, (n_meas,) or full); None: bias_std_c^2.
     cq_bias_k2 : random-walk variance of each offset per step, K^2.
     p0_rest_output_k2, p0_rest_perturbation : initial variances of a start at rest (``initialize``).
+    bias_learning : the updates correct the offsets too (Kalman); False: the offsets are consider
+        states (Schmidt-Kalman): their uncertainty enters every gain of X_m, but only a start at rest
+        or ``bias_prior_c`` sets them, and a run's model error never moves them.
     """
 
     def __init__(self, model: AugmentedModel, *, measured: Sequence[int] = range(6),
@@ -181,7 +184,8 @@ class PerturbationObserver:
                  bias_std_c: float | None = None, bias_prior_c: ArrayLike | None = None,
                  bias_cov_k2: ArrayLike | None = None, cq_bias_k2: float = DEFAULT_CQ_BIAS_K2,
                  p0_rest_output_k2: float = DEFAULT_P0_REST_OUTPUT_K2,
-                 p0_rest_perturbation: float = DEFAULT_P0_REST_PERTURBATION) -> None:
+                 p0_rest_perturbation: float = DEFAULT_P0_REST_PERTURBATION,
+                 bias_learning: bool = True) -> None:
         self.model = model
         n, n_p = model.n_states, model.n_perturbations
         self.measured = np.asarray(list(measured), dtype=int)
@@ -198,7 +202,8 @@ class PerturbationObserver:
                             cq_perturbation=cq_perturbation, p0_output_k2=p0_output_k2,
                             p0_perturbation=p0_perturbation, bias_std_c=bias_std_c, bias_prior_c=bias_prior_c,
                             bias_cov_k2=bias_cov_k2, cq_bias_k2=cq_bias_k2, p0_rest_output_k2=p0_rest_output_k2,
-                            p0_rest_perturbation=p0_rest_perturbation)
+                            p0_rest_perturbation=p0_rest_perturbation, bias_learning=bias_learning)
+        self.bias_learning = bool(bias_learning)
         self.ambient_c = float(ambient_c)
         self.n_meas = int(self.measured.size)
         m = self.n_meas
@@ -546,6 +551,8 @@ class PerturbationObserver:
                 S = 0.5 * (S + S.T)
                 S_used = S
                 K = sla.solve(S, H @ P_prior, assume_a="pos").T          # Eq. Kalman3
+                if self.n_bias and not self.bias_learning:
+                    K[self.n_states:] = 0.0  # Schmidt-Kalman: the offsets are considered, not estimated
                 x_post = x_prior + K @ innovation[ok]                    # Eq. Kalman4
                 I_KH = np.eye(self._n_f) - K @ H
                 P_post = I_KH @ P_prior @ I_KH.T + K @ R @ K.T           # Eq. Kalman5 (Joseph form)
@@ -603,11 +610,15 @@ class PerturbationObserver:
             raise ValueError(f"observer state arrays have shapes {x.shape}, {x_prev.shape}, {P.shape}; "
                              f"expected ({n},), ({n},), ({n}, {n})")
         amb = float(state["ambient_c"])
-        ob = np.asarray(state.get("bias", []), dtype=float)
-        obP = np.asarray(state.get("bias_P", np.zeros((0, 0))), dtype=float).reshape(ob.size, ob.size)
-        obX = np.asarray(state.get("bias_cross", np.zeros((n, 0))), dtype=float).reshape(n, ob.size)
+        ob = np.asarray(state.get("bias", []), dtype=float).reshape(-1)
         if ob.size not in (0, len(old_meas)):
             raise ValueError(f"observer state has {ob.size} offsets for {len(old_meas)} measured outputs")
+        obP = np.asarray(state.get("bias_P", np.zeros((0, 0))), dtype=float)
+        obX = np.asarray(state.get("bias_cross", np.zeros((n, 0))), dtype=float)
+        if obP.size != ob.size ** 2 or obX.size != n * ob.size:
+            raise ValueError(f"observer state: bias_P and bias_cross must be ({ob.size}, {ob.size}) and "
+                             f"({n}, {ob.size}), got {obP.shape} and {obX.shape}")
+        obP, obX = obP.reshape(ob.size, ob.size), obX.reshape(n, ob.size)
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(x_prev)) and np.all(np.isfinite(P))
                 and np.isfinite(amb) and np.all(np.isfinite(ob)) and np.all(np.isfinite(obP))
                 and np.all(np.isfinite(obX))):

@@ -84,8 +84,9 @@ def test_resume_after_a_downtime_propagates_the_observer_over_the_missed_periods
     # the old resume: one update over the whole downtime with the checkpoint's duties
     old = components.build_observer()
     old.set_state(cp.observer_state)
-    z = rec["readings_c"][k_first][loop2.control_idx]
-    est_old = old.update(z, np.asarray(cp.duties), np.isfinite(z))
+    readings = np.asarray(rec["readings_c"][k_first], dtype=float)
+    z, ok = loop2._observer_readings(readings, np.isfinite(readings))  # the fitted channels the loop uses
+    est_old = old.update(z, np.asarray(cp.duties), ok)
     one_ts = float(np.nanmax(np.abs(est_old.temperatures_c[aux] - rec["readings_c"][k_first][aux])))
     # measured: 0.28 C before, 0.26 C propagated, 1.74 C one-Ts (docs/operation.md, "Restart")
     assert honest < 0.5 * one_ts

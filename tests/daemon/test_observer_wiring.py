@@ -1,0 +1,103 @@
+"""The daemon's observer wiring (issue 16): every fitted channel measured, the ambient, the offsets."""
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rtmd.daemon.config import DaemonConfig
+from rtmd.daemon.service import build_components
+from rtmd.model.rom import reference_rom
+from rtmd.recipe import Recipe
+from tests.daemon.conftest import SHORT_TOML, make_config, make_loop
+
+ALL14 = [f"T{i}" for i in range(1, 15)]
+CTRL6 = ALL14[:6]
+#: The short recipe with all fourteen thermocouples fitted (an empty-mold run).
+SHORT14 = Recipe.from_toml(SHORT_TOML.replace('["T1", "T2", "T3", "T4", "T5", "T6"]', str(ALL14).replace("'", '"')),
+                           source="short14")
+SHORT6 = Recipe.from_toml(SHORT_TOML, source="short")
+#: Nominal ambient of the simulated station's plant, C (the mold definition's).
+PLANT_AMBIENT_C = 23.0
+
+
+def _run(cfg: DaemonConfig, components, recipe: Recipe, scenario: str = "S1", cycles: int = 3):
+    async def main():
+        loop, drv, _ = make_loop(cfg, components, scenario)
+        await drv.start()
+        st0 = loop.status(drv.t_s)
+        loop.start_recipe(recipe, drv.t_s)
+        await drv.run_until(drv.t_s + cycles * loop.Ts_s)
+        st = loop.status(drv.t_s)
+        text = loop.metrics.exposition().decode()
+        meta = loop.recorder.run_id
+        await loop.shutdown("test")
+        return st0, st, text, meta
+    return asyncio.run(main())
+
+
+def test_every_fitted_channel_reaches_the_observer(tmp_path: Path, components) -> None:
+    cfg = make_config(tmp_path)
+    st0, st, text, _ = _run(cfg, components, SHORT14)
+    assert st["observer_channels"] == ALL14
+    # a cold start at rest: the ambient is the plant's, from the readings, within their noise
+    assert st0["ambient_source"] == "rest_estimate" and st0["ambient_note"] == ""
+    assert abs(st["ambient_c"] - PLANT_AMBIENT_C) < 0.2
+    assert sorted(st["sensor_bias_c"]) == sorted(ALL14)
+    assert all(abs(b) < 0.5 for b in st["sensor_bias_c"].values())  # the station has no offsets
+    assert "rtmd_ambient_celsius" in text and 'rtmd_sensor_bias_celsius{sensor="T9"}' in text
+    assert "rtmd_observer_nis " in text and st["model_health"]["nis_dof"] == 14
+
+
+def test_a_recipe_that_fits_six_narrows_the_measurements(tmp_path: Path, components) -> None:
+    _, st, _, _ = _run(make_config(tmp_path), components, SHORT6)
+    assert st["observer_channels"] == CTRL6
+    assert st["model_health"]["nis_dof"] == 6
+
+
+def test_unfitted_channels_from_the_config_are_not_measured(tmp_path: Path) -> None:
+    cfg = make_config(tmp_path, safety={"unfitted_channels": ALL14[6:]})
+    comps = build_components(cfg)
+    assert comps.build_observer().measured.tolist() == list(range(6))
+    _, st, _, _ = _run(cfg, comps, SHORT6, scenario="S2")  # T7..T14 read "not fitted" on this station
+    assert st["observer_channels"] == CTRL6 and sorted(st["sensor_bias_c"]) == CTRL6
+
+
+def test_configured_and_operator_ambient(tmp_path: Path) -> None:
+    cfg = make_config(tmp_path, model={"ambient_c": 22.6})
+    comps = build_components(cfg)
+
+    async def main():
+        loop, drv, _ = make_loop(cfg, comps)
+        await drv.start()
+        first = loop.status(drv.t_s)
+        out = await loop.command("ambient", {"ambient_c": 21.5}, drv.t_s)
+        after = loop.status(drv.t_s)
+        with pytest.raises(ValueError, match="ambient needs ambient_c"):
+            await loop.command("ambient", {"ambient_c": "warm"}, drv.t_s)
+        await loop.shutdown("test")
+        return first, out, after
+
+    first, out, after = asyncio.run(main())
+    assert first["ambient_c"] == 22.6 and first["ambient_source"] == "config"
+    assert out == {"ambient_c": 21.5, "previous_ambient_c": 22.6}
+    assert after["ambient_source"] == "operator" and after["ambient_c"] == 21.5
+    # the estimated temperatures did not jump with the operating point
+    np.testing.assert_allclose(list(after["estimates_c"].values()), list(first["estimates_c"].values()), atol=1e-9)
+
+
+def test_commissioned_offsets_are_the_observer_prior(tmp_path: Path) -> None:
+    rom = reference_rom()
+    offsets = {"T2": 0.3, "T5": -0.25}
+    dataclasses.replace(rom, extra={**rom.extra, "sensor_offsets_c": offsets}).save(tmp_path / "rom")
+    cfg = make_config(tmp_path, model={"rom_path": str(tmp_path / "rom")})
+    obs = build_components(cfg).build_observer()
+    expect = np.zeros(14)
+    expect[1], expect[4] = 0.3, -0.25
+    np.testing.assert_array_equal(obs.construction_kwargs()["bias_prior_c"], expect)
+    dataclasses.replace(rom, extra={**rom.extra, "sensor_offsets_c": {"T99": 0.1}}).save(tmp_path / "bad")
+    with pytest.raises(ValueError, match="model.rom_path: .*unknown channel"):
+        build_components(make_config(tmp_path, model={"rom_path": str(tmp_path / "bad")}))
