@@ -150,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scenario", nargs="+", default=["S1", "S2"], choices=["S1", "S2"])
     p.add_argument("--controller", default="symmetric")
     p.add_argument("--plant-set", choices=sorted(PLANT_SETS), default="offsets")
-    p.add_argument("--plant", nargs="+", default=None, help="one plant instead of a set (k=33 offsets=...)")
+    p.add_argument("--plant", nargs="+", default=None, help="one plant instead of a set (k=33 offsets=..., or nominal)")
     p.add_argument("--observer", nargs="+", default=[], metavar="KEY=VALUE")
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
@@ -158,7 +158,8 @@ def main(argv: list[str] | None = None) -> int:
     if hasattr(service.ControlLoop, "_observe_health"):
         _watch_health()
     _patch_observer({k: _parse_value(v) for k, _, v in (a.partition("=") for a in args.observer)})
-    plants = (tuple(args.plant),) if args.plant else PLANT_SETS[args.plant_set]
+    one = tuple(p for p in (args.plant or []) if p != "nominal")
+    plants = (one,) if args.plant else PLANT_SETS[args.plant_set]
     print(f"observer {args.observer or 'defaults'}; cpus {os.cpu_count()}, load {os.getloadavg()[0]:.1f}", flush=True)
     rows = []
     for sc in args.scenario:
