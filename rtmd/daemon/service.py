@@ -573,9 +573,7 @@ class ControlLoop:
         """Start the observer from a read: the ambient first (rtmd.estimation.ambient), then the state,
         at rest (offsets, not heat, explain the spread) when the fitted readings say the mold is."""
         z, ok = self._observer_readings(snap.temperatures_c, self._valid(snap))
-        known = self.cfg.model.ambient_c if self.ambient_source in ("config", "operator") else None
-        if known is not None and self.ambient_source == "operator":
-            known = self.observer.ambient_c
+        known = self.observer.ambient_c if self.ambient_source == "operator" else self.cfg.model.ambient_c
         rest = rest_check(z, ok, ambient_c=known)
         self.ambient_note = ""
         if known is not None:
