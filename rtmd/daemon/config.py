@@ -113,6 +113,9 @@ class ModelConfig(_Section):
     ambient_c: float | None = Field(default=None, ge=-40, le=80)
     #: Prior standard deviation of each thermocouple's calibration offset, C (None: no offset states).
     sensor_bias_std_c: float | None = Field(default=0.5, gt=0, le=5)
+    #: The offsets are corrected by every update (True) or set only at rest and by commissioning and
+    #: considered in the gains (False: Schmidt-Kalman; rtmd.estimation.observer).
+    sensor_bias_learning: bool = False
     #: Model-health window, control periods, and the false-alarm probability of its chi-square tests.
     health_window: int = Field(default=36, ge=12, le=10000)
     health_alpha: float = Field(default=1e-3, gt=0, lt=0.5)

@@ -219,7 +219,7 @@ def build_components(cfg: DaemonConfig) -> Components:
 
     def make_observer() -> PerturbationObserver:
         return PerturbationObserver(aug, measured=measured, ambient_c=ambient, bias_std_c=bias_std,
-                                    bias_prior_c=bias_prior)
+                                    bias_prior_c=bias_prior, bias_learning=cfg.model.sensor_bias_learning)
 
     try:
         make_controller()

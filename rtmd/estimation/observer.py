@@ -51,7 +51,10 @@ gets wrong, the exotherm) is zero. ``initialize(..., at_rest=True)`` is that
 start: outputs at ambient within ``p0_rest_output_k2``, P within
 ``p0_rest_perturbation``, so the spread of the readings goes into b, and b,
 known to about the sensor noise from then on, is not re-explained as heat when
-the perturbations start to move. Neighbours separate them too: when T7..T14 are
+the perturbations start to move. By default the offsets are then consider
+states (Schmidt-Kalman, ``bias_learning=False``): the updates of a run do not
+move them, since with as many sensors as perturbations any steady offset is
+exactly explained by P and a run's model error would otherwise leak into them. Neighbours separate them too: when T7..T14 are
 fitted they are measured channels like T1..T6 (``measured`` = every fitted
 channel, the ``valid`` mask says which read this cycle), and a biased sensor
 stands out against them. A commissioning run's offsets are carried in by
@@ -170,9 +173,12 @@ class PerturbationObserver:
     bias_cov_k2 : prior covariance of the offsets, K^2 (scalar, (n_meas,) or full); None: bias_std_c^2.
     cq_bias_k2 : random-walk variance of each offset per step, K^2.
     p0_rest_output_k2, p0_rest_perturbation : initial variances of a start at rest (``initialize``).
-    bias_learning : the updates correct the offsets too (Kalman); False: the offsets are consider
-        states (Schmidt-Kalman): their uncertainty enters every gain of X_m, but only a start at rest
-        or ``bias_prior_c`` sets them, and a run's model error never moves them.
+    bias_learning : the updates correct the offsets too (Kalman); False (default): the offsets are
+        consider states (Schmidt-Kalman, the gain's rows of b are zero and the covariance is the
+        Joseph form of that gain): their uncertainty enters every gain of X_m, but only a start at
+        rest or ``bias_prior_c`` sets them, so a run's model error (a ramp the heaters cannot
+        follow) is never turned into offsets. Measured on the perturbed family (docs/rom.md):
+        as good in S1, better in S2 and on every plant with 10 % less heater power.
     """
 
     def __init__(self, model: AugmentedModel, *, measured: Sequence[int] = range(6),
@@ -185,7 +191,7 @@ class PerturbationObserver:
                  bias_cov_k2: ArrayLike | None = None, cq_bias_k2: float = DEFAULT_CQ_BIAS_K2,
                  p0_rest_output_k2: float = DEFAULT_P0_REST_OUTPUT_K2,
                  p0_rest_perturbation: float = DEFAULT_P0_REST_PERTURBATION,
-                 bias_learning: bool = True) -> None:
+                 bias_learning: bool = False) -> None:
         self.model = model
         n, n_p = model.n_states, model.n_perturbations
         self.measured = np.asarray(list(measured), dtype=int)

@@ -50,7 +50,7 @@ def heat_up(aug: AugmentedModel, obs: PerturbationObserver, offsets: np.ndarray,
 def test_constant_offset_on_one_sensor_goes_to_its_offset_state(aug: AugmentedModel) -> None:
     offsets = np.zeros(6)
     offsets[2] = 0.4  # T3 reads 0.4 C high for the whole run
-    obs = PerturbationObserver(aug, measured=CTRL, ambient_c=AMBIENT_C, bias_std_c=0.5)
+    obs = PerturbationObserver(aug, measured=CTRL, ambient_c=AMBIENT_C, bias_std_c=0.5, bias_learning=True)
     truth, est = heat_up(aug, obs, offsets, steps=60, seed=3)
     # the offset is where it belongs, to what one read at rest can tell (the transients only add)
     np.testing.assert_allclose(obs.bias_c, offsets, atol=REST_READ_SIGMA_C)
@@ -62,9 +62,29 @@ def test_constant_offset_on_one_sensor_goes_to_its_offset_state(aug: AugmentedMo
     assert np.max(np.abs(est_p[VIRTUAL] - truth_p[VIRTUAL])) > offsets[2]
 
 
+def test_consider_offsets_are_set_at_rest_and_kept(aug: AugmentedModel) -> None:
+    """The default (Schmidt-Kalman): the rest fit sets the offsets, the run's updates never move them,
+    and the virtual nodes still do not pay for a biased sensor."""
+    offsets = np.zeros(6)
+    offsets[2] = 0.4
+    obs = PerturbationObserver(aug, measured=CTRL, ambient_c=AMBIENT_C, bias_std_c=0.5)
+    rng = np.random.default_rng(3)
+    z0 = AMBIENT_C + offsets + NOISE_C * rng.standard_normal(6)
+    obs.initialize(z0, np.zeros(20), at_rest=True)
+    at_rest = obs.bias_c
+    # the rest fit: prior-weighted reading minus ambient, sigma_b^2 / (sigma_b^2 + C_s + rest spread),
+    # less a common part the perturbations take within their 1 W rest prior (a few hundredths of a K)
+    shrink = 0.5 ** 2 / (0.5 ** 2 + DEFAULT_CS_K2 + 0.1 ** 2)
+    np.testing.assert_allclose(at_rest, shrink * (z0 - AMBIENT_C), atol=0.03)
+    truth, est = heat_up(aug, obs, offsets, steps=60, seed=3)  # initialises at rest with the same read
+    np.testing.assert_array_equal(obs.bias_c, at_rest)
+    # the error left at a virtual node: that of the rest read's offsets, spread by the model
+    assert np.max(np.abs(est[VIRTUAL] - truth[VIRTUAL])) < 3 * REST_READ_SIGMA_C
+
+
 def test_noiseless_offsets_of_mixed_signs_are_recovered(aug: AugmentedModel) -> None:
     offsets = np.array([-0.5, 0.5, -0.5, 0.5, -0.5, 0.5])  # the issue's bound, mixed signs
-    obs = PerturbationObserver(aug, measured=CTRL, ambient_c=AMBIENT_C, bias_std_c=0.5)
+    obs = PerturbationObserver(aug, measured=CTRL, ambient_c=AMBIENT_C, bias_std_c=0.5, bias_learning=True)
     truth, est = heat_up(aug, obs, offsets, steps=60, seed=4, noise_c=0.0)
     # at rest the fit shrinks each offset by sigma_b^2 / (sigma_b^2 + C_s + rest spread): 4 % of 0.5 C
     shrink = 0.5 ** 2 / (0.5 ** 2 + DEFAULT_CS_K2 + 0.1 ** 2)
@@ -76,13 +96,13 @@ def test_all_fourteen_channels_measured_with_unfitted_ones_masked(aug: Augmented
     """A biased control sensor among 14 measured ones; masked channels never reach the state."""
     offsets = np.zeros(14)
     offsets[1] = -0.4
-    obs = PerturbationObserver(aug, measured=ALL14, ambient_c=AMBIENT_C, bias_std_c=0.5)
+    obs = PerturbationObserver(aug, measured=ALL14, ambient_c=AMBIENT_C, bias_std_c=0.5, bias_learning=True)
     truth, est = heat_up(aug, obs, offsets, steps=40, seed=5)
     np.testing.assert_allclose(obs.bias_c, offsets, atol=REST_READ_SIGMA_C)
     assert np.max(np.abs(est - truth)) < 3 * NOISE_C
     # channels masked as unfitted: garbage there changes nothing
     state = obs.get_state()
-    twin = PerturbationObserver(aug, measured=ALL14, ambient_c=AMBIENT_C, bias_std_c=0.5)
+    twin = PerturbationObserver(aug, measured=ALL14, ambient_c=AMBIENT_C, bias_std_c=0.5, bias_learning=True)
     twin.set_state(json.loads(json.dumps(state)))
     u = np.full(aug.n_inputs, 0.3)
     z = aug.C_m @ obs.predict(u) + AMBIENT_C
