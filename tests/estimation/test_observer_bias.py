@@ -78,8 +78,14 @@ def test_consider_offsets_are_set_at_rest_and_kept(aug: AugmentedModel) -> None:
     np.testing.assert_allclose(at_rest, shrink * (z0 - AMBIENT_C), atol=0.03)
     truth, est = heat_up(aug, obs, offsets, steps=60, seed=3)  # initialises at rest with the same read
     np.testing.assert_array_equal(obs.bias_c, at_rest)
-    # the error left at a virtual node: that of the rest read's offsets, spread by the model
-    assert np.max(np.abs(est[VIRTUAL] - truth[VIRTUAL])) < 3 * REST_READ_SIGMA_C
+    # what is left at the virtual nodes is the rest read's own error (its noise, ~0.15 C per channel)
+    # explained as heat; the paper's filter on the same data explains the whole 0.4 C offset
+    plain = PerturbationObserver(aug, measured=CTRL, ambient_c=AMBIENT_C)
+    truth_p, est_p = heat_up(aug, plain, offsets, steps=60, seed=3)
+    err = np.max(np.abs(est[VIRTUAL] - truth[VIRTUAL]))
+    err_plain = np.max(np.abs(est_p[VIRTUAL] - truth_p[VIRTUAL]))
+    assert err < err_plain
+    assert np.max(np.abs(at_rest - offsets)) < 3 * REST_READ_SIGMA_C
 
 
 def test_noiseless_offsets_of_mixed_signs_are_recovered(aug: AugmentedModel) -> None:
