@@ -22,13 +22,14 @@ covariances say: the ROM no longer explains the mold, :meth:`ModelHealth.update`
 returns ``mismatch=True`` and the daemon raises the ``model_mismatch`` warning
 (advice: re-commission). The allowance is there because a ROM is never exact:
 the shipped one, on the nominal plant (variable convection, where the ROM was
-identified with a constant h), runs at a window NIS of up to 1.3 times the strict threshold in S1
-and S2, and at 6 times it on a plant with k = 33, 10 % less heater power and
-offsets (``benchmarks/observer_family.py``, docs/rom.md); 2 sits between with a
-margin on both sides. The whiteness statistic is reported beside it (a model
+identified with a constant h), runs at a window NIS of up to 1.1 times the strict
+threshold in S1 and 1.4 times in S2 (also with k = 33, ambient 15 C or offsets),
+and at 10 to 21 times it with 10 % less heater power
+(``benchmarks/observer_family.py``, docs/rom.md); 2 sits between with a margin
+on both sides. The whiteness statistic is reported beside it (a model
 whose dynamics are wrong shows there first) but does not raise the alarm: with
 the random-walk perturbations following every ramp with a lag, the shipped ROM
-on its own plant is not white (up to 2 times its strict threshold). Both are
+on its own plant is not white (up to 2.1 times its strict threshold). Both are
 reported as ratios to their strict thresholds (1 = the threshold, no allowance).
 """
 from __future__ import annotations
