@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import json
+import sqlite3
 from pathlib import Path
 
 import numpy as np
@@ -50,6 +52,14 @@ def test_every_fitted_channel_reaches_the_observer(tmp_path: Path, components) -
     assert all(abs(b) < 0.5 for b in st["sensor_bias_c"].values())  # the station has no offsets
     assert "rtmd_ambient_celsius" in text and 'rtmd_sensor_bias_celsius{sensor="T9"}' in text
     assert "rtmd_observer_nis " in text and st["model_health"]["nis_dof"] == 14
+    # recorded with the run
+    con = sqlite3.connect(cfg.records.path)
+    try:
+        meta = json.loads(con.execute("SELECT meta FROM runs ORDER BY id DESC LIMIT 1").fetchone()[0])
+    finally:
+        con.close()
+    assert meta["ambient_source"] == "rest_estimate" and abs(meta["ambient_c"] - PLANT_AMBIENT_C) < 0.2
+    assert sorted(meta["sensor_bias_c"]) == sorted(ALL14)
 
 
 def test_a_recipe_that_fits_six_narrows_the_measurements(tmp_path: Path, components) -> None:
