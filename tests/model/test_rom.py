@@ -1,6 +1,7 @@
 """The ROM artifact: save/load round trip, every refused file, the shipped ROM, the perturbation pattern."""
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -228,3 +229,21 @@ def test_shipped_reference_rom_is_usable(mold: Mold) -> None:
     # static gains physical: more power never cools a sensor
     G = C @ sla.solve(np.eye(A.shape[0]) - A, B)
     assert G.min() > 0
+
+
+def test_sensor_offsets_of_a_commissioned_rom(tmp_path: Path) -> None:
+    """A commissioning run's offsets ({channel: C}) are read from the artifact, top level or ``extra``."""
+    rom = reference_rom()
+    assert rom.sensor_offsets(["T1", "T2"]) is None
+    with_offsets = dataclasses.replace(rom, extra={**rom.extra, "sensor_offsets_c": {"T2": -0.3}})
+    assert with_offsets.sensor_offsets(["T1", "T2", "T9"]) == [0.0, -0.3, 0.0]
+    # a top-level key in the JSON lands in extra on load
+    _, js = rom.save(tmp_path / "rom")
+    meta = json.loads(js.read_text())
+    meta["sensor_offsets_c"] = {"T5": 0.25}
+    js.write_text(json.dumps(meta))
+    assert load_rom(tmp_path / "rom").sensor_offsets(["T5", "T6"]) == [0.25, 0.0]
+    for bad, match in (({"T99": 0.1}, "unknown channel"), ({"T1": "x"}, "finite number"),
+                       ({"T1": float("nan")}, "finite number"), ([0.1], "table")):
+        with pytest.raises(ValueError, match=match):
+            dataclasses.replace(rom, extra={"sensor_offsets_c": bad}).sensor_offsets(["T1"])
