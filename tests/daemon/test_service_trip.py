@@ -17,7 +17,9 @@ from tests.daemon.test_service import SHORT
 
 
 #: Plant time the stuck-on heater is given to trip, the latch lasts, and each later phase runs, s.
-TRIP_WINDOW_S = 600.0
+#: (The trip needs the MPC to command U5 to 0 against the stuck heater's heat: 400 s after the fault
+#: with the observer on T1..T6 alone, 600 s with its offset states; the window leaves a cycle more.)
+TRIP_WINDOW_S = 800.0
 LATCHED_S = 1000.0
 PHASE_S = 600.0
 
