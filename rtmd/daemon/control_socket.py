@@ -21,11 +21,17 @@ a folder only they can enter, such as systemd's ``RuntimeDirectory=``).
 from __future__ import annotations
 
 import asyncio
+import contextvars
+import errno
+import grp
 import json
+import logging
 import math
 import os
 import socket
 import stat
+import struct
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Awaitable, Callable
 
@@ -33,7 +39,8 @@ import structlog
 
 __all__ = ["ControlServer", "send_command", "COMMANDS", "ControlError", "MAX_REQUEST_BYTES",
            "DEFAULT_SOCKET_MODE", "DEFAULT_MAX_CONNECTIONS", "DEFAULT_IDLE_TIMEOUT_WALL_S",
-           "REFUSAL_ERRORS", "check_socket_mode", "check_socket_directory"]
+           "REFUSAL_ERRORS", "check_socket_mode", "check_socket_directory", "DaemonUnreachable", "Caller",
+           "current_caller", "peer_credentials"]
 
 #: The commands the daemon understands.
 COMMANDS = ("status", "start", "release", "pause", "resume", "abort", "manual", "auto", "reset")
@@ -46,6 +53,9 @@ DEFAULT_IDLE_TIMEOUT_WALL_S = 30.0
 #: Exceptions a handler raises to refuse a command (its message is the answer, logged at info).
 #: Anything else is unexpected: answered as an internal error naming it, traceback at debug level.
 REFUSAL_ERRORS: tuple[type[BaseException], ...] = (ValueError, RuntimeError, LookupError, TypeError, OSError)
+#: Log level of the request line of a command that changes something (with the caller), and of
+#: ``status`` (polled by scripts and dashboards: debug, so it does not flood the journal).
+COMMAND_LOG_LEVEL, STATUS_LOG_LEVEL = logging.INFO, logging.DEBUG
 #: Client timeout for one request, s.
 DEFAULT_CLIENT_TIMEOUT_S = 10.0
 
@@ -62,6 +72,54 @@ log = structlog.get_logger("rtmd.control_socket")
 
 class ControlError(RuntimeError):
     """A command was refused by the daemon, or the daemon cannot be reached."""
+
+
+class DaemonUnreachable(ControlError):
+    """The daemon's socket cannot be connected to (not running, or no permission); ``errno`` says which."""
+
+    def __init__(self, message: str, errno_: int | None) -> None:
+        super().__init__(message)
+        self.errno = errno_
+
+
+#: errno values of a socket nobody listens on (no file, or a stale file of a stopped daemon).
+NOT_LISTENING_ERRNOS = (errno.ENOENT, errno.ECONNREFUSED, errno.ENOTDIR)
+#: errno values of a socket (or folder) the caller may not use.
+PERMISSION_ERRNOS = (errno.EACCES, errno.EPERM)
+#: ``struct ucred`` of SO_PEERCRED: pid, uid, gid (three C ints).
+_UCRED = struct.Struct("3i")
+
+
+@dataclass(frozen=True)
+class Caller:
+    """Who sent an operator command: the peer's credentials the kernel gives (SO_PEERCRED)."""
+
+    pid: int
+    uid: int
+    gid: int
+
+    def fields(self) -> dict[str, int]:
+        """As log and record fields: ``caller_uid``, ``caller_gid``, ``caller_pid``."""
+        return {"caller_uid": self.uid, "caller_gid": self.gid, "caller_pid": self.pid}
+
+
+_CALLER: contextvars.ContextVar[Caller | None] = contextvars.ContextVar("rtmd_operator_caller", default=None)
+
+
+def current_caller() -> Caller | None:
+    """The caller of the operator command being handled (inside the handler), else None."""
+    return _CALLER.get()
+
+
+def peer_credentials(sock: socket.socket | None) -> Caller | None:
+    """The peer of a connected Unix socket (SO_PEERCRED), or None where the platform has none."""
+    if sock is None or not hasattr(socket, "SO_PEERCRED"):
+        return None
+    try:
+        pid, uid, gid = _UCRED.unpack(sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, _UCRED.size))
+    except OSError:
+        return None
+    return Caller(pid=pid, uid=uid, gid=gid)
 
 
 class ControlServer:
@@ -151,6 +209,7 @@ class ControlServer:
             writer.close()  # at once: its file descriptor is not held (no drain, no wait)
             return
         self._open.add(writer)
+        caller = peer_credentials(writer.get_extra_info("socket"))
         try:
             while True:
                 try:
@@ -166,7 +225,7 @@ class ControlServer:
                     break
                 if not line:
                     break
-                await self._reply(writer, await self._dispatch(line))
+                await self._reply(writer, await self._dispatch(line, caller))
         except (ConnectionError, asyncio.IncompleteReadError, asyncio.TimeoutError):
             pass
         finally:
@@ -178,7 +237,7 @@ class ControlServer:
         writer.write(_line(obj))
         await asyncio.wait_for(writer.drain(), self.idle_timeout_s)
 
-    async def _dispatch(self, line: bytes) -> dict[str, Any]:
+    async def _dispatch(self, line: bytes, caller: Caller | None = None) -> dict[str, Any]:
         try:
             req = json.loads(line)
         except (ValueError, RecursionError) as err:  # JSONDecodeError, UnicodeDecodeError, nested too deep
@@ -188,15 +247,25 @@ class ControlServer:
         cmd = req.pop("cmd")
         if cmd not in COMMANDS:
             return {"ok": False, "error": f"unknown command {cmd!r}; known: {', '.join(COMMANDS)}"}
+        who = caller.fields() if caller is not None else {}
+        # every line logged while the command runs (the daemon's "operator_command" too) names the
+        # caller: structlog's contextvars, merged by rtmd.daemon.logging
+        token = _CALLER.set(caller)
         try:
-            result = await self._handler(cmd, req)
-        except REFUSAL_ERRORS as err:
-            log.info("operator_command_refused", cmd=cmd, error=_reason(err))
-            return {"ok": False, "error": _reason(err)}
-        except Exception as err:  # noqa: BLE001 - every command gets an answer; the daemon goes on
-            log.warning("operator_command_failed", cmd=cmd, error=f"{type(err).__name__}: {err}")
-            log.debug("operator_command_failed_traceback", cmd=cmd, exc_info=True)
-            return {"ok": False, "error": f"{cmd}: internal error: {type(err).__name__}: {err}"}
+            with structlog.contextvars.bound_contextvars(**who):
+                log.log(STATUS_LOG_LEVEL if cmd == "status" else COMMAND_LOG_LEVEL, "operator_request",
+                        cmd=cmd, **who)
+                try:
+                    result = await self._handler(cmd, req)
+                except REFUSAL_ERRORS as err:
+                    log.info("operator_command_refused", cmd=cmd, error=_reason(err), **who)
+                    return {"ok": False, "error": _reason(err)}
+                except Exception as err:  # noqa: BLE001 - every command gets an answer; the daemon goes on
+                    log.warning("operator_command_failed", cmd=cmd, error=f"{type(err).__name__}: {err}", **who)
+                    log.debug("operator_command_failed_traceback", cmd=cmd, exc_info=True)
+                    return {"ok": False, "error": f"{cmd}: internal error: {type(err).__name__}: {err}"}
+        finally:
+            _CALLER.reset(token)
         return {"ok": True, "result": result}
 
 
@@ -256,6 +325,30 @@ def _plain(o: Any) -> Any:
     return str(o)
 
 
+def _group_of(path: Path) -> str:
+    """Name of the group owning ``path`` or the nearest folder above it the caller can see."""
+    for p in (path, *path.parents):
+        try:
+            gid = p.stat().st_gid
+        except OSError:
+            continue
+        try:
+            return grp.getgrgid(gid).gr_name
+        except KeyError:
+            return str(gid)
+    return "rtmd"
+
+
+def _unreachable(path: Path, err: OSError) -> DaemonUnreachable:
+    """The client's message for a failed connect: not running, no permission, or the OS's reason."""
+    if err.errno in PERMISSION_ERRNOS:
+        return DaemonUnreachable(f"permission denied on {path}: add your user to the {_group_of(path)} group "
+                                 "(the operator socket is for the service's user and group)", err.errno)
+    if err.errno in NOT_LISTENING_ERRNOS:
+        return DaemonUnreachable(f"cannot reach the daemon at {path} (not running?)", err.errno)
+    return DaemonUnreachable(f"cannot reach the daemon at {path}: {err.strerror or err}", err.errno)
+
+
 def _listening(path: Path) -> bool:
     s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     try:
@@ -283,7 +376,7 @@ def send_command(path: str | Path, cmd: str, *, timeout_s: float = DEFAULT_CLIEN
         try:
             s.connect(str(path))
         except OSError as err:
-            raise ControlError(f"cannot reach the rtmd daemon at {path}: {err.strerror or err}") from None
+            raise _unreachable(Path(path), err) from None
         s.sendall(json.dumps({"cmd": cmd, **args}).encode() + b"\n")
         buf = b""
         while not buf.endswith(b"\n"):

@@ -5,7 +5,8 @@ One database holds many runs. Tables:
 - ``runs``: one row per run (recipe, controller, sensor and heater ids, rated powers, status, summary);
 - ``cycles``: one row per control cycle: plant time, mode, segment, reference, readings and their
   status, estimates, duties, solver status and time, cycle time, alarms, degree of cure;
-- ``samples``: the readings every ``sample_period_s`` (10 s) for the paper's indicators;
+- ``samples``: the readings every ``sample_period_s`` (10 s) for the paper's indicators (with the
+  wall-clock time they were taken; a database from before that column gets it, empty for old rows);
 - ``events``: recipe events, operator commands, alarms.
 
 The database runs in WAL mode with ``synchronous=FULL``; each cycle's row, the
@@ -17,6 +18,7 @@ Arrays are stored as JSON lists (NaN as null). Temperatures C, duties 0..1, time
 from __future__ import annotations
 
 import csv
+import grp
 import json
 import math
 import sqlite3
@@ -24,8 +26,10 @@ import threading
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Sequence, TextIO
+from urllib.parse import quote
 
 import numpy as np
 from numpy.typing import NDArray
@@ -40,6 +44,11 @@ __all__ = [
     "RunRecorder",
     "RecordsReader",
     "RecordsWriteError",
+    "RecordsReadError",
+    "RecordsTable",
+    "EXPORT_TABLES",
+    "iso_utc",
+    "open_read_only",
     "compute_indicators",
     "usable_columns",
     "JOULES_PER_KWH",
@@ -90,7 +99,8 @@ CREATE TABLE IF NOT EXISTS samples (
     run_id INTEGER NOT NULL REFERENCES runs(id),
     t_s REAL NOT NULL,
     reference_c REAL,
-    readings_c TEXT NOT NULL
+    readings_c TEXT NOT NULL,
+    wall REAL
 );
 CREATE INDEX IF NOT EXISTS samples_run_t ON samples (run_id, t_s);
 CREATE TABLE IF NOT EXISTS events (
@@ -298,6 +308,8 @@ class RunRecorder:
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=FULL")
         self._db.executescript(_SCHEMA)
+        if "wall" not in _columns(self._db, "samples"):
+            self._db.execute("ALTER TABLE samples ADD COLUMN wall REAL")
         self._samples: list[tuple] = []
         self._events: list[tuple] = []
         self._lock = threading.RLock()
@@ -376,7 +388,7 @@ class RunRecorder:
         with self._lock:
             self._samples.append((self._require_run(), float(t_s),
                                   None if reference_c is None or not math.isfinite(reference_c)
-                                  else float(reference_c), _dump(readings_c)))
+                                  else float(reference_c), _dump(readings_c), time.time()))
 
     def add_event(self, t_s: float, kind: str, detail: Any = None) -> None:
         """Buffer an event (recipe event, operator command, alarm), written with the next cycle."""
@@ -386,7 +398,7 @@ class RunRecorder:
 
     def _write_buffers(self) -> None:
         if self._samples:
-            self._db.executemany("INSERT INTO samples VALUES (?,?,?,?)", self._samples)
+            self._db.executemany("INSERT INTO samples (run_id, t_s, reference_c, readings_c, wall) VALUES (?,?,?,?,?)", self._samples)
         if self._events:
             self._db.executemany("INSERT INTO events VALUES (?,?,?,?,?)", self._events)
 
@@ -489,6 +501,98 @@ class RunRecorder:
                 self._db.close()
 
 
+class RecordsReadError(OSError):
+    """The records database cannot be read; the message names the file and what to do."""
+
+
+#: Query that makes SQLite read the header, the schema and (in WAL mode) the WAL index.
+_PROBE = "SELECT count(*) FROM sqlite_master"
+
+
+def _uri(path: Path, **params: str) -> str:
+    """An SQLite ``file:`` URI of ``path`` (percent-encoded) with query parameters."""
+    return f"file:{quote(str(path.absolute()))}?" + "&".join(f"{k}={v}" for k, v in params.items())
+
+
+def _group_hint(path: Path) -> str:
+    """``the group NAME`` of ``path`` (or of the nearest folder above it that can be seen)."""
+    for p in (path, *path.parents):
+        try:
+            gid = p.stat().st_gid
+        except OSError:
+            continue
+        try:
+            return f"the group {grp.getgrgid(gid).gr_name}"
+        except KeyError:
+            return f"group {gid}"
+    return "the service's group"
+
+
+def open_read_only(path: str | Path) -> tuple[sqlite3.Connection, str]:
+    """Open a records database for reading without writing anything, daemon running or not.
+
+    First ``mode=ro``: it shares the daemon's WAL (reads what the daemon has committed) and needs the
+    ``-shm`` file, which SQLite creates when missing. An operator in the service's group cannot
+    create it in the state folder (mode 0750) once the daemon has stopped and removed it; then, if
+    no ``-wal`` file with content exists (a clean stop folds it back and removes it), every record
+    is in the database file itself and it is opened ``immutable=1`` (no lock, no ``-shm``).
+
+    Returns
+    -------
+    (connection, access) with access ``"read-only"`` or ``"immutable"``.
+
+    Raises
+    ------
+    FileNotFoundError
+        No such file.
+    RecordsReadError
+        Permission denied (naming the file and the group to join), not a database, or a ``-wal``
+        file with records not yet in the database that cannot be read without a ``-shm`` file
+        (naming both and what to do).
+    """
+    path = Path(path)
+    try:
+        with open(path, "rb"):
+            pass
+    except FileNotFoundError:
+        raise FileNotFoundError(f"no records database {path}") from None
+    except PermissionError:
+        raise RecordsReadError(f"permission denied on {path}: add your user to {_group_hint(path)} "
+                               "(the records are readable by the service's group)") from None
+    except IsADirectoryError:
+        raise RecordsReadError(f"records {path} is a folder, not a database file") from None
+    db = sqlite3.connect(_uri(path, mode="ro"), uri=True)
+    try:
+        db.execute(_PROBE).fetchone()
+        return db, "read-only"
+    except sqlite3.DatabaseError as err:
+        db.close()
+        if not isinstance(err, sqlite3.OperationalError):  # "file is not a database"
+            raise RecordsReadError(f"records {path}: {err}") from None
+        first = err
+    wal, shm = Path(f"{path}-wal"), Path(f"{path}-shm")
+    try:
+        wal_bytes = wal.stat().st_size
+    except FileNotFoundError:
+        wal_bytes = 0
+    except OSError as err:
+        raise RecordsReadError(f"records {path}: cannot look at its write-ahead log {wal}: {err.strerror}") from None
+    if wal_bytes > 0:
+        raise RecordsReadError(
+            f"records {path}: cannot be read without writing ({first}): its write-ahead log {wal} holds "
+            f"{wal_bytes} bytes of records not yet in the database, and its shared-memory file {shm} "
+            f"{'is not readable' if shm.exists() else 'is missing and cannot be created'} by you in "
+            f"{path.parent}. Start the daemon again (it folds the log back into the database), or read "
+            "the records as the service's user (sudo -u rtmd rtmd records ...)")
+    db = sqlite3.connect(_uri(path, mode="ro", immutable="1"), uri=True)
+    try:
+        db.execute(_PROBE).fetchone()
+    except sqlite3.DatabaseError as err:
+        db.close()
+        raise RecordsReadError(f"records {path}: {err}") from None
+    return db, "immutable"
+
+
 class RecordsReader:
     """Reads runs back: run list, cycles, samples, summary, CSV export.
 
@@ -500,10 +604,11 @@ class RecordsReader:
 
     def __init__(self, path: str | Path, *, connection: sqlite3.Connection | None = None) -> None:
         self.path = Path(path)
+        #: how the file was opened: ``"shared"`` (the recorder's connection), ``"read-only"`` (WAL
+        #: shared with a writer) or ``"immutable"`` (no WAL to read, no ``-shm`` could be made)
+        self.access = "shared"
         if connection is None:
-            if not self.path.is_file():
-                raise FileNotFoundError(f"no records database {self.path}")
-            connection = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True)
+            connection, self.access = open_read_only(self.path)
         self._db = connection
 
     def runs(self) -> list[RunInfo]:
@@ -596,29 +701,207 @@ class RecordsReader:
                           degree_of_cure=cure[-1] if cure else None, n_samples=n_samples,
                           n_cycles=len(cyc["t_s"]), **ind)
 
-    def export_csv(self, run_id: int, out: TextIO) -> int:
-        """Write a run's cycles as CSV (one row per cycle); return the number of rows."""
+    def table(self, run_id: int, name: str = "cycles") -> "RecordsTable":
+        """One of a run's tables (``cycles``, ``samples`` or ``events``) as typed columns, with plant time
+        (``t_s``, s) and wall-clock time (``wall_utc``, ISO 8601 UTC) on every row.
+
+        Raises
+        ------
+        ValueError
+            Unknown table name, or no such run.
+        """
+        if name not in EXPORT_TABLES:
+            raise ValueError(f"unknown records table {name!r}; known: {', '.join(EXPORT_TABLES)}")
         info = self.run(run_id)
-        cyc = self.cycles(info.id)
-        w = csv.writer(out)
-        w.writerow(["cycle", "t_s", "mode", "segment", "reference_c", *info.sensor_ids,
-                    *[f"{s}_status" for s in info.sensor_ids], *[f"{s}_est" for s in info.sensor_ids],
-                    *info.heater_ids, "solver_status", "solve_time_s", "cycle_time_s", "alarms", "degree_of_cure"])
+        if name == "events":
+            rows = self._db.execute("SELECT t_s, wall, kind, detail FROM events WHERE run_id = ? ORDER BY rowid",
+                                    (info.id,)).fetchall()
+            return RecordsTable("events", {"t_s": ("float", 3, [r[0] for r in rows]),
+                                           "wall_utc": ("wall", 0, [r[1] for r in rows]),
+                                           "kind": ("str", 0, [r[2] for r in rows]),
+                                           "detail": ("str", 0, [r[3] or "" for r in rows])})
         n_s = len(info.sensor_ids)
-        for k in range(len(cyc["t_s"])):
-            est = cyc["estimates_c"][k]
-            est = est if est.size == n_s else np.full(n_s, np.nan)
-            w.writerow([cyc["cycle"][k], f"{cyc['t_s'][k]:.3f}", cyc["mode"][k], cyc["segment_name"][k] or "",
-                        _fmt(cyc["reference_c"][k]), *[_fmt(v) for v in cyc["readings_c"][k]],
-                        *cyc["status"][k], *[_fmt(v) for v in est], *[f"{d:.4f}" for d in cyc["duties"][k]],
-                        cyc["solver_status"][k] or "", _fmt(cyc["solve_time_s"][k], 6),
-                        _fmt(cyc["cycle_time_s"][k], 6), ";".join(cyc["alarms"][k]),
-                        "" if cyc["degree_of_cure"][k] is None else f"{cyc['degree_of_cure'][k]:.4f}"])
-        return len(cyc["t_s"])
+        if name == "samples":
+            wall = "wall" if "wall" in _columns(self._db, "samples") else "NULL"
+            rows = self._db.execute(f"SELECT t_s, {wall}, reference_c, readings_c FROM samples WHERE run_id = ? "
+                                    "ORDER BY t_s", (info.id,)).fetchall()
+            y = [_load(r[3]) for r in rows]
+            cols: dict[str, tuple[str, int, list[Any]]] = {
+                "t_s": ("float", 3, [r[0] for r in rows]), "wall_utc": ("wall", 0, [r[1] for r in rows]),
+                "reference_c": ("float", 2, [r[2] for r in rows])}
+            for j, sid in enumerate(info.sensor_ids):
+                cols[sid] = ("float", 2, [_item(v, j) for v in y])
+            return RecordsTable("samples", cols)
+        cyc = self.cycles(info.id)
+        k = len(cyc["t_s"])
+        est = [e if e.size == n_s else np.full(n_s, np.nan) for e in cyc["estimates_c"]]
+        cols = {"cycle": ("int", 0, cyc["cycle"].tolist()), "t_s": ("float", 3, cyc["t_s"].tolist()),
+                "wall_utc": ("wall", 0, cyc["wall"].tolist()), "mode": ("str", 0, cyc["mode"]),
+                "segment": ("str", 0, [v or "" for v in cyc["segment_name"]]),
+                "reference_c": ("float", 2, cyc["reference_c"].tolist())}
+        for j, sid in enumerate(info.sensor_ids):
+            cols[sid] = ("float", 2, cyc["readings_c"][:, j].tolist() if k else [])
+        for j, sid in enumerate(info.sensor_ids):
+            cols[f"{sid}_status"] = ("int", 0, [int(st[j]) for st in cyc["status"]])
+        for j, sid in enumerate(info.sensor_ids):
+            cols[f"{sid}_est"] = ("float", 2, [float(e[j]) for e in est])
+        for j, hid in enumerate(info.heater_ids):
+            cols[hid] = ("float", 4, cyc["duties"][:, j].tolist() if k else [])
+        cols.update({"solver_status": ("str", 0, [v or "" for v in cyc["solver_status"]]),
+                     "solve_time_s": ("float", 6, cyc["solve_time_s"].tolist()),
+                     "cycle_time_s": ("float", 6, cyc["cycle_time_s"].tolist()),
+                     "alarms": ("str", 0, [";".join(a) for a in cyc["alarms"]]),
+                     "degree_of_cure": ("float", 4, cyc["degree_of_cure"])})
+        return RecordsTable("cycles", cols)
+
+    def export_csv(self, run_id: int, out: TextIO, table: str = "cycles") -> int:
+        """Write one of a run's tables (:meth:`table`) as CSV (one row per record); return the rows written.
+
+        Empty fields are missing values (a masked reading, no reference while idle)."""
+        return self.table(run_id, table).write_csv(out)
+
+    def export_parquet(self, run_id: int, path: str | Path, table: str = "cycles") -> int:
+        """Write one of a run's tables (:meth:`table`) as a Parquet file (needs pyarrow: ``rtmd[parquet]``).
+
+        Raises
+        ------
+        ModuleNotFoundError
+            pyarrow is not installed (the message says how to install it).
+        """
+        return self.table(run_id, table).write_parquet(path)
+
+    def report(self, run_id: int) -> dict[str, Any]:
+        """What ``rtmd records summary`` shows, for a run in any state (running, stopped, finished,
+        fault, aborted): status, why it ended, wall and plant times, cycles, samples, energy (kWh),
+        cure, the alarms raised, and the paper's indicators when the run finished its recipe (they
+        need the recipe's indicator window). Nothing in it is None: what does not apply is left out
+        and ``indicators`` says why."""
+        info = self.run(run_id)
+        stored = info.summary
+        live = self.summary(info.id) if stored is None else None
+        s: dict[str, Any] = dict(stored) if stored is not None else live.as_dict()  # type: ignore[union-attr]
+        span = self._db.execute("SELECT MIN(t_s), MAX(t_s), MAX(wall) FROM cycles WHERE run_id = ?",
+                                (info.id,)).fetchone()
+        n_samples = self._db.execute("SELECT COUNT(*) FROM samples WHERE run_id = ?", (info.id,)).fetchone()[0]
+        alarms = sorted({d["code"] for _, kind, d in self.events(info.id)
+                         if kind == "alarm" and isinstance(d, dict) and d.get("kind") == "raised" and "code" in d})
+        out: dict[str, Any] = {"run": info.id, "recipe": info.recipe or "-", "controller": info.controller,
+                               "status": info.status, "reason": _end_reason(info, span[2]),
+                               "started_utc": iso_utc(info.started_wall)}
+        if info.ended_wall is not None:
+            out["ended_utc"] = iso_utc(info.ended_wall)
+            out["duration_wall_s"] = round(info.ended_wall - info.started_wall, 3)
+        if span[0] is not None:
+            out["plant_time_s"] = [span[0], span[1]]
+        out.update({"cycles": int(s.get("n_cycles") or 0), "samples": int(n_samples),
+                    "energy_kwh": float(s.get("energy_kwh") or 0.0), "alarms_raised": alarms})
+        if s.get("degree_of_cure") is not None:
+            out["degree_of_cure"] = s["degree_of_cure"]
+        ind = {k: s[k] for k in INDICATOR_FIELDS if s.get(k) is not None}
+        if ind:
+            out["indicators"] = {"window_s": [s["t_i_s"], s["t_f_s"]], "sensors": s.get("fitted_sensors") or [],
+                                 "n_samples": s.get("n_samples", 0), **ind}
+        else:
+            out["indicators"] = ("not computed: the paper's indicators need the recipe's indicator segment to "
+                                 f"end, and this run is {info.status}"
+                                 if info.status != "finished" else "not computed: no samples in the recipe's "
+                                                                    "indicator window")
+        return out
 
     def close(self) -> None:
         """Close the connection."""
         self._db.close()
+
+
+#: The tables a run can be exported as.
+EXPORT_TABLES = ("cycles", "samples", "events")
+#: The indicator fields of a stored summary, C.
+INDICATOR_FIELDS = ("rmse_avg_stat_c", "rmse_ref_stat_c", "rmse_avg_global_c", "rmse_ref_global_c",
+                    "max_abs_deviation_c")
+#: What the reason of a run without one says, by status.
+_STATUS_REASON = {RUN_RUNNING: "still running", "stopped": "daemon stopped", "finished": "recipe finished",
+                  "aborted": "aborted by the operator", "fault": "fault"}
+
+
+def iso_utc(wall: float) -> str:
+    """UNIX time (s) as ISO 8601 UTC with milliseconds: ``2026-12-17T05:40:14.123Z``."""
+    return datetime.fromtimestamp(wall, tz=timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
+def _end_reason(info: RunInfo, last_wall: float | None) -> str:
+    """Why the run ended (or that it has not), never empty."""
+    reason = info.reason or _STATUS_REASON.get(info.status, info.status)
+    if info.status == RUN_RUNNING:
+        last = "no cycle recorded yet" if last_wall is None else f"last cycle recorded {iso_utc(last_wall)}"
+        return f"{reason} ({last}; a daemon killed mid-run leaves its run in this state until it resumes it)"
+    return reason
+
+
+def _item(row: NDArray[np.float64], j: int) -> float:
+    return float(row[j]) if j < row.size else math.nan
+
+
+class RecordsTable:
+    """A run's table as named, typed columns: ``{name: (kind, csv_digits, values)}``.
+
+    kind is ``int``, ``float`` (NaN or None: missing), ``str`` or ``wall`` (UNIX s, written as ISO
+    8601 UTC in CSV and as a UTC timestamp in Parquet).
+    """
+
+    def __init__(self, name: str, columns: dict[str, tuple[str, int, list[Any]]]) -> None:
+        self.name = name
+        self.columns = columns
+
+    def __len__(self) -> int:
+        return len(next(iter(self.columns.values()))[2]) if self.columns else 0
+
+    def write_csv(self, out: TextIO) -> int:
+        """Write the header and the rows; return the number of rows."""
+        w = csv.writer(out)
+        w.writerow(list(self.columns))
+        cells = [[_cell(kind, digits, v) for v in values] for kind, digits, values in self.columns.values()]
+        for row in zip(*cells):
+            w.writerow(row)
+        return len(self)
+
+    def write_parquet(self, path: str | Path) -> int:
+        """Write the table as Parquet (atomically: a temporary file renamed); return the number of rows."""
+        try:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+        except ModuleNotFoundError:
+            raise ModuleNotFoundError("Parquet export needs pyarrow, which is not installed: "
+                                      "pip install 'rtmd[parquet]' (or use --format csv)") from None
+        arrays = {}
+        for name, (kind, _, values) in self.columns.items():
+            if kind == "wall":
+                arrays[name] = pa.array([None if v is None else int(round(v * 1000)) for v in values],
+                                        type=pa.timestamp("ms", tz="UTC"))
+            elif kind == "float":
+                arrays[name] = pa.array([None if v is None or not math.isfinite(v) else float(v) for v in values],
+                                        type=pa.float64())
+            elif kind == "int":
+                arrays[name] = pa.array(values, type=pa.int64())
+            else:
+                arrays[name] = pa.array(values, type=pa.string())
+        p = Path(path)
+        tmp = p.with_name(p.name + ".tmp")
+        pq.write_table(pa.table(arrays), tmp)
+        tmp.replace(p)
+        return len(self)
+
+
+def _cell(kind: str, digits: int, v: Any) -> Any:
+    if kind == "float":
+        return "" if v is None else _fmt(float(v), digits)
+    if kind == "wall":
+        return "" if v is None else iso_utc(float(v))
+    return v
+
+
+def _columns(db: sqlite3.Connection, table: str) -> set[str]:
+    """Column names of ``table``."""
+    return {r[1] for r in db.execute(f"PRAGMA table_info({table})")}
 
 
 def _fmt(v: float, digits: int = 2) -> str:

@@ -1,0 +1,183 @@
+"""Records readable by an operator in the service's group, daemon running or not (issue 18, item 3).
+
+The reader runs as a real non-root member of the group (a temporary user and group made with
+``useradd``/``groupadd``; the reader subprocess drops to them with ``setgid``/``setuid``), on a state
+folder laid out as systemd's ``StateDirectory=`` with ``UMask=0027``: folder 0750 and files 0640,
+owned by the service's user and the group. The operator can read but not create files there, so
+SQLite cannot make the WAL's ``-shm`` once the daemon has removed it.
+"""
+from __future__ import annotations
+
+import grp
+import json
+import os
+import pwd
+import shutil
+import sqlite3
+import subprocess
+import sys
+import tempfile
+import uuid
+from pathlib import Path
+from typing import Iterator
+
+import pytest
+
+from rtmd.daemon.records import CycleRecord, RecordsReadError, RecordsReader, RunRecorder
+
+ROOT = Path(__file__).resolve().parents[2]
+SENSORS = ["T1", "T2"]
+HEATERS = ["U1", "U2"]
+#: Permission bits systemd leaves with StateDirectoryMode=0750 and UMask=0027.
+STATE_DIR_MODE, FILE_MODE = 0o750, 0o640
+
+needs_root = pytest.mark.skipif(os.geteuid() != 0 or not shutil.which("useradd") or not shutil.which("groupadd"),
+                                reason="needs root with useradd/groupadd to make a non-root operator of the group")
+
+
+@pytest.fixture
+def operator() -> Iterator[tuple[int, int, int]]:
+    """(uid of a member of the service's group, gid of that group, uid of an outsider): temporary accounts."""
+    tag = uuid.uuid4().hex[:8]
+    group, member, outsider = f"rtg{tag}", f"rtm{tag}", f"rto{tag}"
+    subprocess.run(["groupadd", group], check=True)
+    try:
+        subprocess.run(["useradd", "-M", "-N", "-g", group, "-s", "/usr/sbin/nologin", member], check=True)
+        subprocess.run(["useradd", "-M", "-U", "-s", "/usr/sbin/nologin", outsider], check=True)
+        yield pwd.getpwnam(member).pw_uid, grp.getgrnam(group).gr_gid, pwd.getpwnam(outsider).pw_uid
+    finally:
+        for u in (member, outsider):
+            subprocess.run(["userdel", u], check=False, capture_output=True)
+        subprocess.run(["groupdel", group], check=False, capture_output=True)
+
+
+@pytest.fixture
+def state_dir(operator: tuple[int, int, int]) -> Iterator[Path]:
+    """A state folder root:GROUP 0750 in a folder every user may enter (pytest's tmp_path is root-only)."""
+    top = Path(tempfile.mkdtemp(prefix="rtmd-access-", dir="/tmp"))
+    top.chmod(0o755)
+    state = top / "state"
+    state.mkdir(mode=STATE_DIR_MODE)
+    os.chown(state, 0, operator[1])
+    state.chmod(STATE_DIR_MODE)
+    yield state
+    shutil.rmtree(top)
+
+
+def _new_db(state: Path, gid: int) -> tuple[RunRecorder, Path]:
+    """The daemon's side: the file made first 0640 root:GROUP (SQLite gives -wal/-shm the same owner)."""
+    path = state / "rtmd-records.sqlite"
+    path.touch(mode=FILE_MODE)
+    os.chown(path, 0, gid)
+    old = os.umask(0o027)
+    try:
+        rec = RunRecorder(path)
+    finally:
+        os.umask(old)
+    rec.start_run(controller="symmetric", sensor_ids=SENSORS, heater_ids=HEATERS, rated_w=[500.0, 500.0],
+                  Ts_s=200.0, recipe="S1")
+    for k in range(3):
+        rec.record_cycle(CycleRecord(cycle=k, t_s=200.0 * k, mode="auto", segment_index=0, segment_name="ramp",
+                                     reference_c=30.0 + k, readings_c=[29.0 + k, 29.5 + k], status=[0, 0],
+                                     estimates_c=None, duties=[0.5, 0.25], solver_status="solved",
+                                     solve_time_s=0.001, cycle_time_s=0.01))
+    return rec, path
+
+
+def _read_as(uid: int, gid: int, path: Path, *extra: str) -> subprocess.CompletedProcess[str]:
+    """``rtmd records --db PATH ...`` in a subprocess that drops to uid/gid (no other groups) first."""
+    # the interpreter's standard library lives under /root here (pyenv), which the operator cannot
+    # read: everything the command needs is imported first, then the privileges are dropped before
+    # the command runs (and with it every access to the records files)
+    drop = ("import os, sys, json, csv, io, grp, sqlite3, numpy, rtmd.daemon.records, rtmd.commands.records; "
+            "from rtmd.cli import build_parser, main; build_parser(); "
+            f"os.setgroups([]); os.setgid({gid}); os.setuid({uid}); sys.exit(main(sys.argv[1:]))")
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "HOME": "/nonexistent", "PYTHONDONTWRITEBYTECODE": "1"}
+    env.pop("RTMD_CONFIG", None)
+    return subprocess.run([sys.executable, "-c", drop, "records", "--db", str(path), *extra],
+                          capture_output=True, text=True, env=env, cwd="/", timeout=60)
+
+
+@needs_root
+def test_a_group_member_reads_the_records_while_the_daemon_runs(operator: tuple[int, int, int],
+                                                                state_dir: Path) -> None:
+    member, gid, _ = operator
+    rec, path = _new_db(state_dir, gid)
+    try:
+        assert Path(f"{path}-shm").exists()   # the daemon's connection is open: WAL shared
+        out = _read_as(member, gid, path, "summary", "-1", "--json")
+        assert out.returncode == 0, out.stderr
+        s = json.loads(out.stdout)
+        assert s["status"] == "running" and s["summary"]["n_cycles"] == 3
+    finally:
+        rec.close()
+
+
+@needs_root
+def test_a_group_member_reads_the_records_after_a_clean_stop(operator: tuple[int, int, int],
+                                                             state_dir: Path) -> None:
+    member, gid, _ = operator
+    rec, path = _new_db(state_dir, gid)
+    rec.mark_stopped("SIGTERM")
+    rec.close()
+    assert not Path(f"{path}-wal").exists() and not Path(f"{path}-shm").exists()   # folded back and removed
+    out = _read_as(member, gid, path, "summary", "-1", "--json")
+    assert out.returncode == 0, out.stderr
+    s = json.loads(out.stdout)
+    assert s["status"] == "stopped" and s["reason"] == "SIGTERM" and s["summary"]["n_cycles"] == 3
+    assert "Traceback" not in out.stderr
+    # the operator wrote nothing: no -shm was left behind
+    assert not Path(f"{path}-shm").exists() and not Path(f"{path}-wal").exists()
+
+
+@needs_root
+def test_a_killed_daemons_log_without_shm_is_a_clear_error_naming_the_files(operator: tuple[int, int, int],
+                                                                            state_dir: Path) -> None:
+    member, gid, _ = operator
+    rec, path = _new_db(state_dir, gid)
+    # a daemon killed mid-run leaves its -wal with content; here the -shm is gone too (tmpfs wiped, or
+    # removed by hand): the log cannot be read without making a -shm, which the operator cannot
+    wal = Path(f"{path}-wal")
+    snapshot = state_dir / "copy"
+    snapshot.mkdir()
+    shutil.copy2(path, snapshot / path.name)
+    shutil.copy2(wal, snapshot / wal.name)
+    rec.close()
+    for f in (snapshot / path.name, snapshot / wal.name):
+        os.chown(f, 0, gid)
+        f.chmod(FILE_MODE)
+    os.chown(snapshot, 0, gid)
+    snapshot.chmod(STATE_DIR_MODE)
+    assert (snapshot / wal.name).stat().st_size > 0
+    out = _read_as(member, gid, snapshot / path.name, "list")
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    err = out.stderr
+    assert str(snapshot / wal.name) in err and str(snapshot / f"{path.name}-shm") in err
+    assert "Start the daemon again" in err and "sudo -u rtmd" in err
+
+
+@needs_root
+def test_an_outsider_is_told_which_group_to_join(operator: tuple[int, int, int], state_dir: Path) -> None:
+    _, gid, outsider = operator
+    rec, path = _new_db(state_dir, gid)
+    rec.close()
+    out = _read_as(outsider, pwd.getpwuid(outsider).pw_gid, path, "list")
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert f"permission denied on {path}: add your user to the group {grp.getgrgid(gid).gr_name}" in out.stderr
+
+
+def test_the_reader_falls_back_to_immutable_only_without_a_wal(tmp_path: Path) -> None:
+    # same decision without accounts: a read-only folder (as root, chmod does not stop root, so the
+    # -shm creation is made to fail by a file of that name that is not readable... only as non-root);
+    # here: the plain cases a root reader sees
+    rec = RunRecorder(tmp_path / "r.sqlite")
+    rec.start_run(controller="pid", sensor_ids=SENSORS, heater_ids=HEATERS, rated_w=[1.0, 1.0], Ts_s=200.0)
+    r = RecordsReader(tmp_path / "r.sqlite")
+    assert r.access == "read-only" and r.run(-1).status == "running"
+    r.close()
+    rec.close()
+    with pytest.raises(FileNotFoundError, match="no records database"):
+        RecordsReader(tmp_path / "missing.sqlite")
+    (tmp_path / "junk.sqlite").write_bytes(b"not a database at all" * 100)
+    with pytest.raises(RecordsReadError, match="junk.sqlite"):
+        RecordsReader(tmp_path / "junk.sqlite")
