@@ -2,43 +2,86 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["plot_tracking"]
+__all__ = ["plot_tracking", "heater_groups"]
+
+#: Panel titles of the heater groups, in the order they are drawn.
+GROUP_UPPER, GROUP_LOWER, GROUP_BELTS = "upper cartridges", "lower cartridges", "belts"
+#: Largest number of lines a panel colours from one qualitative colour map (tab20) without repeating.
+MAX_DISTINCT_COLOURS = 20
+
+
+def heater_groups(mold: Any, heater_ids: Sequence[str]) -> dict[str, list[int]]:
+    """Panels of the heaters of a run, from the mold definition: cartridges above the cavity's mid-plane
+    (upper platen), those below (lower platen), belts; each a list of column indices into ``heater_ids``.
+
+    A heater the mold does not define goes in a panel ``other heaters`` (a run recorded on another
+    mold). Empty groups are left out.
+    """
+    cav = mold.cavity.z_mm
+    mid_mm = 0.5 * (cav[0] + cav[1])
+    by_id = {h.id: h for h in mold.heaters}
+    groups: dict[str, list[int]] = {GROUP_UPPER: [], GROUP_LOWER: [], GROUP_BELTS: [], "other heaters": []}
+    for j, hid in enumerate(heater_ids):
+        h = by_id.get(hid)
+        if h is None:
+            groups["other heaters"].append(j)
+        elif h.kind == "belt":
+            groups[GROUP_BELTS].append(j)
+        else:
+            groups[GROUP_UPPER if h.z_mm > mid_mm else GROUP_LOWER].append(j)
+    return {k: v for k, v in groups.items() if v}
 
 
 def plot_tracking(path: str | Path, times_s: NDArray[np.float64], temps_c: NDArray[np.float64],
                   labels: Sequence[str], power_w: NDArray[np.float64] | None = None,
                   reference_c: NDArray[np.float64] | None = None, title: str = "",
-                  power_labels: Sequence[str] | None = None) -> None:
-    """Temperatures (C) over time (h) on top, heater powers (W) below, written to a PNG file."""
+                  power_labels: Sequence[str] | None = None,
+                  power_groups: dict[str, list[int]] | None = None) -> None:
+    """Temperatures (C) over time (h) on top, heater powers (W) below, written to a PNG file.
+
+    ``power_groups`` (panel title -> column indices of ``power_w``, e.g. :func:`heater_groups`) draws
+    one power panel per group, each line labelled with its ``power_labels`` entry in a colour of its
+    own; without it one panel holds every heater and the total. Every line has a legend entry.
+    """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = 2 if power_w is not None else 1
-    fig, axes = plt.subplots(rows, 1, figsize=(10, 7 if rows == 2 else 4.5), sharex=True, squeeze=False)
+    n_p = 0 if power_w is None else power_w.shape[1]
+    if power_w is not None and power_labels is None:
+        power_labels = [f"heater {j + 1}" for j in range(n_p)]
+    if power_w is not None and power_groups is None:
+        power_groups = {"heaters": list(range(n_p))}
+    panels = [] if power_w is None else list((power_groups or {}).items())
+    rows = 1 + len(panels)
+    fig, axes = plt.subplots(rows, 1, figsize=(11, 4.5 + 2.4 * len(panels)), sharex=True, squeeze=False,
+                             gridspec_kw={"height_ratios": [2.0] + [1.0] * len(panels)})
     th = np.asarray(times_s) / 3600.0
     ax = axes[0, 0]
+    colours = plt.get_cmap("tab20")
     for j, lab in enumerate(labels):
-        ax.plot(th, temps_c[:, j], lw=1.0, label=lab)
+        ax.plot(th, temps_c[:, j], lw=1.0, label=lab, color=colours(j % MAX_DISTINCT_COLOURS))
     if reference_c is not None:
         ax.plot(th, reference_c, "k--", lw=1.2, label="reference")
     ax.set_ylabel("temperature (C)")
     ax.grid(alpha=0.3)
-    ax.legend(ncol=4, fontsize=7, loc="lower right")
+    ax.legend(ncol=1 if len(labels) < 8 else 2, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     if title:
         ax.set_title(title)
-    if power_w is not None:
-        axp = axes[1, 0]
-        axp.plot(th, power_w, lw=0.8)
-        axp.plot(th, power_w.sum(axis=1), "k", lw=1.2, label="total")
-        axp.set_ylabel("power (W)")
+    for r, (name, cols) in enumerate(panels, start=1):
+        axp = axes[r, 0]
+        for k, j in enumerate(cols):
+            axp.plot(th, power_w[:, j], lw=0.9, label=power_labels[j],  # type: ignore[index]
+                     color=colours(k % MAX_DISTINCT_COLOURS))
+        axp.plot(th, power_w[:, cols].sum(axis=1), "k", lw=1.2, label="sum")  # type: ignore[index]
+        axp.set_ylabel(f"{name}\npower (W)")
         axp.grid(alpha=0.3)
-        axp.legend(fontsize=7, loc="upper right")
+        axp.legend(ncol=1 if len(cols) < 10 else 2, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     axes[-1, 0].set_xlabel("time (h)")
     fig.tight_layout()
     p = Path(path)

@@ -1,6 +1,9 @@
 """``rtmd ctl``: talk to the running daemon over its Unix socket.
 
-``status | start RECIPE | release | pause | resume | abort | manual DUTIES | auto | reset``.
+``status | start RECIPE | release | pause | resume | abort | manual DUTIES | auto | reset``: a
+readable answer on stdout (``--json``: the daemon's JSON answer, for scripts). The daemon is found
+by :func:`rtmd.daemon.locate.find_daemon` (``--socket``, ``--config``, ``--mold NAME``,
+``$RTMD_CONFIG``, ``/etc/rtmd/rtmd.toml``).
 DUTIES is one duty for every heater (``0.3``), 20 comma-separated duties, or
 ``U1=0.3,U5=0.2`` (unnamed heaters 0); duties are fractions 0..1.
 """
@@ -8,9 +11,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
-__all__ = ["register", "run", "parse_duties"]
+__all__ = ["register", "run", "parse_duties", "describe", "socket_path", "add_daemon_arguments"]
 
 #: Number of heaters a DUTIES argument describes.
 N_HEATERS = 20
@@ -48,29 +52,50 @@ def _duty(val: str, where: str) -> float:
     return d
 
 
+def add_daemon_arguments(p: argparse.ArgumentParser, *, path_flag: str, path_help: str) -> None:
+    """The options that find the daemon (``rtmd.daemon.locate``): ``--config``, ``--mold`` and the explicit path."""
+    p.add_argument("--config", type=Path, default=None,
+                   help="the daemon's config file (default: $RTMD_CONFIG, else /etc/rtmd/rtmd.toml)")
+    p.add_argument("--mold", default=None, metavar="NAME",
+                   help="the daemon of the template unit rtmd@NAME (/etc/rtmd/NAME.toml)")
+    p.add_argument(path_flag, type=Path, default=None, help=path_help)
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``ctl`` subcommand."""
-    p = sub.add_parser("ctl", help="operator commands to the running daemon")
-    p.add_argument("--config", type=Path, default=None, help="daemon config (to find the socket)")
-    p.add_argument("--socket", type=Path, default=None, help="operator socket path (overrides --config)")
-    p.add_argument("--json", action="store_true", help="print the raw JSON answer")
-    p.add_argument("cmd", choices=["status", "start", "release", "pause", "resume", "abort", "manual", "auto",
-                                   "reset"])
+    from rtmd.daemon.control_socket import COMMANDS
+
+    p = sub.add_parser("ctl", help="operator commands to the running daemon",
+                       description="Send one operator command to the running daemon. The daemon is found from "
+                                   "--socket, --config, --mold NAME, $RTMD_CONFIG or /etc/rtmd/rtmd.toml, in "
+                                   "that order. Exit status 0 done, 1 refused by the daemon, 3 daemon not "
+                                   "reachable, 2 bad argument or config.")
+    add_daemon_arguments(p, path_flag="--socket", path_help="the operator socket itself (overrides the config)")
+    p.add_argument("--json", action="store_true", help="print the daemon's JSON answer (for scripts)")
+    p.add_argument("cmd", choices=list(COMMANDS))
     p.add_argument("arg", nargs="?", help="RECIPE for start, DUTIES for manual")
     p.set_defaults(func=run)
 
 
-def _socket_path(args: argparse.Namespace) -> Path:
-    if args.socket is not None:
-        return args.socket
-    from rtmd.daemon.config import DaemonConfig, load_config
-    cfg = load_config(args.config) if args.config is not None else DaemonConfig().resolve_paths(Path.cwd())
-    return cfg.operator.socket_path
+#: Exit status when the daemon refuses the command.
+EXIT_REFUSED = 1
+#: Exit status when the daemon cannot be reached (not running, or no permission on its socket).
+EXIT_UNREACHABLE = 3
+
+
+def socket_path(args: argparse.Namespace) -> Path:
+    """The operator socket the arguments name (``rtmd.daemon.locate.find_daemon``)."""
+    from rtmd.daemon.locate import find_daemon
+
+    found = find_daemon(socket=args.socket, config=args.config, mold=args.mold)
+    if found.socket is None:
+        raise ValueError(f"no operator socket from {found.source}")
+    return found.socket
 
 
 def run(args: argparse.Namespace) -> int:
-    """Send the command and print the answer; exit 1 if the daemon refuses."""
-    from rtmd.daemon.control_socket import ControlError, send_command
+    """Send the command and print the answer; exit 1 if the daemon refuses, 3 if it cannot be reached."""
+    from rtmd.daemon.control_socket import ControlError, DaemonUnreachable, send_command
 
     extra: dict = {}
     if args.cmd == "start":
@@ -83,16 +108,60 @@ def run(args: argparse.Namespace) -> int:
         extra["duties"] = parse_duties(args.arg)
     elif args.arg:
         raise ValueError(f"ctl {args.cmd} takes no argument")
+    path = socket_path(args)
     try:
-        result = send_command(_socket_path(args), args.cmd, **extra)
+        result = send_command(path, args.cmd, **extra)
+    except DaemonUnreachable as err:
+        print(f"rtmd ctl {args.cmd}: {err}", file=sys.stderr)
+        return EXIT_UNREACHABLE
     except ControlError as err:
-        print(f"rtmd ctl {args.cmd}: refused: {err}")
-        return 1
-    if args.json or args.cmd != "status":
-        print(json.dumps(result, indent=None if args.cmd != "status" else 2))
-        return 0
-    _print_status(result)
+        if args.json:
+            print(json.dumps({"ok": False, "error": str(err)}))
+        else:
+            print(f"rtmd ctl {args.cmd}: refused: {err}", file=sys.stderr)
+        return EXIT_REFUSED
+    if args.json:
+        print(json.dumps(result, indent=2 if args.cmd == "status" else None))
+    elif args.cmd == "status":
+        _print_status(result)
+    else:
+        print(describe(args.cmd, result))
     return 0
+
+
+def _fmt_duties(duties: list[float]) -> str:
+    if duties and all(d == duties[0] for d in duties):
+        return f"every heater at {duties[0]:.2f}"
+    return " ".join(f"U{i + 1}={d:.2f}" for i, d in enumerate(duties) if d) or "every heater at 0.00"
+
+
+def describe(cmd: str, r: dict) -> str:
+    """One readable line for the answer of a command other than ``status`` (what the daemon did)."""
+    r = r or {}
+    if cmd == "start":
+        start = f" from {r['start_temp_c']:.1f} C" if isinstance(r.get("start_temp_c"), (int, float)) else ""
+        return f"started run {r.get('run_id', '?')}: recipe {r.get('recipe', '?')}{start}"
+    if cmd == "release":
+        at = r.get("released_at_s")
+        return "released the hold" + (f" at plant time {at:.0f} s" if isinstance(at, (int, float)) else "")
+    if cmd == "pause":
+        return "paused: the recipe's reference and timers are frozen (rtmd ctl resume continues)"
+    if cmd == "resume":
+        return "resumed: the recipe goes on from where it was paused"
+    if cmd == "abort":
+        run = r.get("aborted_run")
+        return ("nothing to abort: no run was open; heaters off" if run is None
+                else f"aborted run {run}: heaters off, run closed as aborted")
+    if cmd == "manual":
+        return f"manual: {_fmt_duties(list(r.get('duties') or []))} (rtmd ctl auto hands back to the controller)"
+    if cmd == "auto":
+        return f"mode {r.get('mode', '?')}: the controller is in charge (bumpless from the applied duties)"
+    if cmd == "reset":
+        cleared = r.get("cleared") or []
+        return (f"reset: cleared {', '.join(cleared)}" if cleared else "reset: no latched alarm to clear") \
+            + f"; mode {r.get('mode', '?')}"
+    items = ", ".join(f"{k} {v}" for k, v in r.items())
+    return f"{cmd}: done" + (f" ({items})" if items else "")
 
 
 def _print_status(s: dict) -> None:

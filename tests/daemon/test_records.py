@@ -112,8 +112,8 @@ def test_cycles_round_trip_and_summary(tmp_path: Path) -> None:
     buf = io.StringIO()
     assert reader.export_csv(-1, buf) == 2
     lines = buf.getvalue().splitlines()
-    assert lines[0].startswith("cycle,t_s,mode,segment,reference_c,T1,T2,T3,T1_status")
-    assert lines[1].split(",")[5:8] == ["99.00", "101.00", ""]
+    assert lines[0].startswith("cycle,t_s,wall_utc,mode,segment,reference_c,T1,T2,T3,T1_status")
+    assert lines[1].split(",")[6:9] == ["99.00", "101.00", ""]
 
 
 def test_database_is_wal_and_a_failed_cycle_writes_nothing(tmp_path: Path) -> None:

@@ -17,6 +17,7 @@ import sqlite3
 import subprocess
 import sys
 import tempfile
+import textwrap
 import uuid
 from pathlib import Path
 from typing import Iterator
@@ -108,7 +109,7 @@ def test_a_group_member_reads_the_records_while_the_daemon_runs(operator: tuple[
         out = _read_as(member, gid, path, "summary", "-1", "--json")
         assert out.returncode == 0, out.stderr
         s = json.loads(out.stdout)
-        assert s["status"] == "running" and s["summary"]["n_cycles"] == 3
+        assert s["status"] == "running" and s["cycles"] == 3
     finally:
         rec.close()
 
@@ -124,7 +125,7 @@ def test_a_group_member_reads_the_records_after_a_clean_stop(operator: tuple[int
     out = _read_as(member, gid, path, "summary", "-1", "--json")
     assert out.returncode == 0, out.stderr
     s = json.loads(out.stdout)
-    assert s["status"] == "stopped" and s["reason"] == "SIGTERM" and s["summary"]["n_cycles"] == 3
+    assert s["status"] == "stopped" and s["reason"] == "SIGTERM" and s["cycles"] == 3
     assert "Traceback" not in out.stderr
     # the operator wrote nothing: no -shm was left behind
     assert not Path(f"{path}-shm").exists() and not Path(f"{path}-wal").exists()
@@ -181,3 +182,36 @@ def test_the_reader_falls_back_to_immutable_only_without_a_wal(tmp_path: Path) -
     (tmp_path / "junk.sqlite").write_bytes(b"not a database at all" * 100)
     with pytest.raises(RecordsReadError, match="junk.sqlite"):
         RecordsReader(tmp_path / "junk.sqlite")
+
+
+@needs_root
+def test_a_group_member_reads_what_a_killed_daemon_left_in_its_wal(operator: tuple[int, int, int],
+                                                                   state_dir: Path) -> None:
+    member, gid, _ = operator
+    path = state_dir / "rtmd-records.sqlite"
+    path.touch(mode=FILE_MODE)
+    os.chown(path, 0, gid)
+    # the daemon's side in its own process, killed (os._exit) with its connection open: -wal and
+    # -shm stay behind, 0640 and the group's like the database
+    writer = textwrap.dedent(f"""
+        import os
+        os.umask(0o027)
+        from rtmd.daemon.records import CycleRecord, RunRecorder
+        rec = RunRecorder({str(path)!r})
+        rec.start_run(controller="pid", sensor_ids=["T1"], heater_ids=["U1"], rated_w=[500.0], Ts_s=200.0)
+        for k in range(4):
+            rec.record_cycle(CycleRecord(cycle=k, t_s=200.0 * k, mode="auto", segment_index=0, segment_name="ramp",
+                                         reference_c=30.0, readings_c=[29.0], status=[0], estimates_c=None,
+                                         duties=[0.5], solver_status="solved", solve_time_s=0.001,
+                                         cycle_time_s=0.01))
+        os._exit(0)
+    """)
+    subprocess.run([sys.executable, "-c", writer], check=True, env={**os.environ, "PYTHONPATH": str(ROOT)},
+                   timeout=60)
+    wal, shm = Path(f"{path}-wal"), Path(f"{path}-shm")
+    assert wal.stat().st_size > 0 and shm.exists()
+    assert wal.stat().st_gid == gid and shm.stat().st_gid == gid
+    out = _read_as(member, gid, path, "summary", "-1", "--json")
+    assert out.returncode == 0, out.stderr
+    s = json.loads(out.stdout)
+    assert s["status"] == "running" and s["cycles"] == 4 and "killed" in s["reason"]
