@@ -1,4 +1,8 @@
-"""The simulated station as a Modbus TCP server (pymodbus server on 127.0.0.1).
+"""The simulated station as a Modbus server: TCP (on 127.0.0.1 by default) or RTU on a serial line.
+
+RTU serves the same datastore with pymodbus' serial server on a serial device (an RS-485 adapter,
+or one end of a pty pair such as ``socat pty,raw,echo=0,link=A pty,raw,echo=0,link=B``), with the
+line settings of io-map.md (19200 baud, 8 data bits, even parity, 1 stop bit by default).
 
 A custom datastore maps the datasheet's tables onto a
 :class:`~drivers.sim.StationModel` (no pymodbus data blocks, so holding and
@@ -23,7 +27,8 @@ from typing import Sequence
 from pymodbus.constants import ExcCodes
 from pymodbus.datastore import ModbusServerContext
 from pymodbus.exceptions import NoSuchIdException
-from pymodbus.server import ModbusTcpServer
+from pymodbus import FramerType
+from pymodbus.server import ModbusSerialServer, ModbusTcpServer
 
 from drivers.codec import DUTY_FULL_COUNTS, UINT16_MAX, WATCHDOG_KICK_CODE, WATCHDOG_RESET_CODE, int16_to_register
 from drivers.modbus import (
@@ -42,6 +47,10 @@ from drivers.modbus import (
     IR_HEARTBEAT,
     IR_TEMPERATURES,
     IR_WATCHDOG_TRIPPED,
+    RTU_BAUDRATE,
+    RTU_BYTESIZE,
+    RTU_PARITY,
+    RTU_STOPBITS,
 )
 from drivers.sim import StationModel
 from drivers.station import N_HEATERS, N_TEMPERATURES
@@ -181,22 +190,32 @@ class StationDatastore(ModbusServerContext):
 
 
 class StationModbusServer:
-    """A Modbus TCP server exposing a StationModel; start/stop in the running asyncio loop.
+    """A Modbus server exposing a StationModel, TCP or RTU; start/stop in the running asyncio loop.
 
     Parameters
     ----------
     model : the station model.
-    host, port : where to listen (127.0.0.1 only by default; port 0 is not supported by
+    host, port : where to listen over TCP (127.0.0.1 only by default; port 0 is not supported by
         pymodbus' listener, pick a free port).
+    serial_port : serve Modbus RTU on this serial device instead of TCP.
+    baudrate, bytesize, parity, stopbits : the RTU line (io-map.md: 19200 8E1).
     unit_id : Modbus unit id (1).
     """
 
     def __init__(self, model: StationModel, *, host: str = "127.0.0.1", port: int = 502,
-                 unit_id: int = DEFAULT_UNIT_ID) -> None:
+                 serial_port: str | None = None, baudrate: int = RTU_BAUDRATE, bytesize: int = RTU_BYTESIZE,
+                 parity: str = RTU_PARITY, stopbits: int = RTU_STOPBITS, unit_id: int = DEFAULT_UNIT_ID) -> None:
         self.model = model
         self.host, self.port = host, int(port)
+        self.serial_port = serial_port
+        self.line = dict(baudrate=int(baudrate), bytesize=int(bytesize), parity=parity, stopbits=int(stopbits))
         self.datastore = StationDatastore(model, unit_id=unit_id)
-        self._server: ModbusTcpServer | None = None
+        self._server: ModbusTcpServer | ModbusSerialServer | None = None
+
+    @property
+    def address(self) -> str:
+        """Where it serves: ``HOST:PORT`` or ``DEVICE (RTU)``."""
+        return f"{self.host}:{self.port}" if self.serial_port is None else f"{self.serial_port} (RTU)"
 
     def _trace_packet(self, sending: bool, data: bytes) -> bytes:
         if sending and self.model.answer_mode == "garbage":
@@ -212,8 +231,12 @@ class StationModbusServer:
         """Start listening (returns once the socket is bound)."""
         if self._server is not None:
             return
-        self._server = ModbusTcpServer(self.datastore, address=(self.host, self.port),
-                                       trace_packet=self._trace_packet)
+        if self.serial_port is None:
+            self._server = ModbusTcpServer(self.datastore, address=(self.host, self.port),
+                                           trace_packet=self._trace_packet)
+        else:
+            self._server = ModbusSerialServer(self.datastore, framer=FramerType.RTU, port=self.serial_port,
+                                              trace_packet=self._trace_packet, **self.line)
         await self._server.serve_forever(background=True)
 
     async def stop(self) -> None:

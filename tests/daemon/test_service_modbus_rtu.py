@@ -1,0 +1,83 @@
+"""The control loop over Modbus RTU on a serial line (issue 18, item 8): the station's RTU server on one
+end of a socat pty pair, the daemon's RTU backend (drivers/modbus.py) on the other; the cable pulled
+by ending socat.
+
+As the TCP tests (test_service_modbus.py): the StationModel is advanced by the explicit clock and
+the loop sees the station only through the line. Assertions are on the station model (what the
+heaters really do), not on what the daemon believes.
+"""
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+import pytest
+
+from drivers.modbus import ModbusStation
+from drivers.modbus_server import StationModbusServer
+from drivers.sim import build_station_model
+from rtmd.daemon.records import RecordsReader
+from rtmd.daemon.service import ControlLoop, ExplicitClockDriver
+from tests.daemon.conftest import SHORT, TEST_PLANT_CYCLES, make_config
+from tests.drivers.test_modbus_rtu import PTY_PARITY, RTU_TIMEOUT_S, PtyCable, needs_socat
+
+#: Bus-loss timeout, plant s (two failed supervision reads of 5 s, then the trip).
+BUS_LOSS_S = 8.0
+#: Plant time run before the cable is pulled: the first cycle, then the next Ts (two control cycles).
+RUN_BEFORE_PULL_S = 400.0
+
+
+@pytest.fixture
+def cable() -> Iterator[PtyCable]:
+    c = PtyCable()
+    yield c
+    c.close()
+
+
+@needs_socat
+def test_the_daemon_controls_over_rtu_and_a_pulled_cable_ends_in_bus_loss_with_heaters_off(
+        tmp_path: Path, components, cable: PtyCable) -> None:
+    cfg = make_config(tmp_path, station={"bus_loss_timeout_s": BUS_LOSS_S})
+    model = build_station_model("S1", resolution="test", plant_cycles_per_step=TEST_PLANT_CYCLES)
+    server = StationModbusServer(model, serial_port=cable.station, parity=PTY_PARITY)
+    station = ModbusStation(serial_port=cable.daemon, parity=PTY_PARITY, timeout_s=RTU_TIMEOUT_S, retries=0,
+                            backoff_initial_s=0.05, backoff_max_s=0.2,
+                            watchdog_timeout_s=cfg.station.watchdog_timeout_s)
+    loop = ControlLoop(cfg, station, components)
+    drv = ExplicitClockDriver(loop, model)
+
+    async def main():
+        await server.start()
+        try:
+            await drv.start()
+            loop.start_recipe(SHORT, drv.t_s)
+            await drv.run_until(drv.t_s + RUN_BEFORE_PULL_S)
+            st_run = loop.status(drv.t_s)
+            on = (model.enabled, model.duty_counts.copy(), model.watchdog_timeout_s, model.watchdog_tripped)
+            cable.pull()
+            t_cut = drv.t_s
+            await drv.run_until(t_cut + BUS_LOSS_S + cfg.service.supervision_period_s)
+            st_lost = loop.status(drv.t_s)
+            # the daemon's heaters-off writes cannot reach the station: its own watchdog drops the outputs
+            await drv.run_until(t_cut + cfg.station.watchdog_timeout_s + 2 * cfg.service.supervision_period_s)
+            off = (model.watchdog_tripped, model.enabled, int(model.duty_counts.max()))
+            await loop.shutdown("test")
+        finally:
+            await server.stop()
+        return st_run, on, st_lost, off
+
+    st_run, on, st_lost, off = asyncio.run(main())
+    # a full control cycle over RTU: auto, no alarm, the station armed and driven with the daemon's duties
+    assert st_run["mode"] == "auto" and not st_run["alarms"], st_run["alarms"]
+    enabled, counts, armed, tripped = on
+    assert enabled and not tripped and armed == cfg.station.watchdog_timeout_s
+    np.testing.assert_array_equal(counts, np.round(np.asarray(list(st_run["duties"].values())) * 10000))
+    assert counts.max() > 0
+    reader = RecordsReader(cfg.records.path)
+    cyc = reader.cycles(reader.run(-1).id)
+    assert len(cyc["t_s"]) >= 2 and cyc["mode"][:2] == ["auto", "auto"]
+    # cable pulled: bus loss latched, and the station itself has its heaters off
+    assert st_lost["mode"] == "fault" and "bus_loss" in st_lost["alarms"], st_lost["alarms"]
+    assert off == (True, False, 0)
