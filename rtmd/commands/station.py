@@ -1,8 +1,9 @@
-"""``rtmd station``: run the simulated I/O station as a Modbus TCP server or a CAN node (HIL bench).
+"""``rtmd station``: run the simulated I/O station as a Modbus TCP or RTU server or a CAN node (HIL bench).
 
 Example::
 
     rtmd station --modbus-tcp 127.0.0.1:15020 --time-scale 200 --scenario S1 --record out/true.csv
+    rtmd station --modbus-rtu /dev/ttyUSB1 --time-scale 1 --scenario S1     # RS-485, 19200 8E1
     rtmd station --can udp_multicast:239.74.163.2 --time-scale 200 --scenario S2
 
 The station's physics runs ``--time-scale`` plant seconds per wall second;
@@ -31,7 +32,7 @@ import numpy as np
 from drivers.sim import SCENARIOS, ModelClock, build_station_model
 from drivers.true_record import TRUE_RECORD_PERIOD_S, TrueTemperatureRecorder
 
-__all__ = ["register", "run", "parse_host_port", "parse_can"]
+__all__ = ["register", "run", "parse_host_port", "parse_can", "parse_rtu_line"]
 
 #: Wall period of the task that advances the station's clock, s.
 CLOCK_TICK_WALL_S = 0.005
@@ -47,6 +48,19 @@ def parse_host_port(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
+def parse_rtu_line(text: str | None) -> dict[str, object]:
+    """``BAUD:8E1`` (data bits, parity N/E/O, stop bits) -> the server's line keywords; None: io-map.md's 19200 8E1."""
+    from drivers.modbus import RTU_BAUDRATE, RTU_BYTESIZE, RTU_PARITY, RTU_STOPBITS
+
+    if text is None:
+        return dict(baudrate=RTU_BAUDRATE, bytesize=RTU_BYTESIZE, parity=RTU_PARITY, stopbits=RTU_STOPBITS)
+    baud, sep, frame = text.partition(":")
+    if (not sep or not baud.isdigit() or int(baud) <= 0 or len(frame) != 3 or frame[0] not in "78"
+            or frame[1].upper() not in "NEO" or frame[2] not in "12"):
+        raise ValueError(f"--rtu-line expects BAUD:<data bits><parity N/E/O><stop bits> (e.g. 19200:8E1), got {text!r}")
+    return dict(baudrate=int(baud), bytesize=int(frame[0]), parity=frame[1].upper(), stopbits=int(frame[2]))
+
+
 def parse_can(text: str) -> tuple[str, str]:
     """``INTERFACE:CHANNEL`` -> (interface, channel), e.g. ``socketcan:vcan0``."""
     interface, sep, channel = text.partition(":")
@@ -57,9 +71,12 @@ def parse_can(text: str) -> tuple[str, str]:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``station`` subcommand."""
-    p = sub.add_parser("station", help="run the simulated I/O station (Modbus TCP server or CAN node)")
+    p = sub.add_parser("station", help="run the simulated I/O station (Modbus TCP or RTU server, or CAN node)")
     where = p.add_mutually_exclusive_group(required=True)
     where.add_argument("--modbus-tcp", metavar="HOST:PORT", help="serve Modbus TCP (unit id 1) here")
+    where.add_argument("--modbus-rtu", metavar="DEVICE", help="serve Modbus RTU (unit id 1) on this serial device")
+    p.add_argument("--rtu-line", metavar="BAUD:8E1", default=None,
+                   help="RTU line settings, e.g. 19200:8E1 (the default) or 19200:8N1 (a pty pair)")
     where.add_argument("--can", metavar="INTERFACE:CHANNEL", help="join this python-can bus as node 1")
     p.add_argument("--time-scale", type=float, default=1.0, help="plant seconds per wall second (S)")
     p.add_argument("--scenario", choices=sorted(SCENARIOS), default="S1", help="plant set-up of scenarios.md")
@@ -117,6 +134,14 @@ async def _serve(args: argparse.Namespace) -> int:
             except (OSError, RuntimeError) as exc:
                 raise OSError(f"cannot listen on {host}:{port}: {exc}") from exc
             where = f"modbus-tcp {host}:{port}"
+        elif args.modbus_rtu:
+            from drivers.modbus_server import StationModbusServer
+            server = StationModbusServer(model, serial_port=args.modbus_rtu, **parse_rtu_line(args.rtu_line))
+            try:
+                await server.start()
+            except (OSError, RuntimeError) as exc:
+                raise OSError(f"cannot serve Modbus RTU on {args.modbus_rtu}: {exc}") from exc
+            where = f"modbus-rtu {server.address}"
         else:
             import can
 
@@ -163,8 +188,12 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--time-scale must be > 0, got {args.time_scale}")
     if args.duration is not None and not args.duration > 0:
         raise ValueError(f"--duration must be > 0 plant seconds, got {args.duration}")
+    if args.rtu_line is not None and not args.modbus_rtu:
+        raise ValueError("--rtu-line is for --modbus-rtu only")
     if args.modbus_tcp:
         parse_host_port(args.modbus_tcp)
+    elif args.modbus_rtu:
+        parse_rtu_line(args.rtu_line)
     else:
         parse_can(args.can)
     return asyncio.run(_serve(args))

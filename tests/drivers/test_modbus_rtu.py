@@ -12,6 +12,7 @@ import os
 import shutil
 import signal
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -177,3 +178,42 @@ def test_a_pulled_rtu_cable_fails_reads_and_the_station_watchdog_drops_the_heate
     assert on == (True, 5000)
     assert all(e is not None and issubclass(e, (StationConnectionError, StationTimeout)) for e in errors), errors
     assert after == (True, False, 0)
+
+
+def test_rtu_line_argument() -> None:
+    from rtmd.commands.station import parse_rtu_line
+
+    assert parse_rtu_line(None) == dict(baudrate=19200, bytesize=8, parity="E", stopbits=1)   # io-map.md
+    assert parse_rtu_line("9600:8n2") == dict(baudrate=9600, bytesize=8, parity="N", stopbits=2)
+    for bad in ("19200", "19200:8X1", "fast:8E1", "19200:9E1", "0:8E1"):
+        with pytest.raises(ValueError, match="--rtu-line expects BAUD"):
+            parse_rtu_line(bad)
+
+
+@needs_socat
+def test_rtmd_station_serves_rtu_in_its_own_process(cable: PtyCable) -> None:
+    proc = subprocess.Popen([sys.executable, "-m", "rtmd.cli", "station", "--modbus-rtu", cable.station,
+                             "--rtu-line", f"19200:8{PTY_PARITY}1", "--resolution", "coarse"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])})
+    try:
+        ready = proc.stdout.readline()  # type: ignore[union-attr]
+        assert ready.startswith(f"ready: simulated station on modbus-rtu {cable.station} (RTU)"), \
+            ready + proc.stderr.read()  # type: ignore[union-attr]
+        client = rtu_client(cable)
+
+        async def main() -> Any:
+            await client.connect()
+            try:
+                return await client.read_inputs()
+            finally:
+                await client.close()
+
+        snap = asyncio.run(main())
+        # the simulated S1 mold at rest: every control thermocouple near its 23 C ambient
+        assert [int(s) for s in snap.status[:6]] == [0] * 6 and np.all(np.abs(snap.temperatures_c[:6] - 23.0) < 2.0)
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    assert "stopped at plant time" in out
