@@ -647,10 +647,10 @@ class RecordsReader:
             "segment_index": [r[4] for r in rows],
             "segment_name": [r[5] for r in rows],
             "reference_c": np.array([np.nan if r[6] is None else r[6] for r in rows], dtype=float),
-            "readings_c": np.array([_load(r[7]) for r in rows]).reshape(len(rows), -1),
+            "readings_c": _matrix([_load(r[7]) for r in rows]),
             "status": [json.loads(r[8]) for r in rows],
             "estimates_c": [_load(r[9]) for r in rows],
-            "duties": np.array([_load(r[10]) for r in rows]).reshape(len(rows), -1),
+            "duties": _matrix([_load(r[10]) for r in rows]),
             "solver_status": [r[11] for r in rows],
             "solve_time_s": np.array([np.nan if r[12] is None else r[12] for r in rows], dtype=float),
             "cycle_time_s": np.array([np.nan if r[13] is None else r[13] for r in rows], dtype=float),
@@ -664,7 +664,7 @@ class RecordsReader:
                                 (run_id,)).fetchall()
         t = np.array([r[0] for r in rows], dtype=float)
         ref = np.array([np.nan if r[1] is None else r[1] for r in rows], dtype=float)
-        y = np.array([_load(r[2]) for r in rows]).reshape(len(rows), -1)
+        y = _matrix([_load(r[2]) for r in rows])
         return t, y, ref
 
     def events(self, run_id: int) -> list[tuple[float, str, Any]]:
@@ -835,6 +835,11 @@ def _end_reason(info: RunInfo, last_wall: float | None) -> str:
         last = "no cycle recorded yet" if last_wall is None else f"last cycle recorded {iso_utc(last_wall)}"
         return f"{reason} ({last}; a daemon killed mid-run leaves its run in this state until it resumes it)"
     return reason
+
+
+def _matrix(rows: list[NDArray[np.float64]]) -> NDArray[np.float64]:
+    """(k, n) array of k recorded rows; (0, 0) when there is none (a run closed before its first cycle)."""
+    return np.array(rows, dtype=float) if rows else np.empty((0, 0))
 
 
 def _item(row: NDArray[np.float64], j: int) -> float:

@@ -84,6 +84,7 @@ from rtmd.daemon.checkpoint import (
     write_checkpoint,
 )
 from rtmd.daemon.config import DaemonConfig, safety_settings_for
+from rtmd.daemon.control_socket import current_caller
 from rtmd.daemon.exit_codes import (
     EXIT_CODES,
     EXIT_CONFIG_ERROR,
@@ -1459,9 +1460,11 @@ class ControlLoop:
                                f"the loop is latched in fault ({ALARM_COMMAND_FAILED}), heaters off attempted; "
                                "'reset' once the station answers") from None
         if cmd != "status":
-            log.info("operator_command", cmd=cmd, args=args, t_s=t_s, mode=self.mode)
+            caller = current_caller()  # SO_PEERCRED of the socket's peer (None: called in-process)
+            who = caller.fields() if caller is not None else {}
+            log.info("operator_command", cmd=cmd, args=args, t_s=t_s, mode=self.mode, **who)
             if self.recorder.run_id is not None:
-                self.recorder.add_event(t_s, "operator", {"cmd": cmd, **args})
+                self.recorder.add_event(t_s, "operator", {"cmd": cmd, **args, **who})
             try:
                 self._write_checkpoint(t_s)
             except CheckpointWriteError as err:

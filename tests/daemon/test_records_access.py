@@ -18,13 +18,13 @@ import subprocess
 import sys
 import tempfile
 import textwrap
-import uuid
 from pathlib import Path
 from typing import Iterator
 
 import pytest
 
 from rtmd.daemon.records import CycleRecord, RecordsReadError, RecordsReader, RunRecorder
+from tests.accounts import needs_root_accounts, operator_accounts, run_as
 
 ROOT = Path(__file__).resolve().parents[2]
 SENSORS = ["T1", "T2"]
@@ -32,24 +32,14 @@ HEATERS = ["U1", "U2"]
 #: Permission bits systemd leaves with StateDirectoryMode=0750 and UMask=0027.
 STATE_DIR_MODE, FILE_MODE = 0o750, 0o640
 
-needs_root = pytest.mark.skipif(os.geteuid() != 0 or not shutil.which("useradd") or not shutil.which("groupadd"),
-                                reason="needs root with useradd/groupadd to make a non-root operator of the group")
+needs_root = needs_root_accounts
 
 
 @pytest.fixture
 def operator() -> Iterator[tuple[int, int, int]]:
     """(uid of a member of the service's group, gid of that group, uid of an outsider): temporary accounts."""
-    tag = uuid.uuid4().hex[:8]
-    group, member, outsider = f"rtg{tag}", f"rtm{tag}", f"rto{tag}"
-    subprocess.run(["groupadd", group], check=True)
-    try:
-        subprocess.run(["useradd", "-M", "-N", "-g", group, "-s", "/usr/sbin/nologin", member], check=True)
-        subprocess.run(["useradd", "-M", "-U", "-s", "/usr/sbin/nologin", outsider], check=True)
-        yield pwd.getpwnam(member).pw_uid, grp.getgrnam(group).gr_gid, pwd.getpwnam(outsider).pw_uid
-    finally:
-        for u in (member, outsider):
-            subprocess.run(["userdel", u], check=False, capture_output=True)
-        subprocess.run(["groupdel", group], check=False, capture_output=True)
+    with operator_accounts() as acc:
+        yield acc.member_uid, acc.gid, acc.outsider_uid
 
 
 @pytest.fixture
@@ -86,17 +76,8 @@ def _new_db(state: Path, gid: int) -> tuple[RunRecorder, Path]:
 
 
 def _read_as(uid: int, gid: int, path: Path, *extra: str) -> subprocess.CompletedProcess[str]:
-    """``rtmd records --db PATH ...`` in a subprocess that drops to uid/gid (no other groups) first."""
-    # the interpreter's standard library lives under /root here (pyenv), which the operator cannot
-    # read: everything the command needs is imported first, then the privileges are dropped before
-    # the command runs (and with it every access to the records files)
-    drop = ("import os, sys, json, csv, io, grp, sqlite3, numpy, rtmd.daemon.records, rtmd.commands.records; "
-            "from rtmd.cli import build_parser, main; build_parser(); "
-            f"os.setgroups([]); os.setgid({gid}); os.setuid({uid}); sys.exit(main(sys.argv[1:]))")
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "HOME": "/nonexistent", "PYTHONDONTWRITEBYTECODE": "1"}
-    env.pop("RTMD_CONFIG", None)
-    return subprocess.run([sys.executable, "-c", drop, "records", "--db", str(path), *extra],
-                          capture_output=True, text=True, env=env, cwd="/", timeout=60)
+    """``rtmd records --db PATH ...`` as uid/gid (tests.accounts.run_as)."""
+    return run_as(uid, gid, ["records", "--db", str(path), *extra])
 
 
 @needs_root
@@ -167,14 +148,17 @@ def test_an_outsider_is_told_which_group_to_join(operator: tuple[int, int, int],
     assert f"permission denied on {path}: add your user to the group {grp.getgrgid(gid).gr_name}" in out.stderr
 
 
-def test_the_reader_falls_back_to_immutable_only_without_a_wal(tmp_path: Path) -> None:
-    # same decision without accounts: a read-only folder (as root, chmod does not stop root, so the
-    # -shm creation is made to fail by a file of that name that is not readable... only as non-root);
-    # here: the plain cases a root reader sees
+def test_a_reader_shares_the_wal_of_a_running_writer_and_names_a_bad_file(tmp_path: Path) -> None:
+    # what any reader sees (root or not): the WAL of an open writer is shared ("read-only", not the
+    # immutable fallback, which would miss the records still in the WAL); missing and junk files named
     rec = RunRecorder(tmp_path / "r.sqlite")
     rec.start_run(controller="pid", sensor_ids=SENSORS, heater_ids=HEATERS, rated_w=[1.0, 1.0], Ts_s=200.0)
+    rec.record_cycle(CycleRecord(cycle=0, t_s=0.0, mode="auto", segment_index=0, segment_name="ramp",
+                                 reference_c=30.0, readings_c=[29.0, 29.5], status=[0, 0], estimates_c=None,
+                                 duties=[0.5, 0.25], solver_status="solved", solve_time_s=0.001, cycle_time_s=0.01))
+    assert Path(f"{tmp_path / 'r.sqlite'}-wal").stat().st_size > 0
     r = RecordsReader(tmp_path / "r.sqlite")
-    assert r.access == "read-only" and r.run(-1).status == "running"
+    assert r.access == "read-only" and r.run(-1).status == "running" and len(r.cycles(r.run(-1).id)["t_s"]) == 1
     r.close()
     rec.close()
     with pytest.raises(FileNotFoundError, match="no records database"):
