@@ -45,6 +45,7 @@ __all__ = [
     "RecordsReader",
     "RecordsWriteError",
     "RecordsReadError",
+    "MissingExtraError",
     "RecordsTable",
     "EXPORT_TABLES",
     "iso_utc",
@@ -501,6 +502,10 @@ class RunRecorder:
                 self._db.close()
 
 
+class MissingExtraError(ValueError):
+    """An optional dependency a feature needs is not installed (the message names the extra to install)."""
+
+
 class RecordsReadError(OSError):
     """The records database cannot be read; the message names the file and what to do."""
 
@@ -765,7 +770,7 @@ class RecordsReader:
 
         Raises
         ------
-        ModuleNotFoundError
+        MissingExtraError
             pyarrow is not installed (the message says how to install it).
         """
         return self.table(run_id, table).write_parquet(path)
@@ -875,8 +880,8 @@ class RecordsTable:
             import pyarrow as pa
             import pyarrow.parquet as pq
         except ModuleNotFoundError:
-            raise ModuleNotFoundError("Parquet export needs pyarrow, which is not installed: "
-                                      "pip install 'rtmd[parquet]' (or use --format csv)") from None
+            raise MissingExtraError("Parquet export needs pyarrow, which is not installed: "
+                                    "pip install 'rtmd[parquet]' (or use --format csv)") from None
         arrays = {}
         for name, (kind, _, values) in self.columns.items():
             if kind == "wall":
