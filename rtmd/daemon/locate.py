@@ -95,7 +95,7 @@ def _from_config(path: Path, source: str, env: Mapping[str, str], config_dir: Pa
 
 def find_daemon(*, socket: Path | None = None, db: Path | None = None, config: Path | None = None,
                 mold: str | None = None, env: Mapping[str, str] | None = None,
-                config_dir: Path = INSTALLED_CONFIG_DIR) -> DaemonPaths:
+                config_dir: Path | None = None) -> DaemonPaths:
     """The daemon's socket and records, found as the module docstring says.
 
     Parameters
@@ -104,7 +104,7 @@ def find_daemon(*, socket: Path | None = None, db: Path | None = None, config: P
     config : a config file (``--config``).
     mold : the template unit's instance name (``--mold``).
     env : environment (default ``os.environ``): ``RTMD_CONFIG`` and the ``RTMD_*`` overrides.
-    config_dir : the installed config folder (tests pass another).
+    config_dir : the installed config folder (default :data:`INSTALLED_CONFIG_DIR`; tests pass another).
 
     Raises
     ------
@@ -116,6 +116,7 @@ def find_daemon(*, socket: Path | None = None, db: Path | None = None, config: P
         ``--config`` together with ``--mold``, or a mold name that is a path.
     """
     env = os.environ if env is None else env
+    config_dir = INSTALLED_CONFIG_DIR if config_dir is None else config_dir
     if config is not None and mold is not None:
         raise ValueError("give --config or --mold, not both")
     found: DaemonPaths | None = None
