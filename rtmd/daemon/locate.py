@@ -5,7 +5,8 @@ The units (``systemd/rtmd.service``, ``systemd/rtmd@.service``) run ``rtmd run -
 whatever the file says; :data:`UNIT_ENVIRONMENT` holds those lines (a test checks them against the
 unit files). The operator's command finds the daemon the same way, in this order:
 
-1. an explicit ``--socket`` (ctl) or ``--db`` (records): that path, nothing read;
+1. an explicit ``--socket`` (ctl) or ``--db`` (records) without ``--config``/``--mold``: that path,
+   nothing read;
 2. ``--config FILE``: that file as ``rtmd run --config FILE`` reads it (a file in the installed
    config folder with the unit's overrides, see 4);
 3. ``--mold NAME``: the template unit's instance ``rtmd@NAME``: ``/etc/rtmd/NAME.toml``, socket
@@ -100,7 +101,8 @@ def find_daemon(*, socket: Path | None = None, db: Path | None = None, config: P
 
     Parameters
     ----------
-    socket, db : explicit paths (win over everything; the other one then comes from the config if any).
+    socket, db : explicit paths (win over everything; with ``config`` or ``mold`` the other one comes
+        from that config, else nothing is read).
     config : a config file (``--config``).
     mold : the template unit's instance name (``--mold``).
     env : environment (default ``os.environ``): ``RTMD_CONFIG`` and the ``RTMD_*`` overrides.
@@ -119,6 +121,9 @@ def find_daemon(*, socket: Path | None = None, db: Path | None = None, config: P
     config_dir = INSTALLED_CONFIG_DIR if config_dir is None else config_dir
     if config is not None and mold is not None:
         raise ValueError("give --config or --mold, not both")
+    if (socket is not None or db is not None) and config is None and mold is None:
+        # an explicit path: nothing else is read (an unreadable installed config does not matter)
+        return DaemonPaths(socket=socket, records=db, source="--socket" if socket is not None else "--db")
     found: DaemonPaths | None = None
     if config is not None:
         found = _from_config(config, f"--config {config}", env, config_dir)

@@ -71,9 +71,12 @@ def test_rtmd_config_and_config_outside_the_installed_folder_are_read_as_they_ar
 
 
 def test_explicit_paths_win_and_nothing_given_says_what_to_pass(tmp_path: Path) -> None:
-    (tmp_path / "rtmd.toml").write_text(OWN_PATHS)
-    found = find_daemon(socket=Path("/tmp/s.sock"), env={}, config_dir=tmp_path)
-    assert found.socket == Path("/tmp/s.sock") and found.records == Path("/var/lib/rtmd/own.sqlite")
+    (tmp_path / "rtmd.toml").write_text("not toml at all [[[")   # not even read
+    found = find_daemon(socket=Path("/tmp/s.sock"), env={"RTMD_CONFIG": "/nonexistent.toml"}, config_dir=tmp_path)
+    assert found.socket == Path("/tmp/s.sock") and found.records is None and found.source == "--socket"
+    (tmp_path / "mold1.toml").write_text(OWN_PATHS)   # with --mold, the other path comes from its config
+    found = find_daemon(socket=Path("/tmp/s.sock"), mold="mold1", env={}, config_dir=tmp_path)
+    assert found.socket == Path("/tmp/s.sock") and found.records == Path("/var/lib/rtmd/mold1/own.sqlite")
     empty = tmp_path / "empty"
     empty.mkdir()
     assert find_daemon(db=Path("r.sqlite"), env={}, config_dir=empty).records == Path("r.sqlite")
