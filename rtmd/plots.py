@@ -11,8 +11,17 @@ __all__ = ["plot_tracking", "heater_groups"]
 
 #: Panel titles of the heater groups, in the order they are drawn.
 GROUP_UPPER, GROUP_LOWER, GROUP_BELTS = "upper cartridges", "lower cartridges", "belts"
-#: Largest number of lines a panel colours from one qualitative colour map (tab20) without repeating.
-MAX_DISTINCT_COLOURS = 20
+#: Distinct hues of the qualitative colour map (tab10); past them a panel's lines change dash style.
+N_HUES = 10
+#: Dash styles taken in turn, one per N_HUES lines of a panel.
+LINE_STYLES = ("-", "--", ":", "-.")
+
+
+def _style(k: int) -> dict[str, Any]:
+    """Colour and dash of a panel's k-th line: no two lines of a panel alike up to 40 lines."""
+    import matplotlib.pyplot as plt
+
+    return {"color": plt.get_cmap("tab10")(k % N_HUES), "linestyle": LINE_STYLES[(k // N_HUES) % len(LINE_STYLES)]}
 
 
 def heater_groups(mold: Any, heater_ids: Sequence[str]) -> dict[str, list[int]]:
@@ -63,9 +72,8 @@ def plot_tracking(path: str | Path, times_s: NDArray[np.float64], temps_c: NDArr
                              gridspec_kw={"height_ratios": [2.0] + [1.0] * len(panels)})
     th = np.asarray(times_s) / 3600.0
     ax = axes[0, 0]
-    colours = plt.get_cmap("tab20")
     for j, lab in enumerate(labels):
-        ax.plot(th, temps_c[:, j], lw=1.0, label=lab, color=colours(j % MAX_DISTINCT_COLOURS))
+        ax.plot(th, temps_c[:, j], lw=1.0, label=lab, **_style(j))
     if reference_c is not None:
         ax.plot(th, reference_c, "k--", lw=1.2, label="reference")
     ax.set_ylabel("temperature (C)")
@@ -76,9 +84,11 @@ def plot_tracking(path: str | Path, times_s: NDArray[np.float64], temps_c: NDArr
     for r, (name, cols) in enumerate(panels, start=1):
         axp = axes[r, 0]
         for k, j in enumerate(cols):
-            axp.plot(th, power_w[:, j], lw=0.9, label=power_labels[j],  # type: ignore[index]
-                     color=colours(k % MAX_DISTINCT_COLOURS))
-        axp.plot(th, power_w[:, cols].sum(axis=1), "k", lw=1.2, label="sum")  # type: ignore[index]
+            # a duty is held over its control period: steps, not lines between cycles
+            axp.plot(th, power_w[:, j], lw=0.9, label=power_labels[j], drawstyle="steps-post",  # type: ignore[index]
+                     **_style(k))
+        axp.plot(th, power_w[:, cols].sum(axis=1), "k", lw=1.2, label="sum",  # type: ignore[index]
+                 drawstyle="steps-post")
         axp.set_ylabel(f"{name}\npower (W)")
         axp.grid(alpha=0.3)
         axp.legend(ncol=1 if len(cols) < 10 else 2, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))

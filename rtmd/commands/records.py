@@ -68,12 +68,21 @@ def _val(v: Any, fmt: str = "{:.2f}", unit: str = "") -> str:
     return "-" if v is None else fmt.format(v) + unit
 
 
+#: Seconds per minute and per hour.
+S_PER_MIN, S_PER_H = 60.0, 3600.0
+
+
+def _duration(s: float) -> str:
+    """A wall-clock duration (s) as ``2.50 h``, ``12.3 min`` or ``9.9 s``."""
+    return f"{s / S_PER_H:.2f} h" if s >= S_PER_H else f"{s / S_PER_MIN:.1f} min" if s >= S_PER_MIN else f"{s:.1f} s"
+
+
 def format_report(r: dict[str, Any]) -> str:
     """The human text of a run's report (:meth:`rtmd.daemon.records.RecordsReader.report`); never ``null``."""
     lines = [f"run {r['run']}: recipe {r['recipe']} with {r['controller']}: {r['status']} ({r['reason']})"]
     when = f"started {r['started_utc']}"
     if "ended_utc" in r:
-        when += f", ended {r['ended_utc']} ({r['duration_wall_s'] / 3600.0:.2f} h wall)"
+        when += f", ended {r['ended_utc']} ({_duration(r['duration_wall_s'])} wall-clock)"
     lines.append(when)
     span = r.get("plant_time_s")
     lines.append(f"{r['cycles']} cycles, {r['samples']} samples"

@@ -174,6 +174,7 @@ def test_plot_has_one_labelled_panel_per_heater_group(db: Path, tmp_path: Path, 
     assert groups == {"upper cartridges": list(range(0, 8)), "lower cartridges": list(range(8, 16)),
                       "belts": [16, 17, 18, 19]}
     assert heater_groups(MOLD, ["U1", "X9"]) == {"upper cartridges": [0], "other heaters": [1]}
+    import matplotlib.colors
     import matplotlib.figure
 
     saved = []
@@ -194,7 +195,7 @@ def test_plot_has_one_labelled_panel_per_heater_group(db: Path, tmp_path: Path, 
     assert labels[0] == [*SENSORS, "reference"]
     assert labels[1] == [*HEATERS[:8], "sum"] and labels[2] == [*HEATERS[8:16], "sum"]
     assert labels[3] == [*HEATERS[16:], "sum"]
-    for a in axes[1:]:   # within a panel no two heaters share a colour
-        colours = [tuple(line.get_color()) if not isinstance(line.get_color(), str) else line.get_color()
-                   for line in a.get_lines()[:-1]]
-        assert len(set(colours)) == len(colours)
+    for a in axes:   # within a panel no two lines look alike (colour and dash)
+        looks = [(tuple(np.atleast_1d(matplotlib.colors.to_rgba(line.get_color()))), line.get_linestyle())
+                 for line in a.get_lines()]
+        assert len(set(looks)) == len(looks)
