@@ -18,6 +18,7 @@ import pytest
 from drivers.modbus import ModbusStation
 from drivers.modbus_server import StationModbusServer
 from drivers.sim import build_station_model
+from drivers.station import open_station
 from rtmd.daemon.records import RecordsReader
 from rtmd.daemon.service import ControlLoop, ExplicitClockDriver
 from tests.daemon.conftest import SHORT, TEST_PLANT_CYCLES, make_config
@@ -39,12 +40,16 @@ def cable() -> Iterator[PtyCable]:
 @needs_socat
 def test_the_daemon_controls_over_rtu_and_a_pulled_cable_ends_in_bus_loss_with_heaters_off(
         tmp_path: Path, components, cable: PtyCable) -> None:
-    cfg = make_config(tmp_path, station={"bus_loss_timeout_s": BUS_LOSS_S})
+    # the daemon's station as a config file gives it (validated by ModbusOptions), built as Daemon builds it
+    cfg = make_config(tmp_path, station={
+        "backend": "modbus", "bus_loss_timeout_s": BUS_LOSS_S,
+        "options": {"serial_port": cable.daemon, "parity": PTY_PARITY, "timeout_s": RTU_TIMEOUT_S, "retries": 0,
+                    "backoff_initial_s": 0.05, "backoff_max_s": 0.2}})
     model = build_station_model("S1", resolution="test", plant_cycles_per_step=TEST_PLANT_CYCLES)
     server = StationModbusServer(model, serial_port=cable.station, parity=PTY_PARITY)
-    station = ModbusStation(serial_port=cable.daemon, parity=PTY_PARITY, timeout_s=RTU_TIMEOUT_S, retries=0,
-                            backoff_initial_s=0.05, backoff_max_s=0.2,
-                            watchdog_timeout_s=cfg.station.watchdog_timeout_s)
+    station = open_station(cfg.station.backend, **cfg.station.options,
+                           watchdog_timeout_s=cfg.station.watchdog_timeout_s)
+    assert isinstance(station, ModbusStation) and station.address == f"{cable.daemon} (RTU)"
     loop = ControlLoop(cfg, station, components)
     drv = ExplicitClockDriver(loop, model)
 
@@ -80,4 +85,45 @@ def test_the_daemon_controls_over_rtu_and_a_pulled_cable_ends_in_bus_loss_with_h
     assert len(cyc["t_s"]) >= 2 and cyc["mode"][:2] == ["auto", "auto"]
     # cable pulled: bus loss latched, and the station itself has its heaters off
     assert st_lost["mode"] == "fault" and "bus_loss" in st_lost["alarms"], st_lost["alarms"]
+    assert off == (True, False, 0)
+
+
+@needs_socat
+def test_exception_replies_over_rtu_latch_a_fault_and_the_station_ends_with_heaters_off(
+        tmp_path: Path, components, cable: PtyCable) -> None:
+    cfg = make_config(tmp_path, station={
+        "backend": "modbus",
+        "options": {"serial_port": cable.daemon, "parity": PTY_PARITY, "timeout_s": RTU_TIMEOUT_S, "retries": 0,
+                    "backoff_initial_s": 0.05, "backoff_max_s": 0.2}})
+    model = build_station_model("S1", resolution="test", plant_cycles_per_step=TEST_PLANT_CYCLES)
+    server = StationModbusServer(model, serial_port=cable.station, parity=PTY_PARITY)
+    station = open_station(cfg.station.backend, **cfg.station.options,
+                           watchdog_timeout_s=cfg.station.watchdog_timeout_s)
+    loop = ControlLoop(cfg, station, components)
+    drv = ExplicitClockDriver(loop, model)
+
+    async def main():
+        await server.start()
+        try:
+            await drv.start()
+            loop.start_recipe(SHORT, drv.t_s)
+            await drv.run_until(drv.t_s + RUN_BEFORE_PULL_S)
+            on = (model.enabled, int(model.duty_counts.max()))
+            # the station answers every duty and enable write with exception 4 (device failure)
+            model.set_misbehaviour("refuse_output_writes", code=4)
+            t0 = drv.t_s
+            await drv.run_until(t0 + cfg.model.Ts_s)
+            st = loop.status(drv.t_s)
+            await drv.run_until(t0 + cfg.model.Ts_s + cfg.station.watchdog_timeout_s
+                                + 2 * cfg.service.supervision_period_s)
+            off = (model.watchdog_tripped, model.enabled, int(model.duty_counts.max()))
+            await loop.shutdown("test")
+        finally:
+            await server.stop()
+        return on, st, off
+
+    on, st, off = asyncio.run(main())
+    assert on[0] and on[1] > 0
+    assert st["mode"] == "fault", st
+    assert any("exception code 4" in msg or "code 4" in msg for msg in st["alarms"].values()), st["alarms"]
     assert off == (True, False, 0)
