@@ -15,8 +15,14 @@ loop. Nothing listens on the network: the socket
 is a file (mode 0660 by default: the service's user and group only; put it in
 a folder only they can enter, such as systemd's ``RuntimeDirectory=``).
 
+Every command is logged with its caller's credentials as the kernel gives them (``SO_PEERCRED``:
+``caller_uid``, ``caller_gid``, ``caller_pid``): ``operator_request`` on arrival (``status`` at
+debug level, any other command at info), the refusal or failure lines, and, through structlog's
+context variables and :func:`current_caller`, whatever the handler logs or records meanwhile.
+
 :class:`ControlServer` serves a handler coroutine inside the daemon's loop;
-:func:`send_command` is the blocking client ``rtmd ctl`` uses.
+:func:`send_command` is the blocking client ``rtmd ctl`` uses (:class:`DaemonUnreachable` tells a
+daemon that is not running from a socket the caller may not use).
 """
 from __future__ import annotations
 
