@@ -43,6 +43,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                          "or events (recipe events, operator commands with the caller, alarms)")
     ex.add_argument("--format", choices=FORMATS, default="csv",
                     help="csv (default) or parquet (needs pyarrow: pip install 'rtmd[parquet]')")
+    # the old spelling (when CSV was the only format and --csv was required) still works in scripts
+    ex.add_argument("--csv", dest="format", action="store_const", const="csv", help=argparse.SUPPRESS)
     ex.add_argument("--out", type=Path, default=None, help="output file (default: stdout for CSV; "
                                                            "run-<id>-<table>.parquet for Parquet)")
     pl = s.add_parser("plot", help="plot a run: readings and reference, heater powers by group")

@@ -32,6 +32,13 @@ def records(*argv: str) -> tuple[int, str, str]:
     return code, out.getvalue(), err.getvalue()
 
 
+def records_help(action: str) -> str:
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), pytest.raises(SystemExit):
+        main(["records", action, "--help"])
+    return out.getvalue()
+
+
 def _cycle(k: int, *, mode: str = "auto") -> CycleRecord:
     return CycleRecord(cycle=k, t_s=200.0 * k, mode=mode, segment_index=0, segment_name="ramp",
                        reference_c=23.0 + k, readings_c=[23.0 + k + 0.1 * j for j in range(14)], status=[0] * 14,
@@ -158,10 +165,10 @@ def test_parquet_export_or_a_clear_error_without_pyarrow(db: Path, tmp_path: Pat
     assert t.column("T1_est").null_count == 3   # no estimates recorded: missing, not NaN
 
 
-def test_csv_flag_is_gone_and_the_format_is_named(db: Path) -> None:
-    with pytest.raises(SystemExit):
-        with contextlib.redirect_stderr(io.StringIO()):
-            main(["records", "--db", str(db), "export", "1", "--csv"])
+def test_csv_is_the_default_the_old_flag_still_works_and_a_bad_format_is_refused(db: Path) -> None:
+    default = records("--db", str(db), "export", "1")
+    assert default[0] == 0 and records("--db", str(db), "export", "1", "--csv") == default
+    assert "--csv" not in records_help("export")
     with pytest.raises(SystemExit):
         with contextlib.redirect_stderr(io.StringIO()):
             main(["records", "--db", str(db), "export", "1", "--format", "xlsx"])
