@@ -10,10 +10,8 @@ from __future__ import annotations
 
 import asyncio
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
-import pytest
 
 from drivers.modbus import ModbusStation
 from drivers.modbus_server import StationModbusServer
@@ -22,7 +20,7 @@ from drivers.station import open_station
 from rtmd.daemon.records import RecordsReader
 from rtmd.daemon.service import ControlLoop, ExplicitClockDriver
 from tests.daemon.conftest import SHORT, TEST_PLANT_CYCLES, make_config
-from tests.drivers.test_modbus_rtu import PTY_PARITY, RTU_TIMEOUT_S, PtyCable, needs_socat
+from tests.drivers.test_modbus_rtu import PTY_PARITY, RTU_TIMEOUT_S, PtyCable, cable  # noqa: F401 (fixture)
 
 #: Bus-loss timeout, plant s (two failed supervision reads of 5 s, then the trip).
 BUS_LOSS_S = 8.0
@@ -30,14 +28,7 @@ BUS_LOSS_S = 8.0
 RUN_BEFORE_PULL_S = 400.0
 
 
-@pytest.fixture
-def cable() -> Iterator[PtyCable]:
-    c = PtyCable()
-    yield c
-    c.close()
 
-
-@needs_socat
 def test_the_daemon_controls_over_rtu_and_a_pulled_cable_ends_in_bus_loss_with_heaters_off(
         tmp_path: Path, components, cable: PtyCable) -> None:
     # the daemon's station as a config file gives it (validated by ModbusOptions), built as Daemon builds it
@@ -88,7 +79,6 @@ def test_the_daemon_controls_over_rtu_and_a_pulled_cable_ends_in_bus_loss_with_h
     assert off == (True, False, 0)
 
 
-@needs_socat
 def test_exception_replies_over_rtu_latch_a_fault_and_the_station_ends_with_heaters_off(
         tmp_path: Path, components, cable: PtyCable) -> None:
     cfg = make_config(tmp_path, station={

@@ -1,8 +1,9 @@
 """Modbus RTU over a serial line (issue 18, item 8): the station's RTU server and the daemon's RTU client
 on the two ends of a pty pair made by socat (the null-modem cable of a bench).
 
-socat (Debian package ``socat``; ``bash deploy/ci-tools.sh`` installs it) runs as a child process of
-the test; killing it closes both ptys, which is the cable pulled out.
+socat (Debian package ``socat``; ``bash deploy/ci-tools.sh`` installs it, and under ``CI`` the
+tests fail rather than skip without it) runs as a child process of the test; ending it closes both
+ptys, which is the cable pulled out.
 """
 from __future__ import annotations
 
@@ -26,11 +27,10 @@ from drivers.modbus import ModbusStation
 from drivers.modbus_server import StationModbusServer
 from drivers.sim import build_station_model
 from drivers.station import StationConnectionError, StationError, StationExceptionReply, StationTimeout
+from tests.deploy.conftest import require_tool
 
 logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
 
-needs_socat = pytest.mark.skipif(shutil.which("socat") is None,
-                                 reason="socat is not installed (bash deploy/ci-tools.sh installs it)")
 #: Wall seconds socat gets to create its two ptys before the test gives up.
 PTY_READY_WALL_S = 10.0
 #: Poll period while waiting for the pty links, wall s.
@@ -81,6 +81,9 @@ class PtyCable:
 
 @pytest.fixture
 def cable() -> Iterator[PtyCable]:
+    """A fresh pty pair; without socat the test is skipped with the reason, except under CI where
+    deploy/ci-tools.sh installs it (and a socat still missing fails), as for the deploy tools."""
+    require_tool("socat")
     c = PtyCable()
     yield c
     c.close()
@@ -93,7 +96,6 @@ def rtu_client(cable: PtyCable, **kw: Any) -> ModbusStation:
     return ModbusStation(**opts)
 
 
-@needs_socat
 def test_rtu_reads_writes_and_exception_replies_over_a_pty_pair(cable: PtyCable) -> None:
     model = build_station_model("S1", resolution="coarse")
     server = StationModbusServer(model, serial_port=cable.station, parity=PTY_PARITY)
@@ -146,7 +148,6 @@ def test_rtu_reads_writes_and_exception_replies_over_a_pty_pair(cable: PtyCable)
     assert out["code4"] == 4 and out["after"] is True
 
 
-@needs_socat
 def test_a_pulled_rtu_cable_fails_reads_and_the_station_watchdog_drops_the_heaters(cable: PtyCable) -> None:
     model = build_station_model("S1", resolution="coarse")
     server = StationModbusServer(model, serial_port=cable.station, parity=PTY_PARITY)
@@ -190,7 +191,6 @@ def test_rtu_line_argument() -> None:
             parse_rtu_line(bad)
 
 
-@needs_socat
 def test_rtmd_station_serves_rtu_in_its_own_process(cable: PtyCable) -> None:
     proc = subprocess.Popen([sys.executable, "-m", "rtmd.cli", "station", "--modbus-rtu", cable.station,
                              "--rtu-line", f"19200:8{PTY_PARITY}1", "--resolution", "coarse"],
