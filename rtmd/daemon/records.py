@@ -520,17 +520,17 @@ def _uri(path: Path, **params: str) -> str:
 
 
 def _group_hint(path: Path) -> str:
-    """``the group NAME`` of ``path`` (or of the nearest folder above it that can be seen)."""
+    """Name of the group owning ``path`` (or the nearest folder above it that can be seen)."""
     for p in (path, *path.parents):
         try:
             gid = p.stat().st_gid
         except OSError:
             continue
         try:
-            return f"the group {grp.getgrgid(gid).gr_name}"
+            return grp.getgrgid(gid).gr_name
         except KeyError:
-            return f"group {gid}"
-    return "the service's group"
+            return str(gid)
+    return "rtmd"
 
 
 def open_read_only(path: str | Path) -> tuple[sqlite3.Connection, str]:
@@ -562,7 +562,7 @@ def open_read_only(path: str | Path) -> tuple[sqlite3.Connection, str]:
     except FileNotFoundError:
         raise FileNotFoundError(f"no records database {path}") from None
     except PermissionError:
-        raise RecordsReadError(f"permission denied on {path}: add your user to {_group_hint(path)} "
+        raise RecordsReadError(f"permission denied on {path}: add your user to the {_group_hint(path)} group "
                                "(the records are readable by the service's group)") from None
     except IsADirectoryError:
         raise RecordsReadError(f"records {path} is a folder, not a database file") from None

@@ -144,7 +144,7 @@ def test_an_outsider_is_told_which_group_to_join(operator: tuple[int, int, int],
     rec.close()
     out = _read_as(outsider, pwd.getpwuid(outsider).pw_gid, path, "list")
     assert out.returncode == 2 and "Traceback" not in out.stderr
-    assert f"permission denied on {path}: add your user to the group {grp.getgrgid(gid).gr_name}" in out.stderr
+    assert f"permission denied on {path}: add your user to the {grp.getgrgid(gid).gr_name} group" in out.stderr
 
 
 def test_a_reader_shares_the_wal_of_a_running_writer_and_names_a_bad_file(tmp_path: Path) -> None:
