@@ -178,6 +178,7 @@ for doc in deployment.md hil-bench.md operation.md; do
     if [[ -f "$SRC/docs/$doc" ]]; then put "$SRC/docs/$doc" "$OPT/share/doc/$doc" 0644; fi
 done
 for f in prometheus/prometheus.yml prometheus/rtmd-alerts.yml prometheus/rtmd-alerts.test.yml \
+         prometheus/alertmanager.yml \
          grafana/rtmd-dashboard.json grafana/provisioning/datasources/rtmd.yaml \
          grafana/provisioning/dashboards/rtmd.yaml; do
     if [[ -f "$SRC/deploy/$f" ]]; then put "$SRC/deploy/$f" "$OPT/share/$f" 0644; fi

@@ -9,6 +9,14 @@ global:
 rule_files:
   - rtmd-alerts.yml
 
+# Alerts go to the Alertmanager on this host (Debian's prometheus-alertmanager listens on
+# 127.0.0.1:9093 with /etc/prometheus/alertmanager.yml: install alertmanager.yml from beside this
+# file there; its receivers are examples to replace, see its header).
+alerting:
+  alertmanagers:
+    - static_configs:
+        - targets: ["127.0.0.1:9093"]
+
 scrape_configs:
   - job_name: rtmd
     scrape_interval: 10s

@@ -82,26 +82,157 @@ tests:
               summary: "rtmd bench:9810: no successful control cycle for 2 Ts"
               description: "The last successful control cycle is 1m 20s old."
 
-  # ---- RtmdInterlockActive: overtemp latches at 1 min, reset at 3 min; estop never
+  # ---- RtmdTripLatched: overtemp latches at 1 min, reset at 3 min; estop never; a warning and an
+  #      alarm of the safety layer (control goes on) never page as a trip
   - interval: 15s
     input_series:
-      - series: 'rtmd_interlock_active{job="rtmd", instance="mold-pc:9810", code="overtemp"}'
+      - series: 'rtmd_trip_active{job="rtmd", instance="mold-pc:9810", code="overtemp"}'
         values: '0x3 1x8 0x8'
-      - series: 'rtmd_interlock_active{job="rtmd", instance="mold-pc:9810", code="estop"}'
+      - series: 'rtmd_trip_active{job="rtmd", instance="mold-pc:9810", code="estop"}'
         values: '0x20'
+      - series: 'rtmd_alarm_active{job="rtmd", instance="mold-pc:9810", code="deviation_warning", severity="warning"}'
+        values: '1x20'
+      - series: 'rtmd_alarm_active{job="rtmd", instance="mold-pc:9810", code="sensor_open", severity="alarm"}'
+        values: '1x20'
     alert_rule_test:
       - eval_time: 30s
-        alertname: RtmdInterlockActive
+        alertname: RtmdTripLatched
         exp_alerts: []
       - eval_time: 2m
-        alertname: RtmdInterlockActive
+        alertname: RtmdTripLatched
         exp_alerts:
           - exp_labels: {severity: critical, job: rtmd, instance: "mold-pc:9810", code: overtemp}
             exp_annotations:
-              summary: "rtmd mold-pc:9810: interlock overtemp latched"
-              description: "Heaters are off; clear the cause, then 'rtmd ctl reset'."
+              summary: "rtmd mold-pc:9810: trip overtemp latched, heaters off"
+              description: "The daemon switched every heater off and holds them off (rtmd_outputs_off_confirmed says whether the station read them back off); clear the cause, then 'rtmd ctl reset'."
       - eval_time: 4m
-        alertname: RtmdInterlockActive
+        alertname: RtmdTripLatched
+        exp_alerts: []
+
+  # ---- RtmdAlarmActive: a warning and an alarm route as warnings, keeping their own severity;
+  #      a trip (also in rtmd_alarm_active, severity trip) is RtmdTripLatched's, not this one's
+  - interval: 15s
+    input_series:
+      - series: 'rtmd_alarm_active{job="rtmd", instance="mold-pc:9810", code="sensor_open", severity="alarm"}'
+        values: '0x3 1x16'
+      - series: 'rtmd_alarm_active{job="rtmd", instance="mold-pc:9810", code="spread_warning", severity="warning"}'
+        values: '0x3 1x2 0x14'     # 30 s only: shorter than the rule's 1 min
+      - series: 'rtmd_alarm_active{job="rtmd", instance="mold-pc:9810", code="overtemp", severity="trip"}'
+        values: '1x20'
+    alert_rule_test:
+      - eval_time: 1m30s        # active for 45 s: pending
+        alertname: RtmdAlarmActive
+        exp_alerts: []
+      - eval_time: 4m
+        alertname: RtmdAlarmActive
+        exp_alerts:
+          - exp_labels: {severity: warning, alarm_severity: alarm, job: rtmd, instance: "mold-pc:9810", code: sensor_open}
+            exp_annotations:
+              summary: "rtmd mold-pc:9810: alarm sensor_open active"
+              description: "Control goes on (a failed sensor or heater is left out, a deviation is reported); 'rtmd ctl status' names the channel or heater."
+  - interval: 15s
+    input_series:
+      - series: 'rtmd_alarm_active{job="rtmd", instance="mold-pc:9810", code="deviation_warning", severity="warning"}'
+        values: '1x20'
+    alert_rule_test:
+      - eval_time: 3m
+        alertname: RtmdAlarmActive
+        exp_alerts:
+          - exp_labels: {severity: warning, alarm_severity: warning, job: rtmd, instance: "mold-pc:9810", code: deviation_warning}
+            exp_annotations:
+              summary: "rtmd mold-pc:9810: warning deviation_warning active"
+              description: "Control goes on (a failed sensor or heater is left out, a deviation is reported); 'rtmd ctl status' names the channel or heater."
+      - eval_time: 3m
+        alertname: RtmdTripLatched
+        exp_alerts: []
+
+  # ---- RtmdOutputsNotConfirmedOff: a trip at 1 min, read back off at 1m30s (no alert); a second
+  #      trip at 5 min never read back off (alert after 1 min); off-confirmed at 0 outside a trip is fine
+  - interval: 15s
+    input_series:
+      - series: 'rtmd_trip_active{job="rtmd", instance="mold-pc:9810", code="overtemp"}'
+        values: '0x3 1x8 0x8 1x20'
+      - series: 'rtmd_outputs_off_confirmed{job="rtmd", instance="mold-pc:9810"}'
+        values: '0x5 1x6 0x29'
+    alert_rule_test:
+      - eval_time: 1m15s
+        alertname: RtmdOutputsNotConfirmedOff
+        exp_alerts: []
+      - eval_time: 4m30s        # no trip: the gauge at 0 means nothing
+        alertname: RtmdOutputsNotConfirmedOff
+        exp_alerts: []
+      - eval_time: 5m30s        # not read back for 30 s: pending
+        alertname: RtmdOutputsNotConfirmedOff
+        exp_alerts: []
+      - eval_time: 7m
+        alertname: RtmdOutputsNotConfirmedOff
+        exp_alerts:
+          - exp_labels: {severity: critical, job: rtmd, instance: "mold-pc:9810"}
+            exp_annotations:
+              summary: "rtmd mold-pc:9810: a trip is latched but the station does not read the heaters back off"
+              description: "The enable coil, a duty register or a heater current still reads on 1 min after the trip; the daemon stopped kicking the station's watchdog so the station drops its outputs. Check the station and the contactor on site."
+
+  # ---- RtmdWaitingForStation: waits 1 min (a station booting), later 3 min
+  - interval: 15s
+    input_series:
+      - series: 'rtmd_waiting_for_station{job="rtmd", instance="mold-pc:9810"}'
+        values: '1x4 0x8 1x20'
+    alert_rule_test:
+      - eval_time: 1m
+        alertname: RtmdWaitingForStation
+        exp_alerts: []
+      - eval_time: 4m          # waiting again since 3m15s: pending
+        alertname: RtmdWaitingForStation
+        exp_alerts: []
+      - eval_time: 6m
+        alertname: RtmdWaitingForStation
+        exp_alerts:
+          - exp_labels: {severity: warning, job: rtmd, instance: "mold-pc:9810"}
+            exp_annotations:
+              summary: "rtmd mold-pc:9810: waiting for the I/O station"
+              description: "The daemon has started but the station has not answered for 2 min; heaters are off and nothing is written. Check the station's power and the fieldbus cable."
+
+  # ---- RtmdWatchdogRearmFailures: one failed re-arm at 20 min
+  - interval: 1m
+    input_series:
+      - series: 'rtmd_watchdog_rearm_failures_total{job="rtmd", instance="mold-pc:9810"}'
+        values: '0x19 1x40'
+    alert_rule_test:
+      - eval_time: 15m
+        alertname: RtmdWatchdogRearmFailures
+        exp_alerts: []
+      - eval_time: 25m
+        alertname: RtmdWatchdogRearmFailures
+        exp_alerts:
+          - exp_labels: {severity: warning, job: rtmd, instance: "mold-pc:9810"}
+            exp_annotations:
+              summary: "rtmd mold-pc:9810: station watchdog re-arm not read back"
+              description: "1 watchdog re-arms in the last 10 min did not read back (HR 30); after a few in a row the daemon trips (watchdog_not_armed)."
+      - eval_time: 40m
+        alertname: RtmdWatchdogRearmFailures
+        exp_alerts: []
+
+  # ---- RtmdMissedDeadlines: two control-cycle deadlines missed at 10 min (the scrape renames the
+  #      metric's job label to exported_job); supervision never
+  - interval: 1m
+    input_series:
+      - series: 'rtmd_schedule_missed_deadlines_total{job="rtmd", instance="mold-pc:9810", exported_job="control_cycle"}'
+        values: '0x9 2x60'
+      - series: 'rtmd_schedule_missed_deadlines_total{job="rtmd", instance="mold-pc:9810", exported_job="supervision"}'
+        values: '0x70'
+    alert_rule_test:
+      - eval_time: 5m
+        alertname: RtmdMissedDeadlines
+        exp_alerts: []
+      - eval_time: 20m
+        alertname: RtmdMissedDeadlines
+        exp_alerts:
+          - exp_labels: {severity: warning, job: rtmd, instance: "mold-pc:9810", exported_job: control_cycle}
+            exp_annotations:
+              summary: "rtmd mold-pc:9810: control_cycle missed deadlines"
+              description: "2 deadlines of the control_cycle job did not run on time in the last 30 min (an overloaded host or a station call that hangs)."
+      - eval_time: 50m
+        alertname: RtmdMissedDeadlines
         exp_alerts: []
 
   # ---- RtmdReferenceDeviation: T1 4.5 C below the reference for 15 min, T2 within 1 C

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import threading
-from typing import Sequence
+from typing import Collection, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -18,7 +18,7 @@ from prometheus_client.exposition import start_http_server
 from rtmd import __version__
 
 __all__ = ["DaemonMetrics", "CONTROL_STATES", "SOLVE_BUCKETS_S", "CYCLE_BUCKETS_S", "SCHEDULED_JOBS",
-           "SATURATED_DUTY", "saturated_fraction"]
+           "SATURATED_DUTY", "saturated_fraction", "ALARM_SEVERITY_NAMES", "TRIP_SEVERITY"]
 
 #: The states the daemon reports in ``rtmd_control_state``.
 CONTROL_STATES = ("starting", "waiting_for_station", "idle", "auto", "manual", "paused", "fault", "stopping")
@@ -31,6 +31,10 @@ CYCLE_BUCKETS_S = (1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 5e-2, 0.1, 0.25, 0.5, 1.0, 
 #: A duty at or above this is full duty (the heater is saturated), 0..1; the same threshold as the
 #: fault matrix's saturation measurement (``rtmd.reliability.cases.SATURATED_DUTY``).
 SATURATED_DUTY = 0.99
+#: The values of the ``severity`` label of ``rtmd_alarm_active`` (``rtmd.safety.alarms.Severity``, lower case).
+ALARM_SEVERITY_NAMES = ("warning", "alarm", "trip")
+#: The severity whose alarms switch every heater off and latch (exported in ``rtmd_trip_active`` too).
+TRIP_SEVERITY = "trip"
 
 
 def saturated_fraction(duties: NDArray[np.float64] | Sequence[float]) -> float:
@@ -51,7 +55,9 @@ class DaemonMetrics:
     sensor_ids, sensor_roles : thermocouple channel ids and their role (``control``/``auxiliary``).
     heater_ids : heater ids (U1..U20).
     virtual_ids : channels the observer estimates as virtual nodes (T7..T14).
-    interlock_codes : every code of ``rtmd_interlock_active{code}``, exported at 0 from the start.
+    alarm_severities : alarm code -> its severity (``warning``, ``alarm`` or ``trip``): every code is
+        exported at 0 from the start in ``rtmd_alarm_active{code,severity}``, the trips also in
+        ``rtmd_trip_active{code}`` (1 only while the heaters are off for that code).
     bus_error_kinds : every kind of ``rtmd_bus_errors_total{kind}``, exported at 0 from the start.
     control_period_s, supervision_period_s : Ts and the supervision period, plant s (NaN: not given).
     time_scale : plant seconds per wall second (1 in production; :meth:`set_time_scale`).
@@ -64,7 +70,7 @@ class DaemonMetrics:
     """
 
     def __init__(self, *, sensor_ids: Sequence[str], sensor_roles: Sequence[str], heater_ids: Sequence[str],
-                 virtual_ids: Sequence[str] = (), interlock_codes: Sequence[str] = (),
+                 virtual_ids: Sequence[str] = (), alarm_severities: Mapping[str, str] | None = None,
                  bus_error_kinds: Sequence[str] = (), control_period_s: float = math.nan,
                  supervision_period_s: float = math.nan, time_scale: float = 1.0) -> None:
         self.registry = CollectorRegistry(auto_describe=True)
@@ -101,7 +107,17 @@ class DaemonMetrics:
             "rtmd_outputs_off_confirmed",
             "While a trip is latched: 1 when the station read every output back off at the last tick, else 0",
             registry=r)
-        self.interlock = Gauge("rtmd_interlock_active", "Interlock latched (1) or clear (0)", ["code"], registry=r)
+        self.alarm_severities = dict(alarm_severities or {})
+        unknown = {c: v for c, v in self.alarm_severities.items() if v not in ALARM_SEVERITY_NAMES}
+        if unknown:
+            raise ValueError(f"alarm severities must be one of {list(ALARM_SEVERITY_NAMES)}, got {unknown}")
+        self.trip_active = Gauge("rtmd_trip_active",
+                                 "Trip latched (1): every heater is off until an operator reset; clear (0)",
+                                 ["code"], registry=r)
+        self.alarm_active = Gauge("rtmd_alarm_active",
+                                  "Alarm of this code active (1) or clear (0), labelled with its severity "
+                                  "(warning and alarm: control goes on; trip: heaters off)",
+                                  ["code", "severity"], registry=r)
         self.alarms = Gauge("rtmd_alarms_active", "Number of active alarms", registry=r)
         self.masked = Gauge("rtmd_sensor_masked", "Channel masked from the observer (1)", ["channel"], registry=r)
         self.last_success = Gauge("rtmd_last_successful_cycle_timestamp_seconds",
@@ -128,8 +144,7 @@ class DaemonMetrics:
             self.missed_deadlines.labels(job=job)
         for kind in bus_error_kinds:
             self.bus_errors.labels(kind=kind)
-        for code in interlock_codes:
-            self.interlock.labels(code=code).set(0)
+        self.set_alarms(())
         self.control_period.set(float(control_period_s))
         self.supervision_period.set(float(supervision_period_s))
         self.set_time_scale(time_scale)
@@ -165,10 +180,21 @@ class DaemonMetrics:
         self.power.set(float(np.dot(duties, rated_w)))
         self.saturated.set(saturated_fraction(duties))
 
-    def set_interlocks(self, active: dict[str, bool]) -> None:
-        """Interlock codes and whether each is latched."""
-        for code, on in active.items():
-            self.interlock.labels(code=code).set(1 if on else 0)
+    def set_alarms(self, active: Collection[str]) -> None:
+        """The codes of every active alarm (both alarm sources); every known code not in it is clear.
+
+        ``rtmd_alarm_active{code,severity}`` is 1 for each active code, ``rtmd_trip_active{code}`` only
+        for the active trips. This runs inside the fault path, so it never raises: a code without a
+        known severity (none today, the daemon's table covers both sources) is exported as a trip,
+        the side that pages someone, and kept from then on.
+        """
+        for code in set(active) - set(self.alarm_severities):
+            self.alarm_severities[code] = TRIP_SEVERITY
+        for code, severity in self.alarm_severities.items():
+            on = 1 if code in active else 0
+            self.alarm_active.labels(code=code, severity=severity).set(on)
+            if severity == TRIP_SEVERITY:
+                self.trip_active.labels(code=code).set(on)
 
     # ---- exposition -------------------------------------------------------
     def exposition(self) -> bytes:

@@ -101,7 +101,7 @@ from rtmd.limits import RecipeLimits, check_recipe_limits
 from rtmd.model.rom import ReducedOrderModel, RomError, load_rom, reference_rom
 from rtmd.mold import Mold, load_mold
 from rtmd.recipe import Recipe, RecipeRunner, load_recipe, shipped_recipes
-from rtmd.safety.alarms import Alarm, AlarmCode, AlarmEvent
+from rtmd.safety.alarms import ALARM_SPECS, Alarm, AlarmCode, AlarmEvent, Severity
 from rtmd.safety.interlocks import SENSOR_FAULT_CODES, SafetyVerdict, SupervisionInput, Supervisor
 from rtmd.safety.settings import check_settings_for_mold
 
@@ -117,6 +117,7 @@ __all__ = [
     "alarm_key",
     "ALIVE_FACTOR",
     "INTERLOCK_CODES",
+    "ALARM_SEVERITIES",
     "BUS_ERROR_KINDS",
     "DAEMON_ALARM_CODES",
     "ALARM_RECORDS_UNWRITABLE",
@@ -170,8 +171,12 @@ STATION_WAIT_POLL_WALL_S = 1.0
 #: wall s, re-sent every :data:`STATION_WAIT_POLL_WALL_S` at most: a daemon that waits is not killed by
 #: ``TimeoutStartSec=``, one that hangs while waiting is, this long after its last extension.
 STATION_WAIT_EXTEND_WALL_S = 30.0
-#: Every code exported as ``rtmd_interlock_active{code}``.
-INTERLOCK_CODES = tuple(c.value for c in AlarmCode) + DAEMON_ALARM_CODES
+#: Severity of every alarm code, as ``rtmd_alarm_active{code,severity}`` exports it: the safety layer's
+#: from its ALARM_SPECS, the daemon's own are trips (heaters off, latched until a reset).
+ALARM_SEVERITIES: dict[str, str] = {**{c.value: str(ALARM_SPECS[c].severity) for c in AlarmCode},
+                                    **{c: str(Severity.TRIP) for c in DAEMON_ALARM_CODES}}
+#: Every code exported in ``rtmd_alarm_active{code,severity}`` (the trips also in ``rtmd_trip_active{code}``).
+INTERLOCK_CODES = tuple(ALARM_SEVERITIES)
 #: Every kind exported as ``rtmd_bus_errors_total{kind}`` (the station error classes' names).
 BUS_ERROR_KINDS = tuple(c.__name__ for c in (StationError, StationConnectionError, StationTimeout,
                                              StationProtocolError, StationExceptionReply, StaleDataError,
@@ -424,7 +429,7 @@ class ControlLoop:
             if components.controller_name in ("extended", "symmetric") else []
         self.metrics = metrics or DaemonMetrics(
             sensor_ids=self.sensor_ids, sensor_roles=roles, heater_ids=mold.heater_ids, virtual_ids=virtual,
-            interlock_codes=INTERLOCK_CODES, bus_error_kinds=BUS_ERROR_KINDS, control_period_s=self.Ts_s,
+            alarm_severities=ALARM_SEVERITIES, bus_error_kinds=BUS_ERROR_KINDS, control_period_s=self.Ts_s,
             supervision_period_s=cfg.service.supervision_period_s)
         self.aux_idx = np.asarray(mold.auxiliary_indices, dtype=int)
         self.safety_settings = safety_settings_for(cfg.safety, cfg.service.supervision_period_s,
@@ -984,10 +989,9 @@ class ControlLoop:
         self._publish_alarms()
 
     def _publish_alarms(self) -> None:
-        """Interlock gauges, the active-alarm count and the masked channels, from both alarm sources."""
+        """Alarm and trip gauges and the active-alarm count, from both alarm sources."""
         sup = self.supervisor.alarms
-        active = {a.code.value for a in sup} | set(self.alarms)
-        self.metrics.set_interlocks({c: c in active for c in INTERLOCK_CODES})
+        self.metrics.set_alarms({a.code.value for a in sup} | set(self.alarms))
         self.metrics.alarms.set(len(sup) + len(self.alarms))
 
     def _masks_from_alarms(self) -> None:

@@ -92,8 +92,9 @@ def test_over_temperature_trips_heaters_off_and_reset_waits_for_the_cause(tmp_pa
     assert not enabled and np.all(duties == 0)
     assert st["mode"] == "fault" and "overtemp:T3" in st["alarms"]
     assert f"limit {TEST_OVERTEMP_C:g} C" in st["alarms"]["overtemp:T3"]
-    assert 'rtmd_interlock_active{code="overtemp"} 1.0' in st["exposition"]
-    assert 'rtmd_interlock_active{code="estop"} 0.0' in st["exposition"]
+    assert 'rtmd_trip_active{code="overtemp"} 1.0' in st["exposition"]
+    assert 'rtmd_trip_active{code="estop"} 0.0' in st["exposition"]
+    assert 'rtmd_alarm_active{code="overtemp",severity="trip"} 1.0' in st["exposition"]
     assert "rtmd_alarms_active 0.0" not in st["exposition"]
     assert res["mode"] == "idle" and "overtemp:T3" in res["cleared"]
 

@@ -22,7 +22,7 @@ LATCHED_CYCLES = 4
 
 
 def _records_gauge(metrics: DaemonMetrics) -> float | None:
-    return metrics.registry.get_sample_value("rtmd_interlock_active", {"code": ALARM_RECORDS_UNWRITABLE})
+    return metrics.registry.get_sample_value("rtmd_trip_active", {"code": ALARM_RECORDS_UNWRITABLE})
 
 
 def test_a_full_records_disk_latches_one_alarm_heaters_off_and_the_stop_completes(tmp_path: Path,

@@ -112,6 +112,7 @@ def test_install_creates_user_venv_config_units(installed: tuple[Path, Path, str
         assert (prefix / "etc/systemd/network" / f).is_file()
     assert (prefix / "opt/rtmd/share/grafana/rtmd-dashboard.json").is_file()
     assert (prefix / "opt/rtmd/share/prometheus/rtmd-alerts.yml").is_file()
+    assert (prefix / "opt/rtmd/share/prometheus/alertmanager.yml").is_file()
     assert "wrote" in first
 
 

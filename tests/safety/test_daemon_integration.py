@@ -177,8 +177,10 @@ def test_three_failed_control_sensors_are_a_safe_stop_on_the_tick(tmp_path: Path
         assert f"sensor_open:T{c}" in res.status["alarms"]
         assert f'rtmd_sensor_masked{{channel="T{c}"}} 1.0' in res.status["exposition"]
     assert 'rtmd_sensor_masked{channel="T4"} 0.0' in res.status["exposition"]
-    assert 'rtmd_interlock_active{code="sensors_insufficient"} 1.0' in res.status["exposition"]
-    assert 'rtmd_interlock_active{code="sensor_open"} 1.0' in res.status["exposition"]
+    assert 'rtmd_trip_active{code="sensors_insufficient"} 1.0' in res.status["exposition"]
+    # an open sensor alone is an alarm (control goes on without it), not a trip
+    assert 'rtmd_alarm_active{code="sensor_open",severity="alarm"} 1.0' in res.status["exposition"]
+    assert 'rtmd_trip_active{code="sensor_open"' not in res.status["exposition"]
 
 
 def test_open_cartridge_is_detected_within_two_pwm_cycles_and_excluded(tmp_path: Path, components) -> None:
@@ -193,6 +195,10 @@ def test_open_cartridge_is_detected_within_two_pwm_cycles_and_excluded(tmp_path:
     assert res.status["mode"] == "auto" and res.status["excluded_heaters"] == [FAILED_HEATER]
     assert not [e for e in res.events if e["severity"] == "trip"]
     assert res.duties_at_end.max() > 0  # the others keep heating
+    # the alarm is exported as an alarm, and no trip gauge says "heaters off" while control goes on
+    assert 'rtmd_alarm_active{code="heater_open",severity="alarm"} 1.0' in res.status["exposition"]
+    assert not [line for line in res.status["exposition"].splitlines()
+                if line.startswith("rtmd_trip_active{") and not line.endswith(" 0.0")]
 
 
 @pytest.mark.slow
