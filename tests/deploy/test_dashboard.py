@@ -19,10 +19,19 @@ GRID_COLUMNS = 24
 TEMPLATE_VALUES = {"$__rate_interval": "1m", "$__range": "1h", "$__interval": "15s", "$instance": ".*"}
 #: The views the issue asks for, each a panel title fragment.
 REQUIRED_VIEWS = ("temperatures vs reference", "spread", "virtual nodes", "heater duties", "power",
-                  "solve", "alarms")
+                  "solve", "trips and alarms", "saturation", "missed deadlines", "outputs off", "watchdog", "waiting")
+#: Metrics the dashboard must show (issue 18: saturation, deadlines, the station's safety read-backs).
+REQUIRED_METRICS = ("rtmd_heaters_saturated_ratio", "rtmd_schedule_missed_deadlines_total", "rtmd_outputs_off_confirmed",
+                    "rtmd_watchdog_rearm_failures_total", "rtmd_waiting_for_station", "rtmd_trip_active",
+                    "rtmd_alarm_active")
+#: PromQL aggregation operators (each must keep the instance label: several molds on one dashboard).
+AGGREGATIONS = ("sum", "max", "min", "avg", "count", "stddev", "quantile", "topk", "bottomk")
+#: PromQL duration units in seconds.
+DURATION_S = {"ms": 1e-3, "s": 1.0, "m": 60.0, "h": 3600.0, "d": 86400.0, "w": 604800.0, "y": 31536000.0}
 #: PromQL names that are functions or keywords, not metrics.
 PROMQL_WORDS = {"by", "without", "on", "ignoring", "group_left", "group_right", "sum", "max", "min", "avg", "rate",
-                "increase", "histogram_quantile", "time", "or", "and", "unless", "vector", "abs", "le", "offset"}
+                "increase", "histogram_quantile", "time", "or", "and", "unless", "vector", "abs", "le", "offset",
+                "count", "last_over_time"}
 
 
 @pytest.fixture(scope="module")
@@ -116,3 +125,44 @@ def test_provisioning_points_at_the_installed_dashboard_and_datasource(dashboard
     assert ds_var["current"]["value"] == uid
     url = re.search(r"^\s*url:\s*(\S+)", provisioning("datasources/rtmd.yaml"), flags=re.M).group(1)
     assert url.startswith("http://127.0.0.1:")
+
+
+def duration_s(text: str) -> float:
+    """A PromQL duration such as ``10m`` or ``1h30m`` in seconds."""
+    parts = re.findall(r"(\d+)(ms|s|m|h|d|w|y)", text)
+    assert parts and "".join(n + u for n, u in parts) == text, f"not a duration: {text!r}"
+    return sum(int(n) * DURATION_S[u] for n, u in parts)
+
+
+def test_every_range_spans_at_least_two_control_periods(dashboard: dict[str, Any]) -> None:
+    """One solve per Ts: a rate/increase over less than 2 Ts is NaN most of the time (issue 18)."""
+    from rtmd.daemon.config import load_config
+
+    ts_s = load_config(ROOT / "rtmd" / "data" / "config" / "example.toml").model.Ts_s
+    assert ts_s == 200.0
+    ranges = [(title, r) for title, e in targets(dashboard) for r in re.findall(r"\[([^\]]+)\]", e)]
+    assert ranges
+    for title, r in ranges:
+        assert r != "$__rate_interval" and r != "$__interval", f"{title}: [{r}] follows the scrape, not Ts"
+        if r != "$__range":  # the dashboard's own range: hours
+            assert duration_s(r) >= 2 * ts_s, f"{title}: [{r}] is shorter than 2 Ts = {2 * ts_s:g} s"
+    assert duration_s("1h30m") == 5400.0 and duration_s("400s") == 400.0
+
+
+def test_every_aggregation_keeps_the_instance(dashboard: dict[str, Any]) -> None:
+    aggregation = re.compile(r"\b(" + "|".join(AGGREGATIONS) + r")\s*(?:by\s*\(([^)]*)\))?\s*\(")
+    found = 0
+    for title, expr in targets(dashboard):
+        for m in aggregation.finditer(re.sub(r'"[^"]*"', '""', expr)):
+            found += 1
+            by = [lab.strip() for lab in (m.group(2) or "").split(",")]
+            assert "instance" in by, f"{title}: {m.group(0)!r} mixes the molds (no by (instance))"
+    assert found
+    # the check itself: an unlabelled sum is caught
+    assert not aggregation.search("sum(rate(x[10m]))").group(2)
+
+
+def test_the_required_metrics_are_on_the_dashboard(dashboard: dict[str, Any]) -> None:
+    used = set().union(*(metric_names(e) for _, e in targets(dashboard)))
+    for name in REQUIRED_METRICS:
+        assert name in used or any(u.startswith(name + "_") for u in used), name

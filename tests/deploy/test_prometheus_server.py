@@ -132,17 +132,40 @@ def test_the_cycle_counter_through_the_http_api(stack: tuple[RunningDaemon, Prom
     assert daemon.sample("rtmd_cycles_total") >= later
 
 
-def test_every_dashboard_query_runs_on_the_live_data(stack: tuple[RunningDaemon, Prometheus]) -> None:
-    _, prom = stack
-    prom.wait_for("rtmd_cycles_total >= 1")
-    prom.wait_for("count_over_time(rtmd_cycles_total[1m]) >= 3")  # a few samples for rate()/increase()
+def test_every_dashboard_query_returns_data_per_instance_on_the_live_data(
+        stack: tuple[RunningDaemon, Prometheus]) -> None:
+    """Every query returns a series per daemon with a finite value, Ts-long windows included (issue 18)."""
+    daemon, prom = stack
+    first = float(prom.wait_for("rtmd_cycles_total >= 1")[0]["value"][1])
+    # a solve inside the dashboard's shortest window, between two samples of it
+    prom.wait_for(f"rtmd_cycles_total > {first:g}", timeout_s=40.0)
+    prom.wait_for("increase(rtmd_solve_duration_seconds_count[10m]) > 0", timeout_s=40.0)
     dashboard = json.loads(DASHBOARD.read_text())
-    empty = []
+    bad = []
     for title, expr in targets(dashboard):
-        if not prom.query(concrete(expr)):
-            empty.append((title, expr))
-    # only the series that appear on a fault stay empty in a healthy run (no bus error, no latched interlock)
-    assert all("bus_errors" in e or "interlock" in e for _, e in empty), empty
+        res = prom.query(concrete(expr))
+        if not res:
+            bad.append((title, expr, "empty"))
+            continue
+        for r in res:
+            value = float(r["value"][1])
+            if r["metric"].get("instance") != f"127.0.0.1:{daemon.port}":
+                bad.append((title, expr, f"no instance label: {r['metric']}"))
+            elif value != value:  # NaN: a window without a sample to rate
+                bad.append((title, expr, f"NaN for {r['metric']}"))
+    assert not bad, bad
+
+
+def test_the_daemons_safety_series_reach_prometheus_at_zero(stack: tuple[RunningDaemon, Prometheus]) -> None:
+    _, prom = stack
+    trips = prom.wait_for("rtmd_trip_active")
+    assert trips and {float(r["value"][1]) for r in trips} == {0.0}
+    assert {r["metric"]["code"] for r in trips} >= {"overtemp", "estop", "outputs_not_off"}
+    warn = prom.wait_for('rtmd_alarm_active{code="deviation_warning"}')
+    assert warn[0]["metric"]["severity"] == "warning"
+    # the daemon's job label does not overwrite the target's: Prometheus keeps it as exported_job
+    missed = prom.wait_for('rtmd_schedule_missed_deadlines_total{job="rtmd"}')
+    assert {r["metric"]["exported_job"] for r in missed} == {"control_cycle", "supervision"}
 
 
 def test_alert_rules_load_and_evaluate(stack: tuple[RunningDaemon, Prometheus]) -> None:
@@ -155,7 +178,9 @@ def test_alert_rules_load_and_evaluate(stack: tuple[RunningDaemon, Prometheus]) 
             break
         assert time.monotonic() < deadline, rules
         time.sleep(0.5)
-    assert {r["name"] for r in rules} >= {"RtmdDown", "RtmdNoSuccessfulCycle", "RtmdBusErrorsRising"}
+    assert {r["name"] for r in rules} >= {"RtmdDown", "RtmdNoSuccessfulCycle", "RtmdBusErrorsRising",
+                                          "RtmdTripLatched", "RtmdAlarmActive", "RtmdOutputsNotConfirmedOff"}
     firing = {a["labels"]["alertname"] for a in prom.get("/api/v1/alerts")["data"]["alerts"]
               if a["state"] == "firing"}
-    assert "RtmdDown" not in firing and "RtmdNoSuccessfulCycle" not in firing
+    # a healthy run: nothing critical fires
+    assert not firing & {"RtmdDown", "RtmdNoSuccessfulCycle", "RtmdTripLatched", "RtmdOutputsNotConfirmedOff"}
