@@ -167,3 +167,11 @@ def test_vcan0_is_a_virtual_can_netdev_brought_up() -> None:
     assert networkd("80-rtmd-vcan0.network")["Match"]["Name"] == "vcan0"
     bench = tomllib.loads((ROOT / "deploy/bench/vcan.toml").read_text())
     assert bench["station"]["backend"] == "can" and bench["station"]["options"]["channel"] == "vcan0"
+
+
+def test_stdout_goes_to_the_journal_with_the_priority_prefix_read() -> None:
+    """The daemon's ``<N>`` line prefix (rtmd/daemon/logging.py) is journald's only when stdout is the
+    journal stream (StandardOutput= default) and SyslogLevelPrefix= is on (its default)."""
+    for u in UNITS:
+        assert setting(u, "StandardOutput") in ([], ["journal"]), u
+        assert setting(u, "SyslogLevelPrefix") in ([], ["yes"], ["true"]), u
