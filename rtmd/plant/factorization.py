@@ -14,6 +14,11 @@ dominance), so a Cholesky factor is the natural choice:
 * ``"superlu"``: scipy's SuperLU in symmetric mode (no pivoting, MMD on
   A + A'), kept as the independent reference the tests hold CHOLMOD against.
 
+cvxopt (GPL-3) is an optional dependency (``pip install 'rtmd[sim]'``): the
+daemon's own install has none. Without it, ``"cholmod"`` falls back to
+SuperLU, with one warning log line per process (``cholmod_unavailable``):
+the same solution to round-off, slower at the paper resolution.
+
 Mirror decomposition (``mirror=``, either backend). On a structured grid
 whose unknowns are numbered in C order, let P_a reverse the cell index along
 axis a. When M commutes with P_a (checked numerically), every solution
@@ -50,11 +55,12 @@ from typing import Callable, Literal, Sequence
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+import structlog
 from numpy.typing import NDArray
 
 __all__ = [
     "LinearSolver", "LINEAR_SOLVERS", "GridMirror", "factorize_spd", "mirror_axes_of",
-    "StepMatrixNotPositiveDefinite", "MIRROR_SYMMETRY_RTOL", "NEGLIGIBLE_CLASS_REL",
+    "StepMatrixNotPositiveDefinite", "MIRROR_SYMMETRY_RTOL", "NEGLIGIBLE_CLASS_REL", "cholmod_available",
 ]
 
 LinearSolver = Literal["cholmod", "superlu"]
@@ -70,6 +76,19 @@ MIRROR_SYMMETRY_RTOL = 1e-12
 NEGLIGIBLE_CLASS_REL = 1e-13
 
 Solve = Callable[[NDArray[np.float64]], NDArray[np.float64]]
+
+log = structlog.get_logger("rtmd.plant")
+#: Whether the fallback to SuperLU has been logged in this process (once, not once per factorization).
+_fallback_logged = False
+
+
+def cholmod_available() -> bool:
+    """Whether CHOLMOD can be used: cvxopt (the optional ``rtmd[sim]`` extra) imports."""
+    try:
+        import cvxopt.cholmod  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 class StepMatrixNotPositiveDefinite(ValueError):
@@ -101,7 +120,16 @@ class GridMirror:
 
 
 def _cholmod(M: sp.csc_matrix) -> Solve:
-    from cvxopt import cholmod, matrix, spmatrix  # imported here: only this backend needs it
+    global _fallback_logged
+    try:
+        from cvxopt import cholmod, matrix, spmatrix  # imported here: only this backend needs it
+    except ImportError as exc:
+        if not _fallback_logged:
+            _fallback_logged = True
+            log.warning("cholmod_unavailable", error=str(exc), using="superlu",
+                        hint="cvxopt is not installed (pip install 'rtmd[sim]'); the plant's step matrix is "
+                             "factorized with scipy's SuperLU instead: the same solution, slower at fine resolution")
+        return _superlu(M)
 
     lower = sp.tril(M, format="coo")
     A = spmatrix(matrix(lower.data.astype(float)), matrix(lower.row.astype(np.int64)),

@@ -5,8 +5,14 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from rtmd.plant import thermal
-from rtmd.plant.factorization import GridMirror, StepMatrixNotPositiveDefinite, factorize_spd, mirror_axes_of
+from rtmd.plant import factorization, thermal
+from rtmd.plant.factorization import (GridMirror, StepMatrixNotPositiveDefinite, cholmod_available, factorize_spd,
+                                      mirror_axes_of)
+
+#: CHOLMOD comes with cvxopt, the optional ``rtmd[sim]`` extra: its comparisons skip without it.
+needs_cholmod = pytest.mark.skipif(not cholmod_available(), reason="cvxopt (pip install 'rtmd[sim]') is not installed")
+#: Both backends where CHOLMOD is installed, else SuperLU alone (the fallback is tested separately).
+SOLVERS = [pytest.param("cholmod", marks=needs_cholmod), "superlu"]
 from rtmd.plant.thermal import MIRROR_AXES, TR_BDF2_D, PlantSettings, ThermalPlant
 
 
@@ -15,6 +21,7 @@ def _laplacian_1d(n: int, shift: float) -> sp.csc_matrix:
     return sp.diags([main, -np.ones(n - 1), -np.ones(n - 1)], [0, -1, 1], format="csc")
 
 
+@needs_cholmod
 def test_cholmod_solves_a_known_system() -> None:
     n = 200
     M = _laplacian_1d(n, 0.01)
@@ -23,6 +30,7 @@ def test_cholmod_solves_a_known_system() -> None:
     np.testing.assert_allclose(x, x_true, rtol=0, atol=1e-10)
 
 
+@needs_cholmod
 def test_cholmod_and_superlu_agree_on_the_plant_step_matrix() -> None:
     plant = ThermalPlant(settings=PlantSettings(resolution="coarse"))
     M = sp.diags(plant.capacity_j_k / 20.0 + plant._u0_cells) + plant._laplacian
@@ -33,6 +41,7 @@ def test_cholmod_and_superlu_agree_on_the_plant_step_matrix() -> None:
     assert np.linalg.norm(M @ a - rhs) <= 1e-10 * np.linalg.norm(rhs)
 
 
+@needs_cholmod
 def test_plant_runs_agree_across_solvers() -> None:
     """The same S1-like heat-up with either backend: sensor temperatures equal to round-off."""
     temps = []
@@ -44,7 +53,7 @@ def test_plant_runs_agree_across_solvers() -> None:
     np.testing.assert_allclose(temps[0], temps[1], rtol=0, atol=1e-9)
 
 
-@pytest.mark.parametrize("solver", ["cholmod", "superlu"])
+@pytest.mark.parametrize("solver", SOLVERS)
 def test_indefinite_matrix_is_refused(solver: str) -> None:
     M = _laplacian_1d(10, 0.0) - sp.identity(10) * 5.0
     with pytest.raises(StepMatrixNotPositiveDefinite, match="not positive definite"):
@@ -79,7 +88,7 @@ def test_plant() -> ThermalPlant:
     return ThermalPlant(settings=PlantSettings(resolution="test"))
 
 
-@pytest.mark.parametrize("solver", ["cholmod", "superlu"])
+@pytest.mark.parametrize("solver", SOLVERS)
 def test_mirror_solve_equals_the_full_solves_on_the_plant_step_matrix(test_plant: ThermalPlant, solver: str) -> None:
     M = _step_matrix(test_plant)
     mirror = GridMirror(test_plant.grid.shape)
@@ -87,11 +96,12 @@ def test_mirror_solve_equals_the_full_solves_on_the_plant_step_matrix(test_plant
     assert mirror_axes_of(M, mirror) == (0, 1)  # the decomposition is really used
     rhs = np.random.default_rng(5).uniform(-1e3, 1e3, (3, M.shape[0]))  # no symmetry at all
     solve = factorize_spd(M, solver, mirror=mirror)
-    full_cholmod, full_superlu = factorize_spd(M, "cholmod"), factorize_spd(M, "superlu")
+    # the full factor of each backend installed (CHOLMOD needs the rtmd[sim] extra)
+    fulls = [factorize_spd(M, s) for s in ("cholmod", "superlu") if s == "superlu" or cholmod_available()]
     for b in rhs:
         x = solve(b)
-        assert _relative_gap(x, full_cholmod(b)) <= 1e-10
-        assert _relative_gap(x, full_superlu(b)) <= 1e-10
+        for full in fulls:
+            assert _relative_gap(x, full(b)) <= 1e-10
         assert np.linalg.norm(M @ x - b) <= 1e-12 * np.linalg.norm(b)
 
 
@@ -143,7 +153,7 @@ def test_symmetric_rhs_gives_an_exactly_mirrored_solution(test_plant: ThermalPla
     assert np.array_equal(x, x[::-1]) and np.array_equal(x, x[:, ::-1])
 
 
-@pytest.mark.parametrize("solver", ["cholmod", "superlu"])
+@pytest.mark.parametrize("solver", SOLVERS)
 def test_indefinite_matrix_is_refused_with_the_mirror(solver: str) -> None:
     shape = (4, 2, 1)
     M = sp.csc_matrix(sp.kronsum(_laplacian_1d(2, 0.0), _laplacian_1d(4, 0.0)) - 3.5 * sp.identity(8))
@@ -175,3 +185,26 @@ def test_plant_run_with_and_without_the_mirror_agree(monkeypatch: pytest.MonkeyP
         runs.append((plant.T.copy(), plant.ledger.lost_j))
     np.testing.assert_allclose(runs[0][0], runs[1][0], rtol=0, atol=1e-9)
     assert runs[0][1] == pytest.approx(runs[1][1], rel=1e-12)
+
+
+def test_without_cvxopt_cholmod_falls_back_to_superlu_and_says_so_once(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The daemon's own install has no cvxopt (GPL-3): the simulator still runs, on SuperLU."""
+    import sys
+
+    from structlog.testing import capture_logs
+
+    monkeypatch.setitem(sys.modules, "cvxopt", None)  # import cvxopt raises ImportError
+    monkeypatch.setattr(factorization, "_fallback_logged", False)
+    assert not cholmod_available()
+    M = _laplacian_1d(50, 0.05)
+    x_true = np.cos(np.linspace(0.0, 2.0, 50))
+    with capture_logs() as logs:
+        x = factorize_spd(M, "cholmod")(M @ x_true)
+        factorize_spd(M, "cholmod")
+    np.testing.assert_allclose(x, x_true, rtol=0, atol=1e-10)
+    fallback = [e for e in logs if e["event"] == "cholmod_unavailable"]
+    assert len(fallback) == 1 and fallback[0]["log_level"] == "warning" and fallback[0]["using"] == "superlu"
+    assert "rtmd[sim]" in fallback[0]["hint"]
+    # an indefinite matrix is still refused on the fallback
+    with pytest.raises(StepMatrixNotPositiveDefinite):
+        factorize_spd(_laplacian_1d(10, 0.0) - sp.identity(10) * 5.0, "cholmod")
