@@ -4,7 +4,10 @@
 ``python3 dev.py demo`` runs the main job on the embedded simulated mold;
 ``python3 dev.py test`` runs the test suite (fast step, then the slow step).
 Only a Python >= 3.11 interpreter is needed: the environment ``.venv`` is
-created and (re)installed whenever it is missing or ``pyproject.toml`` changed.
+created and (re)installed whenever it is missing or ``pyproject.toml`` or
+``deploy/constraints.txt`` changed. It holds rtmd with the test, simulator and
+plot extras; the daemon's own dependencies are pinned by the same constraints
+file ``deploy/install.sh`` uses on a mold PC.
 """
 from __future__ import annotations
 
@@ -18,6 +21,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent
 VENV = ROOT / ".venv"
 STAMP = VENV / ".rtmd-installed"
+CONSTRAINTS = ROOT / "deploy" / "constraints.txt"
 MIN_PYTHON = (3, 11)
 
 
@@ -26,10 +30,10 @@ def _venv_python() -> Path:
 
 
 def ensure_env() -> Path:
-    """Create ``.venv`` and install rtmd with its test extras if needed; return its python."""
+    """Create ``.venv`` and install rtmd with its test, simulator and plot extras if needed; return its python."""
     if sys.version_info < MIN_PYTHON:
         sys.exit(f"rtmd needs Python >= {MIN_PYTHON[0]}.{MIN_PYTHON[1]}, this is {sys.version.split()[0]}")
-    digest = hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()
+    digest = hashlib.sha256((ROOT / "pyproject.toml").read_bytes() + CONSTRAINTS.read_bytes()).hexdigest()
     py = _venv_python()
     if py.exists() and STAMP.exists() and STAMP.read_text() == digest:
         return py
@@ -37,7 +41,8 @@ def ensure_env() -> Path:
         print("creating .venv ...", flush=True)
         venv.EnvBuilder(with_pip=True).create(VENV)
     subprocess.run([str(py), "-m", "pip", "install", "-q", "--upgrade", "pip"], check=True)
-    subprocess.run([str(py), "-m", "pip", "install", "-q", "-e", f"{ROOT}[test]"], check=True)
+    subprocess.run([str(py), "-m", "pip", "install", "-q", "-c", str(CONSTRAINTS), "-e", f"{ROOT}[test,sim,plots]"],
+                   check=True)
     STAMP.write_text(digest)
     return py
 

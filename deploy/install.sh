@@ -74,7 +74,7 @@ if [[ -n "$SERIAL" && "$SERIAL" != /dev/* ]]; then
     die "--serial-device '$SERIAL' must be a device path under /dev (a /dev/serial/by-id/ name is stable)"
 fi
 for f in systemd/rtmd.service systemd/rtmd@.service systemd/rtmd-sysusers.conf \
-         rtmd/data/config/example.toml pyproject.toml; do
+         rtmd/data/config/example.toml pyproject.toml deploy/constraints.txt; do
     [[ -f "$SRC/$f" ]] || die "source tree $SRC has no $f (use --src)"
 done
 if [[ $DRY -eq 0 ]]; then
@@ -157,8 +157,11 @@ else
 fi
 
 # ---- 2. the venv under /opt/rtmd (reinstalled only when the source or pip args changed) ----
+# The daemon alone (no extras: no simulator, plots or GPL code), its dependencies pinned by
+# deploy/constraints.txt so every mold PC runs the versions tested (deploy/freeze_constraints.py).
+CONSTRAINTS="$SRC/deploy/constraints.txt"
 digest() {
-    (cd "$SRC" && find pyproject.toml rtmd drivers -type f ! -name '*.pyc' ! -path '*/__pycache__/*' -print0 \
+    (cd "$SRC" && find pyproject.toml deploy/constraints.txt rtmd drivers -type f ! -name '*.pyc' ! -path '*/__pycache__/*' -print0 \
         | LC_ALL=C sort -z | xargs -0 sha256sum; echo "pip-args: $PIP_ARGS") | sha256sum | cut -d' ' -f1
 }
 WANT_DIGEST="$(digest)"
@@ -169,7 +172,7 @@ else
     CHANGED=1
     [[ -x "$VENV/bin/python" ]] || run "$PYTHON" -m venv "$VENV"
     # shellcheck disable=SC2086  # PIP_ARGS is a list of words on purpose
-    run "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check $PIP_ARGS "$SRC"
+    run "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -c "$CONSTRAINTS" $PIP_ARGS "$SRC"
     if [[ $DRY -eq 1 ]]; then echo "would write: $STAMP"; else echo "$WANT_DIGEST" > "$STAMP"; say "installed rtmd into $VENV"; fi
 fi
 

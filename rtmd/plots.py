@@ -15,8 +15,9 @@ def plot_tracking(path: str | Path, times_s: NDArray[np.float64], temps_c: NDArr
                   reference_c: NDArray[np.float64] | None = None, title: str = "",
                   power_labels: Sequence[str] | None = None) -> None:
     """Temperatures (C) over time (h) on top, heater powers (W) below, written to a PNG file."""
-    import matplotlib
-    matplotlib.use("Agg")
+    from rtmd.extras import require_extra
+
+    require_extra("matplotlib", "a figure").use("Agg")
     import matplotlib.pyplot as plt
 
     rows = 2 if power_w is not None else 1

@@ -14,8 +14,8 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-from rich.progress import Progress
 
+from rtmd.extras import require_extra
 from rtmd.model.identification import DEFAULT_SEED, S1Validation, identify_reference
 from rtmd.mold import load_mold
 
@@ -75,6 +75,7 @@ def plot_validation(path: str | Path, v: S1Validation, channels: tuple[str, ...]
 def run(args: argparse.Namespace) -> int:
     """Run the identification pipeline as the arguments say; write the ROM and the figure."""
     mold = load_mold(args.mold)
+    Progress = require_extra("rich.progress", "rtmd identify").Progress  # imported here: rtmd[sim] only
     with Progress() as bar:
         tasks: dict[str, int] = {}
 

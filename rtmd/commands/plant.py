@@ -4,12 +4,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from rich.progress import Progress
-
+from rtmd.extras import require_extra
 from rtmd.mold import load_mold
-from rtmd.plant.openloop import DutySchedule, load_duty_schedule, run_open_loop
-from rtmd.plant.thermal import PlantSettings, ThermalPlant
-from rtmd.plots import plot_tracking
 
 __all__ = ["register", "run"]
 
@@ -31,6 +27,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the plant open loop as the arguments say."""
+    # imported here: building the CLI parser (every rtmd command, the daemon's too) needs none of them
+    from rtmd.plant.openloop import DutySchedule, load_duty_schedule, run_open_loop
+    from rtmd.plant.thermal import PlantSettings, ThermalPlant
+    from rtmd.plots import plot_tracking
+
+    Progress = require_extra("rich.progress", "rtmd plant").Progress
     mold = load_mold(args.mold)
     plant = ThermalPlant(mold, PlantSettings(resolution=args.resolution, convection=args.convection, seed=args.seed))
     if args.duty_file is not None:
