@@ -6,8 +6,9 @@ Run: ``.venv/bin/python benchmarks/bench_install.py [--limit-mb 200] [--keep DIR
    files only, no ``.venv``, no build leftovers);
 2. build the wheel there (``pip wheel --no-deps``, build isolation: setuptools from the
    build-system table);
-3. create a fresh venv and ``pip install -c deploy/constraints.txt`` the wheel, no extras: exactly
-   what ``deploy/install.sh`` installs;
+3. create a fresh venv and ``pip install --no-compile -c deploy/constraints.txt`` the wheel, no
+   extras, then ``deploy/venv-finish.sh`` (bytecode for the daemon's imports, no numpy/scipy test
+   suites): exactly what ``deploy/install.sh`` does (``--plain``: a plain ``pip install`` instead);
 4. ``du -sm`` the venv (the figure of issue 18: under 200 MB), and the largest packages in it;
 5. in that venv: none of cvxopt, matplotlib, rich is installed; building the CLI parser, importing
    ``rtmd.daemon.service`` and ``rtmd check-config`` on the shipped example import none of them;
@@ -59,6 +60,11 @@ def sh(*args: str | Path, cwd: Path | None = None, env: dict[str, str] | None = 
     return r.stdout
 
 
+def canonical(name: str) -> str:
+    """A distribution name in its canonical form (PEP 503)."""
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
 def du_mb(path: Path) -> int:
     """``du -sm`` of a path, MB."""
     return int(sh("du", "-sm", path).split()[0])
@@ -68,6 +74,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--limit-mb", type=int, default=LIMIT_MB)
     ap.add_argument("--python", default=sys.executable, help="interpreter for the build and the venv")
+    ap.add_argument("--plain", action="store_true",
+                    help="a plain pip install (bytecode for every module, test suites kept) instead of install.sh's")
     ap.add_argument("--keep", type=Path, default=None, help="work in this folder and keep it (default: a temp dir)")
     args = ap.parse_args(argv)
     work = args.keep or Path(tempfile.mkdtemp(prefix="rtmd-bench-install-"))
@@ -90,7 +98,9 @@ def main(argv: list[str] | None = None) -> int:
         sh(args.python, "-m", "venv", venv, env=env)
         py = venv / "bin" / "python"
         sh(py, "-m", "pip", "install", "--quiet", "--disable-pip-version-check", "-c", src / "deploy/constraints.txt",
-           wheel, env=env)
+           *(() if args.plain else ("--no-compile",)), wheel, env=env)
+        if not args.plain:  # what deploy/install.sh does next
+            sh("bash", src / "deploy/venv-finish.sh", venv, env=env)
         t_install = time.monotonic() - t0
         size = du_mb(venv)
         site = next((venv / "lib").glob("python3*/site-packages"))
@@ -98,14 +108,11 @@ def main(argv: list[str] | None = None) -> int:
                        reverse=True)[:TOP_N]
         check = json.loads(sh(py, "-c", _CHECK, ",".join(OPTIONAL), src / "rtmd/data/config/example.toml",
                               cwd=work, env=env).strip().splitlines()[-1])
-        frozen = dict(line.split("==", 1) for line in sh(py, "-m", "pip", "freeze", "--all", env=env).splitlines()
-                      if "==" in line)
-        pins = dict(line.split("==", 1) for line in CONSTRAINTS.read_text().splitlines()
-                    if line and not line.startswith("#"))
-        off_pin = {k: (frozen.get(k), v) for k, v in pins.items()
-                   if frozen.get(k, frozen.get(k.replace("-", "_"))) not in (v, None) or
-                   (k not in frozen and k.replace("-", "_") not in frozen and
-                    not any(re.sub(r"[-_.]+", "-", f).lower() == k for f in frozen))}
+        frozen = {canonical(k): v for k, v in (line.split("==", 1) for line in
+                  sh(py, "-m", "pip", "freeze", "--all", env=env).splitlines() if "==" in line)}
+        pins = {canonical(k): v for k, v in (line.split("==", 1) for line in CONSTRAINTS.read_text().splitlines()
+                if line and not line.startswith("#"))}
+        off_pin = {k: (frozen.get(k), v) for k, v in pins.items() if frozen.get(k) != v}
         wheel_version = wheel.name.split("-")[1]
         version_out = sh(venv / "bin" / "rtmd", "--version", env=env).strip()
     finally:
@@ -114,8 +121,9 @@ def main(argv: list[str] | None = None) -> int:
     ok_size = size < args.limit_mb
     ok = (ok_size and not check["installed"] and not check["imported"] and check["check_config"] == 0
           and not off_pin and version_out == f"rtmd {wheel_version}" == f"rtmd {check['version']}")
-    print(f"daemon-only install of rtmd {wheel_version} (clone of {head}, {sys.version.split()[0]}, "
-          f"{'-c deploy/constraints.txt'}):")
+    how = "plain pip install" if args.plain else "pip install --no-compile + deploy/venv-finish.sh"
+    print(f"daemon-only install of rtmd {wheel_version} (clone of {head}, Python {sys.version.split()[0]}, "
+          f"{how}, -c deploy/constraints.txt):")
     print(f"  venv (du -sm): {size} MB  (limit {args.limit_mb} MB: {'ok' if ok_size else 'OVER'})")
     print(f"  wheel: {wheel.name}, {wheel_mb:.2f} MB; clone + build + install: {t_install:.0f} s")
     print("  largest in site-packages: " + ", ".join(f"{n} {s} MB" for s, n in sizes))

@@ -74,7 +74,7 @@ if [[ -n "$SERIAL" && "$SERIAL" != /dev/* ]]; then
     die "--serial-device '$SERIAL' must be a device path under /dev (a /dev/serial/by-id/ name is stable)"
 fi
 for f in systemd/rtmd.service systemd/rtmd@.service systemd/rtmd-sysusers.conf \
-         rtmd/data/config/example.toml pyproject.toml deploy/constraints.txt; do
+         rtmd/data/config/example.toml pyproject.toml deploy/constraints.txt deploy/venv-finish.sh; do
     [[ -f "$SRC/$f" ]] || die "source tree $SRC has no $f (use --src)"
 done
 if [[ $DRY -eq 0 ]]; then
@@ -161,7 +161,7 @@ fi
 # deploy/constraints.txt so every mold PC runs the versions tested (deploy/freeze_constraints.py).
 CONSTRAINTS="$SRC/deploy/constraints.txt"
 digest() {
-    (cd "$SRC" && find pyproject.toml deploy/constraints.txt rtmd drivers -type f ! -name '*.pyc' ! -path '*/__pycache__/*' -print0 \
+    (cd "$SRC" && find pyproject.toml deploy/constraints.txt deploy/venv-finish.sh rtmd drivers -type f ! -name '*.pyc' ! -path '*/__pycache__/*' -print0 \
         | LC_ALL=C sort -z | xargs -0 sha256sum; echo "pip-args: $PIP_ARGS") | sha256sum | cut -d' ' -f1
 }
 WANT_DIGEST="$(digest)"
@@ -172,7 +172,14 @@ else
     CHANGED=1
     [[ -x "$VENV/bin/python" ]] || run "$PYTHON" -m venv "$VENV"
     # shellcheck disable=SC2086  # PIP_ARGS is a list of words on purpose
-    run "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -c "$CONSTRAINTS" $PIP_ARGS "$SRC"
+    run "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --no-compile -c "$CONSTRAINTS" \
+        $PIP_ARGS "$SRC"
+    # bytecode for what the daemon imports, no test suites of numpy/scipy (deploy/venv-finish.sh);
+    # best effort: an install without the dependencies (--pip-args --no-deps) cannot import them
+    if [[ $DRY -eq 1 ]]; then echo "would run: $SRC/deploy/venv-finish.sh $VENV"
+    elif ! bash "$SRC/deploy/venv-finish.sh" "$VENV" 2>"$TMPDIR_INSTALL/finish.err"; then
+        say "warning: could not byte-compile the daemon's imports: $(tail -1 "$TMPDIR_INSTALL/finish.err")"
+    fi
     if [[ $DRY -eq 1 ]]; then echo "would write: $STAMP"; else echo "$WANT_DIGEST" > "$STAMP"; say "installed rtmd into $VENV"; fi
 fi
 

@@ -132,3 +132,11 @@ def test_an_offline_command_without_its_extra_says_what_to_install(monkeypatch: 
     assert main(["plant", "--duration", "1", "--out", "unused/plant"]) == EXIT_USER_ERROR
     err = capsys.readouterr().err
     assert "rtmd plant needs rich" in err and "pip install 'rtmd[sim]'" in err
+
+
+def test_the_constraints_file_is_the_closure_of_this_environment() -> None:
+    """deploy/freeze_constraints.py --check: the pins are what the dev venv (installed with them) resolved;
+    after a dependency change it fails until the file is regenerated."""
+    r = subprocess.run([sys.executable, str(ROOT / "deploy" / "freeze_constraints.py"), "--check"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "up to date" in r.stdout, r.stdout + r.stderr

@@ -47,7 +47,8 @@ def test_dry_run_changes_nothing_and_names_every_step(tmp_path: Path) -> None:
     assert list(tmp_path.iterdir()) == []
     out = r.stdout
     for want in (f"systemd-sysusers --root={tmp_path}", f"-m venv {tmp_path}/opt/rtmd/venv",
-                 f"pip install --quiet --disable-pip-version-check -c {ROOT}/deploy/constraints.txt",
+                 f"pip install --quiet --disable-pip-version-check --no-compile -c {ROOT}/deploy/constraints.txt",
+                 f"{ROOT}/deploy/venv-finish.sh {tmp_path}/opt/rtmd/venv",
                  f"{tmp_path}/etc/rtmd/mold1.toml", f"{tmp_path}/etc/systemd/system/rtmd@.service",
                  "rtmd@mold1.service.d/fieldbus.conf", "rtmd@mold1.service.d/serial.conf",
                  "80-rtmd-can0.network", f"systemctl --root={tmp_path} enable rtmd@mold1.service",

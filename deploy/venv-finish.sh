@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# Finish the daemon's venv after 'pip install --no-compile' (deploy/install.sh runs it, and
+# benchmarks/bench_install.py measures the venv it leaves):
+#   1. drop the test suites numpy and scipy ship (their "tests" folders, 25 MB of sources the
+#      daemon never imports);
+#   2. byte-compile what the daemon imports, by importing it once with bytecode writes on (the
+#      unit's ProtectSystem=strict keeps the venv read-only at run time, so this is when the .pyc
+#      files are written; compiling every module of scipy and numpy instead would add 45 MB).
+# The venv of a pip install with bytecode for everything is 271 MB, this one 189 MB (docs/benchmarks.md).
+#   deploy/venv-finish.sh VENV
+set -euo pipefail
+VENV="${1:?usage: venv-finish.sh VENV}"
+PY="$VENV/bin/python"
+[[ -x "$PY" ]] || { echo "venv-finish: $PY not found" >&2; exit 2; }
+SITE="$("$PY" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
+for pkg in numpy scipy; do
+    if [[ -d "$SITE/$pkg" ]]; then
+        find "$SITE/$pkg" -depth -type d -name tests -exec rm -rf {} +
+    fi
+done
+# the modules `rtmd run` imports on any station backend (the CLI, the service, the three drivers)
+env -u PYTHONDONTWRITEBYTECODE "$PY" -c '
+import rtmd.cli, rtmd.daemon.service, drivers.modbus, drivers.can, drivers.sim
+rtmd.cli.build_parser()
+'
