@@ -171,6 +171,9 @@ if [[ -x "$VENV/bin/rtmd" && -f "$STAMP" && "$(cat "$STAMP")" == "$WANT_DIGEST" 
 else
     CHANGED=1
     [[ -x "$VENV/bin/python" ]] || run "$PYTHON" -m venv "$VENV"
+    # deploy/venv-finish.sh removed the installer after the last install: put it back for this one
+    if [[ $DRY -eq 1 ]] || "$VENV/bin/python" -m pip --version >/dev/null 2>&1; then :
+    else run "$VENV/bin/python" -m ensurepip --default-pip >/dev/null; fi
     # shellcheck disable=SC2086  # PIP_ARGS is a list of words on purpose
     run "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --no-compile -c "$CONSTRAINTS" \
         $PIP_ARGS "$SRC"

@@ -5,8 +5,10 @@
 #      daemon never imports);
 #   2. byte-compile what the daemon imports, by importing it once with bytecode writes on (the
 #      unit's ProtectSystem=strict keeps the venv read-only at run time, so this is when the .pyc
-#      files are written; compiling every module of scipy and numpy instead would add 45 MB).
-# The venv of a pip install with bytecode for everything is 271 MB, this one 189 MB (docs/benchmarks.md).
+#      files are written; bytecode for every module of scipy and numpy is what --no-compile saves);
+#   3. uninstall pip, the installer, from the daemon's venv (17 MB): deploy/install.sh puts it back
+#      with ensurepip before the next upgrade.
+# The sizes, measured by benchmarks/bench_install.py (with and without --plain): docs/benchmarks.md.
 #   deploy/venv-finish.sh VENV
 set -euo pipefail
 VENV="${1:?usage: venv-finish.sh VENV}"
@@ -23,3 +25,4 @@ env -u PYTHONDONTWRITEBYTECODE "$PY" -c '
 import rtmd.cli, rtmd.daemon.service, drivers.modbus, drivers.can, drivers.sim
 rtmd.cli.build_parser()
 '
+"$PY" -m pip uninstall --quiet --yes pip
