@@ -108,13 +108,16 @@ def main(argv: list[str] | None = None) -> int:
                        reverse=True)[:TOP_N]
         check = json.loads(sh(py, "-c", _CHECK, ",".join(OPTIONAL), src / "rtmd/data/config/example.toml",
                               cwd=work, env=env).strip().splitlines()[-1])
-        frozen = {canonical(k): v for k, v in (line.split("==", 1) for line in
-                  sh(py, "-m", "pip", "freeze", "--all", env=env).splitlines() if "==" in line)}
+        # installed distributions from their metadata (pip itself may have been removed by venv-finish)
+        listing = sh(py, "-c", "from importlib import metadata\nfor d in metadata.distributions(): "
+                     "print(d.metadata['Name'] + '==' + d.version)", env=env)
+        frozen = {canonical(k): v for k, v in (line.split("==", 1) for line in listing.splitlines() if "==" in line)}
         pins = {canonical(k): v for k, v in (line.split("==", 1) for line in CONSTRAINTS.read_text().splitlines()
                 if line and not line.startswith("#"))}
         off_pin = {k: (frozen.get(k), v) for k, v in pins.items() if frozen.get(k) != v}
         wheel_version = wheel.name.split("-")[1]
         version_out = sh(venv / "bin" / "rtmd", "--version", env=env).strip()
+        has_pip = (venv / "bin" / "pip").exists()
     finally:
         if args.keep is None:
             shutil.rmtree(work, ignore_errors=True)
@@ -130,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  optional packages installed: {check['installed'] or 'none'}; imported by the parser, "
           f"rtmd.daemon.service and check-config: {check['imported'] or 'none'}")
     print(f"  check-config exit {check['check_config']}; {version_out}; "
-          f"versions off the constraints: {off_pin or 'none'}")
+          f"versions off the constraints: {off_pin or 'none'}; pip in the venv: {'yes' if has_pip else 'no'}")
     print("PASS" if ok else "FAIL")
     return 0 if ok else 1
 
