@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Finish the daemon's venv after 'pip install --no-compile' (deploy/install.sh runs it, and
 # benchmarks/bench_install.py measures the venv it leaves):
-#   1. drop the test suites numpy and scipy ship (their "tests" folders, 25 MB of sources the
-#      daemon never imports);
+#   1. drop the test suites numpy and scipy ship (their "tests" folders, sources the daemon never
+#      imports);
 #   2. byte-compile what the daemon imports, by importing it once with bytecode writes on (the
 #      unit's ProtectSystem=strict keeps the venv read-only at run time, so this is when the .pyc
 #      files are written; bytecode for every module of scipy and numpy is what --no-compile saves);
