@@ -12,6 +12,7 @@ Run: ``.venv/bin/python benchmarks/bench_install.py [--limit-mb 200] [--keep DIR
 4. ``du -sm`` the venv (the figure of issue 18: under 200 MB), and the largest packages in it;
 5. in that venv: none of cvxopt, matplotlib, rich is installed; building the CLI parser, importing
    ``rtmd.daemon.service`` and ``rtmd check-config`` on the shipped example import none of them;
+   the simulated station advances on SuperLU and logs ``cholmod_unavailable`` once;
    the installed versions are the pinned ones; ``rtmd --version`` is the wheel's version.
 
 Needs the package index (or a pip cache / ``--find-links``) for the dependencies. Exit status 1
@@ -47,9 +48,15 @@ from rtmd.cli import build_parser, main
 build_parser()
 import rtmd.daemon.service
 code = main(["check-config", sys.argv[2]])
+imported = sorted({m.split(".")[0] for m in sys.modules if m.split(".")[0] in opt})
+# the simulated station (the example config's backend) runs without cvxopt, on SuperLU
+from structlog.testing import capture_logs
+from drivers.sim import build_station_model
+with capture_logs() as logs:
+    build_station_model("S1", resolution="test").advance(1.0)
 import rtmd
-print(json.dumps({"installed": installed, "check_config": code, "version": rtmd.__version__,
-                  "imported": sorted({m.split(".")[0] for m in sys.modules if m.split(".")[0] in opt})}))
+print(json.dumps({"installed": installed, "check_config": code, "version": rtmd.__version__, "imported": imported,
+                  "sim_fallback": [e["event"] for e in logs if e["event"] == "cholmod_unavailable"]}))
 """
 
 
@@ -123,6 +130,7 @@ def main(argv: list[str] | None = None) -> int:
             shutil.rmtree(work, ignore_errors=True)
     ok_size = size < args.limit_mb
     ok = (ok_size and not check["installed"] and not check["imported"] and check["check_config"] == 0
+          and check["sim_fallback"] == (["cholmod_unavailable"] if "cvxopt" not in check["installed"] else [])
           and not off_pin and version_out == f"rtmd {wheel_version}" == f"rtmd {check['version']}")
     how = "plain pip install" if args.plain else "pip install --no-compile + deploy/venv-finish.sh"
     print(f"daemon-only install of rtmd {wheel_version} (clone of {head}, Python {sys.version.split()[0]}, "
@@ -132,6 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     print("  largest in site-packages: " + ", ".join(f"{n} {s} MB" for s, n in sizes))
     print(f"  optional packages installed: {check['installed'] or 'none'}; imported by the parser, "
           f"rtmd.daemon.service and check-config: {check['imported'] or 'none'}")
+    print(f"  simulated station without cvxopt: ran, logged {check['sim_fallback'] or 'nothing'}")
     print(f"  check-config exit {check['check_config']}; {version_out}; "
           f"versions off the constraints: {off_pin or 'none'}; pip in the venv: {'yes' if has_pip else 'no'}")
     print("PASS" if ok else "FAIL")
