@@ -49,14 +49,20 @@ build_parser()
 import rtmd.daemon.service
 code = main(["check-config", sys.argv[2]])
 imported = sorted({m.split(".")[0] for m in sys.modules if m.split(".")[0] in opt})
-# the simulated station (the example config's backend) runs without cvxopt, on SuperLU
+import rtmd
+print(json.dumps({"installed": installed, "check_config": code, "version": rtmd.__version__, "imported": imported}))
+"""
+
+
+#: In a process of its own (the fallback is logged once per process): the simulated station, the
+#: example config's backend, runs without cvxopt, on SuperLU.
+_SIM = r"""
+import json
 from structlog.testing import capture_logs
 from drivers.sim import build_station_model
 with capture_logs() as logs:
-    build_station_model("S1", resolution="test").advance(1.0)
-import rtmd
-print(json.dumps({"installed": installed, "check_config": code, "version": rtmd.__version__, "imported": imported,
-                  "sim_fallback": [e["event"] for e in logs if e["event"] == "cholmod_unavailable"]}))
+    build_station_model("S1", resolution="test").advance(10.0)
+print(json.dumps([e["event"] for e in logs if e["event"] == "cholmod_unavailable"]))
 """
 
 
@@ -118,6 +124,7 @@ def main(argv: list[str] | None = None) -> int:
         # installed distributions from their metadata (pip itself may have been removed by venv-finish)
         listing = sh(py, "-c", "from importlib import metadata\nfor d in metadata.distributions(): "
                      "print(d.metadata['Name'] + '==' + d.version)", env=env)
+        check["sim_fallback"] = json.loads(sh(py, "-c", _SIM, cwd=work, env=env).strip().splitlines()[-1])
         frozen = {canonical(k): v for k, v in (line.split("==", 1) for line in listing.splitlines() if "==" in line)}
         pins = {canonical(k): v for k, v in (line.split("==", 1) for line in CONSTRAINTS.read_text().splitlines()
                 if line and not line.startswith("#"))}
