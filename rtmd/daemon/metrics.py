@@ -16,6 +16,7 @@ from prometheus_client import CollectorRegistry, Counter, Enum, Gauge, Histogram
 from prometheus_client.exposition import start_http_server
 
 from rtmd import __version__
+from rtmd.safety.alarms import Severity
 
 __all__ = ["DaemonMetrics", "CONTROL_STATES", "SOLVE_BUCKETS_S", "CYCLE_BUCKETS_S", "SCHEDULED_JOBS",
            "SATURATED_DUTY", "saturated_fraction", "ALARM_SEVERITY_NAMES", "TRIP_SEVERITY"]
@@ -31,10 +32,10 @@ CYCLE_BUCKETS_S = (1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 5e-2, 0.1, 0.25, 0.5, 1.0, 
 #: A duty at or above this is full duty (the heater is saturated), 0..1; the same threshold as the
 #: fault matrix's saturation measurement (``rtmd.reliability.cases.SATURATED_DUTY``).
 SATURATED_DUTY = 0.99
-#: The values of the ``severity`` label of ``rtmd_alarm_active`` (``rtmd.safety.alarms.Severity``, lower case).
-ALARM_SEVERITY_NAMES = ("warning", "alarm", "trip")
+#: The values of the ``severity`` label of ``rtmd_alarm_active``: the safety layer's severities, lower case.
+ALARM_SEVERITY_NAMES = tuple(str(s) for s in Severity)
 #: The severity whose alarms switch every heater off and latch (exported in ``rtmd_trip_active`` too).
-TRIP_SEVERITY = "trip"
+TRIP_SEVERITY = str(Severity.TRIP)
 
 
 def saturated_fraction(duties: NDArray[np.float64] | Sequence[float]) -> float:
