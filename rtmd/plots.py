@@ -57,8 +57,9 @@ def plot_tracking(path: str | Path, times_s: NDArray[np.float64], temps_c: NDArr
     one power panel per group, each line labelled with its ``power_labels`` entry in a colour of its
     own; without it one panel holds every heater and the total. Every line has a legend entry.
     """
-    import matplotlib
-    matplotlib.use("Agg")
+    from rtmd.extras import require_extra
+
+    require_extra("matplotlib", "a figure").use("Agg")
     import matplotlib.pyplot as plt
 
     n_p = 0 if power_w is None else power_w.shape[1]
