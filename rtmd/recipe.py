@@ -11,6 +11,16 @@ A recipe is a list of segments, played in order from the recipe's start
   absolute recipe time ``until_s``. With ``soak_band_c`` (duration holds only)
   the hold is a *guaranteed soak*: its timer counts only while every valid
   control sensor is within the band of the reference.
+  With a holdback band (``holdback_band_c`` on the ramp, or the recipe's
+  ``holdback_band_c`` for every ramp that sets none; ``0`` on a ramp turns it
+  off) the ramp is a *guaranteed ramp*: its reference never runs more than the
+  band ahead of the slowest valid control sensor (heating: the coldest,
+  cooling: the warmest); while that sensor lags by more than the band the
+  reference waits. All zones thus reach the target within the band of it
+  together (even heat-up), and the ramp ends late rather than off.
+- ``bakeout``: soft start of stored cartridges: every heater at ``duty``
+  (0..1) for ``duration_s`` seconds, the controller bypassed; the reference
+  stays where the segment started (no deviation is judged against it).
 - ``wait_for_operator``: keep the reference until :meth:`RecipeRunner.release`.
 - ``end``: the recipe is finished; ``action = "heaters_off"`` (every heater
   off) or ``"hold"`` (keep controlling at the last reference).
@@ -49,6 +59,7 @@ __all__ = [
     "RampSegment",
     "HoldSegment",
     "WaitSegment",
+    "BakeoutSegment",
     "EndSegment",
     "Segment",
     "Indicators",
@@ -62,11 +73,14 @@ __all__ = [
     "shipped_recipes",
     "RECIPE_TEMP_MIN_C",
     "RECIPE_TEMP_MAX_C",
+    "BAKEOUT_DUTY_MAX",
 ]
 
 #: Range a recipe target may take, C (the thermocouple measuring range of the I/O contract).
 RECIPE_TEMP_MIN_C = -50.0
 RECIPE_TEMP_MAX_C = 400.0
+#: Highest duty a bake-out segment may ask for (a soft start is low power by definition).
+BAKEOUT_DUTY_MAX = 0.5
 #: Seconds per minute, for ramp rates given in C/min.
 SECONDS_PER_MINUTE = 60.0
 #: Version of the :meth:`RecipeRunner.get_state` layout.
@@ -97,6 +111,9 @@ class RampSegment(_SegmentBase):
     target_c: float = Field(ge=RECIPE_TEMP_MIN_C, le=RECIPE_TEMP_MAX_C)
     rate_c_per_min: float | None = Field(default=None, gt=0)
     duration_s: float | None = Field(default=None, gt=0)
+    #: Holdback band, C (>= 0): the reference stays within it of the slowest valid control sensor;
+    #: None: the recipe's ``holdback_band_c``; 0: no holdback on this ramp.
+    holdback_band_c: float | None = Field(default=None, ge=0)
 
     @model_validator(mode="after")
     def _one_of(self) -> "RampSegment":
@@ -126,6 +143,14 @@ class HoldSegment(_SegmentBase):
         return self
 
 
+class BakeoutSegment(_SegmentBase):
+    """Soft start: every heater at ``duty`` (0 < duty <= :data:`BAKEOUT_DUTY_MAX`) for ``duration_s`` (s, > 0)."""
+
+    kind: Literal["bakeout"]
+    duty: float = Field(gt=0, le=BAKEOUT_DUTY_MAX)
+    duration_s: float = Field(gt=0)
+
+
 class WaitSegment(_SegmentBase):
     """Hold the reference until the operator releases it."""
 
@@ -139,7 +164,8 @@ class EndSegment(_SegmentBase):
     action: Literal["heaters_off", "hold"] = "heaters_off"
 
 
-Segment = Annotated[Union[RampSegment, HoldSegment, WaitSegment, EndSegment], Field(discriminator="kind")]
+Segment = Annotated[Union[RampSegment, HoldSegment, BakeoutSegment, WaitSegment, EndSegment],
+                    Field(discriminator="kind")]
 
 
 class Indicators(_Frozen):
@@ -154,10 +180,14 @@ class Indicators(_Frozen):
 
 
 class Recipe(_Frozen):
-    """A validated recipe: a name, its segments (the last one is ``end``) and optional indicators."""
+    """A validated recipe: a name, its segments (the last one is ``end``) and optional indicators.
+
+    ``holdback_band_c`` (C, > 0): the holdback band of every ramp that does not set its own.
+    """
 
     name: str = Field(min_length=1)
     description: str = ""
+    holdback_band_c: float | None = Field(default=None, gt=0)
     segments: tuple[Segment, ...] = Field(min_length=1)
     indicators: Indicators | None = None
 
@@ -196,9 +226,43 @@ class Recipe(_Frozen):
         except ValueError:
             raise ValueError(f"indicators.from_segment: no segment named {ref!r}") from None
 
+    def holdback_band(self, index: int) -> float | None:
+        """The holdback band of segment ``index``, C, or None (not a ramp, or no holdback)."""
+        seg = self.segments[index]
+        if not isinstance(seg, RampSegment):
+            return None
+        band = seg.holdback_band_c if seg.holdback_band_c is not None else self.holdback_band_c
+        return band if band else None
+
+    def with_holdback(self, band_c: float) -> "Recipe":
+        """This recipe with ``holdback_band_c = band_c`` (C) for every ramp that sets none."""
+        return Recipe.from_dict({**self.model_dump(mode="json"), "holdback_band_c": band_c},
+                                source=f"recipe {self.name} with holdback {band_c:g} C")
+
+    def with_bakeout(self, duty: float, duration_s: float) -> "Recipe":
+        """This recipe preceded by a ``bakeout`` segment at ``duty`` (0..1) for ``duration_s`` (s).
+
+        The indicator window keeps its segment (an index is shifted by one), and the absolute times
+        of ``until_s`` holds move by ``duration_s``: the recipe plays as it did, after the bake-out.
+        """
+        data = self.model_dump(mode="json")
+        names = self.segment_names
+        for seg in data["segments"]:
+            if seg.get("until_s") is not None:
+                seg["until_s"] += duration_s
+        data["segments"] = [{"kind": "bakeout", "name": _unique("bake-out", names), "duty": duty,
+                             "duration_s": duration_s}, *data["segments"]]
+        if isinstance(data.get("indicators"), dict) and isinstance(data["indicators"]["from_segment"], int):
+            data["indicators"]["from_segment"] += 1
+        return Recipe.from_dict(data, source=f"recipe {self.name} with a bake-out")
+
     def fingerprint(self) -> str:
-        """SHA-256 of the canonical JSON of the recipe (ties a checkpoint to its recipe)."""
-        blob = json.dumps(self.model_dump(mode="json"), sort_keys=True).encode()
+        """SHA-256 of the canonical JSON of the recipe (ties a checkpoint to its recipe).
+
+        The optional keys added later (holdback bands) are left out while unset, so a recipe that does
+        not use them keeps the fingerprint it had before they existed.
+        """
+        blob = json.dumps(_prune_unset(self.model_dump(mode="json")), sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()
 
     @classmethod
@@ -219,6 +283,26 @@ class Recipe(_Frozen):
         return cls.from_dict(data, source=source)
 
 
+#: Keys added after the first checkpoints were written; dropped from the fingerprint while None.
+_LATER_OPTIONAL_KEYS = frozenset({"holdback_band_c"})
+
+
+def _prune_unset(data: Any) -> Any:
+    if isinstance(data, dict):
+        return {k: _prune_unset(v) for k, v in data.items() if not (k in _LATER_OPTIONAL_KEYS and v is None)}
+    if isinstance(data, list):
+        return [_prune_unset(v) for v in data]
+    return data
+
+
+def _unique(name: str, taken: list[str]) -> str:
+    out, k = name, 1
+    while out in taken:
+        k += 1
+        out = f"{name} {k}"
+    return out
+
+
 #: A key TOML writes bare; any other key is quoted in messages so it stays visible.
 _BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
 #: Characters that break a line (str.splitlines) or are control characters.
@@ -236,7 +320,7 @@ def _format_validation_error(err: ValidationError, source: str) -> str:
             if isinstance(p, int):
                 parts[-1] = f"{parts[-1]}[{p}]" if parts else f"[{p}]"
                 # the discriminated union inserts the segment kind after the index
-                if k + 1 < len(loc) and loc[k + 1] in ("ramp", "hold", "wait_for_operator", "end"):
+                if k + 1 < len(loc) and loc[k + 1] in ("ramp", "hold", "bakeout", "wait_for_operator", "end"):
                     parts[-1] += f" ({loc[k + 1]})"
                     k += 1
             else:
@@ -316,8 +400,8 @@ def plan_recipe(recipe: Recipe, start_temp_c: float) -> list[PlannedSegment]:
     """The segment timeline of ``recipe`` started at recipe time 0 from ``start_temp_c`` (C).
 
     Pure arithmetic over the segments, as :class:`RecipeRunner` plays them: a ramp takes its span at
-    its rate (or its duration), a hold its duration (or until its absolute ``until_s``), a wait for
-    the operator is taken as released at once, a soak as in band.
+    its rate (or its duration), a hold or a bake-out its duration (or until its absolute ``until_s``),
+    a wait for the operator is taken as released at once, a soak as in band, a holdback ramp as followed.
     """
     if not math.isfinite(start_temp_c):
         raise RecipeError(f"start_temp_c must be a finite temperature, got {start_temp_c!r}")
@@ -336,6 +420,9 @@ def plan_recipe(recipe: Recipe, start_temp_c: float) -> list[PlannedSegment]:
                 end = max(clock, float(seg.until_s))  # type: ignore[arg-type]
             out.append(PlannedSegment(i, name, seg.kind, clock, end, ref, ref))
             clock = end
+        elif isinstance(seg, BakeoutSegment):
+            out.append(PlannedSegment(i, name, seg.kind, clock, clock + float(seg.duration_s), ref, ref))
+            clock += float(seg.duration_s)
         elif isinstance(seg, WaitSegment):
             out.append(PlannedSegment(i, name, seg.kind, clock, clock, ref, ref, open_ended=True))
         else:
@@ -366,8 +453,12 @@ class RecipeState:
     heaters_off : finished with ``action = "heaters_off"``: every heater must be off.
     waiting_for_operator : in a wait-for-operator hold that was not released yet.
     paused : the operator paused the recipe.
-    segment_elapsed_s : effective time spent in the segment (a soak counts in-band time only), s.
+    segment_elapsed_s : effective time spent in the segment (a soak counts in-band time only, a
+        holdback ramp the time its reference moved), s.
     events : the events since the previous advance, in order.
+    held_back : a holdback ramp whose reference waited at this advance (the slowest control sensor
+        lags by more than the band).
+    bakeout_duty : in a ``bakeout`` segment, the duty every heater gets (0..1); else None.
     """
 
     t_s: float
@@ -382,6 +473,8 @@ class RecipeState:
     paused: bool
     segment_elapsed_s: float
     events: tuple[RecipeEvent, ...] = ()
+    held_back: bool = False
+    bakeout_duty: float | None = None
 
 
 @dataclass
@@ -415,6 +508,7 @@ class RecipeRunner:
         self._seg_started_at: list[float | None] = []
         self._finished_at: float | None = None
         self._paused = False
+        self._held_back = False
         self._pending_events: list[RecipeEvent] = []
 
     # ---- life cycle -------------------------------------------------------
@@ -449,7 +543,7 @@ class RecipeRunner:
             if isinstance(seg, RampSegment):
                 self._seg_duration.append(_ramp_duration_s(seg, ref))
                 ref = seg.target_c
-            elif isinstance(seg, HoldSegment) and seg.duration_s is not None:
+            elif isinstance(seg, (HoldSegment, BakeoutSegment)) and seg.duration_s is not None:
                 self._seg_duration.append(float(seg.duration_s))
             else:
                 self._seg_duration.append(None)
@@ -466,7 +560,9 @@ class RecipeRunner:
         t_s : caller time, s; not earlier than the previous call.
         readings_c : control-sensor readings at ``t_s``, C (NaN = masked). A guaranteed-soak hold counts
             the interval since the previous call only if every finite reading is within the band (and at
-            least one is finite); ``None`` means no readings: the soak timer does not count.
+            least one is finite); ``None`` means no readings: the soak timer does not count. A holdback
+            ramp moves its reference over the interval at its rate but no further than the band beyond
+            the slowest finite reading (never backwards); without a finite reading it waits.
         """
         self._require_started()
         t_s = float(t_s)
@@ -572,10 +668,32 @@ class RecipeRunner:
             return False
         return bool(np.all(np.abs(r - self._seg_start_ref[index]) <= seg.soak_band_c))
 
+    def _holdback_cap_s(self, cur: _Cursor, readings_c: NDArray[np.float64] | None, assume_in_band: bool) -> float:
+        """How far (effective s) a holdback ramp may progress: until its reference is the band beyond the
+        slowest finite reading (heating: the coldest; cooling: the warmest). ``inf`` without holdback.
+
+        The slowest sensor, not the mean: with the mean a cold zone could lag by more than the band, and
+        the zones would not arrive together.
+        """
+        band = self.recipe.holdback_band(cur.index)
+        if band is None or assume_in_band:
+            return math.inf
+        seg = self.recipe.segments[cur.index]
+        assert isinstance(seg, RampSegment)
+        start, dur = self._seg_start_ref[cur.index], self._seg_duration[cur.index]
+        assert dur is not None
+        r = None if readings_c is None else np.asarray(readings_c, dtype=float)
+        r = None if r is None else r[np.isfinite(r)]
+        if r is None or r.size == 0 or dur <= 0 or seg.target_c == start:
+            return cur.progress_s if dur > 0 else math.inf
+        span = seg.target_c - start
+        allowed_c = float(r.min()) + band if span > 0 else float(r.max()) - band
+        return (allowed_c - start) / span * dur
+
     def _remaining(self, cur: _Cursor, in_band: bool) -> float:
         """Time (s) until the current segment ends, inf if it does not end by time alone."""
         seg = self.recipe.segments[cur.index]
-        if isinstance(seg, RampSegment):
+        if isinstance(seg, (RampSegment, BakeoutSegment)):
             return max(0.0, self._seg_duration[cur.index] - cur.progress_s)  # type: ignore[operator]
         if isinstance(seg, HoldSegment):
             if seg.until_s is not None:
@@ -592,18 +710,29 @@ class RecipeRunner:
         """Play ``dt`` seconds from ``cur`` (mutated), crossing segment ends; return the events.
 
         A guaranteed soak counts its part of the interval if ``readings_c`` (taken at the end of the
-        interval) are in its band, or always with ``assume_in_band`` (projection).
+        interval) are in its band, or always with ``assume_in_band`` (projection); a holdback ramp
+        progresses up to its cap (:meth:`_holdback_cap_s`), the projection assumes it is followed.
+        Sets ``self._held_back`` (when ``log``) to whether a holdback ramp waited.
         """
         events: list[RecipeEvent] = []
         left = dt
         t = base_t
         last = len(self.recipe.segments) - 1
+        if log:
+            self._held_back = False
         while True:
             in_band = self._in_band(cur.index, readings_c, assume_in_band)
             need = self._remaining(cur, in_band)
+            cap = self._holdback_cap_s(cur, readings_c, assume_in_band)
+            dur = self._seg_duration[cur.index]
+            if dur is not None and cap < dur and need <= left and cur.index != last:
+                need = math.inf  # the holdback keeps the ramp from reaching its target in this interval
             if cur.index == last or need > left:
                 if in_band:
-                    cur.progress_s += left
+                    step = left if cap == math.inf else max(0.0, min(left, cap - cur.progress_s))
+                    if log and step < left - 1e-9 and dt > 0:
+                        self._held_back = True
+                    cur.progress_s += step
                 cur.clock_s += left
                 return events
             left -= need
@@ -654,6 +783,8 @@ class RecipeRunner:
             paused=self._paused,
             segment_elapsed_s=cur.progress_s,
             events=events,
+            held_back=self._held_back and not finished,
+            bakeout_duty=seg.duty if isinstance(seg, BakeoutSegment) else None,
         )
 
     # ---- queries -------------------------------------------------------------

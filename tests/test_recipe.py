@@ -279,3 +279,162 @@ def test_plan_agrees_with_the_runner_on_every_segment_start() -> None:
     st = run.advance(8000.0)
     assert st.segment_index == 4 and plan[4].end_s == 9000.0
     assert run.advance(9000.0 + 1e-6).segment_index == plan[5].index
+
+
+# ---- ramp holdback (guaranteed ramp) and bake-out ------------------------------------------------
+
+HOLDBACK_RAMP = """
+name = "hb"
+holdback_band_c = 2.0
+[[segments]]
+kind = "ramp"
+target_c = 50.0
+rate_c_per_min = 3.0        # 0.05 C/s
+[[segments]]
+kind = "hold"
+duration_s = 100.0
+[[segments]]
+kind = "end"
+"""
+
+
+def test_holdback_reference_stays_band_above_the_coldest_sensor() -> None:
+    """Sensors at 0.03 C/s behind a 0.05 C/s ramp: the reference is pinned at coldest + band."""
+    run = RecipeRunner(Recipe.from_toml(HOLDBACK_RAMP))
+    run.start(0.0, 20.0)
+    for t in (200.0, 300.0, 400.0):  # (at 100 s the plain ramp, 25 C, is just the band above 23 C)
+        coldest = 20.0 + 0.03 * t
+        st = run.advance(t, np.array([coldest + 1.0, coldest, np.nan, coldest + 4.0]))
+        # the reference never ahead of the coldest valid reading by more than 2 C; the masked one ignored
+        assert st.reference_c == pytest.approx(coldest + 2.0)
+        assert st.held_back
+        assert st.segment_elapsed_s == pytest.approx((coldest + 2.0 - 20.0) / 0.05)
+
+
+def test_holdback_followed_ramp_is_the_plain_ramp() -> None:
+    """Sensors within the band all along: the ramp is not delayed (600 s for 30 C at 0.05 C/s)."""
+    run = RecipeRunner(Recipe.from_toml(HOLDBACK_RAMP))
+    run.start(0.0, 20.0)
+    for t in range(10, 601, 10):
+        st = run.advance(float(t), np.full(3, 20.0 + 0.05 * t - 1.0))
+        assert not st.held_back
+    assert st.segment_index == 1 and run.segment_start_times()[1] == pytest.approx(600.0)
+
+
+def test_holdback_waits_for_the_coldest_then_ends_late() -> None:
+    """The coldest sensor stuck 5 C under the target: the ramp stops 2 C above it, then ends once it warms."""
+    run = RecipeRunner(Recipe.from_toml(HOLDBACK_RAMP.replace("duration_s = 100.0", "duration_s = 1000.0")))
+    run.start(0.0, 20.0)
+    st = run.advance(1000.0, np.array([50.0, 45.0]))
+    assert st.segment_index == 0 and st.reference_c == pytest.approx(47.0) and st.held_back
+    st = run.advance(1200.0, np.array([50.0, 48.5]))
+    # 48.5 + 2 >= 50: the ramp reaches its target in this interval, the hold begins
+    assert st.segment_index == 1 and st.reference_c == pytest.approx(50.0)
+    # held at 47 C = 540 s of ramp; the 60 s left of it run from 1000 s: the hold starts at 1060 s
+    assert run.segment_start_times()[1] == pytest.approx(1060.0)
+
+
+def test_holdback_without_readings_waits_and_cooling_watches_the_warmest() -> None:
+    r = Recipe.from_toml(HOLDBACK_RAMP.replace("target_c = 50.0", "target_c = 0.0"))
+    run = RecipeRunner(r)
+    run.start(0.0, 20.0)
+    assert run.advance(100.0).reference_c == pytest.approx(20.0)          # no readings: no evidence, waits
+    assert run.advance(200.0, np.array([np.nan])).reference_c == pytest.approx(20.0)
+    st = run.advance(300.0, np.array([10.0, 15.0, 12.0]))   # warmest 15: >= 13 C, and 100 s at the rate: 15 C
+    assert st.reference_c == pytest.approx(15.0) and not st.held_back
+    st = run.advance(400.0, np.array([10.0, 15.0, 12.0]))   # the rate would give 10 C; the warmest holds it at 13
+    assert st.reference_c == pytest.approx(13.0) and st.held_back
+
+
+def test_holdback_segment_overrides_recipe_and_zero_turns_it_off() -> None:
+    r = Recipe.from_toml(HOLDBACK_RAMP.replace('rate_c_per_min = 3.0', 'rate_c_per_min = 3.0\nholdback_band_c = 0'))
+    assert r.holdback_band(0) is None
+    run = RecipeRunner(r)
+    run.start(0.0, 20.0)
+    assert run.advance(200.0, np.array([20.0])).reference_c == pytest.approx(30.0)   # plain ramp
+    r2 = Recipe.from_toml(HOLDBACK_RAMP.replace('rate_c_per_min = 3.0', 'rate_c_per_min = 3.0\nholdback_band_c = 5'))
+    assert r2.holdback_band(0) == 5.0 and r2.holdback_band(1) is None
+
+
+def test_holdback_projection_assumes_the_ramp_is_followed() -> None:
+    run = RecipeRunner(Recipe.from_toml(HOLDBACK_RAMP))
+    run.start(0.0, 20.0)
+    run.advance(100.0, np.array([20.0]))          # held at 22 C
+    traj = run.reference_trajectory(100.0, 3, 10.0)
+    np.testing.assert_allclose(traj, [22.5, 23.0, 23.5])
+
+
+def test_shipped_recipes_keep_plain_ramps_and_their_fingerprints() -> None:
+    """S1/S2 as in the paper: no holdback; the new optional key does not change the fingerprint."""
+    s1 = load_recipe("S1")
+    assert s1.holdback_band_c is None and all(s1.holdback_band(i) is None for i in range(len(s1.segments)))
+    # the fingerprint the S1 of before holdback existed had (a checkpoint of it still resumes)
+    assert s1.fingerprint() == "5646e6ada2a07e90b65ffbc5ec41637f3f97ca3785b766b0492e4319caac532b"
+    hb = s1.with_holdback(2.0)
+    assert hb.fingerprint() != s1.fingerprint() and hb.holdback_band(2) == 2.0
+
+
+def test_with_holdback_and_state_round_trip() -> None:
+    r = load_recipe("S1").with_holdback(1.5)
+    run = RecipeRunner(r)
+    run.start(0.0, 23.0)
+    run.advance(600.0, np.full(6, 30.0))
+    other = RecipeRunner(Recipe.from_dict(r.model_dump(mode="json")))
+    other.set_state(run.get_state())
+    assert other.state.reference_c == pytest.approx(run.state.reference_c) == pytest.approx(31.5)
+
+
+BAKEOUT = """
+name = "bake"
+[[segments]]
+kind = "bakeout"
+duty = 0.1
+duration_s = 1800.0
+[[segments]]
+kind = "ramp"
+target_c = 60.0
+rate_c_per_min = 2.0
+[[segments]]
+kind = "end"
+"""
+
+
+def test_bakeout_segment_gives_its_duty_for_its_duration() -> None:
+    r = Recipe.from_toml(BAKEOUT)
+    run = RecipeRunner(r)
+    run.start(0.0, 20.0)
+    st = run.advance(1000.0, np.array([24.0]))
+    assert st.segment_kind == "bakeout" and st.bakeout_duty == 0.1 and st.reference_c == 20.0
+    st = run.advance(1800.0 + 300.0, np.array([25.0]))
+    # the ramp starts at 1800 s from the reference the bake-out kept (20 C): 300 s at 2 C/min = +10 C
+    assert st.segment_kind == "ramp" and st.bakeout_duty is None and st.reference_c == pytest.approx(30.0)
+    plan = plan_recipe(r, 20.0)
+    assert (plan[0].start_s, plan[0].end_s, plan[1].end_s) == (0.0, 1800.0, 1800.0 + 1200.0)
+
+
+def test_with_bakeout_prepends_and_keeps_the_indicator_segment() -> None:
+    s1 = load_recipe("S1")
+    b = s1.with_bakeout(0.15, 3600.0)
+    assert b.segments[0].kind == "bakeout" and [x.kind for x in b.segments[1:]] == [x.kind for x in s1.segments]
+    # the holds until absolute recipe times move with the bake-out: every segment starts 3600 s later
+    assert [p.start_s - 3600.0 for p in plan_recipe(b, 23.0)[1:]] == [p.start_s for p in plan_recipe(s1, 23.0)]
+    assert b.segment_names[b.indicator_segment_index] == "ramp to 180"  # type: ignore[index]
+    assert plan_recipe(b, 23.0)[-1].start_s == 3600.0 + 20000.0
+
+
+@pytest.mark.parametrize("body, where", [
+    ('kind = "bakeout"\nduty = 0.9\nduration_s = 10', "segments[0] (bakeout).duty"),
+    ('kind = "bakeout"\nduty = 0.1', "segments[0] (bakeout).duration_s"),
+    ('kind = "bakeout"\nduty = 0.1\nduration_s = -1', "segments[0] (bakeout).duration_s"),
+    ('kind = "ramp"\ntarget_c = 50\nrate_c_per_min = 1\nholdback_band_c = -1', "segments[0] (ramp).holdback_band_c"),
+    ('kind = "ramp"\ntarget_c = 50\nrate_c_per_min = 1\nholdback_band_c = "x"', "segments[0] (ramp).holdback_band_c"),
+])
+def test_new_segment_fields_errors_name_the_field(body: str, where: str) -> None:
+    with pytest.raises(RecipeError) as err:
+        Recipe.from_toml(f'name = "x"\n[[segments]]\n{body}\n[[segments]]\nkind = "end"\n')
+    assert where in str(err.value)
+
+
+def test_recipe_level_holdback_error_names_the_field() -> None:
+    with pytest.raises(RecipeError, match=r"holdback_band_c"):
+        Recipe.from_toml('name = "x"\nholdback_band_c = 0\n[[segments]]\nkind = "end"\n')
