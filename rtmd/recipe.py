@@ -14,10 +14,18 @@ A recipe is a list of segments, played in order from the recipe's start
   With a holdback band (``holdback_band_c`` on the ramp, or the recipe's
   ``holdback_band_c`` for every ramp that sets none; ``0`` on a ramp turns it
   off) the ramp is a *guaranteed ramp*: its reference never runs more than the
-  band ahead of the slowest valid control sensor (heating: the coldest,
-  cooling: the warmest); while that sensor lags by more than the band the
-  reference waits. All zones thus reach the target within the band of it
-  together (even heat-up), and the ramp ends late rather than off.
+  band ahead of the slowest valid thermocouple it is given (heating: the
+  coldest, cooling: the warmest; the daemon gives every healthy thermocouple
+  of the mold, monitoring ones included); while that one lags by more than
+  the band the reference waits. The wait has no time limit (as a Watlow-class
+  guaranteed ramp): a thermocouple that cannot come within the band of the
+  target stops the recipe at that ramp, visible as ``held_back``. All zones
+  thus reach the target within the band of it together (even heat-up), and
+  the ramp ends late rather than off. A holdback ramp ends at an advance whose
+  readings show the slowest thermocouple within the band of the target (the
+  next segment starts then), not earlier in the interval: the segment after
+  it starts up to one control period later than after a plain ramp, even when
+  the ramp is followed.
 - ``bakeout``: soft start of stored cartridges: every heater at ``duty``
   (0..1) for ``duration_s`` seconds, the controller bypassed; the reference
   stays where the segment started (no deviation is judged against it).
@@ -552,7 +560,8 @@ class RecipeRunner:
         if not self._started:
             raise RecipeError("the recipe runner was not started (call start(t_s, start_temp_c) first)")
 
-    def advance(self, t_s: float, readings_c: NDArray[np.float64] | None = None) -> RecipeState:
+    def advance(self, t_s: float, readings_c: NDArray[np.float64] | None = None, *,
+                holdback_readings_c: NDArray[np.float64] | None = None) -> RecipeState:
         """Move the recipe to caller time ``t_s`` (s) and return its state.
 
         Parameters
@@ -563,6 +572,9 @@ class RecipeRunner:
             least one is finite); ``None`` means no readings: the soak timer does not count. A holdback
             ramp moves its reference over the interval at its rate but no further than the band beyond
             the slowest finite reading (never backwards); without a finite reading it waits.
+        holdback_readings_c : the readings a holdback ramp watches, C (NaN = masked), when they are
+            not ``readings_c``: the daemon gives every healthy thermocouple of the mold here (a zone
+            only a monitoring thermocouple sees lags as well), the control sensors for the soak.
         """
         self._require_started()
         t_s = float(t_s)
@@ -572,7 +584,9 @@ class RecipeRunner:
         events = self._pending_events
         self._pending_events = []
         if not self._paused:
-            events += self._consume(self._cur, dt, readings_c=readings_c, base_t=self._last_t_s, log=True)
+            events += self._consume(self._cur, dt, readings_c=readings_c, base_t=self._last_t_s, log=True,
+                                    holdback_readings_c=readings_c if holdback_readings_c is None
+                                    else holdback_readings_c)
         self._last_t_s = t_s
         return self._state(t_s, tuple(events))
 
@@ -706,7 +720,8 @@ class RecipeRunner:
         return math.inf
 
     def _consume(self, cur: _Cursor, dt: float, *, readings_c: NDArray[np.float64] | None = None,
-                 assume_in_band: bool = False, base_t: float, log: bool) -> list[RecipeEvent]:
+                 assume_in_band: bool = False, base_t: float, log: bool,
+                 holdback_readings_c: NDArray[np.float64] | None = None) -> list[RecipeEvent]:
         """Play ``dt`` seconds from ``cur`` (mutated), crossing segment ends; return the events.
 
         A guaranteed soak counts its part of the interval if ``readings_c`` (taken at the end of the
@@ -723,10 +738,13 @@ class RecipeRunner:
         while True:
             in_band = self._in_band(cur.index, readings_c, assume_in_band)
             need = self._remaining(cur, in_band)
-            cap = self._holdback_cap_s(cur, readings_c, assume_in_band)
+            cap = self._holdback_cap_s(cur, holdback_readings_c, assume_in_band)
             dur = self._seg_duration[cur.index]
-            if dur is not None and cap < dur and need <= left and cur.index != last:
-                need = math.inf  # the holdback keeps the ramp from reaching its target in this interval
+            if cap < math.inf and need <= left and cur.index != last:
+                # holdback: the readings that let the ramp reach its target are those at the end of the
+                # interval, so the ramp ends there (the next segment starts with all zones in the band)
+                assert dur is not None
+                need = math.inf if cap < dur else left
             if cur.index == last or need > left:
                 if in_band:
                     step = left if cap == math.inf else max(0.0, min(left, cap - cur.progress_s))

@@ -330,8 +330,11 @@ def test_holdback_waits_for_the_coldest_then_ends_late() -> None:
     st = run.advance(1200.0, np.array([50.0, 48.5]))
     # 48.5 + 2 >= 50: the ramp reaches its target in this interval, the hold begins
     assert st.segment_index == 1 and st.reference_c == pytest.approx(50.0)
-    # held at 47 C = 540 s of ramp; the 60 s left of it run from 1000 s: the hold starts at 1060 s
-    assert run.segment_start_times()[1] == pytest.approx(1060.0)
+    # held at 47 C = 540 s of ramp; the 60 s left of it would end at 1060 s, but the readings that let it
+    # end are those of 1200 s: the hold starts then (with every zone within the band), its 1000 s from there
+    assert run.segment_start_times()[1] == pytest.approx(1200.0)
+    assert run.advance(2199.0, np.array([50.0])).segment_index == 1
+    assert run.advance(2200.0, np.array([50.0])).segment_index == 2
 
 
 def test_holdback_without_readings_waits_and_cooling_watches_the_warmest() -> None:

@@ -170,6 +170,8 @@ STATION_WAIT_POLL_WALL_S = 1.0
 #: wall s, re-sent every :data:`STATION_WAIT_POLL_WALL_S` at most: a daemon that waits is not killed by
 #: ``TimeoutStartSec=``, one that hangs while waiting is, this long after its last extension.
 STATION_WAIT_EXTEND_WALL_S = 30.0
+#: Longest time ``shelve`` may hide a warning for, plant s (a shift: a shelved warning must come back).
+SHELVE_MAX_S = 8 * 3600.0
 #: Every code exported as ``rtmd_interlock_active{code}``.
 INTERLOCK_CODES = tuple(c.value for c in AlarmCode) + DAEMON_ALARM_CODES
 #: Every kind exported as ``rtmd_bus_errors_total{kind}`` (the station error classes' names).
@@ -446,6 +448,10 @@ class ControlLoop:
         self.mode = "idle"
         self.fault_reason: str | None = None
         self.alarms: dict[str, str] = {}
+        #: acknowledged active alarms: key -> plant time of the ``ack``, s (dropped when the alarm clears)
+        self.acknowledged: dict[str, float] = {}
+        #: shelved warnings: key -> plant time the shelving ends, s (not active in metrics meanwhile)
+        self.shelved: dict[str, float] = {}
         self.runner: RecipeRunner | None = None
         self.recipe: Recipe | None = None
         self.cycle_no = 0
@@ -984,11 +990,44 @@ class ControlLoop:
         self._publish_alarms()
 
     def _publish_alarms(self) -> None:
-        """Interlock gauges, the active-alarm count and the masked channels, from both alarm sources."""
-        sup = self.supervisor.alarms
+        """Interlock gauges, the active-alarm count and the masked channels, from both alarm sources.
+
+        A shelved warning (``shelve``) is not active here while its shelving lasts.
+        """
+        sup = [a for a in self.supervisor.alarms if alarm_key(a) not in self.shelved]
         active = {a.code.value for a in sup} | set(self.alarms)
         self.metrics.set_interlocks({c: c in active for c in INTERLOCK_CODES})
         self.metrics.alarms.set(len(sup) + len(self.alarms))
+
+    def alarm_severities(self) -> dict[str, str]:
+        """Severity of every active alarm: key -> ``warning``, ``alarm`` or ``trip`` (the daemon's own
+        alarms all latch heaters off: ``trip``)."""
+        out = {k: "trip" for k in self.alarms}
+        out.update({alarm_key(a): a.severity.name.lower() for a in self.supervisor.alarms})
+        return out
+
+    def _alarm_event(self, t_s: float, kind: str, key: str, **detail: Any) -> None:
+        """Log an operator's alarm action and record it in the run's events (when a run is open)."""
+        log.info(f"alarm_{kind}", key=key, code=key.split(":")[0], t_s=t_s, wall=self.wall(), **detail)
+        if self.recorder.run_id is not None:
+            self.recorder.add_event(t_s, "alarm", {"kind": kind, "code": key, **detail})
+
+    def _expire_shelves(self, t_s: float) -> None:
+        """Unshelve the warnings whose time ended (recorded); forget acks and shelves of cleared alarms."""
+        active = set(self.alarm_severities())
+        changed = False
+        for key, until in list(self.shelved.items()):
+            if key not in active:
+                del self.shelved[key]
+                changed = True
+            elif t_s >= until:
+                del self.shelved[key]
+                changed = True
+                self._alarm_event(t_s, "unshelved", key, shelved_until_s=until)
+        for key in [k for k in self.acknowledged if k not in active]:
+            del self.acknowledged[key]
+        if changed:
+            self._publish_alarms()
 
     def _masks_from_alarms(self) -> None:
         """Failed channels and excluded heaters from the supervisor's active alarms (after a reset or restore)."""
@@ -1037,6 +1076,7 @@ class ControlLoop:
                                  or t_s - self._last_read_ok_t >= self.cfg.station.bus_loss_timeout_s)
         if snap is not None or lost or stale is not None:
             await self._supervise(t_s, snap, stale=stale)
+        self._expire_shelves(t_s)
         if snap is not None:
             self.metrics.set_readings(snap.temperatures_c, ~self._usable(snap))
             self._sample(t_s, snap)
@@ -1285,7 +1325,9 @@ class ControlLoop:
         result = None
         events: list[Any] = []
         if self.runner is not None and self.mode in ("auto", "manual"):
-            state = self.runner.advance(t_s, np.where(valid, readings, np.nan)[self.control_idx])
+            healthy = np.where(valid, readings, np.nan)
+            # soak: the control sensors; holdback: every healthy thermocouple (all zones arrive together)
+            state = self.runner.advance(t_s, healthy[self.control_idx], holdback_readings_c=healthy)
             events = list(state.events)
             self.last_reference_c = state.reference_c
         u = np.zeros(N_HEATERS)
@@ -1490,6 +1532,8 @@ class ControlLoop:
             "saturated": saturated_fraction(self.u_prev),
             "saturated_heaters": [h for h, d in zip(self.mold.heater_ids, self.u_prev) if d >= SATURATED_DUTY],
             "alarms": self.alarm_messages(), "run_id": self.recorder.run_id, "cycle": self.cycle_no,
+            "alarm_severities": self.alarm_severities(),
+            "acknowledged_alarms": dict(self.acknowledged), "shelved_alarms": dict(self.shelved),
             "masked_sensors": [self.sensor_ids[i] for i in np.flatnonzero(self.failed)],
             "excluded_heaters": [self.mold.heater_ids[j] for j in np.flatnonzero(self.umax == 0)],
             "safety_alarms": [a.to_dict() for a in self.supervisor.alarms],
@@ -1499,6 +1543,47 @@ class ControlLoop:
                         **({k: v for k, v in self.station_wait.items() if k != "address"}
                            if self.station_wait else {})},
         }
+
+    def _matching_alarms(self, cmd: str, code: Any) -> list[str]:
+        """The active alarm keys ``code`` names: a key (``heater_open:U7``) or a code (all its sources)."""
+        if not isinstance(code, str) or not code:
+            raise ValueError(f"{cmd} needs \"code\": an active alarm's code or key, got {_short(code)}")
+        active = sorted(self.alarm_severities())
+        keys = [k for k in active if k == code or k.split(":")[0] == code]
+        if not keys:
+            raise ValueError(f"{cmd}: no active alarm {code!r} (active: {', '.join(active) or 'none'})")
+        return keys
+
+    async def _cmd_ack(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
+        """Acknowledge the active alarm(s) ``code`` names: recorded, shown in status; not a reset."""
+        keys = self._matching_alarms("ack", args.get("code"))
+        for k in keys:
+            if k not in self.acknowledged:
+                self.acknowledged[k] = t_s
+                self._alarm_event(t_s, "acknowledged", k)
+        return {"acknowledged": keys, "t_s": t_s}
+
+    async def _cmd_shelve(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
+        """Shelve the active warning(s) ``code`` names for ``for_s`` plant s (0 < for_s <= SHELVE_MAX_S).
+
+        Only warnings: an alarm or a trip is refused. While shelved a warning is not active in the
+        metrics (nor the alerts built on them); status still lists it, marked; it comes back when the
+        time ends (recorded), and a shelving ends at once if the warning clears.
+        """
+        keys = self._matching_alarms("shelve", args.get("code"))
+        dur = args.get("for_s")
+        if isinstance(dur, bool) or not isinstance(dur, (int, float)) or not 0 < dur <= SHELVE_MAX_S:
+            raise ValueError(f"shelve needs \"for_s\": plant seconds in (0, {SHELVE_MAX_S:g}], got {_short(dur)}")
+        sev = self.alarm_severities()
+        refused = [f"{k} ({sev[k]})" for k in keys if sev[k] != "warning"]
+        if refused:
+            raise ValueError(f"shelve: only warnings can be shelved, not {', '.join(refused)}")
+        until = t_s + float(dur)
+        for k in keys:
+            self.shelved[k] = until
+            self._alarm_event(t_s, "shelved", k, for_s=float(dur), until_s=until)
+        self._publish_alarms()
+        return {"shelved": keys, "until_t_s": until}
 
     def _require_not_fault(self) -> None:
         if self.mode == "fault":
