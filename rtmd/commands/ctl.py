@@ -1,6 +1,9 @@
 """``rtmd ctl``: talk to the running daemon over its Unix socket.
 
-``status | start RECIPE | release | pause | resume | abort | manual DUTIES | auto | reset``.
+``status | start RECIPE | release | pause | resume | abort | manual DUTIES | auto | reset |
+ack CODE | shelve CODE --for-s N``. CODE is an active alarm's code (``spread_warning``, every source
+of it) or key (``deviation_warning:T5``); ``ack`` records that the operator saw it (not a reset),
+``shelve`` hides a warning from the metrics and alerts for N plant seconds.
 DUTIES is one duty for every heater (``0.3``), 20 comma-separated duties, or
 ``U1=0.3,U5=0.2`` (unnamed heaters 0); duties are fractions 0..1.
 """
@@ -55,8 +58,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--socket", type=Path, default=None, help="operator socket path (overrides --config)")
     p.add_argument("--json", action="store_true", help="print the raw JSON answer")
     p.add_argument("cmd", choices=["status", "start", "release", "pause", "resume", "abort", "manual", "auto",
-                                   "reset"])
-    p.add_argument("arg", nargs="?", help="RECIPE for start, DUTIES for manual")
+                                   "reset", "ack", "shelve"])
+    p.add_argument("arg", nargs="?", help="RECIPE for start, DUTIES for manual, CODE for ack and shelve")
+    p.add_argument("--for-s", type=float, default=None, metavar="N",
+                   help="shelve: how long, plant seconds")
     p.set_defaults(func=run)
 
 
@@ -73,6 +78,8 @@ def run(args: argparse.Namespace) -> int:
     from rtmd.daemon.control_socket import ControlError, send_command
 
     extra: dict = {}
+    if args.for_s is not None and args.cmd != "shelve":
+        raise ValueError("--for-s is only for ctl shelve")
     if args.cmd == "start":
         if not args.arg:
             raise ValueError("ctl start needs a RECIPE (name of a shipped recipe or a TOML file)")
@@ -81,6 +88,14 @@ def run(args: argparse.Namespace) -> int:
         if not args.arg:
             raise ValueError("ctl manual needs DUTIES")
         extra["duties"] = parse_duties(args.arg)
+    elif args.cmd in ("ack", "shelve"):
+        if not args.arg:
+            raise ValueError(f"ctl {args.cmd} needs a CODE (an active alarm's code or key, see ctl status)")
+        extra["code"] = args.arg
+        if args.cmd == "shelve":
+            if args.for_s is None:
+                raise ValueError("ctl shelve needs --for-s N (plant seconds)")
+            extra["for_s"] = args.for_s
     elif args.arg:
         raise ValueError(f"ctl {args.cmd} takes no argument")
     try:
@@ -115,7 +130,13 @@ def _print_status(s: dict) -> None:
     if s.get("saturated_heaters"):
         print(f"saturated {', '.join(s['saturated_heaters'])} at full duty ({s['saturated']:.0%} of the heaters): "
               "the mold may not follow the reference")
-    print("alarms    " + ("\n          ".join(f"{k}: {v}" for k, v in s["alarms"].items()) or "none"))
+    acked, shelved = s.get("acknowledged_alarms") or {}, s.get("shelved_alarms") or {}
+
+    def mark(k: str) -> str:
+        return ((f"  [acknowledged t={acked[k]:.0f} s]" if k in acked else "")
+                + (f"  [shelved until t={shelved[k]:.0f} s]" if k in shelved else ""))
+
+    print("alarms    " + ("\n          ".join(f"{k}: {v}{mark(k)}" for k, v in s["alarms"].items()) or "none"))
     if s.get("masked_sensors") or s.get("excluded_heaters"):
         print(f"masked    {', '.join(s.get('masked_sensors') or []) or 'none'}  (failed thermocouples, not used)")
         print(f"excluded  {', '.join(s.get('excluded_heaters') or []) or 'none'}  (open heaters, Umax = 0)")

@@ -49,3 +49,43 @@ def test_status_while_waiting_for_the_station_names_it_and_its_last_error(
 def test_status_of_a_station_that_answered_says_nothing_of_waiting(capsys: pytest.CaptureFixture[str]) -> None:
     _print_status(_status(station={"address": "sim", "answered": True, "waiting": False}))
     assert "WAITING" not in capsys.readouterr().out
+
+
+def test_status_marks_acknowledged_and_shelved_alarms(capsys: pytest.CaptureFixture[str]) -> None:
+    _print_status(_status(alarms={"spread_warning": "warning: spread", "overtemp:T1": "trip: hot"},
+                          acknowledged_alarms={"overtemp:T1": 812.0},
+                          shelved_alarms={"spread_warning": 1400.0}))
+    out = capsys.readouterr().out
+    assert "overtemp:T1: trip: hot  [acknowledged t=812 s]" in out
+    assert "spread_warning: warning: spread  [shelved until t=1400 s]" in out
+
+
+def _ctl(argv: list[str], monkeypatch: pytest.MonkeyPatch) -> list[tuple]:
+    import argparse
+
+    import rtmd.daemon.control_socket as cs
+    from rtmd.commands import ctl
+
+    sent: list[tuple] = []
+    monkeypatch.setattr(cs, "send_command", lambda path, cmd, **kw: sent.append((cmd, kw)) or {"ok": True})
+    sub = argparse.ArgumentParser().add_subparsers()
+    ctl.register(sub)
+    args = sub.choices["ctl"].parse_args(["--socket", "/nonexistent.sock", *argv])
+    assert ctl.run(args) == 0
+    return sent
+
+
+def test_ack_and_shelve_send_the_code_and_the_time(monkeypatch: pytest.MonkeyPatch) -> None:
+    assert _ctl(["ack", "deviation_warning:T5"], monkeypatch) == [("ack", {"code": "deviation_warning:T5"})]
+    assert _ctl(["shelve", "spread_warning", "--for-s", "600"], monkeypatch) == \
+        [("shelve", {"code": "spread_warning", "for_s": 600.0})]
+
+
+@pytest.mark.parametrize("argv, msg", [
+    (["ack"], "ctl ack needs a CODE"),
+    (["shelve", "spread_warning"], "ctl shelve needs --for-s"),
+    (["status", "--for-s", "5"], "--for-s is only for ctl shelve"),
+])
+def test_ack_and_shelve_argument_errors(argv: list[str], msg: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    with pytest.raises(ValueError, match=msg):
+        _ctl(argv, monkeypatch)
