@@ -76,3 +76,19 @@ def test_a_cooling_ramp_is_held_to_the_same_rate_and_a_zero_span_ramp_passes(mol
                    'kind = "ramp"\ntarget_c = 50.0\nduration_s = 600.0')   # no span: rate 0
     (err,) = recipe_limit_errors(down, lim, start_temp_c=AMBIENT_C)
     assert err.startswith("segments[1] (ramp 1).duration_s: ramps at 5 C/min (100 -> 50 C over 600 s)")
+
+
+def test_holdback_and_bakeout_recipes_go_through_the_limits(mold):
+    """A bake-out has no target or rate to check; a holdback ramp is checked at its nominal rate (a
+    holdback only slows it), so a too-fast ramp is still named, its segment index after the bake-out."""
+    lim = RecipeLimits.of(mold, SafetySettings())
+    ok = _recipe('kind = "bakeout"\nduty = 0.1\nduration_s = 3600', 'kind = "ramp"\ntarget_c = 120\nrate_c_per_min = 2\n'
+                 'holdback_band_c = 2')
+    assert recipe_limit_errors(ok, lim, start_temp_c=AMBIENT_C) == []
+    fast = load_recipe("S1").with_holdback(2.0).with_bakeout(0.1, 600.0)
+    fast = Recipe.from_dict({**fast.model_dump(mode="json"), "segments": [
+        *fast.model_dump(mode="json")["segments"][:1],
+        {"kind": "ramp", "name": "too fast", "target_c": 120.0, "rate_c_per_min": 3.0},
+        *fast.model_dump(mode="json")["segments"][2:]]})
+    errors = recipe_limit_errors(fast, lim, start_temp_c=AMBIENT_C)
+    assert len(errors) == 1 and errors[0].startswith("segments[1] (too fast).rate_c_per_min: ramps at 3 C/min")

@@ -124,7 +124,9 @@ def _print_status(s: dict) -> None:
         print(f"fault: {s['fault_reason']}")
     print(f"recipe {f(s['recipe'])}  segment {f(s['segment'])}  reference {f(s['reference_c'])} C"
           + ("  WAITING FOR OPERATOR (rtmd ctl release)" if s.get("waiting_for_operator") else "")
-          + ("  PAUSED" if s.get("paused") else ""))
+          + ("  PAUSED" if s.get("paused") else "")
+          + ("  HELD BACK (a zone lags the ramp by more than the holdback band)" if s.get("held_back") else "")
+          + (f"  BAKE-OUT at duty {s['bakeout_duty']:.2f}" if s.get("bakeout_duty") is not None else ""))
     print("readings  " + " ".join(f"{k}={f(v)}" for k, v in s["readings_c"].items()))
     print("duties    " + " ".join(f"{k}={v:.2f}" for k, v in s["duties"].items()) + f"  ({s['power_w']:.0f} W)")
     if s.get("saturated_heaters"):

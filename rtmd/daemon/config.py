@@ -26,6 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationIn
 
 from drivers.station import check_host, validate_backend_options
 from rtmd.safety.settings import SafetySettings
+from rtmd.recipe import BAKEOUT_DUTY_MAX
 
 __all__ = [
     "ConfigError",
@@ -178,6 +179,12 @@ class ServiceConfig(_Section):
     ``state_directory``: where relative records, checkpoint and socket paths live (relative to the
     working directory; systemd: ``StateDirectory=``).
     ``autostart_recipe``: start this recipe at once when no run is resumed (benches).
+    ``holdback_band_c``: ramp holdback band, C, given to every recipe the daemon starts that sets no
+    band of its own (:mod:`rtmd.recipe`, guaranteed ramp); empty: recipes as written.
+    ``bakeout_after_idle_h``: a recipe started more than this long (h) after the records' last run
+    ended, or on records with no run, is preceded by a bake-out (every heater at ``bakeout_duty``,
+    0..1, for ``bakeout_duration_s`` plant s); empty: never. A recipe with a ``bakeout`` of its own
+    gets none added.
     ``allow_root``: let ``rtmd run`` start as root (refused by default; ``--allow-root`` does the same).
     ``station_wait_initial_wall_s``, ``station_wait_max_wall_s``: while the station does not answer at
     start, the daemon tries again after the first interval, doubling it up to the cap (wall s); heaters
@@ -193,6 +200,10 @@ class ServiceConfig(_Section):
     resume_within_wall_s: float = Field(default=600.0, ge=0)
     misfire_grace_wall_s: float | None = Field(default=None, gt=0)
     autostart_recipe: str | None = None
+    holdback_band_c: float | None = Field(default=None, gt=0, le=50.0)
+    bakeout_after_idle_h: float | None = Field(default=None, gt=0)
+    bakeout_duty: float = Field(default=0.1, gt=0, le=BAKEOUT_DUTY_MAX)
+    bakeout_duration_s: float = Field(default=3600.0, gt=0)
     allow_root: bool = False
     station_wait_initial_wall_s: float = Field(default=1.0, gt=0, le=3600)
     station_wait_max_wall_s: float = Field(default=30.0, gt=0, le=3600)

@@ -361,6 +361,15 @@ class RunRecorder:
             self._db.execute("UPDATE runs SET status = ?, ended_wall = NULL WHERE id = ?", (RUN_RUNNING, run_id))
         self.run_id = run_id
 
+    def last_run_end_wall(self) -> float | None:
+        """Wall time (Unix s) the latest run of these records ended, or None if none ended (or none ran).
+
+        A run still open (killed daemon) counts from its last cycle's wall time.
+        """
+        row = self._db.execute("SELECT MAX(COALESCE(r.ended_wall, (SELECT MAX(c.wall) FROM cycles c "
+                               "WHERE c.run_id = r.id))) FROM runs r").fetchone()
+        return None if row is None or row[0] is None else float(row[0])
+
     def _require_run(self) -> int:
         if self.run_id is None:
             raise RuntimeError("no run open: call start_run or resume_run first")

@@ -170,6 +170,8 @@ STATION_WAIT_POLL_WALL_S = 1.0
 #: wall s, re-sent every :data:`STATION_WAIT_POLL_WALL_S` at most: a daemon that waits is not killed by
 #: ``TimeoutStartSec=``, one that hangs while waiting is, this long after its last extension.
 STATION_WAIT_EXTEND_WALL_S = 30.0
+#: Seconds per hour (``bakeout_after_idle_h``).
+SECONDS_PER_HOUR = 3600.0
 #: Longest time ``shelve`` may hide a warning for, plant s (a shift: a shelved warning must come back).
 SHELVE_MAX_S = 8 * 3600.0
 #: Every code exported as ``rtmd_interlock_active{code}``.
@@ -1197,6 +1199,8 @@ class ControlLoop:
             st = self.runner.state
             ref = self.runner.reference_at(t_s) if t_s >= st.t_s else st.reference_c
             in_ramp = st.segment_kind == "ramp"
+            if st.segment_kind == "bakeout":  # fixed low duty, no tracking: no deviation to judge
+                ref = None
         return SupervisionInput(t_s=t_s, snapshot=snap, duties=self.u_prev.copy(), enabled=self._enabled,
                                 estimates_c=est, reference_c=ref, in_ramp=in_ramp)
 
@@ -1335,6 +1339,9 @@ class ControlLoop:
         if self.mode == "auto" and state is not None:
             if state.finished and state.heaters_off:
                 u = np.zeros(N_HEATERS)
+            elif state.bakeout_duty is not None:
+                # bake-out: the controller bypassed, as a manual duty; excluded (open) heaters stay off
+                u = np.where(self.umax > 0, state.bakeout_duty, 0.0)
             else:
                 ref = self.runner.reference_trajectory(t_s, self.horizon, self.Ts_s)  # type: ignore[union-attr]
                 result = await asyncio.to_thread(self.controller.step, ControlInputs(
@@ -1523,6 +1530,7 @@ class ControlLoop:
             "segment": None if st is None else st.segment_name,
             "segment_index": None if st is None else st.segment_index,
             "waiting_for_operator": bool(st and st.waiting_for_operator), "paused": bool(st and st.paused),
+            "held_back": bool(st and st.held_back), "bakeout_duty": None if st is None else st.bakeout_duty,
             "reference_c": None if st is None else st.reference_c,
             "readings_c": dict(zip(self.sensor_ids, [] if snap is None else snap.temperatures_c.tolist())),
             "estimates_c": None if self.last_estimate is None else
@@ -1612,6 +1620,7 @@ class ControlLoop:
         if not valid.any():
             raise RuntimeError("no valid control thermocouple: cannot start a recipe")
         start_c = float(np.mean(snap.temperatures_c[self.control_idx][valid]))
+        recipe = self._as_configured(recipe)
         check_recipe_limits(recipe, RecipeLimits.of(self.mold, self.safety_settings), start_temp_c=start_c)
         runner = RecipeRunner(recipe)
         st = runner.start(t_s, start_c)
@@ -1630,6 +1639,25 @@ class ControlLoop:
         self.mode = "auto"
         log.info("run_started", run_id=run_id, recipe=recipe.name, start_temp_c=start_c, t_s=t_s)
         return {"run_id": run_id, "recipe": recipe.name, "start_temp_c": start_c}
+
+    def idle_s(self) -> float | None:
+        """Wall seconds since the records' last run ended, or None when no run ever ended."""
+        end = self.recorder.last_run_end_wall()
+        return None if end is None else max(0.0, self.wall() - end)
+
+    def _as_configured(self, recipe: Recipe) -> Recipe:
+        """``recipe`` with ``[service]``'s holdback band (if it sets none) and, after a long idle
+        (``bakeout_after_idle_h``; records with no ended run count as one), a bake-out before it."""
+        sv = self.cfg.service
+        if sv.holdback_band_c is not None and recipe.holdback_band_c is None:
+            recipe = recipe.with_holdback(sv.holdback_band_c)
+        if sv.bakeout_after_idle_h is not None and not any(s.kind == "bakeout" for s in recipe.segments):
+            idle = self.idle_s()
+            if idle is None or idle >= sv.bakeout_after_idle_h * SECONDS_PER_HOUR:
+                log.info("bakeout_added", recipe=recipe.name, idle_h=None if idle is None else idle / SECONDS_PER_HOUR,
+                         duty=sv.bakeout_duty, duration_s=sv.bakeout_duration_s)
+                recipe = recipe.with_bakeout(sv.bakeout_duty, sv.bakeout_duration_s)
+        return recipe
 
     async def _cmd_release(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
         if self.runner is None:
