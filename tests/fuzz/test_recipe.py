@@ -20,9 +20,9 @@ from tests.fuzz.mutation import mutated_document, scalars, toml_values
 
 SHIPPED = {name: tomllib.loads(resources.files("rtmd.data").joinpath(f"recipes/{name}.toml").read_text())
            for name in ("S1", "S2")}
-KINDS = ("ramp", "hold", "wait_for_operator", "end", "cool")
+KINDS = ("ramp", "hold", "bakeout", "wait_for_operator", "end", "cool")
 SEGMENT_KEYS = ("kind", "name", "target_c", "rate_c_per_min", "duration_s", "until_s", "soak_band_c", "action",
-                "prompt")
+                "prompt", "holdback_band_c", "duty")
 #: Plant seconds a runner of an accepted recipe is advanced (one step), its start and the horizon read.
 STEP_S = 200.0
 START_C = 23.0
