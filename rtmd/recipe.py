@@ -698,8 +698,10 @@ class RecipeRunner:
         assert dur is not None
         r = None if readings_c is None else np.asarray(readings_c, dtype=float)
         r = None if r is None else r[np.isfinite(r)]
-        if r is None or r.size == 0 or dur <= 0 or seg.target_c == start:
-            return cur.progress_s if dur > 0 else math.inf
+        if dur <= 0 or seg.target_c == start:
+            return math.inf  # nothing to follow: a flat ramp (given by its duration) is a hold
+        if r is None or r.size == 0:
+            return cur.progress_s
         span = seg.target_c - start
         allowed_c = float(r.min()) + band if span > 0 else float(r.max()) - band
         return (allowed_c - start) / span * dur

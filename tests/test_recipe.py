@@ -441,3 +441,12 @@ def test_new_segment_fields_errors_name_the_field(body: str, where: str) -> None
 def test_recipe_level_holdback_error_names_the_field() -> None:
     with pytest.raises(RecipeError, match=r"holdback_band_c"):
         Recipe.from_toml('name = "x"\nholdback_band_c = 0\n[[segments]]\nkind = "end"\n')
+
+
+def test_holdback_on_a_flat_ramp_by_duration_is_a_hold() -> None:
+    """A ramp to the temperature it starts from over 300 s has nothing to follow: it lasts 300 s."""
+    r = Recipe.from_toml('name = "flat"\nholdback_band_c = 1.0\n[[segments]]\nkind = "ramp"\ntarget_c = 20.0\n'
+                         'duration_s = 300.0\n[[segments]]\nkind = "end"\n')
+    run = RecipeRunner(r)
+    run.start(0.0, 20.0)
+    assert run.advance(300.0, np.array([5.0])).finished
