@@ -1,6 +1,6 @@
 """``rtmd ctl``: talk to the running daemon over its Unix socket.
 
-``status | start RECIPE | release | pause | resume | abort | manual DUTIES | auto | reset |
+``status | start RECIPE | release | pause | resume | abort | manual DUTIES | auto | reset | ambient C |
 ack CODE | shelve CODE --for-s N``. CODE is an active alarm's code (``spread_warning``, every source
 of it) or key (``deviation_warning:T5``); ``ack`` records that the operator saw it (not a reset),
 ``shelve`` hides a warning from the metrics and alerts for N plant seconds.
@@ -58,8 +58,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--socket", type=Path, default=None, help="operator socket path (overrides --config)")
     p.add_argument("--json", action="store_true", help="print the raw JSON answer")
     p.add_argument("cmd", choices=["status", "start", "release", "pause", "resume", "abort", "manual", "auto",
-                                   "reset", "ack", "shelve"])
-    p.add_argument("arg", nargs="?", help="RECIPE for start, DUTIES for manual, CODE for ack and shelve")
+                                   "reset", "ambient", "ack", "shelve"])
+    p.add_argument("arg", nargs="?", help="RECIPE for start, DUTIES for manual, C for ambient, CODE for ack and shelve")
     p.add_argument("--for-s", type=float, default=None, metavar="N",
                    help="shelve: how long, plant seconds")
     p.set_defaults(func=run)
@@ -96,6 +96,11 @@ def run(args: argparse.Namespace) -> int:
             if args.for_s is None:
                 raise ValueError("ctl shelve needs --for-s N (plant seconds)")
             extra["for_s"] = args.for_s
+    elif args.cmd == "ambient":
+        try:
+            extra["ambient_c"] = float(args.arg)
+        except (TypeError, ValueError):
+            raise ValueError(f"ctl ambient needs a temperature in C, got {args.arg!r}") from None
     elif args.arg:
         raise ValueError(f"ctl {args.cmd} takes no argument")
     try:
@@ -132,6 +137,16 @@ def _print_status(s: dict) -> None:
     if s.get("saturated_heaters"):
         print(f"saturated {', '.join(s['saturated_heaters'])} at full duty ({s['saturated']:.0%} of the heaters): "
               "the mold may not follow the reference")
+    if "ambient_c" in s:
+        print(f"ambient   {f(s['ambient_c'])} C ({s.get('ambient_source')})"
+              + (f"  WARNING: {s['ambient_note']}" if s.get("ambient_note") else ""))
+    if s.get("sensor_bias_c"):
+        print("offsets   " + " ".join(f"{k}={v:+.2f}" for k, v in s["sensor_bias_c"].items())
+              + "  C (estimated calibration offsets, reading - true)")
+    h = s.get("model_health") or {}
+    if h:
+        print(f"model     NIS {f(h.get('nis'))} ({h.get('nis_dof')} readings), window NIS "
+              f"{f(h.get('nis_ratio'))}x, whiteness {f(h.get('whiteness_ratio'))}x of the thresholds")
     acked, shelved = s.get("acknowledged_alarms") or {}, s.get("shelved_alarms") or {}
 
     def mark(k: str) -> str:

@@ -36,7 +36,7 @@ __all__ = ["ControlServer", "send_command", "COMMANDS", "ControlError", "MAX_REQ
            "REFUSAL_ERRORS", "check_socket_mode", "check_socket_directory"]
 
 #: The commands the daemon understands.
-COMMANDS = ("status", "start", "release", "pause", "resume", "abort", "manual", "auto", "reset")
+COMMANDS = ("status", "start", "release", "pause", "resume", "abort", "manual", "auto", "reset", "ambient")
 #: Longest request line accepted by default, bytes (``operator.max_request_bytes``).
 MAX_REQUEST_BYTES = 64 * 1024
 #: Operator connections open at once by default (``operator.max_connections``).

@@ -59,6 +59,7 @@ class AlarmCode(str, enum.Enum):
     STATION_STALE = "station_stale"
     WATCHDOG_REARM_FAILED = "watchdog_rearm_failed"
     WATCHDOG_NOT_ARMED = "watchdog_not_armed"
+    MODEL_MISMATCH = "model_mismatch"
 
     def __str__(self) -> str:
         return self.value
@@ -98,6 +99,9 @@ ALARM_SPECS: dict[AlarmCode, AlarmSpec] = {
     AlarmCode.STATION_STALE: AlarmSpec(Severity.TRIP, True),
     AlarmCode.WATCHDOG_REARM_FAILED: AlarmSpec(Severity.ALARM, False),
     AlarmCode.WATCHDOG_NOT_ARMED: AlarmSpec(Severity.TRIP, True),
+    # the observer's innovations say the ROM no longer explains the mold (rtmd.estimation.health):
+    # advice to re-commission, never a trip; clears when the innovations are consistent again
+    AlarmCode.MODEL_MISMATCH: AlarmSpec(Severity.WARNING, False),
 }
 assert set(ALARM_SPECS) == set(AlarmCode), "every AlarmCode needs an AlarmSpec"
 assert all(s.latching for s in ALARM_SPECS.values() if s.severity is Severity.TRIP), "trips must latch"
