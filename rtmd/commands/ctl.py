@@ -1,9 +1,12 @@
 """``rtmd ctl``: talk to the running daemon over its Unix socket.
 
-``status | start RECIPE | release | pause | resume | abort | manual DUTIES | auto | reset | ambient C``: a
-readable answer on stdout (``--json``: the daemon's JSON answer, for scripts). The daemon is found
-by :func:`rtmd.daemon.locate.find_daemon` (``--socket``, ``--config``, ``--mold NAME``,
-``$RTMD_CONFIG``, ``/etc/rtmd/rtmd.toml``).
+``status | start RECIPE | release | pause | resume | abort | manual DUTIES | auto | reset | ambient C |
+ack CODE | shelve CODE --for-s N``: a readable answer on stdout (``--json``: the daemon's JSON answer,
+for scripts). CODE is an active alarm's code (``spread_warning``, every source of it) or key
+(``deviation_warning:T5``); ``ack`` records that the operator saw it (not a reset), ``shelve`` hides a
+warning from the metrics and alerts for N plant seconds. The daemon is found by
+:func:`rtmd.daemon.locate.find_daemon` (``--socket``, ``--config``, ``--mold NAME``, ``$RTMD_CONFIG``,
+``/etc/rtmd/rtmd.toml``).
 DUTIES is one duty for every heater (``0.3``), 20 comma-separated duties, or
 ``U1=0.3,U5=0.2`` (unnamed heaters 0); duties are fractions 0..1.
 """
@@ -73,7 +76,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_daemon_arguments(p, path_flag="--socket", path_help="the operator socket itself (overrides the config)")
     p.add_argument("--json", action="store_true", help="print the daemon's JSON answer (for scripts)")
     p.add_argument("cmd", choices=list(COMMANDS))
-    p.add_argument("arg", nargs="?", help="RECIPE for start, DUTIES for manual, C for ambient")
+    p.add_argument("arg", nargs="?", help="RECIPE for start, DUTIES for manual, C for ambient, CODE for ack and shelve")
+    p.add_argument("--for-s", type=float, default=None, metavar="N", help="shelve: how long, plant seconds")
     p.set_defaults(func=run)
 
 
@@ -98,6 +102,8 @@ def run(args: argparse.Namespace) -> int:
     from rtmd.daemon.control_socket import ControlError, DaemonUnreachable, send_command
 
     extra: dict = {}
+    if args.for_s is not None and args.cmd != "shelve":
+        raise ValueError("--for-s is only for ctl shelve")
     if args.cmd == "start":
         if not args.arg:
             raise ValueError("ctl start needs a RECIPE (name of a shipped recipe or a TOML file)")
@@ -106,6 +112,14 @@ def run(args: argparse.Namespace) -> int:
         if not args.arg:
             raise ValueError("ctl manual needs DUTIES")
         extra["duties"] = parse_duties(args.arg)
+    elif args.cmd in ("ack", "shelve"):
+        if not args.arg:
+            raise ValueError(f"ctl {args.cmd} needs a CODE (an active alarm's code or key, see ctl status)")
+        extra["code"] = args.arg
+        if args.cmd == "shelve":
+            if args.for_s is None:
+                raise ValueError("ctl shelve needs --for-s N (plant seconds)")
+            extra["for_s"] = args.for_s
     elif args.cmd == "ambient":
         try:
             extra["ambient_c"] = float(args.arg)
@@ -183,7 +197,9 @@ def _print_status(s: dict) -> None:
         print(f"fault: {s['fault_reason']}")
     print(f"recipe {f(s['recipe'])}  segment {f(s['segment'])}  reference {f(s['reference_c'])} C"
           + ("  WAITING FOR OPERATOR (rtmd ctl release)" if s.get("waiting_for_operator") else "")
-          + ("  PAUSED" if s.get("paused") else ""))
+          + ("  PAUSED" if s.get("paused") else "")
+          + ("  HELD BACK (a zone lags the ramp by more than the holdback band)" if s.get("held_back") else "")
+          + (f"  BAKE-OUT at duty {s['bakeout_duty']:.2f}" if s.get("bakeout_duty") is not None else ""))
     print("readings  " + " ".join(f"{k}={f(v)}" for k, v in s["readings_c"].items()))
     print("duties    " + " ".join(f"{k}={v:.2f}" for k, v in s["duties"].items()) + f"  ({s['power_w']:.0f} W)")
     if s.get("saturated_heaters"):
@@ -199,7 +215,13 @@ def _print_status(s: dict) -> None:
     if h:
         print(f"model     NIS {f(h.get('nis'))} ({h.get('nis_dof')} readings), window NIS "
               f"{f(h.get('nis_ratio'))}x, whiteness {f(h.get('whiteness_ratio'))}x of the thresholds")
-    print("alarms    " + ("\n          ".join(f"{k}: {v}" for k, v in s["alarms"].items()) or "none"))
+    acked, shelved = s.get("acknowledged_alarms") or {}, s.get("shelved_alarms") or {}
+
+    def mark(k: str) -> str:
+        return ((f"  [acknowledged t={acked[k]:.0f} s]" if k in acked else "")
+                + (f"  [shelved until t={shelved[k]:.0f} s]" if k in shelved else ""))
+
+    print("alarms    " + ("\n          ".join(f"{k}: {v}{mark(k)}" for k, v in s["alarms"].items()) or "none"))
     if s.get("masked_sensors") or s.get("excluded_heaters"):
         print(f"masked    {', '.join(s.get('masked_sensors') or []) or 'none'}  (failed thermocouples, not used)")
         print(f"excluded  {', '.join(s.get('excluded_heaters') or []) or 'none'}  (open heaters, Umax = 0)")

@@ -49,7 +49,7 @@ __all__ = ["ControlServer", "send_command", "COMMANDS", "ControlError", "MAX_REQ
            "current_caller", "peer_credentials"]
 
 #: The commands the daemon understands.
-COMMANDS = ("status", "start", "release", "pause", "resume", "abort", "manual", "auto", "reset", "ambient")
+COMMANDS = ("status", "start", "release", "pause", "resume", "abort", "manual", "auto", "reset", "ambient", "ack", "shelve")
 #: Longest request line accepted by default, bytes (``operator.max_request_bytes``).
 MAX_REQUEST_BYTES = 64 * 1024
 #: Operator connections open at once by default (``operator.max_connections``).

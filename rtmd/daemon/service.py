@@ -180,6 +180,10 @@ ALARM_SEVERITIES: dict[str, str] = {**{c.value: str(ALARM_SPECS[c].severity) for
                                     **{c: str(Severity.TRIP) for c in DAEMON_ALARM_CODES}}
 #: Every code exported in ``rtmd_alarm_active{code,severity}`` (the trips also in ``rtmd_trip_active{code}``).
 INTERLOCK_CODES = tuple(ALARM_SEVERITIES)
+#: Seconds per hour (``bakeout_after_idle_h``).
+SECONDS_PER_HOUR = 3600.0
+#: Longest time ``shelve`` may hide a warning for, plant s (a shift: a shelved warning must come back).
+SHELVE_MAX_S = 8 * 3600.0
 #: Every kind exported as ``rtmd_bus_errors_total{kind}`` (the station error classes' names).
 BUS_ERROR_KINDS = tuple(c.__name__ for c in (StationError, StationConnectionError, StationTimeout,
                                              StationProtocolError, StationExceptionReply, StaleDataError,
@@ -478,6 +482,10 @@ class ControlLoop:
         self.mode = "idle"
         self.fault_reason: str | None = None
         self.alarms: dict[str, str] = {}
+        #: acknowledged active alarms: key -> plant time of the ``ack``, s (dropped when the alarm clears)
+        self.acknowledged: dict[str, float] = {}
+        #: shelved warnings: key -> plant time the shelving ends, s (not active in metrics meanwhile)
+        self.shelved: dict[str, float] = {}
         self.runner: RecipeRunner | None = None
         self.recipe: Recipe | None = None
         self.cycle_no = 0
@@ -1078,10 +1086,43 @@ class ControlLoop:
         self._publish_alarms()
 
     def _publish_alarms(self) -> None:
-        """Alarm and trip gauges and the active-alarm count, from both alarm sources."""
-        sup = self.supervisor.alarms + self.model_alarms.active
+        """Alarm and trip gauges and the active-alarm count, from both alarm sources.
+
+        A shelved warning (``shelve``) is not active here while its shelving lasts.
+        """
+        sup = [a for a in self.supervisor.alarms + self.model_alarms.active if alarm_key(a) not in self.shelved]
         self.metrics.set_alarms({a.code.value for a in sup} | set(self.alarms))
         self.metrics.alarms.set(len(sup) + len(self.alarms))
+
+    def alarm_severities(self) -> dict[str, str]:
+        """Severity of every active alarm: key -> ``warning``, ``alarm`` or ``trip`` (the daemon's own
+        alarms all latch heaters off: ``trip``)."""
+        out = {k: "trip" for k in self.alarms}
+        out.update({alarm_key(a): a.severity.name.lower() for a in self.supervisor.alarms + self.model_alarms.active})
+        return out
+
+    def _alarm_event(self, t_s: float, kind: str, key: str, **detail: Any) -> None:
+        """Log an operator's alarm action and record it in the run's events (when a run is open)."""
+        log.info(f"alarm_{kind}", key=key, code=key.split(":")[0], t_s=t_s, wall=self.wall(), **detail)
+        if self.recorder.run_id is not None:
+            self.recorder.add_event(t_s, "alarm", {"kind": kind, "code": key, **detail})
+
+    def _expire_shelves(self, t_s: float) -> None:
+        """Unshelve the warnings whose time ended (recorded); forget acks and shelves of cleared alarms."""
+        active = set(self.alarm_severities())
+        changed = False
+        for key, until in list(self.shelved.items()):
+            if key not in active:
+                del self.shelved[key]
+                changed = True
+            elif t_s >= until:
+                del self.shelved[key]
+                changed = True
+                self._alarm_event(t_s, "unshelved", key, shelved_until_s=until)
+        for key in [k for k in self.acknowledged if k not in active]:
+            del self.acknowledged[key]
+        if changed:
+            self._publish_alarms()
 
     def _masks_from_alarms(self) -> None:
         """Failed channels and excluded heaters from the supervisor's active alarms (after a reset or restore)."""
@@ -1131,6 +1172,7 @@ class ControlLoop:
                                  or t_s - self._last_read_ok_t >= self.cfg.station.bus_loss_timeout_s)
         if snap is not None or lost or stale is not None:
             await self._supervise(t_s, snap, stale=stale)
+        self._expire_shelves(t_s)
         if snap is not None:
             self.metrics.set_readings(snap.temperatures_c, ~self._usable(snap))
             self._sample(t_s, snap)
@@ -1251,6 +1293,8 @@ class ControlLoop:
             st = self.runner.state
             ref = self.runner.reference_at(t_s) if t_s >= st.t_s else st.reference_c
             in_ramp = st.segment_kind == "ramp"
+            if st.segment_kind == "bakeout":  # fixed low duty, no tracking: no deviation to judge
+                ref = None
         return SupervisionInput(t_s=t_s, snapshot=snap, duties=self.u_prev.copy(), enabled=self._enabled,
                                 estimates_c=est, reference_c=ref, in_ramp=in_ramp)
 
@@ -1381,7 +1425,9 @@ class ControlLoop:
         result = None
         events: list[Any] = []
         if self.runner is not None and self.mode in ("auto", "manual"):
-            state = self.runner.advance(t_s, np.where(valid, readings, np.nan)[self.control_idx])
+            healthy = np.where(valid, readings, np.nan)
+            # soak: the control sensors; holdback: every healthy thermocouple (all zones arrive together)
+            state = self.runner.advance(t_s, healthy[self.control_idx], holdback_readings_c=healthy)
             events = list(state.events)
             self.last_reference_c = state.reference_c
         u = np.zeros(N_HEATERS)
@@ -1389,6 +1435,9 @@ class ControlLoop:
         if self.mode == "auto" and state is not None:
             if state.finished and state.heaters_off:
                 u = np.zeros(N_HEATERS)
+            elif state.bakeout_duty is not None:
+                # bake-out: the controller bypassed, as a manual duty; excluded (open) heaters stay off
+                u = np.where(self.umax > 0, state.bakeout_duty, 0.0)
             else:
                 ref = self.runner.reference_trajectory(t_s, self.horizon, self.Ts_s)  # type: ignore[union-attr]
                 result = await asyncio.to_thread(self.controller.step, ControlInputs(
@@ -1580,6 +1629,7 @@ class ControlLoop:
             "segment": None if st is None else st.segment_name,
             "segment_index": None if st is None else st.segment_index,
             "waiting_for_operator": bool(st and st.waiting_for_operator), "paused": bool(st and st.paused),
+            "held_back": bool(st and st.held_back), "bakeout_duty": None if st is None else st.bakeout_duty,
             "reference_c": None if st is None else st.reference_c,
             "readings_c": dict(zip(self.sensor_ids, [] if snap is None else snap.temperatures_c.tolist())),
             "estimates_c": None if self.last_estimate is None else
@@ -1589,6 +1639,8 @@ class ControlLoop:
             "saturated": saturated_fraction(self.u_prev),
             "saturated_heaters": [h for h, d in zip(self.mold.heater_ids, self.u_prev) if d >= SATURATED_DUTY],
             "alarms": self.alarm_messages(), "run_id": self.recorder.run_id, "cycle": self.cycle_no,
+            "alarm_severities": self.alarm_severities(),
+            "acknowledged_alarms": dict(self.acknowledged), "shelved_alarms": dict(self.shelved),
             "masked_sensors": [self.sensor_ids[i] for i in np.flatnonzero(self.failed)],
             "excluded_heaters": [self.mold.heater_ids[j] for j in np.flatnonzero(self.umax == 0)],
             "safety_alarms": [a.to_dict() for a in self.supervisor.alarms],
@@ -1615,6 +1667,47 @@ class ControlLoop:
             "observer_channels": used,
             "model_health": None if self.health.last is None else self.health.last.as_dict(),
         }
+
+    def _matching_alarms(self, cmd: str, code: Any) -> list[str]:
+        """The active alarm keys ``code`` names: a key (``heater_open:U7``) or a code (all its sources)."""
+        if not isinstance(code, str) or not code:
+            raise ValueError(f"{cmd} needs \"code\": an active alarm's code or key, got {_short(code)}")
+        active = sorted(self.alarm_severities())
+        keys = [k for k in active if k == code or k.split(":")[0] == code]
+        if not keys:
+            raise ValueError(f"{cmd}: no active alarm {code!r} (active: {', '.join(active) or 'none'})")
+        return keys
+
+    async def _cmd_ack(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
+        """Acknowledge the active alarm(s) ``code`` names: recorded, shown in status; not a reset."""
+        keys = self._matching_alarms("ack", args.get("code"))
+        for k in keys:
+            if k not in self.acknowledged:
+                self.acknowledged[k] = t_s
+                self._alarm_event(t_s, "acknowledged", k)
+        return {"acknowledged": keys, "t_s": t_s}
+
+    async def _cmd_shelve(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
+        """Shelve the active warning(s) ``code`` names for ``for_s`` plant s (0 < for_s <= SHELVE_MAX_S).
+
+        Only warnings: an alarm or a trip is refused. While shelved a warning is not active in the
+        metrics (nor the alerts built on them); status still lists it, marked; it comes back when the
+        time ends (recorded), and a shelving ends at once if the warning clears.
+        """
+        keys = self._matching_alarms("shelve", args.get("code"))
+        dur = args.get("for_s")
+        if isinstance(dur, bool) or not isinstance(dur, (int, float)) or not 0 < dur <= SHELVE_MAX_S:
+            raise ValueError(f"shelve needs \"for_s\": plant seconds in (0, {SHELVE_MAX_S:g}], got {_short(dur)}")
+        sev = self.alarm_severities()
+        refused = [f"{k} ({sev[k]})" for k in keys if sev[k] != "warning"]
+        if refused:
+            raise ValueError(f"shelve: only warnings can be shelved, not {', '.join(refused)}")
+        until = t_s + float(dur)
+        for k in keys:
+            self.shelved[k] = until
+            self._alarm_event(t_s, "shelved", k, for_s=float(dur), until_s=until)
+        self._publish_alarms()
+        return {"shelved": keys, "until_t_s": until}
 
     def _require_not_fault(self) -> None:
         if self.mode == "fault":
@@ -1643,6 +1736,7 @@ class ControlLoop:
         if not valid.any():
             raise RuntimeError("no valid control thermocouple: cannot start a recipe")
         start_c = float(np.mean(snap.temperatures_c[self.control_idx][valid]))
+        recipe = self._as_configured(recipe)
         check_recipe_limits(recipe, RecipeLimits.of(self.mold, self.safety_settings), start_temp_c=start_c)
         runner = RecipeRunner(recipe)
         st = runner.start(t_s, start_c)
@@ -1666,6 +1760,25 @@ class ControlLoop:
         self.mode = "auto"
         log.info("run_started", run_id=run_id, recipe=recipe.name, start_temp_c=start_c, t_s=t_s)
         return {"run_id": run_id, "recipe": recipe.name, "start_temp_c": start_c}
+
+    def idle_s(self) -> float | None:
+        """Wall seconds since the records' last run ended, or None when no run ever ended."""
+        end = self.recorder.last_run_end_wall()
+        return None if end is None else max(0.0, self.wall() - end)
+
+    def _as_configured(self, recipe: Recipe) -> Recipe:
+        """``recipe`` with ``[service]``'s holdback band (if it sets none) and, after a long idle
+        (``bakeout_after_idle_h``; records with no ended run count as one), a bake-out before it."""
+        sv = self.cfg.service
+        if sv.holdback_band_c is not None and recipe.holdback_band_c is None:
+            recipe = recipe.with_holdback(sv.holdback_band_c)
+        if sv.bakeout_after_idle_h is not None and not any(s.kind == "bakeout" for s in recipe.segments):
+            idle = self.idle_s()
+            if idle is None or idle >= sv.bakeout_after_idle_h * SECONDS_PER_HOUR:
+                log.info("bakeout_added", recipe=recipe.name, idle_h=None if idle is None else idle / SECONDS_PER_HOUR,
+                         duty=sv.bakeout_duty, duration_s=sv.bakeout_duration_s)
+                recipe = recipe.with_bakeout(sv.bakeout_duty, sv.bakeout_duration_s)
+        return recipe
 
     async def _cmd_ambient(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
         """Operator's ambient, C: the observer's operating point moves to it (temperatures kept)."""
