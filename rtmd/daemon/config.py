@@ -41,6 +41,7 @@ __all__ = [
     "OperatorConfig",
     "RecipesConfig",
     "LoggingConfig",
+    "OpcuaConfig",
     "DaemonConfig",
     "load_config",
     "parse_config",
@@ -280,6 +281,57 @@ class LoggingConfig(_Section):
     level: Literal["debug", "info", "warning", "error"] = "info"
 
 
+class OpcuaConfig(_Section):
+    """OPC UA server (``rtmd[opcua]`` extra; ``docs/opcua.md``): off by default, loopback when enabled.
+
+    ``endpoint``: ``opc.tcp://HOST:PORT`` to listen on. ``certificate``, ``private_key``: the
+    server's PEM certificate and key (``rtmd opcua make-cert DIR``); security policy Basic256Sha256,
+    SignAndEncrypt only. ``users_file``: ``NAME:ROLE:scrypt-hash`` lines (``rtmd opcua add-user``);
+    roles ``operator``/``engineer`` may call methods, ``viewer`` reads. ``anonymous_read``: also let
+    clients without a user browse, read and subscribe (never call). ``update_period_wall_s``: how
+    often the variables are refreshed from the loop's status, wall s. Relative paths are relative
+    to the configuration file's folder.
+    """
+
+    enabled: bool = False
+    endpoint: str = Field(default="opc.tcp://127.0.0.1:4840",
+                          pattern=r"^opc\.tcp://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):[0-9]{1,5}/?$")
+    application_uri: str = Field(default="urn:rtmd:opcua-server", min_length=1)
+    certificate: Path | None = None
+    private_key: Path | None = None
+    users_file: Path | None = None
+    anonymous_read: bool = False
+    update_period_wall_s: float = Field(default=1.0, ge=0.05, le=60)
+
+    @field_validator("endpoint")
+    @classmethod
+    def _port(cls, v: str) -> str:
+        port = int(v.rstrip("/").rsplit(":", 1)[1])
+        if not 0 < port <= MAX_PORT:
+            raise ValueError(f"port {port} is not 1..{MAX_PORT}")
+        return v
+
+    def check_complete(self) -> None:
+        """When enabled: asyncua importable, certificate and key given, some way to log in.
+
+        Raises ValueError naming the key (``opcua.certificate: ...``) and, for a missing asyncua, the extra.
+        """
+        if not self.enabled:
+            return
+        import importlib.util
+
+        if importlib.util.find_spec("asyncua") is None:
+            raise ValueError("opcua.enabled: the OPC UA server needs asyncua, which is not installed; "
+                             "install the extra: pip install 'rtmd[opcua]' (or set opcua.enabled = false)")
+        missing = [k for k in ("certificate", "private_key") if getattr(self, k) is None]
+        if missing:
+            raise ValueError(f"opcua.{missing[0]}: required when opcua.enabled (security policy Basic256Sha256 "
+                             "needs a certificate and its key; make them with: rtmd opcua make-cert DIR)")
+        if self.users_file is None and not self.anonymous_read:
+            raise ValueError("opcua.users_file: required when opcua.enabled and opcua.anonymous_read is false "
+                             "(no client could log in); make one with: rtmd opcua add-user FILE NAME --role operator")
+
+
 class DaemonConfig(_Section):
     """The whole configuration file."""
 
@@ -295,6 +347,7 @@ class DaemonConfig(_Section):
     operator: OperatorConfig = OperatorConfig()
     recipes: RecipesConfig = RecipesConfig()
     logging: LoggingConfig = LoggingConfig()
+    opcua: OpcuaConfig = OpcuaConfig()
 
     @model_validator(mode="after")
     def _cross_checks(self) -> "DaemonConfig":
@@ -309,6 +362,7 @@ class DaemonConfig(_Section):
         if self.service.supervision_period_s > self.model.Ts_s:
             raise ValueError("service.supervision_period_s must not exceed model.Ts_s")
         safety_settings_for(self.safety, self.service.supervision_period_s)
+        self.opcua.check_complete()
         if self.station.backend == "can" and "liveness_s" not in self.station.options:
             # the CAN heartbeat must stop with the daemon's kicks (issue: a hung cycle kept the heaters on)
             options = {**self.station.options,
@@ -327,6 +381,8 @@ class DaemonConfig(_Section):
             "mold": self.mold.model_copy(update={"path": fix(self.mold.path, base)}),
             "model": self.model.model_copy(update={"rom_path": fix(self.model.rom_path, base)}),
             "recipes": self.recipes.model_copy(update={"directory": fix(self.recipes.directory, base)}),
+            "opcua": self.opcua.model_copy(update={k: fix(getattr(self.opcua, k), base)
+                                                   for k in ("certificate", "private_key", "users_file")}),
             "records": self.records.model_copy(update={"path": fix(self.records.path, state)}),
             "checkpoint": self.checkpoint.model_copy(update={"path": fix(self.checkpoint.path, state)}),
             "operator": self.operator.model_copy(update={"socket_path": fix(self.operator.socket_path, state)}),
