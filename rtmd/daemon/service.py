@@ -1758,6 +1758,7 @@ class Daemon:
         self.jobs: dict[str, PeriodicJob] = {}
         self.scheduler: Any = None
         self.server: Any = None
+        self.opcua: Any = None  # rtmd.daemon.opcua.OpcuaServer when opcua.enabled
         self.metrics_port: int | None = None
 
     def plant_time(self) -> float:
@@ -1822,7 +1823,8 @@ class Daemon:
         self.scheduler.start()
 
     async def _listen(self, server_cls: Any) -> None:
-        """Start the metrics exporter and the operator socket (before the station is waited for).
+        """Start the metrics exporter, the operator socket and the OPC UA server if enabled (before the
+        station is waited for).
 
         Raises
         ------
@@ -1846,6 +1848,9 @@ class Daemon:
             raise StartupError(EXIT_LISTEN_FAILED, f"operator socket {op.socket_path}: cannot listen: "
                                                    f"{err.strerror}" if err.strerror else str(err)) from None
         self.server = server
+        if self.cfg.opcua.enabled:  # asyncua is imported only then (the rtmd[opcua] extra)
+            from rtmd.daemon.opcua import start_opcua
+            self.opcua = await start_opcua(self.cfg.opcua, self.loop, self.plant_time)
 
     async def _schedule(self, aio: asyncio.AbstractEventLoop, scheduler_cls: Any) -> None:
         """Autostart, the plant-rate jobs and the wall-clock job; then wait for the stop."""
@@ -1918,6 +1923,8 @@ class Daemon:
                 job.halt()  # no new cycle or tick from here on
             if self.scheduler is not None and self.scheduler.running:
                 self.scheduler.shutdown(wait=False)
+            if self.opcua is not None:
+                await self.opcua.stop()  # never raises; bounded
             if self.server is not None:
                 await self.server.stop()
             await self.loop.shutdown(self.stop_reason or "stopped", before_close=self._finish_jobs)
