@@ -5,7 +5,7 @@
 #
 #   deploy/install.sh [--prefix DIR] [--dry-run] [--instance NAME] [--fieldbus-subnet CIDR]...
 #                     [--serial-device DEV] [--metrics-port N] [--can] [--vcan] [--no-enable]
-#                     [--python PY] [--pip-args ARGS] [--src DIR]
+#                     [--python PY] [--pip-args ARGS] [--src DIR] [--opcua]
 #
 # --prefix DIR          install under DIR instead of / (tests, image builds): nothing outside DIR
 #                       is touched, systemd is not reloaded, ownership is left to the caller
@@ -21,6 +21,8 @@
 # --python PY           interpreter for the venv (>= 3.11, default python3)
 # --pip-args ARGS       extra pip install arguments (e.g. "--no-index --find-links /media/wheels")
 # --src DIR             the rtmd source tree (default: this script's repository)
+# --opcua               install the OPC UA extra (rtmd[opcua]) and make the server's self-signed
+#                       certificate in /etc/rtmd/opcua if there is none (docs/opcua.md: users, config)
 set -euo pipefail
 
 HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
@@ -34,6 +36,7 @@ METRICS_PORT=""
 WANT_CAN=0
 WANT_VCAN=0
 ENABLE=1
+EXTRA=""
 PYTHON="python3"
 PIP_ARGS=""
 SERVICE_USER="rtmd"
@@ -55,6 +58,7 @@ while [[ $# -gt 0 ]]; do
         --no-enable) ENABLE=0; shift ;;
         --python) [[ $# -ge 2 ]] || die "--python needs an interpreter"; PYTHON="$2"; shift 2 ;;
         --pip-args) [[ $# -ge 2 ]] || die "--pip-args needs a string"; PIP_ARGS="$2"; shift 2 ;;
+        --opcua) EXTRA="[opcua]"; shift ;;
         --src) [[ $# -ge 2 ]] || die "--src needs a directory"; SRC="$(cd "$2" && pwd)"; shift 2 ;;
         -h|--help) sed -n '2,/^set -euo/p' "${BASH_SOURCE[0]}" | sed '$d; s/^# \{0,1\}//'; exit 0 ;;
         *) die "unknown option $1 (see --help)" ;;
@@ -159,7 +163,7 @@ fi
 # ---- 2. the venv under /opt/rtmd (reinstalled only when the source or pip args changed) ----
 digest() {
     (cd "$SRC" && find pyproject.toml rtmd drivers -type f ! -name '*.pyc' ! -path '*/__pycache__/*' -print0 \
-        | LC_ALL=C sort -z | xargs -0 sha256sum; echo "pip-args: $PIP_ARGS") | sha256sum | cut -d' ' -f1
+        | LC_ALL=C sort -z | xargs -0 sha256sum; echo "pip-args: $PIP_ARGS"; echo "extra: $EXTRA") | sha256sum | cut -d' ' -f1
 }
 WANT_DIGEST="$(digest)"
 STAMP="$VENV/.rtmd-source-digest"
@@ -169,7 +173,7 @@ else
     CHANGED=1
     [[ -x "$VENV/bin/python" ]] || run "$PYTHON" -m venv "$VENV"
     # shellcheck disable=SC2086  # PIP_ARGS is a list of words on purpose
-    run "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check $PIP_ARGS "$SRC"
+    run "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check $PIP_ARGS "$SRC$EXTRA"
     if [[ $DRY -eq 1 ]]; then echo "would write: $STAMP"; else echo "$WANT_DIGEST" > "$STAMP"; say "installed rtmd into $VENV"; fi
 fi
 
@@ -204,6 +208,18 @@ else
         || die "the example config no longer has the [service], socket_path or port lines this script edits"
     if [[ $DRY -eq 1 ]]; then echo "would write: $CONFIG (mode 0640, from the example)"
     else install -D -m 0640 "$tmp" "$CONFIG"; say "wrote $CONFIG from the example"; fi
+fi
+
+# ---- 4b. the OPC UA server's certificate (--opcua): made once, never replaced ----------------
+if [[ -n "$EXTRA" ]]; then
+    PKI="$ETC/opcua"
+    if [[ -f "$PKI/cert.pem" && -f "$PKI/key.pem" ]]; then
+        say "kept existing $PKI/cert.pem"
+    else
+        CHANGED=1
+        run "$VENV/bin/rtmd" opcua make-cert "$PKI" --host localhost --host 127.0.0.1 --host "$(hostname)"
+        if [[ -z "$PREFIX" ]]; then run chown root:"$SERVICE_USER" "$PKI/key.pem"; run chmod 0640 "$PKI/key.pem"; fi
+    fi
 fi
 
 # ---- 5. units and site drop-ins ------------------------------------------------------------

@@ -168,3 +168,11 @@ def test_uninstall_keeps_config_and_records_unless_purged(installed: tuple[Path,
     sh(UNINSTALL, "--prefix", copy, "--purge")
     assert not (copy / "etc/rtmd").exists() and not (copy / "var/lib/rtmd").exists()
     assert not re.search(r"^rtmd:", (copy / "etc/passwd").read_text(), flags=re.M)
+
+
+def test_dry_run_with_opcua_installs_the_extra_and_makes_the_certificate(tmp_path: Path) -> None:
+    out = sh(INSTALL, "--prefix", tmp_path, "--dry-run", "--opcua").stdout
+    assert list(tmp_path.iterdir()) == []
+    assert re.search(r"pip install .*\S+\[opcua\]$", out, re.M), out
+    assert f"would run: {tmp_path}/opt/rtmd/venv/bin/rtmd opcua make-cert {tmp_path}/etc/rtmd/opcua" in out
+    assert "make-cert" not in sh(INSTALL, "--prefix", tmp_path, "--dry-run").stdout  # off unless asked
