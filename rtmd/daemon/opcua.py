@@ -172,7 +172,12 @@ class OpcuaServer:
         cfg = self.cfg
         checker = None
         if cfg.users_file is not None:
-            users = read_users(cfg.users_file)
+            try:
+                users = read_users(cfg.users_file)
+            except OSError as err:
+                raise ValueError(f"opcua.users_file {cfg.users_file}: cannot read: {err.strerror or err}") from None
+            except ValueError as err:  # UsersFileError: its path and line
+                raise ValueError(f"opcua.users_file: {err}") from None
             self._roles = {u.name: u.role for u in users.values()}
             checker = PasswordChecker(users)
         self.server = server = Server(user_manager=_UserManager(checker, cfg.anonymous_read))
@@ -186,8 +191,8 @@ class OpcuaServer:
                                  ("private_key", cfg.private_key, server.load_private_key)):
             try:
                 await load(str(path))
-            except OSError:
-                raise
+            except OSError as err:
+                raise ValueError(f"opcua.{what} {path}: cannot read: {err.strerror or err}") from None
             except Exception as err:  # noqa: BLE001 - cryptography raises ValueError and others on bad PEM
                 raise ValueError(f"opcua.{what} {path}: not a usable PEM/DER {what.replace('_', ' ')} ({err})") from None
         self.idx = await server.register_namespace(NAMESPACE_URI)

@@ -271,18 +271,25 @@ def test_disabled_opcua_starts_no_server(tmp_path: Path, components, creds) -> N
     assert srv is None and not listening
 
 
-def test_a_bad_certificate_stops_the_start_naming_it(tmp_path: Path, components, creds) -> None:
+@pytest.mark.parametrize("key, content, why", [
+    ("certificate", "not a certificate\n", "not a usable PEM/DER certificate"),
+    ("private_key", None, "cannot read: No such file or directory"),
+    ("users_file", "olga:operator\n", "expected NAME:ROLE:HASH"),
+])
+def test_an_unusable_credentials_file_stops_the_start_naming_it(tmp_path: Path, components, creds, key: str,
+                                                                 content: str | None, why: str) -> None:
     bad = tmp_path / "bad.pem"
-    bad.write_text("not a certificate\n")
-    cfg, model, station, url = bench(tmp_path, creds, certificate=str(bad))
+    if content is not None:
+        bad.write_text(content)
+    cfg, model, station, url = bench(tmp_path, creds, **{key: str(bad)})
 
     async def main() -> None:
         await Daemon(cfg, time_scale=TIME_SCALE, station=station, components=components).run()
 
     with pytest.raises(StartupError) as exc:
         asyncio.run(main())
-    assert exc.value.exit_code == EXIT_LISTEN_FAILED and "opcua.certificate" in str(exc.value) \
-        and str(bad) in str(exc.value)
+    msg = str(exc.value)
+    assert exc.value.exit_code == EXIT_LISTEN_FAILED and f"opcua.{key}" in msg and str(bad) in msg and why in msg, msg
     assert not model.enabled
 
 
