@@ -34,7 +34,7 @@ WAIT_WALL_S = 30.0
 USERS = {"olga": ("operator", "operator-pass-1"), "vic": ("viewer", "viewer-pass-1")}
 CLIENT_URI = "urn:rtmd:test-client"
 
-# A run that waits for the operator first: Release moves it to the ramp.
+# A run that waits for the operator first: Release moves it to the ramp (37 plant min: 22 wall s at TIME_SCALE).
 WAIT_FIRST_TOML = """
 name = "wait_first"
 [[segments]]
@@ -43,8 +43,8 @@ name = "load"
 [[segments]]
 kind = "ramp"
 name = "ramp"
-target_c = 30.0
-rate_c_per_min = 2.0
+target_c = 60.0
+rate_c_per_min = 1.0
 [[segments]]
 kind = "hold"
 name = "hold"
@@ -130,6 +130,7 @@ class Changes:
         self.values.setdefault(node.nodeid.Identifier, []).append(val)
 
 
+@pytest.mark.slow
 def test_opcua_server_mirrors_the_daemon_and_runs_commands_for_operators_only(tmp_path: Path, components,
                                                                             creds) -> None:
     cfg, model, station, url = bench(tmp_path, creds)
@@ -138,7 +139,8 @@ def test_opcua_server_mirrors_the_daemon_and_runs_commands_for_operators_only(tm
     async def main() -> int:
         daemon = Daemon(cfg, time_scale=TIME_SCALE, station=station, components=components)
         task = asyncio.create_task(daemon.run())
-        await until(lambda: daemon.opcua is not None and daemon.loop.last_snapshot is not None, "server up")
+        await until(lambda: daemon.opcua is not None and daemon.loop.mode == "idle" and daemon.jobs, "daemon up")
+        await daemon.opcua.refresh()  # the variables show the idle loop from here on
         op = await client_for(url, creds, "olga")
         async with op:
             idx = await op.get_namespace_index(NAMESPACE_URI)
@@ -155,7 +157,6 @@ def test_opcua_server_mirrors_the_daemon_and_runs_commands_for_operators_only(tm
             res = await call(op, "StartRecipe", "wait_first")
             assert res.StatusCode.is_good(), res.OutputArguments
             await until(lambda: daemon.loop.runner is not None, "run started")
-            await asyncio.sleep(3 * cfg.opcua.update_period_wall_s)
             out["running"] = {k: await node(k).read_value()
                               for k in ("State", "Recipe", "Segment", "WaitingForOperator", "ReferenceC")}
             out["ref_loop"] = daemon.loop.status(daemon.plant_time())["reference_c"]
@@ -170,7 +171,6 @@ def test_opcua_server_mirrors_the_daemon_and_runs_commands_for_operators_only(tm
             res = await call(op, "Release")
             out["release"] = res.StatusCode
             out["after_release"] = daemon.loop.status(daemon.plant_time())
-            await asyncio.sleep(3 * cfg.opcua.update_period_wall_s)
             out["segment_node"] = await node("Segment").read_value()
             res = await call(op, "Release")  # not waiting any more: the loop refuses
             out["release2"] = (res.StatusCode, res.OutputArguments[0].Value)
@@ -231,7 +231,8 @@ def test_without_anonymous_read_a_client_without_user_is_refused(tmp_path: Path,
     async def main() -> tuple[str, str]:
         daemon = Daemon(cfg, time_scale=TIME_SCALE, station=station, components=components)
         task = asyncio.create_task(daemon.run())
-        await until(lambda: daemon.opcua is not None, "server up")
+        await until(lambda: daemon.opcua is not None and daemon.loop.mode == "idle" and daemon.jobs, "daemon up")
+        await daemon.opcua.refresh()
         try:
             async with await client_for(url, creds, None):
                 anon = "connected"
