@@ -19,6 +19,7 @@ from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256  # noq
 from drivers.sim import SimStation, build_station_model  # noqa: E402
 from rtmd.daemon.config import ConfigError, parse_config  # noqa: E402
 from rtmd.daemon.exit_codes import EXIT_LISTEN_FAILED  # noqa: E402
+from rtmd.daemon.records import RecordsReader  # noqa: E402
 from rtmd.daemon.opcua import METHODS, NAMESPACE_URI, ROOT  # noqa: E402
 from rtmd.daemon.opcua_auth import add_user, make_certificate  # noqa: E402
 from rtmd.daemon.service import Daemon, StartupError  # noqa: E402
@@ -130,7 +131,6 @@ class Changes:
         self.values.setdefault(node.nodeid.Identifier, []).append(val)
 
 
-@pytest.mark.slow
 def test_opcua_server_mirrors_the_daemon_and_runs_commands_for_operators_only(tmp_path: Path, components,
                                                                             creds) -> None:
     cfg, model, station, url = bench(tmp_path, creds)
@@ -189,6 +189,13 @@ def test_opcua_server_mirrors_the_daemon_and_runs_commands_for_operators_only(tm
         async with viewer:
             out["viewer_abort"] = (await call(viewer, "Abort")).StatusCode
             out["viewer_mode"] = daemon.loop.mode
+        async with await client_for(url, creds, "olga") as op:
+            idx = await op.get_namespace_index(NAMESPACE_URI)
+            for m, key in (("Pause", True), ("Resume", False)):
+                out[m] = ((await call(op, m)).StatusCode, daemon.loop.status(daemon.plant_time())["paused"],
+                          await op.get_node(ua.NodeId(f"{ROOT}.Paused", idx)).read_value())
+            out["Abort"] = ((await call(op, "Abort")).StatusCode, daemon.loop.mode,
+                            await op.get_node(ua.NodeId(f"{ROOT}.State", idx)).read_value())
         bad = await client_for(url, creds, "olga-wrong")
         bad.set_user("olga")
         try:
@@ -222,6 +229,11 @@ def test_opcua_server_mirrors_the_daemon_and_runs_commands_for_operators_only(tm
     assert out["anon_pause"].value == ua.StatusCodes.BadUserAccessDenied and out["anon_paused"][0] is False
     assert out["viewer_abort"].value == ua.StatusCodes.BadUserAccessDenied and out["viewer_mode"] == "auto"
     assert out["wrong_password"] == "BadUserAccessDenied"
+    assert out["Pause"][0].is_good() and out["Pause"][1:] == (True, True)
+    assert out["Resume"][0].is_good() and out["Resume"][1:] == (False, False)
+    assert out["Abort"][0].is_good() and out["Abort"][1:] == ("idle", "idle")
+    run = RecordsReader(cfg.records.path).run(-1)
+    assert (run.recipe, run.status, run.reason) == ("wait_first", "aborted", "OPC UA abort by olga")
     assert not model.enabled and np.all(model.duty_counts == 0)  # stopped: heaters off
 
 
