@@ -31,6 +31,7 @@ from __future__ import annotations
 import asyncio
 import contextvars
 import json
+import logging
 import math
 from typing import Any, Callable
 
@@ -61,6 +62,8 @@ METHODS: dict[str, tuple[str, tuple[str, ...]]] = {
     "Abort": ("abort", ()),
     "Ack": ("ack", ("Code",)),
 }
+#: Level of asyncua's own loggers (at INFO it logs every request: the daemon's log would be mostly that).
+ASYNCUA_LOG_LEVEL = logging.WARNING
 #: Longest a server stop may take before it is abandoned, wall s (the heaters go off after it).
 STOP_TIMEOUT_WALL_S = 5.0
 
@@ -170,6 +173,7 @@ class OpcuaServer:
             The users file is invalid (its path and line named).
         """
         cfg = self.cfg
+        logging.getLogger("asyncua").setLevel(ASYNCUA_LOG_LEVEL)
         checker = None
         if cfg.users_file is not None:
             try:

@@ -166,6 +166,7 @@ def test_opcua_server_mirrors_the_daemon_and_runs_commands_for_operators_only(tm
             await sub.subscribe_data_change([node("Cycle"), node("Readings.T1")])
             await until(lambda: len(set(changes.values.get(f"{ROOT}.Cycle", []))) >= 2, "Cycle changes")
             out["cycles"] = changes.values[f"{ROOT}.Cycle"]
+            out["t1_notified"] = changes.values.get(f"{ROOT}.Readings.T1", [])
             await sub.delete()
 
             res = await call(op, "Release")
@@ -218,6 +219,7 @@ def test_opcua_server_mirrors_the_daemon_and_runs_commands_for_operators_only(tm
     assert r["State"] == "auto" and r["Recipe"] == "wait_first" and r["Segment"] == "load" and r["WaitingForOperator"]
     assert r["ReferenceC"] == pytest.approx(out["ref_loop"])
     assert out["cycles"] == sorted(out["cycles"]) and len(set(out["cycles"])) >= 2  # counts up, as notified
+    assert out["t1_notified"] and all(20.0 < v < 30.0 for v in out["t1_notified"])  # the reading, in C
     assert out["release"].is_good()
     assert not out["after_release"]["waiting_for_operator"] and out["after_release"]["segment"] == "ramp"
     assert out["segment_node"] == "ramp"
