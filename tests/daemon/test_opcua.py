@@ -323,3 +323,61 @@ def test_the_daemon_imports_no_asyncua() -> None:
             "print('asyncua' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+class FakeLoop:
+    """A loop's status with a failed channel (T2), a masked one (T3), a cure and model health."""
+
+    sensor_ids = [f"T{k}" for k in range(1, 15)]
+    mold = type("M", (), {"heater_ids": [f"H{k}" for k in range(1, 21)]})()
+
+    def __init__(self) -> None:
+        from drivers.station import ChannelStatus
+
+        status = [ChannelStatus.OK] * 14
+        status[1] = ChannelStatus.OPEN
+        self.last_snapshot = type("S", (), {"status": tuple(status), "extra": {"degree_of_cure": 0.42}})()
+        self.model_health = lambda: {"nis": 5.5, "whiteness": 0.9, "window": 30}
+
+    def status(self, t_s: float) -> dict[str, Any]:
+        readings = {s: 20.0 + k for k, s in enumerate(self.sensor_ids)}
+        readings["T2"] = float("nan")
+        return {"mode": "fault", "alive": True, "fault_reason": "overtemp", "recipe": None, "segment": None,
+                "segment_index": None, "reference_c": None, "readings_c": readings, "masked_sensors": ["T3"],
+                "duties": {h: 0.05 * k for k, h in enumerate(self.mold.heater_ids)}, "power_w": 0.0, "run_id": None,
+                "cycle": 0, "alarms": {"overtemp": "T1 above 180 C", "b_code": "second"}}
+
+    async def command(self, cmd: str, args: dict[str, Any], t_s: float) -> dict[str, Any]:
+        raise AssertionError("not called")
+
+
+def test_refresh_maps_channel_status_alarms_cure_and_model_health(tmp_path: Path, creds) -> None:
+    from rtmd.daemon.opcua import OpcuaServer
+
+    cfg = parse_config({"opcua": {"enabled": True, "endpoint": f"opc.tcp://127.0.0.1:{free_port()}",
+                                  "certificate": str(creds["cert"]), "private_key": str(creds["key"]),
+                                  "users_file": str(creds["users"])}})
+
+    async def main() -> dict[str, ua.DataValue]:
+        srv = OpcuaServer(cfg.opcua, FakeLoop(), lambda: 0.0)
+        await srv.start()
+        try:
+            return {p: await n.read_data_value(raise_on_bad_status=False) for p, n in srv.nodes.items()}
+        finally:
+            await srv.stop()
+
+    dv = asyncio.run(main())
+    code = {p: v.StatusCode.value for p, v in dv.items()}
+    val = {p: v.Value.Value for p, v in dv.items()}
+    S = ua.StatusCodes
+    assert code["Rtmd.Readings.T1"] == S.Good and val["Rtmd.Readings.T1"] == 20.0
+    assert code["Rtmd.Readings.T2"] == S.BadSensorFailure and code["Rtmd.Readings.T3"] == S.BadOutOfService
+    assert val["Rtmd.Readings.T14"] == 33.0 and val["Rtmd.Duties.H20"] == pytest.approx(0.95)
+    assert (val["Rtmd.State"], val["Rtmd.FaultReason"], val["Rtmd.Recipe"], val["Rtmd.SegmentIndex"]) == \
+        ("fault", "overtemp", "", -1)
+    assert code["Rtmd.ReferenceC"] == S.BadNoData and code["Rtmd.RunId"] == S.BadNoData
+    assert val["Rtmd.Alarms.Codes"] == ["b_code", "overtemp"] and val["Rtmd.Alarms.Messages"] == \
+        ["second", "T1 above 180 C"] and val["Rtmd.Alarms.Count"] == 2
+    assert val["Rtmd.Cure.DegreeOfCure"] == 0.42 and code["Rtmd.Cure.DegreeOfCure"] == S.Good
+    assert (val["Rtmd.ModelHealth.Nis"], val["Rtmd.ModelHealth.Whiteness"]) == (5.5, 0.9)
+    assert '"window": 30' in val["Rtmd.ModelHealth.Summary"]
