@@ -78,7 +78,7 @@ if [[ -n "$SERIAL" && "$SERIAL" != /dev/* ]]; then
     die "--serial-device '$SERIAL' must be a device path under /dev (a /dev/serial/by-id/ name is stable)"
 fi
 for f in systemd/rtmd.service systemd/rtmd@.service systemd/rtmd-sysusers.conf \
-         rtmd/data/config/example.toml pyproject.toml; do
+         rtmd/data/config/example.toml pyproject.toml deploy/constraints.txt deploy/venv-finish.sh; do
     [[ -f "$SRC/$f" ]] || die "source tree $SRC has no $f (use --src)"
 done
 if [[ $DRY -eq 0 ]]; then
@@ -161,8 +161,11 @@ else
 fi
 
 # ---- 2. the venv under /opt/rtmd (reinstalled only when the source or pip args changed) ----
+# The daemon alone (no extras: no simulator, plots or GPL code), its dependencies pinned by
+# deploy/constraints.txt so every mold PC runs the versions tested (deploy/freeze_constraints.py).
+CONSTRAINTS="$SRC/deploy/constraints.txt"
 digest() {
-    (cd "$SRC" && find pyproject.toml rtmd drivers -type f ! -name '*.pyc' ! -path '*/__pycache__/*' -print0 \
+    (cd "$SRC" && find pyproject.toml deploy/constraints.txt deploy/venv-finish.sh rtmd drivers -type f ! -name '*.pyc' ! -path '*/__pycache__/*' -print0 \
         | LC_ALL=C sort -z | xargs -0 sha256sum; echo "pip-args: $PIP_ARGS"; echo "extra: $EXTRA") | sha256sum | cut -d' ' -f1
 }
 WANT_DIGEST="$(digest)"
@@ -172,8 +175,18 @@ if [[ -x "$VENV/bin/rtmd" && -f "$STAMP" && "$(cat "$STAMP")" == "$WANT_DIGEST" 
 else
     CHANGED=1
     [[ -x "$VENV/bin/python" ]] || run "$PYTHON" -m venv "$VENV"
+    # deploy/venv-finish.sh removed the installer after the last install: put it back for this one
+    if [[ $DRY -eq 1 ]] || "$VENV/bin/python" -m pip --version >/dev/null 2>&1; then :
+    else run "$VENV/bin/python" -m ensurepip --default-pip >/dev/null; fi
     # shellcheck disable=SC2086  # PIP_ARGS is a list of words on purpose
-    run "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check $PIP_ARGS "$SRC$EXTRA"
+    run "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --no-compile -c "$CONSTRAINTS" \
+        $PIP_ARGS "$SRC$EXTRA"
+    # bytecode for what the daemon imports, no test suites of numpy/scipy (deploy/venv-finish.sh);
+    # best effort: an install without the dependencies (--pip-args --no-deps) cannot import them
+    if [[ $DRY -eq 1 ]]; then echo "would run: $SRC/deploy/venv-finish.sh $VENV"
+    elif ! bash "$SRC/deploy/venv-finish.sh" "$VENV" 2>"$TMPDIR_INSTALL/finish.err"; then
+        say "warning: could not byte-compile the daemon's imports: $(tail -1 "$TMPDIR_INSTALL/finish.err")"
+    fi
     if [[ $DRY -eq 1 ]]; then echo "would write: $STAMP"; else echo "$WANT_DIGEST" > "$STAMP"; say "installed rtmd into $VENV"; fi
 fi
 
@@ -182,6 +195,7 @@ for doc in deployment.md hil-bench.md operation.md; do
     if [[ -f "$SRC/docs/$doc" ]]; then put "$SRC/docs/$doc" "$OPT/share/doc/$doc" 0644; fi
 done
 for f in prometheus/prometheus.yml prometheus/rtmd-alerts.yml prometheus/rtmd-alerts.test.yml \
+         prometheus/alertmanager.yml \
          grafana/rtmd-dashboard.json grafana/provisioning/datasources/rtmd.yaml \
          grafana/provisioning/dashboards/rtmd.yaml; do
     if [[ -f "$SRC/deploy/$f" ]]; then put "$SRC/deploy/$f" "$OPT/share/$f" 0644; fi

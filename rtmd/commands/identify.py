@@ -18,8 +18,8 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-from rich.progress import Progress
 
+from rtmd.extras import require_extra
 from rtmd.model.identification import DEFAULT_SEED, S1Validation, identify_reference
 from rtmd.mold import load_mold
 
@@ -113,6 +113,7 @@ def run(args: argparse.Namespace) -> int:
     if getattr(args, "from_records", None):
         return run_from_records(args)
     mold = load_mold(args.mold)
+    Progress = require_extra("rich.progress", "rtmd identify").Progress  # imported here: rtmd[sim] only
     with Progress() as bar:
         tasks: dict[str, int] = {}
 

@@ -9,7 +9,7 @@ Layout (namespace :data:`NAMESPACE_URI`; ``docs/opcua.md`` has the full table)::
     Objects/Rtmd/Duties/<heater id>         0..1
     Objects/Rtmd/Alarms/Codes, Messages, Count
     Objects/Rtmd/Cure/DegreeOfCure          0..1 (Bad when the plant reports none)
-    Objects/Rtmd/ModelHealth/Nis, Whiteness, Summary   (Bad when the loop exposes none)
+    Objects/Rtmd/ModelHealth/Nis, NisRatio, WhitenessQ, WhitenessRatio, Mismatch, Summary (Bad: none)
     Objects/Rtmd/LastCommand/Command, User, Accepted, Result
     Objects/Rtmd/StartRecipe(Name), Release(), Pause(), Resume(), Abort(), Ack(Code) -> Result
 
@@ -61,6 +61,15 @@ METHODS: dict[str, tuple[str, tuple[str, ...]]] = {
     "Resume": ("resume", ()),
     "Abort": ("abort", ()),
     "Ack": ("ack", ("Code",)),
+}
+#: Numeric model-health nodes: browse name -> (key of ``status()["model_health"]``, i.e.
+#: :meth:`rtmd.estimation.health.HealthStatus.as_dict`, and the node's description). A key the loop
+#: does not give, or gives as None (NaN: window not full), leaves the node BadNoData.
+MODEL_HEALTH: dict[str, tuple[str, str]] = {
+    "Nis": ("nis", "normalized innovation squared of the last update (Bad: none)"),
+    "NisRatio": ("nis_ratio", "window NIS sum / its chi-square threshold; > 1: the model misses (Bad: window not full)"),
+    "WhitenessQ": ("whiteness_q", "window Ljung-Box statistic of the innovations (Bad: window not full)"),
+    "WhitenessRatio": ("whiteness_ratio", "WhitenessQ / its chi-square threshold; > 1: correlated (Bad: window not full)"),
 }
 #: Level of asyncua's own loggers (at INFO it logs every request: the daemon's log would be mostly that).
 ASYNCUA_LOG_LEVEL = logging.WARNING
@@ -257,10 +266,10 @@ class OpcuaServer:
         await var(cure, f"{ROOT}.Cure.DegreeOfCure", "DegreeOfCure", 0.0, V.Double,
                   "degree of cure the plant reports, 0..1 (Bad: none reported)")
         health = await folder("ModelHealth")
-        await var(health, f"{ROOT}.ModelHealth.Nis", "Nis", 0.0, V.Double,
-                  "normalized innovation squared of the observer (Bad: not exposed)")
-        await var(health, f"{ROOT}.ModelHealth.Whiteness", "Whiteness", 0.0, V.Double,
-                  "whiteness statistic of the innovations (Bad: not exposed)")
+        for name, (_key, desc) in MODEL_HEALTH.items():
+            await var(health, f"{ROOT}.ModelHealth.{name}", name, 0.0, V.Double, desc)
+        await var(health, f"{ROOT}.ModelHealth.Mismatch", "Mismatch", False, V.Boolean,
+                  "a full window whose NIS ratio is above the allowance: re-commission (Bad: not exposed)")
         await var(health, f"{ROOT}.ModelHealth.Summary", "Summary", "", V.String,
                   "every model-health figure the loop exposes, JSON (Bad: none)")
         last = await folder("LastCommand")
@@ -324,9 +333,12 @@ class OpcuaServer:
         cure = _num(None if snap is None else (getattr(snap, "extra", None) or {}).get("degree_of_cure"))
         await self._set(f"{R}.Cure.DegreeOfCure", _dv(0.0, V.Double, _NO_DATA) if cure is None else _dv(cure, V.Double))
         mh = _model_health(loop, st)
-        for key, name in (("nis", "Nis"), ("whiteness", "Whiteness")):
+        for name, (key, _desc) in MODEL_HEALTH.items():
             v = _num(None if mh is None else mh.get(key))
             await self._set(f"{R}.ModelHealth.{name}", _dv(0.0, V.Double, _NO_DATA) if v is None else _dv(v, V.Double))
+        mm = None if mh is None else mh.get("mismatch")
+        await self._set(f"{R}.ModelHealth.Mismatch", _dv(bool(mm), V.Boolean) if isinstance(mm, bool) else
+                        _dv(False, V.Boolean, _NO_DATA))
         await self._set(f"{R}.ModelHealth.Summary", _dv("", V.String, _NO_DATA) if mh is None else
                         _dv(json.dumps(mh, default=str, sort_keys=True), V.String))
 

@@ -337,7 +337,8 @@ class FakeLoop:
         status = [ChannelStatus.OK] * 14
         status[1] = ChannelStatus.OPEN
         self.last_snapshot = type("S", (), {"status": tuple(status), "extra": {"degree_of_cure": 0.42}})()
-        self.model_health = lambda: {"nis": 5.5, "whiteness": 0.9, "window": 30}
+        self.model_health = lambda: {"nis": 5.5, "nis_ratio": None, "whiteness_q": 12.0, "whiteness_ratio": 0.9,
+                                     "mismatch": False, "nis_dof": 6}
 
     def status(self, t_s: float) -> dict[str, Any]:
         readings = {s: 20.0 + k for k, s in enumerate(self.sensor_ids)}
@@ -379,5 +380,8 @@ def test_refresh_maps_channel_status_alarms_cure_and_model_health(tmp_path: Path
     assert val["Rtmd.Alarms.Codes"] == ["b_code", "overtemp"] and val["Rtmd.Alarms.Messages"] == \
         ["second", "T1 above 180 C"] and val["Rtmd.Alarms.Count"] == 2
     assert val["Rtmd.Cure.DegreeOfCure"] == 0.42 and code["Rtmd.Cure.DegreeOfCure"] == S.Good
-    assert (val["Rtmd.ModelHealth.Nis"], val["Rtmd.ModelHealth.Whiteness"]) == (5.5, 0.9)
-    assert '"window": 30' in val["Rtmd.ModelHealth.Summary"]
+    assert (val["Rtmd.ModelHealth.Nis"], val["Rtmd.ModelHealth.WhitenessQ"], val["Rtmd.ModelHealth.WhitenessRatio"]) \
+        == (5.5, 12.0, 0.9)
+    assert code["Rtmd.ModelHealth.NisRatio"] == S.BadNoData  # None: the window is not full yet
+    assert val["Rtmd.ModelHealth.Mismatch"] is False and code["Rtmd.ModelHealth.Mismatch"] == S.Good
+    assert '"nis_dof": 6' in val["Rtmd.ModelHealth.Summary"]
