@@ -379,7 +379,9 @@ class OpcuaServer:
                                 "abort": lambda: {"reason": f"OPC UA abort by {name}"}}.get(cmd, dict)()
         log.info("opcua_command", method=mname, cmd=cmd, args=args, user=name, role=role)
         try:
-            answer = await self.loop.command(cmd, args, self.plant_time())
+            # the loop's own operator_command line carries the OPC UA user too (structlog contextvars)
+            with structlog.contextvars.bound_contextvars(opcua_user=name, opcua_role=role):
+                answer = await self.loop.command(cmd, args, self.plant_time())
         except REFUSAL_ERRORS as err:
             code = ua.StatusCodes.BadInvalidState if isinstance(err, (RuntimeError, RecipeError)) \
                 else ua.StatusCodes.BadInvalidArgument
