@@ -26,8 +26,9 @@ from tests.daemon.conftest import components, make_config, make_loop  # noqa: F4
 DOC = Path(__file__).resolve().parents[2] / "docs" / "operation.md"
 #: The commands run against the rebuilt installed layout (the others are only parsed).
 RUN_PREFIXES = (("ctl",), ("records",))
-#: Commands expected to be refused by the daemon (exit 1): release without a wait-for-operator hold.
-REFUSED = {"rtmd ctl release"}
+#: Commands expected to be refused by the daemon (exit 1): release without a wait-for-operator hold, and
+#: ack/shelve of a warning that is not active on the quiet loop behind the doc's commands.
+REFUSED = {"rtmd ctl release", "rtmd ctl ack spread_warning", "rtmd ctl shelve spread_warning --for-s 1800"}
 
 
 def doc_commands(text: str) -> list[str]:

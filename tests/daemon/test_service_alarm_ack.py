@@ -21,7 +21,8 @@ SAFETY = {"spread_band_c": 0.5, "spread_warning_s": 0.0, "spread_alarm_s": 1200.
 
 
 def _gauge(loop, code: str) -> float:
-    return loop.metrics.registry.get_sample_value("rtmd_interlock_active", {"code": code})
+    return loop.metrics.registry.get_sample_value("rtmd_alarm_active",
+                                                  {"code": code, "severity": loop.metrics.alarm_severities[code]})
 
 
 def test_ack_and_shelve_a_warning(tmp_path: Path, components) -> None:
