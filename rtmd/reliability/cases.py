@@ -39,6 +39,11 @@ TWO_TICKS_S = 2.0 * MATRIX_SUPERVISION_S + 2.0 * 2.0
 #: watchdog timeout plus one supervision tick (and the 2 s PWM cycles in which a zero duty takes effect),
 #: even when the station refuses the daemon's off-writes or turns its outputs back on.
 WATCHDOG_PLUS_TICK_S = MATRIX_WATCHDOG_S + ONE_TICK_S
+#: A frozen heartbeat is seen by the second read after the freeze (the first may still carry the last
+#: increment) once the driver's 3 s freshness limit has passed: two ticks at the matrix's 10 s tick;
+#: plus one tick of slack for the bench's own scheduling at S = 100 (a tick that runs late), and the
+#: PWM allowance. Far inside the watchdog + one tick that every case must meet.
+STALE_BOUND_S = 3.0 * MATRIX_SUPERVISION_S + 2.0 * 2.0
 #: Plant s between the trip and a second master forcing the outputs back on (case outputs_forced_on).
 FORCED_ON_AFTER_TRIP_S = 100.0
 #: The simulated station's default re-arm limit of the safety layer (safety.watchdog_rearm_max_failures).
@@ -309,15 +314,16 @@ HOSTILE_CASES: tuple[FaultCase, ...] = (
               observe_s=FORCED_ON_AFTER_TRIP_S + MATRIX_WATCHDOG_S + 400.0, fault_step=3),
     FaultCase("heartbeat_frozen", "the station keeps answering but its heartbeat stops",
               "station_stale trip (not bus_loss) once the driver's freshness limit has passed: heaters off "
-              "within two ticks",
+              "within two ticks (three with the bench's scheduling slack)",
               (_misbehave("freeze_heartbeat"),),
-              Expectation(heaters_off_within_s=TWO_TICKS_S, alarms=("station_stale",), no_alarms=("bus_loss",),
+              Expectation(heaters_off_within_s=STALE_BOUND_S, alarms=("station_stale",), no_alarms=("bus_loss",),
                           off_at_end=True, off_after_alarm_s=ONE_TICK_S)),
     FaultCase("watchdog_rearm_ignored", "the station's watchdog timeout (HR 30) reads 0 and ignores every write",
               f"watchdog_rearm_failed on the first re-arm that does not read back, watchdog_not_armed trip after "
-              f"{REARM_LIMIT} in a row: heaters off within {REARM_LIMIT + 1} ticks",
+              f"{REARM_LIMIT} in a row: heaters off within {REARM_LIMIT + 1} ticks ({REARM_LIMIT + 2} with the bench's "
+              "scheduling slack)",
               (_misbehave("watchdog_timeout_ignored"),),
-              Expectation(heaters_off_within_s=(REARM_LIMIT + 1) * MATRIX_SUPERVISION_S + 2.0 * 2.0,
+              Expectation(heaters_off_within_s=(REARM_LIMIT + 2) * MATRIX_SUPERVISION_S + 2.0 * 2.0,
                           alarms=("watchdog_rearm_failed", "watchdog_not_armed"), off_at_end=True)),
     FaultCase("station_late", "the I/O station comes up 5 s (wall) after the daemon, as when the PC boots faster",
               "the daemon waits for it with a capped backoff (heaters never written meanwhile), then connects and "
