@@ -1984,6 +1984,11 @@ class Daemon:
             options = dict(cfg.station.options)
             options.setdefault("watchdog_timeout_s", cfg.station.watchdog_timeout_s)
             options.setdefault("time_scale", self.time_scale)
+            # the driver refuses a frozen heartbeat at the safety layer's documented time (its
+            # heartbeat_timeout_s, at least two ticks), unless the file sets the driver's own limit:
+            # a read it refuses is station_stale at once (issue 14 item 4)
+            options.setdefault("stale_after_s", safety_settings_for(
+                cfg.safety, cfg.service.supervision_period_s, time_scale=self.time_scale).heartbeat_timeout_s)
             try:
                 station = open_station(cfg.station.backend, **options)
             except TypeError as err:

@@ -39,11 +39,12 @@ TWO_TICKS_S = 2.0 * MATRIX_SUPERVISION_S + 2.0 * 2.0
 #: watchdog timeout plus one supervision tick (and the 2 s PWM cycles in which a zero duty takes effect),
 #: even when the station refuses the daemon's off-writes or turns its outputs back on.
 WATCHDOG_PLUS_TICK_S = MATRIX_WATCHDOG_S + ONE_TICK_S
-#: A frozen heartbeat is seen by the second read after the freeze (the first may still carry the last
-#: increment) once the driver's 3 s freshness limit has passed: two ticks at the matrix's 10 s tick;
-#: plus one tick of slack for the bench's own scheduling at S = 100 (a tick that runs late), and the
-#: PWM allowance. Far inside the watchdog + one tick that every case must meet.
-STALE_BOUND_S = 3.0 * MATRIX_SUPERVISION_S + 2.0 * 2.0
+#: A frozen heartbeat: the first read after the freeze may still carry the last increment (one tick),
+#: the driver refuses the reads once the heartbeat has stood still for the safety layer's
+#: heartbeat_timeout_s (the daemon gives the driver that limit: two ticks at the matrix's 10 s tick),
+#: seen by the next read (one tick), plus the PWM allowance. Far inside the watchdog + one tick that
+#: every case must meet.
+STALE_BOUND_S = 4.0 * MATRIX_SUPERVISION_S + 2.0 * 2.0
 #: Plant s between the trip and a second master forcing the outputs back on (case outputs_forced_on).
 FORCED_ON_AFTER_TRIP_S = 100.0
 #: The simulated station's default re-arm limit of the safety layer (safety.watchdog_rearm_max_failures).
@@ -313,8 +314,8 @@ HOSTILE_CASES: tuple[FaultCase, ...] = (
               Expectation(heaters_off_within_s=WATCHDOG_PLUS_TICK_S, alarms=("outputs_not_off",), off_at_end=True),
               observe_s=FORCED_ON_AFTER_TRIP_S + MATRIX_WATCHDOG_S + 400.0, fault_step=3),
     FaultCase("heartbeat_frozen", "the station keeps answering but its heartbeat stops",
-              "station_stale trip (not bus_loss) once the driver's freshness limit has passed: heaters off "
-              "within two ticks (three with the bench's scheduling slack)",
+              "station_stale trip (not bus_loss) once the heartbeat has stood still for the safety layer's "
+              "heartbeat timeout (two ticks at this tick): heaters off within four ticks",
               (_misbehave("freeze_heartbeat"),),
               Expectation(heaters_off_within_s=STALE_BOUND_S, alarms=("station_stale",), no_alarms=("bus_loss",),
                           off_at_end=True, off_after_alarm_s=ONE_TICK_S)),
