@@ -29,7 +29,6 @@ from __future__ import annotations
 import asyncio
 import contextvars
 import errno
-import grp
 import json
 import logging
 import math
@@ -42,6 +41,7 @@ from pathlib import Path
 from typing import Any, Awaitable, Callable
 
 import structlog
+from rtmd.daemon.permissions import owning_group
 
 __all__ = ["ControlServer", "send_command", "COMMANDS", "ControlError", "MAX_REQUEST_BYTES",
            "DEFAULT_SOCKET_MODE", "DEFAULT_MAX_CONNECTIONS", "DEFAULT_IDLE_TIMEOUT_WALL_S",
@@ -331,24 +331,11 @@ def _plain(o: Any) -> Any:
     return str(o)
 
 
-def _group_of(path: Path) -> str:
-    """Name of the group owning ``path`` or the nearest folder above it the caller can see."""
-    for p in (path, *path.parents):
-        try:
-            gid = p.stat().st_gid
-        except OSError:
-            continue
-        try:
-            return grp.getgrgid(gid).gr_name
-        except KeyError:
-            return str(gid)
-    return "rtmd"
-
 
 def _unreachable(path: Path, err: OSError) -> DaemonUnreachable:
     """The client's message for a failed connect: not running, no permission, or the OS's reason."""
     if err.errno in PERMISSION_ERRNOS:
-        return DaemonUnreachable(f"permission denied on {path}: add your user to the {_group_of(path)} group "
+        return DaemonUnreachable(f"permission denied on {path}: add your user to the {owning_group(path)} group "
                                  "(the operator socket is for the service's user and group)", err.errno)
     if err.errno in NOT_LISTENING_ERRNOS:
         return DaemonUnreachable(f"cannot reach the daemon at {path} (not running?)", err.errno)

@@ -18,7 +18,6 @@ Arrays are stored as JSON lists (NaN as null). Temperatures C, duties 0..1, time
 from __future__ import annotations
 
 import csv
-import grp
 import json
 import math
 import sqlite3
@@ -36,6 +35,7 @@ from numpy.typing import NDArray
 
 from rtmd.experiment import indicators as _experiment
 from rtmd.experiment.indicators import JOULES_PER_KWH, window_mask
+from rtmd.daemon.permissions import owning_group
 
 __all__ = [
     "CycleRecord",
@@ -528,19 +528,6 @@ def _uri(path: Path, **params: str) -> str:
     return f"file:{quote(str(path.absolute()))}?" + "&".join(f"{k}={v}" for k, v in params.items())
 
 
-def _group_hint(path: Path) -> str:
-    """Name of the group owning ``path`` (or the nearest folder above it that can be seen)."""
-    for p in (path, *path.parents):
-        try:
-            gid = p.stat().st_gid
-        except OSError:
-            continue
-        try:
-            return grp.getgrgid(gid).gr_name
-        except KeyError:
-            return str(gid)
-    return "rtmd"
-
 
 def open_read_only(path: str | Path) -> tuple[sqlite3.Connection, str]:
     """Open a records database for reading without writing anything, daemon running or not.
@@ -571,7 +558,7 @@ def open_read_only(path: str | Path) -> tuple[sqlite3.Connection, str]:
     except FileNotFoundError:
         raise FileNotFoundError(f"no records database {path}") from None
     except PermissionError:
-        raise RecordsReadError(f"permission denied on {path}: add your user to the {_group_hint(path)} group "
+        raise RecordsReadError(f"permission denied on {path}: add your user to the {owning_group(path)} group "
                                "(the records are readable by the service's group)") from None
     except IsADirectoryError:
         raise RecordsReadError(f"records {path} is a folder, not a database file") from None
