@@ -29,6 +29,17 @@ RUN_BEFORE_PULL_S = 400.0
 
 
 
+def _rtu_loop(cfg, components, cable: PtyCable):
+    """The station model, its RTU server on the cable's station end, and a ControlLoop over the daemon's
+    RTU station built from ``cfg`` as Daemon builds it (explicit clock)."""
+    model = build_station_model("S1", resolution="test", plant_cycles_per_step=TEST_PLANT_CYCLES)
+    server = StationModbusServer(model, serial_port=cable.station, parity=PTY_PARITY)
+    station = open_station(cfg.station.backend, **cfg.station.options,
+                           watchdog_timeout_s=cfg.station.watchdog_timeout_s)
+    loop = ControlLoop(cfg, station, components)
+    return model, server, station, loop, ExplicitClockDriver(loop, model)
+
+
 def test_the_daemon_controls_over_rtu_and_a_pulled_cable_ends_in_bus_loss_with_heaters_off(
         tmp_path: Path, components, cable: PtyCable) -> None:
     # the daemon's station as a config file gives it (validated by ModbusOptions), built as Daemon builds it
@@ -36,13 +47,8 @@ def test_the_daemon_controls_over_rtu_and_a_pulled_cable_ends_in_bus_loss_with_h
         "backend": "modbus", "bus_loss_timeout_s": BUS_LOSS_S,
         "options": {"serial_port": cable.daemon, "parity": PTY_PARITY, "timeout_s": RTU_TIMEOUT_S, "retries": 0,
                     "backoff_initial_s": 0.05, "backoff_max_s": 0.2}})
-    model = build_station_model("S1", resolution="test", plant_cycles_per_step=TEST_PLANT_CYCLES)
-    server = StationModbusServer(model, serial_port=cable.station, parity=PTY_PARITY)
-    station = open_station(cfg.station.backend, **cfg.station.options,
-                           watchdog_timeout_s=cfg.station.watchdog_timeout_s)
+    model, server, station, loop, drv = _rtu_loop(cfg, components, cable)
     assert isinstance(station, ModbusStation) and station.address == f"{cable.daemon} (RTU)"
-    loop = ControlLoop(cfg, station, components)
-    drv = ExplicitClockDriver(loop, model)
 
     async def main():
         await server.start()
@@ -85,12 +91,7 @@ def test_exception_replies_over_rtu_latch_a_fault_and_the_station_ends_with_heat
         "backend": "modbus",
         "options": {"serial_port": cable.daemon, "parity": PTY_PARITY, "timeout_s": RTU_TIMEOUT_S, "retries": 0,
                     "backoff_initial_s": 0.05, "backoff_max_s": 0.2}})
-    model = build_station_model("S1", resolution="test", plant_cycles_per_step=TEST_PLANT_CYCLES)
-    server = StationModbusServer(model, serial_port=cable.station, parity=PTY_PARITY)
-    station = open_station(cfg.station.backend, **cfg.station.options,
-                           watchdog_timeout_s=cfg.station.watchdog_timeout_s)
-    loop = ControlLoop(cfg, station, components)
-    drv = ExplicitClockDriver(loop, model)
+    model, server, station, loop, drv = _rtu_loop(cfg, components, cable)
 
     async def main():
         await server.start()
