@@ -12,7 +12,7 @@ import os
 import sys
 import time
 
-from rtmd.daemon.logging import configure_logging
+from rtmd.daemon.structured_log import configure_logging
 from rtmd.experiment.harness import BenchSettings, run_closed_loop
 
 

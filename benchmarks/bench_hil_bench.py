@@ -19,7 +19,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from drivers.sim import build_station_model  # noqa: E402
+from rtmd.drivers.sim import build_station_model  # noqa: E402
 from tests.deploy.conftest import BENCH_TIME_SCALE, start_daemon  # noqa: E402
 
 #: Plant seconds simulated per measurement.

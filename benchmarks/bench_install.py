@@ -59,7 +59,7 @@ print(json.dumps({"installed": installed, "check_config": code, "version": rtmd.
 _SIM = r"""
 import json
 from structlog.testing import capture_logs
-from drivers.sim import build_station_model
+from rtmd.drivers.sim import build_station_model
 with capture_logs() as logs:
     build_station_model("S1", resolution="test").advance(10.0)
 print(json.dumps([e["event"] for e in logs if e["event"] == "cholmod_unavailable"]))

@@ -31,11 +31,11 @@ sys.path.insert(0, str(ROOT))
 
 import can  # noqa: E402
 
-from drivers.can import ID_TEMPERATURES, CanStation  # noqa: E402
-from drivers.can_node import StationCanNode  # noqa: E402
-from drivers.modbus import ModbusStation  # noqa: E402
-from drivers.modbus_server import StationModbusServer  # noqa: E402
-from drivers.sim import build_station_model  # noqa: E402
+from rtmd.drivers.can import ID_TEMPERATURES, CanStation  # noqa: E402
+from rtmd.drivers.can_node import StationCanNode  # noqa: E402
+from rtmd.drivers.modbus import ModbusStation  # noqa: E402
+from rtmd.drivers.modbus_server import StationModbusServer  # noqa: E402
+from rtmd.drivers.sim import build_station_model  # noqa: E402
 
 logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
 #: Untimed cycles before measuring (connections, caches).

@@ -22,7 +22,7 @@ for pkg in numpy scipy; do
 done
 # the modules `rtmd run` imports on any station backend (the CLI, the service, the three drivers)
 env -u PYTHONDONTWRITEBYTECODE "$PY" -c '
-import rtmd.cli, rtmd.daemon.service, drivers.modbus, drivers.can, drivers.sim
+import rtmd.cli, rtmd.daemon.service, rtmd.drivers.modbus, rtmd.drivers.can, rtmd.drivers.sim
 rtmd.cli.build_parser()
 '
 "$PY" -m pip uninstall --quiet --yes pip

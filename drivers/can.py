@@ -11,11 +11,11 @@ The frame periods come from the DBC's ``GenMsgCycleTime``.
 * :meth:`CanStation.read_inputs` builds one snapshot from the latest frames;
   a frame older than ``stale_factor`` (3) x its period marks its channels
   STALE (temperatures NaN, currents NaN) and the frozen heartbeat raises
-  :class:`~drivers.station.StaleDataError` as on every backend.
+  :class:`~rtmd.drivers.station.StaleDataError` as on every backend.
 * :meth:`CanStation.connect` returns once the first frame of every station
   frame (0x181..0x184, 0x281..0x285, 0x701) has arrived, so the first
   :meth:`~CanStation.read_inputs` has data; a station that stays silent for
-  ``first_frames_timeout_s`` raises :class:`~drivers.station.StationTimeout`
+  ``first_frames_timeout_s`` raises :class:`~rtmd.drivers.station.StationTimeout`
   naming the missing frames (and the bus is closed again).
 * Duties go out on change and at least every second; 0x206 (enable, reset)
   on each call; the controller heartbeat 0x710 every second from a task that
@@ -48,9 +48,9 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import Field, field_validator
 
-from drivers.codec import CAN_WATCHDOG_RESET_BYTE, InputImage, decode_image, duties_to_counts
-from drivers.heartbeat import DEFAULT_STALE_AFTER_S, HeartbeatMonitor
-from drivers.station import (
+from rtmd.drivers.codec import CAN_WATCHDOG_RESET_BYTE, InputImage, decode_image, duties_to_counts
+from rtmd.drivers.heartbeat import DEFAULT_STALE_AFTER_S, HeartbeatMonitor
+from rtmd.drivers.station import (
     N_HEATERS,
     N_TEMPERATURES,
     BackendOptions,

@@ -1,13 +1,13 @@
 """The simulated station as a CAN node on a python-can bus (the station side of the DBC).
 
-:class:`StationCanNode` publishes a :class:`~drivers.sim.StationModel`'s image
+:class:`StationCanNode` publishes a :class:`~rtmd.drivers.sim.StationModel`'s image
 with the periods of the DBC (temperatures every 100 ms, currents and the
 station heartbeat every 1 s, all in station time) and applies the controller's
 frames: duties 0x201..0x205 (a frame with a duty above 10000 is ignored
 whole), 0x206 enable / 0xA5 reset, 0x710 heartbeat = watchdog kick (the CAN
 head's watchdog is fixed at 10 s). Unknown ids and wrong lengths are counted
 and ignored. Call :meth:`pump` after advancing the model (a
-:class:`~drivers.sim.ModelClock` does it from ``on_advance``); when the model
+:class:`~rtmd.drivers.sim.ModelClock` does it from ``on_advance``); when the model
 has advanced several periods at once, each due frame is sent once with the
 latest values. A stalled station sends nothing and ignores what it receives;
 in "garbage" answer mode it sends frames of the wrong length.
@@ -18,7 +18,7 @@ import asyncio
 
 import can
 
-from drivers.can import (
+from rtmd.drivers.can import (
     CAN_WATCHDOG_S,
     ID_COMMAND,
     ID_CONTROLLER_HEARTBEAT,
@@ -34,9 +34,9 @@ from drivers.can import (
     encode_frame,
     period_s,
 )
-from drivers.codec import CAN_WATCHDOG_RESET_BYTE, DUTY_FULL_COUNTS
-from drivers.sim import StationModel
-from drivers.station import N_TEMPERATURES
+from rtmd.drivers.codec import CAN_WATCHDOG_RESET_BYTE, DUTY_FULL_COUNTS
+from rtmd.drivers.sim import StationModel
+from rtmd.drivers.station import N_TEMPERATURES
 
 __all__ = ["StationCanNode"]
 

@@ -12,7 +12,7 @@ The only place that knows the contract's scaling and special values:
 
 :class:`InputImage` is the raw input image (counts) exactly as the station
 publishes it; :func:`decode_image` turns it into the engineering-unit
-:class:`~drivers.station.InputSnapshot` every backend returns. Both the clients
+:class:`~rtmd.drivers.station.InputSnapshot` every backend returns. Both the clients
 and the simulated station use these functions, so the tests check them against
 numbers derived from the datasheet by hand, not against each other.
 """
@@ -24,7 +24,7 @@ from typing import Any, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from drivers.station import (
+from rtmd.drivers.station import (
     N_HEATERS,
     N_TEMPERATURES,
     TEMP_MAX_C,

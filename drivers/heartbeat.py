@@ -10,8 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from drivers.codec import HEARTBEAT_MODULUS, heartbeat_delta
-from drivers.station import StaleDataError
+from rtmd.drivers.codec import HEARTBEAT_MODULUS, heartbeat_delta
+from rtmd.drivers.station import StaleDataError
 
 __all__ = ["DEFAULT_STALE_AFTER_S", "HeartbeatMonitor", "HeartbeatVerdict"]
 

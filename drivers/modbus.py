@@ -5,7 +5,7 @@ protocol addresses, unit id 1 by default. Only addresses of the table are ever
 read or written, so the client works against a strict station that refuses
 reads of unlisted registers as well as against a lax one.
 
-Failure model (every error a :class:`~drivers.station.StationError`):
+Failure model (every error a :class:`~rtmd.drivers.station.StationError`):
 
 * a Modbus exception reply -> :class:`StationExceptionReply` with its code;
 * no answer within ``timeout_s`` after ``retries`` retries -> :class:`StationTimeout` (the link is
@@ -48,7 +48,7 @@ from pymodbus.exceptions import ConnectionException, ModbusException, ModbusIOEx
 from pymodbus.framer import FramerType
 from pymodbus.pdu import ModbusPDU
 
-from drivers.codec import (
+from rtmd.drivers.codec import (
     UINT16_MAX,
     WATCHDOG_KICK_CODE,
     WATCHDOG_RESET_CODE,
@@ -58,8 +58,8 @@ from drivers.codec import (
     duties_to_counts,
     register_to_int16,
 )
-from drivers.heartbeat import DEFAULT_STALE_AFTER_S, HeartbeatMonitor
-from drivers.station import (
+from rtmd.drivers.heartbeat import DEFAULT_STALE_AFTER_S, HeartbeatMonitor
+from rtmd.drivers.station import (
     N_HEATERS,
     N_TEMPERATURES,
     BackendOptions,

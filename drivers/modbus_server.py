@@ -5,7 +5,7 @@ or one end of a pty pair such as ``socat pty,raw,echo=0,link=A pty,raw,echo=0,li
 line settings of io-map.md (19200 baud, 8 data bits, even parity, 1 stop bit by default).
 
 A custom datastore maps the datasheet's tables onto a
-:class:`~drivers.sim.StationModel` (no pymodbus data blocks, so holding and
+:class:`~rtmd.drivers.sim.StationModel` (no pymodbus data blocks, so holding and
 input registers can never share memory). Every request is checked whole before
 anything changes: an address not in the table answers exception 2 (illegal
 data address), a duty above 10000 or a wrong kick/reset code exception 3
@@ -30,8 +30,8 @@ from pymodbus.exceptions import NoSuchIdException
 from pymodbus import FramerType
 from pymodbus.server import ModbusSerialServer, ModbusTcpServer
 
-from drivers.codec import DUTY_FULL_COUNTS, UINT16_MAX, WATCHDOG_KICK_CODE, WATCHDOG_RESET_CODE, int16_to_register
-from drivers.modbus import (
+from rtmd.drivers.codec import DUTY_FULL_COUNTS, UINT16_MAX, WATCHDOG_KICK_CODE, WATCHDOG_RESET_CODE, int16_to_register
+from rtmd.drivers.modbus import (
     COILS,
     DEFAULT_UNIT_ID,
     DI_CONTACTOR,
@@ -52,8 +52,8 @@ from drivers.modbus import (
     RTU_PARITY,
     RTU_STOPBITS,
 )
-from drivers.sim import StationModel
-from drivers.station import N_HEATERS, N_TEMPERATURES
+from rtmd.drivers.sim import StationModel
+from rtmd.drivers.station import N_HEATERS, N_TEMPERATURES
 
 __all__ = ["StationDatastore", "StationModbusServer", "GARBAGE_REPLY"]
 

@@ -24,7 +24,7 @@ station's registers and the :class:`~rtmd.plant.thermal.ThermalPlant`, and
 The fault-injection API (sensor open/short/stuck/drift, heater open/stuck-on,
 e-stop, stall, power cycle, exception or garbage answers) acts on the model;
 every transport (in-process :class:`SimStation`, the Modbus TCP server of
-:mod:`drivers.modbus_server`, the CAN node of :mod:`drivers.can_node`) reads it
+:mod:`rtmd.drivers.modbus_server`, the CAN node of :mod:`rtmd.drivers.can_node`) reads it
 the same way. :class:`ModelClock` drives a model from the wall clock at a time
 scale S (plant seconds per wall second) for HIL benches.
 """
@@ -40,7 +40,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import Field, field_validator
 
-from drivers.codec import (
+from rtmd.drivers.codec import (
     DUTY_FULL_COUNTS,
     HEARTBEAT_MODULUS,
     TEMP_OPEN_COUNT,
@@ -54,8 +54,8 @@ from drivers.codec import (
     encode_temperatures,
     status_codes,
 )
-from drivers.heartbeat import DEFAULT_STALE_AFTER_S, HeartbeatMonitor
-from drivers.station import (
+from rtmd.drivers.heartbeat import DEFAULT_STALE_AFTER_S, HeartbeatMonitor
+from rtmd.drivers.station import (
     N_HEATERS,
     N_TEMPERATURES,
     BackendOptions,
@@ -590,7 +590,7 @@ class SimOptions(BackendOptions):
 
 
 class SimStation:
-    """In-process backend "sim": the :class:`~drivers.station.Station` protocol over a StationModel.
+    """In-process backend "sim": the :class:`~rtmd.drivers.station.Station` protocol over a StationModel.
 
     Same semantics as the bus backends: values pass through the raw counts of
     the input image and the duty registers, the watchdog is armed on connect

@@ -13,8 +13,8 @@ import os
 from pathlib import Path
 from typing import IO
 
-from drivers.sim import StationModel
-from drivers.station import N_TEMPERATURES
+from rtmd.drivers.sim import StationModel
+from rtmd.drivers.station import N_TEMPERATURES
 
 __all__ = ["TRUE_RECORD_PERIOD_S", "TRUE_RECORD_HEADER", "TrueTemperatureRecorder"]
 

@@ -129,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     from rtmd.control.base import CONTROLLER_NAMES
-    from rtmd.daemon.logging import configure_logging
+    from rtmd.daemon.structured_log import configure_logging
     from rtmd.experiment import figures as fig
     from rtmd.experiment import report as rep
     from rtmd.experiment.overrides import parse_plant_overrides

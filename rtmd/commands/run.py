@@ -90,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
 
     from rtmd.daemon.config import load_config
     from rtmd.daemon.exit_codes import EXIT_INTERNAL_ERROR
-    from rtmd.daemon.logging import configure_logging
+    from rtmd.daemon.structured_log import configure_logging
     from rtmd.daemon.service import Daemon, StartupError
 
     cfg = load_config(args.config)

@@ -29,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.sim import SCENARIOS, ModelClock, build_station_model
-from drivers.true_record import TRUE_RECORD_PERIOD_S, TrueTemperatureRecorder
+from rtmd.drivers.sim import SCENARIOS, ModelClock, build_station_model
+from rtmd.drivers.true_record import TRUE_RECORD_PERIOD_S, TrueTemperatureRecorder
 
 __all__ = ["register", "run", "parse_host_port", "parse_can", "parse_rtu_line"]
 
@@ -50,7 +50,7 @@ def parse_host_port(text: str) -> tuple[str, int]:
 
 def parse_rtu_line(text: str | None) -> dict[str, object]:
     """``BAUD:8E1`` (data bits, parity N/E/O, stop bits) -> the server's line keywords; None: io-map.md's 19200 8E1."""
-    from drivers.modbus import RTU_BAUDRATE, RTU_BYTESIZE, RTU_PARITY, RTU_STOPBITS
+    from rtmd.drivers.modbus import RTU_BAUDRATE, RTU_BYTESIZE, RTU_PARITY, RTU_STOPBITS
 
     if text is None:
         return dict(baudrate=RTU_BAUDRATE, bytesize=RTU_BYTESIZE, parity=RTU_PARITY, stopbits=RTU_STOPBITS)
@@ -126,7 +126,7 @@ async def _serve(args: argparse.Namespace) -> int:
     server = node = bus = None
     try:
         if args.modbus_tcp:
-            from drivers.modbus_server import StationModbusServer
+            from rtmd.drivers.modbus_server import StationModbusServer
             host, port = parse_host_port(args.modbus_tcp)
             server = StationModbusServer(model, host=host, port=port)
             try:
@@ -135,7 +135,7 @@ async def _serve(args: argparse.Namespace) -> int:
                 raise OSError(f"cannot listen on {host}:{port}: {exc}") from exc
             where = f"modbus-tcp {host}:{port}"
         elif args.modbus_rtu:
-            from drivers.modbus_server import StationModbusServer
+            from rtmd.drivers.modbus_server import StationModbusServer
             server = StationModbusServer(model, serial_port=args.modbus_rtu, **parse_rtu_line(args.rtu_line))
             try:
                 await server.start()
@@ -145,7 +145,7 @@ async def _serve(args: argparse.Namespace) -> int:
         else:
             import can
 
-            from drivers.can_node import StationCanNode
+            from rtmd.drivers.can_node import StationCanNode
             interface, channel = parse_can(args.can)
             try:
                 bus = can.Bus(interface=interface, channel=channel, ignore_config=True)

@@ -48,7 +48,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from drivers.station import N_HEATERS, ChannelStatus, InputSnapshot, Station, StationError
+from rtmd.drivers.station import N_HEATERS, ChannelStatus, InputSnapshot, Station, StationError
 from rtmd.commissioning.checks import (
     CURRENT_CHECK_DUTY,
     CheckReport,

@@ -24,7 +24,7 @@ from typing import Any, Literal, Mapping
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
 
-from drivers.station import check_host, validate_backend_options
+from rtmd.drivers.station import check_host, validate_backend_options
 from rtmd.safety.settings import SafetySettings
 from rtmd.recipe import BAKEOUT_DUTY_MAX
 
@@ -107,7 +107,7 @@ class StationConfig(_Section):
     @field_validator("options")
     @classmethod
     def _backend_options(cls, v: dict[str, Any], info: ValidationInfo) -> dict[str, Any]:
-        """Each key checked by the backend's own options model (``drivers.station.BackendOptions``)."""
+        """Each key checked by the backend's own options model (``rtmd.drivers.station.BackendOptions``)."""
         backend = info.data.get("backend")
         if backend is None:  # the backend itself is invalid: reported on its own
             return v

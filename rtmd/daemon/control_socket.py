@@ -255,7 +255,7 @@ class ControlServer:
             return {"ok": False, "error": f"unknown command {cmd!r}; known: {', '.join(COMMANDS)}"}
         who = caller.fields() if caller is not None else {}
         # every line logged while the command runs (the daemon's "operator_command" too) names the
-        # caller: structlog's contextvars, merged by rtmd.daemon.logging
+        # caller: structlog's contextvars, merged by rtmd.daemon.structured_log
         token = _CALLER.set(caller)
         try:
             with structlog.contextvars.bound_contextvars(**who):

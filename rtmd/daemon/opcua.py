@@ -39,7 +39,7 @@ import structlog
 from asyncua import Server, ua
 from asyncua.crypto.permission_rules import USER_TYPES, PermissionRuleset, User, UserRole
 
-from drivers.station import ChannelStatus
+from rtmd.drivers.station import ChannelStatus
 from rtmd.daemon.config import OpcuaConfig
 from rtmd.daemon.control_socket import REFUSAL_ERRORS
 from rtmd.daemon.opcua_auth import METHOD_ROLES, PasswordChecker, read_users

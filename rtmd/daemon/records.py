@@ -33,8 +33,8 @@ from urllib.parse import quote
 import numpy as np
 from numpy.typing import NDArray
 
-from rtmd.experiment import indicators as _experiment
-from rtmd.experiment.indicators import JOULES_PER_KWH, window_mask
+from rtmd.core import indicators as _experiment
+from rtmd.core.indicators import JOULES_PER_KWH, window_mask
 from rtmd.daemon.permissions import owning_group
 
 __all__ = [
@@ -159,7 +159,7 @@ class CycleRecord:
     mode : ``auto``, ``manual``, ``idle``, ``fault``, ...
     segment_index, segment_name, reference_c : the recipe's position and reference (C); None when idle.
     readings_c : (14,) readings, C (NaN where the channel is not OK).
-    status : (14,) channel status codes (drivers.station.ChannelStatus).
+    status : (14,) channel status codes (rtmd.drivers.station.ChannelStatus).
     estimates_c : (14,) the observer's temperature estimates, C, or None.
     duties : (20,) duties written, 0..1.
     solver_status : the controller's status string, or None.
@@ -247,7 +247,7 @@ def usable_columns(times_s: NDArray[np.float64], readings_c: NDArray[np.float64]
 
     A reading the daemon masked (failed sensor, station fault status) is stored as NaN; such a
     column is left out of the indicators rather than averaged as NaN. Window as
-    :func:`rtmd.experiment.indicators.window_mask` (t_i <= t <= t_f, s).
+    :func:`rtmd.core.indicators.window_mask` (t_i <= t <= t_f, s).
     """
     t = np.asarray(times_s, dtype=float)
     y = np.asarray(readings_c, dtype=float)
@@ -261,7 +261,7 @@ def compute_indicators(times_s: NDArray[np.float64], readings_c: NDArray[np.floa
     """The paper's indicators (Eqs. RMSE_eq1..4) from recorded samples, masked sensors left out.
 
     Drops the columns with a NaN reading in the window (:func:`usable_columns`), then delegates
-    to :func:`rtmd.experiment.indicators.compute_indicators`, the harness's computation, so the
+    to :func:`rtmd.core.indicators.compute_indicators`, the harness's computation, so the
     daemon's run summary and the experiment's tables are the same numbers.
 
     Parameters

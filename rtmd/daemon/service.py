@@ -55,7 +55,7 @@ import numpy as np
 import structlog
 from numpy.typing import NDArray
 
-from drivers.station import (
+from rtmd.drivers.station import (
     N_HEATERS,
     InputSnapshot,
     StaleDataError,
@@ -1901,7 +1901,7 @@ class ControlLoop:
 
 # ---------------------------------------------------------------- explicit clock
 class ExplicitClockDriver:
-    """Drives a :class:`ControlLoop` and a simulated :class:`~drivers.sim.StationModel` in lock step.
+    """Drives a :class:`ControlLoop` and a simulated :class:`~rtmd.drivers.sim.StationModel` in lock step.
 
     Station time is the plant time: each step advances the model by the supervision period, runs the
     supervision tick, and every Ts a control cycle. Used by tests, benchmarks and faster-than-real-time

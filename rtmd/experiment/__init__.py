@@ -1,6 +1,6 @@
 """The paper's experimental analysis in closed loop (section "Experimental analysis").
 
-- :mod:`rtmd.experiment.indicators`: the four RMSE indicators (Eqs. RMSE_eq1..4), max deviation.
+- the four RMSE indicators (Eqs. RMSE_eq1..4) are :mod:`rtmd.core.indicators`, shared with the daemon.
 - :mod:`rtmd.experiment.scenarios`: S1 and S2 of shared/spec/scenarios.md and the paper's figures.
 - :mod:`rtmd.experiment.overrides`: ``--plant key=value`` overrides of the plant (robustness).
 - :mod:`rtmd.experiment.harness`: one closed-loop run through the daemon's control loop.

@@ -2,8 +2,8 @@
 
 The run is the daemon's code path, in process: a :class:`~rtmd.daemon.service.ControlLoop`
 (recipe runner -> Kalman perturbation observer -> controller -> validated duties ->
-station) over the in-process :class:`~drivers.sim.SimStation` of a
-:class:`~drivers.sim.StationModel` around the high-fidelity
+station) over the in-process :class:`~rtmd.drivers.sim.SimStation` of a
+:class:`~rtmd.drivers.sim.StationModel` around the high-fidelity
 :class:`~rtmd.plant.thermal.ThermalPlant` (variable convection, thermocouple
 model, injection and exotherm in S2), driven by the
 :class:`~rtmd.daemon.service.ExplicitClockDriver`. The controller only ever sees
@@ -36,11 +36,11 @@ from typing import Any, Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from drivers.sim import SimStation, StationModel, StationTiming
+from rtmd.drivers.sim import SimStation, StationModel, StationTiming
 from rtmd.daemon.config import DaemonConfig, parse_config
 from rtmd.daemon.records import RecordsReader
 from rtmd.daemon.service import Components, ControlLoop, ExplicitClockDriver, build_components
-from rtmd.experiment.indicators import JOULES_PER_KWH, Indicators, compute_indicators, max_abs_deviation, window_mask
+from rtmd.core.indicators import JOULES_PER_KWH, Indicators, compute_indicators, max_abs_deviation, window_mask
 from rtmd.experiment.overrides import PlantOverrides
 from rtmd.experiment.scenarios import Scenario, final_hold_index, get_scenario
 from rtmd.mold import load_mold

@@ -21,7 +21,7 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 
 from rtmd.experiment.harness import RunResult
-from rtmd.experiment.indicators import INDICATOR_KEYS, Indicators
+from rtmd.core.indicators import INDICATOR_KEYS, Indicators
 from rtmd.experiment.scenarios import PAPER_FIGURES, RTM_BAND_C
 
 __all__ = [

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from typing import Any, Callable, Mapping, Sequence
 
 from rtmd.experiment.harness import BenchSettings, ProgressCallback, RunResult, run_closed_loop
-from rtmd.experiment.indicators import INDICATOR_KEYS
+from rtmd.core.indicators import INDICATOR_KEYS
 
 __all__ = [
     "SOLVER_VARIANTS",

@@ -182,7 +182,7 @@ def robustness_verdicts(results: Sequence[tuple[str, RunResult]], *,
 
 def _run_one(args: tuple[str, str, PlantOverrides, BenchSettings | None, str | None]) -> RunResult:
     """One run in a worker process (:func:`run_robustness` with ``jobs`` > 1)."""
-    from rtmd.daemon.logging import configure_logging
+    from rtmd.daemon.structured_log import configure_logging
 
     scenario, controller, overrides, bench, rom_path = args
     configure_logging("error")

@@ -88,7 +88,7 @@ SCENARIOS: Mapping[str, Scenario] = MappingProxyType({
 SCENARIO_NAMES: tuple[str, ...] = tuple(SCENARIOS)
 
 #: The paper's table "Indicators for the analyzed control algorithms", C, in the order
-#: (avg,stat, ref,stat, avg,global, ref,global) of :data:`rtmd.experiment.indicators.INDICATOR_KEYS`.
+#: (avg,stat, ref,stat, avg,global, ref,global) of :data:`rtmd.core.indicators.INDICATOR_KEYS`.
 PAPER_FIGURES: Mapping[tuple[str, str], tuple[float, float, float, float]] = MappingProxyType({
     ("S1", "standard"): (2.09, 2.44, 2.27, 4.73),
     ("S1", "extended"): (2.00, 2.43, 2.08, 3.81),

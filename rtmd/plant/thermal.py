@@ -33,7 +33,7 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from rtmd.mold import Mold, reference_mold
-from rtmd.plant.convection import FACE_GROUPS, convection_h
+from rtmd.core.convection import FACE_GROUPS, convection_h
 from rtmd.plant.cure import advance_cure, heat_per_volume_j_m3
 from rtmd.plant.factorization import LINEAR_SOLVERS, GridMirror, LinearSolver, factorize_spd
 from rtmd.plant.grid import MM, RESOLUTIONS, Grid, Resolution, build_grid, hat_weights, overlap_lengths

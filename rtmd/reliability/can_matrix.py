@@ -2,8 +2,8 @@
 
 python-can's ``virtual`` interface only connects buses of one process, so the CAN cases run the
 daemon (:class:`rtmd.daemon.service.Daemon`, its own monotonic schedule, operator socket and
-records) and the simulated station (:class:`drivers.sim.StationModel` behind
-:class:`drivers.can_node.StationCanNode`, driven by a :class:`drivers.sim.ModelClock`) in one
+records) and the simulated station (:class:`rtmd.drivers.sim.StationModel` behind
+:class:`rtmd.drivers.can_node.StationCanNode`, driven by a :class:`rtmd.drivers.sim.ModelClock`) in one
 event loop, joined by a virtual channel of their own. The daemon builds its station from its
 configuration (``backend = "can"``, ``interface = "virtual"``), as ``rtmd run`` would. Faults are
 injected through the same station fault API as the Modbus matrix
@@ -11,7 +11,7 @@ injected through the same station fault API as the Modbus matrix
 the daemon's side of the bus going down (``bus_down``) and a control cycle that hangs in its
 worker thread while the event loop (and with it the CAN heartbeat task) lives on (``hang_cycle``).
 
-Time scale: the CAN head's watchdog is fixed at :data:`drivers.can.CAN_WATCHDOG_S` (10 s) and
+Time scale: the CAN head's watchdog is fixed at :data:`rtmd.drivers.can.CAN_WATCHDOG_S` (10 s) and
 the daemon refuses a watchdog shorter than ``service.min_watchdog_wall_s`` (1 s) of wall time,
 so the highest time scale is 10 (:data:`CAN_TIME_SCALE`). Measured as the Modbus matrix: the
 heaters-off time from the station's own outputs (a :class:`HeaterOutputTracker` on the model),
@@ -35,7 +35,7 @@ from typing import Any
 
 import structlog
 
-from drivers.can import CAN_WATCHDOG_S
+from rtmd.drivers.can import CAN_WATCHDOG_S
 from rtmd.reliability.cases import Expectation, FaultCase, Step
 from rtmd.reliability.fault_channel import HeaterOutputTracker, handle_request
 from rtmd.reliability.measure import CaseResult, heaters_off_delay, judge
@@ -225,8 +225,8 @@ class _AlarmWatch:
 
 
 async def _run_case(case: CanFaultCase, state: Path) -> CaseResult:
-    from drivers.can_node import StationCanNode
-    from drivers.sim import ModelClock, build_station_model
+    from rtmd.drivers.can_node import StationCanNode
+    from rtmd.drivers.sim import ModelClock, build_station_model
     from rtmd.daemon.config import load_config
     from rtmd.daemon.service import Daemon
 

@@ -1,7 +1,7 @@
 """The fault-injection channel of the simulated station: JSON lines over a Unix socket.
 
 The reliability runner talks to the station process (``rtmd station --control-socket PATH``)
-through this channel: it injects one fault through the :class:`drivers.sim.StationModel`
+through this channel: it injects one fault through the :class:`rtmd.drivers.sim.StationModel`
 fault API and reads the station's own view of its outputs. Each request is one JSON object
 on one line, each answer one line::
 
@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from drivers.sim import StationModel
+from rtmd.drivers.sim import StationModel
 
 __all__ = [
     "FAULT_METHODS", "HeaterOutputTracker", "heaters_energised", "set_heater_power_scale", "station_state",

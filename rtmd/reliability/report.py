@@ -89,7 +89,7 @@ def _table(preamble: list[str], cases: Sequence[FaultCase], results: Sequence[Ca
 def can_matrix_section(cases: Sequence[FaultCase], results: Sequence[CaseResult], *, time_scale: float,
                        supervision_s: float, command: str) -> str:
     """The markdown section of the CAN path's matrix (heading, set-up, table, totals)."""
-    from drivers.can import CAN_WATCHDOG_S
+    from rtmd.drivers.can import CAN_WATCHDOG_S
 
     preamble = [
         CAN_MATRIX_HEADING, "",

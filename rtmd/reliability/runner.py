@@ -166,7 +166,7 @@ def hot_plant_state(target_c: float, cache: Path) -> Path:
 
     Built once per target with :data:`HOT_START_DUTY` on every heater and cached in ``cache``.
     """
-    from drivers.sim import build_station_model
+    from rtmd.drivers.sim import build_station_model
 
     path = cache / f"plant_hot_{target_c:g}.npy"
     if path.exists():

@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from drivers.station import ChannelStatus, InputSnapshot
+from rtmd.core.snapshot import ChannelStatus, InputSnapshot
 from rtmd.mold import Mold
 from rtmd.safety.alarms import ALARM_SPECS, Alarm, AlarmBook, AlarmCode, AlarmEvent, AlarmKey, Severity
 from rtmd.safety.runaway import (

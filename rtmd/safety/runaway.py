@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 
 from rtmd.model.statespace import AugmentedModel
 from rtmd.mold import Mold
-from rtmd.plant.convection import convection_h
+from rtmd.core.convection import convection_h
 
 __all__ = [
     "ThermalDynamics", "StepResponse", "RunawayWindow",

@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drivers.codec import encode_temperatures
-from drivers.sim import SimStation, StationModel, StationTiming
+from rtmd.drivers.codec import encode_temperatures
+from rtmd.drivers.sim import SimStation, StationModel, StationTiming
 from rtmd.commissioning.runner import CommissionSettings, ExplicitClock
 from rtmd.daemon.config import safety_settings_for
 from rtmd.model.rom import reference_rom

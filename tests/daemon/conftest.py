@@ -6,7 +6,7 @@ from typing import Any
 
 import pytest
 
-from drivers.sim import SimStation, build_station_model
+from rtmd.drivers.sim import SimStation, build_station_model
 from rtmd.daemon.config import DaemonConfig, parse_config
 from rtmd.daemon.service import Components, ControlLoop, ExplicitClockDriver, build_components
 from rtmd.recipe import Recipe

@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drivers.modbus_server import StationModbusServer
-from drivers.sim import ModelClock, build_station_model
+from rtmd.drivers.modbus_server import StationModbusServer
+from rtmd.drivers.sim import ModelClock, build_station_model
 from tests.daemon.conftest import SHORT_TOML, TEST_PLANT_CYCLES, warm_model
 from tests.daemon.test_service_modbus import free_port
 

@@ -7,7 +7,7 @@ import logging
 
 import structlog
 
-from rtmd.daemon.logging import configure_logging
+from rtmd.daemon.structured_log import configure_logging
 
 
 def test_structlog_and_stdlib_records_are_the_same_json() -> None:
@@ -78,7 +78,7 @@ def test_outside_journald_lines_are_plain_json() -> None:
 def test_the_journal_stream_is_recognised_by_device_and_inode(tmp_path, monkeypatch) -> None:
     import os
 
-    from rtmd.daemon.logging import journal_stream
+    from rtmd.daemon.structured_log import journal_stream
 
     with open(tmp_path / "journal", "w+") as f, open(tmp_path / "other", "w+") as g:
         st = os.fstat(f.fileno())
@@ -101,7 +101,7 @@ def test_rtmd_run_under_a_journal_stream_prefixes_its_lines(tmp_path) -> None:
     import sys
 
     out = tmp_path / "stdout"
-    code = ("import structlog; from rtmd.daemon.logging import configure_logging; configure_logging('info'); "
+    code = ("import structlog; from rtmd.daemon.structured_log import configure_logging; configure_logging('info'); "
             "structlog.get_logger('rtmd.daemon').error('fault_latched'); "
             "structlog.get_logger('rtmd.daemon').info('cycle')")
     with out.open("w") as f:

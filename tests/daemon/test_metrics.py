@@ -81,8 +81,8 @@ def test_private_registry_and_loopback_exporter() -> None:
 
 def test_labelled_series_exist_at_zero_before_the_first_event_and_periods_are_exported(tmp_path, components) -> None:
     """Every interlock code and bus-error kind is scraped at 0 from the start, with Ts and the time scale."""
-    import drivers.station as station_mod
-    from drivers.sim import SimStation, build_station_model
+    import rtmd.drivers.station as station_mod
+    from rtmd.drivers.sim import SimStation, build_station_model
     from rtmd.daemon.service import BUS_ERROR_KINDS, DAEMON_ALARM_CODES, INTERLOCK_CODES, ControlLoop
     from tests.daemon.conftest import TEST_SUPERVISION_S, make_config
 

@@ -16,7 +16,7 @@ pytest.importorskip("asyncua")
 from asyncua import Client, ua  # noqa: E402
 from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256  # noqa: E402
 
-from drivers.sim import SimStation, build_station_model  # noqa: E402
+from rtmd.drivers.sim import SimStation, build_station_model  # noqa: E402
 from rtmd.daemon.config import ConfigError, parse_config  # noqa: E402
 from rtmd.daemon.exit_codes import EXIT_LISTEN_FAILED  # noqa: E402
 from rtmd.daemon.records import RecordsReader  # noqa: E402
@@ -332,7 +332,7 @@ class FakeLoop:
     mold = type("M", (), {"heater_ids": [f"H{k}" for k in range(1, 21)]})()
 
     def __init__(self) -> None:
-        from drivers.station import ChannelStatus
+        from rtmd.drivers.station import ChannelStatus
 
         status = [ChannelStatus.OK] * 14
         status[1] = ChannelStatus.OPEN

@@ -65,7 +65,7 @@ def test_masked_sensor_left_out_of_the_indicators() -> None:
 
 
 def test_summary_equals_the_harness_indicators_with_a_masked_sensor(tmp_path: Path) -> None:
-    from rtmd.experiment.indicators import compute_indicators as harness_indicators
+    from rtmd.core.indicators import compute_indicators as harness_indicators
     rec = RunRecorder(tmp_path / "r.sqlite")
     run = rec.start_run(controller="symmetric", sensor_ids=SENSORS, heater_ids=HEATERS, rated_w=[500.0, 750.0],
                         Ts_s=200.0, recipe="S1", fitted_sensors=SENSORS)

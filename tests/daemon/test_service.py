@@ -55,7 +55,7 @@ def test_short_recipe_is_followed_recorded_and_summarised(tmp_path: Path, compon
     assert s["rmse_avg_stat_c"] == pytest.approx(np.std(last), abs=0.1)
     assert s["rmse_ref_stat_c"] == pytest.approx(np.sqrt(np.mean((last - 35.0) ** 2)), abs=0.1)
     # the experiment harness's computation of the same samples agrees too
-    from rtmd.experiment.indicators import compute_indicators as harness_indicators
+    from rtmd.core.indicators import compute_indicators as harness_indicators
     theirs = harness_indicators(t, y[:, :6], ref, 360.0, 1360.0).as_dict()
     for k in ("rmse_ref_global_c", "rmse_avg_global_c", "rmse_ref_stat_c", "rmse_avg_stat_c"):
         assert s[k] == pytest.approx(theirs[k], abs=0.1), k

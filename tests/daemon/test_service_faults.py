@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drivers.sim import SimStation, build_station_model
+from rtmd.drivers.sim import SimStation, build_station_model
 from rtmd.daemon.service import ControlLoop, ExplicitClockDriver
 from tests.daemon.conftest import TEST_PLANT_CYCLES, make_config, make_loop
 from tests.daemon.test_service import SHORT

@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.modbus import ModbusStation
-from drivers.modbus_server import StationModbusServer
-from drivers.sim import build_station_model
-from drivers.station import open_station
+from rtmd.drivers.modbus import ModbusStation
+from rtmd.drivers.modbus_server import StationModbusServer
+from rtmd.drivers.sim import build_station_model
+from rtmd.drivers.station import open_station
 from rtmd.daemon.records import RecordsReader
 from rtmd.daemon.service import ControlLoop, ExplicitClockDriver
 from tests.daemon.conftest import SHORT, TEST_PLANT_CYCLES, make_config

@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from drivers.sim import SimStation, build_station_model
-from drivers.station import StationExceptionReply
+from rtmd.drivers.sim import SimStation, build_station_model
+from rtmd.drivers.station import StationExceptionReply
 from rtmd.daemon.control_socket import ControlServer
 from rtmd.daemon.service import ALARM_COMMAND_FAILED, ControlLoop, ExplicitClockDriver
 from tests.daemon.conftest import SHORT, TEST_PLANT_CYCLES, make_config

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drivers.codec import decode_image
+from rtmd.drivers.codec import decode_image
 from rtmd.daemon.records import RecordsReader
 from rtmd.recipe import load_recipe
 from tests.daemon.conftest import make_config, make_loop
@@ -97,8 +97,8 @@ def test_full_s1_follows_the_recipe_records_every_cycle_and_summarises(tmp_path:
     assert s["t_i_s"] == pytest.approx(T_I_S, abs=1.0) and s["t_f_s"] == pytest.approx(T_F_S, abs=1.0)
     for k, v in mine.items():
         assert s[k] == pytest.approx(v, abs=INDICATOR_TOL_C), (k, s[k], v)
-    # and what the experiment harness computes from the same samples (rtmd.experiment.indicators)
-    from rtmd.experiment.indicators import compute_indicators as harness_indicators
+    # and what the experiment harness computes from the same samples (rtmd.core.indicators)
+    from rtmd.core.indicators import compute_indicators as harness_indicators
     theirs = harness_indicators(ts, y, ref, T_I_S, T_F_S).as_dict()
     for k in mine:
         assert s[k] == pytest.approx(theirs[k], abs=INDICATOR_TOL_C), (k, s[k], theirs[k])

@@ -22,8 +22,8 @@ from typing import Any, Callable
 import numpy as np
 from structlog.testing import capture_logs
 
-from drivers.modbus_server import StationModbusServer
-from drivers.sim import ModelClock, build_station_model
+from rtmd.drivers.modbus_server import StationModbusServer
+from rtmd.drivers.sim import ModelClock, build_station_model
 from rtmd.daemon.control_socket import ControlError, send_command
 from rtmd.daemon.exit_codes import EXIT_STATION_UNREACHABLE
 from rtmd.daemon.service import STATION_WAIT_EXTEND_WALL_S, WAITING_FOR_STATION, Daemon

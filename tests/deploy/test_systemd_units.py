@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from drivers.can import DEFAULT_BITRATE
+from rtmd.drivers.can import DEFAULT_BITRATE
 from tests.deploy.conftest import ROOT, require_tool
 
 SYSTEMD = ROOT / "systemd"
@@ -170,7 +170,7 @@ def test_vcan0_is_a_virtual_can_netdev_brought_up() -> None:
 
 
 def test_stdout_goes_to_the_journal_with_the_priority_prefix_read() -> None:
-    """The daemon's ``<N>`` line prefix (rtmd/daemon/logging.py) is journald's only when stdout is the
+    """The daemon's ``<N>`` line prefix (rtmd/daemon/structured_log.py) is journald's only when stdout is the
     journal stream (StandardOutput= default) and SyslogLevelPrefix= is on (its default)."""
     for u in UNITS:
         assert setting(u, "StandardOutput") in ([], ["journal"]), u

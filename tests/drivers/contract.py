@@ -6,7 +6,7 @@ import socket
 
 from hypothesis import strategies as st
 
-from drivers.station import ChannelStatus
+from rtmd.drivers.station import ChannelStatus
 
 #: Thermocouple words: the whole int16 range, with the special values and range bounds drawn often.
 temperature_words = st.one_of(

@@ -14,7 +14,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from drivers.can import (
+from rtmd.drivers.can import (
     CAN_WATCHDOG_S,
     DBC_PATH,
     DEFAULT_LIVENESS_S,
@@ -28,10 +28,10 @@ from drivers.can import (
     encode_frame,
     load_dbc,
 )
-from drivers.can_node import StationCanNode
-from drivers.codec import InputImage
-from drivers.sim import ModelClock, StationModel, build_station_model
-from drivers.station import (
+from rtmd.drivers.can_node import StationCanNode
+from rtmd.drivers.codec import InputImage
+from rtmd.drivers.sim import ModelClock, StationModel, build_station_model
+from rtmd.drivers.station import (
     ChannelStatus,
     InputSnapshot,
     StaleDataError,

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from drivers.codec import (
+from rtmd.drivers.codec import (
     InputImage,
     bits_to_mask,
     counts_to_currents,
@@ -23,7 +23,7 @@ from drivers.codec import (
     mask_to_bits,
     register_to_int16,
 )
-from drivers.station import ChannelStatus, StationValueError
+from rtmd.drivers.station import ChannelStatus, StationValueError
 from tests.drivers.contract import expected_channel
 
 

@@ -12,11 +12,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from drivers.codec import InputImage
-from drivers.modbus import ModbusStation
-from drivers.modbus_server import StationModbusServer
-from drivers.sim import StationModel, build_station_model
-from drivers.station import (
+from rtmd.drivers.codec import InputImage
+from rtmd.drivers.modbus import ModbusStation
+from rtmd.drivers.modbus_server import StationModbusServer
+from rtmd.drivers.sim import StationModel, build_station_model
+from rtmd.drivers.station import (
     StaleDataError,
     StationConnectionError,
     StationExceptionReply,

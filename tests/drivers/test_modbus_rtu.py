@@ -22,11 +22,11 @@ from typing import Any, Iterator
 import numpy as np
 import pytest
 
-from drivers.codec import InputImage
-from drivers.modbus import ModbusStation
-from drivers.modbus_server import StationModbusServer
-from drivers.sim import build_station_model
-from drivers.station import StationConnectionError, StationError, StationExceptionReply, StationTimeout
+from rtmd.drivers.codec import InputImage
+from rtmd.drivers.modbus import ModbusStation
+from rtmd.drivers.modbus_server import StationModbusServer
+from rtmd.drivers.sim import build_station_model
+from rtmd.drivers.station import StationConnectionError, StationError, StationExceptionReply, StationTimeout
 from tests.deploy.conftest import require_tool
 
 logging.getLogger("pymodbus").setLevel(logging.CRITICAL)

@@ -6,7 +6,7 @@ import inspect
 import pytest
 from pydantic import ValidationError
 
-from drivers.station import BACKENDS, backend_class, backend_options_model, check_host, validate_backend_options
+from rtmd.drivers.station import BACKENDS, backend_class, backend_options_model, check_host, validate_backend_options
 
 #: Keyword arguments only code can give (a clock, an open bus, a station model): never options.
 CODE_ONLY = {"clock", "bus", "model"}

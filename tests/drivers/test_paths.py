@@ -8,12 +8,12 @@ from typing import Any, Awaitable, Callable
 import can
 import numpy as np
 
-from drivers.can import ID_TEMPERATURES, CanStation
-from drivers.can_node import StationCanNode
-from drivers.modbus import ModbusStation
-from drivers.modbus_server import StationModbusServer
-from drivers.sim import SimStation, StationModel, build_station_model
-from drivers.station import Station
+from rtmd.drivers.can import ID_TEMPERATURES, CanStation
+from rtmd.drivers.can_node import StationCanNode
+from rtmd.drivers.modbus import ModbusStation
+from rtmd.drivers.modbus_server import StationModbusServer
+from rtmd.drivers.sim import SimStation, StationModel, build_station_model
+from rtmd.drivers.station import Station
 from tests.drivers.contract import free_port
 
 logging.getLogger("pymodbus").setLevel(logging.CRITICAL)

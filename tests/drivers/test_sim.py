@@ -6,9 +6,9 @@ import asyncio
 import numpy as np
 import pytest
 
-from drivers.codec import TEMP_OPEN_COUNT, TEMP_SHORT_COUNT
-from drivers.sim import SimStation, StationModel, build_station_model
-from drivers.station import (
+from rtmd.drivers.codec import TEMP_OPEN_COUNT, TEMP_SHORT_COUNT
+from rtmd.drivers.sim import SimStation, StationModel, build_station_model
+from rtmd.drivers.station import (
     ChannelStatus,
     StaleDataError,
     StationExceptionReply,

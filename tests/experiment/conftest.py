@@ -53,7 +53,7 @@ def fake_run(scenario: str, controller: str, truth: tuple[float, float, float, f
     import numpy as np
 
     from rtmd.experiment.harness import RunResult, RunSamples
-    from rtmd.experiment.indicators import Indicators
+    from rtmd.core.indicators import Indicators
     from rtmd.experiment.overrides import PlantOverrides
     from rtmd.mold import reference_mold
 

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rtmd.experiment.indicators import INDICATOR_KEYS, compute_indicators, max_abs_deviation
+from rtmd.core.indicators import INDICATOR_KEYS, compute_indicators, max_abs_deviation
 
 # two sensors, three samples 10 s apart
 T = np.array([0.0, 10.0, 20.0])

@@ -9,7 +9,7 @@ import pytest
 
 from rtmd.experiment import report as rep
 from rtmd.experiment.harness import BenchSettings
-from rtmd.experiment.indicators import INDICATOR_KEYS
+from rtmd.core.indicators import INDICATOR_KEYS
 from rtmd.experiment.overrides import parse_plant_overrides
 from rtmd.experiment.targets import check_targets
 from tests.experiment.conftest import fake_run

@@ -1,7 +1,7 @@
-"""Fuzz: CAN frames into the controller's listener and decoder (``drivers.can``).
+"""Fuzz: CAN frames into the controller's listener and decoder (``rtmd.drivers.can``).
 
 Arbitrary frames (any 11- or 29-bit id, DLC 0..8 or CAN FD lengths, any payload, remote and
-error flags) are fed to the :class:`~drivers.can.FrameStore` of a :class:`~drivers.can.CanStation`,
+error flags) are fed to the :class:`~rtmd.drivers.can.FrameStore` of a :class:`~rtmd.drivers.can.CanStation`,
 mixed with well-formed station frames carrying arbitrary signal values. Properties: the listener
 never raises and counts every frame exactly once (accepted, unknown id, wrong length or
 undecodable); a following ``read_inputs`` gives a well-formed snapshot or a StationError naming
@@ -16,8 +16,8 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
-from drivers.can import ID_CURRENTS, ID_STATION_HEARTBEAT, ID_TEMPERATURES, CanStation, encode_frame, load_dbc
-from drivers.station import N_HEATERS, N_TEMPERATURES, InputSnapshot, StationError
+from rtmd.drivers.can import ID_CURRENTS, ID_STATION_HEARTBEAT, ID_TEMPERATURES, CanStation, encode_frame, load_dbc
+from rtmd.drivers.station import N_HEATERS, N_TEMPERATURES, InputSnapshot, StationError
 from tests.fuzz.conftest import assert_clear, fuzz
 
 STATION_IDS = (*ID_TEMPERATURES, *ID_CURRENTS, ID_STATION_HEARTBEAT)

@@ -1,11 +1,11 @@
-"""Fuzz: the Modbus client's decoding path (``drivers.modbus.ModbusStation``) on arbitrary answers.
+"""Fuzz: the Modbus client's decoding path (``rtmd.drivers.modbus.ModbusStation``) on arbitrary answers.
 
 Two levels:
 
 * a fake pymodbus client returning, per request, an arbitrary response object (register or
   bit lists of any length and value, exception replies with any code, ``None``, objects
   without the attribute) or raising pymodbus' own exceptions: every station call either
-  succeeds with a well-formed result or raises a :class:`~drivers.station.StationError` whose
+  succeeds with a well-formed result or raises a :class:`~rtmd.drivers.station.StationError` whose
   message names the register range (``where``);
 * a tiny in-process TCP server answering every request with arbitrary bytes, or with a
   well-framed MBAP header (transaction id echoed) around an arbitrary PDU, so pymodbus' own
@@ -24,8 +24,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 from pymodbus.exceptions import ConnectionException, ModbusIOException
 
-from drivers.modbus import ModbusStation
-from drivers.station import N_HEATERS, N_TEMPERATURES, InputSnapshot, StationError
+from rtmd.drivers.modbus import ModbusStation
+from rtmd.drivers.station import N_HEATERS, N_TEMPERATURES, InputSnapshot, StationError
 from tests.fuzz.conftest import assert_clear, fuzz
 
 #: Request timeout of the fuzzed client, wall s (small: every garbled answer costs at most this).

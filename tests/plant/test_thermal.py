@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from rtmd.plant.convection import convection_h
+from rtmd.core.convection import convection_h
 from rtmd.plant.thermal import PlantSettings, ThermalPlant
 
 

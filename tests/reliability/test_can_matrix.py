@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from drivers.can import CAN_WATCHDOG_S
+from rtmd.drivers.can import CAN_WATCHDOG_S
 from rtmd.daemon.config import load_config
 from rtmd.daemon.service import check_time_scale
 from rtmd.reliability.can_matrix import (

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.sim import build_station_model
+from rtmd.drivers.sim import build_station_model
 from rtmd.reliability.fault_channel import (
     FaultChannelServer,
     HeaterOutputTracker,

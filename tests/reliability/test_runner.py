@@ -56,7 +56,7 @@ def test_records_check_finds_a_gap_in_any_run(tmp_path: Path) -> None:
 
 
 def test_hot_plant_state_reaches_its_target_and_is_cached(tmp_path: Path) -> None:
-    from drivers.sim import build_station_model
+    from rtmd.drivers.sim import build_station_model
 
     target = 40.0
     path = hot_plant_state(target, tmp_path)

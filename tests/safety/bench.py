@@ -21,7 +21,7 @@ from typing import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from drivers.station import ChannelStatus, InputSnapshot
+from rtmd.drivers.station import ChannelStatus, InputSnapshot
 from rtmd.mold import Mold, reference_mold
 from rtmd.plant.thermal import PlantSettings, ThermalPlant
 from rtmd.safety.interlocks import SafetyVerdict, SupervisionInput

@@ -11,7 +11,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from drivers.station import ChannelStatus
+from rtmd.drivers.station import ChannelStatus
 from rtmd.safety.alarms import AlarmCode, Severity
 from rtmd.safety.settings import SafetySettings
 
@@ -407,7 +407,7 @@ def test_bad_input_is_rejected_naming_the_field(warm):
 
 
 # ------------------------------------------ tick-count and wall-time windows (synthetic steady hold)
-from drivers.station import InputSnapshot  # noqa: E402
+from rtmd.drivers.station import InputSnapshot  # noqa: E402
 from rtmd.mold import reference_mold  # noqa: E402
 from rtmd.safety.interlocks import SupervisionInput, Supervisor  # noqa: E402
 from rtmd.safety.settings import SafetySettings  # noqa: E402

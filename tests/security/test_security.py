@@ -149,7 +149,7 @@ def test_metrics_listen_on_loopback_by_default() -> None:
 def test_the_simulated_station_listens_on_loopback_by_default() -> None:
     import inspect
 
-    from drivers.modbus_server import StationModbusServer
+    from rtmd.drivers.modbus_server import StationModbusServer
 
     assert inspect.signature(StationModbusServer).parameters["host"].default == "127.0.0.1"
 

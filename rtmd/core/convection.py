@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rtmd.mold import Convection, ConvectionLaw
+from rtmd.mold import ConvectionLaw
 
 __all__ = ["convection_h", "FACE_GROUPS"]
 
@@ -25,8 +25,3 @@ def convection_h(law: ConvectionLaw, dT_k: ArrayLike, dT_range_k: tuple[float, f
     if law.law == "power":
         return law.a * np.power(np.maximum(dT - law.b, 0.0), law.c)
     return law.a * (law.b - np.exp(-law.c * dT))
-
-
-def group_law(conv: Convection, group: str) -> ConvectionLaw:
-    """The law of a face group ("upper", "lower" or "lateral")."""
-    return getattr(conv, group)
