@@ -43,8 +43,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("experiment", help="closed-loop S1/S2 with the paper's indicators, robustness, report",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("target", choices=TARGETS, help="scenario, 'all', 'robustness' or 'reproducibility'")
-    p.add_argument("--controller", choices=[*CONTROLLER_NAMES, "all"], default="all",
-                   help="controller(s) of S1/S2/all runs (default all)")
+    p.add_argument("--controller", nargs="+", choices=[*CONTROLLER_NAMES, "all"], default=["all"],
+                   help="controller(s) of S1/S2/all runs (default all); given with 'robustness', the set's "
+                        "controllers are narrowed to these")
+    p.add_argument("--case", action="append", default=[], metavar="TEXT",
+                   help="robustness: only the cases whose name contains TEXT (case-insensitive; repeatable)")
     p.add_argument("--plant", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
                    help="plant overrides of S1/S2/all runs: " + ", ".join(
                        f"{k} ({v})" for k, v in OVERRIDE_KEYS.items()).replace("%", "%%"))  # argparse formats help
@@ -134,14 +137,26 @@ def run(args: argparse.Namespace) -> int:
     from rtmd.experiment import report as rep
     from rtmd.experiment.overrides import parse_plant_overrides
     from rtmd.experiment.reproducibility import reproducibility_spread, run_reproducibility
-    from rtmd.experiment.robustness import ROBUSTNESS_SETS, robustness_verdicts, run_robustness
+    from rtmd.experiment.robustness import ROBUSTNESS_SETS, robustness_verdicts, run_robustness, select_cases
     from rtmd.experiment.targets import check_targets
 
     overrides = parse_plant_overrides(args.plant)  # bad overrides fail before anything runs
     configure_logging("error", stream=sys.stderr)  # alarms go to the records and the report, not the console
     console = Console() if sys.stdout.isatty() else Console(width=CONSOLE_WIDTH)
-    controllers = list(CONTROLLER_NAMES) if args.controller == "all" else [args.controller]
+    every_controller = "all" in args.controller
+    controllers = list(CONTROLLER_NAMES) if every_controller else list(dict.fromkeys(args.controller))
     scenarios = {"S1": ["S1"], "S2": ["S2"], "all": ["S1", "S2"]}.get(args.target, [])
+    set_name = args.robustness_set if args.target == "robustness" else "faults"
+    cases, rob_controllers = ROBUSTNESS_SETS[set_name]
+    if args.target == "robustness":  # a bad --case or --controller fails before anything runs
+        cases = select_cases(cases, args.case)
+        if not every_controller:
+            rob_controllers = tuple(c for c in rob_controllers if c in controllers)
+            if not rob_controllers:
+                raise ValueError(f"--controller {' '.join(controllers)}: the {set_name} set runs "
+                                 f"{', '.join(ROBUSTNESS_SETS[set_name][1])}")
+    elif args.case:
+        raise ValueError("--case selects robustness cases: give it with the 'robustness' target")
     results: list[Any] = []
     robustness: list[tuple[str, Any]] = []
     reproducibility: list[tuple[str, Any]] = []
@@ -150,8 +165,6 @@ def run(args: argparse.Namespace) -> int:
         for sc in scenarios:
             for c in controllers:
                 results.append(runner.one(sc, c, overrides))
-        set_name = args.robustness_set if args.target == "robustness" else "faults"
-        cases, rob_controllers = ROBUSTNESS_SETS[set_name]
         if args.target in ("all", "robustness"):
             robustness = run_robustness(
                 scenarios=args.scenario or ("S1", "S2"), controllers=rob_controllers, cases=cases,
@@ -188,7 +201,7 @@ def run(args: argparse.Namespace) -> int:
             console.print(rep.family_markdown(robustness))
     checks = check_targets(results, robustness=verdicts, reproducibility=spread)
     if args.target in ("all", "robustness", "reproducibility") or (args.target in ("S1", "S2") and
-                                                                   args.controller == "all"):
+                                                                   every_controller):
         for c in checks:
             if c.passed is not None:
                 console.print(f"[{'green' if c.passed else 'red'}]{'met' if c.passed else 'MISSED'}[/]: "

@@ -53,6 +53,7 @@ __all__ = [
     "ramp_power_budget",
     "robustness_verdicts",
     "run_robustness",
+    "select_cases",
 ]
 
 
@@ -187,6 +188,20 @@ def _run_one(args: tuple[str, str, PlantOverrides, BenchSettings | None, str | N
     scenario, controller, overrides, bench, rom_path = args
     configure_logging("error")
     return run_closed_loop(scenario, controller, overrides=overrides, bench=bench, rom_path=rom_path)
+
+
+def select_cases(cases: Sequence[RobustnessCase], patterns: Sequence[str]) -> tuple[RobustnessCase, ...]:
+    """The cases whose name contains any of ``patterns`` (case-insensitive), in the set's order.
+
+    No patterns: every case. Raises ValueError naming a pattern that matches no case, with the
+    set's case names.
+    """
+    if not patterns:
+        return tuple(cases)
+    for pat in patterns:
+        if not any(pat.lower() in c.name.lower() for c in cases):
+            raise ValueError(f"--case {pat!r} matches no case; the cases are: " + "; ".join(c.name for c in cases))
+    return tuple(c for c in cases if any(pat.lower() in c.name.lower() for pat in patterns))
 
 
 def run_robustness(*, scenarios: Sequence[str] = ("S1", "S2"),

@@ -13,10 +13,12 @@ def test_parser_takes_the_documented_forms() -> None:
     p = build_parser()
     a = p.parse_args(["experiment", "S1", "--controller", "pid", "--plant", "k=33", "ambient=15",
                       "--resolution", "test", "--json", "r.json", "--report", "docs/results.md"])
-    assert (a.target, a.controller, a.plant, a.resolution) == ("S1", "pid", ["k=33", "ambient=15"], "test")
+    assert (a.target, a.controller, a.plant, a.resolution) == ("S1", ["pid"], ["k=33", "ambient=15"], "test")
     assert a.json == Path("r.json") and a.report == Path("docs/results.md")
     assert p.parse_args(["experiment", "robustness", "--scenario", "S1"]).scenario == ["S1"]
-    assert p.parse_args(["experiment", "all"]).controller == "all"
+    assert p.parse_args(["experiment", "all"]).controller == ["all"]
+    assert p.parse_args(["experiment", "robustness", "--controller", "symmetric", "pid", "--case", "offsets",
+                         "--case", "combined"]).case == ["offsets", "combined"]
     with pytest.raises(SystemExit):
         p.parse_args(["experiment", "S3"])
 
@@ -25,6 +27,19 @@ def test_bad_plant_override_fails_before_any_run(capsys, tmp_path: Path) -> None
     status = main(["experiment", "S1", "--plant", "rho=3", "--out", str(tmp_path / "out")])
     assert status == EXIT_USER_ERROR
     assert "unknown key 'rho'" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["robustness", "--case", "conductivity 99"], "--case 'conductivity 99' matches no case; the cases are: nominal;"),
+    (["robustness", "--controller", "standard"], "the family set runs symmetric, extended, pid"),
+    (["S1", "--case", "nominal"], "--case selects robustness cases"),
+])
+def test_bad_case_or_controller_selection_fails_before_any_run(capsys, tmp_path: Path, argv: list[str],
+                                                                message: str) -> None:
+    status = main(["experiment", *argv, "--out", str(tmp_path / "out")])
+    assert status == EXIT_USER_ERROR
+    assert message in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
 
 

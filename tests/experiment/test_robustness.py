@@ -8,7 +8,13 @@ import pytest
 
 import rtmd.experiment.robustness as rob
 from rtmd.experiment.overrides import PlantOverrides
-from rtmd.experiment.robustness import FAMILY_CONTROLLERS, ROBUSTNESS_FAMILY, RobustnessCase, run_robustness
+from rtmd.experiment.robustness import (
+    FAMILY_CONTROLLERS,
+    ROBUSTNESS_FAMILY,
+    RobustnessCase,
+    run_robustness,
+    select_cases,
+)
 from rtmd.plant.thermal import PlantSettings
 
 OFFSET_LIMIT_C = 0.5
@@ -69,3 +75,13 @@ def test_run_robustness_plans_every_run_and_takes_a_rom_per_plant(monkeypatch, t
     assert all((rom_path == str(rom)) == (ov.steel_conductivity_w_mk == 33.0) for _, _, ov, rom_path in calls)
     with pytest.raises(ValueError, match="jobs must be >= 1"):
         run_robustness(cases=cases, jobs=0)
+
+
+def test_select_cases_keeps_the_set_order_and_matches_any_pattern_case_insensitively() -> None:
+    picked = select_cases(ROBUSTNESS_FAMILY, ["COMBINED", "offsets T1"])
+    names = [c.name for c in picked]
+    assert names == [c.name for c in ROBUSTNESS_FAMILY if c.name.startswith(("combined", "offsets T1"))]
+    assert len(names) == 4
+    assert select_cases(ROBUSTNESS_FAMILY, []) == ROBUSTNESS_FAMILY
+    with pytest.raises(ValueError, match="'k = 99' matches no case"):
+        select_cases(ROBUSTNESS_FAMILY, ["nominal", "k = 99"])
