@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from rtmd.estimation.observer import PerturbationObserver
-from rtmd.model.identification import DEFAULT_SEED, S1Validation, identify_reference
+from rtmd.estimation.identification import DEFAULT_SEED, S1Validation, identify_reference
 from rtmd.model.rom import build_statespace, perturbation_pattern
 from rtmd.model.statespace import AugmentedModel
 from rtmd.mold import reference_mold

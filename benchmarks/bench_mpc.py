@@ -31,7 +31,7 @@ import numpy as np  # noqa: E402
 
 from rtmd.control.base import ControlInputs, ControllerSettings, build_controller  # noqa: E402
 from rtmd.control.qp import OsqpQP  # noqa: E402
-from rtmd.control.synthetic import scaled_mold, scaled_rom  # noqa: E402
+from rtmd.experiment.synthetic import scaled_mold, scaled_rom  # noqa: E402
 from rtmd.estimation.estimate import ObserverEstimate  # noqa: E402
 from rtmd.model.rom import reference_rom  # noqa: E402
 from rtmd.model.statespace import AugmentedModel  # noqa: E402

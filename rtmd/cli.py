@@ -14,20 +14,30 @@ import sys
 
 import rtmd.commands
 from rtmd import __version__
+from rtmd.commands import EXIT_USER_ERROR
 
-__all__ = ["build_parser", "main"]
-
-#: Exit status for a user error (bad input, refused model, bad config).
-EXIT_USER_ERROR = 2
+__all__ = ["EXIT_USER_ERROR", "build_parser", "main"]
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every registered subcommand."""
+def _command_modules() -> list[str]:
+    """The module names of :mod:`rtmd.commands`, sorted (module ``check_config`` is command ``check-config``)."""
+    return sorted(info.name for info in pkgutil.iter_modules(rtmd.commands.__path__))
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser with every registered subcommand, or only ``command``'s when it names one.
+
+    Building one command's parser imports only that command's module: ``rtmd run`` does not import
+    the experiment or reliability code that other commands' help texts draw on.
+    """
     parser = argparse.ArgumentParser(prog="rtmd", description="MPC temperature control for RTM molds")
     parser.add_argument("--version", action="version", version=f"rtmd {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for info in sorted(pkgutil.iter_modules(rtmd.commands.__path__), key=lambda m: m.name):
-        module = importlib.import_module(f"rtmd.commands.{info.name}")
+    names = _command_modules()
+    if command is not None and command.replace("-", "_") in names:
+        names = [command.replace("-", "_")]
+    for name in names:
+        module = importlib.import_module(f"rtmd.commands.{name}")
         register = getattr(module, "register", None)
         if register is not None:
             register(sub)
@@ -36,7 +46,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``rtmd`` console script; returns the exit status."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser(argv[0] if argv else None)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

@@ -2,6 +2,7 @@
 one SPDX license string, one version source, pinned constraints that deploy/install.sh uses."""
 from __future__ import annotations
 
+import importlib.util
 import json
 import re
 import subprocess
@@ -20,6 +21,12 @@ ROOT = Path(__file__).resolve().parents[1]
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
 CONSTRAINTS = ROOT / "deploy" / "constraints.txt"
 EXAMPLE = ROOT / "rtmd" / "data" / "config" / "example.toml"
+#: The constraints file's header of the lint tools' section (deploy/ is a folder of scripts, not a package).
+_FREEZE = importlib.util.spec_from_file_location("freeze_constraints", ROOT / "deploy" / "freeze_constraints.py")
+assert _FREEZE is not None and _FREEZE.loader is not None
+_freeze = importlib.util.module_from_spec(_FREEZE)
+_FREEZE.loader.exec_module(_freeze)
+LINT_HEADER: str = _freeze.LINT_HEADER
 #: The packages the daemon must neither depend on nor import (GPL-3, plotting, progress bars).
 OPTIONAL = ("cvxopt", "matplotlib", "rich")
 
@@ -84,7 +91,19 @@ def test_the_daemon_dependencies_have_no_gpl_or_plotting_package() -> None:
 
 def test_dev_py_installs_every_extra_the_readme_commands_need() -> None:
     text = (ROOT / "dev.py").read_text()
-    assert '[test,sim,plots]"' in text and "CONSTRAINTS" in text
+    assert '[test,sim,plots,lint]"' in text and "CONSTRAINTS" in text
+
+
+def test_the_lint_tools_are_pinned_after_the_daemon_closure() -> None:
+    """ruff, mypy and import-linter: pinned (dev.py installs with the constraints) within the lint extra's
+    ranges, in their own section, so the daemon's section stays its closure alone."""
+    daemon_section, _, lint_section = CONSTRAINTS.read_text().partition(LINT_HEADER)
+    lint_pins = dict(line.split("==") for line in lint_section.splitlines())
+    for text in PYPROJECT["project"]["optional-dependencies"]["lint"]:
+        req = Requirement(text)
+        name = canonicalize_name(req.name)
+        assert name in lint_pins and name not in daemon_section, name
+        assert req.specifier.contains(lint_pins[name]), (name, lint_pins[name], str(req.specifier))
 
 
 def test_the_license_is_an_spdx_expression_and_setuptools_supports_it() -> None:
@@ -105,7 +124,8 @@ def test_the_version_is_written_once() -> None:
 
 def test_the_constraints_pin_the_daemon_closure_within_the_declared_ranges() -> None:
     pins: dict[str, str] = {}
-    for line in CONSTRAINTS.read_text().splitlines():
+    daemon_section = CONSTRAINTS.read_text().split(LINT_HEADER)[0]  # the lint tools' pins follow it
+    for line in daemon_section.splitlines():
         if not line.strip() or line.startswith("#"):
             continue
         m = re.fullmatch(r"([A-Za-z0-9][A-Za-z0-9._-]*)==([0-9][0-9A-Za-z.+!-]*)", line)

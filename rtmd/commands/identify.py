@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from rtmd.extras import require_extra
-from rtmd.model.identification import DEFAULT_SEED, S1Validation, identify_reference
+from rtmd.estimation.identification import DEFAULT_SEED, S1Validation, identify_reference
 from rtmd.mold import load_mold
 
 __all__ = ["register", "run", "run_from_records", "plot_validation"]

@@ -76,7 +76,7 @@ def format_timeline(plan: Sequence["PlannedSegment"], budgets: Mapping[int, "Ram
 
 def run_check(args: argparse.Namespace) -> int:
     """``rtmd recipe check``: exit 0 valid, 2 invalid (errors on stderr, naming segment and field)."""
-    from rtmd.cli import EXIT_USER_ERROR
+    from rtmd.commands import EXIT_USER_ERROR
     from rtmd.daemon.config import DaemonConfig, load_config
     from rtmd.limits import RecipeLimits, recipe_limit_errors
     from rtmd.mold import load_mold

@@ -11,7 +11,7 @@ EXIT_OK = 0
 EXIT_RECORDS_UNWRITABLE = 3
 #: Exit status of ``rtmd run`` on an unexpected error (a bug): one line on stderr, the traceback in the log.
 EXIT_INTERNAL_ERROR = 1
-#: Exit status of ``rtmd run`` for an invalid configuration (``rtmd.cli.EXIT_USER_ERROR``).
+#: Exit status of ``rtmd run`` for an invalid configuration (``rtmd.commands.EXIT_USER_ERROR``).
 EXIT_CONFIG_ERROR = 2
 #: Exit status of ``rtmd run`` when the station did not answer within ``service.station_wait_give_up_wall_s``.
 EXIT_STATION_UNREACHABLE = 4

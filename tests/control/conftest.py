@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rtmd.control.synthetic import synthetic_rom
+from rtmd.experiment.synthetic import synthetic_rom
 from rtmd.model.statespace import AugmentedModel
 from rtmd.mold import Mold
 

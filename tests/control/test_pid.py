@@ -9,7 +9,7 @@ from numpy.typing import NDArray
 
 from rtmd.control.base import ControlInputError, ControlInputs, ControllerSettings, build_controller
 from rtmd.control.pid import PIDController, pair_heaters_to_sensors
-from rtmd.control.synthetic import NetworkParameters, synthetic_rom
+from rtmd.experiment.synthetic import NetworkParameters, synthetic_rom
 from rtmd.model.statespace import AugmentedModel
 from rtmd.mold import Mold
 

@@ -10,7 +10,7 @@ import pytest
 import scipy.linalg as sla
 
 from rtmd.model.arx import ArxModel, arx_state_matrices
-from rtmd.model.identification import MAX_AUGMENTED_STATES
+from rtmd.estimation.identification import MAX_AUGMENTED_STATES
 from rtmd.model.rom import (
     ReducedOrderModel,
     RomError,

@@ -6,7 +6,7 @@ import pytest
 
 from rtmd.model.arx import ModelRefusedError
 from rtmd.model.excitation import ExcitationDesign
-from rtmd.model.identification import (
+from rtmd.estimation.identification import (
     DEFAULT_SEED,
     identify,
     identify_reference,

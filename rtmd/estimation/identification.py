@@ -17,8 +17,8 @@
    feedforward + proportional duty on the VARIABLE-convection plant (which the
    ROM never saw); ROM alone vs ROM + perturbation observer vs the plant.
 
-This module is the one place where the model layer calls the estimation layer
-(step 5 needs the observer); nothing in :mod:`rtmd.estimation` imports it.
+It lives in the estimation layer, above :mod:`rtmd.model` whose ARX fit and state space it
+uses, because step 5 needs the observer (:mod:`rtmd.estimation.observer`).
 
 Units: temperatures C, rises K, duties 0..1, times s.
 """
@@ -33,6 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rtmd import __version__
+from rtmd.estimation.observer import PerturbationObserver
 from rtmd.model.arx import ArxModel, ModelRefusedError, arx_state_matrices, check_physical, fit_arx, static_gain
 from rtmd.model.excitation import (
     IDENTIFICATION_DESIGN,
@@ -303,8 +304,6 @@ def validate_s1(rom: ReducedOrderModel, mold: Mold, *, resolution: str = "test",
     from ambient on those duties; the observer (:class:`PerturbationObserver`,
     default tuning unless ``observer_kwargs``) sees only the control readings.
     """
-    from rtmd.estimation.observer import PerturbationObserver
-
     plant = ThermalPlant(mold, PlantSettings(resolution=resolution, convection="variable", seed=seed))
     ss = rom.statespace
     Ts = ss.Ts_s
