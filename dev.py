@@ -49,8 +49,8 @@ def ensure_env() -> Path:
         print("creating .venv ...", flush=True)
         venv.EnvBuilder(with_pip=True).create(VENV)
     subprocess.run([str(py), "-m", "pip", "install", "-q", "--upgrade", "pip"], check=True)
-    subprocess.run([str(py), "-m", "pip", "install", "-q", "-c", str(CONSTRAINTS), "-e", f"{ROOT}[test,sim,plots,lint]"],
-                   check=True)
+    subprocess.run([str(py), "-m", "pip", "install", "-q", "-c", str(CONSTRAINTS),
+                    "-e", f"{ROOT}[test,sim,plots,lint]"], check=True)
     STAMP.write_text(digest)
     return py
 

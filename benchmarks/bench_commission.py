@@ -31,9 +31,9 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from rtmd.drivers.sim import SimStation, StationModel, StationTiming  # noqa: E402
 from rtmd.commissioning.runner import CommissionSettings, ExplicitClock, commission  # noqa: E402
 from rtmd.daemon.config import safety_settings_for  # noqa: E402
+from rtmd.drivers.sim import SimStation, StationModel, StationTiming  # noqa: E402
 from rtmd.model.rom import reference_rom  # noqa: E402
 from rtmd.mold import reference_mold  # noqa: E402
 from rtmd.plant.thermal import PlantSettings, ThermalPlant  # noqa: E402

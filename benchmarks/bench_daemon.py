@@ -33,11 +33,11 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from rtmd.daemon.config import DaemonConfig, parse_config  # noqa: E402
+from rtmd.daemon.service import ControlLoop, ExplicitClockDriver, build_components  # noqa: E402
 from rtmd.drivers.modbus import ModbusStation  # noqa: E402
 from rtmd.drivers.modbus_server import StationModbusServer  # noqa: E402
 from rtmd.drivers.sim import ModelClock, StationModel, build_station_model  # noqa: E402
-from rtmd.daemon.config import DaemonConfig, parse_config  # noqa: E402
-from rtmd.daemon.service import ControlLoop, ExplicitClockDriver, build_components  # noqa: E402
 from rtmd.recipe import Recipe  # noqa: E402
 
 __all__ = ["main"]
@@ -153,8 +153,8 @@ async def _loop_over_modbus(state: Path, supervision_s: float, plant_s: float, *
     rd = RecordsReader(cfg.records.path)
     internal = [float(x) for x in rd.cycles(rd.run(-1).id)["cycle_time_s"]]
     solve = [float(x) for x in rd.cycles(rd.run(-1).id)["solve_time_s"] if x is not None and np.isfinite(x)]
-    return {"cycle": cycle_s[1:], "internal": internal, "solve": solve, "step": step_s, "tick": tick_s, "evaluate": evaluate_s,
-            "alarms": alarms, "controller": comps.controller_name}
+    return {"cycle": cycle_s[1:], "internal": internal, "solve": solve, "step": step_s, "tick": tick_s,
+            "evaluate": evaluate_s, "alarms": alarms, "controller": comps.controller_name}
 
 
 def cmd_cycle(args: argparse.Namespace) -> None:
@@ -162,7 +162,8 @@ def cmd_cycle(args: argparse.Namespace) -> None:
         r = asyncio.run(_loop_over_modbus(Path(d), 5.0, args.cycles * 200.0, time_ticks=False))
     print(f"- control cycle over Modbus TCP loopback, controller `{r['controller']}`, {args.cycles} cycles "
           f"of a 2 C/min ramp to 120 C and its hold (test-resolution sim behind the server):")
-    print(f"  - whole cycle (read, observer, solve, validate, write, SQLite record, checkpoint): {stats_ms(r['cycle'])}")
+    print("  - whole cycle (read, observer, solve, validate, write, SQLite record, checkpoint): "
+          f"{stats_ms(r['cycle'])}")
     print(f"  - read to write (the `cycle_time_s` of the record): {stats_ms(r['internal'])}")
     print(f"  - controller `step` (QP build, solve, refinement; wall time in its worker thread): {stats_ms(r['step'])}")
     print(f"  - the controller's own `solve_time_s`: {stats_ms(r['solve'])}")
@@ -268,7 +269,8 @@ def cmd_rss(args: argparse.Namespace) -> None:
     rss = np.array([y for _, y in s])
     late = h >= h.max() / 2
     slope = np.polyfit(h[late], rss[late], 1)[0] if late.sum() >= 2 else float("nan")
-    print(f"- `rtmd run` (a subprocess; its RSS alone) over Modbus TCP at time scale {args.time_scale:g} (supervision {RSS_SUPERVISION_S:g} s, "
+    print(f"- `rtmd run` (a subprocess; its RSS alone) over Modbus TCP at time scale {args.time_scale:g} "
+          f"(supervision {RSS_SUPERVISION_S:g} s, "
           f"Ts 200 s), {args.plant_hours:g} h of plant time, {n_cycles} cycle records, {n_alarms} alarm events:")
     print(f"  - RSS after start {rss[0]:.1f} MiB, after 1 h {rss[min(1, rss.size - 1)]:.1f} MiB, after "
           f"{h[-1]:.0f} h {rss[-1]:.1f} MiB, max {rss.max():.1f} MiB; slope over the second half "
@@ -277,7 +279,15 @@ def cmd_rss(args: argparse.Namespace) -> None:
 
 def cmd_safety(args: argparse.Namespace) -> None:
     from tests.safety.test_daemon_integration import (
-        FAILED_HEATER, FAILED_SENSOR, FAULT_T_S, WINDOW, Scenario, open_heater, open_sensor, run_scenario)
+        FAILED_HEATER,
+        FAILED_SENSOR,
+        FAULT_T_S,
+        WINDOW,
+        Scenario,
+        open_heater,
+        open_sensor,
+        run_scenario,
+    )
     comps = build_components(DaemonConfig())
     t_end = WINDOW[1]
     runs = {
@@ -291,7 +301,8 @@ def cmd_safety(args: argparse.Namespace) -> None:
     }
     print(f"True spread (max - min of the noiseless plant at the 14 thermocouple positions) over "
           f"{WINDOW[0]:.0f}..{WINDOW[1]:.0f} s of a ramp to 120 C and its hold, controller `{comps.controller_name}`:")
-    print("| run | mean spread | max spread | fault seen | other alarms raised (first time, recipe s) | mode at the end |")
+    print("| run | mean spread | max spread | fault seen | other alarms raised (first time, recipe s) "
+          "| mode at the end |")
     print("|---|---|---|---|---|---|")
     detect = ("sensor_open", "heater_open", "sensors_insufficient")
     for name, sc in runs.items():

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rtmd.estimation.observer import PerturbationObserver
 from rtmd.estimation.identification import DEFAULT_SEED, S1Validation, identify_reference
+from rtmd.estimation.observer import PerturbationObserver
 from rtmd.model.rom import build_statespace, perturbation_pattern
 from rtmd.model.statespace import AugmentedModel
 from rtmd.mold import reference_mold
@@ -96,7 +96,8 @@ def main() -> None:
           f"BLAS threads {os.environ.get('OPENBLAS_NUM_THREADS', 'default')}")
     print(f"- identification data (2 excitation runs, {report.data['identification']['n_samples']} + "
           f"{report.data['heldout']['n_samples']} samples of 200 s): {t['data_generation_s']:.1f} s")
-    print(f"- order selection ({len(report.orders)} ARX fits + checks + held-out scores): {t['order_selection_s']:.2f} s")
+    print(f"- order selection ({len(report.orders)} ARX fits + checks + held-out scores): "
+          f"{t['order_selection_s']:.2f} s")
     print(f"- S1 validation (plant + ROM + observer, 100 steps): {t['validation_s']:.1f} s")
     print(f"- whole `identify_reference`: {total:.1f} s")
     print(f"- ROM: r={rom.r}, s={rom.s}, n_p={rom.n_p}; {ss.n_states} ARX states, "

@@ -19,23 +19,23 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import argparse  # noqa: E402
-import platform  # noqa: E402
-import re  # noqa: E402
-import subprocess  # noqa: E402
-import time  # noqa: E402
-import sys  # noqa: E402
-from pathlib import Path  # noqa: E402
+import argparse
+import platform
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from rtmd.control.base import ControlInputs, ControllerSettings, build_controller  # noqa: E402
-from rtmd.control.qp import OsqpQP  # noqa: E402
-from rtmd.experiment.synthetic import scaled_mold, scaled_rom  # noqa: E402
-from rtmd.estimation.estimate import ObserverEstimate  # noqa: E402
-from rtmd.model.rom import reference_rom  # noqa: E402
-from rtmd.model.statespace import AugmentedModel  # noqa: E402
-from rtmd.mold import Mold, reference_mold  # noqa: E402
+from rtmd.control.base import ControlInputs, ControllerSettings, build_controller
+from rtmd.control.qp import OsqpQP
+from rtmd.estimation.estimate import ObserverEstimate
+from rtmd.experiment.synthetic import scaled_mold, scaled_rom
+from rtmd.model.rom import reference_rom
+from rtmd.model.statespace import AugmentedModel
+from rtmd.mold import Mold, reference_mold
 
 AMBIENT_C = 23.0
 RAMP_C_PER_S = 2.0 / 60.0
@@ -96,7 +96,8 @@ def run(mold: Mold, model: AugmentedModel, variant: str, settings: ControllerSet
     t = np.asarray(times) * 1e3
     return {"median_ms": float(np.median(t)), "p99_ms": float(np.percentile(t, 99)), "max_ms": float(t.max()),
             "iter_mean": float(np.mean(iters)), "fallbacks": fallbacks, "uncertified": uncertified,
-            "cpu_p99_ms": float(np.percentile(np.asarray(cpu) * 1e3, 99)), "steps": n_steps, "as_mean": float(np.mean(as_steps)), "as_max": int(max(as_steps))}
+            "cpu_p99_ms": float(np.percentile(np.asarray(cpu) * 1e3, 99)), "steps": n_steps,
+            "as_mean": float(np.mean(as_steps)), "as_max": int(max(as_steps))}
 
 
 def main() -> int:

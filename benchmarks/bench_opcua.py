@@ -30,11 +30,11 @@ sys.path.insert(0, str(REPO))
 from asyncua import Client, ua  # noqa: E402
 from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256  # noqa: E402
 
-from rtmd.drivers.sim import SimStation, build_station_model  # noqa: E402
 from rtmd.daemon.config import parse_config  # noqa: E402
 from rtmd.daemon.opcua import NAMESPACE_URI, ROOT, OpcuaServer  # noqa: E402
 from rtmd.daemon.opcua_auth import add_user, make_certificate  # noqa: E402
 from rtmd.daemon.service import ControlLoop, build_components  # noqa: E402
+from rtmd.drivers.sim import SimStation, build_station_model  # noqa: E402
 
 #: Client connections timed (each an RSA handshake and a scrypt password check).
 CONNECTS = 10

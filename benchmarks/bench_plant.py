@@ -152,7 +152,9 @@ def step_matrix_timing(resolution: str, solver: str) -> dict:
                  "grid": "x".join(map(str, shape)), "mirror_axes": list(mirror_axes_of(M, mirror))}
     for name, kw in (("full", {}), ("mirror", {"mirror": mirror})):
         box: dict = {}
-        out[f"{name}_factor_s"] = round(_best_s(lambda: box.update(s=factorize_spd(M, solver, **kw)), 2), 3)
+        def factor(box: dict = box, kw: dict = kw) -> None:
+            box.update(s=factorize_spd(M, solver, **kw))
+        out[f"{name}_factor_s"] = round(_best_s(factor, 2), 3)
         for rhs_kind, rhs in (("random", rand), ("symmetric", sym)):
             times = []
             for b in rhs:

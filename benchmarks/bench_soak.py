@@ -192,7 +192,8 @@ def main() -> int:
         f"benign disturbances every 1-3 plant h after a {WARMUP_S / HOUR_S:g} h warm-up: "
         f"{disturbances['ambient']} ambient steps ({AMBIENT_RANGE_C[0]:g}..{AMBIENT_RANGE_C[1]:g} C), "
         f"{disturbances['noise']} noise bursts ({NOISE_BURST_FACTOR:g}x for {NOISE_BURST_S / 60:g} min); "
-        f"safety layer at `time_scale = {args.time_scale:g}` (docs/safety.md, \"Windows in ticks and in wall time\").", "",
+        f"safety layer at `time_scale = {args.time_scale:g}` "
+        "(docs/safety.md, \"Windows in ticks and in wall time\").", "",
         "| figure | start | end |", "|---|---|---|",
         f"| daemon RSS (VmRSS), MB (after 1 plant h / at the end) | {rss_start:.1f} | {rss_end:.1f} |",
         f"| control cycle wall time p99, ms (first / last {P99_WINDOW_S / HOUR_S:g} plant h of the hold) "

@@ -31,9 +31,9 @@ from typing import Any
 import numpy as np
 
 import rtmd.daemon.service as service
+from rtmd.core.indicators import INDICATOR_KEYS, window_mask
 from rtmd.daemon.structured_log import configure_logging
 from rtmd.experiment.harness import BenchSettings, run_closed_loop
-from rtmd.core.indicators import INDICATOR_KEYS, window_mask
 from rtmd.experiment.overrides import parse_plant_overrides
 
 #: Plants of the offsets set: three sensors of either sign, another three, all one sign, all six mixed.

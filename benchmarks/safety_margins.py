@@ -15,14 +15,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from rtmd.mold import reference_mold  # noqa: E402
-from rtmd.safety.frozen import chance_repeat_probability, expected_false_frozen_alarms  # noqa: E402
-from rtmd.safety.interlocks import Supervisor  # noqa: E402
-from rtmd.safety.runaway import derive_runaway_window, mold_thermal_dynamics, step_response_lumped  # noqa: E402
-from rtmd.safety.settings import SafetySettings  # noqa: E402
-from tests.safety.bench import StationBench  # noqa: E402
-from tests.safety.test_normal_runs import S1_SHORT  # noqa: E402
-
+from rtmd.mold import reference_mold
+from rtmd.safety.frozen import chance_repeat_probability, expected_false_frozen_alarms
+from rtmd.safety.interlocks import Supervisor
+from rtmd.safety.runaway import derive_runaway_window, mold_thermal_dynamics, step_response_lumped
+from rtmd.safety.settings import SafetySettings
+from tests.safety.bench import StationBench
+from tests.safety.test_normal_runs import S1_SHORT
 
 #: The reference mold's sensor noise and the contract's reporting step, C (shared/spec).
 SENSOR_NOISE_C, REPORT_STEP_C = 0.1, 0.1
@@ -59,7 +58,8 @@ def main() -> None:
     dyn = mold_thermal_dynamics(mold)
     print(f"heat capacity {dyn.heat_capacity_j_k / 1e3:.1f} kJ/K, installed {dyn.installed_power_w / 1e3:.1f} kW")
     for t in (100.0, 180.0, 220.0):
-        print(f"loss at {t:.0f} C: {float(dyn.loss_w(t)):.0f} W; full-power rate {dyn.full_power_rate_c_per_s(t) * 60:.2f} C/min")
+        print(f"loss at {t:.0f} C: {float(dyn.loss_w(t)):.0f} W; "
+              f"full-power rate {dyn.full_power_rate_c_per_s(t) * 60:.2f} C/min")
     print(f"conduction lag {dyn.conduction_lag_s:.1f} s + sensor lag {dyn.sensor_lag_s:.1f} s")
     w = derive_runaway_window(step_response_lumped(dyn), dyn, min_power_fraction=s.loop_break_min_power_fraction,
                               max_temperature_c=s.overtemp_limit_c, detect_factor=s.detect_factor)

@@ -35,8 +35,8 @@ HEADER = ("# Pinned versions of the rtmd daemon's dependency closure (no extras:
           "# deploy/install.sh installs with 'pip install -c deploy/constraints.txt', so every mold PC gets the\n"
           "# versions tested here. Regenerate after changing [project].dependencies or upgrading the dev venv:\n"
           "#   .venv/bin/python deploy/freeze_constraints.py\n")
-LINT_HEADER = ("# The lint tools of 'python3 dev.py lint' ([project.optional-dependencies].lint) and what they pull in\n"
-               "# beyond the daemon's closure; never installed on a mold PC.\n")
+LINT_HEADER = ("# The lint tools of 'python3 dev.py lint' ([project.optional-dependencies].lint) and what\n"
+               "# they pull in beyond the daemon's closure; never installed on a mold PC.\n")
 
 
 def runtime_closure(pyproject: Path = ROOT / "pyproject.toml") -> dict[str, str]:

@@ -26,10 +26,10 @@ from rtmd.drivers.can import (
     ID_DUTIES,
     ID_STATION_HEARTBEAT,
     ID_TEMPERATURES,
+    NOTIFIER_POLL_S,
     STATE_OPERATIONAL,
     STATE_TRIPPED,
     VALUES_PER_FRAME,
-    NOTIFIER_POLL_S,
     FrameStore,
     encode_frame,
     period_s,
@@ -116,7 +116,8 @@ class StationCanNode:
 
     def _current_frames(self) -> list[can.Message]:
         c = self.model.image.current_counts
-        return [encode_frame(fid, {f"I{k + 1}": int(c[k]) for k in range(VALUES_PER_FRAME * j, VALUES_PER_FRAME * (j + 1))})
+        return [encode_frame(fid, {f"I{k + 1}": int(c[k])
+                                   for k in range(VALUES_PER_FRAME * j, VALUES_PER_FRAME * (j + 1))})
                 for j, fid in enumerate(ID_CURRENTS)]
 
     def _heartbeat_frames(self) -> list[can.Message]:

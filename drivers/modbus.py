@@ -38,7 +38,8 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import time
-from typing import Any, AsyncIterator, Awaitable, Callable, ClassVar, Literal
+from collections.abc import AsyncIterator, Awaitable, Callable
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -150,7 +151,7 @@ class ModbusOptions(BackendOptions):
         return None if v is None else check_host(v)
 
     @model_validator(mode="after")
-    def _check(self) -> "ModbusOptions":
+    def _check(self) -> ModbusOptions:
         if (self.host is None) == (self.serial_port is None):
             raise ValueError("the modbus backend needs exactly one of host (Modbus TCP) or serial_port (RTU)")
         if self.backoff_initial_s > self.backoff_max_s:
@@ -382,7 +383,7 @@ class ModbusStation:
         try:
             await asyncio.wait_for(self._drain_waiter, max(0.0, sent_at + self.timeout_s - time.monotonic()))
             self.drained += 1
-        except asyncio.TimeoutError:
+        except TimeoutError:
             self.drain_drops += 1
             await self.close()
             self._next_attempt_at = 0.0
@@ -415,7 +416,7 @@ class ModbusStation:
                 raise StationTimeout(f"no answer within {self.timeout_s} s after {self.retries} retries",
                                      where=where) from exc
             raise StationProtocolError(f"invalid reply: {exc}", where=where) from exc
-        except (ModbusException, asyncio.TimeoutError, OSError) as exc:
+        except (TimeoutError, ModbusException, OSError) as exc:
             await self.close()
             raise StationProtocolError(f"request failed: {exc!r}", where=where) from exc
         if rr is None:

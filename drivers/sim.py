@@ -33,8 +33,9 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any, Callable, ClassVar, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -116,7 +117,8 @@ class StationTiming:
         """``period_s`` as a whole number of refresh ticks."""
         n = period_s / self.refresh_s
         if not (n >= 1 and abs(n - round(n)) < 1e-6):
-            raise ValueError(f"StationTiming.{name} = {period_s} s must be a multiple of refresh_s = {self.refresh_s} s")
+            raise ValueError(f"StationTiming.{name} = {period_s} s must be a multiple of "
+                             f"refresh_s = {self.refresh_s} s")
         return int(round(n))
 
 

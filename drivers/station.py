@@ -11,12 +11,11 @@ checks a file's options against it, naming every unknown or mistyped key.
 """
 from __future__ import annotations
 
-import enum
 import importlib
 import ipaddress
 import re
-from dataclasses import dataclass, field
-from typing import Any, Callable, ClassVar, Mapping, Protocol, runtime_checkable
+from collections.abc import Callable, Mapping
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray

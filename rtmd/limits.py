@@ -54,7 +54,7 @@ class RecipeLimits:
     max_ramp_rate_c_per_min: float
 
     @classmethod
-    def of(cls, mold: Mold, safety: SafetySettings) -> "RecipeLimits":
+    def of(cls, mold: Mold, safety: SafetySettings) -> RecipeLimits:
         """The limits of ``mold`` under the ``[safety]`` settings ``safety``."""
         return cls(mold.name, float(safety.overtemp_limit_c), float(safety.recipe_margin_c),
                    float(mold.limits.max_temperature_c), float(mold.limits.max_ramp_rate_c_per_min))

@@ -79,7 +79,7 @@ class Steel(_Frozen):
     spacer_z_mm: tuple[float, float]
 
     @model_validator(mode="after")
-    def _check(self) -> "Steel":
+    def _check(self) -> Steel:
         for name in ("x_mm", "y_mm", "upper_block_z_mm", "lower_block_z_mm", "spacer_z_mm"):
             _interval(getattr(self, name), name)
         lo, hi = self.conductivity_range_w_mk
@@ -108,7 +108,7 @@ class Box(_Frozen):
     z_mm: tuple[float, float]
 
     @model_validator(mode="after")
-    def _check(self) -> "Box":
+    def _check(self) -> Box:
         for name in ("x_mm", "y_mm", "z_mm"):
             _interval(getattr(self, name), name)
         return self
@@ -148,7 +148,7 @@ class Convection(_Frozen):
     lateral: ConvectionLaw
 
     @model_validator(mode="after")
-    def _check(self) -> "Convection":
+    def _check(self) -> Convection:
         _interval(self.dT_range_k, "dT_range_k")
         lo, hi = self.dT_range_k
         for name in ("upper", "lower", "lateral"):
@@ -180,7 +180,7 @@ class Heater(_Frozen):
     face: Literal["x-", "x+", "y-", "y+"] | None = None
 
     @model_validator(mode="after")
-    def _check(self) -> "Heater":
+    def _check(self) -> Heater:
         if self.kind == "cartridge":
             if self.x_mm is None or self.z_mm is None or self.y_mm is None:
                 raise ValueError("a cartridge needs x_mm, z_mm and y_mm (bore extent)")
@@ -280,7 +280,7 @@ class Mold(_Frozen):
     limits: MoldLimits
 
     @model_validator(mode="after")
-    def _check(self) -> "Mold":
+    def _check(self) -> Mold:
         st = self.steel
         if not self.limits.max_temperature_c > self.ambient_c:
             raise ValueError(f"limits.max_temperature_c {self.limits.max_temperature_c:g} C must be above "
@@ -375,7 +375,7 @@ class Mold(_Frozen):
         blob = json.dumps(self.model_dump(mode="json", exclude={"limits"}), sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()
 
-    def with_overrides(self, **changes: object) -> "Mold":
+    def with_overrides(self, **changes: object) -> Mold:
         """A re-validated copy with top-level or dotted (``steel.conductivity_w_mk``) fields replaced."""
         data = self.model_dump(mode="python")
         for key, value in changes.items():

@@ -1,8 +1,9 @@
 """Figures (matplotlib, Agg backend): temperature tracking with power commands below."""
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray

@@ -56,7 +56,7 @@ import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -124,7 +124,7 @@ class RampSegment(_SegmentBase):
     holdback_band_c: float | None = Field(default=None, ge=0)
 
     @model_validator(mode="after")
-    def _one_of(self) -> "RampSegment":
+    def _one_of(self) -> RampSegment:
         if (self.rate_c_per_min is None) == (self.duration_s is None):
             raise ValueError("a ramp needs exactly one of rate_c_per_min or duration_s")
         return self
@@ -143,7 +143,7 @@ class HoldSegment(_SegmentBase):
     soak_band_c: float | None = Field(default=None, gt=0)
 
     @model_validator(mode="after")
-    def _one_of(self) -> "HoldSegment":
+    def _one_of(self) -> HoldSegment:
         if (self.duration_s is None) == (self.until_s is None):
             raise ValueError("a hold needs exactly one of duration_s or until_s")
         if self.soak_band_c is not None and self.until_s is not None:
@@ -172,7 +172,7 @@ class EndSegment(_SegmentBase):
     action: Literal["heaters_off", "hold"] = "heaters_off"
 
 
-Segment = Annotated[Union[RampSegment, HoldSegment, BakeoutSegment, WaitSegment, EndSegment],
+Segment = Annotated[RampSegment | HoldSegment | BakeoutSegment | WaitSegment | EndSegment,
                     Field(discriminator="kind")]
 
 
@@ -200,7 +200,7 @@ class Recipe(_Frozen):
     indicators: Indicators | None = None
 
     @model_validator(mode="after")
-    def _check(self) -> "Recipe":
+    def _check(self) -> Recipe:
         kinds = [s.kind for s in self.segments]
         if kinds[-1] != "end":
             raise ValueError(f"segments[{len(kinds) - 1}].kind: the last segment must be 'end', got {kinds[-1]!r}")
@@ -211,7 +211,7 @@ class Recipe(_Frozen):
             if names.index(n) != i:
                 raise ValueError(f"segments[{i}].name: duplicate segment name {n!r}")
         if self.indicators is not None:
-            self.indicator_segment_index  # raises on an unknown segment
+            _ = self.indicator_segment_index  # raises on an unknown segment
         return self
 
     @property
@@ -242,12 +242,12 @@ class Recipe(_Frozen):
         band = seg.holdback_band_c if seg.holdback_band_c is not None else self.holdback_band_c
         return band if band else None
 
-    def with_holdback(self, band_c: float) -> "Recipe":
+    def with_holdback(self, band_c: float) -> Recipe:
         """This recipe with ``holdback_band_c = band_c`` (C) for every ramp that sets none."""
         return Recipe.from_dict({**self.model_dump(mode="json"), "holdback_band_c": band_c},
                                 source=f"recipe {self.name} with holdback {band_c:g} C")
 
-    def with_bakeout(self, duty: float, duration_s: float) -> "Recipe":
+    def with_bakeout(self, duty: float, duration_s: float) -> Recipe:
         """This recipe preceded by a ``bakeout`` segment at ``duty`` (0..1) for ``duration_s`` (s).
 
         The indicator window keeps its segment (an index is shifted by one), and the absolute times
@@ -274,7 +274,7 @@ class Recipe(_Frozen):
         return hashlib.sha256(blob).hexdigest()
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any], *, source: str = "<dict>") -> "Recipe":
+    def from_dict(cls, data: dict[str, Any], *, source: str = "<dict>") -> Recipe:
         """Validate a parsed recipe; raise :class:`RecipeError` naming each bad key."""
         try:
             return cls.model_validate(data)
@@ -282,7 +282,7 @@ class Recipe(_Frozen):
             raise RecipeError(_format_validation_error(err, source)) from None
 
     @classmethod
-    def from_toml(cls, text: str, *, source: str = "<string>") -> "Recipe":
+    def from_toml(cls, text: str, *, source: str = "<string>") -> Recipe:
         """Parse and validate recipe TOML text."""
         try:
             data = tomllib.loads(text)

@@ -82,8 +82,8 @@ def test_holdback_and_bakeout_recipes_go_through_the_limits(mold):
     """A bake-out has no target or rate to check; a holdback ramp is checked at its nominal rate (a
     holdback only slows it), so a too-fast ramp is still named, its segment index after the bake-out."""
     lim = RecipeLimits.of(mold, SafetySettings())
-    ok = _recipe('kind = "bakeout"\nduty = 0.1\nduration_s = 3600', 'kind = "ramp"\ntarget_c = 120\nrate_c_per_min = 2\n'
-                 'holdback_band_c = 2')
+    ok = _recipe('kind = "bakeout"\nduty = 0.1\nduration_s = 3600',
+                 'kind = "ramp"\ntarget_c = 120\nrate_c_per_min = 2\nholdback_band_c = 2')
     assert recipe_limit_errors(ok, lim, start_temp_c=AMBIENT_C) == []
     fast = load_recipe("S1").with_holdback(2.0).with_bakeout(0.1, 600.0)
     fast = Recipe.from_dict({**fast.model_dump(mode="json"), "segments": [

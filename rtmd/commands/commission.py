@@ -55,10 +55,10 @@ def run(args: argparse.Namespace) -> int:
     from rtmd.commands.run import _one_blas_thread
 
     _one_blas_thread()
-    from rtmd.drivers.station import open_station
     from rtmd.commissioning.runner import HOUR_S, CommissionSettings, ScaledClock, commission
     from rtmd.daemon.config import load_config, safety_settings_for
     from rtmd.daemon.service import check_time_scale
+    from rtmd.drivers.station import open_station
     from rtmd.model.rom import RomError, load_rom, reference_rom
     from rtmd.mold import load_mold
 

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rtmd.extras import require_extra
 from rtmd.estimation.identification import DEFAULT_SEED, S1Validation, identify_reference
+from rtmd.extras import require_extra
 from rtmd.mold import load_mold
 
 __all__ = ["register", "run", "run_from_records", "plot_validation"]
@@ -129,7 +129,8 @@ def run(args: argparse.Namespace) -> int:
     plot_validation(png, report.validation)
     t = report.timings_s
     print(f"identification data: {report.data['identification']['n_samples']} samples of {rom.Ts_s:.0f} s, "
-          f"range {report.data['identification']['range_c'][0]:.1f}..{report.data['identification']['range_c'][1]:.1f} C, "
+          f"range {report.data['identification']['range_c'][0]:.1f}.."
+          f"{report.data['identification']['range_c'][1]:.1f} C, "
           f"seed {args.seed}, {args.resolution} resolution")
     print("orders (free-run and one-step errors on the held-out run, nominal convection):")
     print(report.order_table())

@@ -16,8 +16,9 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Mapping, Sequence, get_args
+from typing import TYPE_CHECKING, get_args
 
 if TYPE_CHECKING:
     from rtmd.plant.budget import RampPowerBudget
@@ -50,7 +51,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.set_defaults(func=run_check)
 
 
-def format_timeline(plan: Sequence["PlannedSegment"], budgets: Mapping[int, "RampPowerBudget"],
+def format_timeline(plan: Sequence[PlannedSegment], budgets: Mapping[int, RampPowerBudget],
                     installed_w: float) -> list[str]:
     """The timeline table: one line per segment (times plant s, C, C/min), each ramp with its power budget (W)."""
     lines = [f"  {'#':>2}  {'segment':<24} {'kind':<17} {'start s':>9} {'end s':>9} {'from C':>7} {'to C':>7} "

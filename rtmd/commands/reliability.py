@@ -32,8 +32,13 @@ def run(args: argparse.Namespace) -> int:
     """Run the selected cases; write the report; 0 if all passed."""
     from rtmd.reliability.can_matrix import CAN_CASES, CAN_SUPERVISION_S, CAN_TIME_SCALE, run_can_matrix
     from rtmd.reliability.cases import CASES, case_by_name
-    from rtmd.reliability.report import (CAN_MATRIX_HEADING, MATRIX_HEADING, can_matrix_section, matrix_section,
-                                         write_section)
+    from rtmd.reliability.report import (
+        CAN_MATRIX_HEADING,
+        MATRIX_HEADING,
+        can_matrix_section,
+        matrix_section,
+        write_section,
+    )
     from rtmd.reliability.runner import DEFAULT_TIME_SCALE, MatrixSettings, run_matrix
 
     want_modbus, want_can = args.path in ("both", "modbus"), args.path in ("both", "can")
@@ -53,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--time-scale must be > 0, got {scale}")
     settings = MatrixSettings(time_scale=scale, workdir=args.workdir, keep=args.workdir is not None)
 
-    def progress(r) -> None:  # noqa: ANN001 - CaseResult
+    def progress(r) -> None:
         print(f"{'PASS' if r.passed else 'FAIL'} {r.name:24s} {r.wall_s:6.1f} s wall  "
               + ("; ".join(r.failures) if r.failures else ""), flush=True)
 

@@ -41,8 +41,8 @@ Units: C, K, A, W, s, duty 0..1.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -193,7 +193,8 @@ def check_heater_currents(heater_ids: Sequence[str], rated_w: Sequence[float], d
     return out
 
 
-def predicted_pulse_rises(model: ArxModel, duties: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def predicted_pulse_rises(model: ArxModel,
+                          duties: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """ROM rises over a test from rest, K: the total (N+1, n_y) and each heater's own (n_u, N+1, n_y)."""
     L = model.lag
     u = np.vstack([np.zeros((L, model.n_u)), np.asarray(duties, dtype=float)])
@@ -213,8 +214,9 @@ def check_heater_outputs(model: ArxModel, *, heaters: Sequence[HeaterCheck], ans
 
     For output j, the ROM's prediction of the test with j's own contribution replaced by heater
     k's response to j's duties is compared with the measured rises of the answering channels
-    over the :data:`HEATER_WINDOW_PERIODS` + 1 samples after j's full-duty pulse (RMS residual r_jk); the assignment of outputs to heaters with the smallest total
-    residual (``linear_sum_assignment``) names outputs wired to another heater: j heats k when the
+    over the :data:`HEATER_WINDOW_PERIODS` + 1 samples after j's full-duty pulse (RMS residual
+    r_jk); the assignment of outputs to heaters with the smallest total residual
+    (``linear_sum_assignment``) names outputs wired to another heater: j heats k when the
     assignment says so and r_jk < :data:`SWAP_RESIDUAL_RATIO` x r_jj. Open outputs are not judged.
     """
     u = np.asarray(duties, dtype=float)

@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import hashlib
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -58,7 +58,7 @@ class Segment:
         """Number of intervals N."""
         return int(self.duties.shape[0])
 
-    def slice(self, start: int, stop: int) -> "Segment":
+    def slice(self, start: int, stop: int) -> Segment:
         """Intervals start..stop-1 (samples start..stop)."""
         return Segment(t_s=self.t_s[start:stop + 1], readings_c=self.readings_c[start:stop + 1],
                        duties=self.duties[start:stop],

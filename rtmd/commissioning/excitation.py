@@ -103,7 +103,7 @@ class ExcitationController:
     k: int = 0
 
     @classmethod
-    def build(cls, design: ExcitationDesign, *, start_c: float, n_inputs: int, seed: int) -> "ExcitationController":
+    def build(cls, design: ExcitationDesign, *, start_c: float, n_inputs: int, seed: int) -> ExcitationController:
         """A controller for ``design`` from the temperature ``start_c`` with the perturbation of ``seed``."""
         ref = design.reference_c(start_c)
         pert = perturbation_sequence(design, ref.size, n_inputs, np.random.default_rng(seed))

@@ -19,9 +19,9 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,8 +34,8 @@ from rtmd.commissioning.validation import ModelUnderTest, ValidationTable, valid
 from rtmd.model.rom import ReducedOrderModel
 from rtmd.mold import Mold
 
-__all__ = ["CommissionResult", "commission_from_data", "loss_groups_by_face", "HOLDOUT_FRACTION", "ROM_NAME", "TUNINGS_FILE",
-           "REPORT_FILE", "FIGURE_FILE"]
+__all__ = ["CommissionResult", "commission_from_data", "loss_groups_by_face", "HOLDOUT_FRACTION", "ROM_NAME",
+           "TUNINGS_FILE", "REPORT_FILE", "FIGURE_FILE"]
 
 #: Fraction of the run held out for validation (its end).
 HOLDOUT_FRACTION = 0.25
@@ -118,7 +118,7 @@ def commission_from_data(segments: Sequence[Segment], prior: ReducedOrderModel, 
     digest = data_digest(segments)
     provenance = {
         "source": source, "mold_name": mold.name, "mold_fingerprint": mold.fingerprint(),
-        "date": _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat(),
+        "date": _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat(),
         "data_sha256": digest, "n_segments": len(segments),
         "n_periods": int(sum(s.n_samples for s in segments)), "Ts_s": prior.Ts_s,
         "plant_hours": float(sum(s.n_samples for s in segments) * prior.Ts_s / 3600.0),
@@ -135,7 +135,8 @@ def commission_from_data(segments: Sequence[Segment], prior: ReducedOrderModel, 
     npz, js = rom.save(out / ROM_NAME)
     zones = tune_zones(mold, rom)
     tunings = {"zones": [z.as_dict() for z in zones], "pid_gains": pid_gains_per_heater(mold, zones),
-               "rom": str(js.name), "note": "[controller.settings] pid_gains = [Kc duty/K, tau_I s, tau_D s] per heater"}
+               "rom": str(js.name),
+               "note": "[controller.settings] pid_gains = [Kc duty/K, tau_I s, tau_D s] per heater"}
     tpath = out / TUNINGS_FILE
     tmp = tpath.with_name(tpath.name + f".tmp{os.getpid()}")
     tmp.write_text(json.dumps(tunings, indent=2))

@@ -34,7 +34,7 @@ def _f(v: float | None, d: int = 3) -> str:
     return "-" if v is None or not math.isfinite(float(v)) else f"{float(v):.{d}f}"
 
 
-def render_markdown(result: "CommissionResult", *, mold: Mold, prior: ReducedOrderModel,
+def render_markdown(result: CommissionResult, *, mold: Mold, prior: ReducedOrderModel,
                     checks: CheckReport | None, electrical_ratio: NDArray[np.float64] | None,
                     figure_name: str) -> str:
     """The report's markdown text."""
@@ -74,11 +74,13 @@ def render_markdown(result: "CommissionResult", *, mold: Mold, prior: ReducedOrd
               "| heater | gain | s.e. | prior | electrical ratio |", "|---|---|---|---|---|"]
     for j, h in enumerate(ids_u):
         el = None if electrical_ratio is None else float(electrical_ratio[j])
-        lines.append(f"| {h} | {_f(fit.params.gains[j])} | {_f(fit.gains_se[j])} | {_f(fit.gain_prior[j])} | {_f(el)} |")
+        lines.append(f"| {h} | {_f(fit.params.gains[j])} | {_f(fit.gains_se[j])} | {_f(fit.gain_prior[j])} "
+                     f"| {_f(el)} |")
     lines += ["", "| channel | level C | offset C | s.e. C |", "|---|---|---|---|"]
     for i, ch in enumerate(ids_y):
         if fit.fitted[i]:
-            lines.append(f"| {ch} | {_f(fit.params.levels_c[i], 2)} | {fit.offsets_c[i]:+.2f} | {_f(fit.levels_se_c[i])} |")
+            lines.append(f"| {ch} | {_f(fit.params.levels_c[i], 2)} | {fit.offsets_c[i]:+.2f} "
+                         f"| {_f(fit.levels_se_c[i])} |")
     lines += ["", "## (d) Validation on the held-out end of the run", "",
               f"{result.validation.n_samples} held-out samples; RMS against the readings, K. `shipped`: the FE ROM "
               f"with the mold file's ambient ({mold.ambient_c:g} C) and no offsets, as the daemon runs it today; "
@@ -92,13 +94,14 @@ def render_markdown(result: "CommissionResult", *, mold: Mold, prior: ReducedOrd
                      f"{z.process.theta_s:.0f} | {z.gains.kc:.4f} | {z.gains.tau_i_s:.0f} | {z.gains.tau_d_s:.0f} |")
     lines += ["", "## Output", "",
               f"- ROM: `{result.paths['rom_json'].name}` / `{result.paths['rom_npz'].name}` "
-              f"(`[model] rom_path = \"{result.paths['rom_json'].with_suffix('')}\"`); metadata `extra.sensor_offsets_c`, "
+              f"(`[model] rom_path = \"{result.paths['rom_json'].with_suffix('')}\"`); "
+              "metadata `extra.sensor_offsets_c`, "
               f"`extra.ambient_c`, `extra.commissioning`",
               f"- PID tunings: `{result.paths['tunings'].name}`", ""]
     return "\n".join(lines)
 
 
-def plot_run(path: Path, result: "CommissionResult", *, mold: Mold, prior: ReducedOrderModel) -> Path:
+def plot_run(path: Path, result: CommissionResult, *, mold: Mold, prior: ReducedOrderModel) -> Path:
     """The run and the held-out free runs as a PNG."""
     import matplotlib
     matplotlib.use("Agg")
@@ -138,7 +141,7 @@ def plot_run(path: Path, result: "CommissionResult", *, mold: Mold, prior: Reduc
     return path
 
 
-def write_report(out_dir: Path, result: "CommissionResult", *, mold: Mold, prior: ReducedOrderModel,
+def write_report(out_dir: Path, result: CommissionResult, *, mold: Mold, prior: ReducedOrderModel,
                  checks: CheckReport | None, electrical_ratio: NDArray[np.float64] | None) -> tuple[Path, Path]:
     """Write ``report.md`` and ``report.png`` into ``out_dir``; return their paths."""
     from rtmd.commissioning.pipeline import FIGURE_FILE, REPORT_FILE

@@ -48,7 +48,6 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from rtmd.drivers.station import N_HEATERS, ChannelStatus, InputSnapshot, Station, StationError
 from rtmd.commissioning.checks import (
     CURRENT_CHECK_DUTY,
     CheckReport,
@@ -59,6 +58,7 @@ from rtmd.commissioning.checks import (
 from rtmd.commissioning.data import Segment, load_segments, save_segments
 from rtmd.commissioning.excitation import ExcitationController, TemperatureGuard, plan_excitation
 from rtmd.commissioning.greybox import levels_at_rest
+from rtmd.drivers.station import N_HEATERS, ChannelStatus, InputSnapshot, Station, StationError
 from rtmd.model.excitation import ExcitationDesign
 from rtmd.model.rom import ReducedOrderModel
 from rtmd.mold import Mold
@@ -344,7 +344,7 @@ class CommissioningRunner:
             snap = await self.station.read_inputs()
         except StationError:
             if self._last_read_ok is None or t - self._last_read_ok >= self.s.bus_loss_timeout_s:
-                raise _Stop("bus lost", f"the station has not answered for {self.s.bus_loss_timeout_s:g} s")
+                raise _Stop("bus lost", f"the station has not answered for {self.s.bus_loss_timeout_s:g} s") from None
             return None
         self._last_read_ok = t
         self.last_snapshot = snap
@@ -397,8 +397,8 @@ class CommissioningRunner:
         near_zero = self.safety.current_near_zero_fraction * self.rated / self.s.supply_v
         max_i = float(np.max(snap.currents_a))
         ok = (snap.enabled is not True) and not snap.contactor_closed and bool(np.all(snap.currents_a <= near_zero))
-        return {"confirmed": bool(ok and not errors), "enabled": snap.enabled, "contactor_closed": snap.contactor_closed,
-                "max_current_a": max_i, "write_errors": errors}
+        return {"confirmed": bool(ok and not errors), "enabled": snap.enabled,
+                "contactor_closed": snap.contactor_closed, "max_current_a": max_i, "write_errors": errors}
 
     # ------------------------------------------------------------------ progress
     def _save(self, state_text: str, segments: list[Segment], fine_t: NDArray[np.float64],
@@ -484,7 +484,8 @@ class CommissioningRunner:
                 return
             tt = t - t_currents
             j = int((tt - 1e-9) // self.s.check_window_s)
-            if j < self.n_u and tt - j * self.s.check_window_s >= (1 - CURRENT_SETTLED_FRACTION) * self.s.check_window_s:
+            settled_s = (1 - CURRENT_SETTLED_FRACTION) * self.s.check_window_s
+            if j < self.n_u and tt - j * self.s.check_window_s >= settled_s:
                 currents.setdefault(j, []).append(np.asarray(snap.currents_a, dtype=float))
 
         try:

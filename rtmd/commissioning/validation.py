@@ -16,8 +16,8 @@ The readings are what a real mold has; they carry the sensors' noise
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 from numpy.typing import NDArray

@@ -14,7 +14,7 @@ outputs Y = [Y_{t+1}; ...; Y_{t+Np}] of Eq. MPC_eq.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal, Protocol, runtime_checkable
 
 import numpy as np
@@ -190,7 +190,7 @@ class ControllerSettings(BaseModel):
                                   "rtmd.control.tuning.tune_zones_from_data gives them; None = tune from the model")
 
     @model_validator(mode="after")
-    def _check(self) -> "ControllerSettings":
+    def _check(self) -> ControllerSettings:
         if self.control_horizon is not None and self.control_horizon > self.horizon:
             raise ValueError(f"control_horizon {self.control_horizon} exceeds horizon {self.horizon}")
         if self.pid_gains is not None:
@@ -211,7 +211,7 @@ class ControllerSettings(BaseModel):
         return self.control_horizon if self.control_horizon is not None else self.horizon
 
 
-def check_model_matches_mold(mold: "Mold", model: "AugmentedModel") -> None:
+def check_model_matches_mold(mold: Mold, model: AugmentedModel) -> None:
     """Raise ValueError unless the model's inputs/outputs are the mold's heaters/thermocouples, in order."""
     heaters = list(mold.heater_ids)
     sensors = list(mold.sensor_ids)
@@ -262,7 +262,8 @@ def validate_common_inputs(
     for name, arr in (("u_prev", u_prev), ("umax", umax)):
         bad = ~np.isfinite(arr) | (arr < 0) | (arr > 1)
         if bad.any():
-            raise ControlInputError(f"{name} must be finite duties in 0..1; bad at indices {np.flatnonzero(bad).tolist()}")
+            raise ControlInputError(f"{name} must be finite duties in 0..1; "
+                                    f"bad at indices {np.flatnonzero(bad).tolist()}")
     readings = _vector(inputs.readings_c, "readings_c", n_outputs)
     valid = np.asarray(inputs.valid, dtype=bool)
     if valid.shape != (n_outputs,):
@@ -274,7 +275,7 @@ def validate_common_inputs(
 
 
 def build_controller(
-    name: str, mold: "Mold", model: "AugmentedModel | None", settings: ControllerSettings | None = None
+    name: str, mold: Mold, model: AugmentedModel | None, settings: ControllerSettings | None = None
 ) -> Controller:
     """Build a controller by name: "pid", "standard", "extended" or "symmetric".
 

@@ -46,8 +46,8 @@ from rtmd.control.base import (
     STATUS_SOLVED,
     ControlInputError,
     ControlInputs,
-    ControlResult,
     ControllerSettings,
+    ControlResult,
     check_model_matches_mold,
     validate_common_inputs,
 )

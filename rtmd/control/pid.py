@@ -53,8 +53,8 @@ from numpy.typing import NDArray
 from rtmd.control.base import (
     STATUS_SOLVED,
     ControlInputs,
-    ControlResult,
     ControllerSettings,
+    ControlResult,
     validate_common_inputs,
 )
 from rtmd.control.tuning import PidGains, step_response, tune_zones_from_data
@@ -141,7 +141,8 @@ class PIDController:
             raise ValueError("PID without a model needs settings.sample_time_s")
         if settings.pid_gains is not None:
             if len(settings.pid_gains) != self.n_inputs:
-                raise ValueError(f"pid_gains has {len(settings.pid_gains)} entries, the mold has {self.n_inputs} heaters")
+                raise ValueError(f"pid_gains has {len(settings.pid_gains)} entries, "
+                                 f"the mold has {self.n_inputs} heaters")
             gains = [PidGains.from_tuple(g) for g in settings.pid_gains]
             explicit = True
         elif model is not None:

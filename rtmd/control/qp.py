@@ -27,7 +27,9 @@ import scipy.linalg
 import scipy.sparse as sp
 from numpy.typing import NDArray
 from scipy.linalg.blas import dsyrk as _syrk
-from scipy.linalg.lapack import dpotrf as _potrf, dpotrs as _potrs, dtrtrs as _trtrs
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dpotrs as _potrs
+from scipy.linalg.lapack import dtrtrs as _trtrs
 
 __all__ = ["QPSolution", "OsqpQP", "HildrethQP", "ActiveSetRefiner", "solve_unconstrained", "OSQP_INFINITY"]
 
@@ -603,8 +605,8 @@ class OsqpQP:
         first solve after a restored state or a failed solve goes through OSQP.
     cold_active_set : without a previous plan (``x0`` None), first try the refinement's
         dual active-set method from the unconstrained optimum for ``COLD_DUAL_STEPS``
-        steps; OSQP solves only if that does not certify (needs ``refine``). Otherwise OSQP solves and its iterate seeds the refinement as
-        usual. Needs ``refine`` and ``warm_starting``.
+        steps; OSQP solves only if that does not certify (needs ``refine``). Otherwise OSQP
+        solves and its iterate seeds the refinement as usual. Needs ``refine`` and ``warm_starting``.
     kkt_tol : a "solved" result is re-checked: the primal violation and the dual residual
         ||Px + q + A'y||_inf must be below ``kkt_tol`` times the problem scale, otherwise it
         is reported as not solved (guards against a bad polish, osqp/osqp#790).
@@ -866,7 +868,8 @@ class HildrethQP:
         rows_l = rows.tolist()
         sign_l = sign.tolist()
         hd_l = hd.tolist()
-        for sweeps in range(1, self.max_sweeps + 1):
+        for sweep in range(1, self.max_sweeps + 1):
+            sweeps = sweep  # reported as the iterations
             max_change = 0.0
             for i in range(rows.size):
                 li = lam[i]

@@ -35,8 +35,8 @@ takes the rest (nonlinear losses, an ambient that differs).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Sequence
 
 import numpy as np
 import scipy.linalg
@@ -118,7 +118,7 @@ class PidGains:
         return base if self.ff_gain_k is None else base + (float(self.ff_gain_k), float(self.ff_lag_s))
 
     @classmethod
-    def from_tuple(cls, values: Sequence[float]) -> "PidGains":
+    def from_tuple(cls, values: Sequence[float]) -> PidGains:
         """Inverse of :meth:`as_tuple` (3 or 5 numbers); raises ValueError otherwise."""
         v = [float(x) for x in values]
         if len(v) == 3:

@@ -19,14 +19,15 @@ import math
 import os
 import re
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal, Mapping
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
 
 from rtmd.drivers.station import check_host, validate_backend_options
-from rtmd.safety.settings import SafetySettings
 from rtmd.recipe import BAKEOUT_DUTY_MAX
+from rtmd.safety.settings import SafetySettings
 
 __all__ = [
     "ConfigError",
@@ -374,7 +375,7 @@ class DaemonConfig(_Section):
     opcua: OpcuaConfig = OpcuaConfig()
 
     @model_validator(mode="after")
-    def _cross_checks(self) -> "DaemonConfig":
+    def _cross_checks(self) -> DaemonConfig:
         if self.station.watchdog_timeout_s <= 2 * self.service.supervision_period_s:
             raise ValueError(
                 f"station.watchdog_timeout_s ({self.station.watchdog_timeout_s} s) must exceed twice "
@@ -394,7 +395,7 @@ class DaemonConfig(_Section):
             return self.model_copy(update={"station": self.station.model_copy(update={"options": options})})
         return self
 
-    def resolve_paths(self, base: Path) -> "DaemonConfig":
+    def resolve_paths(self, base: Path) -> DaemonConfig:
         """A copy with relative input paths (mold, ROM, recipes) made relative to ``base`` (the config
         file's folder) and relative output paths (records, checkpoint, socket) to ``service.state_directory``."""
         def fix(p: Path | None, root: Path) -> Path | None:

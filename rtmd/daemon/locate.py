@@ -21,9 +21,9 @@ daemon was started in, so a relative one is reported as such.
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping
 
 __all__ = ["DaemonPaths", "find_daemon", "unit_environment", "INSTALLED_CONFIG_DIR", "SINGLE_MOLD_NAME",
            "CONFIG_ENV", "NoDaemonConfig"]

@@ -33,16 +33,17 @@ import contextvars
 import json
 import logging
 import math
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import structlog
 from asyncua import Server, ua
 from asyncua.crypto.permission_rules import USER_TYPES, PermissionRuleset, User, UserRole
 
-from rtmd.drivers.station import ChannelStatus
 from rtmd.daemon.config import OpcuaConfig
 from rtmd.daemon.control_socket import REFUSAL_ERRORS
 from rtmd.daemon.opcua_auth import METHOD_ROLES, PasswordChecker, read_users
+from rtmd.drivers.station import ChannelStatus
 from rtmd.recipe import RecipeError
 
 __all__ = ["NAMESPACE_URI", "ROOT", "METHODS", "OpcuaServer", "start_opcua"]
@@ -67,9 +68,11 @@ METHODS: dict[str, tuple[str, tuple[str, ...]]] = {
 #: does not give, or gives as None (NaN: window not full), leaves the node BadNoData.
 MODEL_HEALTH: dict[str, tuple[str, str]] = {
     "Nis": ("nis", "normalized innovation squared of the last update (Bad: none)"),
-    "NisRatio": ("nis_ratio", "window NIS sum / its chi-square threshold; > 1: the model misses (Bad: window not full)"),
+    "NisRatio": ("nis_ratio",
+                 "window NIS sum / its chi-square threshold; > 1: the model misses (Bad: window not full)"),
     "WhitenessQ": ("whiteness_q", "window Ljung-Box statistic of the innovations (Bad: window not full)"),
-    "WhitenessRatio": ("whiteness_ratio", "WhitenessQ / its chi-square threshold; > 1: correlated (Bad: window not full)"),
+    "WhitenessRatio": ("whiteness_ratio",
+                       "WhitenessQ / its chi-square threshold; > 1: correlated (Bad: window not full)"),
 }
 #: Level of asyncua's own loggers (at INFO it logs every request: the daemon's log would be mostly that).
 ASYNCUA_LOG_LEVEL = logging.WARNING
@@ -144,7 +147,7 @@ def _model_health(loop: Any, status: dict[str, Any]) -> dict[str, Any] | None:
         if callable(mh):
             try:
                 mh = mh()
-            except Exception:  # noqa: BLE001 - health is informative; never fail the refresh
+            except Exception:
                 mh = None
     return mh if isinstance(mh, dict) else None
 
@@ -199,15 +202,17 @@ class OpcuaServer:
         server.set_server_name("rtmd")
         await server.set_application_uri(cfg.application_uri)
         server.set_security_policy([ua.SecurityPolicyType.Basic256Sha256_SignAndEncrypt], permission_ruleset=_Ruleset())
-        server.set_identity_tokens([ua.UserNameIdentityToken] + ([ua.AnonymousIdentityToken] if cfg.anonymous_read else []))
+        server.set_identity_tokens([ua.UserNameIdentityToken,
+                                    *([ua.AnonymousIdentityToken] if cfg.anonymous_read else [])])
         for what, path, load in (("certificate", cfg.certificate, server.load_certificate),
                                  ("private_key", cfg.private_key, server.load_private_key)):
             try:
                 await load(str(path))
             except OSError as err:
                 raise ValueError(f"opcua.{what} {path}: cannot read: {err.strerror or err}") from None
-            except Exception as err:  # noqa: BLE001 - cryptography raises ValueError and others on bad PEM
-                raise ValueError(f"opcua.{what} {path}: not a usable PEM/DER {what.replace('_', ' ')} ({err})") from None
+            except Exception as err:
+                raise ValueError(f"opcua.{what} {path}: not a usable PEM/DER {what.replace('_', ' ')} "
+                                 f"({err})") from None
         self.idx = await server.register_namespace(NAMESPACE_URI)
         await self._build(server)
         await self.refresh()
@@ -350,7 +355,7 @@ class OpcuaServer:
                 if self._refresh_failed:
                     log.info("opcua_refresh_recovered")
                 self._refresh_failed = False
-            except Exception as err:  # noqa: BLE001 - the server must never stop the daemon
+            except Exception as err:
                 if not self._refresh_failed:
                     log.error("opcua_refresh_failed", error=f"{type(err).__name__}: {err}")
                 self._refresh_failed = True
@@ -388,7 +393,7 @@ class OpcuaServer:
             log.info("opcua_command_refused", method=mname, cmd=cmd, user=name, reason=str(err))
             await self._last(mname, name, False, str(err))
             return self._answer(res, code, str(err))
-        except Exception as err:  # noqa: BLE001 - answered, never raised into asyncua
+        except Exception as err:
             log.error("opcua_command_failed", method=mname, cmd=cmd, user=name, error=f"{type(err).__name__}: {err}")
             await self._last(mname, name, False, f"internal error: {type(err).__name__}: {err}")
             return self._answer(res, ua.StatusCodes.BadInternalError, f"internal error: {type(err).__name__}: {err}")
@@ -396,7 +401,7 @@ class OpcuaServer:
         await self._last(mname, name, True, text)
         try:
             await self.refresh()
-        except Exception:  # noqa: BLE001 - the periodic refresh reports it
+        except Exception:
             pass
         return self._answer(res, ua.StatusCodes.Good, text)
 
@@ -419,13 +424,13 @@ class OpcuaServer:
             self._task.cancel()
             try:
                 await self._task
-            except (asyncio.CancelledError, Exception):  # noqa: BLE001
+            except (asyncio.CancelledError, Exception):
                 pass
             self._task = None
         if self.server is not None:
             try:
                 await asyncio.wait_for(self.server.stop(), STOP_TIMEOUT_WALL_S)
-            except Exception as err:  # noqa: BLE001 - the heaters go off after this whatever happens
+            except Exception as err:
                 log.error("opcua_stop_failed", error=f"{type(err).__name__}: {err}")
             self.server = None
             log.info("opcua_stopped")

@@ -23,11 +23,12 @@ import math
 import sqlite3
 import threading
 import time
+from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Iterable, Iterator, Sequence, TextIO
+from typing import Any, TextIO
 from urllib.parse import quote
 
 import numpy as np
@@ -408,7 +409,8 @@ class RunRecorder:
 
     def _write_buffers(self) -> None:
         if self._samples:
-            self._db.executemany("INSERT INTO samples (run_id, t_s, reference_c, readings_c, wall) VALUES (?,?,?,?,?)", self._samples)
+            self._db.executemany("INSERT INTO samples (run_id, t_s, reference_c, readings_c, wall) VALUES (?,?,?,?,?)",
+                                 self._samples)
         if self._events:
             self._db.executemany("INSERT INTO events VALUES (?,?,?,?,?)", self._events)
 
@@ -702,7 +704,7 @@ class RecordsReader:
                           degree_of_cure=cure[-1] if cure else None, n_samples=n_samples,
                           n_cycles=len(cyc["t_s"]), **ind)
 
-    def table(self, run_id: int, name: str = "cycles") -> "RecordsTable":
+    def table(self, run_id: int, name: str = "cycles") -> RecordsTable:
         """One of a run's tables (``cycles``, ``samples`` or ``events``) as typed columns, with plant time
         (``t_s``, s) and wall-clock time (``wall_utc``, ISO 8601 UTC) on every row.
 
@@ -826,7 +828,7 @@ _STATUS_REASON = {RUN_RUNNING: "still running", "stopped": "daemon stopped", "fi
 
 def iso_utc(wall: float) -> str:
     """UNIX time (s) as ISO 8601 UTC with milliseconds: ``2026-12-17T05:40:14.123Z``."""
-    return datetime.fromtimestamp(wall, tz=timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+    return datetime.fromtimestamp(wall, tz=UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
 
 
 def _end_reason(info: RunInfo, last_wall: float | None) -> str:

@@ -26,8 +26,9 @@ from __future__ import annotations
 
 import asyncio
 import math
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
-from typing import Any, Awaitable, Callable
+from typing import Any
 
 import structlog
 
@@ -210,7 +211,7 @@ class PeriodicJob:
                 await self.fn()
             except asyncio.CancelledError:
                 raise
-            except Exception as err:  # noqa: BLE001 - a job's failure must not end its schedule
+            except Exception as err:
                 self.stats.failures += 1
                 log.error("job_failed", job=self.name, error=f"{type(err).__name__}: {err}")
             finally:

@@ -26,8 +26,8 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -351,7 +351,8 @@ def validate_s1(rom: ReducedOrderModel, mold: Mold, *, resolution: str = "test",
 
 def identify(mold: Mold, *, resolution: str = "test", seed: int = DEFAULT_SEED,
              design: ExcitationDesign = IDENTIFICATION_DESIGN, heldout_design: ExcitationDesign = VALIDATION_DESIGN,
-             validate: bool = True, progress: ProgressFn | None = None) -> tuple[ReducedOrderModel, IdentificationReport]:
+             validate: bool = True,
+             progress: ProgressFn | None = None) -> tuple[ReducedOrderModel, IdentificationReport]:
     """Excitation, order selection, state space and (optionally) S1 validation for ``mold``.
 
     Parameters

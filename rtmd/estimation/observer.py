@@ -54,8 +54,8 @@ known to about the sensor noise from then on, is not re-explained as heat when
 the perturbations start to move. By default the offsets are then consider
 states (Schmidt-Kalman, ``bias_learning=False``): the updates of a run do not
 move them, since with as many sensors as perturbations any steady offset is
-exactly explained by P and a run's model error would otherwise leak into them. Neighbours separate them too: when T7..T14 are
-fitted they are measured channels like T1..T6 (``measured`` = every fitted
+exactly explained by P and a run's model error would otherwise leak into them. Neighbours
+separate them too: when T7..T14 are fitted they are measured channels like T1..T6 (``measured`` = every fitted
 channel, the ``valid`` mask says which read this cycle), and a biased sensor
 stands out against them. A commissioning run's offsets are carried in by
 ``bias_prior_c`` (and its covariance ``bias_cov_k2``). The controllers see the
@@ -74,7 +74,7 @@ the offsets b in K.
 """
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import scipy.linalg as sla
@@ -221,7 +221,8 @@ class PerturbationObserver:
             if bias_cov_k2 is None:
                 std = DEFAULT_BIAS_STD_C if bias_std_c is None else float(bias_std_c)
                 if not (np.isfinite(std) and std > 0):
-                    raise ValueError(f"PerturbationObserver.bias_std_c must be a positive number of C, got {bias_std_c}")
+                    raise ValueError("PerturbationObserver.bias_std_c must be a positive number of C, "
+                                     f"got {bias_std_c}")
                 bias_cov_k2 = std ** 2
             self._bias_cov0 = _as_covariance(bias_cov_k2, m, "bias_cov_k2")
             b0 = np.zeros(m) if bias_prior_c is None else np.asarray(bias_prior_c, dtype=float)

@@ -73,10 +73,10 @@ def commissioned_rom_for(case: RobustnessCase, scenario: str, *, bench: Commissi
     CommissionFailed
         Naming the plant and why commissioning stopped.
     """
-    from rtmd.drivers.sim import SimStation, StationModel, StationTiming
     from rtmd.commissioning.pipeline import ROM_NAME
     from rtmd.commissioning.runner import CommissionSettings, ExplicitClock, commission
     from rtmd.daemon.config import safety_settings_for
+    from rtmd.drivers.sim import SimStation, StationModel, StationTiming
     from rtmd.model.rom import reference_rom
     from rtmd.mold import reference_mold
     from rtmd.plant.thermal import PlantSettings, ThermalPlant

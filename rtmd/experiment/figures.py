@@ -12,9 +12,8 @@ temperatures C, powers W.
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
-
 
 from rtmd.experiment.harness import RunResult
 

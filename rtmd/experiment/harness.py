@@ -29,18 +29,19 @@ from __future__ import annotations
 import asyncio
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from rtmd.drivers.sim import SimStation, StationModel, StationTiming
+from rtmd.core.indicators import JOULES_PER_KWH, Indicators, compute_indicators, max_abs_deviation, window_mask
 from rtmd.daemon.config import DaemonConfig, parse_config
 from rtmd.daemon.records import RecordsReader
 from rtmd.daemon.service import Components, ControlLoop, ExplicitClockDriver, build_components
-from rtmd.core.indicators import JOULES_PER_KWH, Indicators, compute_indicators, max_abs_deviation, window_mask
+from rtmd.drivers.sim import SimStation, StationModel, StationTiming
 from rtmd.experiment.overrides import PlantOverrides
 from rtmd.experiment.scenarios import Scenario, final_hold_index, get_scenario
 from rtmd.mold import load_mold
@@ -73,7 +74,7 @@ CHUNK_S = 200.0
 class _BenchLoop(ControlLoop):
     """The daemon's control loop without its per-cycle checkpoint (a bench run is never resumed)."""
 
-    def _write_checkpoint(self, t_s: float, cp: Any = None) -> None:  # noqa: D102 - see the class
+    def _write_checkpoint(self, t_s: float, cp: Any = None) -> None:
         return None
 
 

@@ -18,8 +18,8 @@ The controllers and the ROM are never told: they stay configured for the nominal
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Sequence
 
 from rtmd.mold import Mold
 from rtmd.plant.thermal import PlantSettings
@@ -113,7 +113,8 @@ class PlantOverrides:
         if self.ambient_c is not None:
             changes["ambient_c"] = self.ambient_c
         if self.sensor_offsets_c:
-            changes["sensor_offsets_c"] = tuple(self.sensor_offsets_c) + (0.0,) * (n_sensors - len(self.sensor_offsets_c))
+            pad = (0.0,) * (n_sensors - len(self.sensor_offsets_c))
+            changes["sensor_offsets_c"] = tuple(self.sensor_offsets_c) + pad
         if self.heater_power_factors:
             scale = [self.heater_power_scale] * len(mold.heater_ids)
             for h, f in self.heater_power_factors:

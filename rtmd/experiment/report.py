@@ -14,14 +14,15 @@ import io
 import json
 import math
 import os
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
-from rtmd.experiment.harness import RunResult
 from rtmd.core.indicators import INDICATOR_KEYS, Indicators
+from rtmd.experiment.harness import RunResult
 from rtmd.experiment.scenarios import PAPER_FIGURES, RTM_BAND_C
 
 __all__ = [

@@ -13,11 +13,12 @@ Temperatures C.
 """
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
-from rtmd.experiment.harness import BenchSettings, ProgressCallback, RunResult, run_closed_loop
 from rtmd.core.indicators import INDICATOR_KEYS
+from rtmd.experiment.harness import BenchSettings, ProgressCallback, RunResult, run_closed_loop
 
 __all__ = [
     "SOLVER_VARIANTS",

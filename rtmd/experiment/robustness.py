@@ -27,10 +27,11 @@ Temperatures C.
 """
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 from rtmd.experiment.harness import BenchSettings, ProgressCallback, RunResult, run_closed_loop
 from rtmd.experiment.overrides import PlantOverrides, parse_plant_overrides
@@ -218,7 +219,7 @@ def run_robustness(*, scenarios: Sequence[str] = ("S1", "S2"),
                 plan.append((case.name, scenario, controller, case.overrides, None if rom is None else str(rom)))
     results: dict[int, RunResult] = {}
     todo = []
-    for i, (name, scenario, controller, overrides, rom) in enumerate(plan):
+    for i, (_name, scenario, controller, overrides, rom) in enumerate(plan):
         hit = reuse.get((scenario, controller, overrides, "nominal" if rom is None else rom))
         if hit is not None:
             results[i] = hit

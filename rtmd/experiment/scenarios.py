@@ -10,9 +10,10 @@ Times plant s, temperatures C.
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Literal, Mapping
+from typing import Literal
 
 from rtmd.mold import Mold
 from rtmd.recipe import HoldSegment, Recipe, load_recipe

@@ -9,11 +9,11 @@ Temperatures C.
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
-from rtmd.experiment.harness import RunResult
 from rtmd.core.indicators import INDICATOR_KEYS
+from rtmd.experiment.harness import RunResult
 from rtmd.experiment.reproducibility import REPRODUCIBILITY_TOL_C, ReproducibilitySpread
 from rtmd.experiment.robustness import RobustnessVerdict
 from rtmd.experiment.scenarios import PAPER_FIGURES, RTM_BAND_C

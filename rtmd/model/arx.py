@@ -20,8 +20,8 @@ whose static gains are not physical (more heater power never cools a sensor).
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 import scipy.linalg as sla

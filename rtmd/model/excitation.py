@@ -22,8 +22,8 @@ Units: temperatures C, rises K, duties 0..1, times s.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Callable
 
 import numpy as np
 from numpy.typing import NDArray

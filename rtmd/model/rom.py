@@ -58,10 +58,10 @@ import hashlib
 import json
 import math
 import os
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Iterator, Sequence
 
 import numpy as np
 import scipy.linalg as sla
@@ -371,7 +371,8 @@ class ReducedOrderModel:
         if raw is None:
             return None
         if not isinstance(raw, dict):
-            raise ValueError(f"ROM {SENSOR_OFFSETS_KEY} must be a table {{channel: offset C}}, got {type(raw).__name__}")
+            raise ValueError(f"ROM {SENSOR_OFFSETS_KEY} must be a table {{channel: offset C}}, "
+                             f"got {type(raw).__name__}")
         unknown = sorted(set(raw) - set(self.statespace.output_ids))
         if unknown:
             raise ValueError(f"ROM {SENSOR_OFFSETS_KEY} names unknown channel(s) {unknown}; the ROM's outputs are "
@@ -450,7 +451,7 @@ class ReducedOrderModel:
 
 
 def _now_iso() -> str:
-    return _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()
+    return _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat()
 
 
 def _arrays_digest(arrays: dict[str, NDArray[np.float64]]) -> str:

@@ -62,7 +62,7 @@ class StateSpace:
         """Number of perturbation states n_p."""
         return self.Bp.shape[1]
 
-    def augmented(self) -> "AugmentedModel":
+    def augmented(self) -> AugmentedModel:
         """The model with the perturbations as states, Eq. ROM_ss_eq_ext.
 
         A_m = [[A, Bp], [0, I]], B_m = [B; 0], C_m = [C, 0].

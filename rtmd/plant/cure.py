@@ -26,7 +26,8 @@ def cure_rate(resin: Resin, alpha: NDArray[np.float64], temp_c: NDArray[np.float
     return (k1 + k2 * a**resin.m) * (1.0 - a) ** resin.n
 
 
-def advance_cure(resin: Resin, alpha: NDArray[np.float64], temp_c: NDArray[np.float64], dt_s: float) -> NDArray[np.float64]:
+def advance_cure(resin: Resin, alpha: NDArray[np.float64], temp_c: NDArray[np.float64],
+                 dt_s: float) -> NDArray[np.float64]:
     """Integrate alpha over ``dt_s`` seconds at constant temperature (RK2 sub-steps), clipped to [0, 1]."""
     a = np.array(alpha, dtype=float)
     h = dt_s / CURE_SUBSTEPS

@@ -48,9 +48,10 @@ Units: M in W/K, right-hand sides in W, solutions in C.
 """
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from itertools import product
-from typing import Callable, Literal, Sequence
+from typing import Literal
 
 import numpy as np
 import scipy.sparse as sp
@@ -214,7 +215,8 @@ def _join(parts: list[NDArray[np.float64]], axes: tuple[int, ...]) -> NDArray[np
     return parts[0]
 
 
-def _mirrored(M: sp.csc_matrix, shape: tuple[int, ...], axes: tuple[int, ...], backend: Callable[[sp.csc_matrix], Solve]) -> Solve:
+def _mirrored(M: sp.csc_matrix, shape: tuple[int, ...], axes: tuple[int, ...],
+              backend: Callable[[sp.csc_matrix], Solve]) -> Solve:
     cells = _cell_numbers(shape)
     half = tuple(slice(0, n // 2) if a in axes else slice(None) for a, n in enumerate(shape))
     rows = sp.csr_matrix(M)[cells[half].ravel()].tocsc()

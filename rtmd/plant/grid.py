@@ -47,7 +47,7 @@ RESOLUTIONS: dict[str, Resolution] = {
 
 def axis_edges(breakpoints_mm: list[float], max_step_mm: float) -> NDArray[np.float64]:
     """Cell edges (m) through all ``breakpoints_mm``; each segment split into equal cells <= max_step."""
-    bp = sorted(set(round(b, 9) for b in breakpoints_mm))
+    bp = sorted({round(b, 9) for b in breakpoints_mm})
     edges = [bp[0]]
     for a, b in zip(bp[:-1], bp[1:]):
         n = max(1, math.ceil((b - a) / max_step_mm - 1e-9))

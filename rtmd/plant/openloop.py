@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -31,7 +31,7 @@ class DutySchedule:
         return self.duties[max(k, 0)]
 
     @classmethod
-    def constant(cls, duty: float, n_heaters: int) -> "DutySchedule":
+    def constant(cls, duty: float, n_heaters: int) -> DutySchedule:
         """The same duty on every heater for all time."""
         return cls(np.array([0.0]), np.full((1, n_heaters), float(duty)))
 
@@ -101,7 +101,7 @@ def run_open_loop(plant: ThermalPlant, schedule: DutySchedule, duration_s: float
     times, reads, trues, powers = [plant.time_s], [plant.readings()], [plant.true_sensor_temperatures()], []
     powers.append(plant.heater_power_w(plant.validate_duties(schedule.at(plant.time_s))))
     t0 = plant.time_s
-    for k in range(1, n + 1):
+    for _ in range(1, n + 1):
         u = schedule.at(plant.time_s)
         plant.step(u, sample_s)
         times.append(plant.time_s)

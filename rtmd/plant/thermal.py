@@ -25,15 +25,15 @@ mm (points given by the caller, as in the mold definition).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Literal, Sequence
+from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
-from rtmd.mold import Mold, reference_mold
 from rtmd.core.convection import FACE_GROUPS, convection_h
+from rtmd.mold import Mold, reference_mold
 from rtmd.plant.cure import advance_cure, heat_per_volume_j_m3
 from rtmd.plant.factorization import LINEAR_SOLVERS, GridMirror, LinearSolver, factorize_spd
 from rtmd.plant.grid import MM, RESOLUTIONS, Grid, Resolution, build_grid, hat_weights, overlap_lengths
@@ -374,14 +374,22 @@ class ThermalPlant:
         R = dx[:-1, None, None] / (2 * kk[:-1]) + dx[1:, None, None] / (2 * kk[1:])
         G = (dy[None, :, None] * dz[None, None, :]) / R
         a = np.arange(nx * ny * nz).reshape(nx, ny, nz)
-        rows.append(a[:-1].ravel()); cols.append(a[1:].ravel()); gs.append(G.ravel())
+        rows.append(a[:-1].ravel())
+        cols.append(a[1:].ravel())
+        gs.append(G.ravel())
         R = dy[None, :-1, None] / (2 * kk[:, :-1]) + dy[None, 1:, None] / (2 * kk[:, 1:])
         G = (dx[:, None, None] * dz[None, None, :]) / R
-        rows.append(a[:, :-1].ravel()); cols.append(a[:, 1:].ravel()); gs.append(G.ravel())
+        rows.append(a[:, :-1].ravel())
+        cols.append(a[:, 1:].ravel())
+        gs.append(G.ravel())
         R = dz[None, None, :-1] / (2 * kk[:, :, :-1]) + dz[None, None, 1:] / (2 * kk[:, :, 1:])
         G = (dx[:, None, None] * dy[None, :, None]) / R
-        rows.append(a[:, :, :-1].ravel()); cols.append(a[:, :, 1:].ravel()); gs.append(G.ravel())
-        r = np.concatenate(rows); c = np.concatenate(cols); w = np.concatenate(gs)
+        rows.append(a[:, :, :-1].ravel())
+        cols.append(a[:, :, 1:].ravel())
+        gs.append(G.ravel())
+        r = np.concatenate(rows)
+        c = np.concatenate(cols)
+        w = np.concatenate(gs)
         n = nx * ny * nz
         off = sp.coo_matrix((w, (r, c)), shape=(n, n))
         off = off + off.T

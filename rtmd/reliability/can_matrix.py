@@ -225,12 +225,12 @@ class _AlarmWatch:
 
 
 async def _run_case(case: CanFaultCase, state: Path) -> CaseResult:
-    from rtmd.drivers.can_node import StationCanNode
-    from rtmd.drivers.sim import ModelClock, build_station_model
+    import can
+
     from rtmd.daemon.config import load_config
     from rtmd.daemon.service import Daemon
-
-    import can
+    from rtmd.drivers.can_node import StationCanNode
+    from rtmd.drivers.sim import ModelClock, build_station_model
 
     r = CaseResult(name=case.name)
     channel = f"rtmd-rel-{os.getpid()}-{next(_channels)}"
@@ -273,7 +273,7 @@ async def _run_case(case: CanFaultCase, state: Path) -> CaseResult:
         t_fault = tracker.changes[0][0] + case.fault_after_s
         t_actual: float | None = None
         for step in case.steps:
-            await until(lambda: model.time_s >= t_fault + step.at_s, START_TIMEOUT_WALL_S
+            await until(lambda step=step: model.time_s >= t_fault + step.at_s, START_TIMEOUT_WALL_S
                         + (case.fault_after_s + step.at_s) / CAN_TIME_SCALE, "the fault time")
             if t_actual is None:
                 watch.first.clear()  # alarms before the fault do not count
@@ -326,7 +326,7 @@ async def _run_case(case: CanFaultCase, state: Path) -> CaseResult:
             rc = await asyncio.wait_for(task, STOP_TIMEOUT_WALL_S)
             if rc != 0:
                 r.note += f"; daemon exit {rc}"
-        except Exception as err:  # noqa: BLE001 - the verdict must still be written
+        except Exception as err:
             r.note += f"; daemon stop failed: {type(err).__name__}: {err}"
             r.records_ok = False
         await clock.stop()
@@ -369,7 +369,7 @@ async def _run_start_case(case: CanFaultCase, r: CaseResult, daemon: Any, model:
         daemon.request_stop("matrix case over")
         try:
             await asyncio.wait_for(task, STOP_TIMEOUT_WALL_S)
-        except Exception as err:  # noqa: BLE001 - the verdict must still be written
+        except Exception as err:
             r.note += f"; daemon stop failed: {type(err).__name__}: {err}"
     await clock.stop()
     node.stop()

@@ -196,7 +196,8 @@ CASES: tuple[FaultCase, ...] = (
                Step(300.0, "station", "set_estop", {"pressed": False})),
               Expectation(heaters_off_within_s=1.0, alarms=("estop",), off_at_end=True)),
     FaultCase("contactor_mismatch", "contactor feedback reads open while enabled",
-              "contactor_mismatch trip once the mismatch has lasted 2 s (seen by the second tick): enable dropped, latched",
+              "contactor_mismatch trip once the mismatch has lasted 2 s (seen by the second tick): enable dropped, "
+              "latched",
               (Step(0.0, "station", "force_contactor", {"closed": False}),),
               Expectation(heaters_off_within_s=TWO_TICKS_S, alarms=("contactor_mismatch",), off_at_end=True,
                           off_after_alarm_s=ONE_TICK_S)),

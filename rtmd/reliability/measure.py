@@ -9,8 +9,8 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Iterable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -125,7 +125,7 @@ def records_gaps(cycles: Sequence[int]) -> list[int]:
     """Cycle numbers missing from a run's records (numbering starts at the first recorded cycle)."""
     if not len(cycles):
         return []
-    have = set(int(c) for c in cycles)
+    have = {int(c) for c in cycles}
     lo, hi = min(have), max(have)
     return [c for c in range(lo, hi + 1) if c not in have]
 

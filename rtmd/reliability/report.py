@@ -6,8 +6,8 @@ share ``docs/reliability.md`` and be regenerated independently.
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 from rtmd.reliability.cases import MATRIX_SUPERVISION_S, MATRIX_WATCHDOG_S, FaultCase
 from rtmd.reliability.measure import CaseResult

@@ -15,8 +15,8 @@ the events of that tick.
 from __future__ import annotations
 
 import enum
+from collections.abc import Iterable
 from dataclasses import dataclass, replace
-from typing import Iterable
 
 __all__ = ["Severity", "AlarmCode", "AlarmSpec", "ALARM_SPECS", "Alarm", "AlarmEvent", "AlarmBook"]
 
@@ -149,7 +149,7 @@ class Alarm:
                 "cleared_at_s": self.cleared_at_s, "cause_present": self.cause_present}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Alarm":
+    def from_dict(cls, d: dict) -> Alarm:
         """Inverse of :meth:`to_dict`."""
         return cls(code=AlarmCode(d["code"]), severity=Severity[d["severity"].upper()], source=d["source"],
                    message=d["message"], raised_at_s=float(d["raised_at_s"]),

@@ -40,7 +40,11 @@ from rtmd.core.snapshot import ChannelStatus, InputSnapshot
 from rtmd.mold import Mold
 from rtmd.safety.alarms import ALARM_SPECS, Alarm, AlarmBook, AlarmCode, AlarmEvent, AlarmKey, Severity
 from rtmd.safety.runaway import (
-    RunawayWindow, StepResponse, ThermalDynamics, derive_runaway_window, mold_thermal_dynamics,
+    RunawayWindow,
+    StepResponse,
+    ThermalDynamics,
+    derive_runaway_window,
+    mold_thermal_dynamics,
     step_response_lumped,
 )
 from rtmd.safety.settings import SafetySettings, check_settings_for_mold
@@ -226,7 +230,7 @@ class _Ring:
         self.cols = {k: np.asarray(v, dtype=float).copy() for k, v in s["cols"].items()}
         self.n, self.head = int(s["n"]), int(s["head"])
 
-    def ordered(self) -> "_View":
+    def ordered(self) -> _View:
         """All rows, oldest first (columns gathered lazily)."""
         idx = (self.head - self.n + np.arange(self.n)) % self.capacity
         return _View(self.t[idx], idx, self.cols)

@@ -28,9 +28,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from rtmd.core.convection import convection_h
 from rtmd.model.statespace import AugmentedModel
 from rtmd.mold import Mold
-from rtmd.core.convection import convection_h
 
 __all__ = [
     "ThermalDynamics", "StepResponse", "RunawayWindow",
@@ -101,7 +101,8 @@ class StepResponse:
     def __post_init__(self) -> None:
         t, y = self.times_s, self.rise_k
         if t.ndim != 1 or t.shape != y.shape or t.size < 8:
-            raise ValueError(f"step response needs matching 1-D times and rises (>= 8 samples), got {t.shape}, {y.shape}")
+            raise ValueError("step response needs matching 1-D times and rises (>= 8 samples), "
+                             f"got {t.shape}, {y.shape}")
         if not (np.all(np.isfinite(t)) and np.all(np.isfinite(y)) and np.all(np.diff(t) > 0)):
             raise ValueError("step response times must be finite and increasing, rises finite")
         if not 0 < self.power_fraction <= 1:

@@ -131,7 +131,7 @@ class SafetySettings(BaseModel):
     watchdog_rearm_max_failures: int = Field(default=3, ge=1, le=100)
 
     @model_validator(mode="after")
-    def _check(self) -> "SafetySettings":
+    def _check(self) -> SafetySettings:
         if not self.sensor_min_c < self.sensor_max_c:
             raise ValueError(f"sensor_min_c {self.sensor_min_c} must be below sensor_max_c {self.sensor_max_c}")
         if not self.overtemp_limit_c < self.sensor_max_c:
@@ -192,7 +192,7 @@ def load_safety_settings(data: dict | None = None) -> SafetySettings:
         raise SafetySettingsError("\n".join(lines)) from None
 
 
-def check_settings_for_mold(settings: SafetySettings, mold: "Mold") -> None:
+def check_settings_for_mold(settings: SafetySettings, mold: Mold) -> None:
     """Refuse settings that do not fit the mold: checks that need the mold definition.
 
     - ``unfitted_channels``: every id is a channel of the mold, and none is a control channel (a

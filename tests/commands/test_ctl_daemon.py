@@ -14,8 +14,9 @@ import shutil
 import socket
 import tempfile
 import threading
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import pytest
 from structlog.testing import capture_logs
@@ -24,7 +25,7 @@ from rtmd.cli import main
 from rtmd.daemon.control_socket import ControlServer
 from rtmd.daemon.records import RecordsReader
 from tests.accounts import needs_root_accounts, operator_accounts, run_as
-from tests.daemon.conftest import components, make_config, make_loop  # noqa: F401 (fixture)
+from tests.daemon.conftest import make_config, make_loop
 
 
 def ctl(*argv: str) -> tuple[int, str, str]:

@@ -21,7 +21,7 @@ from structlog.testing import capture_logs
 import rtmd.daemon.locate as locate
 from rtmd.cli import build_parser, main
 from tests.commands.test_ctl_daemon import ServerThread
-from tests.daemon.conftest import components, make_config, make_loop  # noqa: F401 (fixture)
+from tests.daemon.conftest import make_config, make_loop
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "operation.md"
 #: The commands run against the rebuilt installed layout (the others are only parsed).
@@ -70,7 +70,7 @@ def test_every_command_of_the_doc_parses(cmd: str) -> None:
 
 
 def test_the_operator_commands_of_the_doc_run_on_an_installed_layout(
-        tmp_path: Path, components, monkeypatch: pytest.MonkeyPatch) -> None:  # noqa: F811
+        tmp_path: Path, components, monkeypatch: pytest.MonkeyPatch) -> None:
     etc, run_dir, state = tmp_path / "etc/rtmd", tmp_path / "run/rtmd", tmp_path / "var/lib/rtmd"
     for d in (etc, run_dir / "mold1", state / "mold1"):
         d.mkdir(parents=True)
@@ -84,7 +84,10 @@ def test_the_operator_commands_of_the_doc_run_on_an_installed_layout(
     monkeypatch.chdir(tmp_path)
     cfg = make_config(state)      # the daemon of rtmd.service: records in the unit's state folder
     loop, drv, _ = make_loop(cfg, components)
-    handler = (lambda cmd, args: loop.command(cmd, args, drv.t_s))
+
+    def handler(cmd, args):
+        return loop.command(cmd, args, drv.t_s)
+
     main_srv = ServerThread(run_dir / "rtmd.sock", handler)
     mold_srv = ServerThread(run_dir / "mold1/rtmd.sock", handler)
     cmds = [c for c in doc_commands(DOC.read_text()) if tuple(shlex.split(c)[1:2]) in RUN_PREFIXES]

@@ -8,7 +8,7 @@ import contextlib
 import csv
 import io
 import json
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +22,7 @@ MOLD = reference_mold()
 SENSORS = MOLD.sensor_ids
 HEATERS = MOLD.heater_ids
 #: Wall-clock time of the first recorded cycle (2026-01-02T03:04:05Z), UNIX s.
-WALL0 = datetime(2026, 1, 2, 3, 4, 5, tzinfo=timezone.utc).timestamp()
+WALL0 = datetime(2026, 1, 2, 3, 4, 5, tzinfo=UTC).timestamp()
 
 
 def records(*argv: str) -> tuple[int, str, str]:
@@ -118,7 +118,7 @@ def test_export_cycles_samples_and_events_with_plant_and_utc_wall_time(db: Path,
     assert [s["t_s"] for s in samples] == ["0.000", "10.000", "20.000"] and samples[2]["T14"] == "25.00"
     # samples carry the wall time they were taken (now, in this test), ISO 8601 UTC
     wall = datetime.strptime(samples[0]["wall_utc"], "%Y-%m-%dT%H:%M:%S.%f%z")
-    assert wall.tzinfo == timezone.utc and abs(wall.timestamp() - datetime.now(timezone.utc).timestamp()) < 3600
+    assert wall.tzinfo == UTC and abs(wall.timestamp() - datetime.now(UTC).timestamp()) < 3600
     code, out, _ = records("--db", str(db), "export", "3", "--table", "events")
     events = list(csv.DictReader(io.StringIO(out)))
     assert [e["kind"] for e in events] == ["operator", "alarm"]
@@ -159,7 +159,7 @@ def test_parquet_export_or_a_clear_error_without_pyarrow(db: Path, tmp_path: Pat
     assert code == 0 and msg == f"wrote 3 cycles rows of run 1 to {out}\n"
     t = pq.read_table(out)
     assert t.num_rows == 3 and str(t.schema.field("wall_utc").type) == "timestamp[ms, tz=UTC]"
-    assert t.column("wall_utc")[1].as_py() == datetime(2026, 1, 2, 3, 7, 25, tzinfo=timezone.utc)
+    assert t.column("wall_utc")[1].as_py() == datetime(2026, 1, 2, 3, 7, 25, tzinfo=UTC)
     assert t.column("t_s").to_pylist() == [0.0, 200.0, 400.0]
     assert t.column("T3").to_pylist()[1] == pytest.approx(24.2)
     assert t.column("T1_est").null_count == 3   # no estimates recorded: missing, not NaN
@@ -174,11 +174,12 @@ def test_csv_is_the_default_the_old_flag_still_works_and_a_bad_format_is_refused
             main(["records", "--db", str(db), "export", "1", "--format", "xlsx"])
 
 
-def test_plot_has_one_labelled_panel_per_heater_group(db: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_plot_has_one_labelled_panel_per_heater_group(db: Path, tmp_path: Path,
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
     from rtmd.plots import heater_groups
 
     groups = heater_groups(MOLD, HEATERS)
-    assert groups == {"upper cartridges": list(range(0, 8)), "lower cartridges": list(range(8, 16)),
+    assert groups == {"upper cartridges": list(range(8)), "lower cartridges": list(range(8, 16)),
                       "belts": [16, 17, 18, 19]}
     assert heater_groups(MOLD, ["U1", "X9"]) == {"upper cartridges": [0], "other heaters": [1]}
     import matplotlib.colors

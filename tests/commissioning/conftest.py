@@ -8,10 +8,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rtmd.drivers.codec import encode_temperatures
-from rtmd.drivers.sim import SimStation, StationModel, StationTiming
 from rtmd.commissioning.runner import CommissionSettings, ExplicitClock
 from rtmd.daemon.config import safety_settings_for
+from rtmd.drivers.codec import encode_temperatures
+from rtmd.drivers.sim import SimStation, StationModel, StationTiming
 from rtmd.model.rom import reference_rom
 from rtmd.mold import reference_mold
 from rtmd.plant.thermal import PlantSettings, ThermalPlant
@@ -30,7 +30,7 @@ class SwappedWiringModel(StationModel):
         self.swap = swap
         super().__init__(plant, **kw)
 
-    def _temperature_counts(self):  # noqa: D401 - the wiring, not the physics
+    def _temperature_counts(self):
         counts = super()._temperature_counts()
         a, b = self.swap
         counts[[a, b]] = counts[[b, a]]

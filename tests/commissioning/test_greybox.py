@@ -14,7 +14,7 @@ from rtmd.commissioning.greybox import (
     levels_at_rest,
     multistep_errors,
 )
-from rtmd.model.arx import static_gain, arx_state_matrices
+from rtmd.model.arx import arx_state_matrices, static_gain
 from rtmd.model.rom import load_rom, reference_rom
 from rtmd.mold import reference_mold
 

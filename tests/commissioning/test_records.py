@@ -34,15 +34,13 @@ def _record(path, n_runs=2, n=110, gap_at=None, fitted=14):
     L = m.lag
     y_state = np.zeros((L + 1, m.n_y))
     u_hist = np.zeros((L, m.n_u))
+    last_y, last_u = y_state, u_hist  # the first run starts from rest
     for run in range(n_runs):
         rec.start_run(controller="symmetric", sensor_ids=mold.sensor_ids, heater_ids=mold.heater_ids,
                       rated_w=mold.rated_power_w, Ts_s=rom.Ts_s, mold_fingerprint=mold.fingerprint())
         base = np.repeat(rng.uniform(0.1, 0.6, n // 8 + 1), 8)[:n]
         u = np.clip(base[:, None] + rng.choice([-0.3, 0.0, 0.3], size=(n, m.n_u)), 0, 1)
-        if run == 0:
-            y = m.simulate(y_state, np.vstack([u_hist, u]))[L:]
-        else:  # the second run continues the first (same mold, later)
-            y = m.simulate(last_y, np.vstack([last_u, u]))[L:]
+        y = m.simulate(last_y, np.vstack([last_u, u]))[L:]  # a later run continues the one before (same mold)
         last_y, last_u = y[-L - 1:], u[-L:]
         readings = y + lv + rng.normal(0, 0.05, y.shape)
         readings[:, fitted:] = np.nan  # molding: the auxiliary thermocouples are not fitted

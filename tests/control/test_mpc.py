@@ -5,7 +5,8 @@ import json
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from rtmd.control.base import ControlInputError, ControlInputs, ControllerSettings, build_controller
 from rtmd.control.mpc import MPCController, symmetry_matrix

@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from rtmd.control.qp import ActiveSetRefiner, HildrethQP, OsqpQP, solve_unconstrained
 
@@ -28,7 +29,8 @@ def _kkt_residuals(P, q, A, l, u, x, y):
     primal = max(np.max(Ax - u, initial=0), np.max(l - Ax, initial=0))
     dual = np.max(np.abs(P @ x + q + A.T @ y))
     # complementarity: y > 0 only at the upper bound, y < 0 only at the lower bound
-    comp = max(np.max(np.where(y > 0, y * (u - Ax), 0), initial=0), np.max(np.where(y < 0, -y * (Ax - l), 0), initial=0))
+    comp = max(np.max(np.where(y > 0, y * (u - Ax), 0), initial=0),
+               np.max(np.where(y < 0, -y * (Ax - l), 0), initial=0))
     return primal, dual, comp
 
 

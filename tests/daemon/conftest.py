@@ -6,9 +6,9 @@ from typing import Any
 
 import pytest
 
-from rtmd.drivers.sim import SimStation, build_station_model
 from rtmd.daemon.config import DaemonConfig, parse_config
 from rtmd.daemon.service import Components, ControlLoop, ExplicitClockDriver, build_components
+from rtmd.drivers.sim import SimStation, build_station_model
 from rtmd.recipe import Recipe
 
 #: Supervision period of the explicit-clock tests, plant s (coarser than the 1 s default for speed).

@@ -38,7 +38,7 @@ def test_round_trip_keeps_arrays_and_non_finite(tmp_path: Path) -> None:
     x = back.observer_state["x"]
     assert isinstance(x, np.ndarray) and x.shape == (2, 2) and np.isnan(x[0, 1]) and x[1, 1] == 3.0
     assert back.controller_state["plan"][1] == float("inf")
-    assert [f for f in os.listdir(tmp_path)] == ["cp.json"]  # no temporary file left behind
+    assert os.listdir(tmp_path) == ["cp.json"]  # no temporary file left behind
 
 
 def test_missing_and_corrupt(tmp_path: Path) -> None:

@@ -4,11 +4,10 @@ from __future__ import annotations
 import asyncio
 import math
 import os
+import socket
 import stat
 from pathlib import Path
 from typing import Any
-
-import socket
 
 import pytest
 

@@ -96,7 +96,8 @@ async def run_daemon_until(tmp_path: Path, sig: int) -> tuple[int | None, float,
     clock.start()
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "rtmd.cli", "run", "--config", str(cfg), "--allow-root", cwd=REPO, env=env,  # CI runs as root
+        sys.executable, "-m", "rtmd.cli", "run", "--config", str(cfg), "--allow-root",  # CI runs as root
+        cwd=REPO, env=env,
         stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT)
     out = b""
     try:

@@ -17,8 +17,8 @@ HEATERS = [f"U{i}" for i in range(1, 21)]
 REQUIRED = {
     "rtmd_temperature_celsius", "rtmd_reference_celsius", "rtmd_virtual_node_celsius", "rtmd_heater_duty_ratio",
     "rtmd_heater_power_watts", "rtmd_solve_duration_seconds", "rtmd_cycle_duration_seconds", "rtmd_cycles_total",
-    "rtmd_solver_fallbacks_total", "rtmd_bus_errors_total", "rtmd_trip_active", "rtmd_alarm_active", "rtmd_alarms_active",
-    "rtmd_sensor_masked", "rtmd_last_successful_cycle_timestamp_seconds", "rtmd_build_info",
+    "rtmd_solver_fallbacks_total", "rtmd_bus_errors_total", "rtmd_trip_active", "rtmd_alarm_active",
+    "rtmd_alarms_active", "rtmd_sensor_masked", "rtmd_last_successful_cycle_timestamp_seconds", "rtmd_build_info",
 }
 # promtool's lint: base units, no _ms/_percent, counters end in _total
 BAD_SUFFIX = re.compile(r"_(ms|milliseconds|percent|celcius|kwh|minutes|hours)(_|$)")
@@ -82,8 +82,8 @@ def test_private_registry_and_loopback_exporter() -> None:
 def test_labelled_series_exist_at_zero_before_the_first_event_and_periods_are_exported(tmp_path, components) -> None:
     """Every interlock code and bus-error kind is scraped at 0 from the start, with Ts and the time scale."""
     import rtmd.drivers.station as station_mod
-    from rtmd.drivers.sim import SimStation, build_station_model
     from rtmd.daemon.service import BUS_ERROR_KINDS, DAEMON_ALARM_CODES, INTERLOCK_CODES, ControlLoop
+    from rtmd.drivers.sim import SimStation, build_station_model
     from tests.daemon.conftest import TEST_SUPERVISION_S, make_config
 
     # derived independently: every StationError class the station module defines, every safety code
@@ -95,7 +95,7 @@ def test_labelled_series_exist_at_zero_before_the_first_event_and_periods_are_ex
     loop = ControlLoop(cfg, SimStation(build_station_model("S1", resolution="test")), components)
     s = _samples(loop.metrics)
     bus = {x.labels["kind"]: x.value for x in s["rtmd_bus_errors_total"]}
-    assert bus == {k: 0.0 for k in kinds}
+    assert bus == dict.fromkeys(kinds, 0.0)
     alarms = {(x.labels["code"], x.labels["severity"]): x.value for x in s["rtmd_alarm_active"]}
     # severities derived from the safety layer's own table; the daemon's codes all latch heaters off
     expected = {(c.value, ALARM_SPECS[c].severity.name.lower()) for c in AlarmCode} | \

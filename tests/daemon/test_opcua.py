@@ -13,17 +13,17 @@ import pytest
 
 pytest.importorskip("asyncua")
 
-from asyncua import Client, ua  # noqa: E402
-from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256  # noqa: E402
+from asyncua import Client, ua
+from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256
 
-from rtmd.drivers.sim import SimStation, build_station_model  # noqa: E402
-from rtmd.daemon.config import ConfigError, parse_config  # noqa: E402
-from rtmd.daemon.exit_codes import EXIT_LISTEN_FAILED  # noqa: E402
-from rtmd.daemon.records import RecordsReader  # noqa: E402
-from rtmd.daemon.opcua import METHODS, NAMESPACE_URI, ROOT  # noqa: E402
-from rtmd.daemon.opcua_auth import add_user, make_certificate  # noqa: E402
-from rtmd.daemon.service import Daemon, StartupError  # noqa: E402
-from tests.daemon.conftest import TEST_PLANT_CYCLES, make_config, warm_model  # noqa: E402
+from rtmd.daemon.config import ConfigError, parse_config
+from rtmd.daemon.exit_codes import EXIT_LISTEN_FAILED
+from rtmd.daemon.opcua import METHODS, NAMESPACE_URI, ROOT
+from rtmd.daemon.opcua_auth import add_user, make_certificate
+from rtmd.daemon.records import RecordsReader
+from rtmd.daemon.service import Daemon, StartupError
+from rtmd.drivers.sim import SimStation, build_station_model
+from tests.daemon.conftest import TEST_PLANT_CYCLES, make_config, warm_model
 
 #: Plant seconds per wall second: Ts = 200 s is 2 s of wall time.
 TIME_SCALE = 100.0
@@ -192,7 +192,7 @@ def test_opcua_server_mirrors_the_daemon_and_runs_commands_for_operators_only(tm
             out["viewer_mode"] = daemon.loop.mode
         async with await client_for(url, creds, "olga") as op:
             idx = await op.get_namespace_index(NAMESPACE_URI)
-            for m, key in (("Pause", True), ("Resume", False)):
+            for m in ("Pause", "Resume"):
                 out[m] = ((await call(op, m)).StatusCode, daemon.loop.status(daemon.plant_time())["paused"],
                           await op.get_node(ua.NodeId(f"{ROOT}.Paused", idx)).read_value())
             out["Abort"] = ((await call(op, "Abort")).StatusCode, daemon.loop.mode,

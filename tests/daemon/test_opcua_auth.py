@@ -9,8 +9,16 @@ from pathlib import Path
 import pytest
 
 from rtmd.daemon.opcua_auth import (
-    SCRYPT_N, SCRYPT_P, SCRYPT_R, PasswordChecker, UsersFileError, add_user, hash_password, make_certificate,
-    read_users, verify_password,
+    SCRYPT_N,
+    SCRYPT_P,
+    SCRYPT_R,
+    PasswordChecker,
+    UsersFileError,
+    add_user,
+    hash_password,
+    make_certificate,
+    read_users,
+    verify_password,
 )
 
 

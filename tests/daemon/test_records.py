@@ -67,8 +67,8 @@ def test_masked_sensor_left_out_of_the_indicators() -> None:
 def test_summary_equals_the_harness_indicators_with_a_masked_sensor(tmp_path: Path) -> None:
     from rtmd.core.indicators import compute_indicators as harness_indicators
     rec = RunRecorder(tmp_path / "r.sqlite")
-    run = rec.start_run(controller="symmetric", sensor_ids=SENSORS, heater_ids=HEATERS, rated_w=[500.0, 750.0],
-                        Ts_s=200.0, recipe="S1", fitted_sensors=SENSORS)
+    rec.start_run(controller="symmetric", sensor_ids=SENSORS, heater_ids=HEATERS, rated_w=[500.0, 750.0],
+                  Ts_s=200.0, recipe="S1", fitted_sensors=SENSORS)
     rows = [[99.0, 101.0, 97.0], [100.0, 104.0, np.nan], [101.0, 102.0, 98.0]]
     for k, row in enumerate(rows):
         rec.add_sample(10.0 * k, row, 100.0 + k)

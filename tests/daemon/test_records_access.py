@@ -17,12 +17,12 @@ import subprocess
 import sys
 import tempfile
 import textwrap
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import pytest
 
-from rtmd.daemon.records import CycleRecord, RecordsReadError, RecordsReader, RunRecorder
+from rtmd.daemon.records import CycleRecord, RecordsReader, RecordsReadError, RunRecorder
 from tests.accounts import needs_root_accounts, operator_accounts, run_as
 
 ROOT = Path(__file__).resolve().parents[2]

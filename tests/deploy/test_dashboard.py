@@ -21,9 +21,9 @@ TEMPLATE_VALUES = {"$__rate_interval": "1m", "$__range": "1h", "$__interval": "1
 REQUIRED_VIEWS = ("temperatures vs reference", "spread", "virtual nodes", "heater duties", "power",
                   "solve", "trips and alarms", "saturation", "missed deadlines", "outputs off", "watchdog", "waiting")
 #: Metrics the dashboard must show (issue 18: saturation, deadlines, the station's safety read-backs).
-REQUIRED_METRICS = ("rtmd_heaters_saturated_ratio", "rtmd_schedule_missed_deadlines_total", "rtmd_outputs_off_confirmed",
-                    "rtmd_watchdog_rearm_failures_total", "rtmd_waiting_for_station", "rtmd_trip_active",
-                    "rtmd_alarm_active")
+REQUIRED_METRICS = ("rtmd_heaters_saturated_ratio", "rtmd_schedule_missed_deadlines_total",
+                    "rtmd_outputs_off_confirmed", "rtmd_watchdog_rearm_failures_total", "rtmd_waiting_for_station",
+                    "rtmd_trip_active", "rtmd_alarm_active")
 #: PromQL aggregation operators (each must keep the instance label: several molds on one dashboard).
 AGGREGATIONS = ("sum", "max", "min", "avg", "count", "stddev", "quantile", "topk", "bottomk")
 #: PromQL duration units in seconds.
@@ -119,7 +119,8 @@ def provisioning(name: str) -> str:
 def test_provisioning_points_at_the_installed_dashboard_and_datasource(dashboard: dict[str, Any]) -> None:
     path = re.search(r"^\s*path:\s*(\S+)", provisioning("dashboards/rtmd.yaml"), flags=re.M).group(1)
     install = (ROOT / "deploy" / "install.sh").read_text()
-    assert path == "/opt/rtmd/share/grafana" and '"$OPT/share/$f"' in install and "grafana/rtmd-dashboard.json" in install
+    assert path == "/opt/rtmd/share/grafana" and '"$OPT/share/$f"' in install
+    assert "grafana/rtmd-dashboard.json" in install
     uid = re.search(r"^\s*uid:\s*(\S+)", provisioning("datasources/rtmd.yaml"), flags=re.M).group(1)
     ds_var = next(v for v in dashboard["templating"]["list"] if v["name"] == "datasource")
     assert ds_var["current"]["value"] == uid

@@ -6,7 +6,8 @@ import itertools
 import math
 import struct
 import time
-from typing import Any, Callable, Iterator
+from collections.abc import Callable, Iterator
+from typing import Any
 
 import can
 import numpy as np
@@ -14,6 +15,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from rtmd.daemon.config import CAN_LIVENESS_SUPERVISION_PERIODS, parse_config
 from rtmd.drivers.can import (
     CAN_WATCHDOG_S,
     DBC_PATH,
@@ -39,7 +41,6 @@ from rtmd.drivers.station import (
     StationValueError,
     open_station,
 )
-from rtmd.daemon.config import CAN_LIVENESS_SUPERVISION_PERIODS, parse_config
 from tests.drivers.contract import expected_channel, expected_status, temperature_words
 
 _channels = itertools.count()

@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rtmd.commands.station import parse_can, parse_host_port
 from rtmd.drivers.modbus import ModbusStation
 from rtmd.drivers.sim import build_station_model
 from rtmd.drivers.true_record import TRUE_RECORD_HEADER, TrueTemperatureRecorder
-from rtmd.commands.station import parse_can, parse_host_port
 from tests.drivers.contract import free_port
 
 TIME_SCALE = 200.0

@@ -4,8 +4,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rtmd.model.arx import ModelRefusedError
-from rtmd.model.excitation import ExcitationDesign
 from rtmd.estimation.identification import (
     DEFAULT_SEED,
     identify,
@@ -13,6 +11,8 @@ from rtmd.estimation.identification import (
     s1_reference_c,
     select_orders,
 )
+from rtmd.model.arx import ModelRefusedError
+from rtmd.model.excitation import ExcitationDesign
 from rtmd.model.rom import reference_rom
 from rtmd.mold import Mold
 
@@ -51,7 +51,8 @@ def test_every_order_refused_is_an_error(mold: Mold) -> None:
     data = IdentificationData(y_c=np.full((n + 1, 14), 23.0) + np.random.default_rng(0).normal(0, 0.1, (n + 1, 14)),
                               y_true_c=np.full((n + 1, 14), 23.0), u=np.zeros((n, 20)), reference_c=np.zeros(n),
                               ambient_c=23.0, Ts_s=200.0, seed=0, plant_seed=0)
-    with pytest.raises(ModelRefusedError, match=r"every candidate order was refused: r=1 s=1: no positive static gain.*r=9 s=9: 312 augmented states > 150"):
+    with pytest.raises(ModelRefusedError, match=r"every candidate order was refused: r=1 s=1: no positive static "
+                                                r"gain.*r=9 s=9: 312 augmented states > 150"):
         select_orders([data], data, output_ids=mold.sensor_ids, input_ids=mold.heater_ids, n_p=6,
                       candidates=((1, 1), (9, 9)))
 

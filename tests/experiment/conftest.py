@@ -52,8 +52,8 @@ def fake_run(scenario: str, controller: str, truth: tuple[float, float, float, f
     """A RunResult with the given true-temperature indicators (readings 0.01 C higher), for report tests."""
     import numpy as np
 
-    from rtmd.experiment.harness import RunResult, RunSamples
     from rtmd.core.indicators import Indicators
+    from rtmd.experiment.harness import RunResult, RunSamples
     from rtmd.experiment.overrides import PlantOverrides
     from rtmd.mold import reference_mold
 

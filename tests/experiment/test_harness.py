@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rtmd.experiment.harness import BenchSettings, RunResult, run_closed_loop
 from rtmd.core.indicators import compute_indicators
+from rtmd.experiment.harness import BenchSettings, RunResult, run_closed_loop
 from tests.experiment.conftest import SHORT_HOLD_S, SHORT_T_F_S, SHORT_T_I_S
 
 

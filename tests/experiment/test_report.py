@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
+from rtmd.core.indicators import INDICATOR_KEYS
 from rtmd.experiment import report as rep
 from rtmd.experiment.harness import BenchSettings
-from rtmd.core.indicators import INDICATOR_KEYS
 from rtmd.experiment.overrides import parse_plant_overrides
 from rtmd.experiment.targets import check_targets
 from tests.experiment.conftest import fake_run
@@ -51,8 +51,10 @@ def test_json_is_one_object_per_run_keyed_after_the_indicators(tmp_path: Path) -
     doc = json.loads(rep.write_json(runs, tmp_path / "r.json", extra={"note": 1}).read_text())
     assert [(o["scenario"], o["controller"]) for o in doc["runs"]] == [("S1", "symmetric"), ("S2", "symmetric")]
     for o in doc["runs"]:
-        assert set(INDICATOR_KEYS) <= set(o["from_readings"]) and set(INDICATOR_KEYS) <= set(o["from_true_temperatures"])
-    assert doc["runs"][1]["degree_of_cure"] == 0.93 and doc["runs"][0]["from_true_temperatures"]["rmse_ref_global_c"] == 0.4
+        assert set(INDICATOR_KEYS) <= set(o["from_readings"])
+        assert set(INDICATOR_KEYS) <= set(o["from_true_temperatures"])
+    assert doc["runs"][1]["degree_of_cure"] == 0.93
+    assert doc["runs"][0]["from_true_temperatures"]["rmse_ref_global_c"] == 0.4
     assert doc["paper"]["S1/symmetric"]["rmse_avg_stat_c"] == 0.69 and doc["note"] == 1
 
 

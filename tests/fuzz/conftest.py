@@ -9,8 +9,9 @@ suite well under a minute on a loaded two-core machine.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from datetime import timedelta
-from typing import Any, Callable
+from typing import Any
 
 from hypothesis import HealthCheck, settings
 

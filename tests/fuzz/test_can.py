@@ -51,7 +51,8 @@ def station_frames(draw: st.DrawFn) -> can.Message:
     msg = load_dbc().get_message_by_frame_id(fid)
     signals = {}
     for sig in msg.signals:
-        lo, hi = (-(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1) if sig.is_signed else (0, (1 << sig.length) - 1)
+        half = 1 << (sig.length - 1)
+        lo, hi = (-half, half - 1) if sig.is_signed else (0, (1 << sig.length) - 1)
         signals[sig.name] = draw(st.integers(lo, hi))
     return encode_frame(fid, signals)
 

@@ -20,8 +20,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from rtmd.daemon.control_socket import COMMANDS, MAX_REQUEST_BYTES, ControlServer, _plain
 from rtmd.daemon.config import DaemonConfig
+from rtmd.daemon.control_socket import COMMANDS, MAX_REQUEST_BYTES, ControlServer, _plain
 from rtmd.daemon.service import Components, build_components
 from tests.daemon.conftest import make_config, make_loop
 from tests.fuzz.conftest import fuzz
@@ -59,7 +59,7 @@ requests = st.one_of(
 @given(line=requests)
 def test_the_parser_answers_every_line(tmp_path: Path, line: bytes) -> None:
     server = ControlServer(tmp_path / "s.sock", _refuse_some)
-    ans = asyncio.run(server._dispatch(line))  # noqa: SLF001 (the parser under test)
+    ans = asyncio.run(server._dispatch(line))
     _check_answer(ans)
 
 

@@ -45,7 +45,7 @@ class FakeResponse:
         self._error = error
         self.exception_code = code
 
-    def isError(self) -> bool:  # noqa: N802 (pymodbus' name)
+    def isError(self) -> bool:
         return self._error
 
 
@@ -60,7 +60,7 @@ answers = st.one_of(
     st.just(FakeResponse(omit=True)),
     st.just(None),
     st.sampled_from([ModbusIOException("No response received"), ModbusIOException("garbled"),
-                     ConnectionException("reset by peer"), asyncio.TimeoutError(), OSError("broken pipe")]),
+                     ConnectionException("reset by peer"), TimeoutError(), OSError("broken pipe")]),
 )
 
 
@@ -119,8 +119,8 @@ async def _exercise(station: ModbusStation) -> None:
 @given(data=st.data())
 def test_arbitrary_responses_from_the_client(data: st.DataObject) -> None:
     station = ModbusStation(host="127.0.0.1", port=1, timeout_s=TIMEOUT_S, retries=0)
-    station._client = FakeClient(data.draw)  # noqa: SLF001 (the fuzzed seam: pymodbus' client)
-    station._next_attempt_at = math.inf      # noqa: SLF001 (a dropped link stays down: no real connect)
+    station._client = FakeClient(data.draw)
+    station._next_attempt_at = math.inf
     asyncio.run(_exercise(station))
 
 
@@ -141,7 +141,7 @@ def test_the_fake_client_seam_decodes_a_valid_image() -> None:
             return request
 
     station = ModbusStation(host="127.0.0.1", port=1, watchdog_timeout_s=10.0)
-    station._client = Valid(None)  # noqa: SLF001
+    station._client = Valid(None)
     snap = asyncio.run(station.read_inputs())
     assert np.allclose(snap.temperatures_c, 23.5) and np.allclose(snap.currents_a, 1.5) and snap.heartbeat == 7
 

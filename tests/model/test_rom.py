@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from rtmd.model.arx import ArxModel, arx_state_matrices
 from rtmd.estimation.identification import MAX_AUGMENTED_STATES
+from rtmd.model.arx import ArxModel, arx_state_matrices
 from rtmd.model.rom import (
     ReducedOrderModel,
     RomError,

@@ -1,4 +1,5 @@
-"""The step-matrix factorizations: CHOLMOD agrees with SuperLU, the mirror decomposition with both, bad matrices are refused."""
+"""The step-matrix factorizations: CHOLMOD agrees with SuperLU, the mirror decomposition with both, bad matrices
+are refused."""
 from __future__ import annotations
 
 import numpy as np
@@ -6,14 +7,19 @@ import pytest
 import scipy.sparse as sp
 
 from rtmd.plant import factorization, thermal
-from rtmd.plant.factorization import (GridMirror, StepMatrixNotPositiveDefinite, cholmod_available, factorize_spd,
-                                      mirror_axes_of)
+from rtmd.plant.factorization import (
+    GridMirror,
+    StepMatrixNotPositiveDefinite,
+    cholmod_available,
+    factorize_spd,
+    mirror_axes_of,
+)
+from rtmd.plant.thermal import MIRROR_AXES, TR_BDF2_D, PlantSettings, ThermalPlant
 
 #: CHOLMOD comes with cvxopt, the optional ``rtmd[sim]`` extra: its comparisons skip without it.
 needs_cholmod = pytest.mark.skipif(not cholmod_available(), reason="cvxopt (pip install 'rtmd[sim]') is not installed")
 #: Both backends where CHOLMOD is installed, else SuperLU alone (the fallback is tested separately).
 SOLVERS = [pytest.param("cholmod", marks=needs_cholmod), "superlu"]
-from rtmd.plant.thermal import MIRROR_AXES, TR_BDF2_D, PlantSettings, ThermalPlant
 
 
 def _laplacian_1d(n: int, shift: float) -> sp.csc_matrix:

@@ -85,13 +85,12 @@ def _mirror_points(points, axis):
 def test_mirror_symmetric_duties_give_mirror_symmetric_temperatures(mold, axis):
     p = _plant(resolution="test", seed=1)
     rng = np.random.default_rng(7)
-    ids = mold.heater_ids
     pts = np.array([[-170.0, -120.0, 2.5], [35.0, 80.0, -2.5], [-250.0, 200.0, 60.0], [120.0, -30.0, -80.0]])
     for _ in range(10):
         u = rng.uniform(0, 1, 20)
         # the mirror of a heater through this axis: pairs of the mold mirrored through that plane
         for i, j in mold.mirror_pairs:
-            hi, hj = mold.heaters[i], mold.heaters[j]
+            hi = mold.heaters[i]
             through_x = hi.kind == "cartridge" or hi.face in ("x-", "x+")
             if (axis == 0) == through_x:
                 u[j] = u[i]
@@ -118,11 +117,7 @@ def _steady_1d_estimate(mold, power_w: float, ambient_c: float) -> float:
     def residual(dT: float) -> float:
         loss = 0.0
         for area, r, law in faces:
-            # surface dT from the flux through the insulation: fixed point of a few iterations
-            h = float(convection_h(law, dT, conv.dT_range_k))
-            for _ in range(20):
-                q = dT / (r + 1.0 / h)
-                h = float(convection_h(law, dT, conv.dT_range_k))  # steel surface ~ block temperature
+            h = float(convection_h(law, dT, conv.dT_range_k))  # steel surface ~ block temperature
             loss += area * dT / (r + 1.0 / h)
         return loss - power_w
 

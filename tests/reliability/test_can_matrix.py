@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from rtmd.drivers.can import CAN_WATCHDOG_S
 from rtmd.daemon.config import load_config
 from rtmd.daemon.service import check_time_scale
+from rtmd.drivers.can import CAN_WATCHDOG_S
 from rtmd.reliability.can_matrix import (
     CAN_CASES,
     CAN_LIVENESS_S,
@@ -51,6 +51,6 @@ def _params() -> list:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("case", _params())
-def test_can_fault_case(case, tmp_path: Path) -> None:  # noqa: ANN001 - CanFaultCase
+def test_can_fault_case(case, tmp_path: Path) -> None:
     r = run_can_case(case, workdir=tmp_path)
     assert r.passed, f"{case.name}: {r.failures}; measured {r}"

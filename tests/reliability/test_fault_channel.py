@@ -20,7 +20,7 @@ from rtmd.reliability.fault_channel import (
 PLANT_CYCLES = 10
 
 
-def _model():  # noqa: ANN202
+def _model():
     m = build_station_model("S1", resolution="coarse", plant_cycles_per_step=PLANT_CYCLES)
     m.set_watchdog_timeout(0)
     return m

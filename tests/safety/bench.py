@@ -15,8 +15,8 @@ against a realistic trace.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from rtmd.drivers.station import ChannelStatus, InputSnapshot
 from rtmd.mold import Mold, reference_mold
 from rtmd.plant.thermal import PlantSettings, ThermalPlant
-from rtmd.safety.interlocks import SafetyVerdict, SupervisionInput
+from rtmd.safety.interlocks import SafetyVerdict, SupervisionInput, Supervisor
 
 __all__ = ["Profile", "S1", "S2", "StationBench", "first", "run_hooked"]
 

@@ -17,9 +17,10 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import pytest
@@ -225,6 +226,7 @@ def test_open_cartridge_excluded_compensates_better_than_left_to_the_controller(
     excl = run_scenario(tmp_path / "a", components, Scenario("excluded", t_end, fault))
     kept = run_scenario(tmp_path / "b", components, Scenario("not excluded", t_end, fault, exclude_heaters=False))
     (e_mean, e_max), (k_mean, k_max) = excl.spread(), kept.spread()
-    print(f"true spread with exclusion mean {e_mean:.2f} max {e_max:.2f} C; without mean {k_mean:.2f} max {k_max:.2f} C")
+    print(f"true spread with exclusion mean {e_mean:.2f} max {e_max:.2f} C; "
+          f"without mean {k_mean:.2f} max {k_max:.2f} C")
     assert set(excl.modes) == set(kept.modes) == {"auto"}
     assert e_max <= k_max + 0.1

@@ -138,7 +138,7 @@ def test_three_failed_control_sensors_safe_stop_on_the_tick(warm):
 
 def test_auxiliary_failures_never_stop(warm):
     bench, sv = warm.restore()
-    bench.sensor_hook = _status_hook({i: ChannelStatus.OPEN for i in range(6, 14)})
+    bench.sensor_hook = _status_hook(dict.fromkeys(range(6, 14), ChannelStatus.OPEN))
     vs = run_hooked(bench, sv, 10)
     assert all(not v.heaters_off and not v.safe_stop for v in vs)
     assert set(vs[-1].failed_sensors) == set(range(6, 14)) and vs[-1].masked_sensors == ()
@@ -410,7 +410,6 @@ def test_bad_input_is_rejected_naming_the_field(warm):
 from rtmd.drivers.station import InputSnapshot  # noqa: E402
 from rtmd.mold import reference_mold  # noqa: E402
 from rtmd.safety.interlocks import SupervisionInput, Supervisor  # noqa: E402
-from rtmd.safety.settings import SafetySettings  # noqa: E402
 
 #: The daemon's supervision tick on the benches and the soak, plant s.
 BENCH_TICK_S = 10.0

@@ -14,7 +14,7 @@ from rtmd.mold import reference_mold
 from rtmd.safety.interlocks import Supervisor
 from rtmd.safety.settings import SafetySettings
 
-from .bench import S1, S2, Profile, StationBench
+from .bench import S1, Profile, StationBench
 
 #: S1-like, shortened holds: ramp to 120, hold to 4000 s, ramp to 180 (saturating), hold to 6600 s.
 S1_SHORT = Profile(((4000.0, 120.0), (6600.0, 180.0)), 23.0, 6600.0)

@@ -5,7 +5,11 @@ import numpy as np
 import pytest
 
 from rtmd.safety.runaway import (
-    StepResponse, derive_runaway_window, mold_thermal_dynamics, step_response_from_model, step_response_lumped,
+    StepResponse,
+    derive_runaway_window,
+    mold_thermal_dynamics,
+    step_response_from_model,
+    step_response_lumped,
 )
 
 

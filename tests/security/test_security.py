@@ -69,7 +69,7 @@ def test_modes_open_to_every_user_are_refused(mode: int, tmp_path: Path) -> None
         check_socket_mode(mode)
     with pytest.raises(ValueError, match="every local user"):
         ControlServer(tmp_path / "s.sock", _echo, mode=mode)
-    with pytest.raises(ConfigError, match=r"operator\.socket_mode: 0?%o lets every local user" % mode):
+    with pytest.raises(ConfigError, match=rf"operator\.socket_mode: 0?{mode:o} lets every local user"):
         parse_config({"operator": {"socket_mode": f"0{mode:o}"}})
 
 
@@ -139,7 +139,7 @@ def test_metrics_listen_on_loopback_by_default() -> None:
     m = DaemonMetrics(sensor_ids=["T1"], sensor_roles=["control"], heater_ids=["U1"])
     port = m.serve(cfg.metrics.address, 0)
     try:
-        assert m._server.server_address[0] == "127.0.0.1"  # noqa: SLF001 (the bound socket)
+        assert m._server.server_address[0] == "127.0.0.1"
         with socket.create_connection(("127.0.0.1", port), timeout=5):
             pass
     finally:

@@ -43,12 +43,12 @@ if _PATH:
         # instances of this class (not the base class), or isinstance(x, datetime.datetime) fails
         # in every module that imported the name after this one replaced it (APScheduler)
         @classmethod
-        def now(cls, tz=None):  # noqa: ANN001, ANN206 - datetime's signature
+        def now(cls, tz=None):
             return cls.fromtimestamp(_time_with_jump(), tz)
 
         @classmethod
-        def utcnow(cls):  # noqa: ANN206
-            return cls.fromtimestamp(_time_with_jump(), _datetime.timezone.utc).replace(tzinfo=None)
+        def utcnow(cls):
+            return cls.fromtimestamp(_time_with_jump(), _datetime.UTC).replace(tzinfo=None)
 
     _time.time = _time_with_jump
     _datetime.datetime = _JumpDatetime  # type: ignore[misc]
