@@ -8,6 +8,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from rtmd.core.atomic import atomic_path
+
 __all__ = ["plot_tracking", "heater_groups"]
 
 #: Panel titles of the heater groups, in the order they are drawn.
@@ -96,9 +98,6 @@ def plot_tracking(path: str | Path, times_s: NDArray[np.float64], temps_c: NDArr
         axp.legend(ncol=1 if len(cols) < 10 else 2, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     axes[-1, 0].set_xlabel("time (h)")
     fig.tight_layout()
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(p.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
-    tmp.replace(p)

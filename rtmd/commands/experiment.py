@@ -24,6 +24,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from rtmd.core.atomic import write_text_atomic
+
 __all__ = ["register", "run", "TARGETS"]
 
 #: Positional targets of the command.
@@ -204,7 +206,7 @@ def run(args: argparse.Namespace) -> int:
         command = "rtmd experiment " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
             if len(sys.argv) > 2 and sys.argv[1] == "experiment" else "rtmd experiment robustness"
         page = rep.robustness_page(command=command, bench=runner.bench, pairs=robustness, cases=cases)
-        console.print(f"report: {rep.write_text_atomic(args.report, page)}")
+        console.print(f"report: {write_text_atomic(args.report, page)}")
     elif args.report is not None:
         page_dir = args.report.parent
         fig_dir = page_dir / REPORT_FIGURES
@@ -229,5 +231,5 @@ def run(args: argparse.Namespace) -> int:
         page = rep.results_page(command=command, bench=runner.bench, results=results, figures=rel,
                                 comparison_figures=comparison, checks=checks, robustness=robustness,
                                 verdicts=verdicts, reproducibility=reproducibility, spread=spread)
-        console.print(f"report: {rep.write_text_atomic(args.report, page)}")
+        console.print(f"report: {write_text_atomic(args.report, page)}")
     return 0

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rtmd.core.atomic import atomic_path
 from rtmd.estimation.identification import DEFAULT_SEED, S1Validation, identify_reference
 from rtmd.extras import require_extra
 from rtmd.mold import load_mold
@@ -102,10 +103,9 @@ def plot_validation(path: str | Path, v: S1Validation, channels: tuple[str, ...]
     fig.tight_layout()
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(p.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
+    with atomic_path(p) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
-    tmp.replace(p)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from rtmd.commands.ctl import add_daemon_arguments
+from rtmd.core.atomic import atomic_open
 
 __all__ = ["register", "run", "format_report"]
 
@@ -158,10 +159,8 @@ def _export(args: argparse.Namespace, reader: Any, run_id: int) -> int:
     if args.out is None:
         reader.export_csv(run_id, sys.stdout, args.table)
         return 0
-    tmp = args.out.with_name(args.out.name + ".tmp")
-    with open(tmp, "w", newline="") as f:
+    with atomic_open(args.out, "w", newline="") as f:
         n = reader.export_csv(run_id, f, args.table)
-    tmp.replace(args.out)
     print(f"wrote {n} {args.table} rows of run {run_id} to {args.out}")
     return 0
 

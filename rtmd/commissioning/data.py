@@ -14,13 +14,14 @@ Units: C, duty 0..1, s.
 from __future__ import annotations
 
 import hashlib
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
+
+from rtmd.core.atomic import atomic_open
 
 __all__ = ["Segment", "save_segments", "load_segments", "data_digest", "split_holdout"]
 
@@ -98,7 +99,6 @@ def split_holdout(segments: Sequence[Segment], fraction: float, *, min_samples: 
 def save_segments(path: str | Path, segments: Sequence[Segment]) -> Path:
     """Write the segments to ``path`` (.npz) atomically."""
     p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
     arrays: dict[str, NDArray] = {"n_segments": np.array(len(segments))}
     for k, s in enumerate(segments):
         arrays[f"t_s_{k}"] = s.t_s
@@ -106,12 +106,8 @@ def save_segments(path: str | Path, segments: Sequence[Segment]) -> Path:
         arrays[f"duties_{k}"] = s.duties
         arrays[f"phase_{k}"] = np.array(list(s.phase), dtype="U16")
         arrays[f"at_rest_{k}"] = np.array(bool(s.at_rest))
-    tmp = p.with_name(p.name + f".tmp{os.getpid()}")
-    with tmp.open("wb") as fh:
+    with atomic_open(p, "wb") as fh:
         np.savez(fh, **arrays)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, p)
     return p
 
 

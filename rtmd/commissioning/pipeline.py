@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +30,7 @@ from rtmd.commissioning.data import Segment, data_digest, split_holdout
 from rtmd.commissioning.greybox import DEFAULT_HORIZON, GreyBoxFit, commissioned_rom, fit_greybox
 from rtmd.commissioning.tuning import ZoneTuning, pid_gains_per_heater, tune_zones
 from rtmd.commissioning.validation import ModelUnderTest, ValidationTable, validate_models
+from rtmd.core.atomic import write_text_atomic
 from rtmd.model.rom import ReducedOrderModel
 from rtmd.mold import Mold
 
@@ -138,9 +138,7 @@ def commission_from_data(segments: Sequence[Segment], prior: ReducedOrderModel, 
                "rom": str(js.name),
                "note": "[controller.settings] pid_gains = [Kc duty/K, tau_I s, tau_D s] per heater"}
     tpath = out / TUNINGS_FILE
-    tmp = tpath.with_name(tpath.name + f".tmp{os.getpid()}")
-    tmp.write_text(json.dumps(tunings, indent=2))
-    os.replace(tmp, tpath)
+    write_text_atomic(tpath, json.dumps(tunings, indent=2))
     result = CommissionResult(rom=rom, fit=fit, validation=validation, zones=zones, train=train, held=held,
                               paths={"rom_npz": npz, "rom_json": js, "tunings": tpath}, provenance=provenance)
     from rtmd.commissioning.report import write_report

@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from rtmd.commissioning.checks import CheckReport
 from rtmd.commissioning.greybox import simulate_segment
+from rtmd.core.atomic import atomic_path, write_text_atomic
 from rtmd.model.rom import ReducedOrderModel
 from rtmd.mold import Mold
 
@@ -134,10 +135,9 @@ def plot_run(path: Path, result: CommissionResult, *, mold: Mold, prior: Reduced
         ax.grid(alpha=0.3)
         ax.set_xlabel("plant time (h)")
     fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=100)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100)
     plt.close(fig)
-    tmp.replace(path)
     return path
 
 
@@ -148,8 +148,6 @@ def write_report(out_dir: Path, result: CommissionResult, *, mold: Mold, prior: 
 
     png = plot_run(out_dir / FIGURE_FILE, result, mold=mold, prior=prior)
     md = out_dir / REPORT_FILE
-    tmp = md.with_name(md.name + ".tmp")
-    tmp.write_text(render_markdown(result, mold=mold, prior=prior, checks=checks, electrical_ratio=electrical_ratio,
-                                   figure_name=png.name))
-    tmp.replace(md)
+    write_text_atomic(md, render_markdown(result, mold=mold, prior=prior, checks=checks,
+                                          electrical_ratio=electrical_ratio, figure_name=png.name))
     return md, png

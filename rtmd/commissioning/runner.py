@@ -39,7 +39,6 @@ from __future__ import annotations
 import asyncio
 import json
 import math
-import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -58,6 +57,7 @@ from rtmd.commissioning.checks import (
 from rtmd.commissioning.data import Segment, load_segments, save_segments
 from rtmd.commissioning.excitation import ExcitationController, TemperatureGuard, plan_excitation
 from rtmd.commissioning.greybox import levels_at_rest
+from rtmd.core.atomic import atomic_open, write_text_atomic
 from rtmd.drivers.station import N_HEATERS, ChannelStatus, InputSnapshot, Station, StationError
 from rtmd.model.excitation import ExcitationDesign
 from rtmd.model.rom import ReducedOrderModel
@@ -407,13 +407,9 @@ class CommissioningRunner:
         where a simulated station's clock and the supervision run)."""
         self.out.mkdir(parents=True, exist_ok=True)
         save_segments(self.out / DATA_FILE, segments)
-        tmp = self.out / (FINE_FILE + f".tmp{os.getpid()}.npz")
-        np.savez(tmp, t_s=fine_t, readings_c=fine_y)
-        os.replace(tmp, self.out / FINE_FILE)
-        p = self.out / PROGRESS_FILE
-        tmp_json = p.with_name(p.name + f".tmp{os.getpid()}")
-        tmp_json.write_text(state_text)
-        os.replace(tmp_json, p)
+        with atomic_open(self.out / FINE_FILE, "wb") as fh:
+            np.savez(fh, t_s=fine_t, readings_c=fine_y)
+        write_text_atomic(self.out / PROGRESS_FILE, state_text)
 
     def _base_state(self) -> dict:
         return {"version": PROGRESS_VERSION, "mold_fingerprint": self.mold.fingerprint(),

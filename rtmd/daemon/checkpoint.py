@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from rtmd.core.atomic import write_text_atomic
+
 __all__ = ["Checkpoint", "write_checkpoint", "read_checkpoint", "resume_decision", "ResumeDecision",
            "CHECKPOINT_VERSION", "CheckpointError", "CheckpointWriteError", "set_aside_checkpoint",
            "check_checkpoint_writable", "REJECTED_SUFFIX", "CHECKPOINT_MODES"]
@@ -143,30 +145,7 @@ def write_checkpoint(path: str | Path, cp: Checkpoint) -> None:
     path = Path(path)
     blob = json.dumps(_to_json(asdict(cp)), separators=(",", ":"))
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    except OSError as err:
-        raise CheckpointWriteError(path, err) from err
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(blob)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException as err:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        if isinstance(err, OSError):
-            raise CheckpointWriteError(path, err) from err
-        raise
-    try:
-        dir_fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
+        write_text_atomic(path, blob)
     except OSError as err:
         raise CheckpointWriteError(path, err) from err
 

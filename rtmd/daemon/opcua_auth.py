@@ -21,13 +21,14 @@ import datetime
 import hashlib
 import hmac
 import ipaddress
-import os
 import re
 import secrets
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+
+from rtmd.core.atomic import write_bytes_atomic, write_text_atomic
 
 __all__ = [
     "ROLES",
@@ -50,6 +51,9 @@ METHOD_ROLES = frozenset({"operator", "engineer"})
 #: Application URI of the server (and of its certificate's subjectAltName) unless configured.
 DEFAULT_APPLICATION_URI = "urn:rtmd:opcua-server"
 
+#: Permission bits of the users file (the service group reads it) and of the private key (owner only).
+USERS_FILE_PERMISSIONS = 0o640
+KEY_FILE_PERMISSIONS = 0o600
 #: scrypt cost parameters (RFC 7914): N = 2**14, r = 8, p = 1 (about 16 MB, tens of ms a check).
 SCRYPT_N = 2 ** 14
 SCRYPT_R = 8
@@ -173,17 +177,7 @@ def add_user(path: Path, name: str, role: str, password: str) -> bool:
     users[name] = UserEntry(name, role, hash_password(password))
     text = "# rtmd OPC UA users: NAME:ROLE:scrypt hash (rtmd opcua add-user)\n" + \
         "".join(u.line() + "\n" for u in users.values())
-    tmp = path.with_name(f".{path.name}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o640)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    write_text_atomic(path, text, permissions=USERS_FILE_PERMISSIONS)
     return replaced
 
 
@@ -262,9 +256,8 @@ def make_certificate(directory: Path, *, application_uri: str = DEFAULT_APPLICAT
             .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
                            critical=False)
             .sign(key, hashes.SHA256()))
-    fd = os.open(key_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "wb") as f:
-        f.write(key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.TraditionalOpenSSL,
-                                  serialization.NoEncryption()))
-    cert_path.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    write_bytes_atomic(key_path, key.private_bytes(serialization.Encoding.PEM,
+                                                   serialization.PrivateFormat.TraditionalOpenSSL,
+                                                   serialization.NoEncryption()), permissions=KEY_FILE_PERMISSIONS)
+    write_bytes_atomic(cert_path, cert.public_bytes(serialization.Encoding.PEM))
     return cert_path, key_path

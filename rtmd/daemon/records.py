@@ -35,6 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rtmd.core import indicators as _experiment
+from rtmd.core.atomic import atomic_path
 from rtmd.core.indicators import JOULES_PER_KWH, window_mask
 from rtmd.daemon.permissions import owning_group
 
@@ -892,10 +893,8 @@ class RecordsTable:
                 arrays[name] = pa.array(values, type=pa.int64())
             else:
                 arrays[name] = pa.array(values, type=pa.string())
-        p = Path(path)
-        tmp = p.with_name(p.name + ".tmp")
-        pq.write_table(pa.table(arrays), tmp)
-        tmp.replace(p)
+        with atomic_path(path) as tmp:
+            pq.write_table(pa.table(arrays), tmp)
         return len(self)
 
 

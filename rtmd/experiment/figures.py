@@ -15,6 +15,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+from rtmd.core.atomic import atomic_path
 from rtmd.experiment.harness import RunResult
 
 __all__ = ["plot_tracking", "plot_final_hold", "plot_comparison", "FIGURE_DPI"]
@@ -35,13 +36,10 @@ def _pyplot():
 
 
 def _save(fig, path: str | Path) -> Path:
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(p.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=FIGURE_DPI)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=FIGURE_DPI)
     _pyplot().close(fig)
-    tmp.replace(p)
-    return p
+    return Path(path)
 
 
 def _title(r: RunResult) -> str:

@@ -13,7 +13,6 @@ import csv
 import io
 import json
 import math
-import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from rtmd.core.atomic import write_text_atomic
 from rtmd.core.indicators import INDICATOR_KEYS, Indicators
 from rtmd.experiment.harness import RunResult
 from rtmd.experiment.scenarios import PAPER_FIGURES, RTM_BAND_C
@@ -33,7 +33,6 @@ __all__ = [
     "rich_table",
     "write_run_csv",
     "write_json",
-    "write_text_atomic",
     "INDICATOR_HEADERS",
 ]
 
@@ -146,16 +145,6 @@ def rich_table(rows: Sequence[TableRow], *, title: str = "Indicators (C)", with_
             cells.insert(2, row.plant)
         table.add_row(*cells, style="dim" if row.source == "paper" else None)
     return table
-
-
-def write_text_atomic(path: str | Path, text: str) -> Path:
-    """Write ``text`` to ``path`` through a temporary file and a rename (folders created)."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(f".{p.name}.tmp{os.getpid()}")
-    tmp.write_text(text)
-    tmp.replace(p)
-    return p
 
 
 def write_run_csv(r: RunResult, path: str | Path) -> Path:

@@ -57,7 +57,6 @@ import datetime as _dt
 import hashlib
 import json
 import math
-import os
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
@@ -68,6 +67,7 @@ import scipy.linalg as sla
 from numpy.typing import NDArray
 
 from rtmd import __version__
+from rtmd.core.atomic import atomic_open
 from rtmd.model.arx import ArxModel, arx_state_matrices
 from rtmd.model.statespace import AugmentedModel, StateSpace
 from rtmd.mold import Mold
@@ -427,26 +427,12 @@ class ReducedOrderModel:
         (npz path, json path)
         """
         npz_path, json_path = rom_paths(path)
-        npz_path.parent.mkdir(parents=True, exist_ok=True)
         meta = self.metadata()
-        tmp_npz = npz_path.with_name(npz_path.name + f".tmp{os.getpid()}")
-        tmp_json = json_path.with_name(json_path.name + f".tmp{os.getpid()}")
-        try:
-            with tmp_npz.open("wb") as fh:
-                np.savez(fh, **self._arrays())
-                fh.flush()
-                os.fsync(fh.fileno())
-            with tmp_json.open("w") as fh:
-                json.dump(meta, fh, indent=2, sort_keys=True)
-                fh.write("\n")
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp_npz, npz_path)
-            os.replace(tmp_json, json_path)
-        finally:
-            for tmp in (tmp_npz, tmp_json):
-                if tmp.exists():
-                    tmp.unlink()
+        # nested: the JSON replaces its file only once the arrays are written, and either error leaves both
+        with atomic_open(npz_path, "wb") as npz, atomic_open(json_path, "w") as js:
+            np.savez(npz, **self._arrays())
+            json.dump(meta, js, indent=2, sort_keys=True)
+            js.write("\n")
         return npz_path, json_path
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from rtmd.core.atomic import atomic_open
 from rtmd.plant.thermal import ThermalPlant
 
 __all__ = ["DutySchedule", "OpenLoopResult", "run_open_loop", "load_duty_schedule"]
@@ -79,16 +80,13 @@ class OpenLoopResult:
 
     def write_csv(self, path: str | Path) -> None:
         """Write time, the readings, the true temperatures and the powers to a CSV file."""
-        p = Path(path)
-        tmp = p.with_suffix(p.suffix + ".tmp")
-        with tmp.open("w", newline="") as fh:
+        with atomic_open(path, "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(["time_s"] + list(self.sensor_ids) + [f"{s}_true" for s in self.sensor_ids]
                        + [f"{h}_w" for h in self.heater_ids])
             for k in range(self.times_s.size):
                 w.writerow([f"{self.times_s[k]:.1f}"] + [f"{v:.2f}" for v in self.readings_c[k]]
                            + [f"{v:.3f}" for v in self.true_c[k]] + [f"{v:.1f}" for v in self.power_w[k]])
-        tmp.replace(p)
 
 
 def run_open_loop(plant: ThermalPlant, schedule: DutySchedule, duration_s: float, *,

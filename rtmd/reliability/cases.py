@@ -15,6 +15,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from rtmd.daemon.metrics import SATURATED_DUTY  # a recorded duty at or above it is full duty
+
 __all__ = [
     "MATRIX_WATCHDOG_S", "MATRIX_SUPERVISION_S", "MATRIX_BUS_LOSS_S", "DRIFT_5C_PER_H", "SATURATED_DUTY",
     "WEAK_HEATER_POWER_SCALE", "MATRIX_TS_S", "WATCHDOG_PLUS_TICK_S", "HOSTILE_CASES",
@@ -49,8 +51,6 @@ STALE_BOUND_S = 4.0 * MATRIX_SUPERVISION_S + 2.0 * 2.0
 FORCED_ON_AFTER_TRIP_S = 100.0
 #: The simulated station's default re-arm limit of the safety layer (safety.watchdog_rearm_max_failures).
 REARM_LIMIT = 3
-#: A recorded duty at or above this is full duty (saturated), 0..1.
-SATURATED_DUTY = 0.99
 #: Power factor of the weak-heater case: every heater at 60 % of its rated power. The S1 ramp
 #: (2 C/min) needs C * 2 C/min + L(100 C) = 8.2 + 0.7 = 8.9 kW at 100 C (docs/safety.md: C = 247 kJ/K);
 #: 60 % of the 10.6 kW installed is 6.4 kW, 72 % of that: the mold heats at most 1.4 C/min there.

@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+from rtmd.core.atomic import write_text_atomic
 from rtmd.reliability.cases import MATRIX_SUPERVISION_S, MATRIX_WATCHDOG_S, FaultCase
 from rtmd.reliability.measure import CaseResult
 
@@ -114,6 +115,4 @@ def write_section(path: Path, heading: str, body: str, *, title: str = "# Reliab
     else:
         end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")), len(lines))
         new = "".join(lines[:start]) + body + ("\n" if end < len(lines) else "") + "".join(lines[end:])
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(new)
-    tmp.replace(path)
+    write_text_atomic(path, new)

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from rtmd.core.atomic import write_text_atomic
 from rtmd.reliability.cases import (
     MATRIX_BUS_LOSS_S,
     MATRIX_SUPERVISION_S,
@@ -364,9 +365,7 @@ class _Bench:
                 d.p.wait(timeout=STOP_TIMEOUT_WALL_S)
             return t
         if step.kind == "clock_jump":
-            tmp = self.state / "clock_jump.tmp"
-            tmp.write_text(f"{float(step.args['offset_s'])!r}\n")
-            tmp.replace(self.state / "clock_jump")
+            write_text_atomic(self.state / "clock_jump", f"{float(step.args['offset_s'])!r}\n")
             return float(self.state_now()["time_s"])
         if step.kind == "disk_full":
             # RLIMIT_FSIZE binds root too (no capability lifts it): past the limit every write to a
