@@ -65,21 +65,51 @@ from rtmd.drivers.station import (
 )
 
 __all__ = [
-    "DBC_PATH", "load_dbc", "ID_TEMPERATURES", "ID_CURRENTS", "ID_DUTIES", "ID_COMMAND",
+    "DBC_PATH", "load_dbc", "frame_id", "numbered_frame_ids", "ID_TEMPERATURES", "ID_CURRENTS", "ID_DUTIES",
+    "ID_COMMAND",
     "ID_STATION_HEARTBEAT", "ID_CONTROLLER_HEARTBEAT", "STATE_OPERATIONAL", "STATE_TRIPPED",
     "CAN_WATCHDOG_S", "DEFAULT_BITRATE", "DEFAULT_LIVENESS_S", "DEFAULT_FIRST_FRAMES_TIMEOUT_S", "FrameStore",
     "CanOptions", "CanStation", "encode_frame",
 ]
 
 log = logging.getLogger(__name__)
-#: The contract's CAN table as a DBC file shipped with the package.
+#: The contract's CAN table as a DBC file shipped with the package: the one place of the frame ids.
 DBC_PATH = Path(__file__).with_name("rtmd_station.dbc")
-ID_TEMPERATURES = (0x181, 0x182, 0x183, 0x184)
-ID_CURRENTS = (0x281, 0x282, 0x283, 0x284, 0x285)
-ID_DUTIES = (0x201, 0x202, 0x203, 0x204, 0x205)
-ID_COMMAND = 0x206
-ID_STATION_HEARTBEAT = 0x701
-ID_CONTROLLER_HEARTBEAT = 0x710
+
+
+@lru_cache(maxsize=1)
+def load_dbc() -> cantools.database.can.Database:
+    """The shipped DBC (loaded once)."""
+    return cantools.database.load_file(str(DBC_PATH))
+
+
+def frame_id(name: str) -> int:
+    """The id of the DBC's message ``name``."""
+    return int(load_dbc().get_message_by_name(name).frame_id)
+
+
+def numbered_frame_ids(prefix: str) -> tuple[int, ...]:
+    """The ids of the DBC's messages ``<prefix>1``, ``<prefix>2``, ... in that order.
+
+    Raises
+    ------
+    ValueError
+        If the numbers are not 1..n (a frame missing from the DBC).
+    """
+    found = {int(m.name[len(prefix):]): int(m.frame_id) for m in load_dbc().messages
+             if m.name.startswith(prefix) and m.name[len(prefix):].isdigit()}
+    if sorted(found) != list(range(1, len(found) + 1)):
+        raise ValueError(f"{DBC_PATH.name}: messages {prefix}N are numbered {sorted(found)}, expected 1..{len(found)}")
+    return tuple(found[k] for k in sorted(found))
+
+
+#: Frame ids of the contract's CAN table (shared/spec/io-map.md), read from the DBC.
+ID_TEMPERATURES = numbered_frame_ids("StationTemperatures")
+ID_CURRENTS = numbered_frame_ids("StationCurrents")
+ID_DUTIES = numbered_frame_ids("ControllerDuties")
+ID_COMMAND = frame_id("ControllerCommand")
+ID_STATION_HEARTBEAT = frame_id("StationHeartbeat")
+ID_CONTROLLER_HEARTBEAT = frame_id("ControllerHeartbeat")
 #: 0x701 / 0x710 byte 0 states.
 STATE_OPERATIONAL = 0x05
 STATE_TRIPPED = 0x7F
@@ -105,12 +135,6 @@ DEFAULT_LIVENESS_S = CAN_WATCHDOG_S / 2
 DEFAULT_FIRST_FRAMES_TIMEOUT_S = 10.0
 #: Poll period of connect's wait for the first frames, wall s.
 FIRST_FRAMES_POLL_WALL_S = 0.005
-
-
-@lru_cache(maxsize=1)
-def load_dbc() -> cantools.database.can.Database:
-    """The shipped DBC (loaded once)."""
-    return cantools.database.load_file(str(DBC_PATH))
 
 
 def encode_frame(frame_id: int, signals: dict[str, int]) -> can.Message:

@@ -7,6 +7,7 @@ import math
 import struct
 import time
 from collections.abc import Callable, Iterator
+from types import SimpleNamespace
 from typing import Any
 
 import can
@@ -16,6 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from rtmd.daemon.config import CAN_LIVENESS_SUPERVISION_PERIODS, parse_config
+from rtmd.drivers import can as can_driver
 from rtmd.drivers.can import (
     CAN_WATCHDOG_S,
     DBC_PATH,
@@ -526,3 +528,19 @@ def test_connect_error_names_only_the_frames_still_missing() -> None:
     loop.close()
     assert all(f"0x{fid:03X}" in msg for fid in (*ID_CURRENTS, ID_STATION_HEARTBEAT))
     assert not any(f"0x{fid:03X}" in msg for fid in ID_TEMPERATURES)
+
+
+def test_the_frame_ids_read_from_the_dbc_are_the_contracts() -> None:
+    """shared/spec/io-map.md, CAN table: the ids the driver reads from the DBC (its only source)."""
+    assert ID_TEMPERATURES == (0x181, 0x182, 0x183, 0x184)
+    assert ID_CURRENTS == (0x281, 0x282, 0x283, 0x284, 0x285)
+    assert ID_DUTIES == (0x201, 0x202, 0x203, 0x204, 0x205)
+    assert (ID_COMMAND, ID_STATION_HEARTBEAT, ID_CONTROLLER_HEARTBEAT) == (0x206, 0x701, 0x710)
+
+
+def test_a_dbc_with_a_frame_missing_from_a_numbered_series_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
+    names = ["StationCurrents1", "StationCurrents2", "StationCurrents4", "StationHeartbeat"]
+    db = SimpleNamespace(messages=[SimpleNamespace(name=n, frame_id=0x281 + k) for k, n in enumerate(names)])
+    monkeypatch.setattr(can_driver, "load_dbc", lambda: db)
+    with pytest.raises(ValueError, match=r"StationCurrentsN are numbered \[1, 2, 4\], expected 1..3"):
+        can_driver.numbered_frame_ids("StationCurrents")
