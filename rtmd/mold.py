@@ -19,13 +19,15 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import re
 import tomllib
 from importlib import resources
 from pathlib import Path
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic_core import ErrorDetails
+
+from rtmd.core.validation import error_reason, format_validation_error, key_path
 
 __all__ = [
     "MoldDefinitionError",
@@ -399,25 +401,16 @@ def _mirrored(a: Heater, b: Heater) -> bool:
     return same_z and (mirror_x or mirror_y) and not (abs(a.x_mm) < tol and mirror_x and a.id == b.id)
 
 
-#: A key TOML writes bare; any other key is quoted in messages so it stays visible.
-_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
-
-
-def _format_validation_error(err: ValidationError, source: str) -> str:
-    lines = [f"invalid mold definition {source}:"]
-    for e in err.errors():
-        loc = ".".join(str(p) if _BARE_KEY.fullmatch(str(p)) or isinstance(p, int) else repr(str(p))
-                       for p in e["loc"])
-        msg = e["msg"].removeprefix("Value error, ")
-        lines.append(f"  {loc}: {msg}" if loc else f"  {msg}")
-    return "\n".join(lines)
+def _describe(error: ErrorDetails) -> tuple[str, str]:
+    return key_path(error["loc"]), error_reason(error)  # a check of the whole mold: its reason alone
 
 
 def _validate(data: dict, *, source: str) -> Mold:
     try:
         return Mold.model_validate(data)
     except ValidationError as err:
-        raise MoldDefinitionError(_format_validation_error(err, source)) from None
+        raise MoldDefinitionError(format_validation_error(err, f"invalid mold definition {source}:",
+                                                          describe=_describe)) from None
 
 
 def load_mold(path: str | Path | None = None) -> Mold:

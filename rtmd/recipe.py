@@ -61,6 +61,9 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic_core import ErrorDetails
+
+from rtmd.core.validation import ROOT, error_reason, format_validation_error, key_text
 
 __all__ = [
     "RecipeError",
@@ -279,7 +282,7 @@ class Recipe(_Frozen):
         try:
             return cls.model_validate(data)
         except ValidationError as err:
-            raise RecipeError(_format_validation_error(err, source)) from None
+            raise RecipeError(format_validation_error(err, f"invalid recipe {source}:", describe=_describe)) from None
 
     @classmethod
     def from_toml(cls, text: str, *, source: str = "<string>") -> Recipe:
@@ -311,34 +314,28 @@ def _unique(name: str, taken: list[str]) -> str:
     return out
 
 
-#: A key TOML writes bare; any other key is quoted in messages so it stays visible.
-_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
 #: Characters that break a line (str.splitlines) or are control characters.
 _LINE_BREAKING = re.compile("[\x00-\x1f\x7f\x85\u2028\u2029]")
 
 
-def _format_validation_error(err: ValidationError, source: str) -> str:
-    lines = [f"invalid recipe {source}:"]
-    for e in err.errors():
-        parts: list[str] = []
-        loc = list(e["loc"])
-        k = 0
-        while k < len(loc):
-            p = loc[k]
-            if isinstance(p, int):
-                parts[-1] = f"{parts[-1]}[{p}]" if parts else f"[{p}]"
-                # the discriminated union inserts the segment kind after the index
-                if k + 1 < len(loc) and loc[k + 1] in ("ramp", "hold", "bakeout", "wait_for_operator", "end"):
-                    parts[-1] += f" ({loc[k + 1]})"
-                    k += 1
-            else:
-                parts.append(str(p) if _BARE_KEY.fullmatch(str(p)) else repr(str(p)))
-            k += 1
-        where = ".".join(parts) or "<root>"
-        # an input value quoted in the message (a discriminator tag) may hold line breaks: escape them
-        msg = _LINE_BREAKING.sub(lambda m: repr(m.group())[1:-1], e["msg"].removeprefix("Value error, "))
-        lines.append(f"  {where}: {msg}")
-    return "\n".join(lines)
+def _describe(e: ErrorDetails) -> tuple[str, str]:
+    """Key path and reason of one error: list indices as ``segments[2]``, with the segment's kind."""
+    parts: list[str] = []
+    loc = list(e["loc"])
+    k = 0
+    while k < len(loc):
+        p = loc[k]
+        if isinstance(p, int):
+            parts[-1] = f"{parts[-1]}[{p}]" if parts else f"[{p}]"
+            # the discriminated union inserts the segment kind after the index
+            if k + 1 < len(loc) and loc[k + 1] in ("ramp", "hold", "bakeout", "wait_for_operator", "end"):
+                parts[-1] += f" ({loc[k + 1]})"
+                k += 1
+        else:
+            parts.append(key_text(p))
+        k += 1
+    # an input value quoted in the message (a discriminator tag) may hold line breaks: escape them
+    return ".".join(parts) or ROOT, _LINE_BREAKING.sub(lambda m: repr(m.group())[1:-1], error_reason(e))
 
 
 def load_recipe(source: str | Path) -> Recipe:

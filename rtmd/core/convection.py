@@ -5,18 +5,38 @@ range before use (the paper keeps the coefficients constant outside it).
 """
 from __future__ import annotations
 
+from typing import Protocol
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rtmd.mold import ConvectionLaw
-
-__all__ = ["convection_h", "FACE_GROUPS"]
+__all__ = ["convection_h", "ConvectionLawLike", "FACE_GROUPS"]
 
 #: Face groups of the mold's outer surface, in the order the plant uses.
 FACE_GROUPS = ("upper", "lower", "lateral")
 
 
-def convection_h(law: ConvectionLaw, dT_k: ArrayLike, dT_range_k: tuple[float, float]) -> NDArray[np.float64]:
+class ConvectionLawLike(Protocol):
+    """An effective convection law (:class:`rtmd.mold.ConvectionLaw`): its form and coefficients."""
+
+    @property
+    def law(self) -> str:
+        """``power`` (Eq. conv_ec1) or ``exponential`` (Eq. conv_ec2)."""
+
+    @property
+    def a(self) -> float:
+        """Coefficient a, W/(m2 K)."""
+
+    @property
+    def b(self) -> float:
+        """Coefficient b (K for ``power``, dimensionless for ``exponential``)."""
+
+    @property
+    def c(self) -> float:
+        """Coefficient c (dimensionless for ``power``, 1/K for ``exponential``)."""
+
+
+def convection_h(law: ConvectionLawLike, dT_k: ArrayLike, dT_range_k: tuple[float, float]) -> NDArray[np.float64]:
     """Evaluate one law, W/(m2 K), at surface-to-ambient differences ``dT_k`` (K), clamped.
 
     ``power``: h = a (dT - b)^c (Eq. conv_ec1); ``exponential``: h = a (b - exp(-c dT)) (Eq. conv_ec2).

@@ -24,7 +24,9 @@ from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
+from pydantic_core import ErrorDetails
 
+from rtmd.core.validation import ROOT, describe_error, error_reason, format_validation_error, key_path
 from rtmd.drivers.station import check_host, validate_backend_options
 from rtmd.recipe import BAKEOUT_DUTY_MAX
 from rtmd.safety.settings import SafetySettings
@@ -69,7 +71,6 @@ CAN_LIVENESS_SUPERVISION_PERIODS = 1.5
 
 
 #: A key that TOML writes bare (anything else is quoted in messages, so an odd key stays visible).
-_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
 #: A whole-file validator's message naming a full key path ("safety.tick_s: ...").
 _ROOT_KEY = re.compile(r"^([a-z]\w*(?:\.\w+)+): (.*)$", re.S)
 
@@ -445,9 +446,9 @@ def safety_settings_for(safety: SafetySettings, supervision_period_s: float, *,
         return SafetySettings.model_validate(data)
     except ValidationError as err:
         e = err.errors()[0]
-        msg = e["msg"].removeprefix("Value error, ")
+        msg = error_reason(e)
         first = msg.split(" ", 1)[0]
-        loc = ".".join(str(p) for p in e["loc"]) or (first if first in SafetySettings.model_fields else "<root>")
+        loc = key_path(e["loc"]) or (first if first in SafetySettings.model_fields else ROOT)
         raise ValueError(f"safety.{loc}: {msg} "
                          f"(with the supervision tick service.supervision_period_s = {supervision_period_s:g} s)"
                          ) from None
@@ -480,23 +481,18 @@ def _apply_env(data: dict[str, Any], env: Mapping[str, str]) -> list[str]:
     return applied
 
 
-def _key_text(part: Any) -> str:
-    """One component of a key path as the message shows it: quoted unless a plain TOML bare key."""
-    text = str(part)
-    return text if _BARE_KEY.fullmatch(text) else repr(text)
+def _describe(error: ErrorDetails) -> tuple[str, str]:
+    """Key path and reason; an unknown key says so, a check across keys names the key it blames."""
+    loc, msg = describe_error(error)
+    if error["type"] == "extra_forbidden":
+        msg = "unknown key"
+    if loc == ROOT and (rooted := _ROOT_KEY.match(msg)):
+        loc, msg = rooted.group(1), rooted.group(2)
+    return loc, msg
 
 
 def _format(err: ValidationError, source: str) -> str:
-    lines = [f"invalid configuration {source}:"]
-    for e in err.errors():
-        loc = ".".join(_key_text(p) for p in e["loc"]) or "<root>"
-        msg = e["msg"].removeprefix("Value error, ")
-        if e["type"] == "extra_forbidden":
-            msg = "unknown key"
-        if loc == "<root>" and (rooted := _ROOT_KEY.match(msg)):
-            loc, msg = rooted.group(1), rooted.group(2)
-        lines.append(f"  {loc}: {msg}")
-    return "\n".join(lines)
+    return format_validation_error(err, f"invalid configuration {source}:", describe=_describe)
 
 
 def parse_config(data: dict[str, Any], *, source: str = "<dict>", env: Mapping[str, str] | None = None,

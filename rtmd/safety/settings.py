@@ -19,6 +19,8 @@ from typing import TYPE_CHECKING
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from rtmd.core.validation import format_validation_error
+
 if TYPE_CHECKING:
     from rtmd.mold import Mold
 
@@ -185,11 +187,7 @@ def load_safety_settings(data: dict | None = None) -> SafetySettings:
     try:
         return SafetySettings.model_validate(data or {})
     except ValidationError as err:
-        lines = ["invalid safety settings:"]
-        for e in err.errors():
-            loc = ".".join(str(p) for p in e["loc"]) or "<root>"
-            lines.append(f"  safety.{loc}: {e['msg'].removeprefix('Value error, ')}")
-        raise SafetySettingsError("\n".join(lines)) from None
+        raise SafetySettingsError(format_validation_error(err, "invalid safety settings:", prefix="safety.")) from None
 
 
 def check_settings_for_mold(settings: SafetySettings, mold: Mold) -> None:
