@@ -21,6 +21,13 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from rtmd.control.solver_defaults import (
+    OSQP_EPS_ABS,
+    OSQP_EPS_REL,
+    OSQP_MAX_ITER,
+    OSQP_POLISHING,
+    OSQP_TIME_LIMIT_S,
+)
 from rtmd.estimation.estimate import ObserverEstimate
 
 if TYPE_CHECKING:
@@ -163,11 +170,11 @@ class ControllerSettings(BaseModel):
     rate_limit: float | None = Field(default=None, gt=0, le=1, description="max |dU| per cycle, duty/cycle")
     power_limit_w: float | None = Field(default=None, gt=0, description="total power limit W; None = sum rated")
     solver: Literal["osqp", "hildreth"] = "osqp"
-    osqp_eps_abs: float = Field(default=1e-5, gt=0, lt=1, description="OSQP eps_abs (exact refinement follows)")
-    osqp_eps_rel: float = Field(default=1e-5, gt=0, lt=1, description="OSQP eps_rel (exact refinement follows)")
-    osqp_time_limit_s: float = Field(default=1.0, gt=0, description="OSQP wall-time limit per solve, s")
-    osqp_max_iter: int = Field(default=20000, ge=1)
-    osqp_polishing: bool = Field(default=False, description="OSQP's own polish (superseded by refine_exact)")
+    osqp_eps_abs: float = Field(default=OSQP_EPS_ABS, gt=0, lt=1, description="OSQP eps_abs (exact refinement follows)")
+    osqp_eps_rel: float = Field(default=OSQP_EPS_REL, gt=0, lt=1, description="OSQP eps_rel (exact refinement follows)")
+    osqp_time_limit_s: float = Field(default=OSQP_TIME_LIMIT_S, gt=0, description="OSQP wall-time limit per solve, s")
+    osqp_max_iter: int = Field(default=OSQP_MAX_ITER, ge=1)
+    osqp_polishing: bool = Field(default=OSQP_POLISHING, description="OSQP's own polish (superseded by refine_exact)")
     refine_exact: bool = Field(default=True, description="finish each solve with the exact active-set refinement")
     warm_start: bool = Field(default=True, description="warm start OSQP from the previous plan shifted")
     warm_start_dual: bool = Field(default=True, description="also warm start the duals (shifted)")

@@ -31,6 +31,14 @@ from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dpotrs as _potrs
 from scipy.linalg.lapack import dtrtrs as _trtrs
 
+from rtmd.control.solver_defaults import (
+    OSQP_EPS_ABS,
+    OSQP_EPS_REL,
+    OSQP_MAX_ITER,
+    OSQP_POLISHING,
+    OSQP_TIME_LIMIT_S,
+)
+
 __all__ = ["QPSolution", "OsqpQP", "HildrethQP", "ActiveSetRefiner", "solve_unconstrained", "OSQP_INFINITY"]
 
 #: OSQP treats bounds beyond this magnitude as infinite.
@@ -586,10 +594,8 @@ class OsqpQP:
     ----------
     P : (n, n) positive definite Hessian (dense or sparse; only its upper triangle is used).
     A : (n_c, n) constraint matrix (dense or sparse).
-    eps_abs, eps_rel : OSQP tolerances (the default 1e-3 is too loose to compare with Hildreth).
-    time_limit_s : wall-time limit per solve, s.
-    max_iter : ADMM iteration limit.
-    polishing : refine the solution on the detected active set.
+    eps_abs, eps_rel, time_limit_s, max_iter, polishing : OSQP's tolerances, wall-time limit per
+        solve (s), ADMM iteration limit and own polish; defaults: :mod:`rtmd.control.solver_defaults`.
     warm_starting : let OSQP start from a given (or its previous) iterate; when False,
         every solve is a cold start from zero.
     skip_if_unconstrained : return the unconstrained minimiser -P^-1 q (exact, no OSQP call)
@@ -625,11 +631,11 @@ class OsqpQP:
         P: NDArray[np.float64] | sp.spmatrix,
         A: NDArray[np.float64] | sp.spmatrix,
         *,
-        eps_abs: float = 1e-7,
-        eps_rel: float = 1e-7,
-        time_limit_s: float = 1.0,
-        max_iter: int = 20000,
-        polishing: bool = True,
+        eps_abs: float = OSQP_EPS_ABS,
+        eps_rel: float = OSQP_EPS_REL,
+        time_limit_s: float = OSQP_TIME_LIMIT_S,
+        max_iter: int = OSQP_MAX_ITER,
+        polishing: bool = OSQP_POLISHING,
         warm_starting: bool = True,
         skip_if_unconstrained: bool = True,
         kkt_tol: float = 1e-5,
