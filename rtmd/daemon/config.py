@@ -27,7 +27,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationIn
 from pydantic_core import ErrorDetails
 
 from rtmd.core.validation import ROOT, describe_error, error_reason, format_validation_error, key_path
-from rtmd.drivers.station import check_host, validate_backend_options
+from rtmd.drivers.station import BACKENDS, check_host, validate_backend_options
 from rtmd.recipe import BAKEOUT_DUTY_MAX
 from rtmd.safety.settings import SafetySettings
 
@@ -101,10 +101,18 @@ class StationConfig(_Section):
     ``CAN_LIVENESS_SUPERVISION_PERIODS`` x ``service.supervision_period_s``.
     """
 
-    backend: Literal["sim", "modbus", "can"] = "sim"
+    backend: str = "sim"
     options: dict[str, Any] = Field(default_factory=dict, validate_default=True)
     watchdog_timeout_s: float = Field(default=10.0, gt=0, le=3600)
     bus_loss_timeout_s: float = Field(default=5.0, gt=0, le=3600)
+
+    @field_validator("backend")
+    @classmethod
+    def _registered_backend(cls, v: str) -> str:
+        """One of the backends registered now (``rtmd.drivers.station.BACKENDS``, ``register_backend``)."""
+        if v not in BACKENDS:
+            raise ValueError(f"unknown station backend {v!r}; expected one of {', '.join(sorted(BACKENDS))}")
+        return v
 
     @field_validator("options")
     @classmethod
@@ -153,9 +161,19 @@ class ControllerConfig(_Section):
     r_weight 0.01), validated with their path (``controller.settings.horizon``).
     """
 
-    variant: Literal["standard", "extended", "symmetric", "pid"] = "symmetric"
+    variant: str = "symmetric"
     duty_rate_limit: float = Field(default=1.0, gt=0, le=1)
     settings: dict[str, Any] = Field(default_factory=dict)
+
+    @field_validator("variant")
+    @classmethod
+    def _known_controller(cls, v: str) -> str:
+        """One of the controllers :func:`rtmd.control.base.build_controller` builds (``CONTROLLER_NAMES``)."""
+        from rtmd.control.base import CONTROLLER_NAMES
+
+        if v not in CONTROLLER_NAMES:
+            raise ValueError(f"unknown controller {v!r}; expected one of {', '.join(CONTROLLER_NAMES)}")
+        return v
 
     @field_validator("settings")
     @classmethod

@@ -176,3 +176,22 @@ def test_non_finite_numbers_are_refused_in_every_section() -> None:
     text = str(err.value)
     assert "service.time_scale: Input should be a finite number" in text
     assert "records.sample_period_s: Input should be a finite number" in text
+
+
+def test_the_backend_and_the_controller_are_those_registered(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The choices come from the registries (issue 15): a backend added with register_backend is
+    accepted from a config file, an unknown one or an unknown controller is refused naming the known ones."""
+    from rtmd.control.base import CONTROLLER_NAMES
+    from rtmd.drivers import station
+
+    with pytest.raises(ConfigError, match=r"station.backend: unknown station backend 'bench'; expected one of "
+                                          r"can, modbus, sim"):
+        parse_config({"station": {"backend": "bench"}})
+    monkeypatch.setitem(station.BACKENDS, "bench", "rtmd.drivers.sim:SimStation")
+    cfg = parse_config({"station": {"backend": "bench", "options": {"scenario": "S1"}}})
+    assert cfg.station.backend == "bench" and cfg.station.options == {"scenario": "S1"}
+    for name in CONTROLLER_NAMES:
+        assert parse_config({"controller": {"variant": name}}).controller.variant == name
+    with pytest.raises(ConfigError, match=r"controller.variant: unknown controller 'mpc'; expected one of "
+                                          + ", ".join(CONTROLLER_NAMES)):
+        parse_config({"controller": {"variant": "mpc"}})
