@@ -42,7 +42,7 @@ __all__ = [
     "int16_to_register", "register_to_int16",
     "status_codes", "temperature_status", "decode_temperatures", "encode_temperatures",
     "duties_to_counts", "counts_to_duties", "currents_to_counts", "counts_to_currents",
-    "fault_mask_from_status", "mask_to_bits", "bits_to_mask", "heartbeat_delta",
+    "mask_to_bits", "bits_to_mask", "heartbeat_delta",
     "InputImage", "decode_image",
 ]
 
@@ -149,11 +149,6 @@ def currents_to_counts(currents_a: ArrayLike) -> NDArray[np.int64]:
 def counts_to_currents(counts: ArrayLike) -> NDArray[np.float64]:
     """uint16 counts -> load currents, A (0.01 A per count)."""
     return np.asarray(counts, dtype=np.int64) / CURRENT_COUNTS_PER_A
-
-
-def fault_mask_from_status(status: Sequence[ChannelStatus]) -> int:
-    """Fault bitmask (bit k = channel k+1) of every channel whose status is not OK."""
-    return bits_to_mask([s != ChannelStatus.OK for s in status])
 
 
 def bits_to_mask(bits: Sequence[bool]) -> int:

@@ -67,10 +67,6 @@ def _locate(args: argparse.Namespace) -> tuple[Path, Path | None]:
     return found.records, found.mold_path
 
 
-def _val(v: Any, fmt: str = "{:.2f}", unit: str = "") -> str:
-    return "-" if v is None else fmt.format(v) + unit
-
-
 #: Seconds per minute and per hour.
 S_PER_MIN, S_PER_H = 60.0, 3600.0
 

@@ -109,12 +109,6 @@ def _cho_solve_lower(L: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[
     return x
 
 
-def _tri_solve(L: NDArray[np.float64], b: NDArray[np.float64], *, trans: bool) -> NDArray[np.float64]:
-    """Solve L x = b (trans False) or L' x = b (trans True) for lower triangular L (LAPACK trtrs)."""
-    x, _ = _trtrs(L, b, lower=1, trans=int(trans))
-    return x
-
-
 def _cholesky_upper(S: NDArray[np.float64]) -> NDArray[np.float64]:
     """Upper Cholesky factor R (R'R = S) of a symmetric positive definite S (LAPACK potrf)."""
     R, info = _potrf(S, lower=0, clean=1)
@@ -547,12 +541,6 @@ class _WorkingSet:
         Rv = self.R[:, :n]
         w = _tri_solve_upper(Rv, self.HW[p, :n] if s_p > 0 else -self.HW[p, :n], trans=True)
         return w, _tri_solve_upper(Rv, w, trans=False)
-
-    def primal_rows(self, Ax_unc: NDArray[np.float64]) -> NDArray[np.float64]:
-        """A x at the current multipliers: A x_unc - sum_i lam_i s_i H[:, r_i]."""
-        if not self.n:
-            return Ax_unc.copy()
-        return Ax_unc - self.HW[:, :self.n] @ self.lam[:self.n]
 
     def add(self, p: int, s_p: float, w: NDArray[np.float64], kappa: float, lam_p: float) -> None:
         """Append row p (sign s_p) with multiplier lam_p; w and kappa from :meth:`direction`."""

@@ -50,7 +50,6 @@ __all__ = [
     "Fopdt",
     "PidGains",
     "step_response",
-    "steady_state_gain",
     "fit_fopdt",
     "simc_gains",
     "lambda_gains",
@@ -143,12 +142,6 @@ def step_response(model: AugmentedModel, du: NDArray[np.float64], n_steps: int) 
         x = A @ x + Bu
         out.append(C @ x)
     return np.asarray(out)
-
-
-def steady_state_gain(model: AugmentedModel, du: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Final output rises (n_y,) in K of the step ``du``: C (I - A)^-1 B du (perturbations at 0)."""
-    A, B, C = _split(model)
-    return C @ scipy.linalg.solve(np.eye(A.shape[0]) - A, B @ du)
 
 
 def fit_fopdt(t_s: NDArray[np.float64], y: NDArray[np.float64], final: float, step: float,

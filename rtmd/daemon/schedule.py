@@ -128,11 +128,6 @@ class PeriodicJob:
         """Whether the job's task is alive."""
         return self._task is not None and not self._task.done()
 
-    @property
-    def next_deadline(self) -> float | None:
-        """The next deadline the job waits for (event-loop s), None before :meth:`start`."""
-        return None if self.first_at is None else self.first_at + self._k * self.period_s
-
     def start(self, first_at: float | None = None) -> None:
         """Start in the running event loop; deadline 0 at ``first_at`` (default: now)."""
         if self.running:

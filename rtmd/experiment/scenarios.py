@@ -21,7 +21,6 @@ from rtmd.recipe import HoldSegment, Recipe, load_recipe
 __all__ = [
     "Scenario",
     "SCENARIOS",
-    "SCENARIO_NAMES",
     "PAPER_FIGURES",
     "RTM_BAND_C",
     "get_scenario",
@@ -85,8 +84,6 @@ SCENARIOS: Mapping[str, Scenario] = MappingProxyType({
                    inject_on_release=True,
                    description="molding: preform, injection at 6000 s, cure at 185 C, T1..T6"),
 })
-#: Scenario names in report order.
-SCENARIO_NAMES: tuple[str, ...] = tuple(SCENARIOS)
 
 #: The paper's table "Indicators for the analyzed control algorithms", C, in the order
 #: (avg,stat, ref,stat, avg,global, ref,global) of :data:`rtmd.core.indicators.INDICATOR_KEYS`.

@@ -629,11 +629,6 @@ class ThermalPlant:
         v = self._vol[self._cav_cells[panel]]
         return float(np.sum(self.alpha[panel] * v) / np.sum(v))
 
-    def min_degree_of_cure(self) -> float:
-        """Least-cured cell of the panel (0 before injection)."""
-        panel = self.content == PANEL
-        return float(self.alpha[panel].min()) if panel.any() else 0.0
-
     def cavity_fill_fraction(self) -> float:
         """Fraction of the cavity cells impregnated with resin."""
         return float(np.mean(self.content == PANEL))

@@ -498,7 +498,3 @@ def run_matrix(cases: list[FaultCase], settings: MatrixSettings | None = None,
             progress(res)
     return out
 
-
-def result_json(r: CaseResult) -> str:
-    """One result as a JSON line (for logs and CI artifacts)."""
-    return json.dumps(r.__dict__)
