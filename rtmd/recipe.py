@@ -63,6 +63,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from pydantic_core import ErrorDetails
 
+from rtmd.core.indicators import IndicatorWindow
 from rtmd.core.validation import ROOT, error_reason, format_validation_error, key_text
 
 __all__ = [
@@ -73,7 +74,6 @@ __all__ = [
     "BakeoutSegment",
     "EndSegment",
     "Segment",
-    "Indicators",
     "Recipe",
     "RecipeState",
     "RecipeEvent",
@@ -179,17 +179,6 @@ Segment = Annotated[RampSegment | HoldSegment | BakeoutSegment | WaitSegment | E
                     Field(discriminator="kind")]
 
 
-class Indicators(_Frozen):
-    """Which sensors the run summary's indicators use, and where their window starts.
-
-    ``from_segment``: name or 0-based index of the segment whose start is t_i;
-    t_f is the time the recipe reaches its ``end`` segment.
-    """
-
-    fitted_sensors: tuple[str, ...] = Field(min_length=1)
-    from_segment: str | int
-
-
 class Recipe(_Frozen):
     """A validated recipe: a name, its segments (the last one is ``end``) and optional indicators.
 
@@ -200,7 +189,7 @@ class Recipe(_Frozen):
     description: str = ""
     holdback_band_c: float | None = Field(default=None, gt=0)
     segments: tuple[Segment, ...] = Field(min_length=1)
-    indicators: Indicators | None = None
+    indicators: IndicatorWindow | None = None
 
     @model_validator(mode="after")
     def _check(self) -> Recipe:

@@ -9,11 +9,14 @@ Over the n fitted thermocouples, from temperatures sampled every 10 s
 - Eq. RMSE_eq4, ``rmse_ref_global_c``: against the reference over every sample in [t_i, t_f];
 
 plus ``max_abs_deviation_c``, the largest |T_i - T_ref| over the same samples.
+A recipe says which sensors and which window (:class:`IndicatorWindow`, its ``[indicators]``
+table); the daemon's run summary and the experiment's tables both come from
+:func:`compute_indicators`, so they are the same numbers.
 The sum over t of Eqs. RMSE_eq3/4 divided by (t_f - t_i) is, for samples at a
 fixed period, the mean over the samples: that is what is computed. "At t_f" is
 the last sample at or before t_f.
 
-Pure numpy; temperatures C, times s.
+Pure numpy (and the pydantic model of the recipe's table); temperatures C, times s.
 """
 from __future__ import annotations
 
@@ -21,11 +24,15 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from pydantic import BaseModel, ConfigDict, Field
 
 __all__ = [
     "Indicators",
+    "IndicatorWindow",
     "INDICATOR_KEYS",
+    "SUMMARY_KEYS",
     "compute_indicators",
+    "usable_columns",
     "max_abs_deviation",
     "window_mask",
     "JOULES_PER_KWH",
@@ -35,8 +42,25 @@ __all__ = [
 JOULES_PER_KWH = 3.6e6
 #: The four RMSE indicators of the paper's table, in its column order.
 INDICATOR_KEYS: tuple[str, ...] = ("rmse_avg_stat_c", "rmse_ref_stat_c", "rmse_avg_global_c", "rmse_ref_global_c")
+#: The indicator fields of a run summary: the four RMSE indicators and the max deviation, C.
+SUMMARY_KEYS: tuple[str, ...] = (*INDICATOR_KEYS, "max_abs_deviation_c")
 #: Slack on the window bounds, s (sample times are sums of float steps).
 WINDOW_SLACK_S = 1e-6
+
+
+class IndicatorWindow(BaseModel):
+    """A recipe's ``[indicators]`` table: which sensors the run summary's indicators use, and where
+    their window starts.
+
+    ``from_segment``: name or 0-based index of the segment whose start is t_i;
+    t_f is the time the recipe reaches its ``end`` segment.
+    """
+
+    # as every table of a recipe: finite numbers only, no unknown key
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    fitted_sensors: tuple[str, ...] = Field(min_length=1)
+    from_segment: str | int
 
 
 @dataclass(frozen=True)
@@ -93,8 +117,21 @@ def window_mask(times_s: NDArray[np.float64], t_i_s: float, t_f_s: float) -> NDA
     return (times_s >= t_i_s - WINDOW_SLACK_S) & (times_s <= t_f_s + WINDOW_SLACK_S)
 
 
+def usable_columns(times_s: ArrayLike, temps_c: ArrayLike, t_i_s: float, t_f_s: float) -> NDArray[np.bool_]:
+    """(n,) True for the sensor columns with a finite temperature at every sample of the window.
+
+    The daemon records a masked reading (failed sensor, station fault status) as NaN; such a column
+    is left out of the indicators rather than averaged as NaN. Window as :func:`window_mask`.
+    """
+    t = np.asarray(times_s, dtype=float)
+    y = np.asarray(temps_c, dtype=float)
+    if y.ndim != 2 or y.shape[0] != t.size:
+        raise ValueError(f"temps_c must have shape ({t.size}, n_sensors), got {y.shape}")
+    return np.all(np.isfinite(y[window_mask(t, t_i_s, t_f_s)]), axis=0)
+
+
 def compute_indicators(times_s: ArrayLike, temps_c: ArrayLike, reference_c: ArrayLike,
-                       t_i_s: float, t_f_s: float) -> Indicators:
+                       t_i_s: float, t_f_s: float, *, drop_masked: bool = False) -> Indicators:
     """The paper's indicators (Eqs. RMSE_eq1..4) and the max deviation from samples.
 
     Parameters
@@ -102,15 +139,24 @@ def compute_indicators(times_s: ArrayLike, temps_c: ArrayLike, reference_c: Arra
     times_s : (k,) strictly increasing sample times, s.
     temps_c : (k, n) temperatures of the n fitted sensors, C (readings or true temperatures).
     reference_c : (k,) reference at the sample times, C.
-    t_i_s, t_f_s : the window, s.
+    t_i_s, t_f_s : the window; the global indicators use every sample with t_i <= t <= t_f, the
+        stationary ones the last sample at or before t_f, s.
+    drop_masked : leave out the sensor columns with a masked (NaN) temperature in the window
+        (:func:`usable_columns`; recorded readings) instead of refusing them.
 
     Raises
     ------
     ValueError
         Bad shapes, no sample in the window, or a non-finite temperature in it (a failed
-        sensor must be left out of ``temps_c`` by the caller, not averaged as NaN).
+        sensor must be left out of ``temps_c``, by the caller or by ``drop_masked``, not
+        averaged as NaN); with ``drop_masked``, every sensor masked in the window.
     """
     t, y, r = _check(times_s, temps_c, reference_c)
+    if drop_masked:
+        keep = usable_columns(t, y, t_i_s, t_f_s)
+        if not keep.any():
+            raise ValueError(f"every sensor has a masked (NaN) reading in the indicator window [{t_i_s}, {t_f_s}] s")
+        y = y[:, keep]
     sel = window_mask(t, t_i_s, t_f_s)
     if not sel.any():
         raise ValueError(f"no samples in the indicator window [{t_i_s}, {t_f_s}] s")

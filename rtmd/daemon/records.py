@@ -34,9 +34,8 @@ from urllib.parse import quote
 import numpy as np
 from numpy.typing import NDArray
 
-from rtmd.core import indicators as _experiment
 from rtmd.core.atomic import atomic_path
-from rtmd.core.indicators import JOULES_PER_KWH, window_mask
+from rtmd.core.indicators import JOULES_PER_KWH, SUMMARY_KEYS, compute_indicators, usable_columns
 from rtmd.daemon.permissions import owning_group
 
 __all__ = [
@@ -52,8 +51,6 @@ __all__ = [
     "EXPORT_TABLES",
     "iso_utc",
     "open_read_only",
-    "compute_indicators",
-    "usable_columns",
     "JOULES_PER_KWH",
 ]
 
@@ -241,55 +238,6 @@ class RunSummary:
     def as_dict(self) -> dict[str, Any]:
         """The summary as a JSON-ready dict."""
         return dict(self.__dict__)
-
-
-def usable_columns(times_s: NDArray[np.float64], readings_c: NDArray[np.float64],
-                   t_i_s: float, t_f_s: float) -> NDArray[np.bool_]:
-    """(n,) True for the sensor columns with a finite reading at every sample of the window.
-
-    A reading the daemon masked (failed sensor, station fault status) is stored as NaN; such a
-    column is left out of the indicators rather than averaged as NaN. Window as
-    :func:`rtmd.core.indicators.window_mask` (t_i <= t <= t_f, s).
-    """
-    t = np.asarray(times_s, dtype=float)
-    y = np.asarray(readings_c, dtype=float)
-    if y.ndim != 2 or y.shape[0] != t.size:
-        raise ValueError(f"readings_c must have shape ({t.size}, n_sensors), got {y.shape}")
-    return np.all(np.isfinite(y[window_mask(t, t_i_s, t_f_s)]), axis=0)
-
-
-def compute_indicators(times_s: NDArray[np.float64], readings_c: NDArray[np.float64],
-                       reference_c: NDArray[np.float64], t_i_s: float, t_f_s: float) -> dict[str, float]:
-    """The paper's indicators (Eqs. RMSE_eq1..4) from recorded samples, masked sensors left out.
-
-    Drops the columns with a NaN reading in the window (:func:`usable_columns`), then delegates
-    to :func:`rtmd.core.indicators.compute_indicators`, the harness's computation, so the
-    daemon's run summary and the experiment's tables are the same numbers.
-
-    Parameters
-    ----------
-    times_s : (k,) sample times, s.
-    readings_c : (k, n) readings of the n fitted sensors, C (NaN where masked).
-    reference_c : (k,) reference at the sample times, C.
-    t_i_s, t_f_s : window; the global indicators use every sample with t_i <= t <= t_f, the
-        stationary ones the last sample at or before t_f.
-
-    Returns
-    -------
-    dict with ``rmse_avg_stat_c``, ``rmse_ref_stat_c``, ``rmse_avg_global_c``, ``rmse_ref_global_c``,
-    ``max_abs_deviation_c`` (C) and ``n_samples``.
-
-    Raises
-    ------
-    ValueError
-        No sample in the window, every sensor masked in it, or bad shapes.
-    """
-    y = np.asarray(readings_c, dtype=float)
-    keep = usable_columns(times_s, y, t_i_s, t_f_s)
-    if not keep.any():
-        raise ValueError(f"every sensor has a masked (NaN) reading in the indicator window [{t_i_s}, {t_f_s}] s")
-    ind = _experiment.compute_indicators(times_s, y[:, keep], reference_c, t_i_s, t_f_s).as_dict()
-    return {k: ind[k] for k in (*_experiment.INDICATOR_KEYS, "max_abs_deviation_c", "n_samples")}
 
 
 class RunRecorder:
@@ -689,16 +637,16 @@ class RecordsReader:
             span = np.append(np.diff(t), info.Ts_s)
             energy_j = float(np.sum(cyc["duties"] @ np.asarray(info.rated_w) * span))
         cure = [c for c in cyc["degree_of_cure"] if c is not None]
-        ind: dict[str, Any] = dict.fromkeys(
-            ["rmse_avg_stat_c", "rmse_ref_stat_c", "rmse_avg_global_c", "rmse_ref_global_c",
-             "max_abs_deviation_c"])
+        ind: dict[str, Any] = dict.fromkeys(SUMMARY_KEYS)
         n_samples = 0
         used = list(fitted)
         if window is not None:
             ts, ys, refs = self.samples(run_id)
             if len(ts):
-                ind = compute_indicators(ts, ys[:, cols], refs, *window)
-                n_samples = ind.pop("n_samples")
+                # masked readings (NaN) leave their sensor out, as the experiment's tables do
+                found = compute_indicators(ts, ys[:, cols], refs, *window, drop_masked=True)
+                ind = {k: getattr(found, k) for k in SUMMARY_KEYS}
+                n_samples = found.n_samples
                 used = [s for s, ok in zip(fitted, usable_columns(ts, ys[:, cols], *window)) if ok]
         return RunSummary(t_i_s=None if window is None else window[0], t_f_s=None if window is None else window[1],
                           fitted_sensors=used, energy_kwh=energy_j / JOULES_PER_KWH,
@@ -801,7 +749,7 @@ class RecordsReader:
                     "energy_kwh": float(s.get("energy_kwh") or 0.0), "alarms_raised": alarms})
         if s.get("degree_of_cure") is not None:
             out["degree_of_cure"] = s["degree_of_cure"]
-        ind = {k: s[k] for k in INDICATOR_FIELDS if s.get(k) is not None}
+        ind = {k: s[k] for k in SUMMARY_KEYS if s.get(k) is not None}
         if ind:
             out["indicators"] = {"window_s": [s["t_i_s"], s["t_f_s"]], "sensors": s.get("fitted_sensors") or [],
                                  "n_samples": s.get("n_samples", 0), **ind}
@@ -819,9 +767,6 @@ class RecordsReader:
 
 #: The tables a run can be exported as.
 EXPORT_TABLES = ("cycles", "samples", "events")
-#: The indicator fields of a stored summary, C.
-INDICATOR_FIELDS = ("rmse_avg_stat_c", "rmse_ref_stat_c", "rmse_avg_global_c", "rmse_ref_global_c",
-                    "max_abs_deviation_c")
 #: What the reason of a run without one says, by status.
 _STATUS_REASON = {RUN_RUNNING: "still running", "stopped": "daemon stopped", "finished": "recipe finished",
                   "aborted": "aborted by the operator", "fault": "fault"}

@@ -17,8 +17,6 @@ from rtmd.daemon.records import (
     RecordsReader,
     RecordsWriteError,
     RunRecorder,
-    compute_indicators,
-    usable_columns,
 )
 
 SENSORS = ["T1", "T2", "T3"]
@@ -30,38 +28,6 @@ def _cycle(k: int, readings: list[float], duties: list[float], ref: float = 100.
                        reference_c=ref, readings_c=readings, status=[0, 0, 1 if math.isnan(readings[2]) else 0],
                        estimates_c=[r + 0.5 for r in readings], duties=duties, solver_status="solved",
                        solve_time_s=0.002, cycle_time_s=0.01, alarms=["A1"] if k == 1 else [])
-
-
-def test_indicators_by_hand() -> None:
-    # two samples, two sensors: at t=0 readings (99, 101) ref 100; at t=10 readings (100, 104) ref 101
-    t = np.array([0.0, 10.0])
-    y = np.array([[99.0, 101.0], [100.0, 104.0]])
-    r = np.array([100.0, 101.0])
-    ind = compute_indicators(t, y, r, 0.0, 10.0)
-    assert ind["rmse_avg_stat_c"] == pytest.approx(2.0)            # mean 102: deviations -2, +2
-    assert ind["rmse_ref_stat_c"] == pytest.approx(math.sqrt((1 + 9) / 2))
-    assert ind["rmse_avg_global_c"] == pytest.approx(math.sqrt((1 + 1 + 4 + 4) / 4))
-    assert ind["rmse_ref_global_c"] == pytest.approx(math.sqrt((1 + 1 + 1 + 9) / 4))
-    assert ind["max_abs_deviation_c"] == 3.0
-    with pytest.raises(ValueError, match="no samples"):
-        compute_indicators(t, y, r, 20.0, 30.0)
-
-
-def test_masked_sensor_left_out_of_the_indicators() -> None:
-    # three sensors; the third masked (NaN) at t=10: the indicators are those of the first two
-    # (the hand numbers of test_indicators_by_hand), not NaN
-    t = np.array([0.0, 10.0])
-    y = np.array([[99.0, 101.0, 150.0], [100.0, 104.0, np.nan]])
-    r = np.array([100.0, 101.0])
-    ind = compute_indicators(t, y, r, 0.0, 10.0)
-    assert ind["rmse_avg_stat_c"] == pytest.approx(2.0)
-    assert ind["rmse_ref_global_c"] == pytest.approx(math.sqrt((1 + 1 + 1 + 9) / 4))
-    assert ind["max_abs_deviation_c"] == 3.0 and ind["n_samples"] == 2
-    # masked only outside the window: the column counts (window [0, 0]: one sample, 99/101/150)
-    assert usable_columns(t, y, 0.0, 0.0).tolist() == [True, True, True]
-    assert compute_indicators(t, y, r, 0.0, 0.0)["max_abs_deviation_c"] == 50.0
-    with pytest.raises(ValueError, match="every sensor has a masked"):
-        compute_indicators(t, np.full((2, 2), np.nan), r, 0.0, 10.0)
 
 
 def test_summary_equals_the_harness_indicators_with_a_masked_sensor(tmp_path: Path) -> None:

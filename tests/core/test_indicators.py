@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rtmd.core.indicators import INDICATOR_KEYS, compute_indicators, max_abs_deviation
+from rtmd.core.indicators import INDICATOR_KEYS, compute_indicators, max_abs_deviation, usable_columns
 
 # two sensors, three samples 10 s apart
 T = np.array([0.0, 10.0, 20.0])
@@ -72,3 +72,37 @@ def test_the_dict_is_keyed_after_the_indicators() -> None:
 def test_bad_input_is_named(args, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         compute_indicators(*args)
+
+
+def test_recorded_readings_by_hand() -> None:
+    # two samples, two sensors: at t=0 readings (99, 101) ref 100; at t=10 readings (100, 104) ref 101
+    t = np.array([0.0, 10.0])
+    y = np.array([[99.0, 101.0], [100.0, 104.0]])
+    r = np.array([100.0, 101.0])
+    ind = compute_indicators(t, y, r, 0.0, 10.0, drop_masked=True).as_dict()
+    assert ind["rmse_avg_stat_c"] == pytest.approx(2.0)            # mean 102: deviations -2, +2
+    assert ind["rmse_ref_stat_c"] == pytest.approx(math.sqrt((1 + 9) / 2))
+    assert ind["rmse_avg_global_c"] == pytest.approx(math.sqrt((1 + 1 + 4 + 4) / 4))
+    assert ind["rmse_ref_global_c"] == pytest.approx(math.sqrt((1 + 1 + 1 + 9) / 4))
+    assert ind["max_abs_deviation_c"] == 3.0
+    with pytest.raises(ValueError, match="no samples"):
+        compute_indicators(t, y, r, 20.0, 30.0, drop_masked=True)
+
+
+def test_masked_sensor_left_out_of_the_indicators() -> None:
+    # three sensors; the third masked (NaN) at t=10: the indicators are those of the first two
+    # (the hand numbers of test_indicators_by_hand), not NaN
+    t = np.array([0.0, 10.0])
+    y = np.array([[99.0, 101.0, 150.0], [100.0, 104.0, np.nan]])
+    r = np.array([100.0, 101.0])
+    ind = compute_indicators(t, y, r, 0.0, 10.0, drop_masked=True).as_dict()
+    assert ind["rmse_avg_stat_c"] == pytest.approx(2.0)
+    assert ind["rmse_ref_global_c"] == pytest.approx(math.sqrt((1 + 1 + 1 + 9) / 4))
+    assert ind["max_abs_deviation_c"] == 3.0 and ind["n_samples"] == 2
+    # masked only outside the window: the column counts (window [0, 0]: one sample, 99/101/150)
+    assert usable_columns(t, y, 0.0, 0.0).tolist() == [True, True, True]
+    assert compute_indicators(t, y, r, 0.0, 0.0, drop_masked=True).max_abs_deviation_c == 50.0
+    with pytest.raises(ValueError, match="every sensor has a masked"):
+        compute_indicators(t, np.full((2, 2), np.nan), r, 0.0, 10.0, drop_masked=True)
+    with pytest.raises(ValueError, match="non-finite temperature in the indicator window: sensor column 2"):
+        compute_indicators(t, y, r, 0.0, 10.0)  # without drop_masked a masked reading is refused
