@@ -210,7 +210,7 @@ class MPCController:
         else:
             S, col = np.eye(m), np.arange(m)
         nv = S.shape[1]
-        T = np.kron(self._D, S)  # dU = T z - E0 u_prev
+        T: NDArray[np.float64] = np.kron(self._D, S).astype(np.float64, copy=False)  # dU = T z - E0 u_prev
         M = self._Gs @ T
         Mq = M.T * self._qd
         r = settings.r_weight
@@ -256,7 +256,7 @@ class MPCController:
     def released_heaters(self, umax: NDArray[np.float64]) -> tuple[int, ...]:
         """Failed heaters (Umax 0) whose mirror partner is not failed: released from their pair (symmetric)."""
         return tuple(int(h) for h in np.flatnonzero(umax == 0.0)
-                     if h in self._partner and umax[self._partner[h]] > 0.0)
+                     if int(h) in self._partner and umax[self._partner[int(h)]] > 0.0)
 
     # ---- formulation --------------------------------------------------------
     def formulate(self, inputs: ControlInputs) -> MPCProblem:

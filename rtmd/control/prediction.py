@@ -77,7 +77,8 @@ class Prediction:
     def output_rows(self, output_indices: NDArray[np.int_] | list[int]) -> NDArray[np.int_]:
         """Row indices of F and G for the given outputs at every step (step-major)."""
         idx = np.asarray(output_indices, dtype=int)
-        return (np.arange(self.horizon)[:, None] * self.n_y + idx[None, :]).reshape(-1)
+        rows: NDArray[np.int_] = (np.arange(self.horizon)[:, None] * self.n_y + idx[None, :]).reshape(-1)
+        return rows
 
 
 def extended_model(model: AugmentedModel) -> ExtendedModel:
@@ -151,4 +152,5 @@ def unconstrained_increments(
     """
     H = G.T @ (q_diag[:, None] * G) + r_weight * np.eye(G.shape[1])
     rhs = G.T @ (q_diag * (ref - F @ x_e))
-    return scipy.linalg.solve(H, rhs, assume_a="pos")
+    du: NDArray[np.float64] = scipy.linalg.solve(H, rhs, assume_a="pos")
+    return du

@@ -97,6 +97,7 @@ class QPSolution:
 
 def _cholesky_lower(S: NDArray[np.float64]) -> NDArray[np.float64]:
     """Lower Cholesky factor of a symmetric positive definite S (LAPACK potrf, no checks)."""
+    L: NDArray[np.float64]
     L, info = _potrf(S, lower=1, clean=1)
     if info != 0:
         raise np.linalg.LinAlgError(f"matrix not positive definite (potrf info {info})")
@@ -105,12 +106,14 @@ def _cholesky_lower(S: NDArray[np.float64]) -> NDArray[np.float64]:
 
 def _cho_solve_lower(L: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
     """Solve (L L') x = b for a lower Cholesky factor L (LAPACK potrs)."""
+    x: NDArray[np.float64]
     x, _ = _potrs(L, b, lower=1)
     return x
 
 
 def _cholesky_upper(S: NDArray[np.float64]) -> NDArray[np.float64]:
     """Upper Cholesky factor R (R'R = S) of a symmetric positive definite S (LAPACK potrf)."""
+    R: NDArray[np.float64]
     R, info = _potrf(S, lower=0, clean=1)
     if info != 0:
         raise np.linalg.LinAlgError(f"matrix not positive definite (potrf info {info})")
@@ -123,12 +126,16 @@ def _tri_solve_upper(R: NDArray[np.float64], b: NDArray[np.float64], *, trans: b
     R may be the first columns of a larger Fortran-ordered buffer: only its leading
     square block is read (LAPACK's leading dimension), so no copy is made.
     """
+    x: NDArray[np.float64]
     x, _ = _trtrs(R, b, lower=0, trans=int(trans))
     return x
 
 
 def _as_dense(P: NDArray[np.float64] | sp.spmatrix) -> NDArray[np.float64]:
-    return P.toarray() if sp.issparse(P) else np.asarray(P, dtype=np.float64)
+    if isinstance(P, np.ndarray):
+        return np.asarray(P, dtype=np.float64)
+    dense: NDArray[np.float64] = P.toarray() if sp.issparse(P) else np.asarray(P, dtype=np.float64)
+    return dense
 
 
 def _objective(P: NDArray[np.float64], q: NDArray[np.float64], x: NDArray[np.float64]) -> float:
@@ -137,7 +144,8 @@ def _objective(P: NDArray[np.float64], q: NDArray[np.float64], x: NDArray[np.flo
 
 def solve_unconstrained(P: NDArray[np.float64] | sp.spmatrix, q: NDArray[np.float64]) -> NDArray[np.float64]:
     """x = -P^-1 q (P positive definite), the unconstrained minimiser."""
-    return -scipy.linalg.solve(_as_dense(P), np.asarray(q, dtype=np.float64), assume_a="pos")
+    x: NDArray[np.float64] = -scipy.linalg.solve(_as_dense(P), np.asarray(q, dtype=np.float64), assume_a="pos")
+    return x
 
 
 class ActiveSetRefiner:

@@ -37,6 +37,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import scipy.linalg
@@ -248,7 +249,8 @@ def _simulate(params: NDArray[np.float64], u: NDArray[np.float64], u0: float, dt
     af = a ** (1.0 - f)
     w = K * ((af - a) * u_d1 + (1.0 - af) * u_d)
     x = scipy.signal.lfilter([0.0, 1.0], [1.0, -a], w)
-    return y0 + x
+    response: NDArray[np.float64] = y0 + x
+    return response
 
 
 def fit_fopdt_data(t_s: ArrayLike, u: ArrayLike, y: ArrayLike, *, max_delay_s: float | None = None) -> FopdtFit:
@@ -288,7 +290,7 @@ def fit_fopdt_data(t_s: ArrayLike, u: ArrayLike, y: ArrayLike, *, max_delay_s: f
         raise ValueError("the input never changes: nothing to identify")
     n = t.size
     d_max = int(MAX_DELAY_FRACTION * n) if max_delay_s is None else min(int(max_delay_s / dt), n - 4)
-    best: tuple[float, int, NDArray[np.float64]] | None = None
+    best: tuple[float, int, NDArray[np.floating[Any]]] | None = None
     for d in range(max(d_max, 0) + 1):
         X = np.column_stack([yy[d:-1], uu[: n - 1 - d], np.ones(n - 1 - d)])
         coef, *_ = np.linalg.lstsq(X, yy[d + 1:], rcond=None)
@@ -349,7 +351,8 @@ def common_mode_duty(duties: ArrayLike, rated_w: ArrayLike | None = None) -> NDA
     w = np.ones(u.shape[1]) if rated_w is None else np.asarray(rated_w, dtype=np.float64)
     if w.shape != (u.shape[1],) or np.any(w < 0) or not w.sum() > 0:
         raise ValueError(f"rated_w must be {u.shape[1]} non-negative powers with a positive sum")
-    return u @ (w / w.sum())
+    weighted: NDArray[np.float64] = u @ (w / w.sum())
+    return weighted
 
 
 def tune_zones_from_data(t_s: ArrayLike, duties: ArrayLike, readings_c: ArrayLike, pairing: ArrayLike, *,

@@ -42,6 +42,9 @@ def convection_h(law: ConvectionLawLike, dT_k: ArrayLike, dT_range_k: tuple[floa
     ``power``: h = a (dT - b)^c (Eq. conv_ec1); ``exponential``: h = a (b - exp(-c dT)) (Eq. conv_ec2).
     """
     dT = np.clip(np.asarray(dT_k, dtype=float), dT_range_k[0], dT_range_k[1])
+    h: NDArray[np.float64]
     if law.law == "power":
-        return law.a * np.power(np.maximum(dT - law.b, 0.0), law.c)
-    return law.a * (law.b - np.exp(-law.c * dT))
+        h = law.a * np.power(np.maximum(dT - law.b, 0.0), law.c)
+    else:
+        h = law.a * (law.b - np.exp(-law.c * dT))
+    return h

@@ -127,7 +127,8 @@ def usable_columns(times_s: ArrayLike, temps_c: ArrayLike, t_i_s: float, t_f_s: 
     y = np.asarray(temps_c, dtype=float)
     if y.ndim != 2 or y.shape[0] != t.size:
         raise ValueError(f"temps_c must have shape ({t.size}, n_sensors), got {y.shape}")
-    return np.all(np.isfinite(y[window_mask(t, t_i_s, t_f_s)]), axis=0)
+    usable: NDArray[np.bool_] = np.all(np.isfinite(y[window_mask(t, t_i_s, t_f_s)]), axis=0)
+    return usable
 
 
 def compute_indicators(times_s: ArrayLike, temps_c: ArrayLike, reference_c: ArrayLike,

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -86,7 +87,7 @@ class HealthStatus:
     window_full: bool
     mismatch: bool
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         """JSON-ready (NaN -> None)."""
         def f(v: float) -> float | None:
             return None if not np.isfinite(v) else float(v)

@@ -28,6 +28,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -115,7 +116,7 @@ class OrderResult:
     one_step_rms_k: float
     refused: str = ""
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         """JSON-serializable row."""
         return {"r": self.r, "s": self.s, "n_augmented": self.n_augmented, "sim_rms_k": self.sim_rms_k,
                 "sim_max_k": self.sim_max_k, "one_step_rms_k": self.one_step_rms_k, "refused": self.refused}
@@ -159,9 +160,10 @@ class S1Validation:
 
     def rms_error_c(self, estimate_c: NDArray[np.float64]) -> NDArray[np.float64]:
         """Per channel RMS of estimate - true over the whole run, C."""
-        return np.sqrt(np.mean((estimate_c - self.true_c) ** 2, axis=0))
+        rms: NDArray[np.float64] = np.sqrt(np.mean((estimate_c - self.true_c) ** 2, axis=0))
+        return rms
 
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, Any]:
         """Per-channel figures (JSON-serializable): relative errors of ROM, observer and prediction."""
         rom_max, rom_rms = self.relative_errors(self.rom_c)
         obs_max, obs_rms = self.relative_errors(self.observer_c)
@@ -190,9 +192,9 @@ class IdentificationReport:
     orders: list[OrderResult]
     chosen: tuple[int, int]
     perturbation_condition: float
-    static_check: dict
-    data: dict
-    timings_s: dict = field(default_factory=dict)
+    static_check: dict[str, Any]
+    data: dict[str, Any]
+    timings_s: dict[str, Any] = field(default_factory=dict)
     validation: S1Validation | None = None
 
     def order_table(self) -> str:
@@ -223,7 +225,7 @@ class IdentificationReport:
                      f"(worst channel {v['virtual_worst_rms_c']:.3f} C)")
         return "\n".join(lines)
 
-    def metrics(self) -> dict:
+    def metrics(self) -> dict[str, Any]:
         """JSON-serializable figures stored in the ROM metadata."""
         out = {"orders": [o.as_dict() for o in self.orders], "chosen": list(self.chosen),
                "perturbation_condition": self.perturbation_condition, "static_check": self.static_check,
@@ -295,7 +297,7 @@ def select_orders(train: list[IdentificationData], heldout: IdentificationData, 
 
 
 def validate_s1(rom: ReducedOrderModel, mold: Mold, *, resolution: str = "test", seed: int = 0,
-                observer_kwargs: dict | None = None, progress: ProgressFn | None = None) -> S1Validation:
+                observer_kwargs: dict[str, Any] | None = None, progress: ProgressFn | None = None) -> S1Validation:
     """Follow S1's profile on the variable-convection plant; compare ROM alone and ROM + observer.
 
     The duty is the same on every heater: a feedforward (the ROM's static gain
@@ -310,7 +312,7 @@ def validate_s1(rom: ReducedOrderModel, mold: Mold, *, resolution: str = "test",
     n = int(round(S1_END_S / Ts))
     ctrl = list(mold.control_indices)
     amb = plant.ambient_c
-    times = np.arange(n + 1) * Ts
+    times = np.arange(n + 1, dtype=np.float64) * Ts
     ref = s1_reference_c(times, amb)
     G = static_gain(ss.A, ss.B, ss.C)
     gain_uniform = float(np.mean(G[ctrl].sum(axis=1)))         # K of rise per unit duty on all heaters

@@ -75,6 +75,7 @@ the offsets b in K.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
@@ -278,7 +279,7 @@ class PerturbationObserver:
         self.estimate: ObserverEstimate | None = None
 
     # ------------------------------------------------------------ helpers
-    def construction_kwargs(self) -> dict:
+    def construction_kwargs(self) -> dict[str, Any]:
         """The keyword arguments this observer was built with (to build a twin with some changed)."""
         return {**self._kwargs, "ambient_c": self.ambient_c}
 
@@ -492,6 +493,7 @@ class PerturbationObserver:
     def predict(self, u_applied: ArrayLike) -> NDArray[np.float64]:
         """Prior X~ for the next update (Eq. Kalman1), without changing the observer (X_m part)."""
         self._require_init()
+        assert self._x is not None
         return (self._A @ self._x + self._B @ self._check_duties(u_applied, "u_applied"))[:self.n_states]
 
     def propagate(self, u_periods: ArrayLike) -> ObserverEstimate:
@@ -577,7 +579,7 @@ class PerturbationObserver:
         return self._make_estimate(innovation, ok, S_used)
 
     # -------------------------------------------------------- checkpoints
-    def get_state(self) -> dict:
+    def get_state(self) -> dict[str, Any]:
         """Plain, JSON-serializable snapshot (lists and floats) for a daemon checkpoint.
 
         ``x``, ``x_prev`` and ``P`` are the model part (X_m); the offsets, their covariance and
@@ -593,7 +595,7 @@ class PerturbationObserver:
                 "bias": self._x[n:].tolist(), "bias_P": self._P[n:, n:].tolist(),
                 "bias_cross": self._P[:n, n:].tolist()}
 
-    def set_state(self, state: dict) -> None:
+    def set_state(self, state: dict[str, Any]) -> None:
         """Restore a snapshot of :meth:`get_state`; refuses one of another model.
 
         A snapshot without offsets (an older checkpoint, or an observer without offset states)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
@@ -240,13 +241,14 @@ def arx_state_matrices(model: ArxModel) -> tuple[NDArray[np.float64], NDArray[np
 def static_gain(A: NDArray[np.float64], B: NDArray[np.float64], C: NDArray[np.float64]) -> NDArray[np.float64]:
     """Steady-state gain C (I - A)^-1 B: K of rise per unit of input."""
     n = A.shape[0]
-    return C @ sla.solve(np.eye(n) - A, B)
+    gain: NDArray[np.float64] = C @ sla.solve(np.eye(n) - A, B)
+    return gain
 
 
 def check_physical(A: NDArray[np.float64], B: NDArray[np.float64], C: NDArray[np.float64], *,
                    output_ids: Sequence[str], input_ids: Sequence[str],
                    stability_margin: float = STABILITY_MARGIN,
-                   negative_gain_tolerance: float = NEGATIVE_GAIN_TOLERANCE) -> dict:
+                   negative_gain_tolerance: float = NEGATIVE_GAIN_TOLERANCE) -> dict[str, Any]:
     """Refuse a model that is not stable or whose static gains are not physical.
 
     Checks, in order: all matrices finite; spectral radius of A below
@@ -274,7 +276,7 @@ def check_physical(A: NDArray[np.float64], B: NDArray[np.float64], C: NDArray[np
     gmax = float(G.max())
     if not gmax > MIN_STATIC_GAIN_K:
         raise ModelRefusedError(f"model refused: no positive static gain (largest {gmax:.4g} K per unit duty)")
-    i, j = np.unravel_index(int(np.argmin(G)), G.shape)
+    i, j = (int(k) for k in np.unravel_index(int(np.argmin(G)), G.shape))
     if G[i, j] < -negative_gain_tolerance * gmax:
         raise ModelRefusedError(
             f"model refused: static gain of {output_ids[i]} to heater {input_ids[j]} is {G[i, j]:.4g} K per "

@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -161,8 +162,8 @@ class IdentificationData:
     Ts_s: float
     seed: int
     plant_seed: int
-    design: dict = field(default_factory=dict)
-    plant: dict = field(default_factory=dict)
+    design: dict[str, Any] = field(default_factory=dict)
+    plant: dict[str, Any] = field(default_factory=dict)
 
     @property
     def y_rise_k(self) -> NDArray[np.float64]:
@@ -174,7 +175,7 @@ class IdentificationData:
         """Number of sample periods N."""
         return int(self.u.shape[0])
 
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, Any]:
         """JSON-serializable description (no arrays) for the ROM metadata."""
         return {
             "seed": self.seed, "plant_seed": self.plant_seed, "Ts_s": self.Ts_s,

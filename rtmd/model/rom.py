@@ -61,6 +61,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
@@ -331,10 +332,10 @@ class ReducedOrderModel:
     mold_fingerprint: str
     ambient_ref_c: float
     data_seed: int
-    metrics: dict = field(default_factory=dict)
+    metrics: dict[str, Any] = field(default_factory=dict)
     package_version: str = __version__
     created: str = ""
-    extra: dict = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
 
     @property
     def Ts_s(self) -> float:
@@ -401,7 +402,7 @@ class ReducedOrderModel:
         return {"A": ss.A, "B": ss.B, "C": ss.C, "Bp": ss.Bp, "arx_a": self.arx.a, "arx_b": self.arx.b,
                 "perturbation_pattern": self.pattern}
 
-    def metadata(self) -> dict:
+    def metadata(self) -> dict[str, Any]:
         """The JSON metadata written next to the arrays (includes their SHA-256)."""
         arrays = self._arrays()
         ss = self.statespace
@@ -430,7 +431,8 @@ class ReducedOrderModel:
         meta = self.metadata()
         # nested: the JSON replaces its file only once the arrays are written, and either error leaves both
         with atomic_open(npz_path, "wb") as npz, atomic_open(json_path, "w") as js:
-            np.savez(npz, **self._arrays())
+            arrays: dict[str, Any] = self._arrays()  # numpy's stub of savez takes **kwargs as allow_pickle
+            np.savez(npz, **arrays)
             json.dump(meta, js, indent=2, sort_keys=True)
             js.write("\n")
         return npz_path, json_path

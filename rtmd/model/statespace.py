@@ -11,6 +11,7 @@ Conventions shared by the model, the observer and the controllers:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -55,12 +56,12 @@ class StateSpace:
     @property
     def n_states(self) -> int:
         """Number of ARX states n_x."""
-        return self.A.shape[0]
+        return int(self.A.shape[0])
 
     @property
     def n_perturbations(self) -> int:
         """Number of perturbation states n_p."""
-        return self.Bp.shape[1]
+        return int(self.Bp.shape[1])
 
     def augmented(self) -> AugmentedModel:
         """The model with the perturbations as states, Eq. ROM_ss_eq_ext.
@@ -90,19 +91,19 @@ class AugmentedModel:
     Ts_s: float
     output_ids: tuple[str, ...]
     input_ids: tuple[str, ...]
-    meta: dict = field(default_factory=dict, compare=False)
+    meta: dict[str, Any] = field(default_factory=dict, compare=False)
 
     @property
     def n_states(self) -> int:
         """Number of augmented states."""
-        return self.A_m.shape[0]
+        return int(self.A_m.shape[0])
 
     @property
     def n_outputs(self) -> int:
         """Number of outputs (14 for the reference mold)."""
-        return self.C_m.shape[0]
+        return int(self.C_m.shape[0])
 
     @property
     def n_inputs(self) -> int:
         """Number of inputs (20 heaters)."""
-        return self.B_m.shape[1]
+        return int(self.B_m.shape[1])

@@ -17,6 +17,7 @@ from __future__ import annotations
 import enum
 from collections.abc import Iterable
 from dataclasses import dataclass, replace
+from typing import Any
 
 __all__ = ["Severity", "AlarmCode", "AlarmSpec", "ALARM_SPECS", "Alarm", "AlarmEvent", "AlarmBook"]
 
@@ -142,14 +143,14 @@ class Alarm:
         """Whether it stays active until an operator reset."""
         return ALARM_SPECS[self.code].latching
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         """Plain-data form (run record, logs, checkpoints)."""
         return {"code": self.code.value, "severity": self.severity.name.lower(), "source": self.source,
                 "message": self.message, "raised_at_s": self.raised_at_s,
                 "cleared_at_s": self.cleared_at_s, "cause_present": self.cause_present}
 
     @classmethod
-    def from_dict(cls, d: dict) -> Alarm:
+    def from_dict(cls, d: dict[str, Any]) -> Alarm:
         """Inverse of :meth:`to_dict`."""
         return cls(code=AlarmCode(d["code"]), severity=Severity[d["severity"].upper()], source=d["source"],
                    message=d["message"], raised_at_s=float(d["raised_at_s"]),
@@ -165,7 +166,7 @@ class AlarmEvent:
     alarm: Alarm
     t_s: float
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         """Plain-data form (run record, logs)."""
         return {"kind": self.kind, "t_s": self.t_s, **self.alarm.to_dict()}
 
@@ -248,11 +249,11 @@ class AlarmBook:
         return events
 
     # ------------------------------------------------------------------ state
-    def get_state(self) -> list[dict]:
+    def get_state(self) -> list[dict[str, Any]]:
         """Active alarms as plain data (checkpoints)."""
         return [a.to_dict() for a in self.active]
 
-    def set_state(self, state: list[dict]) -> None:
+    def set_state(self, state: list[dict[str, Any]]) -> None:
         """Restore from :meth:`get_state`."""
         alarms = [Alarm.from_dict(d) for d in state]
         self._active = {a.key: a for a in alarms}

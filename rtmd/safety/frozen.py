@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import NDArray
 
 __all__ = ["chance_repeat_probability", "expected_false_frozen_alarms"]
 
@@ -26,8 +27,9 @@ STEPS_EACH_SIDE = 40
 OFFSET_POINTS = 101
 
 
-def _normal_cdf(x: np.ndarray) -> np.ndarray:
-    return 0.5 * (1.0 + np.vectorize(math.erf)(x / math.sqrt(2.0)))
+def _normal_cdf(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    cdf: NDArray[np.float64] = 0.5 * (1.0 + np.vectorize(math.erf)(x / math.sqrt(2.0)))
+    return cdf
 
 
 def chance_repeat_probability(n_readings: int, *, noise_sigma_c: float, resolution_c: float) -> float:

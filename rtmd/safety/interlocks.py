@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -219,11 +220,11 @@ class _Ring:
         self.head = (i + 1) % self.capacity
         self.n = min(self.n + 1, self.capacity)
 
-    def get_state(self) -> dict:
+    def get_state(self) -> dict[str, Any]:
         return {"t": self.t.copy(), "cols": {k: v.copy() for k, v in self.cols.items()},
                 "n": self.n, "head": self.head}
 
-    def set_state(self, s: dict) -> None:
+    def set_state(self, s: dict[str, Any]) -> None:
         if s["t"].shape != self.t.shape or set(s["cols"]) != set(self.cols):
             raise ValueError("supervisor history in the checkpoint has another size or layout")
         self.t = np.asarray(s["t"], dtype=float).copy()
@@ -379,7 +380,7 @@ class Supervisor:
             present[(AlarmCode.WATCHDOG_NOT_ARMED, None)] = (
                 f"{msg} (limit {s.watchdog_rearm_max_failures}): the station's watchdog cannot be relied on")
 
-    def _sensor_name(self, i: int) -> str:
+    def _sensor_name(self, i: int | np.integer[Any]) -> str:
         role = "control" if self.control[i] else "auxiliary"
         return f"{self.sensor_ids[i]} ({role})"
 
@@ -522,9 +523,9 @@ class Supervisor:
             if ALARM_SPECS[code].latching:
                 for src in book.sources(code):
                     failed[self.sensor_ids.index(src)] = True
-        for code, src in present:
-            if code in SENSOR_FAULT_CODES and src is not None:
-                failed[self.sensor_ids.index(src)] = True
+        for code, where in present:
+            if code in SENSOR_FAULT_CODES and where is not None:
+                failed[self.sensor_ids.index(where)] = True
         healthy = self.control & self.fitted & ~failed & valid
         tmean = float(np.median(rec_temp[healthy])) if healthy.any() else np.nan
         self._hist.push(t, temp=rec_temp, duty=u, power=[power], tmean=[tmean], on=[on])
@@ -532,9 +533,9 @@ class Supervisor:
         # ---- frozen and stuck sensors; loop break and runaway -----------------
         if not stale:
             self._dynamic_checks(t, self._hist.ordered(), present, healthy)
-        for code, src in present:
-            if code in SENSOR_FAULT_CODES and src is not None:
-                failed[self.sensor_ids.index(src)] = True
+        for code, where in present:
+            if code in SENSOR_FAULT_CODES and where is not None:
+                failed[self.sensor_ids.index(where)] = True
         healthy = self.control & self.fitted & ~failed & valid
         n_healthy = int(healthy.sum())
         if n_healthy < s.min_healthy_control:
@@ -692,7 +693,7 @@ class Supervisor:
         return ResetResult(True, (), tuple(events))
 
     # ------------------------------------------------------------------ checkpoint
-    def get_state(self) -> dict:
+    def get_state(self) -> dict[str, Any]:
         """Everything :meth:`set_state` needs to resume (alarms, timers, history), as plain data and arrays."""
         tm = self._tm
         return {
@@ -707,7 +708,7 @@ class Supervisor:
             "window_s": self.window_s,
         }
 
-    def set_state(self, state: dict) -> None:
+    def set_state(self, state: dict[str, Any]) -> None:
         """Restore from :meth:`get_state` (same settings and mold).
 
         Raises

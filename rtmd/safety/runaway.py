@@ -82,7 +82,7 @@ class ThermalDynamics:
 
     def loss_w(self, temperature_c: float | NDArray[np.float64]) -> NDArray[np.float64]:
         """Loss to ambient at mean temperature ``temperature_c`` (C), W (0 at or below ambient)."""
-        return np.interp(temperature_c, self.loss_table_c, self.loss_table_w, left=0.0)
+        return np.asarray(np.interp(temperature_c, self.loss_table_c, self.loss_table_w, left=0.0), dtype=np.float64)
 
     def full_power_rate_c_per_s(self, temperature_c: float) -> float:
         """Heating rate of the mold at full power and the given mean temperature, C/s."""
@@ -132,7 +132,9 @@ class RunawayWindow:
 
 def _steel_volume_m3(mold: Mold) -> float:
     st, cav = mold.steel, mold.cavity
-    span = lambda v: (v[1] - v[0]) * MM  # noqa: E731
+    def span(v: tuple[float, float]) -> float:
+        return (v[1] - v[0]) * MM
+
     return span(st.x_mm) * span(st.y_mm) * span(st.z_mm) - span(cav.x_mm) * span(cav.y_mm) * span(cav.z_mm)
 
 
@@ -230,7 +232,7 @@ def step_response_lumped(dyn: ThermalDynamics, *, power_fraction: float = 1.0,
         tc = a_c * tc + (1 - a_c) * mean[k]
         ts = a_s * ts + (1 - a_s) * tc
         rise[k] = ts
-    return StepResponse(np.arange(1, n + 1) * dt_s, rise, float(power_fraction), "lumped mold model")
+    return StepResponse(np.arange(1, n + 1, dtype=np.float64) * dt_s, rise, float(power_fraction), "lumped mold model")
 
 
 def step_response_from_model(model: AugmentedModel, output_indices: list[int], *, power_fraction: float = 1.0,
@@ -249,7 +251,7 @@ def step_response_from_model(model: AugmentedModel, output_indices: list[int], *
     for k in range(n_steps):
         x = model.A_m @ x + bu
         rise[k] = float(np.mean(model.C_m[output_indices] @ x))
-    return StepResponse(np.arange(1, n_steps + 1) * model.Ts_s, rise, float(power_fraction),
+    return StepResponse(np.arange(1, n_steps + 1, dtype=np.float64) * model.Ts_s, rise, float(power_fraction),
                         f"state-space model (Ts {model.Ts_s:g} s)")
 
 

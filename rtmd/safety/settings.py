@@ -15,7 +15,7 @@ currents lag the commanded duties by a wall-time delay as well as by PWM cycles.
 """
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -176,7 +176,7 @@ class SafetySettings(BaseModel):
         return self.current_lag_pwm_cycles * self.pwm_cycle_s + self.current_lag_wall_s * self.time_scale
 
 
-def load_safety_settings(data: dict | None = None) -> SafetySettings:
+def load_safety_settings(data: dict[str, Any] | None = None) -> SafetySettings:
     """Validate a mapping (e.g. the ``[safety]`` table of a config file) into settings.
 
     Raises
