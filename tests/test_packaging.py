@@ -160,3 +160,18 @@ def test_the_constraints_file_is_the_closure_of_this_environment() -> None:
     r = subprocess.run([sys.executable, str(ROOT / "deploy" / "freeze_constraints.py"), "--check"],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and "up to date" in r.stdout, r.stdout + r.stderr
+
+
+def test_the_readme_layout_table_names_every_package_and_the_layers_doc_is_the_contract() -> None:
+    """README's "What is where" names every installed package and top-level module; docs/architecture.md
+    draws the layers of the import-linter contract, each in its order."""
+    readme = (ROOT / "README.md").read_text()
+    table = readme[readme.index("## What is where"):readme.index("## Commands")]
+    packages = [p for p in PYPROJECT["tool"]["setuptools"]["packages"] if p not in ("rtmd", "rtmd.data")]
+    modules = [f"rtmd.{p.stem}" for p in (ROOT / "rtmd").glob("*.py") if p.stem not in ("__init__",)]
+    missing = [name for name in [*packages, *modules] if f"`{name}`" not in table]
+    assert missing == []
+    contract = next(c for c in PYPROJECT["tool"]["importlinter"]["contracts"] if c["type"] == "layers")
+    diagram = (ROOT / "docs" / "architecture.md").read_text().split("```")[1]
+    drawn = [re.split(r"\s{2,}", line.strip())[0] for line in diagram.strip().splitlines()]
+    assert [d.strip() for d in drawn] == [layer.strip() for layer in contract["layers"]]
