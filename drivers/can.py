@@ -40,7 +40,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
 import can
 import can.interfaces
@@ -80,7 +80,10 @@ DBC_PATH = Path(__file__).with_name("rtmd_station.dbc")
 @lru_cache(maxsize=1)
 def load_dbc() -> cantools.database.can.Database:
     """The shipped DBC (loaded once)."""
-    return cantools.database.load_file(str(DBC_PATH))
+    db = cantools.database.load_file(str(DBC_PATH))
+    if not isinstance(db, cantools.database.can.Database):
+        raise TypeError(f"{DBC_PATH}: not a CAN database")
+    return db
 
 
 def frame_id(name: str) -> int:
@@ -189,7 +192,8 @@ class FrameStore(can.Listener):
             if len(msg.data) != message.length:
                 self.wrong_length += 1
                 return
-            signals = message.decode(bytes(msg.data), decode_choices=False, scaling=False)
+            # a plain (not container) message decodes to {signal: raw value}
+            signals = cast("dict[str, int]", message.decode(bytes(msg.data), decode_choices=False, scaling=False))
             self.latest[fid] = Received({k: int(v) for k, v in signals.items()}, self.clock())
             self.received += 1
             for cb in self.callbacks:

@@ -39,7 +39,7 @@ import asyncio
 import contextlib
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Final, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -88,7 +88,10 @@ DEFAULT_UNIT_ID = 1
 MAX_UNIT_ID = 247
 DEFAULT_TCP_PORT = 502
 #: RTU line settings of the datasheet: 19200 baud, 8 data bits, even parity, 1 stop bit.
-RTU_BAUDRATE, RTU_BYTESIZE, RTU_PARITY, RTU_STOPBITS = 19200, 8, "E", 1
+RTU_BAUDRATE: Final = 19200
+RTU_BYTESIZE: Final = 8
+RTU_PARITY: Final = "E"
+RTU_STOPBITS: Final = 1
 
 # input registers (FC4)
 IR_TEMPERATURES = 0          # 0..13: T1..T14, int16, 0.1 C
@@ -199,7 +202,7 @@ class ModbusStation:
             raise ValueError("need timeout_s > 0, retries >= 0, connect_attempts >= 1, "
                              "0 < backoff_initial_s <= backoff_max_s")
         self.host, self.port, self.serial_port = host, int(port), serial_port
-        self.line = dict(baudrate=baudrate, bytesize=bytesize, parity=parity, stopbits=stopbits)
+        self.line: dict[str, Any] = dict(baudrate=baudrate, bytesize=bytesize, parity=parity, stopbits=stopbits)
         self.device_id = int(device_id)
         self.timeout_s, self.retries = float(timeout_s), int(retries)
         self.connect_attempts = int(connect_attempts)
@@ -259,6 +262,7 @@ class ModbusStation:
                                       trace_packet=self._trace_packet, trace_pdu=self._trace_pdu)
         if self.host is not None:
             return AsyncModbusTcpClient(self.host, port=self.port, **common)
+        assert self.serial_port is not None  # __init__ requires host or serial_port
         return AsyncModbusSerialClient(self.serial_port, framer=FramerType.RTU, **self.line, **common)
 
     @property

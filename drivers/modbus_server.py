@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import asyncio
 from collections.abc import Sequence
+from typing import Any
 
 from pymodbus import FramerType
 from pymodbus.constants import ExcCodes
@@ -208,7 +209,8 @@ class StationModbusServer:
         self.model = model
         self.host, self.port = host, int(port)
         self.serial_port = serial_port
-        self.line = dict(baudrate=int(baudrate), bytesize=int(bytesize), parity=parity, stopbits=int(stopbits))
+        self.line: dict[str, Any] = dict(baudrate=int(baudrate), bytesize=int(bytesize), parity=parity,
+                                         stopbits=int(stopbits))
         self.datastore = StationDatastore(model, unit_id=unit_id)
         self._server: ModbusTcpServer | ModbusSerialServer | None = None
 

@@ -26,6 +26,7 @@ import asyncio
 import contextlib
 import signal
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -48,7 +49,7 @@ def parse_host_port(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
-def parse_rtu_line(text: str | None) -> dict[str, object]:
+def parse_rtu_line(text: str | None) -> dict[str, Any]:
     """``BAUD:8E1`` (data bits, parity N/E/O, stop bits) -> the server's line keywords; None: io-map.md's 19200 8E1."""
     from rtmd.drivers.modbus import RTU_BAUDRATE, RTU_BYTESIZE, RTU_PARITY, RTU_STOPBITS
 
@@ -146,15 +147,15 @@ async def _serve(args: argparse.Namespace) -> int:
             import can
 
             from rtmd.drivers.can_node import StationCanNode
-            interface, channel = parse_can(args.can)
+            interface, can_channel = parse_can(args.can)
             try:
-                bus = can.Bus(interface=interface, channel=channel, ignore_config=True)
+                bus = can.Bus(interface=interface, channel=can_channel, ignore_config=True)
             except (can.CanError, OSError, ValueError, ImportError) as exc:
-                raise OSError(f"cannot open CAN bus {interface}:{channel}: {exc}") from exc
+                raise OSError(f"cannot open CAN bus {interface}:{can_channel}: {exc}") from exc
             node = StationCanNode(model, bus)
             node.start(loop)
             clock.on_advance.append(node.pump)
-            where = f"can {interface}:{channel}"
+            where = f"can {interface}:{can_channel}"
         if channel is not None:
             await channel.start()
         clock.start()

@@ -167,7 +167,7 @@ def _f(v: float, digits: int) -> str:
     return "-" if v is None or not math.isfinite(v) else f"{v:.{digits}f}"
 
 
-def check_heater_currents(heater_ids: Sequence[str], rated_w: Sequence[float], duty: float,
+def check_heater_currents(heater_ids: Sequence[str], rated_w: Sequence[float] | NDArray[np.float64], duty: float,
                           currents_a: NDArray[np.float64], *, supply_v: float) -> list[HeaterCheck]:
     """Judge each heater's mean current during its check at ``duty`` (one entry per heater).
 
@@ -277,8 +277,8 @@ def check_sensors(model: ArxModel, *, channel_ids: Sequence[str], heater_ids: Se
     idx = np.flatnonzero(answering)
     gain = np.full((ny, ny), np.nan)
     resid = np.full((ny, ny), np.inf)
-    for i in idx:
-        for j in idx:
+    for i in map(int, idx):
+        for j in map(int, idx):
             p = total[:, j]
             pp = float(p @ p)
             if pp <= 0:

@@ -17,6 +17,7 @@ import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -99,7 +100,7 @@ def split_holdout(segments: Sequence[Segment], fraction: float, *, min_samples: 
 def save_segments(path: str | Path, segments: Sequence[Segment]) -> Path:
     """Write the segments to ``path`` (.npz) atomically."""
     p = Path(path)
-    arrays: dict[str, NDArray] = {"n_segments": np.array(len(segments))}
+    arrays: dict[str, Any] = {"n_segments": np.array(len(segments))}
     for k, s in enumerate(segments):
         arrays[f"t_s_{k}"] = s.t_s
         arrays[f"readings_c_{k}"] = s.readings_c

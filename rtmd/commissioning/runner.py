@@ -493,6 +493,7 @@ class CommissioningRunner:
                 if phase == "excitation" and controller is None:
                     if checks is None:
                         raise _Stop("stopped", "the check did not complete")
+                    assert levels is not None  # measured at rest by the check, before the excitation
                     ambient = self.s.ambient_c if self.s.ambient_c is not None else float(np.nanmedian(levels))
                     design = plan_excitation(budget_s=self.s.budget_s - self.n_check_periods * self.s.Ts_s,
                                              ambient_c=ambient, max_c=self.s.max_c, Ts_s=self.s.Ts_s)
@@ -733,9 +734,11 @@ def _checks_from(d: dict | None) -> CheckReport | None:
         return None
     from rtmd.commissioning.checks import SensorCheck
 
-    return CheckReport(tuple(_heater_checks_from(d["heaters"])),
-                       tuple(SensorCheck(**{k: (math.nan if v is None else v) for k, v in r.items()})
-                             for r in d["sensors"]))
+    def sensor(r: dict[str, Any]) -> SensorCheck:
+        fields: dict[str, Any] = {k: (math.nan if v is None else v) for k, v in r.items()}
+        return SensorCheck(**fields)
+
+    return CheckReport(tuple(_heater_checks_from(d["heaters"])), tuple(sensor(r) for r in d["sensors"]))
 
 
 def _design_dict(d: ExcitationDesign) -> dict:
@@ -743,7 +746,8 @@ def _design_dict(d: ExcitationDesign) -> dict:
 
 
 def _design_from(d: dict) -> ExcitationDesign:
-    return ExcitationDesign(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
+    fields: dict[str, Any] = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()}
+    return ExcitationDesign(**fields)
 
 
 async def commission(*, station: Station, mold: Mold, prior: ReducedOrderModel, safety: SafetySettings,

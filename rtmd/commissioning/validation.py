@@ -109,6 +109,6 @@ def validate_models(models: Sequence[ModelUnderTest], held: Sequence[Segment], *
         fr_all[mi] = float(np.sqrt(np.nanmean(ef ** 2)))
         os_all[mi] = float(np.sqrt(np.nanmean(eo ** 2)))
         n = ef.shape[0]
-    return ValidationTable(channels=tuple(channel_ids[i] for i in fit_idx), models=tuple(m.name for m in models),
+    return ValidationTable(channels=tuple(channel_ids[int(i)] for i in fit_idx), models=tuple(m.name for m in models),
                            free_run_rms_k=fr[:, fit_idx], one_step_rms_k=os_[:, fit_idx],
                            free_run_overall_k=fr_all, one_step_overall_k=os_all, n_samples=int(n))

@@ -856,5 +856,5 @@ def _columns(db: sqlite3.Connection, table: str) -> set[str]:
     return {r[1] for r in db.execute(f"PRAGMA table_info({table})")}
 
 
-def _fmt(v: float, digits: int = 2) -> str:
+def _fmt(v: float | None, digits: int = 2) -> str:
     return "" if v is None or not math.isfinite(v) else f"{v:.{digits}f}"

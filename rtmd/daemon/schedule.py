@@ -177,7 +177,11 @@ class PeriodicJob:
 
     async def _sleep_until(self, aio: asyncio.AbstractEventLoop, deadline: float) -> None:
         fut: asyncio.Future[None] = aio.create_future()
-        handle = aio.call_at(deadline, lambda: fut.done() or fut.set_result(None))
+        def wake() -> None:
+            if not fut.done():
+                fut.set_result(None)
+
+        handle = aio.call_at(deadline, wake)
         try:
             await fut
         finally:

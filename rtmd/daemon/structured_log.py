@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 import os
 import sys
-from collections.abc import Mapping
+from collections.abc import Mapping, MutableMapping
 from typing import Any, TextIO
 
 import structlog
@@ -77,13 +77,14 @@ class JournaldRenderer:
         self.journald = bool(journald)
         self._json = structlog.processors.JSONRenderer(default=str)
 
-    def __call__(self, logger: Any, method_name: str, event_dict: dict[str, Any]) -> str:
+    def __call__(self, logger: Any, method_name: str, event_dict: MutableMapping[str, Any]) -> str:
         """The line for ``event_dict`` (structlog's renderer signature)."""
         if not self.journald:
             return str(self._json(logger, method_name, event_dict))
         priority = syslog_priority(event_dict.get("level", method_name))
         event_dict["PRIORITY"] = priority
-        return f"<{priority}>{self._json(logger, method_name, event_dict)}"
+        line = str(self._json(logger, method_name, event_dict))
+        return f"<{priority}>{line}"
 
 
 def configure_logging(level: str = "info", *, stream: TextIO | None = None, journald: bool | None = None) -> None:
@@ -100,7 +101,7 @@ def configure_logging(level: str = "info", *, stream: TextIO | None = None, jour
     out = stream if stream is not None else sys.stdout
     if journald is None:
         journald = journal_stream(out)
-    shared = [
+    shared: list[structlog.typing.Processor] = [
         structlog.contextvars.merge_contextvars,
         structlog.stdlib.add_log_level,
         structlog.stdlib.add_logger_name,

@@ -347,11 +347,12 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
                 seen_result[0] = res
                 solve_times.append(float(res.solve_time_s))
                 n_fallbacks += int(bool(res.fallback))
-            if not released and t + 1e-9 >= sc.release_s:  # type: ignore[operator]
+            if not released and sc.release_s is not None and t + 1e-9 >= sc.release_s:
                 await loop.command("release", {}, t)
                 released = True
             if t + 1e-9 >= next_sample:
                 snap = loop.last_snapshot
+                assert snap is not None  # a cycle has run: the loop keeps its snapshot
                 rows["t"].append(t)
                 rows["y"].append(np.where(snap.valid_mask(), snap.temperatures_c, np.nan))
                 rows["true"].append(model.true_temperatures())

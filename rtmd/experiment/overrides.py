@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 from rtmd.mold import Mold
 from rtmd.plant.thermal import PlantSettings
@@ -107,7 +108,7 @@ class PlantOverrides:
         unknown = [h for h, _ in self.heater_power_factors if h not in mold.heater_ids]
         if unknown:
             raise ValueError(f"--plant power: unknown heater(s) {unknown}; the mold has {list(mold.heater_ids)}")
-        changes: dict[str, object] = {}
+        changes: dict[str, Any] = {}
         if self.steel_conductivity_w_mk is not None:
             changes["steel_conductivity_w_mk"] = self.steel_conductivity_w_mk
         if self.ambient_c is not None:

@@ -38,7 +38,7 @@ from rtmd.experiment.overrides import PlantOverrides, parse_plant_overrides
 from rtmd.experiment.scenarios import RTM_BAND_C, final_hold_index, get_scenario
 from rtmd.mold import Mold, reference_mold
 from rtmd.plant.budget import RampPowerBudget, ramp_power_budget_of
-from rtmd.plant.thermal import PlantSettings, ThermalPlant
+from rtmd.plant.thermal import CavityState, PlantSettings, ThermalPlant
 from rtmd.recipe import RampSegment
 
 __all__ = [
@@ -126,7 +126,7 @@ def ramp_power_budget(scenario: str, overrides: PlantOverrides, *, mold: Mold | 
     if not isinstance(ramp, RampSegment) or ramp.rate_c_per_min is None:
         raise ValueError(f"scenario {scenario}: the final hold is not entered by a ramp at a given rate")
     mold = mold or reference_mold()
-    cavity = "empty" if sc.cavity == "empty" else "panel"  # the preform is impregnated by the last ramp
+    cavity: CavityState = "empty" if sc.cavity == "empty" else "panel"  # the preform is impregnated by the last ramp
     plant = ThermalPlant(mold, overrides.apply(PlantSettings(resolution=resolution, cavity=cavity), mold))
     return ramp_power_budget_of(plant, ramp.rate_c_per_min, ramp.target_c)
 

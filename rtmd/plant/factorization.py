@@ -271,6 +271,6 @@ def factorize_spd(M: sp.spmatrix, solver: LinearSolver = "cholmod", *,
         raise ValueError("step matrix has non-finite entries")
     backend = _BACKENDS[solver]
     axes = mirror_axes_of(M, mirror) if mirror is not None else ()
-    if not axes:
+    if mirror is None or not axes:
         return backend(M)
     return _mirrored(M, tuple(mirror.shape), axes, backend)

@@ -131,7 +131,7 @@ def build_grid(mold: Mold, res: Resolution) -> Grid:
     # a cell layer centred on each cartridge plane, one bore wide, so every resolution
     # places the cartridge heat at the same depth
     for h in mold.heaters:
-        if h.kind == "cartridge" and h.z_mm is not None:
+        if h.kind == "cartridge" and h.z_mm is not None and h.x_mm is not None:
             zb += [h.z_mm - CARTRIDGE_BORE_MM / 2, h.z_mm + CARTRIDGE_BORE_MM / 2]
             xb += [h.x_mm - CARTRIDGE_BORE_MM / 2, h.x_mm + CARTRIDGE_BORE_MM / 2]
     xe = axis_edges(xb, res.dx_mm)

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import scipy.sparse as sp
@@ -266,8 +266,12 @@ class ThermalPlant:
         g = self.grid
         nx, ny, nz = g.shape
         rows, cols, vals = [], [], []
+        I: NDArray[Any]
+        J: NDArray[Any]
+        K: NDArray[Any]
         for h_idx, h in enumerate(self.mold.heaters):
             if h.kind == "cartridge":
+                assert h.x_mm is not None and h.y_mm is not None and h.z_mm is not None  # the mold requires them
                 ix, wx = hat_weights(g.xc, h.x_mm * MM)
                 iz, wz = hat_weights(g.zc, h.z_mm * MM)
                 ly = overlap_lengths(g.ye, h.y_mm[0] * MM, h.y_mm[1] * MM)
@@ -548,7 +552,8 @@ class ThermalPlant:
         if self.settings.convection == "variable":
             u_now = b.area / (b.r_fixed + 1.0 / self.boundary_h(Tn))
             corr_faces = (u_now - self._u0) * (Tn[b.cells] - self.ambient_c)
-            corr = np.bincount(b.cells, weights=corr_faces, minlength=Tn.size)
+            corr: NDArray[np.float64] | float = np.bincount(b.cells, weights=corr_faces,
+                                                            minlength=Tn.size).astype(np.float64, copy=False)
         else:
             corr_faces = np.zeros(b.cells.size)
             corr = 0.0

@@ -35,7 +35,7 @@ from typing import Any
 
 import structlog
 
-from rtmd.drivers.can import CAN_WATCHDOG_S
+from rtmd.drivers.can import CAN_WATCHDOG_S, CanStation
 from rtmd.reliability.cases import Expectation, FaultCase, Step
 from rtmd.reliability.fault_channel import HeaterOutputTracker, handle_request
 from rtmd.reliability.measure import CaseResult, heaters_off_delay, judge
@@ -282,7 +282,9 @@ async def _run_case(case: CanFaultCase, state: Path) -> CaseResult:
                 if not res["ok"]:
                     raise RuntimeError(f"station refused the fault: {res['error']}")
             elif step.kind == "bus_down":
-                daemon.loop.station.bus.shutdown()  # type: ignore[attr-defined]
+                station = daemon.loop.station
+                assert isinstance(station, CanStation) and station.bus is not None  # CAN backend, connected
+                station.bus.shutdown()
             elif step.kind == "hang_cycle":
                 ctl = daemon.loop.controller
                 real_step = ctl.step
@@ -291,7 +293,7 @@ async def _run_case(case: CanFaultCase, state: Path) -> CaseResult:
                     hang.wait()
                     return _real(inputs)
 
-                ctl.step = hung_step  # the next cycle's solve blocks in its worker thread
+                ctl.step = hung_step  # type: ignore[method-assign]  # the fault: the next solve blocks in its thread
             else:
                 raise ValueError(f"step kind {step.kind!r} is not available on the CAN path")
             t_actual = model.time_s if t_actual is None else t_actual
@@ -308,6 +310,7 @@ async def _run_case(case: CanFaultCase, state: Path) -> CaseResult:
         mode = daemon.loop.mode
         r.degraded = mode == "auto" and tracker.energised and r.heaters_off_s is None
         st = daemon.loop.station
+        assert isinstance(st, CanStation)  # the CAN matrix runs the daemon on its CAN backend
         r.note = f"daemon mode at end: {mode}; watchdog tripped: {model.watchdog_tripped}"
         r.detail = (f"frames received by the daemon {st.store.received}, wrong length {st.store.wrong_length}; "
                     f"heartbeats sent {st.heartbeats_sent}")

@@ -68,7 +68,8 @@ WEAK_MIN_SATURATION = 0.8
 #: The checks a healthy but weak mold must never trip (heat arrives, the currents are not near 0).
 _WEAK_FALSE_TRIPS = ("loop_break", "runaway", "heater_open", "heater_stuck_on", "overtemp")
 
-StepKind = Literal["station", "signal", "restart", "clock_jump", "disk_full"]
+StepKind = Literal["station", "signal", "restart", "clock_jump", "disk_full",
+                   "bus_down", "hang_cycle"]  # the last two: the CAN matrix (rtmd.reliability.can_matrix)
 StartKind = Literal["normal", "corrupt_rom", "config_error", "records_unwritable", "station_late"]
 
 

@@ -461,9 +461,9 @@ def run_case(case: FaultCase, settings: MatrixSettings | None = None) -> CaseRes
                 r.daemon_rc = bench.daemons[0].p.wait(timeout=STOP_TIMEOUT_WALL_S)
                 r.note += f"; exit status {r.daemon_rc}"
             if case.stop_at_end:
-                last = bench.daemons[-1]
-                r.daemon_rc = last.stop()
-                reason, tail = first_fault_reason(logs), last_error_line(last.text())
+                last_daemon = bench.daemons[-1]
+                r.daemon_rc = last_daemon.stop()
+                reason, tail = first_fault_reason(logs), last_error_line(last_daemon.text())
                 r.detail = "; ".join(filter(None, [reason and f"alarm message: {reason}",
                                                    tail and f"the SIGTERM stop ended in a traceback: {tail}"]))
     except (TimeoutError, RuntimeError, FaultChannelError, OSError, subprocess.SubprocessError) as err:
