@@ -31,13 +31,13 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from rtmd.commissioning.runner import CommissionSettings, ExplicitClock, commission  # noqa: E402
-from rtmd.daemon.config import safety_settings_for  # noqa: E402
-from rtmd.drivers.sim import SimStation, StationModel, StationTiming  # noqa: E402
-from rtmd.model.rom import reference_rom  # noqa: E402
-from rtmd.mold import reference_mold  # noqa: E402
-from rtmd.plant.thermal import PlantSettings, ThermalPlant  # noqa: E402
-from rtmd.safety.settings import SafetySettings  # noqa: E402
+from rtmd.commissioning.runner import CommissionSettings, ExplicitClock, commission
+from rtmd.daemon.config import safety_settings_for
+from rtmd.drivers.sim import SimStation, StationModel, StationTiming
+from rtmd.model.rom import reference_rom
+from rtmd.mold import reference_mold
+from rtmd.plant.thermal import PlantSettings, ThermalPlant
+from rtmd.safety.settings import SafetySettings
 
 #: Bench timing (tests/commissioning/conftest.py).
 REFRESH_S = 1.0

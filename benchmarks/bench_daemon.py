@@ -33,12 +33,12 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from rtmd.daemon.config import DaemonConfig, parse_config  # noqa: E402
-from rtmd.daemon.service import ControlLoop, ExplicitClockDriver, build_components  # noqa: E402
-from rtmd.drivers.modbus import ModbusStation  # noqa: E402
-from rtmd.drivers.modbus_server import StationModbusServer  # noqa: E402
-from rtmd.drivers.sim import ModelClock, StationModel, build_station_model  # noqa: E402
-from rtmd.recipe import Recipe  # noqa: E402
+from rtmd.daemon.config import DaemonConfig, parse_config
+from rtmd.daemon.service import ControlLoop, ExplicitClockDriver, build_components
+from rtmd.drivers.modbus import ModbusStation
+from rtmd.drivers.modbus_server import StationModbusServer
+from rtmd.drivers.sim import ModelClock, StationModel, build_station_model
+from rtmd.recipe import Recipe
 
 __all__ = ["main"]
 

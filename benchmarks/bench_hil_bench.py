@@ -19,8 +19,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from rtmd.drivers.sim import build_station_model  # noqa: E402
-from tests.deploy.conftest import BENCH_TIME_SCALE, start_daemon  # noqa: E402
+from rtmd.drivers.sim import build_station_model
+from tests.deploy.conftest import BENCH_TIME_SCALE, start_daemon
 
 #: Plant seconds simulated per measurement.
 PLANT_SPAN_S = 400.0

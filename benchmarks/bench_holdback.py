@@ -20,9 +20,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from rtmd.experiment.harness import BenchSettings, run_closed_loop  # noqa: E402
-from rtmd.experiment.overrides import parse_plant_overrides  # noqa: E402
-from rtmd.experiment.scenarios import get_scenario  # noqa: E402
+from rtmd.experiment.harness import BenchSettings, run_closed_loop
+from rtmd.experiment.overrides import parse_plant_overrides
+from rtmd.experiment.scenarios import get_scenario
 
 #: The robustness cases the plain ramps end outside the 3 C band on (docs/results.md).
 CASES = (("heater power -10 %", "power=-10%"), ("cartridge U3 failed open", "failed=U3"))

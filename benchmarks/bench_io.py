@@ -29,13 +29,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import can  # noqa: E402
+import can
 
-from rtmd.drivers.can import ID_TEMPERATURES, CanStation  # noqa: E402
-from rtmd.drivers.can_node import StationCanNode  # noqa: E402
-from rtmd.drivers.modbus import ModbusStation  # noqa: E402
-from rtmd.drivers.modbus_server import StationModbusServer  # noqa: E402
-from rtmd.drivers.sim import build_station_model  # noqa: E402
+from rtmd.drivers.can import ID_TEMPERATURES, CanStation
+from rtmd.drivers.can_node import StationCanNode
+from rtmd.drivers.modbus import ModbusStation
+from rtmd.drivers.modbus_server import StationModbusServer
+from rtmd.drivers.sim import build_station_model
 
 logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
 #: Untimed cycles before measuring (connections, caches).

@@ -27,14 +27,14 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from asyncua import Client, ua  # noqa: E402
-from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256  # noqa: E402
+from asyncua import Client, ua
+from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256
 
-from rtmd.daemon.config import parse_config  # noqa: E402
-from rtmd.daemon.opcua import NAMESPACE_URI, ROOT, OpcuaServer  # noqa: E402
-from rtmd.daemon.opcua_auth import add_user, make_certificate  # noqa: E402
-from rtmd.daemon.service import ControlLoop, build_components  # noqa: E402
-from rtmd.drivers.sim import SimStation, build_station_model  # noqa: E402
+from rtmd.daemon.config import parse_config
+from rtmd.daemon.opcua import NAMESPACE_URI, ROOT, OpcuaServer
+from rtmd.daemon.opcua_auth import add_user, make_certificate
+from rtmd.daemon.service import ControlLoop, build_components
+from rtmd.drivers.sim import SimStation, build_station_model
 
 #: Client connections timed (each an RSA handshake and a scrypt password check).
 CONNECTS = 10

@@ -23,10 +23,10 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from rtmd.reliability.fault_channel import send_request  # noqa: E402
-from rtmd.reliability.measure import alarms_from_log  # noqa: E402
-from rtmd.reliability.report import write_section  # noqa: E402
-from rtmd.reliability.runner import (  # noqa: E402
+from rtmd.reliability.fault_channel import send_request
+from rtmd.reliability.measure import alarms_from_log
+from rtmd.reliability.report import write_section
+from rtmd.reliability.runner import (
     START_TIMEOUT_WALL_S,
     ChildProcess,
     child_env,

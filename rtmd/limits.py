@@ -89,8 +89,8 @@ def recipe_limit_errors(recipe: Recipe, limits: RecipeLimits, *, start_temp_c: f
         rate = abs(plan.rate_c_per_min or 0.0)
         if rate > limits.max_ramp_rate_c_per_min + LIMIT_TOLERANCE:
             field = "rate_c_per_min" if getattr(seg, "rate_c_per_min", None) is not None else "duration_s"
-            how = "" if field == "rate_c_per_min" else (
-                f" ({plan.from_c:g} -> {plan.to_c:g} C over {plan.end_s - plan.start_s:g} s)"  # type: ignore[operator]
+            how = "" if field == "rate_c_per_min" or plan.end_s is None else (
+                f" ({plan.from_c:g} -> {plan.to_c:g} C over {plan.end_s - plan.start_s:g} s)"
             )
             errors.append(f"{where}.{field}: ramps at {rate:.3g} C/min{how}, faster than mold {limits.mold_name}'s "
                           f"limits.max_ramp_rate_c_per_min {limits.max_ramp_rate_c_per_min:g} C/min")

@@ -365,8 +365,8 @@ class Mold(_Frozen):
     def mirror_pairs(self) -> list[tuple[int, int]]:
         """Mirror pairs as (i, j) actuator indices with i < j (paper Eq. Sym_numeration)."""
         idx = {h.id: i for i, h in enumerate(self.heaters)}
-        pairs = {tuple(sorted((idx[h.id], idx[h.mirror]))) for h in self.heaters}
-        return sorted(pairs)  # type: ignore[arg-type]
+        pairs = {(min(idx[h.id], idx[h.mirror]), max(idx[h.id], idx[h.mirror])) for h in self.heaters}
+        return sorted(pairs)
 
     def fingerprint(self) -> str:
         """SHA-256 of the canonical JSON of the definition (ties a ROM to its mold).

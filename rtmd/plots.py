@@ -86,12 +86,13 @@ def plot_tracking(path: str | Path, times_s: NDArray[np.float64], temps_c: NDArr
     if title:
         ax.set_title(title)
     for r, (name, cols) in enumerate(panels, start=1):
+        assert power_w is not None and power_labels is not None  # panels only with powers (labels defaulted)
         axp = axes[r, 0]
         for k, j in enumerate(cols):
             # a duty is held over its control period: steps, not lines between cycles
-            axp.plot(th, power_w[:, j], lw=0.9, label=power_labels[j], drawstyle="steps-post",  # type: ignore[index]
+            axp.plot(th, power_w[:, j], lw=0.9, label=power_labels[j], drawstyle="steps-post",
                      **_style(k))
-        axp.plot(th, power_w[:, cols].sum(axis=1), "k", lw=1.2, label="sum",  # type: ignore[index]
+        axp.plot(th, power_w[:, cols].sum(axis=1), "k", lw=1.2, label="sum",
                  drawstyle="steps-post")
         axp.set_ylabel(f"{name}\npower (W)")
         axp.grid(alpha=0.3)

@@ -361,7 +361,8 @@ def _ramp_duration_s(seg: RampSegment, from_c: float) -> float:
     """How long a ramp from ``from_c`` (C) takes, s: the span at its rate, or its duration."""
     if seg.rate_c_per_min is not None:
         return abs(seg.target_c - from_c) / seg.rate_c_per_min * SECONDS_PER_MINUTE
-    return float(seg.duration_s)  # type: ignore[arg-type]
+    assert seg.duration_s is not None  # a ramp gives its rate or its duration (RampSegment's check)
+    return float(seg.duration_s)
 
 
 @dataclass(frozen=True)
@@ -411,7 +412,8 @@ def plan_recipe(recipe: Recipe, start_temp_c: float) -> list[PlannedSegment]:
             if seg.duration_s is not None:
                 end = clock + float(seg.duration_s)
             else:
-                end = max(clock, float(seg.until_s))  # type: ignore[arg-type]
+                assert seg.until_s is not None  # a hold gives its duration or its end (HoldSegment's check)
+                end = max(clock, float(seg.until_s))
             out.append(PlannedSegment(i, name, seg.kind, clock, end, ref, ref))
             clock = end
         elif isinstance(seg, BakeoutSegment):
@@ -696,13 +698,16 @@ class RecipeRunner:
         """Time (s) until the current segment ends, inf if it does not end by time alone."""
         seg = self.recipe.segments[cur.index]
         if isinstance(seg, (RampSegment, BakeoutSegment)):
-            return max(0.0, self._seg_duration[cur.index] - cur.progress_s)  # type: ignore[operator]
+            duration = self._seg_duration[cur.index]
+            assert duration is not None  # planned when the segment started
+            return max(0.0, duration - cur.progress_s)
         if isinstance(seg, HoldSegment):
             if seg.until_s is not None:
                 return max(0.0, seg.until_s - cur.clock_s)
             if seg.soak_band_c is not None and not in_band:
                 return math.inf
-            return max(0.0, seg.duration_s - cur.progress_s)  # type: ignore[operator]
+            assert seg.duration_s is not None  # neither until_s nor a soak band: a duration (HoldSegment's check)
+            return max(0.0, seg.duration_s - cur.progress_s)
         if isinstance(seg, WaitSegment):
             return 0.0 if cur.released else math.inf
         return math.inf
@@ -784,7 +789,7 @@ class RecipeRunner:
             segment_kind=seg.kind,
             reference_c=self._reference(cur),
             finished=finished,
-            heaters_off=finished and seg.action == "heaters_off",  # type: ignore[union-attr]
+            heaters_off=finished and isinstance(seg, EndSegment) and seg.action == "heaters_off",
             waiting_for_operator=isinstance(seg, WaitSegment) and not cur.released,
             paused=self._paused,
             segment_elapsed_s=cur.progress_s,
@@ -812,9 +817,10 @@ class RecipeRunner:
     def indicator_window(self) -> tuple[float, float] | None:
         """(t_i, t_f) of the paper's indicators, caller time s, once the recipe has finished; else None."""
         idx = self.recipe.indicator_segment_index
-        if idx is None or self._finished_at is None or self._seg_started_at[idx] is None:
+        started = None if idx is None else self._seg_started_at[idx]
+        if started is None or self._finished_at is None:
             return None
-        return (float(self._seg_started_at[idx]), float(self._finished_at))  # type: ignore[arg-type]
+        return (float(started), float(self._finished_at))
 
     # ---- checkpoint ------------------------------------------------------------
     def get_state(self) -> dict[str, Any]:

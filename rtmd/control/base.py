@@ -15,7 +15,7 @@ outputs Y = [Y_{t+1}; ...; Y_{t+Np}] of Eq. MPC_eq.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Literal, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Literal, Protocol, cast, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -310,6 +310,7 @@ def build_controller(
         return PIDController(mold=mold, model=model, settings=settings)
     if model is None:
         raise ValueError(f"the {name} MPC needs a ROM (model=None given)")
-    from rtmd.control.mpc import MPCController
+    from rtmd.control.mpc import MPCController, MPCVariant
 
-    return MPCController(mold=mold, model=model, settings=settings, variant=name)  # type: ignore[arg-type]
+    variant = cast("MPCVariant", name)  # one of CONTROLLER_NAMES other than "pid": an MPC variant
+    return MPCController(mold=mold, model=model, settings=settings, variant=variant)

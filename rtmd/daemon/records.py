@@ -312,7 +312,8 @@ class RunRecorder:
                  json.dumps(list(heater_ids)), json.dumps([float(w) for w in rated_w]),
                  None if fitted_sensors is None else json.dumps(list(fitted_sensors)), float(Ts_s),
                  RUN_RUNNING, json.dumps(meta or {})))
-        self.run_id = int(cur.lastrowid)  # type: ignore[arg-type]
+        assert cur.lastrowid is not None  # set by the INSERT
+        self.run_id = int(cur.lastrowid)
         return self.run_id
 
     def resume_run(self, run_id: int) -> None:
@@ -730,8 +731,7 @@ class RecordsReader:
         and ``indicators`` says why."""
         info = self.run(run_id)
         stored = info.summary
-        live = self.summary(info.id) if stored is None else None
-        s: dict[str, Any] = dict(stored) if stored is not None else live.as_dict()  # type: ignore[union-attr]
+        s: dict[str, Any] = dict(stored) if stored is not None else self.summary(info.id).as_dict()
         span = self._db.execute("SELECT MIN(t_s), MAX(t_s), MAX(wall) FROM cycles WHERE run_id = ?",
                                 (info.id,)).fetchone()
         n_samples = self._db.execute("SELECT COUNT(*) FROM samples WHERE run_id = ?", (info.id,)).fetchone()[0]

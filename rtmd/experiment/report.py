@@ -80,7 +80,8 @@ def run_slug(r: RunResult) -> str:
 
 
 def _values(ind: Indicators) -> tuple[float, float, float, float]:
-    return tuple(float(getattr(ind, k)) for k in INDICATOR_KEYS)  # type: ignore[return-value]
+    avg_stat, ref_stat, avg_global, ref_global = (float(getattr(ind, k)) for k in INDICATOR_KEYS)
+    return avg_stat, ref_stat, avg_global, ref_global
 
 
 def table_rows(results: Sequence[RunResult], *, paper: bool = True) -> list[TableRow]:

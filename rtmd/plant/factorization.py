@@ -48,6 +48,7 @@ Units: M in W/K, right-hand sides in W, solutions in C.
 """
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from itertools import product
@@ -86,7 +87,7 @@ _fallback_logged = False
 def cholmod_available() -> bool:
     """Whether CHOLMOD can be used: cvxopt (the optional ``rtmd[sim]`` extra) imports."""
     try:
-        import cvxopt.cholmod  # noqa: F401
+        importlib.import_module("cvxopt.cholmod")
     except ImportError:
         return False
     return True

@@ -282,7 +282,8 @@ class ChildProcess:
                 self.p.wait()
         if self._relay is not None:
             self._relay.join(timeout=STOP_TIMEOUT_WALL_S)
-            self.p.stdout.close()  # type: ignore[union-attr]
+            if self.p.stdout is not None:
+                self.p.stdout.close()
         self._fh.close()
         return self.p.returncode
 

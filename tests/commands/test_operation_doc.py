@@ -9,6 +9,7 @@ control loop over the simulated station answering on both units' sockets. The re
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import io
 import re
 import shlex
@@ -108,11 +109,8 @@ def test_the_operator_commands_of_the_doc_run_on_an_installed_layout(
     shutil.copy(cfg.records.path, state / "mold1" / cfg.records.path.name)   # mold1's records
     for c in rec_cmds:
         results[c] = _run(c)
-    try:
-        import pyarrow  # noqa: F401
-        parquet_code = 0
-    except ModuleNotFoundError:
-        parquet_code = 2   # a clear error naming rtmd[parquet] (tests/commands/test_records_command.py)
+    # without pyarrow: a clear error naming rtmd[parquet] (tests/commands/test_records_command.py)
+    parquet_code = 0 if importlib.util.find_spec("pyarrow") is not None else 2
     for c, (code, out, err) in results.items():
         want = 1 if c in REFUSED else parquet_code if "parquet" in c else 0
         assert code == want, (c, out, err)

@@ -144,7 +144,10 @@ def test_opcua_server_mirrors_the_daemon_and_runs_commands_for_operators_only(tm
         op = await client_for(url, creds, "olga")
         async with op:
             idx = await op.get_namespace_index(NAMESPACE_URI)
-            node = lambda p: op.get_node(ua.NodeId(f"{ROOT}.{p}", idx))  # noqa: E731
+
+            def node(p: str) -> Any:
+                return op.get_node(ua.NodeId(f"{ROOT}.{p}", idx))
+
             root = op.get_node(ua.NodeId(ROOT, idx))
             out["children"] = {(await c.read_browse_name()).Name for c in await root.get_children()}
             out["readings"] = [(await c.read_browse_name()).Name for c in await node("Readings").get_children()]

@@ -36,7 +36,10 @@ def heat_up(aug: AugmentedModel, obs: PerturbationObserver, offsets: np.ndarray,
     rng = np.random.default_rng(seed)
     meas = obs.measured
     x = np.zeros(aug.n_states)
-    noise = lambda: noise_c * rng.standard_normal(meas.size)  # noqa: E731
+
+    def noise() -> np.ndarray:
+        return noise_c * rng.standard_normal(meas.size)
+
     obs.initialize(aug.C_m[meas] @ x + AMBIENT_C + offsets + noise(), np.zeros(aug.n_inputs), at_rest=True)
     est = None
     for _ in range(steps):

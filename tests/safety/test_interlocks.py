@@ -11,8 +11,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from rtmd.drivers.station import ChannelStatus
+from rtmd.drivers.station import ChannelStatus, InputSnapshot
+from rtmd.mold import reference_mold
 from rtmd.safety.alarms import AlarmCode, Severity
+from rtmd.safety.interlocks import SupervisionInput, Supervisor
 from rtmd.safety.settings import SafetySettings
 
 from .bench import PWM_CYCLE_S, first, run_hooked
@@ -407,9 +409,6 @@ def test_bad_input_is_rejected_naming_the_field(warm):
 
 
 # ------------------------------------------ tick-count and wall-time windows (synthetic steady hold)
-from rtmd.drivers.station import InputSnapshot  # noqa: E402
-from rtmd.mold import reference_mold  # noqa: E402
-from rtmd.safety.interlocks import SupervisionInput, Supervisor  # noqa: E402
 
 #: The daemon's supervision tick on the benches and the soak, plant s.
 BENCH_TICK_S = 10.0
