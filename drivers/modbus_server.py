@@ -166,7 +166,7 @@ class StationDatastore(ModbusServerContext):
             m.set_enable(bool(values[-1]))
             return None
         words = [int(v) for v in values]
-        for a, v in zip(span, words):
+        for a, v in zip(span, words, strict=False):
             if not 0 <= v <= UINT16_MAX:
                 return ExcCodes.ILLEGAL_VALUE
             if HR_DUTIES <= a < HR_DUTIES + N_HEATERS and v > DUTY_FULL_COUNTS:
@@ -178,7 +178,7 @@ class StationDatastore(ModbusServerContext):
         duty_idx = [i for i, a in enumerate(span) if HR_DUTIES <= a < HR_DUTIES + N_HEATERS]
         if duty_idx:
             m.write_duty_counts([words[i] for i in duty_idx], start=span[duty_idx[0]] - HR_DUTIES)
-        for a, v in zip(span, words):
+        for a, v in zip(span, words, strict=False):
             if a == HR_WATCHDOG_TIMEOUT:
                 m.set_watchdog_timeout(v)
             elif a == HR_WATCHDOG_KICK:

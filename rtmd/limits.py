@@ -78,7 +78,7 @@ def recipe_limit_errors(recipe: Recipe, limits: RecipeLimits, *, start_temp_c: f
     Empty when the recipe keeps within them.
     """
     errors: list[str] = []
-    for seg, plan in zip(recipe.segments, plan_recipe(recipe, start_temp_c)):
+    for seg, plan in zip(recipe.segments, plan_recipe(recipe, start_temp_c), strict=False):
         if plan.kind != "ramp":
             continue
         where = f"segments[{plan.index}] ({plan.name})"

@@ -402,7 +402,7 @@ def plan_recipe(recipe: Recipe, start_temp_c: float) -> list[PlannedSegment]:
         raise RecipeError(f"start_temp_c must be a finite temperature, got {start_temp_c!r}")
     out: list[PlannedSegment] = []
     ref, clock = float(start_temp_c), 0.0
-    for i, (seg, name) in enumerate(zip(recipe.segments, recipe.segment_names)):
+    for i, (seg, name) in enumerate(zip(recipe.segments, recipe.segment_names, strict=True)):
         if isinstance(seg, RampSegment):
             dur = _ramp_duration_s(seg, ref)
             rate = (seg.target_c - ref) / dur * SECONDS_PER_MINUTE if dur > 0 else 0.0

@@ -65,8 +65,9 @@ def run_from_records(args: argparse.Namespace) -> int:
     print(f"{sum(s.n_samples for s in ds.segments)} periods in {len(ds.segments)} segments from runs "
           f"{list(ds.runs)}; levels from the {ds.levels_source}")
     print(f"ambient {f.ambient_c:.2f} C; losses "
-          + ", ".join(f"{lab} x {1 + lam:.3f}" for lab, lam in zip(f.params.loss_labels, f.params.loss)) + "; gains "
-          + " ".join(f"{h}={g:.3f}" for h, g in zip(mold.heater_ids, f.params.gains)))
+          + ", ".join(f"{lab} x {1 + lam:.3f}" for lab, lam in zip(f.params.loss_labels, f.params.loss, strict=True))
+          + "; gains "
+          + " ".join(f"{h}={g:.3f}" for h, g in zip(mold.heater_ids, f.params.gains, strict=True)))
     print(v.markdown())
     for k, p in result.paths.items():
         print(f"wrote {k}: {p}")

@@ -179,7 +179,7 @@ def check_heater_currents(heater_ids: Sequence[str], rated_w: Sequence[float] | 
     supply_v : heater supply voltage, V.
     """
     out = []
-    for hid, p, i_meas in zip(heater_ids, rated_w, np.asarray(currents_a, dtype=float)):
+    for hid, p, i_meas in zip(heater_ids, rated_w, np.asarray(currents_a, dtype=float), strict=True):
         expected = duty * float(p) / supply_v
         ratio = float(i_meas) / expected if expected > 0 else math.nan
         if not math.isfinite(ratio) or ratio < CURRENT_OPEN_FRACTION:
@@ -240,7 +240,7 @@ def check_heater_outputs(model: ArxModel, *, heaters: Sequence[HeaterCheck], ans
     if not judged or ch.size == 0:
         return out
     rows, cols = linear_sum_assignment(resid[np.ix_(judged, judged)])
-    for r_, c_ in zip(rows, cols):
+    for r_, c_ in zip(rows, cols, strict=True):
         j, k = judged[r_], judged[c_]
         h = out[j]
         if k != j and resid[j, k] < SWAP_RESIDUAL_RATIO * resid[j, j]:
@@ -290,7 +290,7 @@ def check_sensors(model: ArxModel, *, channel_ids: Sequence[str], heater_ids: Se
     if idx.size:
         cost = resid[np.ix_(idx, idx)]
         rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, 1e9))
-        assign = {int(idx[r]): int(idx[c]) for r, c in zip(rows, cols)}
+        assign = {int(idx[r]): int(idx[c]) for r, c in zip(rows, cols, strict=True)}
     peak_own = own.max(axis=1)  # (n_u, n_y)
     out = []
     fine_t = np.asarray(fine_t_s, dtype=float)

@@ -202,11 +202,11 @@ class GreyBoxFit:
         """JSON-serializable figures (for the ROM metadata and the report)."""
         fit = [i for i in range(len(output_ids)) if self.fitted[i]]
         return {
-            "gains": {h: float(g) for h, g in zip(input_ids, self.params.gains)},
-            "gains_se": {h: float(g) for h, g in zip(input_ids, self.gains_se)},
-            "gain_prior": {h: float(g) for h, g in zip(input_ids, self.gain_prior)},
-            "loss": {k: float(v) for k, v in zip(self.params.loss_labels, self.params.loss)},
-            "loss_se": {k: float(v) for k, v in zip(self.params.loss_labels, self.loss_se)},
+            "gains": {h: float(g) for h, g in zip(input_ids, self.params.gains, strict=True)},
+            "gains_se": {h: float(g) for h, g in zip(input_ids, self.gains_se, strict=True)},
+            "gain_prior": {h: float(g) for h, g in zip(input_ids, self.gain_prior, strict=True)},
+            "loss": {k: float(v) for k, v in zip(self.params.loss_labels, self.params.loss, strict=True)},
+            "loss_se": {k: float(v) for k, v in zip(self.params.loss_labels, self.loss_se, strict=True)},
             "loss_groups": {output_ids[i]: self.params.loss_labels[g] for i, g in enumerate(self.params.loss_groups)},
             "ambient_c": float(self.ambient_c), "ambient_se_c": float(self.ambient_se_c),
             "ambient_source": self.ambient_source,

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -83,7 +84,7 @@ def segments_from_records(path: str | Path, run_ids: Sequence[int], mold: Mold, 
         t, y, u = c["t_s"], c["readings_c"], c["duties"]
         breaks = np.flatnonzero(np.abs(np.diff(t) - Ts_s) > GRID_TOLERANCE * Ts_s) + 1
         bounds = [0, *breaks.tolist(), t.size]
-        for a, b in zip(bounds[:-1], bounds[1:]):
+        for a, b in pairwise(bounds):
             if b - a >= 2:
                 segments.append(Segment(t_s=t[a:b], readings_c=y[a:b], duties=u[a:b - 1]))
     if not segments:

@@ -70,7 +70,7 @@ def render_markdown(result: CommissionResult, *, mold: Mold, prior: ReducedOrder
               f"errors inflated for residual lag-1 autocorrelation {fit.rho:.2f}.", "",
               "- loss coefficients lambda: " + "; ".join(
                   f"{lab} {lam:+.4f} +- {se:.4f} (losses x {1 + lam:.3f})"
-                  for lab, lam, se in zip(fit.params.loss_labels, fit.params.loss, fit.loss_se)),
+                  for lab, lam, se in zip(fit.params.loss_labels, fit.params.loss, fit.loss_se, strict=True)),
               f"- ambient: {fit.ambient_c:.2f} +- {fit.ambient_se_c:.2f} C ({fit.ambient_source})", "",
               "| heater | gain | s.e. | prior | electrical ratio |", "|---|---|---|---|---|"]
     for j, h in enumerate(ids_u):
@@ -126,7 +126,7 @@ def plot_run(path: Path, result: CommissionResult, *, mold: Mold, prior: Reduced
         for seg in result.held:
             th = seg.t_s / 3600.0
             axes[2].plot(th, seg.readings_c[:, i], color=f"C{n}", lw=1.4, label=f"{ch} reading")
-            for ls, (name, (m, lv)) in zip(("--", ":"), models.items()):
+            for ls, (name, (m, lv)) in zip(("--", ":"), models.items(), strict=False):
                 sim = simulate_segment(m, seg, lv)
                 axes[2].plot(th, sim[:, i], color=f"C{n}", lw=1.0, ls=ls, label=f"{ch} {name} free run")
     axes[2].set_ylabel("held out: C")

@@ -9,6 +9,7 @@ cycles or a downtime). Times plant s, duties 0..1.
 """
 from __future__ import annotations
 
+from itertools import pairwise
 from typing import Any
 
 import numpy as np
@@ -92,7 +93,7 @@ class AppliedDuties:
             start = float(d["start_s"])
         except (KeyError, TypeError, ValueError) as err:
             raise ValueError(f"applied duties: malformed ({err})") from None
-        if not t or len(t) != len(u) or any(b < a for a, b in zip(t, t[1:])) or len({x.shape for x in u}) != 1 \
+        if not t or len(t) != len(u) or any(b < a for a, b in pairwise(t)) or len({x.shape for x in u}) != 1 \
                 or (len(t) > 1 and start > t[1]):
             raise ValueError("applied duties: times must be non-decreasing from the start, one duty vector each")
         out = cls(start, u[0])

@@ -648,7 +648,7 @@ class RecordsReader:
                 found = compute_indicators(ts, ys[:, cols], refs, *window, drop_masked=True)
                 ind = {k: getattr(found, k) for k in SUMMARY_KEYS}
                 n_samples = found.n_samples
-                used = [s for s, ok in zip(fitted, usable_columns(ts, ys[:, cols], *window)) if ok]
+                used = [s for s, ok in zip(fitted, usable_columns(ts, ys[:, cols], *window), strict=True) if ok]
         return RunSummary(t_i_s=None if window is None else window[0], t_f_s=None if window is None else window[1],
                           fitted_sensors=used, energy_kwh=energy_j / JOULES_PER_KWH,
                           degree_of_cure=cure[-1] if cure else None, n_samples=n_samples,
@@ -814,7 +814,7 @@ class RecordsTable:
         w = csv.writer(out)
         w.writerow(list(self.columns))
         cells = [[_cell(kind, digits, v) for v in values] for kind, digits, values in self.columns.values()]
-        for row in zip(*cells):
+        for row in zip(*cells, strict=True):
             w.writerow(row)
         return len(self)
 

@@ -186,7 +186,7 @@ def write_json(results: Iterable[RunResult], path: str | Path, *, extra: dict[st
     """
     doc: dict[str, Any] = {
         "runs": [r.as_dict() for r in results],
-        "paper": {f"{s}/{c}": dict(zip(INDICATOR_KEYS, v)) for (s, c), v in PAPER_FIGURES.items()},
+        "paper": {f"{s}/{c}": dict(zip(INDICATOR_KEYS, v, strict=True)) for (s, c), v in PAPER_FIGURES.items()},
         "rtm_band_c": RTM_BAND_C,
     }
     if extra:
@@ -343,7 +343,7 @@ def family_markdown(pairs: Sequence[tuple[str, RunResult]]) -> str:
             ratio = "-"
         else:
             parts = []
-            for k, (v, b) in enumerate(zip(_values(r.from_truth), _values(base.from_truth))):
+            for k, (v, b) in enumerate(zip(_values(r.from_truth), _values(base.from_truth), strict=True)):
                 bar = PID_RATIO_STAT if k < 2 else PID_RATIO_GLOBAL
                 q = v / b if b > 0 else float("inf")
                 parts.append(f"{q:.2f}" if q <= bar else f"**{q:.2f}**")

@@ -24,7 +24,7 @@ __all__ = ["TargetCheck", "check_targets", "S2_FINAL_HOLD_BAND_C", "S2_MIN_CURE"
 S2_FINAL_HOLD_BAND_C = 2.0
 #: S2: degree of cure required at t_f (the issue).
 S2_MIN_CURE = 0.9
-_SHORT = dict(zip(INDICATOR_KEYS, ("avg,stat", "ref,stat", "avg,global", "ref,global")))
+_SHORT = dict(zip(INDICATOR_KEYS, ("avg,stat", "ref,stat", "avg,global", "ref,global"), strict=True))
 
 
 @dataclass(frozen=True)
@@ -49,7 +49,7 @@ def _vs_paper(r: RunResult | None, scenario: str, name: str) -> TargetCheck:
         return TargetCheck(name, None, f"no nominal {scenario} symmetric run")
     paper = PAPER_FIGURES[(scenario, "symmetric")]
     parts, ok = [], True
-    for k, p in zip(INDICATOR_KEYS, paper):
+    for k, p in zip(INDICATOR_KEYS, paper, strict=True):
         v = getattr(r.from_truth, k)
         ok &= v <= p
         parts.append(f"{_SHORT[k]} {v:.2f} vs {p:.2f} ({v - p:+.2f})")

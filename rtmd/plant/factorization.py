@@ -212,7 +212,7 @@ def _join(parts: list[NDArray[np.float64]], axes: tuple[int, ...]) -> NDArray[np
     """Inverse of the assembly of :func:`_split`: x = sum_s E_s x_s."""
     for a in reversed(axes):
         parts = [np.concatenate([ev + od, np.flip(ev - od, axis=a)], axis=a)
-                 for ev, od in zip(parts[0::2], parts[1::2])]
+                 for ev, od in zip(parts[0::2], parts[1::2], strict=False)]
     return parts[0]
 
 
@@ -225,11 +225,11 @@ def _mirrored(M: sp.csc_matrix, shape: tuple[int, ...], axes: tuple[int, ...],
     subsets = list(product((False, True), repeat=len(axes)))
     blocks = {}
     for T in subsets:
-        flipped = np.flip(cells, axis=tuple(a for a, t in zip(axes, T) if t)) if any(T) else cells
+        flipped = np.flip(cells, axis=tuple(a for a, t in zip(axes, T, strict=True) if t)) if any(T) else cells
         blocks[T] = rows[:, flipped[half].ravel()]
     solves = []
     for signs in product((1, -1), repeat=len(axes)):
-        Ms = sum(np.prod([s for s, t in zip(signs, T) if t]) * blocks[T] for T in subsets)
+        Ms = sum(np.prod([s for s, t in zip(signs, T, strict=True) if t]) * blocks[T] for T in subsets)
         solves.append(backend(sp.csc_matrix(Ms)))
     qshape = cells[half].shape
 
@@ -238,7 +238,7 @@ def _mirrored(M: sp.csc_matrix, shape: tuple[int, ...], axes: tuple[int, ...],
         parts = _split(b.reshape(shape), axes)
         tiny = NEGLIGIBLE_CLASS_REL * float(np.max(np.abs(b), initial=0.0))
         xs = [np.zeros(qshape) if float(np.max(np.abs(bs), initial=0.0)) <= tiny
-              else s(bs.ravel()).reshape(qshape) for s, bs in zip(solves, parts)]
+              else s(bs.ravel()).reshape(qshape) for s, bs in zip(solves, parts, strict=True)]
         return _join(xs, axes).ravel()
 
     return solve

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from itertools import pairwise
 
 import numpy as np
 from numpy.typing import NDArray
@@ -49,7 +50,7 @@ def axis_edges(breakpoints_mm: list[float], max_step_mm: float) -> NDArray[np.fl
     """Cell edges (m) through all ``breakpoints_mm``; each segment split into equal cells <= max_step."""
     bp = sorted({round(b, 9) for b in breakpoints_mm})
     edges = [bp[0]]
-    for a, b in zip(bp[:-1], bp[1:]):
+    for a, b in pairwise(bp):
         n = max(1, math.ceil((b - a) / max_step_mm - 1e-9))
         edges.extend(a + (b - a) * (k + 1) / n for k in range(n))
     return np.asarray(edges) * MM

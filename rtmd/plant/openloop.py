@@ -56,7 +56,7 @@ def load_duty_schedule(path: str | Path, n_heaters: int) -> DutySchedule:
             vals = [float(v) for v in row]
         except ValueError:
             raise ValueError(f"{p}:{lineno}: not a number in {row}") from None
-        for name, v in zip(expected, vals):
+        for name, v in zip(expected, vals, strict=False):
             if not math.isfinite(v) or (name != "time_s" and not 0.0 <= v <= 1.0):
                 raise ValueError(f"{p}:{lineno}: {name}={v} (duties must be within 0..1)")
         times.append(vals[0])

@@ -425,7 +425,7 @@ class ThermalPlant:
         T = self.T if T is None else T
         dT_surf = (T[b.cells] - self.ambient_c) * self._surface_factor
         h = np.empty(b.cells.size)
-        for group, sel in zip(FACE_GROUPS, self._group_faces):
+        for group, sel in zip(FACE_GROUPS, self._group_faces, strict=True):
             h[sel] = convection_h(getattr(conv, group), dT_surf[sel], conv.dT_range_k)
         return h * scale
 

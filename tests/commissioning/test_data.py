@@ -19,7 +19,7 @@ def test_round_trip_and_digest(tmp_path):
     p = save_segments(tmp_path / "d.npz", segs)
     back = load_segments(p)
     assert [s.at_rest for s in back] == [True, False]
-    for a, b in zip(segs, back):
+    for a, b in zip(segs, back, strict=True):
         np.testing.assert_array_equal(a.readings_c, b.readings_c)
         np.testing.assert_array_equal(a.duties, b.duties)
         assert a.phase == b.phase

@@ -100,7 +100,7 @@ def test_tune_zones_from_data_gives_each_loop_its_sensors_model() -> None:
         readings[:, col] = _fopdt_staircase(t, step, p.gain, p.tau_s, p.theta_s, 20.0)
     pairing = np.array([0, 0, 2, 2])
     gains = tune_zones_from_data(t, duties, readings, pairing, sample_time_s=Ts)
-    for g, s in zip(gains, pairing):
+    for g, s in zip(gains, pairing, strict=True):
         want = zone_gains(models[int(s)], Ts)
         assert g.kc == pytest.approx(want.kc, rel=1e-4)
         assert g.tau_i_s == pytest.approx(want.tau_i_s, rel=1e-4)

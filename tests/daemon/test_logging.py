@@ -58,7 +58,7 @@ def test_under_journald_every_line_carries_its_syslog_priority() -> None:
     lines = _capture(journald=True)
     expected = [LOG_DEBUG, LOG_INFO, LOG_WARNING, LOG_ERR, LOG_ERR, LOG_CRIT]
     assert len(lines) == len(expected)
-    for line, prio in zip(lines, expected):
+    for line, prio in zip(lines, expected, strict=True):
         prefix, body = line[:3], line[3:]
         assert prefix == f"<{prio}>", line  # sd-daemon(3): journald reads and strips it
         rec = json.loads(body)

@@ -30,7 +30,7 @@ def test_a_plant_is_commissioned_once_and_its_rom_loads_with_the_plants_offsets(
     mold = reference_mold()
     rom = load_rom(path, mold=mold)
     found = rom.extra["sensor_offsets_c"]
-    for ch, want in zip(mold.sensor_ids, offsets):
+    for ch, want in zip(mold.sensor_ids, offsets, strict=True):
         assert abs(found[ch] - want) < 0.1, (ch, found[ch], want)
     assert abs(rom.extra["ambient_c"] - 19.0) < 0.5
     other = RobustnessCase("nominal", ())

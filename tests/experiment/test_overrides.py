@@ -45,7 +45,7 @@ def test_unknown_heater_and_too_many_offsets_are_refused(mold) -> None:
 def test_per_heater_power_and_convection_scale(mold) -> None:
     o = parse_plant_overrides(["power=-5%", "power=U12:-10%,u17:0.8", "hscale=+20%"])
     s = o.apply(PlantSettings(), mold)
-    scale = dict(zip(mold.heater_ids, s.heater_power_scale))
+    scale = dict(zip(mold.heater_ids, s.heater_power_scale, strict=True))
     assert scale["U12"] == pytest.approx(0.95 * 0.9) and scale["U17"] == pytest.approx(0.95 * 0.8)
     assert all(v == pytest.approx(0.95) for h, v in scale.items() if h not in ("U12", "U17"))
     assert s.convection_scale == pytest.approx(1.2)

@@ -25,7 +25,7 @@ def test_bounded_by_the_central_step_and_falls_with_the_window():
     p0 = math.erf(Q / (2 * SIGMA) / math.sqrt(2))          # 2 Phi(q / 2 sigma) - 1 = 0.383
     ns = (2, 7, 61)
     ps = [chance_repeat_probability(n, noise_sigma_c=SIGMA, resolution_c=Q) for n in ns]
-    for n, p in zip(ns, ps):     # the central step alone <= P <= p0 ** (n - 1) (sum of p_b is 1)
+    for n, p in zip(ns, ps, strict=True):     # the central step alone <= P <= p0 ** (n - 1) (sum of p_b is 1)
         assert p0 ** n <= p <= p0 ** (n - 1), (n, p)
     assert ps[0] > ps[1] > ps[2]
     # a quieter channel repeats more (the check's assumption: noise not far below the step)
