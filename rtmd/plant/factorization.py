@@ -87,6 +87,7 @@ _fallback_logged = False
 def cholmod_available() -> bool:
     """Whether CHOLMOD can be used: cvxopt (the optional ``rtmd[sim]`` extra) imports."""
     try:
+        importlib.import_module("cvxopt")  # the package first, as an import statement does (it may be blocked)
         importlib.import_module("cvxopt.cholmod")
     except ImportError:
         return False
