@@ -23,10 +23,10 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from rtmd.reliability.fault_channel import send_request  # noqa: E402
-from rtmd.reliability.measure import alarms_from_log  # noqa: E402
-from rtmd.reliability.report import write_section  # noqa: E402
-from rtmd.reliability.runner import (  # noqa: E402
+from rtmd.reliability.fault_channel import send_request
+from rtmd.reliability.measure import alarms_from_log
+from rtmd.reliability.report import write_section
+from rtmd.reliability.runner import (
     START_TIMEOUT_WALL_S,
     ChildProcess,
     child_env,
@@ -192,7 +192,8 @@ def main() -> int:
         f"benign disturbances every 1-3 plant h after a {WARMUP_S / HOUR_S:g} h warm-up: "
         f"{disturbances['ambient']} ambient steps ({AMBIENT_RANGE_C[0]:g}..{AMBIENT_RANGE_C[1]:g} C), "
         f"{disturbances['noise']} noise bursts ({NOISE_BURST_FACTOR:g}x for {NOISE_BURST_S / 60:g} min); "
-        f"safety layer at `time_scale = {args.time_scale:g}` (docs/safety.md, \"Windows in ticks and in wall time\").", "",
+        f"safety layer at `time_scale = {args.time_scale:g}` "
+        "(docs/safety.md, \"Windows in ticks and in wall time\").", "",
         "| figure | start | end |", "|---|---|---|",
         f"| daemon RSS (VmRSS), MB (after 1 plant h / at the end) | {rss_start:.1f} | {rss_end:.1f} |",
         f"| control cycle wall time p99, ms (first / last {P99_WINDOW_S / HOUR_S:g} plant h of the hold) "

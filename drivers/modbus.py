@@ -38,7 +38,8 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import time
-from typing import Any, AsyncIterator, Awaitable, Callable, ClassVar, Literal
+from collections.abc import AsyncIterator, Awaitable, Callable
+from typing import Any, ClassVar, Final, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -87,7 +88,10 @@ DEFAULT_UNIT_ID = 1
 MAX_UNIT_ID = 247
 DEFAULT_TCP_PORT = 502
 #: RTU line settings of the datasheet: 19200 baud, 8 data bits, even parity, 1 stop bit.
-RTU_BAUDRATE, RTU_BYTESIZE, RTU_PARITY, RTU_STOPBITS = 19200, 8, "E", 1
+RTU_BAUDRATE: Final = 19200
+RTU_BYTESIZE: Final = 8
+RTU_PARITY: Final = "E"
+RTU_STOPBITS: Final = 1
 
 # input registers (FC4)
 IR_TEMPERATURES = 0          # 0..13: T1..T14, int16, 0.1 C
@@ -150,7 +154,7 @@ class ModbusOptions(BackendOptions):
         return None if v is None else check_host(v)
 
     @model_validator(mode="after")
-    def _check(self) -> "ModbusOptions":
+    def _check(self) -> ModbusOptions:
         if (self.host is None) == (self.serial_port is None):
             raise ValueError("the modbus backend needs exactly one of host (Modbus TCP) or serial_port (RTU)")
         if self.backoff_initial_s > self.backoff_max_s:
@@ -198,7 +202,7 @@ class ModbusStation:
             raise ValueError("need timeout_s > 0, retries >= 0, connect_attempts >= 1, "
                              "0 < backoff_initial_s <= backoff_max_s")
         self.host, self.port, self.serial_port = host, int(port), serial_port
-        self.line = dict(baudrate=baudrate, bytesize=bytesize, parity=parity, stopbits=stopbits)
+        self.line: dict[str, Any] = dict(baudrate=baudrate, bytesize=bytesize, parity=parity, stopbits=stopbits)
         self.device_id = int(device_id)
         self.timeout_s, self.retries = float(timeout_s), int(retries)
         self.connect_attempts = int(connect_attempts)
@@ -258,6 +262,7 @@ class ModbusStation:
                                       trace_packet=self._trace_packet, trace_pdu=self._trace_pdu)
         if self.host is not None:
             return AsyncModbusTcpClient(self.host, port=self.port, **common)
+        assert self.serial_port is not None  # __init__ requires host or serial_port
         return AsyncModbusSerialClient(self.serial_port, framer=FramerType.RTU, **self.line, **common)
 
     @property
@@ -382,7 +387,7 @@ class ModbusStation:
         try:
             await asyncio.wait_for(self._drain_waiter, max(0.0, sent_at + self.timeout_s - time.monotonic()))
             self.drained += 1
-        except asyncio.TimeoutError:
+        except TimeoutError:
             self.drain_drops += 1
             await self.close()
             self._next_attempt_at = 0.0
@@ -415,7 +420,7 @@ class ModbusStation:
                 raise StationTimeout(f"no answer within {self.timeout_s} s after {self.retries} retries",
                                      where=where) from exc
             raise StationProtocolError(f"invalid reply: {exc}", where=where) from exc
-        except (ModbusException, asyncio.TimeoutError, OSError) as exc:
+        except (TimeoutError, ModbusException, OSError) as exc:
             await self.close()
             raise StationProtocolError(f"request failed: {exc!r}", where=where) from exc
         if rr is None:

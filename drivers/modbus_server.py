@@ -22,12 +22,13 @@ wait for the next bytes on the link (pymodbus 3.16.1 server).
 from __future__ import annotations
 
 import asyncio
-from typing import Sequence
+from collections.abc import Sequence
+from typing import Any
 
+from pymodbus import FramerType
 from pymodbus.constants import ExcCodes
 from pymodbus.datastore import ModbusServerContext
 from pymodbus.exceptions import NoSuchIdException
-from pymodbus import FramerType
 from pymodbus.server import ModbusSerialServer, ModbusTcpServer
 
 from rtmd.drivers.codec import DUTY_FULL_COUNTS, UINT16_MAX, WATCHDOG_KICK_CODE, WATCHDOG_RESET_CODE, int16_to_register
@@ -165,7 +166,7 @@ class StationDatastore(ModbusServerContext):
             m.set_enable(bool(values[-1]))
             return None
         words = [int(v) for v in values]
-        for a, v in zip(span, words):
+        for a, v in zip(span, words, strict=False):
             if not 0 <= v <= UINT16_MAX:
                 return ExcCodes.ILLEGAL_VALUE
             if HR_DUTIES <= a < HR_DUTIES + N_HEATERS and v > DUTY_FULL_COUNTS:
@@ -177,7 +178,7 @@ class StationDatastore(ModbusServerContext):
         duty_idx = [i for i, a in enumerate(span) if HR_DUTIES <= a < HR_DUTIES + N_HEATERS]
         if duty_idx:
             m.write_duty_counts([words[i] for i in duty_idx], start=span[duty_idx[0]] - HR_DUTIES)
-        for a, v in zip(span, words):
+        for a, v in zip(span, words, strict=False):
             if a == HR_WATCHDOG_TIMEOUT:
                 m.set_watchdog_timeout(v)
             elif a == HR_WATCHDOG_KICK:
@@ -208,7 +209,8 @@ class StationModbusServer:
         self.model = model
         self.host, self.port = host, int(port)
         self.serial_port = serial_port
-        self.line = dict(baudrate=int(baudrate), bytesize=int(bytesize), parity=parity, stopbits=int(stopbits))
+        self.line: dict[str, Any] = dict(baudrate=int(baudrate), bytesize=int(bytesize), parity=parity,
+                                         stopbits=int(stopbits))
         self.datastore = StationDatastore(model, unit_id=unit_id)
         self._server: ModbusTcpServer | ModbusSerialServer | None = None
 

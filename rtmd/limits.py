@@ -54,7 +54,7 @@ class RecipeLimits:
     max_ramp_rate_c_per_min: float
 
     @classmethod
-    def of(cls, mold: Mold, safety: SafetySettings) -> "RecipeLimits":
+    def of(cls, mold: Mold, safety: SafetySettings) -> RecipeLimits:
         """The limits of ``mold`` under the ``[safety]`` settings ``safety``."""
         return cls(mold.name, float(safety.overtemp_limit_c), float(safety.recipe_margin_c),
                    float(mold.limits.max_temperature_c), float(mold.limits.max_ramp_rate_c_per_min))
@@ -78,7 +78,7 @@ def recipe_limit_errors(recipe: Recipe, limits: RecipeLimits, *, start_temp_c: f
     Empty when the recipe keeps within them.
     """
     errors: list[str] = []
-    for seg, plan in zip(recipe.segments, plan_recipe(recipe, start_temp_c)):
+    for seg, plan in zip(recipe.segments, plan_recipe(recipe, start_temp_c), strict=False):
         if plan.kind != "ramp":
             continue
         where = f"segments[{plan.index}] ({plan.name})"
@@ -89,8 +89,8 @@ def recipe_limit_errors(recipe: Recipe, limits: RecipeLimits, *, start_temp_c: f
         rate = abs(plan.rate_c_per_min or 0.0)
         if rate > limits.max_ramp_rate_c_per_min + LIMIT_TOLERANCE:
             field = "rate_c_per_min" if getattr(seg, "rate_c_per_min", None) is not None else "duration_s"
-            how = "" if field == "rate_c_per_min" else (
-                f" ({plan.from_c:g} -> {plan.to_c:g} C over {plan.end_s - plan.start_s:g} s)"  # type: ignore[operator]
+            how = "" if field == "rate_c_per_min" or plan.end_s is None else (
+                f" ({plan.from_c:g} -> {plan.to_c:g} C over {plan.end_s - plan.start_s:g} s)"
             )
             errors.append(f"{where}.{field}: ramps at {rate:.3g} C/min{how}, faster than mold {limits.mold_name}'s "
                           f"limits.max_ramp_rate_c_per_min {limits.max_ramp_rate_c_per_min:g} C/min")

@@ -19,13 +19,15 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import re
 import tomllib
 from importlib import resources
 from pathlib import Path
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic_core import ErrorDetails
+
+from rtmd.core.validation import error_reason, format_validation_error, key_path
 
 __all__ = [
     "MoldDefinitionError",
@@ -79,7 +81,7 @@ class Steel(_Frozen):
     spacer_z_mm: tuple[float, float]
 
     @model_validator(mode="after")
-    def _check(self) -> "Steel":
+    def _check(self) -> Steel:
         for name in ("x_mm", "y_mm", "upper_block_z_mm", "lower_block_z_mm", "spacer_z_mm"):
             _interval(getattr(self, name), name)
         lo, hi = self.conductivity_range_w_mk
@@ -108,7 +110,7 @@ class Box(_Frozen):
     z_mm: tuple[float, float]
 
     @model_validator(mode="after")
-    def _check(self) -> "Box":
+    def _check(self) -> Box:
         for name in ("x_mm", "y_mm", "z_mm"):
             _interval(getattr(self, name), name)
         return self
@@ -148,7 +150,7 @@ class Convection(_Frozen):
     lateral: ConvectionLaw
 
     @model_validator(mode="after")
-    def _check(self) -> "Convection":
+    def _check(self) -> Convection:
         _interval(self.dT_range_k, "dT_range_k")
         lo, hi = self.dT_range_k
         for name in ("upper", "lower", "lateral"):
@@ -180,7 +182,7 @@ class Heater(_Frozen):
     face: Literal["x-", "x+", "y-", "y+"] | None = None
 
     @model_validator(mode="after")
-    def _check(self) -> "Heater":
+    def _check(self) -> Heater:
         if self.kind == "cartridge":
             if self.x_mm is None or self.z_mm is None or self.y_mm is None:
                 raise ValueError("a cartridge needs x_mm, z_mm and y_mm (bore extent)")
@@ -280,7 +282,7 @@ class Mold(_Frozen):
     limits: MoldLimits
 
     @model_validator(mode="after")
-    def _check(self) -> "Mold":
+    def _check(self) -> Mold:
         st = self.steel
         if not self.limits.max_temperature_c > self.ambient_c:
             raise ValueError(f"limits.max_temperature_c {self.limits.max_temperature_c:g} C must be above "
@@ -363,8 +365,8 @@ class Mold(_Frozen):
     def mirror_pairs(self) -> list[tuple[int, int]]:
         """Mirror pairs as (i, j) actuator indices with i < j (paper Eq. Sym_numeration)."""
         idx = {h.id: i for i, h in enumerate(self.heaters)}
-        pairs = {tuple(sorted((idx[h.id], idx[h.mirror]))) for h in self.heaters}
-        return sorted(pairs)  # type: ignore[arg-type]
+        pairs = {(min(idx[h.id], idx[h.mirror]), max(idx[h.id], idx[h.mirror])) for h in self.heaters}
+        return sorted(pairs)
 
     def fingerprint(self) -> str:
         """SHA-256 of the canonical JSON of the definition (ties a ROM to its mold).
@@ -375,7 +377,7 @@ class Mold(_Frozen):
         blob = json.dumps(self.model_dump(mode="json", exclude={"limits"}), sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()
 
-    def with_overrides(self, **changes: object) -> "Mold":
+    def with_overrides(self, **changes: object) -> Mold:
         """A re-validated copy with top-level or dotted (``steel.conductivity_w_mk``) fields replaced."""
         data = self.model_dump(mode="python")
         for key, value in changes.items():
@@ -399,25 +401,16 @@ def _mirrored(a: Heater, b: Heater) -> bool:
     return same_z and (mirror_x or mirror_y) and not (abs(a.x_mm) < tol and mirror_x and a.id == b.id)
 
 
-#: A key TOML writes bare; any other key is quoted in messages so it stays visible.
-_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
-
-
-def _format_validation_error(err: ValidationError, source: str) -> str:
-    lines = [f"invalid mold definition {source}:"]
-    for e in err.errors():
-        loc = ".".join(str(p) if _BARE_KEY.fullmatch(str(p)) or isinstance(p, int) else repr(str(p))
-                       for p in e["loc"])
-        msg = e["msg"].removeprefix("Value error, ")
-        lines.append(f"  {loc}: {msg}" if loc else f"  {msg}")
-    return "\n".join(lines)
+def _describe(error: ErrorDetails) -> tuple[str, str]:
+    return key_path(error["loc"]), error_reason(error)  # a check of the whole mold: its reason alone
 
 
 def _validate(data: dict, *, source: str) -> Mold:
     try:
         return Mold.model_validate(data)
     except ValidationError as err:
-        raise MoldDefinitionError(_format_validation_error(err, source)) from None
+        raise MoldDefinitionError(format_validation_error(err, f"invalid mold definition {source}:",
+                                                          describe=_describe)) from None
 
 
 def load_mold(path: str | Path | None = None) -> Mold:

@@ -1,11 +1,14 @@
 """Figures (matplotlib, Agg backend): temperature tracking with power commands below."""
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
+from rtmd.core.atomic import atomic_path
 
 __all__ = ["plot_tracking", "heater_groups"]
 
@@ -83,21 +86,19 @@ def plot_tracking(path: str | Path, times_s: NDArray[np.float64], temps_c: NDArr
     if title:
         ax.set_title(title)
     for r, (name, cols) in enumerate(panels, start=1):
+        assert power_w is not None and power_labels is not None  # panels only with powers (labels defaulted)
         axp = axes[r, 0]
         for k, j in enumerate(cols):
             # a duty is held over its control period: steps, not lines between cycles
-            axp.plot(th, power_w[:, j], lw=0.9, label=power_labels[j], drawstyle="steps-post",  # type: ignore[index]
+            axp.plot(th, power_w[:, j], lw=0.9, label=power_labels[j], drawstyle="steps-post",
                      **_style(k))
-        axp.plot(th, power_w[:, cols].sum(axis=1), "k", lw=1.2, label="sum",  # type: ignore[index]
+        axp.plot(th, power_w[:, cols].sum(axis=1), "k", lw=1.2, label="sum",
                  drawstyle="steps-post")
         axp.set_ylabel(f"{name}\npower (W)")
         axp.grid(alpha=0.3)
         axp.legend(ncol=1 if len(cols) < 10 else 2, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     axes[-1, 0].set_xlabel("time (h)")
     fig.tight_layout()
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(p.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
-    tmp.replace(p)

@@ -56,11 +56,15 @@ import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic_core import ErrorDetails
+
+from rtmd.core.indicators import IndicatorWindow
+from rtmd.core.validation import ROOT, error_reason, format_validation_error, key_text
 
 __all__ = [
     "RecipeError",
@@ -70,7 +74,6 @@ __all__ = [
     "BakeoutSegment",
     "EndSegment",
     "Segment",
-    "Indicators",
     "Recipe",
     "RecipeState",
     "RecipeEvent",
@@ -124,7 +127,7 @@ class RampSegment(_SegmentBase):
     holdback_band_c: float | None = Field(default=None, ge=0)
 
     @model_validator(mode="after")
-    def _one_of(self) -> "RampSegment":
+    def _one_of(self) -> RampSegment:
         if (self.rate_c_per_min is None) == (self.duration_s is None):
             raise ValueError("a ramp needs exactly one of rate_c_per_min or duration_s")
         return self
@@ -143,7 +146,7 @@ class HoldSegment(_SegmentBase):
     soak_band_c: float | None = Field(default=None, gt=0)
 
     @model_validator(mode="after")
-    def _one_of(self) -> "HoldSegment":
+    def _one_of(self) -> HoldSegment:
         if (self.duration_s is None) == (self.until_s is None):
             raise ValueError("a hold needs exactly one of duration_s or until_s")
         if self.soak_band_c is not None and self.until_s is not None:
@@ -172,19 +175,8 @@ class EndSegment(_SegmentBase):
     action: Literal["heaters_off", "hold"] = "heaters_off"
 
 
-Segment = Annotated[Union[RampSegment, HoldSegment, BakeoutSegment, WaitSegment, EndSegment],
+Segment = Annotated[RampSegment | HoldSegment | BakeoutSegment | WaitSegment | EndSegment,
                     Field(discriminator="kind")]
-
-
-class Indicators(_Frozen):
-    """Which sensors the run summary's indicators use, and where their window starts.
-
-    ``from_segment``: name or 0-based index of the segment whose start is t_i;
-    t_f is the time the recipe reaches its ``end`` segment.
-    """
-
-    fitted_sensors: tuple[str, ...] = Field(min_length=1)
-    from_segment: str | int
 
 
 class Recipe(_Frozen):
@@ -197,10 +189,10 @@ class Recipe(_Frozen):
     description: str = ""
     holdback_band_c: float | None = Field(default=None, gt=0)
     segments: tuple[Segment, ...] = Field(min_length=1)
-    indicators: Indicators | None = None
+    indicators: IndicatorWindow | None = None
 
     @model_validator(mode="after")
-    def _check(self) -> "Recipe":
+    def _check(self) -> Recipe:
         kinds = [s.kind for s in self.segments]
         if kinds[-1] != "end":
             raise ValueError(f"segments[{len(kinds) - 1}].kind: the last segment must be 'end', got {kinds[-1]!r}")
@@ -211,7 +203,7 @@ class Recipe(_Frozen):
             if names.index(n) != i:
                 raise ValueError(f"segments[{i}].name: duplicate segment name {n!r}")
         if self.indicators is not None:
-            self.indicator_segment_index  # raises on an unknown segment
+            _ = self.indicator_segment_index  # raises on an unknown segment
         return self
 
     @property
@@ -242,12 +234,12 @@ class Recipe(_Frozen):
         band = seg.holdback_band_c if seg.holdback_band_c is not None else self.holdback_band_c
         return band if band else None
 
-    def with_holdback(self, band_c: float) -> "Recipe":
+    def with_holdback(self, band_c: float) -> Recipe:
         """This recipe with ``holdback_band_c = band_c`` (C) for every ramp that sets none."""
         return Recipe.from_dict({**self.model_dump(mode="json"), "holdback_band_c": band_c},
                                 source=f"recipe {self.name} with holdback {band_c:g} C")
 
-    def with_bakeout(self, duty: float, duration_s: float) -> "Recipe":
+    def with_bakeout(self, duty: float, duration_s: float) -> Recipe:
         """This recipe preceded by a ``bakeout`` segment at ``duty`` (0..1) for ``duration_s`` (s).
 
         The indicator window keeps its segment (an index is shifted by one), and the absolute times
@@ -274,15 +266,15 @@ class Recipe(_Frozen):
         return hashlib.sha256(blob).hexdigest()
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any], *, source: str = "<dict>") -> "Recipe":
+    def from_dict(cls, data: dict[str, Any], *, source: str = "<dict>") -> Recipe:
         """Validate a parsed recipe; raise :class:`RecipeError` naming each bad key."""
         try:
             return cls.model_validate(data)
         except ValidationError as err:
-            raise RecipeError(_format_validation_error(err, source)) from None
+            raise RecipeError(format_validation_error(err, f"invalid recipe {source}:", describe=_describe)) from None
 
     @classmethod
-    def from_toml(cls, text: str, *, source: str = "<string>") -> "Recipe":
+    def from_toml(cls, text: str, *, source: str = "<string>") -> Recipe:
         """Parse and validate recipe TOML text."""
         try:
             data = tomllib.loads(text)
@@ -311,34 +303,28 @@ def _unique(name: str, taken: list[str]) -> str:
     return out
 
 
-#: A key TOML writes bare; any other key is quoted in messages so it stays visible.
-_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
 #: Characters that break a line (str.splitlines) or are control characters.
 _LINE_BREAKING = re.compile("[\x00-\x1f\x7f\x85\u2028\u2029]")
 
 
-def _format_validation_error(err: ValidationError, source: str) -> str:
-    lines = [f"invalid recipe {source}:"]
-    for e in err.errors():
-        parts: list[str] = []
-        loc = list(e["loc"])
-        k = 0
-        while k < len(loc):
-            p = loc[k]
-            if isinstance(p, int):
-                parts[-1] = f"{parts[-1]}[{p}]" if parts else f"[{p}]"
-                # the discriminated union inserts the segment kind after the index
-                if k + 1 < len(loc) and loc[k + 1] in ("ramp", "hold", "bakeout", "wait_for_operator", "end"):
-                    parts[-1] += f" ({loc[k + 1]})"
-                    k += 1
-            else:
-                parts.append(str(p) if _BARE_KEY.fullmatch(str(p)) else repr(str(p)))
-            k += 1
-        where = ".".join(parts) or "<root>"
-        # an input value quoted in the message (a discriminator tag) may hold line breaks: escape them
-        msg = _LINE_BREAKING.sub(lambda m: repr(m.group())[1:-1], e["msg"].removeprefix("Value error, "))
-        lines.append(f"  {where}: {msg}")
-    return "\n".join(lines)
+def _describe(e: ErrorDetails) -> tuple[str, str]:
+    """Key path and reason of one error: list indices as ``segments[2]``, with the segment's kind."""
+    parts: list[str] = []
+    loc = list(e["loc"])
+    k = 0
+    while k < len(loc):
+        p = loc[k]
+        if isinstance(p, int):
+            parts[-1] = f"{parts[-1]}[{p}]" if parts else f"[{p}]"
+            # the discriminated union inserts the segment kind after the index
+            if k + 1 < len(loc) and loc[k + 1] in ("ramp", "hold", "bakeout", "wait_for_operator", "end"):
+                parts[-1] += f" ({loc[k + 1]})"
+                k += 1
+        else:
+            parts.append(key_text(p))
+        k += 1
+    # an input value quoted in the message (a discriminator tag) may hold line breaks: escape them
+    return ".".join(parts) or ROOT, _LINE_BREAKING.sub(lambda m: repr(m.group())[1:-1], error_reason(e))
 
 
 def load_recipe(source: str | Path) -> Recipe:
@@ -375,7 +361,8 @@ def _ramp_duration_s(seg: RampSegment, from_c: float) -> float:
     """How long a ramp from ``from_c`` (C) takes, s: the span at its rate, or its duration."""
     if seg.rate_c_per_min is not None:
         return abs(seg.target_c - from_c) / seg.rate_c_per_min * SECONDS_PER_MINUTE
-    return float(seg.duration_s)  # type: ignore[arg-type]
+    assert seg.duration_s is not None  # a ramp gives its rate or its duration (RampSegment's check)
+    return float(seg.duration_s)
 
 
 @dataclass(frozen=True)
@@ -415,7 +402,7 @@ def plan_recipe(recipe: Recipe, start_temp_c: float) -> list[PlannedSegment]:
         raise RecipeError(f"start_temp_c must be a finite temperature, got {start_temp_c!r}")
     out: list[PlannedSegment] = []
     ref, clock = float(start_temp_c), 0.0
-    for i, (seg, name) in enumerate(zip(recipe.segments, recipe.segment_names)):
+    for i, (seg, name) in enumerate(zip(recipe.segments, recipe.segment_names, strict=True)):
         if isinstance(seg, RampSegment):
             dur = _ramp_duration_s(seg, ref)
             rate = (seg.target_c - ref) / dur * SECONDS_PER_MINUTE if dur > 0 else 0.0
@@ -425,7 +412,8 @@ def plan_recipe(recipe: Recipe, start_temp_c: float) -> list[PlannedSegment]:
             if seg.duration_s is not None:
                 end = clock + float(seg.duration_s)
             else:
-                end = max(clock, float(seg.until_s))  # type: ignore[arg-type]
+                assert seg.until_s is not None  # a hold gives its duration or its end (HoldSegment's check)
+                end = max(clock, float(seg.until_s))
             out.append(PlannedSegment(i, name, seg.kind, clock, end, ref, ref))
             clock = end
         elif isinstance(seg, BakeoutSegment):
@@ -710,13 +698,16 @@ class RecipeRunner:
         """Time (s) until the current segment ends, inf if it does not end by time alone."""
         seg = self.recipe.segments[cur.index]
         if isinstance(seg, (RampSegment, BakeoutSegment)):
-            return max(0.0, self._seg_duration[cur.index] - cur.progress_s)  # type: ignore[operator]
+            duration = self._seg_duration[cur.index]
+            assert duration is not None  # planned when the segment started
+            return max(0.0, duration - cur.progress_s)
         if isinstance(seg, HoldSegment):
             if seg.until_s is not None:
                 return max(0.0, seg.until_s - cur.clock_s)
             if seg.soak_band_c is not None and not in_band:
                 return math.inf
-            return max(0.0, seg.duration_s - cur.progress_s)  # type: ignore[operator]
+            assert seg.duration_s is not None  # neither until_s nor a soak band: a duration (HoldSegment's check)
+            return max(0.0, seg.duration_s - cur.progress_s)
         if isinstance(seg, WaitSegment):
             return 0.0 if cur.released else math.inf
         return math.inf
@@ -798,7 +789,7 @@ class RecipeRunner:
             segment_kind=seg.kind,
             reference_c=self._reference(cur),
             finished=finished,
-            heaters_off=finished and seg.action == "heaters_off",  # type: ignore[union-attr]
+            heaters_off=finished and isinstance(seg, EndSegment) and seg.action == "heaters_off",
             waiting_for_operator=isinstance(seg, WaitSegment) and not cur.released,
             paused=self._paused,
             segment_elapsed_s=cur.progress_s,
@@ -826,9 +817,10 @@ class RecipeRunner:
     def indicator_window(self) -> tuple[float, float] | None:
         """(t_i, t_f) of the paper's indicators, caller time s, once the recipe has finished; else None."""
         idx = self.recipe.indicator_segment_index
-        if idx is None or self._finished_at is None or self._seg_started_at[idx] is None:
+        started = None if idx is None else self._seg_started_at[idx]
+        if started is None or self._finished_at is None:
             return None
-        return (float(self._seg_started_at[idx]), float(self._finished_at))  # type: ignore[arg-type]
+        return (float(started), float(self._finished_at))
 
     # ---- checkpoint ------------------------------------------------------------
     def get_state(self) -> dict[str, Any]:

@@ -55,10 +55,10 @@ def run(args: argparse.Namespace) -> int:
     from rtmd.commands.run import _one_blas_thread
 
     _one_blas_thread()
-    from rtmd.drivers.station import open_station
     from rtmd.commissioning.runner import HOUR_S, CommissionSettings, ScaledClock, commission
     from rtmd.daemon.config import load_config, safety_settings_for
     from rtmd.daemon.service import check_time_scale
+    from rtmd.drivers.station import open_station
     from rtmd.model.rom import RomError, load_rom, reference_rom
     from rtmd.mold import load_mold
 
@@ -114,7 +114,8 @@ def run(args: argparse.Namespace) -> int:
         if result is not None:
             f = result.fit
             print(f"ambient {f.ambient_c:.2f} +- {f.ambient_se_c:.2f} C; losses "
-                  + ", ".join(f"{lab} x {1 + lam:.3f}" for lab, lam in zip(f.params.loss_labels, f.params.loss))
+                  + ", ".join(f"{lab} x {1 + lam:.3f}"
+                              for lab, lam in zip(f.params.loss_labels, f.params.loss, strict=True))
                   + "; "
                   f"validation free-run RMS shipped {result.validation.free_run_overall_k[0]:.3f} K, "
                   f"commissioned {result.validation.free_run_overall_k[-1]:.3f} K")

@@ -19,8 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
+from rtmd.core.atomic import atomic_path
+from rtmd.estimation.identification import DEFAULT_SEED, S1Validation, identify_reference
 from rtmd.extras import require_extra
-from rtmd.model.identification import DEFAULT_SEED, S1Validation, identify_reference
 from rtmd.mold import load_mold
 
 __all__ = ["register", "run", "run_from_records", "plot_validation"]
@@ -64,8 +65,9 @@ def run_from_records(args: argparse.Namespace) -> int:
     print(f"{sum(s.n_samples for s in ds.segments)} periods in {len(ds.segments)} segments from runs "
           f"{list(ds.runs)}; levels from the {ds.levels_source}")
     print(f"ambient {f.ambient_c:.2f} C; losses "
-          + ", ".join(f"{lab} x {1 + lam:.3f}" for lab, lam in zip(f.params.loss_labels, f.params.loss)) + "; gains "
-          + " ".join(f"{h}={g:.3f}" for h, g in zip(mold.heater_ids, f.params.gains)))
+          + ", ".join(f"{lab} x {1 + lam:.3f}" for lab, lam in zip(f.params.loss_labels, f.params.loss, strict=True))
+          + "; gains "
+          + " ".join(f"{h}={g:.3f}" for h, g in zip(mold.heater_ids, f.params.gains, strict=True)))
     print(v.markdown())
     for k, p in result.paths.items():
         print(f"wrote {k}: {p}")
@@ -102,10 +104,9 @@ def plot_validation(path: str | Path, v: S1Validation, channels: tuple[str, ...]
     fig.tight_layout()
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(p.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
+    with atomic_path(p) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
-    tmp.replace(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -129,7 +130,8 @@ def run(args: argparse.Namespace) -> int:
     plot_validation(png, report.validation)
     t = report.timings_s
     print(f"identification data: {report.data['identification']['n_samples']} samples of {rom.Ts_s:.0f} s, "
-          f"range {report.data['identification']['range_c'][0]:.1f}..{report.data['identification']['range_c'][1]:.1f} C, "
+          f"range {report.data['identification']['range_c'][0]:.1f}.."
+          f"{report.data['identification']['range_c'][1]:.1f} C, "
           f"seed {args.seed}, {args.resolution} resolution")
     print("orders (free-run and one-step errors on the held-out run, nominal convection):")
     print(report.order_table())

@@ -41,8 +41,8 @@ Units: C, K, A, W, s, duty 0..1.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -167,7 +167,7 @@ def _f(v: float, digits: int) -> str:
     return "-" if v is None or not math.isfinite(v) else f"{v:.{digits}f}"
 
 
-def check_heater_currents(heater_ids: Sequence[str], rated_w: Sequence[float], duty: float,
+def check_heater_currents(heater_ids: Sequence[str], rated_w: Sequence[float] | NDArray[np.float64], duty: float,
                           currents_a: NDArray[np.float64], *, supply_v: float) -> list[HeaterCheck]:
     """Judge each heater's mean current during its check at ``duty`` (one entry per heater).
 
@@ -179,7 +179,7 @@ def check_heater_currents(heater_ids: Sequence[str], rated_w: Sequence[float], d
     supply_v : heater supply voltage, V.
     """
     out = []
-    for hid, p, i_meas in zip(heater_ids, rated_w, np.asarray(currents_a, dtype=float)):
+    for hid, p, i_meas in zip(heater_ids, rated_w, np.asarray(currents_a, dtype=float), strict=True):
         expected = duty * float(p) / supply_v
         ratio = float(i_meas) / expected if expected > 0 else math.nan
         if not math.isfinite(ratio) or ratio < CURRENT_OPEN_FRACTION:
@@ -193,7 +193,8 @@ def check_heater_currents(heater_ids: Sequence[str], rated_w: Sequence[float], d
     return out
 
 
-def predicted_pulse_rises(model: ArxModel, duties: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def predicted_pulse_rises(model: ArxModel,
+                          duties: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """ROM rises over a test from rest, K: the total (N+1, n_y) and each heater's own (n_u, N+1, n_y)."""
     L = model.lag
     u = np.vstack([np.zeros((L, model.n_u)), np.asarray(duties, dtype=float)])
@@ -213,8 +214,9 @@ def check_heater_outputs(model: ArxModel, *, heaters: Sequence[HeaterCheck], ans
 
     For output j, the ROM's prediction of the test with j's own contribution replaced by heater
     k's response to j's duties is compared with the measured rises of the answering channels
-    over the :data:`HEATER_WINDOW_PERIODS` + 1 samples after j's full-duty pulse (RMS residual r_jk); the assignment of outputs to heaters with the smallest total
-    residual (``linear_sum_assignment``) names outputs wired to another heater: j heats k when the
+    over the :data:`HEATER_WINDOW_PERIODS` + 1 samples after j's full-duty pulse (RMS residual
+    r_jk); the assignment of outputs to heaters with the smallest total residual
+    (``linear_sum_assignment``) names outputs wired to another heater: j heats k when the
     assignment says so and r_jk < :data:`SWAP_RESIDUAL_RATIO` x r_jj. Open outputs are not judged.
     """
     u = np.asarray(duties, dtype=float)
@@ -238,7 +240,7 @@ def check_heater_outputs(model: ArxModel, *, heaters: Sequence[HeaterCheck], ans
     if not judged or ch.size == 0:
         return out
     rows, cols = linear_sum_assignment(resid[np.ix_(judged, judged)])
-    for r_, c_ in zip(rows, cols):
+    for r_, c_ in zip(rows, cols, strict=True):
         j, k = judged[r_], judged[c_]
         h = out[j]
         if k != j and resid[j, k] < SWAP_RESIDUAL_RATIO * resid[j, j]:
@@ -275,8 +277,8 @@ def check_sensors(model: ArxModel, *, channel_ids: Sequence[str], heater_ids: Se
     idx = np.flatnonzero(answering)
     gain = np.full((ny, ny), np.nan)
     resid = np.full((ny, ny), np.inf)
-    for i in idx:
-        for j in idx:
+    for i in map(int, idx):
+        for j in map(int, idx):
             p = total[:, j]
             pp = float(p @ p)
             if pp <= 0:
@@ -288,7 +290,7 @@ def check_sensors(model: ArxModel, *, channel_ids: Sequence[str], heater_ids: Se
     if idx.size:
         cost = resid[np.ix_(idx, idx)]
         rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, 1e9))
-        assign = {int(idx[r]): int(idx[c]) for r, c in zip(rows, cols)}
+        assign = {int(idx[r]): int(idx[c]) for r, c in zip(rows, cols, strict=True)}
     peak_own = own.max(axis=1)  # (n_u, n_y)
     out = []
     fine_t = np.asarray(fine_t_s, dtype=float)

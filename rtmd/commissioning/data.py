@@ -14,13 +14,15 @@ Units: C, duty 0..1, s.
 from __future__ import annotations
 
 import hashlib
-import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
+from rtmd.core.atomic import atomic_open
 
 __all__ = ["Segment", "save_segments", "load_segments", "data_digest", "split_holdout"]
 
@@ -58,7 +60,7 @@ class Segment:
         """Number of intervals N."""
         return int(self.duties.shape[0])
 
-    def slice(self, start: int, stop: int) -> "Segment":
+    def slice(self, start: int, stop: int) -> Segment:
         """Intervals start..stop-1 (samples start..stop)."""
         return Segment(t_s=self.t_s[start:stop + 1], readings_c=self.readings_c[start:stop + 1],
                        duties=self.duties[start:stop],
@@ -98,20 +100,15 @@ def split_holdout(segments: Sequence[Segment], fraction: float, *, min_samples: 
 def save_segments(path: str | Path, segments: Sequence[Segment]) -> Path:
     """Write the segments to ``path`` (.npz) atomically."""
     p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    arrays: dict[str, NDArray] = {"n_segments": np.array(len(segments))}
+    arrays: dict[str, Any] = {"n_segments": np.array(len(segments))}
     for k, s in enumerate(segments):
         arrays[f"t_s_{k}"] = s.t_s
         arrays[f"readings_c_{k}"] = s.readings_c
         arrays[f"duties_{k}"] = s.duties
         arrays[f"phase_{k}"] = np.array(list(s.phase), dtype="U16")
         arrays[f"at_rest_{k}"] = np.array(bool(s.at_rest))
-    tmp = p.with_name(p.name + f".tmp{os.getpid()}")
-    with tmp.open("wb") as fh:
+    with atomic_open(p, "wb") as fh:
         np.savez(fh, **arrays)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, p)
     return p
 
 

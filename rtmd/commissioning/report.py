@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from rtmd.commissioning.checks import CheckReport
 from rtmd.commissioning.greybox import simulate_segment
+from rtmd.core.atomic import atomic_path, write_text_atomic
 from rtmd.model.rom import ReducedOrderModel
 from rtmd.mold import Mold
 
@@ -34,7 +35,7 @@ def _f(v: float | None, d: int = 3) -> str:
     return "-" if v is None or not math.isfinite(float(v)) else f"{float(v):.{d}f}"
 
 
-def render_markdown(result: "CommissionResult", *, mold: Mold, prior: ReducedOrderModel,
+def render_markdown(result: CommissionResult, *, mold: Mold, prior: ReducedOrderModel,
                     checks: CheckReport | None, electrical_ratio: NDArray[np.float64] | None,
                     figure_name: str) -> str:
     """The report's markdown text."""
@@ -69,16 +70,18 @@ def render_markdown(result: "CommissionResult", *, mold: Mold, prior: ReducedOrd
               f"errors inflated for residual lag-1 autocorrelation {fit.rho:.2f}.", "",
               "- loss coefficients lambda: " + "; ".join(
                   f"{lab} {lam:+.4f} +- {se:.4f} (losses x {1 + lam:.3f})"
-                  for lab, lam, se in zip(fit.params.loss_labels, fit.params.loss, fit.loss_se)),
+                  for lab, lam, se in zip(fit.params.loss_labels, fit.params.loss, fit.loss_se, strict=True)),
               f"- ambient: {fit.ambient_c:.2f} +- {fit.ambient_se_c:.2f} C ({fit.ambient_source})", "",
               "| heater | gain | s.e. | prior | electrical ratio |", "|---|---|---|---|---|"]
     for j, h in enumerate(ids_u):
         el = None if electrical_ratio is None else float(electrical_ratio[j])
-        lines.append(f"| {h} | {_f(fit.params.gains[j])} | {_f(fit.gains_se[j])} | {_f(fit.gain_prior[j])} | {_f(el)} |")
+        lines.append(f"| {h} | {_f(fit.params.gains[j])} | {_f(fit.gains_se[j])} | {_f(fit.gain_prior[j])} "
+                     f"| {_f(el)} |")
     lines += ["", "| channel | level C | offset C | s.e. C |", "|---|---|---|---|"]
     for i, ch in enumerate(ids_y):
         if fit.fitted[i]:
-            lines.append(f"| {ch} | {_f(fit.params.levels_c[i], 2)} | {fit.offsets_c[i]:+.2f} | {_f(fit.levels_se_c[i])} |")
+            lines.append(f"| {ch} | {_f(fit.params.levels_c[i], 2)} | {fit.offsets_c[i]:+.2f} "
+                         f"| {_f(fit.levels_se_c[i])} |")
     lines += ["", "## (d) Validation on the held-out end of the run", "",
               f"{result.validation.n_samples} held-out samples; RMS against the readings, K. `shipped`: the FE ROM "
               f"with the mold file's ambient ({mold.ambient_c:g} C) and no offsets, as the daemon runs it today; "
@@ -92,13 +95,14 @@ def render_markdown(result: "CommissionResult", *, mold: Mold, prior: ReducedOrd
                      f"{z.process.theta_s:.0f} | {z.gains.kc:.4f} | {z.gains.tau_i_s:.0f} | {z.gains.tau_d_s:.0f} |")
     lines += ["", "## Output", "",
               f"- ROM: `{result.paths['rom_json'].name}` / `{result.paths['rom_npz'].name}` "
-              f"(`[model] rom_path = \"{result.paths['rom_json'].with_suffix('')}\"`); metadata `extra.sensor_offsets_c`, "
+              f"(`[model] rom_path = \"{result.paths['rom_json'].with_suffix('')}\"`); "
+              "metadata `extra.sensor_offsets_c`, "
               f"`extra.ambient_c`, `extra.commissioning`",
               f"- PID tunings: `{result.paths['tunings'].name}`", ""]
     return "\n".join(lines)
 
 
-def plot_run(path: Path, result: "CommissionResult", *, mold: Mold, prior: ReducedOrderModel) -> Path:
+def plot_run(path: Path, result: CommissionResult, *, mold: Mold, prior: ReducedOrderModel) -> Path:
     """The run and the held-out free runs as a PNG."""
     import matplotlib
     matplotlib.use("Agg")
@@ -122,7 +126,7 @@ def plot_run(path: Path, result: "CommissionResult", *, mold: Mold, prior: Reduc
         for seg in result.held:
             th = seg.t_s / 3600.0
             axes[2].plot(th, seg.readings_c[:, i], color=f"C{n}", lw=1.4, label=f"{ch} reading")
-            for ls, (name, (m, lv)) in zip(("--", ":"), models.items()):
+            for ls, (name, (m, lv)) in zip(("--", ":"), models.items(), strict=False):
                 sim = simulate_segment(m, seg, lv)
                 axes[2].plot(th, sim[:, i], color=f"C{n}", lw=1.0, ls=ls, label=f"{ch} {name} free run")
     axes[2].set_ylabel("held out: C")
@@ -131,22 +135,19 @@ def plot_run(path: Path, result: "CommissionResult", *, mold: Mold, prior: Reduc
         ax.grid(alpha=0.3)
         ax.set_xlabel("plant time (h)")
     fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=100)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100)
     plt.close(fig)
-    tmp.replace(path)
     return path
 
 
-def write_report(out_dir: Path, result: "CommissionResult", *, mold: Mold, prior: ReducedOrderModel,
+def write_report(out_dir: Path, result: CommissionResult, *, mold: Mold, prior: ReducedOrderModel,
                  checks: CheckReport | None, electrical_ratio: NDArray[np.float64] | None) -> tuple[Path, Path]:
     """Write ``report.md`` and ``report.png`` into ``out_dir``; return their paths."""
     from rtmd.commissioning.pipeline import FIGURE_FILE, REPORT_FILE
 
     png = plot_run(out_dir / FIGURE_FILE, result, mold=mold, prior=prior)
     md = out_dir / REPORT_FILE
-    tmp = md.with_name(md.name + ".tmp")
-    tmp.write_text(render_markdown(result, mold=mold, prior=prior, checks=checks, electrical_ratio=electrical_ratio,
-                                   figure_name=png.name))
-    tmp.replace(md)
+    write_text_atomic(md, render_markdown(result, mold=mold, prior=prior, checks=checks,
+                                          electrical_ratio=electrical_ratio, figure_name=png.name))
     return md, png

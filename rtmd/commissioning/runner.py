@@ -39,7 +39,6 @@ from __future__ import annotations
 import asyncio
 import json
 import math
-import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -48,7 +47,6 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from rtmd.drivers.station import N_HEATERS, ChannelStatus, InputSnapshot, Station, StationError
 from rtmd.commissioning.checks import (
     CURRENT_CHECK_DUTY,
     CheckReport,
@@ -59,6 +57,8 @@ from rtmd.commissioning.checks import (
 from rtmd.commissioning.data import Segment, load_segments, save_segments
 from rtmd.commissioning.excitation import ExcitationController, TemperatureGuard, plan_excitation
 from rtmd.commissioning.greybox import levels_at_rest
+from rtmd.core.atomic import atomic_open, write_text_atomic
+from rtmd.drivers.station import N_HEATERS, ChannelStatus, InputSnapshot, Station, StationError
 from rtmd.model.excitation import ExcitationDesign
 from rtmd.model.rom import ReducedOrderModel
 from rtmd.mold import Mold
@@ -344,7 +344,7 @@ class CommissioningRunner:
             snap = await self.station.read_inputs()
         except StationError:
             if self._last_read_ok is None or t - self._last_read_ok >= self.s.bus_loss_timeout_s:
-                raise _Stop("bus lost", f"the station has not answered for {self.s.bus_loss_timeout_s:g} s")
+                raise _Stop("bus lost", f"the station has not answered for {self.s.bus_loss_timeout_s:g} s") from None
             return None
         self._last_read_ok = t
         self.last_snapshot = snap
@@ -397,8 +397,8 @@ class CommissioningRunner:
         near_zero = self.safety.current_near_zero_fraction * self.rated / self.s.supply_v
         max_i = float(np.max(snap.currents_a))
         ok = (snap.enabled is not True) and not snap.contactor_closed and bool(np.all(snap.currents_a <= near_zero))
-        return {"confirmed": bool(ok and not errors), "enabled": snap.enabled, "contactor_closed": snap.contactor_closed,
-                "max_current_a": max_i, "write_errors": errors}
+        return {"confirmed": bool(ok and not errors), "enabled": snap.enabled,
+                "contactor_closed": snap.contactor_closed, "max_current_a": max_i, "write_errors": errors}
 
     # ------------------------------------------------------------------ progress
     def _save(self, state_text: str, segments: list[Segment], fine_t: NDArray[np.float64],
@@ -407,13 +407,9 @@ class CommissioningRunner:
         where a simulated station's clock and the supervision run)."""
         self.out.mkdir(parents=True, exist_ok=True)
         save_segments(self.out / DATA_FILE, segments)
-        tmp = self.out / (FINE_FILE + f".tmp{os.getpid()}.npz")
-        np.savez(tmp, t_s=fine_t, readings_c=fine_y)
-        os.replace(tmp, self.out / FINE_FILE)
-        p = self.out / PROGRESS_FILE
-        tmp_json = p.with_name(p.name + f".tmp{os.getpid()}")
-        tmp_json.write_text(state_text)
-        os.replace(tmp_json, p)
+        with atomic_open(self.out / FINE_FILE, "wb") as fh:
+            np.savez(fh, t_s=fine_t, readings_c=fine_y)
+        write_text_atomic(self.out / PROGRESS_FILE, state_text)
 
     def _base_state(self) -> dict:
         return {"version": PROGRESS_VERSION, "mold_fingerprint": self.mold.fingerprint(),
@@ -484,7 +480,8 @@ class CommissioningRunner:
                 return
             tt = t - t_currents
             j = int((tt - 1e-9) // self.s.check_window_s)
-            if j < self.n_u and tt - j * self.s.check_window_s >= (1 - CURRENT_SETTLED_FRACTION) * self.s.check_window_s:
+            settled_s = (1 - CURRENT_SETTLED_FRACTION) * self.s.check_window_s
+            if j < self.n_u and tt - j * self.s.check_window_s >= settled_s:
                 currents.setdefault(j, []).append(np.asarray(snap.currents_a, dtype=float))
 
         try:
@@ -496,6 +493,7 @@ class CommissioningRunner:
                 if phase == "excitation" and controller is None:
                     if checks is None:
                         raise _Stop("stopped", "the check did not complete")
+                    assert levels is not None  # measured at rest by the check, before the excitation
                     ambient = self.s.ambient_c if self.s.ambient_c is not None else float(np.nanmedian(levels))
                     design = plan_excitation(budget_s=self.s.budget_s - self.n_check_periods * self.s.Ts_s,
                                              ambient_c=ambient, max_c=self.s.max_c, Ts_s=self.s.Ts_s)
@@ -736,9 +734,11 @@ def _checks_from(d: dict | None) -> CheckReport | None:
         return None
     from rtmd.commissioning.checks import SensorCheck
 
-    return CheckReport(tuple(_heater_checks_from(d["heaters"])),
-                       tuple(SensorCheck(**{k: (math.nan if v is None else v) for k, v in r.items()})
-                             for r in d["sensors"]))
+    def sensor(r: dict[str, Any]) -> SensorCheck:
+        fields: dict[str, Any] = {k: (math.nan if v is None else v) for k, v in r.items()}
+        return SensorCheck(**fields)
+
+    return CheckReport(tuple(_heater_checks_from(d["heaters"])), tuple(sensor(r) for r in d["sensors"]))
 
 
 def _design_dict(d: ExcitationDesign) -> dict:
@@ -746,7 +746,8 @@ def _design_dict(d: ExcitationDesign) -> dict:
 
 
 def _design_from(d: dict) -> ExcitationDesign:
-    return ExcitationDesign(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
+    fields: dict[str, Any] = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()}
+    return ExcitationDesign(**fields)
 
 
 async def commission(*, station: Station, mold: Mold, prior: ReducedOrderModel, safety: SafetySettings,

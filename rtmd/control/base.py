@@ -14,13 +14,20 @@ outputs Y = [Y_{t+1}; ...; Y_{t+Np}] of Eq. MPC_eq.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Literal, Protocol, runtime_checkable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Literal, Protocol, cast, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from rtmd.control.solver_defaults import (
+    OSQP_EPS_ABS,
+    OSQP_EPS_REL,
+    OSQP_MAX_ITER,
+    OSQP_POLISHING,
+    OSQP_TIME_LIMIT_S,
+)
 from rtmd.estimation.estimate import ObserverEstimate
 
 if TYPE_CHECKING:
@@ -163,11 +170,11 @@ class ControllerSettings(BaseModel):
     rate_limit: float | None = Field(default=None, gt=0, le=1, description="max |dU| per cycle, duty/cycle")
     power_limit_w: float | None = Field(default=None, gt=0, description="total power limit W; None = sum rated")
     solver: Literal["osqp", "hildreth"] = "osqp"
-    osqp_eps_abs: float = Field(default=1e-5, gt=0, lt=1, description="OSQP eps_abs (exact refinement follows)")
-    osqp_eps_rel: float = Field(default=1e-5, gt=0, lt=1, description="OSQP eps_rel (exact refinement follows)")
-    osqp_time_limit_s: float = Field(default=1.0, gt=0, description="OSQP wall-time limit per solve, s")
-    osqp_max_iter: int = Field(default=20000, ge=1)
-    osqp_polishing: bool = Field(default=False, description="OSQP's own polish (superseded by refine_exact)")
+    osqp_eps_abs: float = Field(default=OSQP_EPS_ABS, gt=0, lt=1, description="OSQP eps_abs (exact refinement follows)")
+    osqp_eps_rel: float = Field(default=OSQP_EPS_REL, gt=0, lt=1, description="OSQP eps_rel (exact refinement follows)")
+    osqp_time_limit_s: float = Field(default=OSQP_TIME_LIMIT_S, gt=0, description="OSQP wall-time limit per solve, s")
+    osqp_max_iter: int = Field(default=OSQP_MAX_ITER, ge=1)
+    osqp_polishing: bool = Field(default=OSQP_POLISHING, description="OSQP's own polish (superseded by refine_exact)")
     refine_exact: bool = Field(default=True, description="finish each solve with the exact active-set refinement")
     warm_start: bool = Field(default=True, description="warm start OSQP from the previous plan shifted")
     warm_start_dual: bool = Field(default=True, description="also warm start the duals (shifted)")
@@ -190,7 +197,7 @@ class ControllerSettings(BaseModel):
                                   "rtmd.control.tuning.tune_zones_from_data gives them; None = tune from the model")
 
     @model_validator(mode="after")
-    def _check(self) -> "ControllerSettings":
+    def _check(self) -> ControllerSettings:
         if self.control_horizon is not None and self.control_horizon > self.horizon:
             raise ValueError(f"control_horizon {self.control_horizon} exceeds horizon {self.horizon}")
         if self.pid_gains is not None:
@@ -211,7 +218,7 @@ class ControllerSettings(BaseModel):
         return self.control_horizon if self.control_horizon is not None else self.horizon
 
 
-def check_model_matches_mold(mold: "Mold", model: "AugmentedModel") -> None:
+def check_model_matches_mold(mold: Mold, model: AugmentedModel) -> None:
     """Raise ValueError unless the model's inputs/outputs are the mold's heaters/thermocouples, in order."""
     heaters = list(mold.heater_ids)
     sensors = list(mold.sensor_ids)
@@ -262,7 +269,8 @@ def validate_common_inputs(
     for name, arr in (("u_prev", u_prev), ("umax", umax)):
         bad = ~np.isfinite(arr) | (arr < 0) | (arr > 1)
         if bad.any():
-            raise ControlInputError(f"{name} must be finite duties in 0..1; bad at indices {np.flatnonzero(bad).tolist()}")
+            raise ControlInputError(f"{name} must be finite duties in 0..1; "
+                                    f"bad at indices {np.flatnonzero(bad).tolist()}")
     readings = _vector(inputs.readings_c, "readings_c", n_outputs)
     valid = np.asarray(inputs.valid, dtype=bool)
     if valid.shape != (n_outputs,):
@@ -274,7 +282,7 @@ def validate_common_inputs(
 
 
 def build_controller(
-    name: str, mold: "Mold", model: "AugmentedModel | None", settings: ControllerSettings | None = None
+    name: str, mold: Mold, model: AugmentedModel | None, settings: ControllerSettings | None = None
 ) -> Controller:
     """Build a controller by name: "pid", "standard", "extended" or "symmetric".
 
@@ -302,6 +310,7 @@ def build_controller(
         return PIDController(mold=mold, model=model, settings=settings)
     if model is None:
         raise ValueError(f"the {name} MPC needs a ROM (model=None given)")
-    from rtmd.control.mpc import MPCController
+    from rtmd.control.mpc import MPCController, MPCVariant
 
-    return MPCController(mold=mold, model=model, settings=settings, variant=name)  # type: ignore[arg-type]
+    variant = cast("MPCVariant", name)  # one of CONTROLLER_NAMES other than "pid": an MPC variant
+    return MPCController(mold=mold, model=model, settings=settings, variant=variant)

@@ -27,7 +27,17 @@ import scipy.linalg
 import scipy.sparse as sp
 from numpy.typing import NDArray
 from scipy.linalg.blas import dsyrk as _syrk
-from scipy.linalg.lapack import dpotrf as _potrf, dpotrs as _potrs, dtrtrs as _trtrs
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dpotrs as _potrs
+from scipy.linalg.lapack import dtrtrs as _trtrs
+
+from rtmd.control.solver_defaults import (
+    OSQP_EPS_ABS,
+    OSQP_EPS_REL,
+    OSQP_MAX_ITER,
+    OSQP_POLISHING,
+    OSQP_TIME_LIMIT_S,
+)
 
 __all__ = ["QPSolution", "OsqpQP", "HildrethQP", "ActiveSetRefiner", "solve_unconstrained", "OSQP_INFINITY"]
 
@@ -87,6 +97,7 @@ class QPSolution:
 
 def _cholesky_lower(S: NDArray[np.float64]) -> NDArray[np.float64]:
     """Lower Cholesky factor of a symmetric positive definite S (LAPACK potrf, no checks)."""
+    L: NDArray[np.float64]
     L, info = _potrf(S, lower=1, clean=1)
     if info != 0:
         raise np.linalg.LinAlgError(f"matrix not positive definite (potrf info {info})")
@@ -95,18 +106,14 @@ def _cholesky_lower(S: NDArray[np.float64]) -> NDArray[np.float64]:
 
 def _cho_solve_lower(L: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
     """Solve (L L') x = b for a lower Cholesky factor L (LAPACK potrs)."""
+    x: NDArray[np.float64]
     x, _ = _potrs(L, b, lower=1)
-    return x
-
-
-def _tri_solve(L: NDArray[np.float64], b: NDArray[np.float64], *, trans: bool) -> NDArray[np.float64]:
-    """Solve L x = b (trans False) or L' x = b (trans True) for lower triangular L (LAPACK trtrs)."""
-    x, _ = _trtrs(L, b, lower=1, trans=int(trans))
     return x
 
 
 def _cholesky_upper(S: NDArray[np.float64]) -> NDArray[np.float64]:
     """Upper Cholesky factor R (R'R = S) of a symmetric positive definite S (LAPACK potrf)."""
+    R: NDArray[np.float64]
     R, info = _potrf(S, lower=0, clean=1)
     if info != 0:
         raise np.linalg.LinAlgError(f"matrix not positive definite (potrf info {info})")
@@ -119,12 +126,16 @@ def _tri_solve_upper(R: NDArray[np.float64], b: NDArray[np.float64], *, trans: b
     R may be the first columns of a larger Fortran-ordered buffer: only its leading
     square block is read (LAPACK's leading dimension), so no copy is made.
     """
+    x: NDArray[np.float64]
     x, _ = _trtrs(R, b, lower=0, trans=int(trans))
     return x
 
 
 def _as_dense(P: NDArray[np.float64] | sp.spmatrix) -> NDArray[np.float64]:
-    return P.toarray() if sp.issparse(P) else np.asarray(P, dtype=np.float64)
+    if isinstance(P, np.ndarray):
+        return np.asarray(P, dtype=np.float64)
+    dense: NDArray[np.float64] = P.toarray() if sp.issparse(P) else np.asarray(P, dtype=np.float64)
+    return dense
 
 
 def _objective(P: NDArray[np.float64], q: NDArray[np.float64], x: NDArray[np.float64]) -> float:
@@ -133,7 +144,8 @@ def _objective(P: NDArray[np.float64], q: NDArray[np.float64], x: NDArray[np.flo
 
 def solve_unconstrained(P: NDArray[np.float64] | sp.spmatrix, q: NDArray[np.float64]) -> NDArray[np.float64]:
     """x = -P^-1 q (P positive definite), the unconstrained minimiser."""
-    return -scipy.linalg.solve(_as_dense(P), np.asarray(q, dtype=np.float64), assume_a="pos")
+    x: NDArray[np.float64] = -scipy.linalg.solve(_as_dense(P), np.asarray(q, dtype=np.float64), assume_a="pos")
+    return x
 
 
 class ActiveSetRefiner:
@@ -538,12 +550,6 @@ class _WorkingSet:
         w = _tri_solve_upper(Rv, self.HW[p, :n] if s_p > 0 else -self.HW[p, :n], trans=True)
         return w, _tri_solve_upper(Rv, w, trans=False)
 
-    def primal_rows(self, Ax_unc: NDArray[np.float64]) -> NDArray[np.float64]:
-        """A x at the current multipliers: A x_unc - sum_i lam_i s_i H[:, r_i]."""
-        if not self.n:
-            return Ax_unc.copy()
-        return Ax_unc - self.HW[:, :self.n] @ self.lam[:self.n]
-
     def add(self, p: int, s_p: float, w: NDArray[np.float64], kappa: float, lam_p: float) -> None:
         """Append row p (sign s_p) with multiplier lam_p; w and kappa from :meth:`direction`."""
         n = self.n
@@ -584,10 +590,8 @@ class OsqpQP:
     ----------
     P : (n, n) positive definite Hessian (dense or sparse; only its upper triangle is used).
     A : (n_c, n) constraint matrix (dense or sparse).
-    eps_abs, eps_rel : OSQP tolerances (the default 1e-3 is too loose to compare with Hildreth).
-    time_limit_s : wall-time limit per solve, s.
-    max_iter : ADMM iteration limit.
-    polishing : refine the solution on the detected active set.
+    eps_abs, eps_rel, time_limit_s, max_iter, polishing : OSQP's tolerances, wall-time limit per
+        solve (s), ADMM iteration limit and own polish; defaults: :mod:`rtmd.control.solver_defaults`.
     warm_starting : let OSQP start from a given (or its previous) iterate; when False,
         every solve is a cold start from zero.
     skip_if_unconstrained : return the unconstrained minimiser -P^-1 q (exact, no OSQP call)
@@ -603,8 +607,8 @@ class OsqpQP:
         first solve after a restored state or a failed solve goes through OSQP.
     cold_active_set : without a previous plan (``x0`` None), first try the refinement's
         dual active-set method from the unconstrained optimum for ``COLD_DUAL_STEPS``
-        steps; OSQP solves only if that does not certify (needs ``refine``). Otherwise OSQP solves and its iterate seeds the refinement as
-        usual. Needs ``refine`` and ``warm_starting``.
+        steps; OSQP solves only if that does not certify (needs ``refine``). Otherwise OSQP
+        solves and its iterate seeds the refinement as usual. Needs ``refine`` and ``warm_starting``.
     kkt_tol : a "solved" result is re-checked: the primal violation and the dual residual
         ||Px + q + A'y||_inf must be below ``kkt_tol`` times the problem scale, otherwise it
         is reported as not solved (guards against a bad polish, osqp/osqp#790).
@@ -623,11 +627,11 @@ class OsqpQP:
         P: NDArray[np.float64] | sp.spmatrix,
         A: NDArray[np.float64] | sp.spmatrix,
         *,
-        eps_abs: float = 1e-7,
-        eps_rel: float = 1e-7,
-        time_limit_s: float = 1.0,
-        max_iter: int = 20000,
-        polishing: bool = True,
+        eps_abs: float = OSQP_EPS_ABS,
+        eps_rel: float = OSQP_EPS_REL,
+        time_limit_s: float = OSQP_TIME_LIMIT_S,
+        max_iter: int = OSQP_MAX_ITER,
+        polishing: bool = OSQP_POLISHING,
         warm_starting: bool = True,
         skip_if_unconstrained: bool = True,
         kkt_tol: float = 1e-5,
@@ -866,7 +870,8 @@ class HildrethQP:
         rows_l = rows.tolist()
         sign_l = sign.tolist()
         hd_l = hd.tolist()
-        for sweeps in range(1, self.max_sweeps + 1):
+        for sweep in range(1, self.max_sweeps + 1):
+            sweeps = sweep  # reported as the iterations
             max_change = 0.0
             for i in range(rows.size):
                 li = lam[i]

@@ -35,8 +35,9 @@ takes the rest (nonlinear losses, an ambient that differs).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Sequence
+from typing import Any
 
 import numpy as np
 import scipy.linalg
@@ -50,7 +51,6 @@ __all__ = [
     "Fopdt",
     "PidGains",
     "step_response",
-    "steady_state_gain",
     "fit_fopdt",
     "simc_gains",
     "lambda_gains",
@@ -118,7 +118,7 @@ class PidGains:
         return base if self.ff_gain_k is None else base + (float(self.ff_gain_k), float(self.ff_lag_s))
 
     @classmethod
-    def from_tuple(cls, values: Sequence[float]) -> "PidGains":
+    def from_tuple(cls, values: Sequence[float]) -> PidGains:
         """Inverse of :meth:`as_tuple` (3 or 5 numbers); raises ValueError otherwise."""
         v = [float(x) for x in values]
         if len(v) == 3:
@@ -143,12 +143,6 @@ def step_response(model: AugmentedModel, du: NDArray[np.float64], n_steps: int) 
         x = A @ x + Bu
         out.append(C @ x)
     return np.asarray(out)
-
-
-def steady_state_gain(model: AugmentedModel, du: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Final output rises (n_y,) in K of the step ``du``: C (I - A)^-1 B du (perturbations at 0)."""
-    A, B, C = _split(model)
-    return C @ scipy.linalg.solve(np.eye(A.shape[0]) - A, B @ du)
 
 
 def fit_fopdt(t_s: NDArray[np.float64], y: NDArray[np.float64], final: float, step: float,
@@ -255,7 +249,8 @@ def _simulate(params: NDArray[np.float64], u: NDArray[np.float64], u0: float, dt
     af = a ** (1.0 - f)
     w = K * ((af - a) * u_d1 + (1.0 - af) * u_d)
     x = scipy.signal.lfilter([0.0, 1.0], [1.0, -a], w)
-    return y0 + x
+    response: NDArray[np.float64] = y0 + x
+    return response
 
 
 def fit_fopdt_data(t_s: ArrayLike, u: ArrayLike, y: ArrayLike, *, max_delay_s: float | None = None) -> FopdtFit:
@@ -295,7 +290,7 @@ def fit_fopdt_data(t_s: ArrayLike, u: ArrayLike, y: ArrayLike, *, max_delay_s: f
         raise ValueError("the input never changes: nothing to identify")
     n = t.size
     d_max = int(MAX_DELAY_FRACTION * n) if max_delay_s is None else min(int(max_delay_s / dt), n - 4)
-    best: tuple[float, int, NDArray[np.float64]] | None = None
+    best: tuple[float, int, NDArray[np.floating[Any]]] | None = None
     for d in range(max(d_max, 0) + 1):
         X = np.column_stack([yy[d:-1], uu[: n - 1 - d], np.ones(n - 1 - d)])
         coef, *_ = np.linalg.lstsq(X, yy[d + 1:], rcond=None)
@@ -356,7 +351,8 @@ def common_mode_duty(duties: ArrayLike, rated_w: ArrayLike | None = None) -> NDA
     w = np.ones(u.shape[1]) if rated_w is None else np.asarray(rated_w, dtype=np.float64)
     if w.shape != (u.shape[1],) or np.any(w < 0) or not w.sum() > 0:
         raise ValueError(f"rated_w must be {u.shape[1]} non-negative powers with a positive sum")
-    return u @ (w / w.sum())
+    weighted: NDArray[np.float64] = u @ (w / w.sum())
+    return weighted
 
 
 def tune_zones_from_data(t_s: ArrayLike, duties: ArrayLike, readings_c: ArrayLike, pairing: ArrayLike, *,

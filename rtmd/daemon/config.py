@@ -19,14 +19,17 @@ import math
 import os
 import re
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal, Mapping
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
+from pydantic_core import ErrorDetails
 
-from rtmd.drivers.station import check_host, validate_backend_options
-from rtmd.safety.settings import SafetySettings
+from rtmd.core.validation import ROOT, describe_error, error_reason, format_validation_error, key_path
+from rtmd.drivers.station import BACKENDS, check_host, validate_backend_options
 from rtmd.recipe import BAKEOUT_DUTY_MAX
+from rtmd.safety.settings import SafetySettings
 
 __all__ = [
     "ConfigError",
@@ -68,7 +71,6 @@ CAN_LIVENESS_SUPERVISION_PERIODS = 1.5
 
 
 #: A key that TOML writes bare (anything else is quoted in messages, so an odd key stays visible).
-_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
 #: A whole-file validator's message naming a full key path ("safety.tick_s: ...").
 _ROOT_KEY = re.compile(r"^([a-z]\w*(?:\.\w+)+): (.*)$", re.S)
 
@@ -99,10 +101,18 @@ class StationConfig(_Section):
     ``CAN_LIVENESS_SUPERVISION_PERIODS`` x ``service.supervision_period_s``.
     """
 
-    backend: Literal["sim", "modbus", "can"] = "sim"
+    backend: str = "sim"
     options: dict[str, Any] = Field(default_factory=dict, validate_default=True)
     watchdog_timeout_s: float = Field(default=10.0, gt=0, le=3600)
     bus_loss_timeout_s: float = Field(default=5.0, gt=0, le=3600)
+
+    @field_validator("backend")
+    @classmethod
+    def _registered_backend(cls, v: str) -> str:
+        """One of the backends registered now (``rtmd.drivers.station.BACKENDS``, ``register_backend``)."""
+        if v not in BACKENDS:
+            raise ValueError(f"unknown station backend {v!r}; expected one of {', '.join(sorted(BACKENDS))}")
+        return v
 
     @field_validator("options")
     @classmethod
@@ -151,9 +161,19 @@ class ControllerConfig(_Section):
     r_weight 0.01), validated with their path (``controller.settings.horizon``).
     """
 
-    variant: Literal["standard", "extended", "symmetric", "pid"] = "symmetric"
+    variant: str = "symmetric"
     duty_rate_limit: float = Field(default=1.0, gt=0, le=1)
     settings: dict[str, Any] = Field(default_factory=dict)
+
+    @field_validator("variant")
+    @classmethod
+    def _known_controller(cls, v: str) -> str:
+        """One of the controllers :func:`rtmd.control.base.build_controller` builds (``CONTROLLER_NAMES``)."""
+        from rtmd.control.base import CONTROLLER_NAMES
+
+        if v not in CONTROLLER_NAMES:
+            raise ValueError(f"unknown controller {v!r}; expected one of {', '.join(CONTROLLER_NAMES)}")
+        return v
 
     @field_validator("settings")
     @classmethod
@@ -374,7 +394,7 @@ class DaemonConfig(_Section):
     opcua: OpcuaConfig = OpcuaConfig()
 
     @model_validator(mode="after")
-    def _cross_checks(self) -> "DaemonConfig":
+    def _cross_checks(self) -> DaemonConfig:
         if self.station.watchdog_timeout_s <= 2 * self.service.supervision_period_s:
             raise ValueError(
                 f"station.watchdog_timeout_s ({self.station.watchdog_timeout_s} s) must exceed twice "
@@ -394,7 +414,7 @@ class DaemonConfig(_Section):
             return self.model_copy(update={"station": self.station.model_copy(update={"options": options})})
         return self
 
-    def resolve_paths(self, base: Path) -> "DaemonConfig":
+    def resolve_paths(self, base: Path) -> DaemonConfig:
         """A copy with relative input paths (mold, ROM, recipes) made relative to ``base`` (the config
         file's folder) and relative output paths (records, checkpoint, socket) to ``service.state_directory``."""
         def fix(p: Path | None, root: Path) -> Path | None:
@@ -444,9 +464,9 @@ def safety_settings_for(safety: SafetySettings, supervision_period_s: float, *,
         return SafetySettings.model_validate(data)
     except ValidationError as err:
         e = err.errors()[0]
-        msg = e["msg"].removeprefix("Value error, ")
+        msg = error_reason(e)
         first = msg.split(" ", 1)[0]
-        loc = ".".join(str(p) for p in e["loc"]) or (first if first in SafetySettings.model_fields else "<root>")
+        loc = key_path(e["loc"]) or (first if first in SafetySettings.model_fields else ROOT)
         raise ValueError(f"safety.{loc}: {msg} "
                          f"(with the supervision tick service.supervision_period_s = {supervision_period_s:g} s)"
                          ) from None
@@ -479,23 +499,18 @@ def _apply_env(data: dict[str, Any], env: Mapping[str, str]) -> list[str]:
     return applied
 
 
-def _key_text(part: Any) -> str:
-    """One component of a key path as the message shows it: quoted unless a plain TOML bare key."""
-    text = str(part)
-    return text if _BARE_KEY.fullmatch(text) else repr(text)
+def _describe(error: ErrorDetails) -> tuple[str, str]:
+    """Key path and reason; an unknown key says so, a check across keys names the key it blames."""
+    loc, msg = describe_error(error)
+    if error["type"] == "extra_forbidden":
+        msg = "unknown key"
+    if loc == ROOT and (rooted := _ROOT_KEY.match(msg)):
+        loc, msg = rooted.group(1), rooted.group(2)
+    return loc, msg
 
 
 def _format(err: ValidationError, source: str) -> str:
-    lines = [f"invalid configuration {source}:"]
-    for e in err.errors():
-        loc = ".".join(_key_text(p) for p in e["loc"]) or "<root>"
-        msg = e["msg"].removeprefix("Value error, ")
-        if e["type"] == "extra_forbidden":
-            msg = "unknown key"
-        if loc == "<root>" and (rooted := _ROOT_KEY.match(msg)):
-            loc, msg = rooted.group(1), rooted.group(2)
-        lines.append(f"  {loc}: {msg}")
-    return "\n".join(lines)
+    return format_validation_error(err, f"invalid configuration {source}:", describe=_describe)
 
 
 def parse_config(data: dict[str, Any], *, source: str = "<dict>", env: Mapping[str, str] | None = None,

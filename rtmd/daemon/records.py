@@ -23,18 +23,19 @@ import math
 import sqlite3
 import threading
 import time
+from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Iterable, Iterator, Sequence, TextIO
+from typing import Any, TextIO
 from urllib.parse import quote
 
 import numpy as np
 from numpy.typing import NDArray
 
-from rtmd.core import indicators as _experiment
-from rtmd.core.indicators import JOULES_PER_KWH, window_mask
+from rtmd.core.atomic import atomic_path
+from rtmd.core.indicators import JOULES_PER_KWH, SUMMARY_KEYS, compute_indicators, usable_columns
 from rtmd.daemon.permissions import owning_group
 
 __all__ = [
@@ -50,8 +51,6 @@ __all__ = [
     "EXPORT_TABLES",
     "iso_utc",
     "open_read_only",
-    "compute_indicators",
-    "usable_columns",
     "JOULES_PER_KWH",
 ]
 
@@ -241,55 +240,6 @@ class RunSummary:
         return dict(self.__dict__)
 
 
-def usable_columns(times_s: NDArray[np.float64], readings_c: NDArray[np.float64],
-                   t_i_s: float, t_f_s: float) -> NDArray[np.bool_]:
-    """(n,) True for the sensor columns with a finite reading at every sample of the window.
-
-    A reading the daemon masked (failed sensor, station fault status) is stored as NaN; such a
-    column is left out of the indicators rather than averaged as NaN. Window as
-    :func:`rtmd.core.indicators.window_mask` (t_i <= t <= t_f, s).
-    """
-    t = np.asarray(times_s, dtype=float)
-    y = np.asarray(readings_c, dtype=float)
-    if y.ndim != 2 or y.shape[0] != t.size:
-        raise ValueError(f"readings_c must have shape ({t.size}, n_sensors), got {y.shape}")
-    return np.all(np.isfinite(y[window_mask(t, t_i_s, t_f_s)]), axis=0)
-
-
-def compute_indicators(times_s: NDArray[np.float64], readings_c: NDArray[np.float64],
-                       reference_c: NDArray[np.float64], t_i_s: float, t_f_s: float) -> dict[str, float]:
-    """The paper's indicators (Eqs. RMSE_eq1..4) from recorded samples, masked sensors left out.
-
-    Drops the columns with a NaN reading in the window (:func:`usable_columns`), then delegates
-    to :func:`rtmd.core.indicators.compute_indicators`, the harness's computation, so the
-    daemon's run summary and the experiment's tables are the same numbers.
-
-    Parameters
-    ----------
-    times_s : (k,) sample times, s.
-    readings_c : (k, n) readings of the n fitted sensors, C (NaN where masked).
-    reference_c : (k,) reference at the sample times, C.
-    t_i_s, t_f_s : window; the global indicators use every sample with t_i <= t <= t_f, the
-        stationary ones the last sample at or before t_f.
-
-    Returns
-    -------
-    dict with ``rmse_avg_stat_c``, ``rmse_ref_stat_c``, ``rmse_avg_global_c``, ``rmse_ref_global_c``,
-    ``max_abs_deviation_c`` (C) and ``n_samples``.
-
-    Raises
-    ------
-    ValueError
-        No sample in the window, every sensor masked in it, or bad shapes.
-    """
-    y = np.asarray(readings_c, dtype=float)
-    keep = usable_columns(times_s, y, t_i_s, t_f_s)
-    if not keep.any():
-        raise ValueError(f"every sensor has a masked (NaN) reading in the indicator window [{t_i_s}, {t_f_s}] s")
-    ind = _experiment.compute_indicators(times_s, y[:, keep], reference_c, t_i_s, t_f_s).as_dict()
-    return {k: ind[k] for k in (*_experiment.INDICATOR_KEYS, "max_abs_deviation_c", "n_samples")}
-
-
 class RunRecorder:
     """Appends runs, cycles, samples and events to the records database.
 
@@ -362,7 +312,8 @@ class RunRecorder:
                  json.dumps(list(heater_ids)), json.dumps([float(w) for w in rated_w]),
                  None if fitted_sensors is None else json.dumps(list(fitted_sensors)), float(Ts_s),
                  RUN_RUNNING, json.dumps(meta or {})))
-        self.run_id = int(cur.lastrowid)  # type: ignore[arg-type]
+        assert cur.lastrowid is not None  # set by the INSERT
+        self.run_id = int(cur.lastrowid)
         return self.run_id
 
     def resume_run(self, run_id: int) -> None:
@@ -408,7 +359,8 @@ class RunRecorder:
 
     def _write_buffers(self) -> None:
         if self._samples:
-            self._db.executemany("INSERT INTO samples (run_id, t_s, reference_c, readings_c, wall) VALUES (?,?,?,?,?)", self._samples)
+            self._db.executemany("INSERT INTO samples (run_id, t_s, reference_c, readings_c, wall) VALUES (?,?,?,?,?)",
+                                 self._samples)
         if self._events:
             self._db.executemany("INSERT INTO events VALUES (?,?,?,?,?)", self._events)
 
@@ -686,23 +638,23 @@ class RecordsReader:
             span = np.append(np.diff(t), info.Ts_s)
             energy_j = float(np.sum(cyc["duties"] @ np.asarray(info.rated_w) * span))
         cure = [c for c in cyc["degree_of_cure"] if c is not None]
-        ind: dict[str, Any] = dict.fromkeys(
-            ["rmse_avg_stat_c", "rmse_ref_stat_c", "rmse_avg_global_c", "rmse_ref_global_c",
-             "max_abs_deviation_c"])
+        ind: dict[str, Any] = dict.fromkeys(SUMMARY_KEYS)
         n_samples = 0
         used = list(fitted)
         if window is not None:
             ts, ys, refs = self.samples(run_id)
             if len(ts):
-                ind = compute_indicators(ts, ys[:, cols], refs, *window)
-                n_samples = ind.pop("n_samples")
-                used = [s for s, ok in zip(fitted, usable_columns(ts, ys[:, cols], *window)) if ok]
+                # masked readings (NaN) leave their sensor out, as the experiment's tables do
+                found = compute_indicators(ts, ys[:, cols], refs, *window, drop_masked=True)
+                ind = {k: getattr(found, k) for k in SUMMARY_KEYS}
+                n_samples = found.n_samples
+                used = [s for s, ok in zip(fitted, usable_columns(ts, ys[:, cols], *window), strict=True) if ok]
         return RunSummary(t_i_s=None if window is None else window[0], t_f_s=None if window is None else window[1],
                           fitted_sensors=used, energy_kwh=energy_j / JOULES_PER_KWH,
                           degree_of_cure=cure[-1] if cure else None, n_samples=n_samples,
                           n_cycles=len(cyc["t_s"]), **ind)
 
-    def table(self, run_id: int, name: str = "cycles") -> "RecordsTable":
+    def table(self, run_id: int, name: str = "cycles") -> RecordsTable:
         """One of a run's tables (``cycles``, ``samples`` or ``events``) as typed columns, with plant time
         (``t_s``, s) and wall-clock time (``wall_utc``, ISO 8601 UTC) on every row.
 
@@ -779,8 +731,7 @@ class RecordsReader:
         and ``indicators`` says why."""
         info = self.run(run_id)
         stored = info.summary
-        live = self.summary(info.id) if stored is None else None
-        s: dict[str, Any] = dict(stored) if stored is not None else live.as_dict()  # type: ignore[union-attr]
+        s: dict[str, Any] = dict(stored) if stored is not None else self.summary(info.id).as_dict()
         span = self._db.execute("SELECT MIN(t_s), MAX(t_s), MAX(wall) FROM cycles WHERE run_id = ?",
                                 (info.id,)).fetchone()
         n_samples = self._db.execute("SELECT COUNT(*) FROM samples WHERE run_id = ?", (info.id,)).fetchone()[0]
@@ -798,7 +749,7 @@ class RecordsReader:
                     "energy_kwh": float(s.get("energy_kwh") or 0.0), "alarms_raised": alarms})
         if s.get("degree_of_cure") is not None:
             out["degree_of_cure"] = s["degree_of_cure"]
-        ind = {k: s[k] for k in INDICATOR_FIELDS if s.get(k) is not None}
+        ind = {k: s[k] for k in SUMMARY_KEYS if s.get(k) is not None}
         if ind:
             out["indicators"] = {"window_s": [s["t_i_s"], s["t_f_s"]], "sensors": s.get("fitted_sensors") or [],
                                  "n_samples": s.get("n_samples", 0), **ind}
@@ -816,9 +767,6 @@ class RecordsReader:
 
 #: The tables a run can be exported as.
 EXPORT_TABLES = ("cycles", "samples", "events")
-#: The indicator fields of a stored summary, C.
-INDICATOR_FIELDS = ("rmse_avg_stat_c", "rmse_ref_stat_c", "rmse_avg_global_c", "rmse_ref_global_c",
-                    "max_abs_deviation_c")
 #: What the reason of a run without one says, by status.
 _STATUS_REASON = {RUN_RUNNING: "still running", "stopped": "daemon stopped", "finished": "recipe finished",
                   "aborted": "aborted by the operator", "fault": "fault"}
@@ -826,7 +774,7 @@ _STATUS_REASON = {RUN_RUNNING: "still running", "stopped": "daemon stopped", "fi
 
 def iso_utc(wall: float) -> str:
     """UNIX time (s) as ISO 8601 UTC with milliseconds: ``2026-12-17T05:40:14.123Z``."""
-    return datetime.fromtimestamp(wall, tz=timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+    return datetime.fromtimestamp(wall, tz=UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
 
 
 def _end_reason(info: RunInfo, last_wall: float | None) -> str:
@@ -866,7 +814,7 @@ class RecordsTable:
         w = csv.writer(out)
         w.writerow(list(self.columns))
         cells = [[_cell(kind, digits, v) for v in values] for kind, digits, values in self.columns.values()]
-        for row in zip(*cells):
+        for row in zip(*cells, strict=True):
             w.writerow(row)
         return len(self)
 
@@ -890,10 +838,8 @@ class RecordsTable:
                 arrays[name] = pa.array(values, type=pa.int64())
             else:
                 arrays[name] = pa.array(values, type=pa.string())
-        p = Path(path)
-        tmp = p.with_name(p.name + ".tmp")
-        pq.write_table(pa.table(arrays), tmp)
-        tmp.replace(p)
+        with atomic_path(path) as tmp:
+            pq.write_table(pa.table(arrays), tmp)
         return len(self)
 
 
@@ -910,5 +856,5 @@ def _columns(db: sqlite3.Connection, table: str) -> set[str]:
     return {r[1] for r in db.execute(f"PRAGMA table_info({table})")}
 
 
-def _fmt(v: float, digits: int = 2) -> str:
+def _fmt(v: float | None, digits: int = 2) -> str:
     return "" if v is None or not math.isfinite(v) else f"{v:.{digits}f}"

@@ -26,8 +26,9 @@ from __future__ import annotations
 
 import asyncio
 import math
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
-from typing import Any, Awaitable, Callable
+from typing import Any
 
 import structlog
 
@@ -127,11 +128,6 @@ class PeriodicJob:
         """Whether the job's task is alive."""
         return self._task is not None and not self._task.done()
 
-    @property
-    def next_deadline(self) -> float | None:
-        """The next deadline the job waits for (event-loop s), None before :meth:`start`."""
-        return None if self.first_at is None else self.first_at + self._k * self.period_s
-
     def start(self, first_at: float | None = None) -> None:
         """Start in the running event loop; deadline 0 at ``first_at`` (default: now)."""
         if self.running:
@@ -181,7 +177,11 @@ class PeriodicJob:
 
     async def _sleep_until(self, aio: asyncio.AbstractEventLoop, deadline: float) -> None:
         fut: asyncio.Future[None] = aio.create_future()
-        handle = aio.call_at(deadline, lambda: fut.done() or fut.set_result(None))
+        def wake() -> None:
+            if not fut.done():
+                fut.set_result(None)
+
+        handle = aio.call_at(deadline, wake)
         try:
             await fut
         finally:
@@ -210,7 +210,7 @@ class PeriodicJob:
                 await self.fn()
             except asyncio.CancelledError:
                 raise
-            except Exception as err:  # noqa: BLE001 - a job's failure must not end its schedule
+            except Exception as err:
                 self.stats.failures += 1
                 log.error("job_failed", job=self.name, error=f"{type(err).__name__}: {err}")
             finally:

@@ -54,8 +54,8 @@ known to about the sensor noise from then on, is not re-explained as heat when
 the perturbations start to move. By default the offsets are then consider
 states (Schmidt-Kalman, ``bias_learning=False``): the updates of a run do not
 move them, since with as many sensors as perturbations any steady offset is
-exactly explained by P and a run's model error would otherwise leak into them. Neighbours separate them too: when T7..T14 are
-fitted they are measured channels like T1..T6 (``measured`` = every fitted
+exactly explained by P and a run's model error would otherwise leak into them. Neighbours
+separate them too: when T7..T14 are fitted they are measured channels like T1..T6 (``measured`` = every fitted
 channel, the ``valid`` mask says which read this cycle), and a biased sensor
 stands out against them. A commissioning run's offsets are carried in by
 ``bias_prior_c`` (and its covariance ``bias_cov_k2``). The controllers see the
@@ -74,7 +74,8 @@ the offsets b in K.
 """
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
@@ -221,7 +222,8 @@ class PerturbationObserver:
             if bias_cov_k2 is None:
                 std = DEFAULT_BIAS_STD_C if bias_std_c is None else float(bias_std_c)
                 if not (np.isfinite(std) and std > 0):
-                    raise ValueError(f"PerturbationObserver.bias_std_c must be a positive number of C, got {bias_std_c}")
+                    raise ValueError("PerturbationObserver.bias_std_c must be a positive number of C, "
+                                     f"got {bias_std_c}")
                 bias_cov_k2 = std ** 2
             self._bias_cov0 = _as_covariance(bias_cov_k2, m, "bias_cov_k2")
             b0 = np.zeros(m) if bias_prior_c is None else np.asarray(bias_prior_c, dtype=float)
@@ -277,7 +279,7 @@ class PerturbationObserver:
         self.estimate: ObserverEstimate | None = None
 
     # ------------------------------------------------------------ helpers
-    def construction_kwargs(self) -> dict:
+    def construction_kwargs(self) -> dict[str, Any]:
         """The keyword arguments this observer was built with (to build a twin with some changed)."""
         return {**self._kwargs, "ambient_c": self.ambient_c}
 
@@ -491,6 +493,7 @@ class PerturbationObserver:
     def predict(self, u_applied: ArrayLike) -> NDArray[np.float64]:
         """Prior X~ for the next update (Eq. Kalman1), without changing the observer (X_m part)."""
         self._require_init()
+        assert self._x is not None
         return (self._A @ self._x + self._B @ self._check_duties(u_applied, "u_applied"))[:self.n_states]
 
     def propagate(self, u_periods: ArrayLike) -> ObserverEstimate:
@@ -576,7 +579,7 @@ class PerturbationObserver:
         return self._make_estimate(innovation, ok, S_used)
 
     # -------------------------------------------------------- checkpoints
-    def get_state(self) -> dict:
+    def get_state(self) -> dict[str, Any]:
         """Plain, JSON-serializable snapshot (lists and floats) for a daemon checkpoint.
 
         ``x``, ``x_prev`` and ``P`` are the model part (X_m); the offsets, their covariance and
@@ -592,7 +595,7 @@ class PerturbationObserver:
                 "bias": self._x[n:].tolist(), "bias_P": self._P[n:, n:].tolist(),
                 "bias_cross": self._P[:n, n:].tolist()}
 
-    def set_state(self, state: dict) -> None:
+    def set_state(self, state: dict[str, Any]) -> None:
         """Restore a snapshot of :meth:`get_state`; refuses one of another model.
 
         A snapshot without offsets (an older checkpoint, or an observer without offset states)

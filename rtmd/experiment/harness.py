@@ -29,18 +29,19 @@ from __future__ import annotations
 import asyncio
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from rtmd.drivers.sim import SimStation, StationModel, StationTiming
+from rtmd.core.indicators import JOULES_PER_KWH, Indicators, compute_indicators, max_abs_deviation, window_mask
 from rtmd.daemon.config import DaemonConfig, parse_config
 from rtmd.daemon.records import RecordsReader
 from rtmd.daemon.service import Components, ControlLoop, ExplicitClockDriver, build_components
-from rtmd.core.indicators import JOULES_PER_KWH, Indicators, compute_indicators, max_abs_deviation, window_mask
+from rtmd.drivers.sim import SimStation, StationModel, StationTiming
 from rtmd.experiment.overrides import PlantOverrides
 from rtmd.experiment.scenarios import Scenario, final_hold_index, get_scenario
 from rtmd.mold import load_mold
@@ -73,7 +74,7 @@ CHUNK_S = 200.0
 class _BenchLoop(ControlLoop):
     """The daemon's control loop without its per-cycle checkpoint (a bench run is never resumed)."""
 
-    def _write_checkpoint(self, t_s: float, cp: Any = None) -> None:  # noqa: D102 - see the class
+    def _write_checkpoint(self, t_s: float, cp: Any = None) -> None:
         return None
 
 
@@ -346,11 +347,12 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
                 seen_result[0] = res
                 solve_times.append(float(res.solve_time_s))
                 n_fallbacks += int(bool(res.fallback))
-            if not released and t + 1e-9 >= sc.release_s:  # type: ignore[operator]
+            if not released and sc.release_s is not None and t + 1e-9 >= sc.release_s:
                 await loop.command("release", {}, t)
                 released = True
             if t + 1e-9 >= next_sample:
                 snap = loop.last_snapshot
+                assert snap is not None  # a cycle has run: the loop keeps its snapshot
                 rows["t"].append(t)
                 rows["y"].append(np.where(snap.valid_mask(), snap.temperatures_c, np.nan))
                 rows["true"].append(model.true_temperatures())

@@ -18,8 +18,9 @@ The controllers and the ROM are never told: they stay configured for the nominal
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Sequence
+from typing import Any
 
 from rtmd.mold import Mold
 from rtmd.plant.thermal import PlantSettings
@@ -107,13 +108,14 @@ class PlantOverrides:
         unknown = [h for h, _ in self.heater_power_factors if h not in mold.heater_ids]
         if unknown:
             raise ValueError(f"--plant power: unknown heater(s) {unknown}; the mold has {list(mold.heater_ids)}")
-        changes: dict[str, object] = {}
+        changes: dict[str, Any] = {}
         if self.steel_conductivity_w_mk is not None:
             changes["steel_conductivity_w_mk"] = self.steel_conductivity_w_mk
         if self.ambient_c is not None:
             changes["ambient_c"] = self.ambient_c
         if self.sensor_offsets_c:
-            changes["sensor_offsets_c"] = tuple(self.sensor_offsets_c) + (0.0,) * (n_sensors - len(self.sensor_offsets_c))
+            pad = (0.0,) * (n_sensors - len(self.sensor_offsets_c))
+            changes["sensor_offsets_c"] = tuple(self.sensor_offsets_c) + pad
         if self.heater_power_factors:
             scale = [self.heater_power_scale] * len(mold.heater_ids)
             for h, f in self.heater_power_factors:

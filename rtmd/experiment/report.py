@@ -13,15 +13,16 @@ import csv
 import io
 import json
 import math
-import os
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
-from rtmd.experiment.harness import RunResult
+from rtmd.core.atomic import write_text_atomic
 from rtmd.core.indicators import INDICATOR_KEYS, Indicators
+from rtmd.experiment.harness import RunResult
 from rtmd.experiment.scenarios import PAPER_FIGURES, RTM_BAND_C
 
 __all__ = [
@@ -32,7 +33,6 @@ __all__ = [
     "rich_table",
     "write_run_csv",
     "write_json",
-    "write_text_atomic",
     "INDICATOR_HEADERS",
 ]
 
@@ -80,7 +80,8 @@ def run_slug(r: RunResult) -> str:
 
 
 def _values(ind: Indicators) -> tuple[float, float, float, float]:
-    return tuple(float(getattr(ind, k)) for k in INDICATOR_KEYS)  # type: ignore[return-value]
+    avg_stat, ref_stat, avg_global, ref_global = (float(getattr(ind, k)) for k in INDICATOR_KEYS)
+    return avg_stat, ref_stat, avg_global, ref_global
 
 
 def table_rows(results: Sequence[RunResult], *, paper: bool = True) -> list[TableRow]:
@@ -147,16 +148,6 @@ def rich_table(rows: Sequence[TableRow], *, title: str = "Indicators (C)", with_
     return table
 
 
-def write_text_atomic(path: str | Path, text: str) -> Path:
-    """Write ``text`` to ``path`` through a temporary file and a rename (folders created)."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(f".{p.name}.tmp{os.getpid()}")
-    tmp.write_text(text)
-    tmp.replace(p)
-    return p
-
-
 def write_run_csv(r: RunResult, path: str | Path) -> Path:
     """The run's samples as CSV: time, reference, readings, true temperatures, duties, energy, cure."""
     s = r.samples
@@ -195,7 +186,7 @@ def write_json(results: Iterable[RunResult], path: str | Path, *, extra: dict[st
     """
     doc: dict[str, Any] = {
         "runs": [r.as_dict() for r in results],
-        "paper": {f"{s}/{c}": dict(zip(INDICATOR_KEYS, v)) for (s, c), v in PAPER_FIGURES.items()},
+        "paper": {f"{s}/{c}": dict(zip(INDICATOR_KEYS, v, strict=True)) for (s, c), v in PAPER_FIGURES.items()},
         "rtm_band_c": RTM_BAND_C,
     }
     if extra:
@@ -352,7 +343,7 @@ def family_markdown(pairs: Sequence[tuple[str, RunResult]]) -> str:
             ratio = "-"
         else:
             parts = []
-            for k, (v, b) in enumerate(zip(_values(r.from_truth), _values(base.from_truth))):
+            for k, (v, b) in enumerate(zip(_values(r.from_truth), _values(base.from_truth), strict=True)):
                 bar = PID_RATIO_STAT if k < 2 else PID_RATIO_GLOBAL
                 q = v / b if b > 0 else float("inf")
                 parts.append(f"{q:.2f}" if q <= bar else f"**{q:.2f}**")

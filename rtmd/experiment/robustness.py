@@ -27,17 +27,18 @@ Temperatures C.
 """
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 from rtmd.experiment.harness import BenchSettings, ProgressCallback, RunResult, run_closed_loop
 from rtmd.experiment.overrides import PlantOverrides, parse_plant_overrides
 from rtmd.experiment.scenarios import RTM_BAND_C, final_hold_index, get_scenario
 from rtmd.mold import Mold, reference_mold
 from rtmd.plant.budget import RampPowerBudget, ramp_power_budget_of
-from rtmd.plant.thermal import PlantSettings, ThermalPlant
+from rtmd.plant.thermal import CavityState, PlantSettings, ThermalPlant
 from rtmd.recipe import RampSegment
 
 __all__ = [
@@ -126,7 +127,7 @@ def ramp_power_budget(scenario: str, overrides: PlantOverrides, *, mold: Mold | 
     if not isinstance(ramp, RampSegment) or ramp.rate_c_per_min is None:
         raise ValueError(f"scenario {scenario}: the final hold is not entered by a ramp at a given rate")
     mold = mold or reference_mold()
-    cavity = "empty" if sc.cavity == "empty" else "panel"  # the preform is impregnated by the last ramp
+    cavity: CavityState = "empty" if sc.cavity == "empty" else "panel"  # the preform is impregnated by the last ramp
     plant = ThermalPlant(mold, overrides.apply(PlantSettings(resolution=resolution, cavity=cavity), mold))
     return ramp_power_budget_of(plant, ramp.rate_c_per_min, ramp.target_c)
 
@@ -233,7 +234,7 @@ def run_robustness(*, scenarios: Sequence[str] = ("S1", "S2"),
                 plan.append((case.name, scenario, controller, case.overrides, None if rom is None else str(rom)))
     results: dict[int, RunResult] = {}
     todo = []
-    for i, (name, scenario, controller, overrides, rom) in enumerate(plan):
+    for i, (_name, scenario, controller, overrides, rom) in enumerate(plan):
         hit = reuse.get((scenario, controller, overrides, "nominal" if rom is None else rom))
         if hit is not None:
             results[i] = hit

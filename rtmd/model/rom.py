@@ -57,17 +57,18 @@ import datetime as _dt
 import hashlib
 import json
 import math
-import os
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Iterator, Sequence
+from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
 from numpy.typing import NDArray
 
 from rtmd import __version__
+from rtmd.core.atomic import atomic_open
 from rtmd.model.arx import ArxModel, arx_state_matrices
 from rtmd.model.statespace import AugmentedModel, StateSpace
 from rtmd.mold import Mold
@@ -331,10 +332,10 @@ class ReducedOrderModel:
     mold_fingerprint: str
     ambient_ref_c: float
     data_seed: int
-    metrics: dict = field(default_factory=dict)
+    metrics: dict[str, Any] = field(default_factory=dict)
     package_version: str = __version__
     created: str = ""
-    extra: dict = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
 
     @property
     def Ts_s(self) -> float:
@@ -371,7 +372,8 @@ class ReducedOrderModel:
         if raw is None:
             return None
         if not isinstance(raw, dict):
-            raise ValueError(f"ROM {SENSOR_OFFSETS_KEY} must be a table {{channel: offset C}}, got {type(raw).__name__}")
+            raise ValueError(f"ROM {SENSOR_OFFSETS_KEY} must be a table {{channel: offset C}}, "
+                             f"got {type(raw).__name__}")
         unknown = sorted(set(raw) - set(self.statespace.output_ids))
         if unknown:
             raise ValueError(f"ROM {SENSOR_OFFSETS_KEY} names unknown channel(s) {unknown}; the ROM's outputs are "
@@ -400,7 +402,7 @@ class ReducedOrderModel:
         return {"A": ss.A, "B": ss.B, "C": ss.C, "Bp": ss.Bp, "arx_a": self.arx.a, "arx_b": self.arx.b,
                 "perturbation_pattern": self.pattern}
 
-    def metadata(self) -> dict:
+    def metadata(self) -> dict[str, Any]:
         """The JSON metadata written next to the arrays (includes their SHA-256)."""
         arrays = self._arrays()
         ss = self.statespace
@@ -426,31 +428,18 @@ class ReducedOrderModel:
         (npz path, json path)
         """
         npz_path, json_path = rom_paths(path)
-        npz_path.parent.mkdir(parents=True, exist_ok=True)
         meta = self.metadata()
-        tmp_npz = npz_path.with_name(npz_path.name + f".tmp{os.getpid()}")
-        tmp_json = json_path.with_name(json_path.name + f".tmp{os.getpid()}")
-        try:
-            with tmp_npz.open("wb") as fh:
-                np.savez(fh, **self._arrays())
-                fh.flush()
-                os.fsync(fh.fileno())
-            with tmp_json.open("w") as fh:
-                json.dump(meta, fh, indent=2, sort_keys=True)
-                fh.write("\n")
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp_npz, npz_path)
-            os.replace(tmp_json, json_path)
-        finally:
-            for tmp in (tmp_npz, tmp_json):
-                if tmp.exists():
-                    tmp.unlink()
+        # nested: the JSON replaces its file only once the arrays are written, and either error leaves both
+        with atomic_open(npz_path, "wb") as npz, atomic_open(json_path, "w") as js:
+            arrays: dict[str, Any] = self._arrays()  # numpy's stub of savez takes **kwargs as allow_pickle
+            np.savez(npz, **arrays)
+            json.dump(meta, js, indent=2, sort_keys=True)
+            js.write("\n")
         return npz_path, json_path
 
 
 def _now_iso() -> str:
-    return _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()
+    return _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat()
 
 
 def _arrays_digest(arrays: dict[str, NDArray[np.float64]]) -> str:

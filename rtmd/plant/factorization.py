@@ -48,9 +48,11 @@ Units: M in W/K, right-hand sides in W, solutions in C.
 """
 from __future__ import annotations
 
+import importlib
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from itertools import product
-from typing import Callable, Literal, Sequence
+from typing import Literal
 
 import numpy as np
 import scipy.sparse as sp
@@ -85,7 +87,8 @@ _fallback_logged = False
 def cholmod_available() -> bool:
     """Whether CHOLMOD can be used: cvxopt (the optional ``rtmd[sim]`` extra) imports."""
     try:
-        import cvxopt.cholmod  # noqa: F401
+        importlib.import_module("cvxopt")  # the package first, as an import statement does (it may be blocked)
+        importlib.import_module("cvxopt.cholmod")
     except ImportError:
         return False
     return True
@@ -210,11 +213,12 @@ def _join(parts: list[NDArray[np.float64]], axes: tuple[int, ...]) -> NDArray[np
     """Inverse of the assembly of :func:`_split`: x = sum_s E_s x_s."""
     for a in reversed(axes):
         parts = [np.concatenate([ev + od, np.flip(ev - od, axis=a)], axis=a)
-                 for ev, od in zip(parts[0::2], parts[1::2])]
+                 for ev, od in zip(parts[0::2], parts[1::2], strict=False)]
     return parts[0]
 
 
-def _mirrored(M: sp.csc_matrix, shape: tuple[int, ...], axes: tuple[int, ...], backend: Callable[[sp.csc_matrix], Solve]) -> Solve:
+def _mirrored(M: sp.csc_matrix, shape: tuple[int, ...], axes: tuple[int, ...],
+              backend: Callable[[sp.csc_matrix], Solve]) -> Solve:
     cells = _cell_numbers(shape)
     half = tuple(slice(0, n // 2) if a in axes else slice(None) for a, n in enumerate(shape))
     rows = sp.csr_matrix(M)[cells[half].ravel()].tocsc()
@@ -222,11 +226,11 @@ def _mirrored(M: sp.csc_matrix, shape: tuple[int, ...], axes: tuple[int, ...], b
     subsets = list(product((False, True), repeat=len(axes)))
     blocks = {}
     for T in subsets:
-        flipped = np.flip(cells, axis=tuple(a for a, t in zip(axes, T) if t)) if any(T) else cells
+        flipped = np.flip(cells, axis=tuple(a for a, t in zip(axes, T, strict=True) if t)) if any(T) else cells
         blocks[T] = rows[:, flipped[half].ravel()]
     solves = []
     for signs in product((1, -1), repeat=len(axes)):
-        Ms = sum(np.prod([s for s, t in zip(signs, T) if t]) * blocks[T] for T in subsets)
+        Ms = sum(np.prod([s for s, t in zip(signs, T, strict=True) if t]) * blocks[T] for T in subsets)
         solves.append(backend(sp.csc_matrix(Ms)))
     qshape = cells[half].shape
 
@@ -235,7 +239,7 @@ def _mirrored(M: sp.csc_matrix, shape: tuple[int, ...], axes: tuple[int, ...], b
         parts = _split(b.reshape(shape), axes)
         tiny = NEGLIGIBLE_CLASS_REL * float(np.max(np.abs(b), initial=0.0))
         xs = [np.zeros(qshape) if float(np.max(np.abs(bs), initial=0.0)) <= tiny
-              else s(bs.ravel()).reshape(qshape) for s, bs in zip(solves, parts)]
+              else s(bs.ravel()).reshape(qshape) for s, bs in zip(solves, parts, strict=True)]
         return _join(xs, axes).ravel()
 
     return solve
@@ -269,6 +273,6 @@ def factorize_spd(M: sp.spmatrix, solver: LinearSolver = "cholmod", *,
         raise ValueError("step matrix has non-finite entries")
     backend = _BACKENDS[solver]
     axes = mirror_axes_of(M, mirror) if mirror is not None else ()
-    if not axes:
+    if mirror is None or not axes:
         return backend(M)
     return _mirrored(M, tuple(mirror.shape), axes, backend)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from itertools import pairwise
 
 import numpy as np
 from numpy.typing import NDArray
@@ -47,9 +48,9 @@ RESOLUTIONS: dict[str, Resolution] = {
 
 def axis_edges(breakpoints_mm: list[float], max_step_mm: float) -> NDArray[np.float64]:
     """Cell edges (m) through all ``breakpoints_mm``; each segment split into equal cells <= max_step."""
-    bp = sorted(set(round(b, 9) for b in breakpoints_mm))
+    bp = sorted({round(b, 9) for b in breakpoints_mm})
     edges = [bp[0]]
-    for a, b in zip(bp[:-1], bp[1:]):
+    for a, b in pairwise(bp):
         n = max(1, math.ceil((b - a) / max_step_mm - 1e-9))
         edges.extend(a + (b - a) * (k + 1) / n for k in range(n))
     return np.asarray(edges) * MM
@@ -131,7 +132,7 @@ def build_grid(mold: Mold, res: Resolution) -> Grid:
     # a cell layer centred on each cartridge plane, one bore wide, so every resolution
     # places the cartridge heat at the same depth
     for h in mold.heaters:
-        if h.kind == "cartridge" and h.z_mm is not None:
+        if h.kind == "cartridge" and h.z_mm is not None and h.x_mm is not None:
             zb += [h.z_mm - CARTRIDGE_BORE_MM / 2, h.z_mm + CARTRIDGE_BORE_MM / 2]
             xb += [h.x_mm - CARTRIDGE_BORE_MM / 2, h.x_mm + CARTRIDGE_BORE_MM / 2]
     xe = axis_edges(xb, res.dx_mm)

@@ -3,13 +3,14 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 from numpy.typing import NDArray
 
+from rtmd.core.atomic import atomic_open
 from rtmd.plant.thermal import ThermalPlant
 
 __all__ = ["DutySchedule", "OpenLoopResult", "run_open_loop", "load_duty_schedule"]
@@ -31,7 +32,7 @@ class DutySchedule:
         return self.duties[max(k, 0)]
 
     @classmethod
-    def constant(cls, duty: float, n_heaters: int) -> "DutySchedule":
+    def constant(cls, duty: float, n_heaters: int) -> DutySchedule:
         """The same duty on every heater for all time."""
         return cls(np.array([0.0]), np.full((1, n_heaters), float(duty)))
 
@@ -55,7 +56,7 @@ def load_duty_schedule(path: str | Path, n_heaters: int) -> DutySchedule:
             vals = [float(v) for v in row]
         except ValueError:
             raise ValueError(f"{p}:{lineno}: not a number in {row}") from None
-        for name, v in zip(expected, vals):
+        for name, v in zip(expected, vals, strict=False):
             if not math.isfinite(v) or (name != "time_s" and not 0.0 <= v <= 1.0):
                 raise ValueError(f"{p}:{lineno}: {name}={v} (duties must be within 0..1)")
         times.append(vals[0])
@@ -79,16 +80,13 @@ class OpenLoopResult:
 
     def write_csv(self, path: str | Path) -> None:
         """Write time, the readings, the true temperatures and the powers to a CSV file."""
-        p = Path(path)
-        tmp = p.with_suffix(p.suffix + ".tmp")
-        with tmp.open("w", newline="") as fh:
+        with atomic_open(path, "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(["time_s"] + list(self.sensor_ids) + [f"{s}_true" for s in self.sensor_ids]
                        + [f"{h}_w" for h in self.heater_ids])
             for k in range(self.times_s.size):
                 w.writerow([f"{self.times_s[k]:.1f}"] + [f"{v:.2f}" for v in self.readings_c[k]]
                            + [f"{v:.3f}" for v in self.true_c[k]] + [f"{v:.1f}" for v in self.power_w[k]])
-        tmp.replace(p)
 
 
 def run_open_loop(plant: ThermalPlant, schedule: DutySchedule, duration_s: float, *,
@@ -101,7 +99,7 @@ def run_open_loop(plant: ThermalPlant, schedule: DutySchedule, duration_s: float
     times, reads, trues, powers = [plant.time_s], [plant.readings()], [plant.true_sensor_temperatures()], []
     powers.append(plant.heater_power_w(plant.validate_duties(schedule.at(plant.time_s))))
     t0 = plant.time_s
-    for k in range(1, n + 1):
+    for _ in range(1, n + 1):
         u = schedule.at(plant.time_s)
         plant.step(u, sample_s)
         times.append(plant.time_s)

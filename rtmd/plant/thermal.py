@@ -25,15 +25,15 @@ mm (points given by the caller, as in the mold definition).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Literal, Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
 
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
-from rtmd.mold import Mold, reference_mold
 from rtmd.core.convection import FACE_GROUPS, convection_h
+from rtmd.mold import Mold, reference_mold
 from rtmd.plant.cure import advance_cure, heat_per_volume_j_m3
 from rtmd.plant.factorization import LINEAR_SOLVERS, GridMirror, LinearSolver, factorize_spd
 from rtmd.plant.grid import MM, RESOLUTIONS, Grid, Resolution, build_grid, hat_weights, overlap_lengths
@@ -266,8 +266,12 @@ class ThermalPlant:
         g = self.grid
         nx, ny, nz = g.shape
         rows, cols, vals = [], [], []
+        I: NDArray[Any]
+        J: NDArray[Any]
+        K: NDArray[Any]
         for h_idx, h in enumerate(self.mold.heaters):
             if h.kind == "cartridge":
+                assert h.x_mm is not None and h.y_mm is not None and h.z_mm is not None  # the mold requires them
                 ix, wx = hat_weights(g.xc, h.x_mm * MM)
                 iz, wz = hat_weights(g.zc, h.z_mm * MM)
                 ly = overlap_lengths(g.ye, h.y_mm[0] * MM, h.y_mm[1] * MM)
@@ -374,14 +378,22 @@ class ThermalPlant:
         R = dx[:-1, None, None] / (2 * kk[:-1]) + dx[1:, None, None] / (2 * kk[1:])
         G = (dy[None, :, None] * dz[None, None, :]) / R
         a = np.arange(nx * ny * nz).reshape(nx, ny, nz)
-        rows.append(a[:-1].ravel()); cols.append(a[1:].ravel()); gs.append(G.ravel())
+        rows.append(a[:-1].ravel())
+        cols.append(a[1:].ravel())
+        gs.append(G.ravel())
         R = dy[None, :-1, None] / (2 * kk[:, :-1]) + dy[None, 1:, None] / (2 * kk[:, 1:])
         G = (dx[:, None, None] * dz[None, None, :]) / R
-        rows.append(a[:, :-1].ravel()); cols.append(a[:, 1:].ravel()); gs.append(G.ravel())
+        rows.append(a[:, :-1].ravel())
+        cols.append(a[:, 1:].ravel())
+        gs.append(G.ravel())
         R = dz[None, None, :-1] / (2 * kk[:, :, :-1]) + dz[None, None, 1:] / (2 * kk[:, :, 1:])
         G = (dx[:, None, None] * dy[None, :, None]) / R
-        rows.append(a[:, :, :-1].ravel()); cols.append(a[:, :, 1:].ravel()); gs.append(G.ravel())
-        r = np.concatenate(rows); c = np.concatenate(cols); w = np.concatenate(gs)
+        rows.append(a[:, :, :-1].ravel())
+        cols.append(a[:, :, 1:].ravel())
+        gs.append(G.ravel())
+        r = np.concatenate(rows)
+        c = np.concatenate(cols)
+        w = np.concatenate(gs)
         n = nx * ny * nz
         off = sp.coo_matrix((w, (r, c)), shape=(n, n))
         off = off + off.T
@@ -413,7 +425,7 @@ class ThermalPlant:
         T = self.T if T is None else T
         dT_surf = (T[b.cells] - self.ambient_c) * self._surface_factor
         h = np.empty(b.cells.size)
-        for group, sel in zip(FACE_GROUPS, self._group_faces):
+        for group, sel in zip(FACE_GROUPS, self._group_faces, strict=True):
             h[sel] = convection_h(getattr(conv, group), dT_surf[sel], conv.dT_range_k)
         return h * scale
 
@@ -540,7 +552,8 @@ class ThermalPlant:
         if self.settings.convection == "variable":
             u_now = b.area / (b.r_fixed + 1.0 / self.boundary_h(Tn))
             corr_faces = (u_now - self._u0) * (Tn[b.cells] - self.ambient_c)
-            corr = np.bincount(b.cells, weights=corr_faces, minlength=Tn.size)
+            corr: NDArray[np.float64] | float = np.bincount(b.cells, weights=corr_faces,
+                                                            minlength=Tn.size).astype(np.float64, copy=False)
         else:
             corr_faces = np.zeros(b.cells.size)
             corr = 0.0
@@ -620,11 +633,6 @@ class ThermalPlant:
             return 0.0
         v = self._vol[self._cav_cells[panel]]
         return float(np.sum(self.alpha[panel] * v) / np.sum(v))
-
-    def min_degree_of_cure(self) -> float:
-        """Least-cured cell of the panel (0 before injection)."""
-        panel = self.content == PANEL
-        return float(self.alpha[panel].min()) if panel.any() else 0.0
 
     def cavity_fill_fraction(self) -> float:
         """Fraction of the cavity cells impregnated with resin."""

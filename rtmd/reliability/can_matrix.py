@@ -35,7 +35,7 @@ from typing import Any
 
 import structlog
 
-from rtmd.drivers.can import CAN_WATCHDOG_S
+from rtmd.drivers.can import CAN_WATCHDOG_S, CanStation
 from rtmd.reliability.cases import Expectation, FaultCase, Step
 from rtmd.reliability.fault_channel import HeaterOutputTracker, handle_request
 from rtmd.reliability.measure import CaseResult, heaters_off_delay, judge
@@ -225,12 +225,12 @@ class _AlarmWatch:
 
 
 async def _run_case(case: CanFaultCase, state: Path) -> CaseResult:
-    from rtmd.drivers.can_node import StationCanNode
-    from rtmd.drivers.sim import ModelClock, build_station_model
+    import can
+
     from rtmd.daemon.config import load_config
     from rtmd.daemon.service import Daemon
-
-    import can
+    from rtmd.drivers.can_node import StationCanNode
+    from rtmd.drivers.sim import ModelClock, build_station_model
 
     r = CaseResult(name=case.name)
     channel = f"rtmd-rel-{os.getpid()}-{next(_channels)}"
@@ -273,7 +273,7 @@ async def _run_case(case: CanFaultCase, state: Path) -> CaseResult:
         t_fault = tracker.changes[0][0] + case.fault_after_s
         t_actual: float | None = None
         for step in case.steps:
-            await until(lambda: model.time_s >= t_fault + step.at_s, START_TIMEOUT_WALL_S
+            await until(lambda step=step: model.time_s >= t_fault + step.at_s, START_TIMEOUT_WALL_S
                         + (case.fault_after_s + step.at_s) / CAN_TIME_SCALE, "the fault time")
             if t_actual is None:
                 watch.first.clear()  # alarms before the fault do not count
@@ -282,7 +282,9 @@ async def _run_case(case: CanFaultCase, state: Path) -> CaseResult:
                 if not res["ok"]:
                     raise RuntimeError(f"station refused the fault: {res['error']}")
             elif step.kind == "bus_down":
-                daemon.loop.station.bus.shutdown()  # type: ignore[attr-defined]
+                station = daemon.loop.station
+                assert isinstance(station, CanStation) and station.bus is not None  # CAN backend, connected
+                station.bus.shutdown()
             elif step.kind == "hang_cycle":
                 ctl = daemon.loop.controller
                 real_step = ctl.step
@@ -291,7 +293,7 @@ async def _run_case(case: CanFaultCase, state: Path) -> CaseResult:
                     hang.wait()
                     return _real(inputs)
 
-                ctl.step = hung_step  # the next cycle's solve blocks in its worker thread
+                ctl.step = hung_step  # type: ignore[method-assign]  # the fault: the next solve blocks in its thread
             else:
                 raise ValueError(f"step kind {step.kind!r} is not available on the CAN path")
             t_actual = model.time_s if t_actual is None else t_actual
@@ -308,6 +310,7 @@ async def _run_case(case: CanFaultCase, state: Path) -> CaseResult:
         mode = daemon.loop.mode
         r.degraded = mode == "auto" and tracker.energised and r.heaters_off_s is None
         st = daemon.loop.station
+        assert isinstance(st, CanStation)  # the CAN matrix runs the daemon on its CAN backend
         r.note = f"daemon mode at end: {mode}; watchdog tripped: {model.watchdog_tripped}"
         r.detail = (f"frames received by the daemon {st.store.received}, wrong length {st.store.wrong_length}; "
                     f"heartbeats sent {st.heartbeats_sent}")
@@ -326,7 +329,7 @@ async def _run_case(case: CanFaultCase, state: Path) -> CaseResult:
             rc = await asyncio.wait_for(task, STOP_TIMEOUT_WALL_S)
             if rc != 0:
                 r.note += f"; daemon exit {rc}"
-        except Exception as err:  # noqa: BLE001 - the verdict must still be written
+        except Exception as err:
             r.note += f"; daemon stop failed: {type(err).__name__}: {err}"
             r.records_ok = False
         await clock.stop()
@@ -369,7 +372,7 @@ async def _run_start_case(case: CanFaultCase, r: CaseResult, daemon: Any, model:
         daemon.request_stop("matrix case over")
         try:
             await asyncio.wait_for(task, STOP_TIMEOUT_WALL_S)
-        except Exception as err:  # noqa: BLE001 - the verdict must still be written
+        except Exception as err:
             r.note += f"; daemon stop failed: {type(err).__name__}: {err}"
     await clock.stop()
     node.stop()

@@ -15,6 +15,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from rtmd.daemon.metrics import SATURATED_DUTY  # a recorded duty at or above it is full duty
+
 __all__ = [
     "MATRIX_WATCHDOG_S", "MATRIX_SUPERVISION_S", "MATRIX_BUS_LOSS_S", "DRIFT_5C_PER_H", "SATURATED_DUTY",
     "WEAK_HEATER_POWER_SCALE", "MATRIX_TS_S", "WATCHDOG_PLUS_TICK_S", "HOSTILE_CASES",
@@ -49,8 +51,6 @@ STALE_BOUND_S = 4.0 * MATRIX_SUPERVISION_S + 2.0 * 2.0
 FORCED_ON_AFTER_TRIP_S = 100.0
 #: The simulated station's default re-arm limit of the safety layer (safety.watchdog_rearm_max_failures).
 REARM_LIMIT = 3
-#: A recorded duty at or above this is full duty (saturated), 0..1.
-SATURATED_DUTY = 0.99
 #: Power factor of the weak-heater case: every heater at 60 % of its rated power. The S1 ramp
 #: (2 C/min) needs C * 2 C/min + L(100 C) = 8.2 + 0.7 = 8.9 kW at 100 C (docs/safety.md: C = 247 kJ/K);
 #: 60 % of the 10.6 kW installed is 6.4 kW, 72 % of that: the mold heats at most 1.4 C/min there.
@@ -68,7 +68,8 @@ WEAK_MIN_SATURATION = 0.8
 #: The checks a healthy but weak mold must never trip (heat arrives, the currents are not near 0).
 _WEAK_FALSE_TRIPS = ("loop_break", "runaway", "heater_open", "heater_stuck_on", "overtemp")
 
-StepKind = Literal["station", "signal", "restart", "clock_jump", "disk_full"]
+StepKind = Literal["station", "signal", "restart", "clock_jump", "disk_full",
+                   "bus_down", "hang_cycle"]  # the last two: the CAN matrix (rtmd.reliability.can_matrix)
 StartKind = Literal["normal", "corrupt_rom", "config_error", "records_unwritable", "station_late"]
 
 
@@ -196,7 +197,8 @@ CASES: tuple[FaultCase, ...] = (
                Step(300.0, "station", "set_estop", {"pressed": False})),
               Expectation(heaters_off_within_s=1.0, alarms=("estop",), off_at_end=True)),
     FaultCase("contactor_mismatch", "contactor feedback reads open while enabled",
-              "contactor_mismatch trip once the mismatch has lasted 2 s (seen by the second tick): enable dropped, latched",
+              "contactor_mismatch trip once the mismatch has lasted 2 s (seen by the second tick): enable dropped, "
+              "latched",
               (Step(0.0, "station", "force_contactor", {"closed": False}),),
               Expectation(heaters_off_within_s=TWO_TICKS_S, alarms=("contactor_mismatch",), off_at_end=True,
                           off_after_alarm_s=ONE_TICK_S)),

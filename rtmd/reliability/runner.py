@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from rtmd.core.atomic import write_text_atomic
 from rtmd.reliability.cases import (
     MATRIX_BUS_LOSS_S,
     MATRIX_SUPERVISION_S,
@@ -281,7 +282,8 @@ class ChildProcess:
                 self.p.wait()
         if self._relay is not None:
             self._relay.join(timeout=STOP_TIMEOUT_WALL_S)
-            self.p.stdout.close()  # type: ignore[union-attr]
+            if self.p.stdout is not None:
+                self.p.stdout.close()
         self._fh.close()
         return self.p.returncode
 
@@ -364,9 +366,7 @@ class _Bench:
                 d.p.wait(timeout=STOP_TIMEOUT_WALL_S)
             return t
         if step.kind == "clock_jump":
-            tmp = self.state / "clock_jump.tmp"
-            tmp.write_text(f"{float(step.args['offset_s'])!r}\n")
-            tmp.replace(self.state / "clock_jump")
+            write_text_atomic(self.state / "clock_jump", f"{float(step.args['offset_s'])!r}\n")
             return float(self.state_now()["time_s"])
         if step.kind == "disk_full":
             # RLIMIT_FSIZE binds root too (no capability lifts it): past the limit every write to a
@@ -462,9 +462,9 @@ def run_case(case: FaultCase, settings: MatrixSettings | None = None) -> CaseRes
                 r.daemon_rc = bench.daemons[0].p.wait(timeout=STOP_TIMEOUT_WALL_S)
                 r.note += f"; exit status {r.daemon_rc}"
             if case.stop_at_end:
-                last = bench.daemons[-1]
-                r.daemon_rc = last.stop()
-                reason, tail = first_fault_reason(logs), last_error_line(last.text())
+                last_daemon = bench.daemons[-1]
+                r.daemon_rc = last_daemon.stop()
+                reason, tail = first_fault_reason(logs), last_error_line(last_daemon.text())
                 r.detail = "; ".join(filter(None, [reason and f"alarm message: {reason}",
                                                    tail and f"the SIGTERM stop ended in a traceback: {tail}"]))
     except (TimeoutError, RuntimeError, FaultChannelError, OSError, subprocess.SubprocessError) as err:
@@ -499,7 +499,3 @@ def run_matrix(cases: list[FaultCase], settings: MatrixSettings | None = None,
             progress(res)
     return out
 
-
-def result_json(r: CaseResult) -> str:
-    """One result as a JSON line (for logs and CI artifacts)."""
-    return json.dumps(r.__dict__)

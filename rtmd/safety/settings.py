@@ -15,9 +15,11 @@ currents lag the commanded duties by a wall-time delay as well as by PWM cycles.
 """
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from rtmd.core.validation import format_validation_error
 
 if TYPE_CHECKING:
     from rtmd.mold import Mold
@@ -131,7 +133,7 @@ class SafetySettings(BaseModel):
     watchdog_rearm_max_failures: int = Field(default=3, ge=1, le=100)
 
     @model_validator(mode="after")
-    def _check(self) -> "SafetySettings":
+    def _check(self) -> SafetySettings:
         if not self.sensor_min_c < self.sensor_max_c:
             raise ValueError(f"sensor_min_c {self.sensor_min_c} must be below sensor_max_c {self.sensor_max_c}")
         if not self.overtemp_limit_c < self.sensor_max_c:
@@ -174,7 +176,7 @@ class SafetySettings(BaseModel):
         return self.current_lag_pwm_cycles * self.pwm_cycle_s + self.current_lag_wall_s * self.time_scale
 
 
-def load_safety_settings(data: dict | None = None) -> SafetySettings:
+def load_safety_settings(data: dict[str, Any] | None = None) -> SafetySettings:
     """Validate a mapping (e.g. the ``[safety]`` table of a config file) into settings.
 
     Raises
@@ -185,14 +187,10 @@ def load_safety_settings(data: dict | None = None) -> SafetySettings:
     try:
         return SafetySettings.model_validate(data or {})
     except ValidationError as err:
-        lines = ["invalid safety settings:"]
-        for e in err.errors():
-            loc = ".".join(str(p) for p in e["loc"]) or "<root>"
-            lines.append(f"  safety.{loc}: {e['msg'].removeprefix('Value error, ')}")
-        raise SafetySettingsError("\n".join(lines)) from None
+        raise SafetySettingsError(format_validation_error(err, "invalid safety settings:", prefix="safety.")) from None
 
 
-def check_settings_for_mold(settings: SafetySettings, mold: "Mold") -> None:
+def check_settings_for_mold(settings: SafetySettings, mold: Mold) -> None:
     """Refuse settings that do not fit the mold: checks that need the mold definition.
 
     - ``unfitted_channels``: every id is a channel of the mold, and none is a control channel (a
