@@ -4,9 +4,12 @@
                     [--json FILE] [--report docs/results.md] [--plant k=33 ...] [--resolution test]
     rtmd experiment robustness [--set family|faults] [--scenario S1 ...] [--jobs N] [--report docs/robustness.md]
     rtmd experiment reproducibility
+    rtmd experiment floor [--hold 180 --hold 120] [--resolution test] [--json FILE] [--report docs/floor.md]
 
 ``S1``/``S2`` run one scenario with the chosen controllers; ``all`` runs both,
 then the robustness set of faults and the solver reproducibility check (the full set).
+``floor`` computes the homogeneity floor of issue 17 (rtmd/experiment/floor.py): the steady
+duties minimising the cavity surface spread at each hold, beside those minimising the 14-point one.
 ``robustness`` runs a robustness set alone (default ``family``: the perturbed family of
 issue 16, symmetric and extended MPC and the PID; ``faults``: the set ``all`` runs);
 its ``--report`` is the robustness page.
@@ -26,7 +29,7 @@ from typing import Any, Callable
 __all__ = ["register", "run", "TARGETS"]
 
 #: Positional targets of the command.
-TARGETS = ("S1", "S2", "all", "robustness", "reproducibility")
+TARGETS = ("S1", "S2", "all", "robustness", "reproducibility", "floor")
 #: Default folder of the per-run CSV and figures.
 DEFAULT_OUT = Path("out/experiment")
 #: Console width when the output is not a terminal (logs, pipes), characters.
@@ -63,6 +66,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resolution", choices=["coarse", "test", "paper"], default="test",
                    help="plant resolution (the shipped ROM was identified at 'test')")
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
+    p.add_argument("--hold", type=float, action="append", default=None, metavar="C",
+                   help="floor: a hold temperature, C (repeatable; default 180 and 120)")
     p.add_argument("--json", type=Path, default=None, help="write the figures as JSON")
     p.add_argument("--report", type=Path, default=None, help="write the results page (e.g. docs/results.md)")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"CSV and figures per run (default {DEFAULT_OUT})")
@@ -126,6 +131,8 @@ def run(args: argparse.Namespace) -> int:
     from rtmd.commands.run import _one_blas_thread
 
     _one_blas_thread()
+    if args.target == "floor":
+        return _floor(args)
     from rich.console import Console
 
     from rtmd.control.base import CONTROLLER_NAMES
@@ -229,4 +236,22 @@ def run(args: argparse.Namespace) -> int:
                                 comparison_figures=comparison, checks=checks, robustness=robustness,
                                 verdicts=verdicts, reproducibility=reproducibility, spread=spread)
         console.print(f"report: {rep.write_text_atomic(args.report, page)}")
+    return 0
+
+
+def _floor(args: argparse.Namespace) -> int:
+    """``rtmd experiment floor``: print the floor, write its JSON and markdown page."""
+    from rtmd.experiment import floor as fl
+    from rtmd.experiment.report import write_text_atomic
+
+    results = fl.run_floor(tuple(args.hold) if args.hold else fl.FLOOR_HOLDS_C, resolution=args.resolution)
+    command = "rtmd experiment " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
+        if len(sys.argv) > 2 and sys.argv[1] == "experiment" else "rtmd experiment floor"
+    page = fl.floor_markdown(results, command)
+    print(page)
+    if args.json is not None:
+        fl.write_floor_json(results, args.json)
+        print(f"JSON: {args.json}")
+    if args.report is not None:
+        print(f"report: {write_text_atomic(args.report, page + chr(10))}")
     return 0

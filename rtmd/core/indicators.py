@@ -29,6 +29,11 @@ __all__ = [
     "max_abs_deviation",
     "window_mask",
     "JOULES_PER_KWH",
+    "field_mean",
+    "field_spread",
+    "field_range",
+    "FieldExtremes",
+    "field_extremes",
 ]
 
 #: J per kWh.
@@ -150,3 +155,78 @@ def max_abs_deviation(times_s: ArrayLike, temps_c: ArrayLike, reference_c: Array
     if not np.all(np.isfinite(e)):
         raise ValueError(f"non-finite temperature or reference in [{t_from_s}, {t_to_s}] s")
     return float(np.max(np.abs(e)))
+
+
+# --------------------------------------------------------------- surface field (issue 17)
+def _field(values_c: ArrayLike, weights: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    f = np.asarray(values_c, dtype=float)
+    w = np.asarray(weights, dtype=float)
+    if f.ndim not in (1, 2) or f.shape[-1] == 0:
+        raise ValueError(f"field must be (n_nodes,) or (n_samples, n_nodes), got shape {f.shape}")
+    if w.shape != (f.shape[-1],):
+        raise ValueError(f"weights must have shape ({f.shape[-1]},), got {w.shape}")
+    if not (np.all(np.isfinite(w)) and np.all(w >= 0) and w.sum() > 0):
+        raise ValueError("weights must be finite, >= 0 and not all zero")
+    if not np.all(np.isfinite(f)):
+        raise ValueError("field has a non-finite temperature")
+    return f, w / w.sum()
+
+
+def field_mean(values_c: ArrayLike, weights: ArrayLike) -> NDArray[np.float64] | float:
+    """Area-weighted mean of a surface field, C: sum w_i T_i / sum w_i (per row of a 2-D field)."""
+    f, w = _field(values_c, weights)
+    m = f @ w
+    return float(m) if f.ndim == 1 else np.asarray(m)
+
+
+def field_spread(values_c: ArrayLike, weights: ArrayLike) -> NDArray[np.float64] | float:
+    """Area-weighted RMS spread of a surface field around its weighted mean, C.
+
+    sqrt(sum w_i (T_i - Tbar)^2 / sum w_i) with Tbar the weighted mean: Eq. RMSE_eq1 of the paper
+    with the n thermocouples replaced by the field's nodes and equal weights by their areas.
+    ``values_c`` is (n_nodes,) (a float back) or (n_samples, n_nodes) (one spread per sample);
+    ``weights`` (n_nodes,) areas (any unit) or fractions.
+    """
+    f, w = _field(values_c, weights)
+    m = f @ w
+    d = f - (m[..., None] if f.ndim == 2 else m)
+    s = np.sqrt(np.maximum((d * d) @ w, 0.0))
+    return float(s) if f.ndim == 1 else np.asarray(s)
+
+
+def field_range(values_c: ArrayLike) -> NDArray[np.float64] | float:
+    """Max - min of a surface field over its nodes, C (per row of a 2-D field)."""
+    f = np.asarray(values_c, dtype=float)
+    if f.ndim not in (1, 2) or f.shape[-1] == 0 or not np.all(np.isfinite(f)):
+        raise ValueError(f"field must be a finite (n_nodes,) or (n_samples, n_nodes) array, got shape {f.shape}")
+    r = f.max(axis=-1) - f.min(axis=-1)
+    return float(r) if f.ndim == 1 else np.asarray(r)
+
+
+@dataclass(frozen=True)
+class FieldExtremes:
+    """Coldest and hottest node of a surface field: index, temperature (C), position (mm)."""
+
+    cold_index: int
+    cold_c: float
+    cold_mm: tuple[float, float, float]
+    hot_index: int
+    hot_c: float
+    hot_mm: tuple[float, float, float]
+
+    def as_dict(self) -> dict[str, object]:
+        """JSON-ready dict."""
+        return asdict(self)
+
+
+def field_extremes(values_c: ArrayLike, points_mm: ArrayLike) -> FieldExtremes:
+    """The coldest and the hottest node of one field sample (n_nodes,) at ``points_mm`` (n_nodes x 3, mm)."""
+    f = np.asarray(values_c, dtype=float)
+    p = np.asarray(points_mm, dtype=float)
+    if f.ndim != 1 or f.size == 0 or not np.all(np.isfinite(f)):
+        raise ValueError(f"field must be a finite (n_nodes,) array, got shape {f.shape}")
+    if p.shape != (f.size, 3):
+        raise ValueError(f"points_mm must have shape ({f.size}, 3), got {p.shape}")
+    i, j = int(np.argmin(f)), int(np.argmax(f))
+    return FieldExtremes(i, float(f[i]), (float(p[i, 0]), float(p[i, 1]), float(p[i, 2])),
+                         j, float(f[j]), (float(p[j, 0]), float(p[j, 1]), float(p[j, 2])))

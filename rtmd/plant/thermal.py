@@ -62,6 +62,10 @@ INTEGRATORS: tuple[str, ...] = ("tr-bdf2", "backward-euler")
 MIRROR_AXES = (0, 1)
 #: How many factorizations (per step size and cavity state) are kept.
 FACTOR_CACHE_SIZE = 4
+#: The steady state's convection fixed point stops when no cell moves more than this, C.
+STEADY_TOL_C = 1e-9
+#: Most fixed-point iterations of the steady state's variable convection (it needs about 10).
+STEADY_MAX_ITER = 100
 
 
 @dataclass(frozen=True)
@@ -636,6 +640,53 @@ class ThermalPlant:
         T = self.T if T is None else T
         u = b.area / (b.r_fixed + 1.0 / self.boundary_h(T))
         return float(np.sum(u * (T[b.cells] - self.ambient_c)))
+
+    def steady_state(self, duties: ArrayLike, *, convection_at: NDArray[np.float64] | None = None,
+                     tol_c: float = STEADY_TOL_C, max_iter: int = STEADY_MAX_ITER) -> NDArray[np.float64]:
+        """Cell temperatures (C) at which C dT/dt = 0 under constant ``duties`` (0..1 per heater).
+
+        The steady form of the step equation: K T + sum_faces U(T) (T_face - T_amb) = Q(duties),
+        with K the conduction Laplacian, U = area / (r_fixed + 1 / h(T)) the boundary conductance
+        (W/K) of each outer face and Q the heater powers (faults applied), at the current ambient
+        and cavity content; the exotherm is left out (no steady state while the resin cures).
+        With ``convection_at`` (cell temperatures, C) the convection is frozen at that field and the
+        answer is affine in the duties: ``duties`` may then be an (n_heaters, m) matrix, one steady
+        field per column (n_cells, m). Otherwise the variable convection is a fixed point, iterated
+        from the current state until no cell moves more than ``tol_c``. The plant is not changed.
+
+        Raises ValueError for bad duties, RuntimeError if the fixed point does not converge.
+        """
+        D = np.asarray(duties, dtype=float)
+        if D.ndim == 2 and convection_at is None:
+            raise ValueError("a matrix of duties needs convection_at (the variable convection is not affine)")
+        if D.ndim == 2 and D.shape[0] != self.n_heaters:
+            raise ValueError(f"duties must have {self.n_heaters} rows, got shape {D.shape}")
+        cols = D if D.ndim == 2 else self.validate_duties(D)[:, None]
+        for c in cols.T:
+            self.validate_duties(c)
+        q = self._heater_matrix @ np.column_stack([self.heater_power_w(c) for c in cols.T])
+        b = self._boundary
+
+        def frozen(T_conv: NDArray[np.float64]) -> NDArray[np.float64]:
+            u_face = b.area / (b.r_fixed + 1.0 / self.boundary_h(T_conv))
+            u_cells = np.bincount(b.cells, weights=u_face, minlength=self.T.size)
+            solve = factorize_spd(self._laplacian + sp.diags(u_cells), self.settings.linear_solver,
+                                  mirror=GridMirror(self.grid.shape, MIRROR_AXES))
+            return np.column_stack([solve(q[:, j] + u_cells * self.ambient_c) for j in range(q.shape[1])])
+
+        if convection_at is not None:
+            T_conv = np.asarray(convection_at, dtype=float)
+            if T_conv.shape != self.T.shape:
+                raise ValueError(f"convection_at must have {self.T.size} cell temperatures, got {T_conv.shape}")
+            out = frozen(T_conv)
+            return out if D.ndim == 2 else out[:, 0]
+        T = self.T.copy()
+        for _ in range(max_iter):
+            T_new = frozen(T)[:, 0]
+            if self.settings.convection == "nominal" or np.max(np.abs(T_new - T)) <= tol_c:
+                return T_new
+            T = T_new
+        raise RuntimeError(f"steady state: the variable convection did not converge in {max_iter} iterations")
 
     def mean_steel_temperature_c(self) -> float:
         """Capacity-weighted mean temperature, C."""
