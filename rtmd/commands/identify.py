@@ -8,6 +8,11 @@ the implementation of Kalman filter perturbation estimator".
 
 The shipped ROM was made with ``rtmd identify --out rtmd/data/reference_rom``.
 
+``rtmd identify --field [--rom ROM] --out rtmd/data/reference_field`` fits only the cavity surface
+field map of a ROM (issue 17, :mod:`rtmd.model.field`): the ROM's own identification and held-out
+excitations re-run recording the surface; the ROM itself is not touched. The shipped map was made
+with ``rtmd identify --field --out rtmd/data/reference_field``.
+
 ``rtmd identify --from-records RUN... [--records FILE] --out DIR`` instead refines the ROM
 (``--rom``, default the shipped one) from recorded runs of the daemon: steps (c) to (f) of
 ``rtmd commission`` (:mod:`rtmd.commissioning`), with ``--out`` the output folder.
@@ -42,6 +47,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--records", type=Path, default=Path("rtmd-records.sqlite"),
                    help="records database of --from-records (default rtmd-records.sqlite)")
     p.add_argument("--rom", type=Path, default=None, help="prior ROM of --from-records (default: the shipped one)")
+    p.add_argument("--field", action="store_true",
+                   help="fit only the surface field map of --rom (default: the shipped ROM); --out is its path")
     p.add_argument("--ambient-c", type=float, default=None,
                    help="ambient of the recorded runs if known, C (--from-records)")
     p.set_defaults(func=run)
@@ -108,10 +115,39 @@ def plot_validation(path: str | Path, v: S1Validation, channels: tuple[str, ...]
     tmp.replace(p)
 
 
+def run_field(args: argparse.Namespace) -> int:
+    """Fit the surface field map of ``--rom`` (default the shipped ROM) and write it to ``--out``."""
+    from rtmd.model.field import identify_field
+    from rtmd.model.rom import load_rom, reference_rom
+
+    mold = load_mold(args.mold)
+    rom = reference_rom() if args.rom is None else load_rom(args.rom, mold=mold)
+    Progress = require_extra("rich.progress", "rtmd identify").Progress
+    with Progress() as bar:
+        tasks: dict[str, int] = {}
+
+        def progress(stage: str, done: int, total: int) -> None:
+            if stage not in tasks:
+                tasks[stage] = bar.add_task(stage, total=total)
+            bar.update(tasks[stage], completed=done)
+
+        fm = identify_field(rom, mold, progress=progress)
+    npz, js = fm.save(args.out)
+    print(f"field map: {fm.n_nodes} surface nodes (2 faces x {fm.shape[0]} x {fm.shape[1]}) over the ROM's "
+          f"{fm.n_states} states; ridge {fm.metrics['ridge']:g}")
+    for row in fm.metrics["table"]:
+        print(f"  ridge {row['ridge']:g}: train {row['train_rms_k']:.3f} K, held-out {row['heldout_rms_k']:.3f} K "
+              f"(max {row['heldout_max_k']:.3f}), held-out from readings {row['heldout_readings_rms_k']:.3f} K RMS")
+    print(f"wrote {npz} and {js}")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the identification pipeline as the arguments say; write the ROM and the figure."""
     if getattr(args, "from_records", None):
         return run_from_records(args)
+    if getattr(args, "field", False):
+        return run_field(args)
     mold = load_mold(args.mold)
     Progress = require_extra("rich.progress", "rtmd identify").Progress  # imported here: rtmd[sim] only
     with Progress() as bar:

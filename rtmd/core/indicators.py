@@ -34,6 +34,9 @@ __all__ = [
     "field_range",
     "FieldExtremes",
     "field_extremes",
+    "SurfaceIndicators",
+    "compute_surface_indicators",
+    "field_error_rms",
 ]
 
 #: J per kWh.
@@ -230,3 +233,83 @@ def field_extremes(values_c: ArrayLike, points_mm: ArrayLike) -> FieldExtremes:
     i, j = int(np.argmin(f)), int(np.argmax(f))
     return FieldExtremes(i, float(f[i]), (float(p[i, 0]), float(p[i, 1]), float(p[i, 2])),
                          j, float(f[j]), (float(p[j, 0]), float(p[j, 1]), float(p[j, 2])))
+
+
+@dataclass(frozen=True)
+class SurfaceIndicators:
+    """Homogeneity of the cavity surface field of one run over its window, C (issue 17).
+
+    Attributes
+    ----------
+    spread_stat_c : area-weighted RMS spread at t_f (Eq. RMSE_eq1 over the field).
+    spread_global_c : sqrt of the mean squared spread over the samples in [t_i, t_f] (Eq. RMSE_eq3).
+    range_stat_c : max - min at t_f.
+    range_max_c : largest max - min over [t_i, t_f].
+    range_max_ramp_c : largest max - min over [t_i, ramp_end] (the ramp into the final hold; NaN if empty).
+    n_nodes : nodes of the field.
+    """
+
+    spread_stat_c: float
+    spread_global_c: float
+    range_stat_c: float
+    range_max_c: float
+    range_max_ramp_c: float
+    n_nodes: int
+
+    def as_dict(self) -> dict[str, float | int]:
+        """JSON-ready dict."""
+        return asdict(self)
+
+
+def compute_surface_indicators(times_s: ArrayLike, field_c: ArrayLike, weights: ArrayLike,
+                               t_i_s: float, t_f_s: float, ramp_end_s: float | None = None) -> SurfaceIndicators:
+    """:class:`SurfaceIndicators` from field samples (k, n_nodes) at ``times_s`` (k,), C; weights (n_nodes,).
+
+    "At t_f" is the last sample at or before t_f. Raises ValueError on shapes, an empty window or a
+    non-finite field sample inside the window.
+    """
+    t = np.asarray(times_s, dtype=float)
+    F = np.asarray(field_c, dtype=float)
+    if F.ndim != 2 or F.shape[0] != t.size:
+        raise ValueError(f"field_c must have shape ({t.size}, n_nodes), got {F.shape}")
+    sel = window_mask(t, t_i_s, t_f_s)
+    if not sel.any():
+        raise ValueError(f"no samples in the indicator window [{t_i_s}, {t_f_s}] s")
+    spreads = np.asarray(field_spread(F[sel], weights))
+    ranges = np.asarray(field_range(F[sel]))
+    ramp = float("nan")
+    if ramp_end_s is not None and ramp_end_s >= t_i_s:
+        rsel = window_mask(t, t_i_s, ramp_end_s)
+        if rsel.any():
+            ramp = float(np.max(field_range(F[rsel])))
+    return SurfaceIndicators(
+        spread_stat_c=float(spreads[-1]), spread_global_c=float(np.sqrt(np.mean(spreads ** 2))),
+        range_stat_c=float(ranges[-1]), range_max_c=float(np.max(ranges)), range_max_ramp_c=ramp,
+        n_nodes=int(F.shape[1]))
+
+
+def field_error_rms(times_s: ArrayLike, estimate_c: ArrayLike, truth_c: ArrayLike,
+                    windows_s: list[tuple[float, float]], mask: ArrayLike | None = None) -> tuple[float, float]:
+    """(RMS, max |error|) of an estimated field against the truth over the samples in ``windows_s``, C.
+
+    ``mask`` (k,) keeps only some samples (e.g. those taken when the estimate is fresh, at a control
+    cycle, not one held up to a period old). Samples whose estimate is not finite (no estimate yet)
+    are skipped; NaN when nothing is left.
+    """
+    t = np.asarray(times_s, dtype=float)
+    E = np.asarray(estimate_c, dtype=float) - np.asarray(truth_c, dtype=float)
+    if E.ndim != 2 or E.shape[0] != t.size:
+        raise ValueError(f"fields must have shape ({t.size}, n_nodes), got {E.shape}")
+    sel = np.zeros(t.size, dtype=bool)
+    for a, b in windows_s:
+        sel |= window_mask(t, a, b)
+    sel &= np.all(np.isfinite(E), axis=1)
+    if mask is not None:
+        m = np.asarray(mask, dtype=bool)
+        if m.shape != t.shape:
+            raise ValueError(f"mask must have shape {t.shape}, got {m.shape}")
+        sel &= m
+    if not sel.any():
+        return float("nan"), float("nan")
+    e = E[sel]
+    return float(np.sqrt(np.mean(e * e))), float(np.max(np.abs(e)))

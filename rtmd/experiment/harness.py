@@ -41,6 +41,9 @@ from rtmd.daemon.config import DaemonConfig, parse_config
 from rtmd.daemon.records import RecordsReader
 from rtmd.daemon.service import Components, ControlLoop, ExplicitClockDriver, build_components
 from rtmd.core.indicators import JOULES_PER_KWH, Indicators, compute_indicators, max_abs_deviation, window_mask
+from rtmd.core.indicators import SurfaceIndicators, compute_surface_indicators, field_error_rms
+from rtmd.model.field import reference_field_map
+from rtmd.plant.surface import cavity_surface
 from rtmd.experiment.overrides import PlantOverrides
 from rtmd.experiment.scenarios import Scenario, final_hold_index, get_scenario
 from rtmd.mold import load_mold
@@ -138,6 +141,12 @@ class RunSamples:
     energy_kwh : (k,) electrical energy since the recipe start, kWh.
     degree_of_cure : (k,) volume-averaged degree of cure of the panel (0 before injection).
     estimates_c : (k, 14) the observer's estimates at the 14 channels, C (None if not sampled).
+    field_true_c : (k, n) the plant's true cavity surface field at its own nodes, C (issue 17).
+    field_est_c, field_est_std_c : (k, m) the estimated field at the field map's nodes and its
+        standard deviation, C (None without a field map for the ROM; NaN before the first estimate).
+    field_true_at_est_c : (k, m) the plant's true field at the field map's nodes, C.
+    field_est_fresh : (k,) the sample is the first one of a new estimate (taken at its control
+        cycle; the others hold it up to one control period old).
     """
 
     t_s: NDArray[np.float64]
@@ -148,6 +157,11 @@ class RunSamples:
     energy_kwh: NDArray[np.float64]
     degree_of_cure: NDArray[np.float64]
     estimates_c: NDArray[np.float64] | None = None
+    field_true_c: NDArray[np.float64] | None = None
+    field_est_c: NDArray[np.float64] | None = None
+    field_est_std_c: NDArray[np.float64] | None = None
+    field_true_at_est_c: NDArray[np.float64] | None = None
+    field_est_fresh: NDArray[np.bool_] | None = None
 
 
 @dataclass
@@ -179,6 +193,11 @@ class RunResult:
     max_solve_s : slowest controller step, wall s.
     wall_s : wall time of the run, s.
     rom : which ROM the daemon ran ("nominal": the shipped one; else the ``rom_path`` given).
+    surface_true, surface_est : homogeneity of the true and of the estimated cavity surface field
+        over (t_i, t_f), the ramp into the final hold for its max - min (issue 17; None if not sampled).
+    field_error_holds_rms_c, field_error_holds_max_c : the estimated field against the truth at the
+        field map's nodes over the recipe's holds, at the samples where the estimate is fresh (its
+        control cycle), C (NaN without a field map).
     """
 
     scenario: str
@@ -208,6 +227,10 @@ class RunResult:
     wall_s: float
     bench: BenchSettings = field(default_factory=BenchSettings)
     rom: str = "nominal"
+    surface_true: SurfaceIndicators | None = None
+    surface_est: SurfaceIndicators | None = None
+    field_error_holds_rms_c: float = float("nan")
+    field_error_holds_max_c: float = float("nan")
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready figures of the run (no samples): keys named after the indicators."""
@@ -235,6 +258,10 @@ class RunResult:
             "n_fallbacks": self.n_fallbacks,
             "max_solve_s": self.max_solve_s,
             "wall_s": self.wall_s,
+            "surface_true": None if self.surface_true is None else self.surface_true.as_dict(),
+            "surface_estimate": None if self.surface_est is None else self.surface_est.as_dict(),
+            "field_error_holds_rms_c": self.field_error_holds_rms_c,
+            "field_error_holds_max_c": self.field_error_holds_max_c,
         }
 
 
@@ -332,7 +359,12 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
         runner = loop.runner
         assert runner is not None
         e0 = plant.ledger.electrical_j
-        rows: dict[str, list[Any]] = {k: [] for k in ("t", "y", "true", "ref", "u", "e", "cure", "est")}
+        rows: dict[str, list[Any]] = {k: [] for k in ("t", "y", "true", "ref", "u", "e", "cure", "est",
+                                                      "ftrue", "fest", "fstd", "ftrue_m", "ffresh")}
+        surf = cavity_surface(plant.grid, mold)
+        fmap = reference_field_map(components.rom)
+        at_map = None if fmap is None else plant.interpolation_matrix(fmap.points_mm)
+        field_cache: list[Any] = [None, None, None]  # estimate object, field, std
         next_sample = t0
         released = sc.release_s is None
         solve_times: list[float] = []
@@ -360,6 +392,23 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
                 rows["cure"].append(plant.degree_of_cure())
                 est = loop.last_estimate
                 rows["est"].append(np.full(len(mold.sensor_ids), np.nan) if est is None else est.temperatures_c)
+                rows["ftrue"].append(plant.T[surf.cells].copy())
+                if fmap is not None and at_map is not None:
+                    rows["ftrue_m"].append(at_map @ plant.T)
+                    rows["ffresh"].append(est is not None and field_cache[0] is not est)
+                    if est is None:
+                        rows["fest"].append(np.full(fmap.n_nodes, np.nan))
+                        rows["fstd"].append(np.full(fmap.n_nodes, np.nan))
+                    else:
+                        if field_cache[0] is not est:  # once per control cycle: the estimate's field and std
+                            x = np.asarray(est.x_m, dtype=float)
+                            cov = getattr(loop.observer, "covariance", None)
+                            Cm = fmap.augmented(x.size)
+                            std = (np.full(fmap.n_nodes, np.nan) if cov is None else
+                                   np.sqrt(np.clip(np.einsum("ij,jk,ik->i", Cm, cov[:x.size, :x.size], Cm), 0, None)))
+                            field_cache[:] = [est, Cm @ x + est.ambient_c, std]
+                        rows["fest"].append(field_cache[1])
+                        rows["fstd"].append(field_cache[2])
                 next_sample += bench.sample_period_s
 
         await on_tick(t0)
@@ -388,7 +437,11 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
         t_s=np.asarray(rows["t"]), readings_c=np.asarray(rows["y"]), true_c=np.asarray(rows["true"]),
         reference_c=np.asarray(rows["ref"]), duties=np.asarray(rows["u"]),
         energy_kwh=np.asarray(rows["e"]), degree_of_cure=np.asarray(rows["cure"]),
-        estimates_c=np.asarray(rows["est"]))
+        estimates_c=np.asarray(rows["est"]), field_true_c=np.asarray(rows["ftrue"]),
+        field_est_c=np.asarray(rows["fest"]) if fmap is not None else None,
+        field_est_std_c=np.asarray(rows["fstd"]) if fmap is not None else None,
+        field_true_at_est_c=np.asarray(rows["ftrue_m"]) if fmap is not None else None,
+        field_est_fresh=np.asarray(rows["ffresh"], dtype=bool) if fmap is not None else None)
     cols = sc.fitted_indices(mold)
     t_i, t_f = window
     hold_start = runner.segment_start_times()[final_hold_index(recipe)]
@@ -402,6 +455,18 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
                                 min(hold_start + settle_s, t_f), t_f)
     ramp = window_mask(samples.t_s, t_i, hold_start)
     saturation = float(np.mean(samples.duties[ramp] >= FULL_DUTY)) if ramp.any() else 0.0
+    surface_true = compute_surface_indicators(samples.t_s, np.asarray(rows["ftrue"]), surf.area_m2, t_i, t_f,
+                                              float(hold_start))
+    surface_est = None
+    err_rms, err_max = float("nan"), float("nan")
+    if fmap is not None and samples.field_est_c is not None and samples.field_true_at_est_c is not None:
+        est_ok = np.all(np.isfinite(samples.field_est_c), axis=1)
+        if est_ok[window_mask(samples.t_s, t_i, t_f)].all():
+            surface_est = compute_surface_indicators(samples.t_s, samples.field_est_c, fmap.area_m2, t_i, t_f,
+                                                     float(hold_start))
+        err_rms, err_max = field_error_rms(samples.t_s, samples.field_est_c, samples.field_true_at_est_c,
+                                           hold_windows(recipe, runner.segment_start_times(), t_f),
+                                           mask=samples.field_est_fresh)
     return RunResult(
         scenario=sc.name, controller=controller, overrides=overrides, controller_settings=settings,
         window_s=(t_i, t_f), final_hold_s=(float(hold_start), t_f), fitted=tuple(sc.fitted),
@@ -412,7 +477,20 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
         samples=samples, rated_w=np.asarray(mold.rated_power_w, dtype=float),
         sensor_ids=tuple(mold.sensor_ids), heater_ids=tuple(mold.heater_ids), daemon_summary=summary,
         alarms=alarms, n_cycles=n_cycles, n_fallbacks=n_fallbacks, max_solve_s=max(solve_times, default=0.0),
-        wall_s=time.perf_counter() - wall0, bench=bench, rom="nominal" if rom_path is None else str(rom_path))
+        wall_s=time.perf_counter() - wall0, bench=bench, rom="nominal" if rom_path is None else str(rom_path),
+        surface_true=surface_true, surface_est=surface_est, field_error_holds_rms_c=err_rms,
+        field_error_holds_max_c=err_max)
+
+
+def hold_windows(recipe: Recipe, starts: list[float | None], t_end_s: float) -> list[tuple[float, float]]:
+    """(start, end) of every hold and wait-for-operator segment the run reached, s (end: next start or t_end)."""
+    out = []
+    for i, seg in enumerate(recipe.segments):
+        if seg.kind not in ("hold", "wait_for_operator") or starts[i] is None:
+            continue
+        nxt = next((t for t in starts[i + 1:] if t is not None), t_end_s)
+        out.append((float(starts[i]), float(nxt)))  # type: ignore[arg-type]
+    return out
 
 
 def run_closed_loop(scenario: str | Scenario, controller: str, *, overrides: PlantOverrides | None = None,

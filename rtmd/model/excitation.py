@@ -187,7 +187,8 @@ class IdentificationData:
 
 def run_excitation(plant: ThermalPlant, design: ExcitationDesign, *, seed: int,
                    control_indices: list[int] | None = None,
-                   progress: Callable[[int, int], None] | None = None) -> IdentificationData:
+                   progress: Callable[[int, int], None] | None = None,
+                   on_sample: Callable[[ThermalPlant], None] | None = None) -> IdentificationData:
     """Run ``plant`` under ``design`` and record readings and duties every Ts.
 
     Parameters
@@ -197,6 +198,8 @@ def run_excitation(plant: ThermalPlant, design: ExcitationDesign, *, seed: int,
     seed : seed of the pseudo-random perturbation (recorded in the data set).
     control_indices : channels whose mean the common-mode PI follows (default: the mold's control sensors).
     progress : called as ``progress(k, N)`` after each sample.
+    on_sample : called with the plant at each recorded sample (the initial one and after every
+        step), e.g. to record more of its state than the readings (the cavity surface field).
 
     Returns
     -------
@@ -209,6 +212,8 @@ def run_excitation(plant: ThermalPlant, design: ExcitationDesign, *, seed: int,
     pert = perturbation_sequence(design, n, plant.n_heaters, rng)
     ys = [plant.readings()]
     ytrue = [plant.true_sensor_temperatures()]
+    if on_sample is not None:
+        on_sample(plant)
     us = np.empty((n, plant.n_heaters))
     integral = 0.0
     for k in range(n):
@@ -221,6 +226,8 @@ def run_excitation(plant: ThermalPlant, design: ExcitationDesign, *, seed: int,
         plant.step(us[k], design.Ts_s)
         ys.append(plant.readings())
         ytrue.append(plant.true_sensor_temperatures())
+        if on_sample is not None:
+            on_sample(plant)
         if progress is not None:
             progress(k + 1, n)
     s = plant.settings

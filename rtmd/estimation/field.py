@@ -1,0 +1,74 @@
+"""The estimated cavity surface field and its uncertainty, each cycle (issue 17).
+
+From the observer's posterior (:class:`~rtmd.estimation.estimate.ObserverEstimate`, state X_m of
+Eq. ROM_ss_eq_ext, covariance of the filter state) and the ROM's field map
+(:class:`~rtmd.model.field.FieldMap`, F = C_f X): the field F = C_f X_m + ambient (C) and its
+standard deviation sqrt(diag(C_f P C_f^T)) (C), with the area-weighted spread, the max - min and
+the coldest and hottest node (:mod:`rtmd.core.indicators`). The observer itself is not changed:
+this reads what it already gives.
+
+Units: C, positions mm.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rtmd.core.indicators import (
+    FieldExtremes,
+    field_extremes,
+    field_mean,
+    field_range,
+    field_spread,
+)
+from rtmd.estimation.estimate import ObserverEstimate
+from rtmd.model.field import FieldMap
+
+__all__ = ["FieldEstimate", "estimate_field"]
+
+
+@dataclass(frozen=True)
+class FieldEstimate:
+    """The estimated surface field at one cycle.
+
+    Attributes
+    ----------
+    temperatures_c : (n_nodes,) node temperatures, C.
+    std_c : (n_nodes,) their standard deviation from the observer's covariance, C (None without it).
+    mean_c : area-weighted mean, C.
+    spread_c : area-weighted RMS spread around the mean, C.
+    range_c : max - min over the nodes, C.
+    extremes : coldest and hottest node (index, C, mm).
+    """
+
+    temperatures_c: NDArray[np.float64]
+    std_c: NDArray[np.float64] | None
+    mean_c: float
+    spread_c: float
+    range_c: float
+    extremes: FieldExtremes
+
+
+def estimate_field(field_map: FieldMap, estimate: ObserverEstimate,
+                   covariance: NDArray[np.float64] | None = None) -> FieldEstimate:
+    """The field of ``estimate`` through ``field_map``; ``covariance`` of the filter state [X_m; b] or X_m.
+
+    Only the X_m block of ``covariance`` is read (its top-left n_x_m x n_x_m; calibration offsets,
+    if the observer has them, do not move the field). Raises ValueError on mismatched sizes.
+    """
+    x = np.asarray(estimate.x_m, dtype=float)
+    T = field_map.rises_k(x) + float(estimate.ambient_c)
+    std: NDArray[np.float64] | None = None
+    if covariance is not None:
+        P = np.asarray(covariance, dtype=float)
+        n = x.size
+        if P.ndim != 2 or P.shape[0] < n or P.shape[1] < n:
+            raise ValueError(f"covariance {P.shape} is smaller than the state ({n})")
+        Cm = field_map.augmented(n)
+        std = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", Cm, P[:n, :n], Cm), 0.0, None))
+    w = field_map.area_m2
+    return FieldEstimate(temperatures_c=T, std_c=std, mean_c=float(field_mean(T, w)),
+                         spread_c=float(field_spread(T, w)), range_c=float(field_range(T)),
+                         extremes=field_extremes(T, field_map.points_mm))

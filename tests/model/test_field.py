@@ -1,0 +1,74 @@
+"""The ROM's surface field map (issue 17): steady states of the plant, files, provenance."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rtmd.model.field import FieldMap, load_field_map, reference_field_map, rom_digest
+from rtmd.model.rom import RomError, reference_rom
+from rtmd.plant.surface import cavity_surface
+from rtmd.plant.thermal import PlantSettings, ThermalPlant
+
+#: Largest RMS error (C) of the field map at a steady state of the nominal plant (the map's data).
+STEADY_FIELD_RMS_C = 0.1
+
+
+@pytest.fixture(scope="module")
+def fmap() -> FieldMap:
+    fm = reference_field_map(reference_rom())
+    assert fm is not None, "the shipped field map must belong to the shipped ROM"
+    return fm
+
+
+def test_shipped_map_covers_both_faces_with_the_plant_nodes(fmap: FieldMap) -> None:
+    p = ThermalPlant(settings=PlantSettings(resolution="test"))
+    s = cavity_surface(p.grid, p.mold)
+    np.testing.assert_allclose(fmap.points_mm, s.points_mm)
+    np.testing.assert_allclose(fmap.area_m2, s.area_m2)
+    assert fmap.shape[0] >= 9 and fmap.shape[1] >= 7
+    assert fmap.n_states == reference_rom().statespace.n_states
+
+
+def test_field_map_reproduces_steady_states_of_the_nominal_plant(fmap: FieldMap) -> None:
+    # independent of the fit: at a steady state the ROM state is [y; y; y; u; u; u] (every lag
+    # equal), the plant's own steady solve gives the sensors and the whole surface
+    rom = reference_rom()
+    p = ThermalPlant(settings=PlantSettings(resolution="test", convection="nominal"))
+    at_tips = p.interpolation_matrix(p.sensor_points_mm)
+    at_nodes = p.interpolation_matrix(fmap.points_mm)
+    rng = np.random.default_rng(4)
+    for _ in range(3):
+        u = rng.uniform(0.02, 0.3, p.n_heaters)
+        T = p.steady_state(u)
+        y = at_tips @ T - p.ambient_c
+        x = np.concatenate([y] * rom.r + [u] * rom.s)
+        err = fmap.rises_k(x) + p.ambient_c - at_nodes @ T
+        spread = float(np.std(at_nodes @ T))
+        assert spread > 0.5  # a non-trivial field: the map has something to get right
+        assert float(np.sqrt(np.mean(err ** 2))) < STEADY_FIELD_RMS_C
+
+
+def test_field_map_round_trip_and_refuses_another_rom(fmap: FieldMap, tmp_path: Path) -> None:
+    rom = reference_rom()
+    fmap.save(tmp_path / "f")
+    back = load_field_map(tmp_path / "f", rom)
+    np.testing.assert_array_equal(back.C, fmap.C)
+    assert back.shape == fmap.shape and back.rom_sha256 == rom_digest(rom)
+    other = FieldMap(C=fmap.C, points_mm=fmap.points_mm, area_m2=fmap.area_m2, face=fmap.face,
+                     shape=fmap.shape, rom_sha256="0" * 64)
+    other.save(tmp_path / "g")
+    with pytest.raises(RomError, match="another ROM"):
+        load_field_map(tmp_path / "g", rom)
+    with pytest.raises(RomError, match="cannot read"):
+        load_field_map(tmp_path / "missing", rom)
+
+
+def test_augmented_map_ignores_the_perturbations(fmap: FieldMap) -> None:
+    rom = reference_rom()
+    n_aug = rom.statespace.n_states + rom.n_p
+    Cm = fmap.augmented(n_aug)
+    x = np.random.default_rng(1).normal(0, 10, n_aug)
+    np.testing.assert_allclose(Cm @ x, fmap.rises_k(x))
+    assert np.all(Cm[:, rom.statespace.n_states:] == 0)
