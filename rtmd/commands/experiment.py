@@ -188,6 +188,9 @@ def run(args: argparse.Namespace) -> int:
     for sc in scenarios:
         console.print(rep.rich_table(rep.table_rows([r for r in results if r.scenario == sc]),
                                      title=f"{sc}: indicators (C), paper beside", with_plant=not overrides.nominal))
+        runs_sc = [r for r in results if r.scenario == sc and r.surface_true is not None]
+        if runs_sc:
+            console.print(f"{sc}: cavity surface (C)\n" + rep.surface_markdown(runs_sc), markup=False)
     if robustness:
         console.print(rep.rich_table(rep.table_rows([r for _, r in robustness], paper=False),
                                      title="robustness (C)", with_plant=True))

@@ -34,10 +34,16 @@ __all__ = [
     "write_json",
     "write_text_atomic",
     "INDICATOR_HEADERS",
+    "SURFACE_HEADERS",
+    "surface_markdown",
 ]
 
 #: Column headers of the four indicators, in the paper's order.
 INDICATOR_HEADERS: tuple[str, ...] = ("avg,stat", "ref,stat", "avg,global", "ref,global")
+#: Columns of the cavity surface table (issue 17), after scenario, controller and source.
+SURFACE_HEADERS: tuple[str, ...] = ("surface RMS at t_f", "surface RMS [t_i,t_f]", "max-min at t_f",
+                                    "max-min [t_i,t_f]", "max-min on the ramp into the final hold",
+                                    "estimate error RMS in holds", "estimate error max in holds")
 #: Decimals shown for temperatures and energies.
 DECIMALS_C = 2
 DECIMALS_KWH = 2
@@ -203,6 +209,27 @@ def write_json(results: Iterable[RunResult], path: str | Path, *, extra: dict[st
     return write_text_atomic(path, json.dumps(_jsonable(doc), indent=2) + "\n")
 
 
+def surface_markdown(results: Sequence[RunResult]) -> str:
+    """The cavity surface homogeneity per run (issue 17): from the plant's true field and the estimate, C.
+
+    Area-weighted RMS spread at t_f and over [t_i, t_f] (Eqs. RMSE_eq1/eq3 over the surface nodes),
+    max - min at t_f, over the window and on the ramp into the final hold; the estimate's error
+    against the truth in the holds (at the control cycles). "-" where a run has no such figure.
+    """
+    headers = ["scenario", "controller", "plant", "field", *SURFACE_HEADERS]
+    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    for r in results:
+        for name, si in (("true", r.surface_true), ("estimate", r.surface_est)):
+            if si is None:
+                continue
+            err = [_fmt(r.field_error_holds_rms_c), _fmt(r.field_error_holds_max_c)] if name == "estimate" \
+                else ["", ""]
+            lines.append("| " + " | ".join([
+                r.scenario, r.controller, r.overrides.label(), name, _fmt(si.spread_stat_c), _fmt(si.spread_global_c),
+                _fmt(si.range_stat_c), _fmt(si.range_max_c), _fmt(si.range_max_ramp_c), *err]) + " |")
+    return "\n".join(lines)
+
+
 def robustness_markdown(pairs: Sequence[tuple[str, RunResult]]) -> str:
     """Per case, scenario and controller: the four indicators (true temperatures), final-hold max dev, energy."""
     headers = ["case", "scenario", "controller", *INDICATOR_HEADERS, "max dev final hold",
@@ -303,6 +330,9 @@ def results_page(*, command: str, bench: Any, results: Sequence[RunResult], figu
                 f"{first.final_hold_s[0]:.0f}..{first.final_hold_s[1]:.0f} s; fitted {', '.join(_span(first.fitted))}. "
                 "Indicators in C, energy from the recipe start to t_f.", "",
                 markdown_table(table_rows(runs), with_plant=any(not r.overrides.nominal for r in runs)), ""]
+        if any(r.surface_true is not None for r in runs):
+            out += ["Cavity surface (issue 17; both cavity faces, area-weighted, rtmd/plant/surface.py), C:", "",
+                    surface_markdown(runs), ""]
         if scenario in comparison_figures:
             out += [f"![{scenario} spread per controller]({comparison_figures[scenario]})", ""]
         for r in runs:

@@ -72,3 +72,35 @@ def test_settled_hold_and_ramp_saturation_are_within_their_definitions(runs) -> 
         assert 0.0 <= r.ramp_saturation <= 1.0
     # a 2 C/min ramp from 60 to 80 C asks far less than full power of the symmetric MPC
     assert runs["symmetric"].ramp_saturation < 0.5
+
+
+#: Issue 17's target for the estimated surface field against the truth in the holds, C RMS.
+FIELD_ESTIMATE_TARGET_C = 0.25
+
+
+def test_cavity_surface_is_sampled_judged_and_estimated(runs) -> None:
+    r = runs["symmetric"]
+    S = r.samples
+    assert S.field_true_c is not None and S.field_est_c is not None and S.field_est_std_c is not None
+    n = S.t_s.size
+    assert S.field_true_c.shape == (n, 480) and S.field_est_c.shape == (n, 480)
+    # the true spread at t_f, recomputed here from the samples (area weights of the grid)
+    from rtmd.plant.surface import cavity_surface
+    from rtmd.plant.thermal import ThermalPlant
+
+    p = ThermalPlant()
+    a = cavity_surface(p.grid, p.mold).area_m2
+    k = int(np.flatnonzero(S.t_s <= SHORT_T_F_S + 1e-6)[-1])
+    f = S.field_true_c[k]
+    m = float(a @ f / a.sum())
+    assert r.surface_true is not None
+    assert r.surface_true.spread_stat_c == pytest.approx(float(np.sqrt(a @ (f - m) ** 2 / a.sum())))
+    assert r.surface_true.range_stat_c == pytest.approx(float(np.ptp(f)))
+    # the 14 tips sample the same layer: the surface spread is at least of their order and not tiny
+    assert r.surface_true.spread_global_c > 0.1
+    # the estimate: a control cycle's field against the truth in the holds, and a finite, positive std
+    assert r.field_error_holds_rms_c <= FIELD_ESTIMATE_TARGET_C
+    fresh = S.field_est_fresh
+    assert fresh is not None and fresh.sum() >= r.n_cycles - 1
+    std = S.field_est_std_c[fresh]
+    assert np.all(np.isfinite(std)) and np.all(std > 0)
