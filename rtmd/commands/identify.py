@@ -117,7 +117,7 @@ def plot_validation(path: str | Path, v: S1Validation, channels: tuple[str, ...]
 
 def run_field(args: argparse.Namespace) -> int:
     """Fit the surface field map of ``--rom`` (default the shipped ROM) and write it to ``--out``."""
-    from rtmd.model.field import identify_field
+    from rtmd.model.field_identification import identify_field
     from rtmd.model.rom import load_rom, reference_rom
 
     mold = load_mold(args.mold)

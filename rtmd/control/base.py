@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from rtmd.estimation.estimate import ObserverEstimate
+from rtmd.control.field_cost import FIELD_MEAN_WEIGHT, FIELD_SPREAD_WEIGHT
 
 if TYPE_CHECKING:
     from rtmd.model.statespace import AugmentedModel
@@ -173,6 +174,15 @@ class ControllerSettings(BaseModel):
     warm_start_dual: bool = Field(default=True, description="also warm start the duals (shifted)")
     hildreth_max_sweeps: int = Field(default=1000, ge=1)
     hildreth_tol: float = Field(default=1e-11, gt=0, lt=1, description="dual change / primal violation tol")
+    field_cost: bool = Field(
+        default=False, description="MPC: add the cavity surface field's spread and mean-tracking cost (issue 17; "
+                                   "needs the ROM's field map, rtmd/control/field_cost.py)")
+    field_spread_weight: float = Field(default=FIELD_SPREAD_WEIGHT, ge=0,
+                                       description="q_s on the squared area-weighted surface spread, per C^2 per step")
+    field_mean_weight: float = Field(default=FIELD_MEAN_WEIGHT, ge=0,
+                                     description="q_m on the squared surface-mean error, per C^2 per step")
+    field_map_path: str | None = Field(
+        default=None, description="field map artifact (without suffix) of the ROM; None = the shipped one")
     sample_time_s: float | None = Field(
         default=None, gt=0, description="control period, s; None = the model's Ts (required for PID w/o model)")
     pid_tuning: Literal["simc", "lambda"] = "simc"

@@ -51,6 +51,7 @@ from rtmd.control.base import (
     check_model_matches_mold,
     validate_common_inputs,
 )
+from rtmd.control.field_cost import FieldCost
 from rtmd.control.prediction import extended_model, extended_state, prediction_matrices
 from rtmd.control.qp import HildrethQP, OsqpQP, QPSolution
 from rtmd.model.statespace import AugmentedModel
@@ -113,6 +114,8 @@ class _QPStructure:
     Ku: NDArray[np.float64]
     rated_v: NDArray[np.float64]
     solver: OsqpQP | HildrethQP
+    Kfx: NDArray[np.float64] | None = None  # field cost (issue 17): q += Kfx X_m - Kfr Ref
+    Kfr: NDArray[np.float64] | None = None
 
 
 @dataclass(frozen=True)
@@ -139,6 +142,7 @@ class MPCProblem:
     ambient_c: float
     notes: tuple[str, ...]
     released: tuple[int, ...] = ()
+    x_m: NDArray[np.float64] | None = None
 
 
 class MPCController:
@@ -196,6 +200,7 @@ class MPCController:
         n_rate = (nc - 1) * nv if self._has_rate else 0
         self._slices = (slice(0, nc * nv), slice(nc * nv, nc * nv + n_rate),
                         slice(nc * nv + n_rate, nc * nv + n_rate + nc))
+        self._field: FieldCost | None = _field_cost(model, settings) if settings.field_cost else None
         self._structures: dict[tuple[int, ...], _QPStructure] = {}
         self._released: tuple[int, ...] = ()
         self._use_structure(())
@@ -218,6 +223,9 @@ class MPCController:
         if settings.split_weight > 0:
             centre = np.eye(m) - np.full((m, m), 1.0 / m)
             P = P + settings.split_weight * np.kron(np.eye(nc), S.T @ centre @ S)
+        ft = self._field.terms(S) if self._field is not None else None
+        if ft is not None:
+            P = P + ft.P
         P = 0.5 * (P + P.T)
         # q(X_e, Ref, u_prev) = -Kr Ref + Kx X_e - Ku u_prev  (from J/2 with Y = Fs X_e + Gs dU)
         Ku = Mq @ self._Gs @ self._E0 + r * (T.T @ self._E0)
@@ -241,7 +249,8 @@ class MPCController:
             solver = HildrethQP(P, A, max_sweeps=settings.hildreth_max_sweeps,
                                 tol=settings.hildreth_tol, refine=settings.refine_exact)
         return _QPStructure(S=S, column_of_heater=col, T=T, P=P, A=A, Kr=Mq, Kx=Mq @ self._Fs, Ku=Ku,
-                            rated_v=rated_v, solver=solver)
+                            rated_v=rated_v, solver=solver, Kfx=None if ft is None else ft.Kx,
+                            Kfr=None if ft is None else ft.Kr)
 
     def _use_structure(self, released: tuple[int, ...]) -> None:
         """Switch to the QP structure of ``released`` (built on first use, then kept)."""
@@ -251,6 +260,7 @@ class MPCController:
         self._released = released
         self.S, self.column_of_heater, self.T, self.P, self.A = st.S, st.column_of_heater, st.T, st.P, st.A
         self._Kr, self._Kx, self._Ku, self.rated_v = st.Kr, st.Kx, st.Ku, st.rated_v
+        self._Kfx, self._Kfr = st.Kfx, st.Kfr
         self._solver = st.solver
 
     def released_heaters(self, umax: NDArray[np.float64]) -> tuple[int, ...]:
@@ -322,9 +332,12 @@ class MPCController:
         parts_u.append(np.ones(nc))
         ref_stack = np.repeat(ref_rise, self.output_indices.size)
         q = -self._Kr @ ref_stack + self._Kx @ x_e - self._Ku @ u_prev
+        if self._Kfx is not None and self._Kfr is not None:
+            q = q + self._Kfx @ np.asarray(est.x_m, dtype=np.float64) - self._Kfr @ ref_rise
         return MPCProblem(q=q, l=np.concatenate(parts_l), u=np.concatenate(parts_u), x_e=x_e,
                           ref_rise=ref_rise, u_prev=u_prev, lo0=lo0, hi0=hi0, ambient_c=ambient,
-                          notes=tuple(notes), released=released)
+                          notes=tuple(notes), released=released,
+                          x_m=np.asarray(est.x_m, dtype=np.float64) if self._field is not None else None)
 
     # ---- helpers --------------------------------------------------------------
     def project_first_move(self, z0: NDArray[np.float64], lo0: NDArray[np.float64],
@@ -372,6 +385,8 @@ class MPCController:
         if self.settings.split_weight > 0:
             U = plan @ self.S.T
             cost += float(self.settings.split_weight * np.sum((U - U.mean(axis=1, keepdims=True)) ** 2))
+        if self._field is not None and prob.x_m is not None:
+            cost += self._field.cost(prob.x_m, plan @ self.S.T, prob.ref_rise)
         return Y.reshape(self.horizon, self.n_outputs) + prob.ambient_c, cost
 
     # ---- Controller protocol ---------------------------------------------------
@@ -450,3 +465,17 @@ class MPCController:
         if d is not None and (d.shape != (self.A.shape[0],) or not np.all(np.isfinite(d))):
             raise ValueError(f"state dual must be a finite vector of {self.A.shape[0]}, got {d.shape}")
         self._plan, self._dual = p, d
+
+
+def _field_cost(model: AugmentedModel, settings: ControllerSettings) -> FieldCost:
+    """The field cost of ``settings`` (issue 17) over ``model``'s field map; ValueError if there is none."""
+    from rtmd.model.field import load_field_map, reference_field_path
+    from rtmd.model.rom import RomError
+
+    path = settings.field_map_path if settings.field_map_path is not None else reference_field_path()
+    try:
+        fmap = load_field_map(path, model=model)
+    except RomError as err:
+        raise ValueError(f"controller.settings.field_cost: no field map for this ROM ({err})") from None
+    return FieldCost(model, fmap, horizon=settings.horizon, nc=settings.nc,
+                     spread_weight=settings.field_spread_weight, mean_weight=settings.field_mean_weight)
