@@ -26,7 +26,22 @@ from rtmd.core.indicators import (
 from rtmd.estimation.estimate import ObserverEstimate
 from rtmd.model.field import FieldMap
 
-__all__ = ["FieldEstimate", "estimate_field"]
+__all__ = [
+    "METRIC_COLD_X_MM",
+    "METRIC_COLD_Y_MM",
+    "METRIC_RANGE",
+    "METRIC_SPREAD",
+    "FieldEstimate",
+    "estimate_field",
+    "field_metrics",
+    "field_status_line",
+]
+
+#: Prometheus gauge names of the field (issue 17), for the daemon's exporter to publish.
+METRIC_SPREAD = "rtmd_cavity_surface_spread_celsius"
+METRIC_RANGE = "rtmd_cavity_surface_range_celsius"
+METRIC_COLD_X_MM = "rtmd_cavity_surface_coldest_x_mm"
+METRIC_COLD_Y_MM = "rtmd_cavity_surface_coldest_y_mm"
 
 
 @dataclass(frozen=True)
@@ -72,3 +87,26 @@ def estimate_field(field_map: FieldMap, estimate: ObserverEstimate,
     return FieldEstimate(temperatures_c=T, std_c=std, mean_c=float(field_mean(T, w)),
                          spread_c=float(field_spread(T, w)), range_c=float(field_range(T)),
                          extremes=field_extremes(T, field_map.points_mm))
+
+
+def field_metrics(fe: FieldEstimate) -> dict[str, float]:
+    """Gauge values of one estimate by metric name: spread and range (C), coldest node x, y (mm).
+
+    The coldest node's face is in :func:`field_status_line`; a gauge carries numbers only.
+    """
+    cold = fe.extremes.cold_mm
+    return {METRIC_SPREAD: fe.spread_c, METRIC_RANGE: fe.range_c, METRIC_COLD_X_MM: cold[0],
+            METRIC_COLD_Y_MM: cold[1]}
+
+
+def field_status_line(fe: FieldEstimate) -> str:
+    """One line for ``ctl status``: estimated spread, range and the cold and hot spots (C, mm, face)."""
+    ex = fe.extremes
+
+    def where(p: tuple[float, float, float]) -> str:
+        return f"x {p[0]:+.0f} mm, y {p[1]:+.0f} mm, {'upper' if p[2] > 0 else 'lower'} face"
+
+    std = "" if fe.std_c is None else f" (node std up to {float(np.max(fe.std_c)):.2f} C)"
+    return (f"cavity surface (estimated): mean {fe.mean_c:.2f} C, spread {fe.spread_c:.2f} C RMS, "
+            f"range {fe.range_c:.2f} C{std}; coldest {ex.cold_c:.2f} C at {where(ex.cold_mm)}; "
+            f"hottest {ex.hot_c:.2f} C at {where(ex.hot_mm)}")

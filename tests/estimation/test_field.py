@@ -46,3 +46,23 @@ def test_bad_covariance_is_refused() -> None:
     fm = _map()
     with pytest.raises(ValueError, match="smaller than the state"):
         estimate_field(fm, _estimate(np.zeros(6), 23.0), np.eye(3))
+
+
+def test_metrics_and_status_line_name_the_cold_spot() -> None:
+    from rtmd.estimation.field import (
+        METRIC_RANGE,
+        METRIC_SPREAD,
+        field_metrics,
+        field_status_line,
+    )
+
+    fm = _map()
+    x = np.array([1.0, -2.0, 0.5, 3.0, 0.0, 0.0])
+    fe = estimate_field(fm, _estimate(x, 100.0), np.eye(6) * 0.01)
+    m = field_metrics(fe)
+    assert m[METRIC_SPREAD] == fe.spread_c and m[METRIC_RANGE] == fe.range_c
+    i = int(np.argmin(fe.temperatures_c))
+    assert m["rtmd_cavity_surface_coldest_x_mm"] == fm.points_mm[i, 0]
+    line = field_status_line(fe)
+    assert f"coldest {fe.temperatures_c[i]:.2f} C at x {fm.points_mm[i, 0]:+.0f} mm" in line
+    assert "upper face" in line
