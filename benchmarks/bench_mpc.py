@@ -106,8 +106,23 @@ def main() -> int:
     ap.add_argument("--write", action="store_true", help="update docs/benchmarks.md")
     ap.add_argument("--split-weight", type=float, default=None,
                     help="ControllerSettings.split_weight for every run (default: the settings' default)")
+    ap.add_argument("--field-cost", action="store_true",
+                    help="only the paper-size extended and symmetric MPC (OSQP) with and without the surface "
+                         "field cost (issue 17; the shipped ROM's field map); prints, never writes")
     args = ap.parse_args()
     extra = {} if args.split_weight is None else {"split_weight": args.split_weight}
+    if args.field_cost:
+        mold, rom = reference_mold(), reference_rom().augmented()
+        print(f"load at start: {uptime()}")
+        for variant in ("extended", "symmetric"):
+            for fc in (False, True):
+                r = run(mold, rom, variant, ControllerSettings(field_cost=fc, **extra), args.steps)
+                print(f"| paper (20 u, 14 y, Np 6) | {variant} | field cost {'on' if fc else 'off'} | {r['steps']} | "
+                      f"median {r['median_ms']:.2f} ms | p99 {r['p99_ms']:.2f} ms | max {r['max_ms']:.2f} ms | "
+                      f"CPU p99 {r['cpu_p99_ms']:.2f} ms | fallbacks {r['fallbacks']} | "
+                      f"uncertified {r['uncertified']} |", flush=True)
+        print(f"load at end: {uptime()}")
+        return 0
 
     def settings(**kw: object) -> ControllerSettings:
         return ControllerSettings(**kw, **extra)
