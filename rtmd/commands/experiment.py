@@ -66,6 +66,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resolution", choices=["coarse", "test", "paper"], default="test",
                    help="plant resolution (the shipped ROM was identified at 'test')")
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
+    p.add_argument("--field-cost", action="store_true",
+                   help="S1/S2/all: the MPC controllers run with the cavity surface field cost (issue 17; "
+                        "controller setting field_cost = true; the PID is unchanged)")
     p.add_argument("--hold", type=float, action="append", default=None, metavar="C",
                    help="floor: a hold temperature, C (repeatable; default 180 and 120)")
     p.add_argument("--json", type=Path, default=None, help="write the figures as JSON")
@@ -156,7 +159,8 @@ def run(args: argparse.Namespace) -> int:
         runner = _Runner(args, progress)
         for sc in scenarios:
             for c in controllers:
-                results.append(runner.one(sc, c, overrides))
+                fc = {"field_cost": True} if args.field_cost and c != "pid" else None
+                results.append(runner.one(sc, c, overrides, settings=fc))
         set_name = args.robustness_set if args.target == "robustness" else "faults"
         cases, rob_controllers = ROBUSTNESS_SETS[set_name]
         if args.target in ("all", "robustness"):

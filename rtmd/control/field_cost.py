@@ -34,8 +34,9 @@ from rtmd.model.statespace import AugmentedModel
 __all__ = ["FIELD_MEAN_WEIGHT", "FIELD_SPREAD_WEIGHT", "FieldCost", "FieldCostTerms"]
 
 #: q_s: weight on the squared area-weighted spread of the predicted surface, per K^2 per step.
-#: Chosen once on S1 (docs/field.md, "Choosing the weights"), not per scenario.
-FIELD_SPREAD_WEIGHT = 30.0
+#: Chosen once on S1 (docs/field.md, "Choosing the weights": of 10, 30, 100 and 300 the one that keeps the
+#: 14-point indicators within +0.05 C of the variant without it), not per scenario.
+FIELD_SPREAD_WEIGHT = 10.0
 #: q_m: weight on the squared error of the surface mean against the reference, per K^2 per step
 #: (the 14 sensor terms already weigh the mean of the points 14 times Q).
 FIELD_MEAN_WEIGHT = 1.0

@@ -36,6 +36,7 @@ __all__ = [
     "INDICATOR_HEADERS",
     "SURFACE_HEADERS",
     "surface_markdown",
+    "controller_label",
 ]
 
 #: Column headers of the four indicators, in the paper's order.
@@ -76,9 +77,14 @@ class TableRow:
     degree_of_cure: float | None
 
 
+def controller_label(r: RunResult) -> str:
+    """The controller's name in tables: ``symmetric``, or ``symmetric + field`` with the field cost (issue 17)."""
+    return r.controller + (" + field" if r.controller_settings.get("field_cost") else "")
+
+
 def run_slug(r: RunResult) -> str:
     """File-name stem of a run: ``S1-symmetric`` (nominal) or ``S1-symmetric-k=33`` style."""
-    base = f"{r.scenario}-{r.controller}"
+    base = f"{r.scenario}-{r.controller}" + ("-field" if r.controller_settings.get("field_cost") else "")
     if r.overrides.nominal:
         return base
     safe = "".join(c if c.isalnum() or c in "=.-+" else "_" for c in r.overrides.label().replace(" ", "_"))
@@ -97,7 +103,7 @@ def table_rows(results: Sequence[RunResult], *, paper: bool = True) -> list[Tabl
         plant = r.overrides.label()
         for source, ind, hold in (("true", r.from_truth, r.final_hold_max_dev_true_c),
                                   ("readings", r.from_readings, r.final_hold_max_dev_readings_c)):
-            rows.append(TableRow(r.scenario, r.controller, plant, source, _values(ind), ind.max_abs_deviation_c,
+            rows.append(TableRow(r.scenario, controller_label(r), plant, source, _values(ind), ind.max_abs_deviation_c,
                                  hold, r.energy_kwh, cure))
         key = (r.scenario, r.controller)
         if paper and key in PAPER_FIGURES and r.overrides.nominal:
@@ -225,7 +231,7 @@ def surface_markdown(results: Sequence[RunResult]) -> str:
             err = [_fmt(r.field_error_holds_rms_c), _fmt(r.field_error_holds_max_c)] if name == "estimate" \
                 else ["", ""]
             lines.append("| " + " | ".join([
-                r.scenario, r.controller, r.overrides.label(), name, _fmt(si.spread_stat_c), _fmt(si.spread_global_c),
+                r.scenario, controller_label(r), r.overrides.label(), name, _fmt(si.spread_stat_c), _fmt(si.spread_global_c),
                 _fmt(si.range_stat_c), _fmt(si.range_max_c), _fmt(si.range_max_ramp_c), *err]) + " |")
     return "\n".join(lines)
 
