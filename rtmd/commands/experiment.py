@@ -69,6 +69,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--field-cost", action="store_true",
                    help="S1/S2/all: the MPC controllers run with the cavity surface field cost (issue 17; "
                         "controller setting field_cost = true; the PID is unchanged)")
+    p.add_argument("--field-spread-weight", type=float, default=None, metavar="Q",
+                   help="with --field-cost: q_s instead of the default (the weight sweep of docs/field.md)")
     p.add_argument("--hold", type=float, action="append", default=None, metavar="C",
                    help="floor: a hold temperature, C (repeatable; default 180 and 120)")
     p.add_argument("--json", type=Path, default=None, help="write the figures as JSON")
@@ -159,7 +161,11 @@ def run(args: argparse.Namespace) -> int:
         runner = _Runner(args, progress)
         for sc in scenarios:
             for c in controllers:
-                fc = {"field_cost": True} if args.field_cost and c != "pid" else None
+                fc: dict[str, Any] | None = None
+                if args.field_cost and c != "pid":
+                    fc = {"field_cost": True}
+                    if args.field_spread_weight is not None:
+                        fc["field_spread_weight"] = args.field_spread_weight
                 results.append(runner.one(sc, c, overrides, settings=fc))
         set_name = args.robustness_set if args.target == "robustness" else "faults"
         cases, rob_controllers = ROBUSTNESS_SETS[set_name]
