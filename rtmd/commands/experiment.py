@@ -5,6 +5,7 @@
     rtmd experiment robustness [--set family|faults] [--scenario S1 ...] [--jobs N] [--report docs/robustness.md]
     rtmd experiment reproducibility
     rtmd experiment floor [--hold 180 --hold 120] [--resolution test] [--json FILE] [--report docs/floor.md]
+                          (holds, and ramps at 2 C/min through them)
 
 ``S1``/``S2`` run one scenario with the chosen controllers; ``all`` runs both,
 then the robustness set of faults and the solver reproducibility check (the full set).

@@ -45,6 +45,7 @@ __all__ = [
     "DUTY_REGULARISATION",
     "DUTY_TOL",
     "FLOOR_HOLDS_C",
+    "FLOOR_RAMP_C_PER_MIN",
     "MAX_CONVECTION_ITERATIONS",
     "FloorOptimum",
     "FloorResult",
@@ -59,6 +60,10 @@ __all__ = [
 
 #: Hold temperatures of the floor, C: the 180 C hold of S1 and the 120 C hold of S1/S2.
 FLOOR_HOLDS_C: tuple[float, ...] = (180.0, 120.0)
+#: Ramp rate of the ramp floor, C/min: the rate of the spec's ramps (scenarios.md), into each hold.
+FLOOR_RAMP_C_PER_MIN = 2.0
+#: Seconds per minute.
+SECONDS_PER_MINUTE = 60.0
 #: The convection linearisation is iterated until no duty moves more than this (0..1).
 DUTY_TOL = 1e-7
 #: Most linearisation iterations (it takes 3 to 5 on the reference mold).
@@ -117,6 +122,9 @@ class FloorResult:
     heater_ids: tuple[str, ...]
     surface: FloorOptimum
     points: FloorOptimum
+    ramp_c_per_min: float | None = None
+    ramp_surface: FloorOptimum | None = None
+    ramp_points: FloorOptimum | None = None
     notes: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
@@ -124,8 +132,8 @@ class FloorResult:
         return asdict(self)
 
 
-def steady_influence(plant: ThermalPlant, outputs: Any, convection_at: NDArray[np.float64]
-                     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def steady_influence(plant: ThermalPlant, outputs: Any, convection_at: NDArray[np.float64],
+                     ramp_c_per_s: float = 0.0) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Affine steady map of the outputs at convection frozen at ``convection_at`` (cell temps, C).
 
     Returns (G, y0) with y(u) = y0 + G u: ``outputs`` is a matrix (n_out x n_cells, sparse or
@@ -134,7 +142,7 @@ def steady_influence(plant: ThermalPlant, outputs: Any, convection_at: NDArray[n
     """
     n = plant.n_heaters
     D = np.hstack([np.zeros((n, 1)), np.eye(n)])
-    T = plant.steady_state(D, convection_at=convection_at)
+    T = plant.steady_state(D, convection_at=convection_at, ramp_c_per_s=ramp_c_per_s)
     Y = np.asarray(outputs @ T)
     return Y[:, 1:] - Y[:, :1], Y[:, 0]
 
@@ -181,8 +189,11 @@ def _judge(plant: ThermalPlant, surf: CavitySurface, u: NDArray[np.float64], T: 
     )
 
 
-def floor_at(plant: ThermalPlant, hold_c: float, objective: Objective) -> FloorOptimum:
+def floor_at(plant: ThermalPlant, hold_c: float, objective: Objective, *, ramp_c_per_s: float = 0.0) -> FloorOptimum:
     """The steady optimum of ``objective`` at ``hold_c`` (C) on ``plant``, from its true steady state.
+
+    With ``ramp_c_per_s`` > 0: the quasi-steady field of a ramp at that rate passing ``hold_c``
+    (:meth:`ThermalPlant.steady_state`), the floor of the spread on a ramp.
 
     Raises RuntimeError if the linearisation does not settle within MAX_CONVECTION_ITERATIONS.
     """
@@ -202,10 +213,10 @@ def floor_at(plant: ThermalPlant, hold_c: float, objective: Objective) -> FloorO
     saved = plant.T.copy()
     try:
         for it in range(1, MAX_CONVECTION_ITERATIONS + 1):
-            G, y0 = steady_influence(plant, outputs, T_lin)
+            G, y0 = steady_influence(plant, outputs, T_lin, ramp_c_per_s)
             u = optimal_duties(G, y0, weights, float(hold_c))
             plant.T = T_lin  # start the fixed point from the linearisation field
-            T_true = plant.steady_state(u)
+            T_true = plant.steady_state(u, ramp_c_per_s=ramp_c_per_s)
             err = float(np.max(np.abs(np.asarray(outputs @ T_true) - (y0 + G @ u))))
             T_lin = T_true
             if u_prev is not None and np.max(np.abs(u - u_prev)) <= DUTY_TOL:
@@ -218,8 +229,12 @@ def floor_at(plant: ThermalPlant, hold_c: float, objective: Objective) -> FloorO
 
 
 def run_floor(holds_c: Sequence[float] = FLOOR_HOLDS_C, *, resolution: str = "test",
-              cavity: CavityState = "empty") -> list[FloorResult]:
-    """The floor at each hold on the nominal plant (variable convection) of the reference mold."""
+              cavity: CavityState = "empty", ramp_c_per_min: float | None = FLOOR_RAMP_C_PER_MIN) -> list[FloorResult]:
+    """The floor at each hold on the nominal plant (variable convection) of the reference mold.
+
+    With ``ramp_c_per_min`` also the floor on a ramp at that rate through each hold temperature
+    (quasi-steady, :meth:`ThermalPlant.steady_state` with ``ramp_c_per_s``); None: holds only.
+    """
     plant = ThermalPlant(settings=PlantSettings(resolution=resolution, convection="variable", cavity=cavity))
     surf = cavity_surface(plant.grid, plant.mold)
     out = []
@@ -227,7 +242,12 @@ def run_floor(holds_c: Sequence[float] = FLOOR_HOLDS_C, *, resolution: str = "te
         out.append(FloorResult(
             hold_c=float(h), resolution=resolution, cavity=cavity, convection="variable",
             n_surface_nodes=surf.n_nodes, surface_shape=surf.shape, heater_ids=tuple(plant.mold.heater_ids),
-            surface=floor_at(plant, float(h), "surface"), points=floor_at(plant, float(h), "points")))
+            surface=floor_at(plant, float(h), "surface"), points=floor_at(plant, float(h), "points"),
+            ramp_c_per_min=ramp_c_per_min,
+            ramp_surface=None if ramp_c_per_min is None else floor_at(
+                plant, float(h), "surface", ramp_c_per_s=ramp_c_per_min / SECONDS_PER_MINUTE),
+            ramp_points=None if ramp_c_per_min is None else floor_at(
+                plant, float(h), "points", ramp_c_per_s=ramp_c_per_min / SECONDS_PER_MINUTE)))
     return out
 
 
@@ -243,7 +263,9 @@ def floor_markdown(results: Sequence[FloorResult], command: str) -> str:
              "nominal parameters, reference mold); the surface is the steel layer behind both cavity faces "
              "(its cell centres, 1 mm behind the face, the thermocouples' depth), area-weighted "
              "(rtmd/plant/surface.py). Every figure is from the plant's true (nonlinear) steady state "
-             "with the duties shown."), ""]
+             "with the duties shown. The ramp rows: the quasi-steady field of a uniform ramp at the spec's "
+             "rate (every cell rising at that rate; what a long ramp settles to), the floor of the spread "
+             "a ramp allows with these heaters (near full power, duties at 1 bind)."), ""]
     for r in results:
         s, p = r.surface, r.points
         lines += [(f"### Hold {r.hold_c:.0f} C ({r.cavity} cavity, resolution {r.resolution}, "
@@ -252,13 +274,16 @@ def floor_markdown(results: Sequence[FloorResult], command: str) -> str:
                   "T1..T14 RMS (C) | T1..T14 max-min (C) | T1..T14 mean (C) | coldest node (mm) | "
                   "hottest node (mm) | power (W) |"),
                   "|---|---|---|---|---|---|---|---|---|---|"]
-        for o, name in ((s, "surface spread"), (p, "14-point spread")):
+        ramp_rows = [] if r.ramp_surface is None or r.ramp_points is None else [
+            (r.ramp_surface, f"surface spread, on a {r.ramp_c_per_min:g} C/min ramp through {r.hold_c:.0f} C"),
+            (r.ramp_points, f"14-point spread, on a {r.ramp_c_per_min:g} C/min ramp through {r.hold_c:.0f} C")]
+        for o, name in ((s, "surface spread"), (p, "14-point spread"), *ramp_rows):
             lines.append(f"| {name} | {o.surface_rms_c:.3f} | {o.surface_range_c:.3f} | {o.surface_mean_c:.3f} | "
                          f"{o.points_rms_c:.3f} | {o.points_range_c:.3f} | {o.points_mean_c:.3f} | "
                          f"{_fmt_mm(o.cold_mm)} | {_fmt_mm(o.hot_mm)} | {o.power_w:.0f} |")
         lines += ["", "| heater | " + " | ".join(r.heater_ids) + " |",
                   "|---|" + "---|" * len(r.heater_ids)]
-        for o, name in ((s, "surface"), (p, "14-point")):
+        for o, name in ((s, "surface"), (p, "14-point"), *((x, f"{n.split(',')[0]}, ramp") for x, n in ramp_rows)):
             lines.append(f"| {name} | " + " | ".join(f"{d:.3f}" for d in o.duties) + " |")
         lines += ["", (f"Linearisation iterations {s.iterations} / {p.iterations}; affine model error at the "
                   f"optimum {s.affine_error_c:.1e} / {p.affine_error_c:.1e} C."), ""]

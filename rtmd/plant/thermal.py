@@ -642,7 +642,8 @@ class ThermalPlant:
         return float(np.sum(u * (T[b.cells] - self.ambient_c)))
 
     def steady_state(self, duties: ArrayLike, *, convection_at: NDArray[np.float64] | None = None,
-                     tol_c: float = STEADY_TOL_C, max_iter: int = STEADY_MAX_ITER) -> NDArray[np.float64]:
+                     ramp_c_per_s: float = 0.0, tol_c: float = STEADY_TOL_C,
+                     max_iter: int = STEADY_MAX_ITER) -> NDArray[np.float64]:
         """Cell temperatures (C) at which C dT/dt = 0 under constant ``duties`` (0..1 per heater).
 
         The steady form of the step equation: K T + sum_faces U(T) (T_face - T_amb) = Q(duties),
@@ -654,6 +655,10 @@ class ThermalPlant:
         field per column (n_cells, m). Otherwise the variable convection is a fixed point, iterated
         from the current state until no cell moves more than ``tol_c``. The plant is not changed.
 
+        ``ramp_c_per_s`` (C/s) gives instead the quasi-steady field of a uniform ramp at that rate:
+        every cell rising at the same rate, C dT/dt = C rate, so K T + loss(T) = Q - C rate (the
+        shape a long ramp settles to, with the loss at the instant's temperatures).
+
         Raises ValueError for bad duties, RuntimeError if the fixed point does not converge.
         """
         D = np.asarray(duties, dtype=float)
@@ -664,7 +669,10 @@ class ThermalPlant:
         cols = D if D.ndim == 2 else self.validate_duties(D)[:, None]
         for c in cols.T:
             self.validate_duties(c)
+        if not math.isfinite(ramp_c_per_s):
+            raise ValueError(f"ramp_c_per_s must be finite, got {ramp_c_per_s!r}")
         q = self._heater_matrix @ np.column_stack([self.heater_power_w(c) for c in cols.T])
+        q = q - (self.capacity_j_k * float(ramp_c_per_s))[:, None]
         b = self._boundary
 
         def frozen(T_conv: NDArray[np.float64]) -> NDArray[np.float64]:

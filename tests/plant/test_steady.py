@@ -65,3 +65,20 @@ def test_cavity_surface_covers_both_faces_at_the_thermocouple_depth(resolution: 
     np.testing.assert_allclose(s.selection(p.T.size) @ T, p.interpolation_matrix(s.points_mm) @ T, atol=1e-9)
     if resolution != "coarse":
         assert s.shape[0] >= 9 and s.shape[1] >= 7  # issue 17: at least 9 x 7 per face
+
+
+def test_ramp_field_rises_uniformly_at_its_rate() -> None:
+    p = _plant()
+    rate = 2.0 / 60.0  # C/s
+    u = np.full(p.n_heaters, 0.9)
+    T = p.steady_state(u, ramp_c_per_s=rate)
+    p.T = T.copy()
+    dt = 100.0
+    p.step(u, dt)
+    rise = p.T - T
+    # every cell rises by rate x dt = 3.3 C, to 1.5 % (the loss grows over the 3 C and the time step
+    # is TR-BDF2's, not exact); the heat-weighted mean rise to 0.5 %
+    np.testing.assert_allclose(rise, rate * dt, atol=0.05)
+    assert float(p.capacity_j_k @ rise / p.capacity_j_k.sum()) == pytest.approx(rate * dt, rel=5e-3)
+    # a hold at the same mean needs less power: the ramp field is not the hold field
+    assert np.max(np.abs(T - p.steady_state(u))) > 1.0
