@@ -120,6 +120,11 @@ class _Runner:
                 fig.plot_tracking(r, out / f"{slug}-tracking.png", self.mold.control_indices),
                 fig.plot_final_hold(r, out / f"{slug}-final-hold.png", self.mold.control_indices,
                                     self.mold.auxiliary_indices)]
+            from rtmd.experiment.field_figures import plot_field
+
+            heat = plot_field(r, out / f"{slug}-field.png", self.mold)
+            if heat is not None:
+                self.figures[slug].append(heat)
 
     def one(self, scenario: str, controller: str, overrides: Any, settings: dict | None = None,
             label: str | None = None) -> Any:

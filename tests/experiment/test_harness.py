@@ -104,3 +104,12 @@ def test_cavity_surface_is_sampled_judged_and_estimated(runs) -> None:
     assert fresh is not None and fresh.sum() >= r.n_cycles - 1
     std = S.field_est_std_c[fresh]
     assert np.all(np.isfinite(std)) and np.all(std > 0)
+
+
+def test_field_heatmap_is_written(runs, tmp_path) -> None:
+    from rtmd.experiment.field_figures import plot_field
+    from rtmd.mold import reference_mold
+
+    path = plot_field(runs["symmetric"], tmp_path / "f.png", reference_mold())
+    assert path is not None and path.stat().st_size > 10_000
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
