@@ -43,3 +43,12 @@ def test_report_command_writes_page_figures_json_and_csv(tmp_path: Path) -> None
     run = doc["runs"][0]
     assert (run["scenario"], run["controller"], run["t_f_s"]) == ("S1", "symmetric", 20000.0)
     assert run["from_true_temperatures"]["rmse_avg_global_c"] < 1.48  # the paper's symmetric MPC
+
+
+def test_parser_takes_the_field_forms() -> None:
+    p = build_parser()
+    a = p.parse_args(["experiment", "floor", "--hold", "180", "--hold", "150", "--json", "f.json"])
+    assert (a.target, a.hold, a.json) == ("floor", [180.0, 150.0], Path("f.json"))
+    b = p.parse_args(["experiment", "S1", "--controller", "symmetric", "--field-cost", "--field-spread-weight", "30"])
+    assert b.field_cost and b.field_spread_weight == 30.0
+    assert not p.parse_args(["experiment", "S2"]).field_cost
