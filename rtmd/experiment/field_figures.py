@@ -59,13 +59,13 @@ def plot_field(r: RunResult, path: str | Path, mold: Mold, t_s: float | None = N
     Returns the PNG path, or None when the run sampled no field estimate (no field map).
     """
     s = r.samples
-    if s.field_true_c is None or s.field_est_c is None:
+    if s.field_true_c is None or s.field_est_c is None or s.field_t_s is None:
         return None
     fmap = reference_field_map(reference_rom())
     if fmap is None:
         return None
     t = r.window_s[1] if t_s is None else float(t_s)
-    k = int(np.flatnonzero(s.t_s <= t + 1e-6)[-1])
+    k = int(np.flatnonzero(s.field_t_s <= t + 1e-6)[-1])
     surf = cavity_surface(build_grid(mold, RESOLUTIONS[r.bench.resolution]), mold)
     true_v, est_v = s.field_true_c[k], s.field_est_c[k]
     both = np.concatenate([true_v, est_v[np.isfinite(est_v)]])
@@ -83,5 +83,5 @@ def plot_field(r: RunResult, path: str | Path, mold: Mold, t_s: float | None = N
             im = _panel(ax, pts, fidx, shape, vals, face, vmin, vmax, mold)
             ax.set_title(f"{name}, {FACES[face]} face", fontsize=9)
     fig.colorbar(im, ax=axes, label="temperature (C)", shrink=0.8)
-    fig.suptitle(f"{_title(r)}: cavity surface at t = {s.t_s[k]:.0f} s", fontsize=10)
+    fig.suptitle(f"{_title(r)}: cavity surface at t = {s.field_t_s[k]:.0f} s", fontsize=10)
     return _save(fig, path)

@@ -141,11 +141,13 @@ class RunSamples:
     energy_kwh : (k,) electrical energy since the recipe start, kWh.
     degree_of_cure : (k,) volume-averaged degree of cure of the panel (0 before injection).
     estimates_c : (k, 14) the observer's estimates at the 14 channels, C (None if not sampled).
-    field_true_c : (k, n) the plant's true cavity surface field at its own nodes, C (issue 17).
-    field_est_c, field_est_std_c : (k, m) the estimated field at the field map's nodes and its
+    field_t_s : (j,) times of the field samples, s: the control cycles and t_f (issue 17; the
+        indicators use every sample, only these are kept).
+    field_true_c : (j, n) the plant's true cavity surface field at its own nodes, C.
+    field_est_c, field_est_std_c : (j, m) the estimated field at the field map's nodes and its
         standard deviation, C (None without a field map for the ROM; NaN before the first estimate).
-    field_true_at_est_c : (k, m) the plant's true field at the field map's nodes, C.
-    field_est_fresh : (k,) the sample is the first one of a new estimate (taken at its control
+    field_true_at_est_c : (j, m) the plant's true field at the field map's nodes, C.
+    field_est_fresh : (j,) the sample is the first one of a new estimate (taken at its control
         cycle; the others hold it up to one control period old).
     """
 
@@ -157,6 +159,7 @@ class RunSamples:
     energy_kwh: NDArray[np.float64]
     degree_of_cure: NDArray[np.float64]
     estimates_c: NDArray[np.float64] | None = None
+    field_t_s: NDArray[np.float64] | None = None
     field_true_c: NDArray[np.float64] | None = None
     field_est_c: NDArray[np.float64] | None = None
     field_est_std_c: NDArray[np.float64] | None = None
@@ -437,11 +440,11 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
         t_s=np.asarray(rows["t"]), readings_c=np.asarray(rows["y"]), true_c=np.asarray(rows["true"]),
         reference_c=np.asarray(rows["ref"]), duties=np.asarray(rows["u"]),
         energy_kwh=np.asarray(rows["e"]), degree_of_cure=np.asarray(rows["cure"]),
-        estimates_c=np.asarray(rows["est"]), field_true_c=np.asarray(rows["ftrue"]),
-        field_est_c=np.asarray(rows["fest"]) if fmap is not None else None,
-        field_est_std_c=np.asarray(rows["fstd"]) if fmap is not None else None,
-        field_true_at_est_c=np.asarray(rows["ftrue_m"]) if fmap is not None else None,
-        field_est_fresh=np.asarray(rows["ffresh"], dtype=bool) if fmap is not None else None)
+        estimates_c=np.asarray(rows["est"]))
+    f_true = np.asarray(rows["ftrue"])
+    f_est = np.asarray(rows["fest"]) if fmap is not None else None
+    f_true_m = np.asarray(rows["ftrue_m"]) if fmap is not None else None
+    f_fresh = np.asarray(rows["ffresh"], dtype=bool) if fmap is not None else None
     cols = sc.fitted_indices(mold)
     t_i, t_f = window
     hold_start = runner.segment_start_times()[final_hold_index(recipe)]
@@ -455,18 +458,27 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
                                 min(hold_start + settle_s, t_f), t_f)
     ramp = window_mask(samples.t_s, t_i, hold_start)
     saturation = float(np.mean(samples.duties[ramp] >= FULL_DUTY)) if ramp.any() else 0.0
-    surface_true = compute_surface_indicators(samples.t_s, np.asarray(rows["ftrue"]), surf.area_m2, t_i, t_f,
-                                              float(hold_start))
+    surface_true = compute_surface_indicators(samples.t_s, f_true, surf.area_m2, t_i, t_f, float(hold_start))
     surface_est = None
     err_rms, err_max = float("nan"), float("nan")
-    if fmap is not None and samples.field_est_c is not None and samples.field_true_at_est_c is not None:
-        est_ok = np.all(np.isfinite(samples.field_est_c), axis=1)
+    if f_est is not None and f_true_m is not None and fmap is not None:
+        est_ok = np.all(np.isfinite(f_est), axis=1)
         if est_ok[window_mask(samples.t_s, t_i, t_f)].all():
-            surface_est = compute_surface_indicators(samples.t_s, samples.field_est_c, fmap.area_m2, t_i, t_f,
-                                                     float(hold_start))
-        err_rms, err_max = field_error_rms(samples.t_s, samples.field_est_c, samples.field_true_at_est_c,
-                                           hold_windows(recipe, runner.segment_start_times(), t_f),
-                                           mask=samples.field_est_fresh)
+            surface_est = compute_surface_indicators(samples.t_s, f_est, fmap.area_m2, t_i, t_f, float(hold_start))
+        err_rms, err_max = field_error_rms(samples.t_s, f_est, f_true_m,
+                                           hold_windows(recipe, runner.segment_start_times(), t_f), mask=f_fresh)
+    # the fields are kept at the control cycles and t_f only (480 nodes x 3 fields every 10 s would
+    # hold ~20 MB per run, and the robustness sets keep dozens of runs)
+    keep = np.zeros(samples.t_s.size, dtype=bool)
+    keep[:: max(1, int(round(loop.Ts_s / bench.sample_period_s)))] = True
+    keep[at_tf] = True
+    if f_fresh is not None:
+        keep |= f_fresh
+    samples.field_t_s = samples.t_s[keep]
+    samples.field_true_c = f_true[keep]
+    if f_est is not None and f_true_m is not None and f_fresh is not None:
+        samples.field_est_c, samples.field_true_at_est_c = f_est[keep], f_true_m[keep]
+        samples.field_est_std_c, samples.field_est_fresh = np.asarray(rows["fstd"])[keep], f_fresh[keep]
     return RunResult(
         scenario=sc.name, controller=controller, overrides=overrides, controller_settings=settings,
         window_s=(t_i, t_f), final_hold_s=(float(hold_start), t_f), fitted=tuple(sc.fitted),

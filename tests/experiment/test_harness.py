@@ -82,15 +82,18 @@ def test_cavity_surface_is_sampled_judged_and_estimated(runs) -> None:
     r = runs["symmetric"]
     S = r.samples
     assert S.field_true_c is not None and S.field_est_c is not None and S.field_est_std_c is not None
-    n = S.t_s.size
+    assert S.field_t_s is not None
+    n = S.field_t_s.size
     assert S.field_true_c.shape == (n, 480) and S.field_est_c.shape == (n, 480)
+    assert n >= r.n_cycles  # kept at the control cycles (and t_f)
     # the true spread at t_f, recomputed here from the samples (area weights of the grid)
     from rtmd.plant.surface import cavity_surface
     from rtmd.plant.thermal import ThermalPlant
 
     p = ThermalPlant()
     a = cavity_surface(p.grid, p.mold).area_m2
-    k = int(np.flatnonzero(S.t_s <= SHORT_T_F_S + 1e-6)[-1])
+    k = int(np.flatnonzero(S.field_t_s <= SHORT_T_F_S + 1e-6)[-1])
+    assert S.field_t_s[k] == S.t_s[int(np.flatnonzero(S.t_s <= SHORT_T_F_S + 1e-6)[-1])]
     f = S.field_true_c[k]
     m = float(a @ f / a.sum())
     assert r.surface_true is not None
