@@ -37,6 +37,7 @@ __all__ = [
     "SurfaceIndicators",
     "compute_surface_indicators",
     "field_error_rms",
+    "field_error_z_rms",
 ]
 
 #: J per kWh.
@@ -313,3 +314,26 @@ def field_error_rms(times_s: ArrayLike, estimate_c: ArrayLike, truth_c: ArrayLik
         return float("nan"), float("nan")
     e = E[sel]
     return float(np.sqrt(np.mean(e * e))), float(np.max(np.abs(e)))
+
+
+def field_error_z_rms(times_s: ArrayLike, estimate_c: ArrayLike, truth_c: ArrayLike, std_c: ArrayLike,
+                      windows_s: list[tuple[float, float]], mask: ArrayLike | None = None) -> float:
+    """RMS of the standardised field error (estimate - truth) / std over the samples kept as in
+    :func:`field_error_rms` (dimensionless; about 1 when the stated uncertainty is right, below 1
+    when it is conservative). NaN when no sample is left or a kept std is not positive.
+    """
+    t = np.asarray(times_s, dtype=float)
+    E = np.asarray(estimate_c, dtype=float) - np.asarray(truth_c, dtype=float)
+    S = np.asarray(std_c, dtype=float)
+    if E.shape != S.shape or E.ndim != 2 or E.shape[0] != t.size:
+        raise ValueError(f"fields and std must have shape ({t.size}, n_nodes), got {E.shape} and {S.shape}")
+    sel = np.zeros(t.size, dtype=bool)
+    for a, b in windows_s:
+        sel |= window_mask(t, a, b)
+    sel &= np.all(np.isfinite(E), axis=1) & np.all(np.isfinite(S), axis=1)
+    if mask is not None:
+        sel &= np.asarray(mask, dtype=bool)
+    if not sel.any() or np.any(S[sel] <= 0):
+        return float("nan")
+    z = E[sel] / S[sel]
+    return float(np.sqrt(np.mean(z * z)))

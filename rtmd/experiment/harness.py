@@ -41,7 +41,7 @@ from rtmd.daemon.config import DaemonConfig, parse_config
 from rtmd.daemon.records import RecordsReader
 from rtmd.daemon.service import Components, ControlLoop, ExplicitClockDriver, build_components
 from rtmd.core.indicators import JOULES_PER_KWH, Indicators, compute_indicators, max_abs_deviation, window_mask
-from rtmd.core.indicators import SurfaceIndicators, compute_surface_indicators, field_error_rms
+from rtmd.core.indicators import SurfaceIndicators, compute_surface_indicators, field_error_rms, field_error_z_rms
 from rtmd.model.field import reference_field_map
 from rtmd.plant.surface import cavity_surface
 from rtmd.experiment.overrides import PlantOverrides
@@ -201,6 +201,8 @@ class RunResult:
     field_error_holds_rms_c, field_error_holds_max_c : the estimated field against the truth at the
         field map's nodes over the recipe's holds, at the samples where the estimate is fresh (its
         control cycle), C (NaN without a field map).
+    field_error_holds_z_rms : the same errors over their stated standard deviation, RMS (about 1:
+        the uncertainty is right; below 1: conservative).
     """
 
     scenario: str
@@ -234,6 +236,7 @@ class RunResult:
     surface_est: SurfaceIndicators | None = None
     field_error_holds_rms_c: float = float("nan")
     field_error_holds_max_c: float = float("nan")
+    field_error_holds_z_rms: float = float("nan")
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready figures of the run (no samples): keys named after the indicators."""
@@ -265,6 +268,7 @@ class RunResult:
             "surface_estimate": None if self.surface_est is None else self.surface_est.as_dict(),
             "field_error_holds_rms_c": self.field_error_holds_rms_c,
             "field_error_holds_max_c": self.field_error_holds_max_c,
+            "field_error_holds_z_rms": self.field_error_holds_z_rms,
         }
 
 
@@ -460,13 +464,15 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
     saturation = float(np.mean(samples.duties[ramp] >= FULL_DUTY)) if ramp.any() else 0.0
     surface_true = compute_surface_indicators(samples.t_s, f_true, surf.area_m2, t_i, t_f, float(hold_start))
     surface_est = None
-    err_rms, err_max = float("nan"), float("nan")
+    err_rms, err_max, err_z = float("nan"), float("nan"), float("nan")
     if f_est is not None and f_true_m is not None and fmap is not None:
         est_ok = np.all(np.isfinite(f_est), axis=1)
         if est_ok[window_mask(samples.t_s, t_i, t_f)].all():
             surface_est = compute_surface_indicators(samples.t_s, f_est, fmap.area_m2, t_i, t_f, float(hold_start))
         err_rms, err_max = field_error_rms(samples.t_s, f_est, f_true_m,
                                            hold_windows(recipe, runner.segment_start_times(), t_f), mask=f_fresh)
+        err_z = field_error_z_rms(samples.t_s, f_est, f_true_m, np.asarray(rows["fstd"]),
+                                  hold_windows(recipe, runner.segment_start_times(), t_f), mask=f_fresh)
     # the fields are kept at the control cycles and t_f only (480 nodes x 3 fields every 10 s would
     # hold ~20 MB per run, and the robustness sets keep dozens of runs)
     keep = np.zeros(samples.t_s.size, dtype=bool)
@@ -491,7 +497,7 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
         alarms=alarms, n_cycles=n_cycles, n_fallbacks=n_fallbacks, max_solve_s=max(solve_times, default=0.0),
         wall_s=time.perf_counter() - wall0, bench=bench, rom="nominal" if rom_path is None else str(rom_path),
         surface_true=surface_true, surface_est=surface_est, field_error_holds_rms_c=err_rms,
-        field_error_holds_max_c=err_max)
+        field_error_holds_max_c=err_max, field_error_holds_z_rms=err_z)
 
 
 def hold_windows(recipe: Recipe, starts: list[float | None], t_end_s: float) -> list[tuple[float, float]]:

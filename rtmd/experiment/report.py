@@ -44,7 +44,8 @@ INDICATOR_HEADERS: tuple[str, ...] = ("avg,stat", "ref,stat", "avg,global", "ref
 #: Columns of the cavity surface table (issue 17), after scenario, controller and source.
 SURFACE_HEADERS: tuple[str, ...] = ("surface RMS at t_f", "surface RMS [t_i,t_f]", "max-min at t_f",
                                     "max-min [t_i,t_f]", "max-min on the ramp into the final hold",
-                                    "estimate error RMS in holds", "estimate error max in holds")
+                                    "estimate error RMS in holds", "estimate error max in holds",
+                                    "error / stated std, RMS")
 #: Decimals shown for temperatures and energies.
 DECIMALS_C = 2
 DECIMALS_KWH = 2
@@ -228,8 +229,8 @@ def surface_markdown(results: Sequence[RunResult]) -> str:
         for name, si in (("true", r.surface_true), ("estimate", r.surface_est)):
             if si is None:
                 continue
-            err = [_fmt(r.field_error_holds_rms_c), _fmt(r.field_error_holds_max_c)] if name == "estimate" \
-                else ["", ""]
+            err = [_fmt(r.field_error_holds_rms_c), _fmt(r.field_error_holds_max_c),
+                   _fmt(r.field_error_holds_z_rms)] if name == "estimate" else ["", "", ""]
             lines.append("| " + " | ".join([
                 r.scenario, controller_label(r), r.overrides.label(), name, _fmt(si.spread_stat_c), _fmt(si.spread_global_c),
                 _fmt(si.range_stat_c), _fmt(si.range_max_c), _fmt(si.range_max_ramp_c), *err]) + " |")

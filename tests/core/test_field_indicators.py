@@ -44,3 +44,17 @@ def test_field_extremes_and_bad_input() -> None:
         field_spread(f, np.ones(2))
     with pytest.raises(ValueError, match="non-finite"):
         field_spread(np.array([1.0, np.nan, 2.0]), np.ones(3))
+
+
+def test_standardised_field_error_against_a_hand_computed_case() -> None:
+    from rtmd.core.indicators import field_error_rms, field_error_z_rms
+
+    t = np.array([0.0, 10.0, 20.0])
+    est = np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]])
+    truth = est - np.array([[0.1, -0.2], [0.3, 0.0], [9.0, 9.0]])  # last sample outside the window
+    std = np.array([[0.1, 0.1], [0.3, 0.5], [1.0, 1.0]])
+    rms, mx = field_error_rms(t, est, truth, [(0.0, 10.0)])
+    assert rms == pytest.approx(math.sqrt((0.01 + 0.04 + 0.09 + 0.0) / 4)) and mx == pytest.approx(0.3)
+    z = field_error_z_rms(t, est, truth, std, [(0.0, 10.0)])
+    assert z == pytest.approx(math.sqrt((1.0 + 4.0 + 1.0 + 0.0) / 4))
+    assert math.isnan(field_error_z_rms(t, est, truth, std, [(0.0, 10.0)], mask=np.zeros(3, bool)))
