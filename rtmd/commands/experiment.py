@@ -74,6 +74,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --field-cost: q_s instead of the default (the weight sweep of docs/field.md)")
     p.add_argument("--hold", type=float, action="append", default=None, metavar="C",
                    help="floor: a hold temperature, C (repeatable; default 180 and 120)")
+    p.add_argument("--no-ramp", action="store_true", help="floor: holds only, no 2 C/min ramp rows")
     p.add_argument("--json", type=Path, default=None, help="write the figures as JSON")
     p.add_argument("--report", type=Path, default=None, help="write the results page (e.g. docs/results.md)")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"CSV and figures per run (default {DEFAULT_OUT})")
@@ -263,7 +264,8 @@ def _floor(args: argparse.Namespace) -> int:
     from rtmd.experiment import floor as fl
     from rtmd.experiment.report import write_text_atomic
 
-    results = fl.run_floor(tuple(args.hold) if args.hold else fl.FLOOR_HOLDS_C, resolution=args.resolution)
+    results = fl.run_floor(tuple(args.hold) if args.hold else fl.FLOOR_HOLDS_C, resolution=args.resolution,
+                           ramp_c_per_min=None if args.no_ramp else fl.FLOOR_RAMP_C_PER_MIN)
     command = "rtmd experiment " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
         if len(sys.argv) > 2 and sys.argv[1] == "experiment" else "rtmd experiment floor"
     page = fl.floor_markdown(results, command)
