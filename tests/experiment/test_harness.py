@@ -116,3 +116,15 @@ def test_field_heatmap_is_written(runs, tmp_path) -> None:
     path = plot_field(runs["symmetric"], tmp_path / "f.png", reference_mold())
     assert path is not None and path.stat().st_size > 10_000
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_hold_windows_follow_the_recipe_segments() -> None:
+    from rtmd.experiment.harness import hold_windows
+    from rtmd.experiment.scenarios import get_scenario
+
+    s2 = get_scenario("S2").load_recipe()  # ramp, wait, hold (injection), ramp, hold, end
+    starts = [0.0, 2910.0, 6000.0, 6600.0, 8550.0, 15750.0]
+    assert hold_windows(s2, starts, 15750.0) == [(2910.0, 6000.0), (6000.0, 6600.0), (8550.0, 15750.0)]
+    # a segment not reached yet (None) is skipped, the last hold ends at t_end
+    s1 = get_scenario("S1").load_recipe()
+    assert hold_windows(s1, [0.0, 2910.0, 10000.0, None, None], 11000.0) == [(2910.0, 10000.0)]
