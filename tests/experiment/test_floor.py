@@ -71,8 +71,12 @@ def test_surface_optimum_is_flatter_than_the_14_point_optimum(plant: ThermalPlan
 
 
 @pytest.mark.slow
-def test_run_floor_writes_both_holds() -> None:
+def test_run_floor_writes_the_hold_and_its_ramp() -> None:
     res = run_floor((120.0,), resolution="coarse")
     md = floor_markdown(res, "rtmd experiment floor --hold 120 --resolution coarse")
-    assert "Hold 120 C" in md and "14-point spread" in md
-    assert res[0].surface.surface_rms_c <= res[0].points.surface_rms_c
+    assert "Hold 120 C" in md and "14-point spread" in md and "on a 2 C/min ramp through 120 C" in md
+    r = res[0]
+    assert r.surface.surface_rms_c <= r.points.surface_rms_c
+    # a ramp at 2 C/min needs most of the installed power and leaves a far less uniform surface
+    assert r.ramp_surface is not None and r.ramp_surface.surface_rms_c > 3 * r.surface.surface_rms_c
+    assert r.ramp_surface.power_w > 5 * r.surface.power_w
