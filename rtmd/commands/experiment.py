@@ -4,9 +4,13 @@
                     [--json FILE] [--report docs/results.md] [--plant k=33 ...] [--resolution test]
     rtmd experiment robustness [--set family|faults] [--scenario S1 ...] [--jobs N] [--report docs/robustness.md]
     rtmd experiment reproducibility
+    rtmd experiment floor [--hold 180 --hold 120] [--resolution test] [--json FILE] [--report docs/floor.md]
+                          (holds, and ramps at 2 C/min through them)
 
 ``S1``/``S2`` run one scenario with the chosen controllers; ``all`` runs both,
 then the robustness set of faults and the solver reproducibility check (the full set).
+``floor`` computes the homogeneity floor of issue 17 (rtmd/experiment/floor.py): the steady
+duties minimising the cavity surface spread at each hold, beside those minimising the 14-point one.
 ``robustness`` runs a robustness set alone (default ``family``: the perturbed family of
 issue 16, symmetric and extended MPC and the PID; ``faults``: the set ``all`` runs);
 its ``--report`` is the robustness page.
@@ -29,7 +33,7 @@ from rtmd.core.atomic import write_text_atomic
 __all__ = ["register", "run", "TARGETS"]
 
 #: Positional targets of the command.
-TARGETS = ("S1", "S2", "all", "robustness", "reproducibility")
+TARGETS = ("S1", "S2", "all", "robustness", "reproducibility", "floor")
 #: Default folder of the per-run CSV and figures.
 DEFAULT_OUT = Path("out/experiment")
 #: Console width when the output is not a terminal (logs, pipes), characters.
@@ -69,6 +73,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resolution", choices=["coarse", "test", "paper"], default="test",
                    help="plant resolution (the shipped ROM was identified at 'test')")
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
+    p.add_argument("--field-cost", action="store_true",
+                   help="S1/S2/all: the MPC controllers run with the cavity surface field cost (issue 17; "
+                        "controller setting field_cost = true; the PID is unchanged)")
+    p.add_argument("--field-spread-weight", type=float, default=None, metavar="Q",
+                   help="with --field-cost: q_s instead of the default (the weight sweep of docs/field.md)")
+    p.add_argument("--hold", type=float, action="append", default=None, metavar="C",
+                   help="floor: a hold temperature, C (repeatable; default 180 and 120)")
+    p.add_argument("--no-ramp", action="store_true", help="floor: holds only, no 2 C/min ramp rows")
     p.add_argument("--json", type=Path, default=None, help="write the figures as JSON")
     p.add_argument("--report", type=Path, default=None, help="write the results page (e.g. docs/results.md)")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"CSV and figures per run (default {DEFAULT_OUT})")
@@ -115,6 +127,11 @@ class _Runner:
                 fig.plot_tracking(r, out / f"{slug}-tracking.png", self.mold.control_indices),
                 fig.plot_final_hold(r, out / f"{slug}-final-hold.png", self.mold.control_indices,
                                     self.mold.auxiliary_indices)]
+            from rtmd.experiment.field_figures import plot_field
+
+            heat = plot_field(r, out / f"{slug}-field.png", self.mold)
+            if heat is not None:
+                self.figures[slug].append(heat)
 
     def one(self, scenario: str, controller: str, overrides: Any, settings: dict | None = None,
             label: str | None = None) -> Any:
@@ -132,6 +149,8 @@ def run(args: argparse.Namespace) -> int:
     from rtmd.commands.run import _one_blas_thread
 
     _one_blas_thread()
+    if args.target == "floor":
+        return _floor(args)
     from rich.console import Console
 
     from rtmd.control.base import CONTROLLER_NAMES
@@ -167,7 +186,12 @@ def run(args: argparse.Namespace) -> int:
         runner = _Runner(args, progress)
         for sc in scenarios:
             for c in controllers:
-                results.append(runner.one(sc, c, overrides))
+                fc: dict[str, Any] | None = None
+                if args.field_cost and c != "pid":
+                    fc = {"field_cost": True}
+                    if args.field_spread_weight is not None:
+                        fc["field_spread_weight"] = args.field_spread_weight
+                results.append(runner.one(sc, c, overrides, settings=fc))
         if args.target in ("all", "robustness"):
             robustness = run_robustness(
                 scenarios=args.scenario or ("S1", "S2"), controllers=rob_controllers, cases=cases,
@@ -197,6 +221,9 @@ def run(args: argparse.Namespace) -> int:
     for sc in scenarios:
         console.print(rep.rich_table(rep.table_rows([r for r in results if r.scenario == sc]),
                                      title=f"{sc}: indicators (C), paper beside", with_plant=not overrides.nominal))
+        runs_sc = [r for r in results if r.scenario == sc and r.surface_true is not None]
+        if runs_sc:
+            console.print(f"{sc}: cavity surface (C)\n" + rep.surface_markdown(runs_sc), markup=False)
     if robustness:
         console.print(rep.rich_table(rep.table_rows([r for _, r in robustness], paper=False),
                                      title="robustness (C)", with_plant=True))
@@ -245,4 +272,22 @@ def run(args: argparse.Namespace) -> int:
                                 comparison_figures=comparison, checks=checks, robustness=robustness,
                                 verdicts=verdicts, reproducibility=reproducibility, spread=spread)
         console.print(f"report: {write_text_atomic(args.report, page)}")
+    return 0
+
+
+def _floor(args: argparse.Namespace) -> int:
+    """``rtmd experiment floor``: print the floor, write its JSON and markdown page."""
+    from rtmd.experiment import floor as fl
+
+    results = fl.run_floor(tuple(args.hold) if args.hold else fl.FLOOR_HOLDS_C, resolution=args.resolution,
+                           ramp_c_per_min=None if args.no_ramp else fl.FLOOR_RAMP_C_PER_MIN)
+    command = "rtmd experiment " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
+        if len(sys.argv) > 2 and sys.argv[1] == "experiment" else "rtmd experiment floor"
+    page = fl.floor_markdown(results, command)
+    print(page)
+    if args.json is not None:
+        fl.write_floor_json(results, args.json)
+        print(f"JSON: {args.json}")
+    if args.report is not None:
+        print(f"report: {write_text_atomic(args.report, page + chr(10))}")
     return 0

@@ -36,6 +36,15 @@ __all__ = [
     "max_abs_deviation",
     "window_mask",
     "JOULES_PER_KWH",
+    "field_mean",
+    "field_spread",
+    "field_range",
+    "FieldExtremes",
+    "field_extremes",
+    "SurfaceIndicators",
+    "compute_surface_indicators",
+    "field_error_rms",
+    "field_error_z_rms",
 ]
 
 #: J per kWh.
@@ -197,3 +206,181 @@ def max_abs_deviation(times_s: ArrayLike, temps_c: ArrayLike, reference_c: Array
     if not np.all(np.isfinite(e)):
         raise ValueError(f"non-finite temperature or reference in [{t_from_s}, {t_to_s}] s")
     return float(np.max(np.abs(e)))
+
+
+# --------------------------------------------------------------- surface field (issue 17)
+def _field(values_c: ArrayLike, weights: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    f = np.asarray(values_c, dtype=float)
+    w = np.asarray(weights, dtype=float)
+    if f.ndim not in (1, 2) or f.shape[-1] == 0:
+        raise ValueError(f"field must be (n_nodes,) or (n_samples, n_nodes), got shape {f.shape}")
+    if w.shape != (f.shape[-1],):
+        raise ValueError(f"weights must have shape ({f.shape[-1]},), got {w.shape}")
+    if not (np.all(np.isfinite(w)) and np.all(w >= 0) and w.sum() > 0):
+        raise ValueError("weights must be finite, >= 0 and not all zero")
+    if not np.all(np.isfinite(f)):
+        raise ValueError("field has a non-finite temperature")
+    return f, w / w.sum()
+
+
+def field_mean(values_c: ArrayLike, weights: ArrayLike) -> NDArray[np.float64] | float:
+    """Area-weighted mean of a surface field, C: sum w_i T_i / sum w_i (per row of a 2-D field)."""
+    f, w = _field(values_c, weights)
+    m = f @ w
+    return float(m) if f.ndim == 1 else np.asarray(m)
+
+
+def field_spread(values_c: ArrayLike, weights: ArrayLike) -> NDArray[np.float64] | float:
+    """Area-weighted RMS spread of a surface field around its weighted mean, C.
+
+    sqrt(sum w_i (T_i - Tbar)^2 / sum w_i) with Tbar the weighted mean: Eq. RMSE_eq1 of the paper
+    with the n thermocouples replaced by the field's nodes and equal weights by their areas.
+    ``values_c`` is (n_nodes,) (a float back) or (n_samples, n_nodes) (one spread per sample);
+    ``weights`` (n_nodes,) areas (any unit) or fractions.
+    """
+    f, w = _field(values_c, weights)
+    m = f @ w
+    d = f - (m[..., None] if f.ndim == 2 else m)
+    s = np.sqrt(np.maximum((d * d) @ w, 0.0))
+    return float(s) if f.ndim == 1 else np.asarray(s)
+
+
+def field_range(values_c: ArrayLike) -> NDArray[np.float64] | float:
+    """Max - min of a surface field over its nodes, C (per row of a 2-D field)."""
+    f = np.asarray(values_c, dtype=float)
+    if f.ndim not in (1, 2) or f.shape[-1] == 0 or not np.all(np.isfinite(f)):
+        raise ValueError(f"field must be a finite (n_nodes,) or (n_samples, n_nodes) array, got shape {f.shape}")
+    r = f.max(axis=-1) - f.min(axis=-1)
+    return float(r) if f.ndim == 1 else np.asarray(r)
+
+
+@dataclass(frozen=True)
+class FieldExtremes:
+    """Coldest and hottest node of a surface field: index, temperature (C), position (mm)."""
+
+    cold_index: int
+    cold_c: float
+    cold_mm: tuple[float, float, float]
+    hot_index: int
+    hot_c: float
+    hot_mm: tuple[float, float, float]
+
+    def as_dict(self) -> dict[str, object]:
+        """JSON-ready dict."""
+        return asdict(self)
+
+
+def field_extremes(values_c: ArrayLike, points_mm: ArrayLike) -> FieldExtremes:
+    """The coldest and the hottest node of one field sample (n_nodes,) at ``points_mm`` (n_nodes x 3, mm)."""
+    f = np.asarray(values_c, dtype=float)
+    p = np.asarray(points_mm, dtype=float)
+    if f.ndim != 1 or f.size == 0 or not np.all(np.isfinite(f)):
+        raise ValueError(f"field must be a finite (n_nodes,) array, got shape {f.shape}")
+    if p.shape != (f.size, 3):
+        raise ValueError(f"points_mm must have shape ({f.size}, 3), got {p.shape}")
+    i, j = int(np.argmin(f)), int(np.argmax(f))
+    return FieldExtremes(i, float(f[i]), (float(p[i, 0]), float(p[i, 1]), float(p[i, 2])),
+                         j, float(f[j]), (float(p[j, 0]), float(p[j, 1]), float(p[j, 2])))
+
+
+@dataclass(frozen=True)
+class SurfaceIndicators:
+    """Homogeneity of the cavity surface field of one run over its window, C (issue 17).
+
+    Attributes
+    ----------
+    spread_stat_c : area-weighted RMS spread at t_f (Eq. RMSE_eq1 over the field).
+    spread_global_c : sqrt of the mean squared spread over the samples in [t_i, t_f] (Eq. RMSE_eq3).
+    range_stat_c : max - min at t_f.
+    range_max_c : largest max - min over [t_i, t_f].
+    range_max_ramp_c : largest max - min over [t_i, ramp_end] (the ramp into the final hold; NaN if empty).
+    n_nodes : nodes of the field.
+    """
+
+    spread_stat_c: float
+    spread_global_c: float
+    range_stat_c: float
+    range_max_c: float
+    range_max_ramp_c: float
+    n_nodes: int
+
+    def as_dict(self) -> dict[str, float | int]:
+        """JSON-ready dict."""
+        return asdict(self)
+
+
+def compute_surface_indicators(times_s: ArrayLike, field_c: ArrayLike, weights: ArrayLike,
+                               t_i_s: float, t_f_s: float, ramp_end_s: float | None = None) -> SurfaceIndicators:
+    """:class:`SurfaceIndicators` from field samples (k, n_nodes) at ``times_s`` (k,), C; weights (n_nodes,).
+
+    "At t_f" is the last sample at or before t_f. Raises ValueError on shapes, an empty window or a
+    non-finite field sample inside the window.
+    """
+    t = np.asarray(times_s, dtype=float)
+    F = np.asarray(field_c, dtype=float)
+    if F.ndim != 2 or F.shape[0] != t.size:
+        raise ValueError(f"field_c must have shape ({t.size}, n_nodes), got {F.shape}")
+    sel = window_mask(t, t_i_s, t_f_s)
+    if not sel.any():
+        raise ValueError(f"no samples in the indicator window [{t_i_s}, {t_f_s}] s")
+    spreads = np.asarray(field_spread(F[sel], weights))
+    ranges = np.asarray(field_range(F[sel]))
+    ramp = float("nan")
+    if ramp_end_s is not None and ramp_end_s >= t_i_s:
+        rsel = window_mask(t, t_i_s, ramp_end_s)
+        if rsel.any():
+            ramp = float(np.max(field_range(F[rsel])))
+    return SurfaceIndicators(
+        spread_stat_c=float(spreads[-1]), spread_global_c=float(np.sqrt(np.mean(spreads ** 2))),
+        range_stat_c=float(ranges[-1]), range_max_c=float(np.max(ranges)), range_max_ramp_c=ramp,
+        n_nodes=int(F.shape[1]))
+
+
+def field_error_rms(times_s: ArrayLike, estimate_c: ArrayLike, truth_c: ArrayLike,
+                    windows_s: list[tuple[float, float]], mask: ArrayLike | None = None) -> tuple[float, float]:
+    """(RMS, max |error|) of an estimated field against the truth over the samples in ``windows_s``, C.
+
+    ``mask`` (k,) keeps only some samples (e.g. those taken when the estimate is fresh, at a control
+    cycle, not one held up to a period old). Samples whose estimate is not finite (no estimate yet)
+    are skipped; NaN when nothing is left.
+    """
+    t = np.asarray(times_s, dtype=float)
+    E = np.asarray(estimate_c, dtype=float) - np.asarray(truth_c, dtype=float)
+    if E.ndim != 2 or E.shape[0] != t.size:
+        raise ValueError(f"fields must have shape ({t.size}, n_nodes), got {E.shape}")
+    sel = np.zeros(t.size, dtype=bool)
+    for a, b in windows_s:
+        sel |= window_mask(t, a, b)
+    sel &= np.all(np.isfinite(E), axis=1)
+    if mask is not None:
+        m = np.asarray(mask, dtype=bool)
+        if m.shape != t.shape:
+            raise ValueError(f"mask must have shape {t.shape}, got {m.shape}")
+        sel &= m
+    if not sel.any():
+        return float("nan"), float("nan")
+    e = E[sel]
+    return float(np.sqrt(np.mean(e * e))), float(np.max(np.abs(e)))
+
+
+def field_error_z_rms(times_s: ArrayLike, estimate_c: ArrayLike, truth_c: ArrayLike, std_c: ArrayLike,
+                      windows_s: list[tuple[float, float]], mask: ArrayLike | None = None) -> float:
+    """RMS of the standardised field error (estimate - truth) / std over the samples kept as in
+    :func:`field_error_rms` (dimensionless; about 1 when the stated uncertainty is right, below 1
+    when it is conservative). NaN when no sample is left or a kept std is not positive.
+    """
+    t = np.asarray(times_s, dtype=float)
+    E = np.asarray(estimate_c, dtype=float) - np.asarray(truth_c, dtype=float)
+    S = np.asarray(std_c, dtype=float)
+    if E.shape != S.shape or E.ndim != 2 or E.shape[0] != t.size:
+        raise ValueError(f"fields and std must have shape ({t.size}, n_nodes), got {E.shape} and {S.shape}")
+    sel = np.zeros(t.size, dtype=bool)
+    for a, b in windows_s:
+        sel |= window_mask(t, a, b)
+    sel &= np.all(np.isfinite(E), axis=1) & np.all(np.isfinite(S), axis=1)
+    if mask is not None:
+        sel &= np.asarray(mask, dtype=bool)
+    if not sel.any() or np.any(S[sel] <= 0):
+        return float("nan")
+    z = E[sel] / S[sel]
+    return float(np.sqrt(np.mean(z * z)))

@@ -37,14 +37,26 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from rtmd.core.indicators import JOULES_PER_KWH, Indicators, compute_indicators, max_abs_deviation, window_mask
+from rtmd.core.indicators import (
+    JOULES_PER_KWH,
+    Indicators,
+    SurfaceIndicators,
+    compute_indicators,
+    compute_surface_indicators,
+    field_error_rms,
+    field_error_z_rms,
+    max_abs_deviation,
+    window_mask,
+)
 from rtmd.daemon.config import DaemonConfig, parse_config
 from rtmd.daemon.records import RecordsReader
 from rtmd.daemon.service import Components, ControlLoop, ExplicitClockDriver, build_components
 from rtmd.drivers.sim import SimStation, StationModel, StationTiming
 from rtmd.experiment.overrides import PlantOverrides
 from rtmd.experiment.scenarios import Scenario, final_hold_index, get_scenario
+from rtmd.model.field import reference_field_map
 from rtmd.mold import load_mold
+from rtmd.plant.surface import cavity_surface
 from rtmd.plant.thermal import PlantSettings, ThermalPlant
 from rtmd.recipe import Recipe, RecipeRunner
 
@@ -139,6 +151,14 @@ class RunSamples:
     energy_kwh : (k,) electrical energy since the recipe start, kWh.
     degree_of_cure : (k,) volume-averaged degree of cure of the panel (0 before injection).
     estimates_c : (k, 14) the observer's estimates at the 14 channels, C (None if not sampled).
+    field_t_s : (j,) times of the field samples, s: the control cycles and t_f (issue 17; the
+        indicators use every sample, only these are kept).
+    field_true_c : (j, n) the plant's true cavity surface field at its own nodes, C.
+    field_est_c, field_est_std_c : (j, m) the estimated field at the field map's nodes and its
+        standard deviation, C (None without a field map for the ROM; NaN before the first estimate).
+    field_true_at_est_c : (j, m) the plant's true field at the field map's nodes, C.
+    field_est_fresh : (j,) the sample is the first one of a new estimate (taken at its control
+        cycle; the others hold it up to one control period old).
     """
 
     t_s: NDArray[np.float64]
@@ -149,6 +169,12 @@ class RunSamples:
     energy_kwh: NDArray[np.float64]
     degree_of_cure: NDArray[np.float64]
     estimates_c: NDArray[np.float64] | None = None
+    field_t_s: NDArray[np.float64] | None = None
+    field_true_c: NDArray[np.float64] | None = None
+    field_est_c: NDArray[np.float64] | None = None
+    field_est_std_c: NDArray[np.float64] | None = None
+    field_true_at_est_c: NDArray[np.float64] | None = None
+    field_est_fresh: NDArray[np.bool_] | None = None
 
 
 @dataclass
@@ -180,6 +206,13 @@ class RunResult:
     max_solve_s : slowest controller step, wall s.
     wall_s : wall time of the run, s.
     rom : which ROM the daemon ran ("nominal": the shipped one; else the ``rom_path`` given).
+    surface_true, surface_est : homogeneity of the true and of the estimated cavity surface field
+        over (t_i, t_f), the ramp into the final hold for its max - min (issue 17; None if not sampled).
+    field_error_holds_rms_c, field_error_holds_max_c : the estimated field against the truth at the
+        field map's nodes over the recipe's holds, at the samples where the estimate is fresh (its
+        control cycle), C (NaN without a field map).
+    field_error_holds_z_rms : the same errors over their stated standard deviation, RMS (about 1:
+        the uncertainty is right; below 1: conservative).
     """
 
     scenario: str
@@ -209,6 +242,11 @@ class RunResult:
     wall_s: float
     bench: BenchSettings = field(default_factory=BenchSettings)
     rom: str = "nominal"
+    surface_true: SurfaceIndicators | None = None
+    surface_est: SurfaceIndicators | None = None
+    field_error_holds_rms_c: float = float("nan")
+    field_error_holds_max_c: float = float("nan")
+    field_error_holds_z_rms: float = float("nan")
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready figures of the run (no samples): keys named after the indicators."""
@@ -236,6 +274,11 @@ class RunResult:
             "n_fallbacks": self.n_fallbacks,
             "max_solve_s": self.max_solve_s,
             "wall_s": self.wall_s,
+            "surface_true": None if self.surface_true is None else self.surface_true.as_dict(),
+            "surface_estimate": None if self.surface_est is None else self.surface_est.as_dict(),
+            "field_error_holds_rms_c": self.field_error_holds_rms_c,
+            "field_error_holds_max_c": self.field_error_holds_max_c,
+            "field_error_holds_z_rms": self.field_error_holds_z_rms,
         }
 
 
@@ -333,7 +376,12 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
         runner = loop.runner
         assert runner is not None
         e0 = plant.ledger.electrical_j
-        rows: dict[str, list[Any]] = {k: [] for k in ("t", "y", "true", "ref", "u", "e", "cure", "est")}
+        rows: dict[str, list[Any]] = {k: [] for k in ("t", "y", "true", "ref", "u", "e", "cure", "est",
+                                                      "ftrue", "fest", "fstd", "ftrue_m", "ffresh")}
+        surf = cavity_surface(plant.grid, mold)
+        fmap = reference_field_map(components.rom)
+        at_map = None if fmap is None else plant.interpolation_matrix(fmap.points_mm)
+        field_cache: list[Any] = [None, None, None]  # estimate object, field, std
         next_sample = t0
         released = sc.release_s is None
         solve_times: list[float] = []
@@ -362,6 +410,23 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
                 rows["cure"].append(plant.degree_of_cure())
                 est = loop.last_estimate
                 rows["est"].append(np.full(len(mold.sensor_ids), np.nan) if est is None else est.temperatures_c)
+                rows["ftrue"].append(plant.T[surf.cells].copy())
+                if fmap is not None and at_map is not None:
+                    rows["ftrue_m"].append(at_map @ plant.T)
+                    rows["ffresh"].append(est is not None and field_cache[0] is not est)
+                    if est is None:
+                        rows["fest"].append(np.full(fmap.n_nodes, np.nan))
+                        rows["fstd"].append(np.full(fmap.n_nodes, np.nan))
+                    else:
+                        if field_cache[0] is not est:  # once per control cycle: the estimate's field and std
+                            x = np.asarray(est.x_m, dtype=float)
+                            cov = getattr(loop.observer, "covariance", None)
+                            Cm = fmap.augmented(x.size)
+                            std = (np.full(fmap.n_nodes, np.nan) if cov is None else
+                                   np.sqrt(np.clip(np.einsum("ij,jk,ik->i", Cm, cov[:x.size, :x.size], Cm), 0, None)))
+                            field_cache[:] = [est, Cm @ x + est.ambient_c, std]
+                        rows["fest"].append(field_cache[1])
+                        rows["fstd"].append(field_cache[2])
                 next_sample += bench.sample_period_s
 
         await on_tick(t0)
@@ -391,6 +456,10 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
         reference_c=np.asarray(rows["ref"]), duties=np.asarray(rows["u"]),
         energy_kwh=np.asarray(rows["e"]), degree_of_cure=np.asarray(rows["cure"]),
         estimates_c=np.asarray(rows["est"]))
+    f_true = np.asarray(rows["ftrue"])
+    f_est = np.asarray(rows["fest"]) if fmap is not None else None
+    f_true_m = np.asarray(rows["ftrue_m"]) if fmap is not None else None
+    f_fresh = np.asarray(rows["ffresh"], dtype=bool) if fmap is not None else None
     cols = sc.fitted_indices(mold)
     t_i, t_f = window
     hold_start = runner.segment_start_times()[final_hold_index(recipe)]
@@ -404,6 +473,29 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
                                 min(hold_start + settle_s, t_f), t_f)
     ramp = window_mask(samples.t_s, t_i, hold_start)
     saturation = float(np.mean(samples.duties[ramp] >= FULL_DUTY)) if ramp.any() else 0.0
+    surface_true = compute_surface_indicators(samples.t_s, f_true, surf.area_m2, t_i, t_f, float(hold_start))
+    surface_est = None
+    err_rms, err_max, err_z = float("nan"), float("nan"), float("nan")
+    if f_est is not None and f_true_m is not None and fmap is not None:
+        est_ok = np.all(np.isfinite(f_est), axis=1)
+        if est_ok[window_mask(samples.t_s, t_i, t_f)].all():
+            surface_est = compute_surface_indicators(samples.t_s, f_est, fmap.area_m2, t_i, t_f, float(hold_start))
+        err_rms, err_max = field_error_rms(samples.t_s, f_est, f_true_m,
+                                           hold_windows(recipe, runner.segment_start_times(), t_f), mask=f_fresh)
+        err_z = field_error_z_rms(samples.t_s, f_est, f_true_m, np.asarray(rows["fstd"]),
+                                  hold_windows(recipe, runner.segment_start_times(), t_f), mask=f_fresh)
+    # the fields are kept at the control cycles and t_f only (480 nodes x 3 fields every 10 s would
+    # hold ~20 MB per run, and the robustness sets keep dozens of runs)
+    keep = np.zeros(samples.t_s.size, dtype=bool)
+    keep[:: max(1, int(round(loop.Ts_s / bench.sample_period_s)))] = True
+    keep[at_tf] = True
+    if f_fresh is not None:
+        keep |= f_fresh
+    samples.field_t_s = samples.t_s[keep]
+    samples.field_true_c = f_true[keep]
+    if f_est is not None and f_true_m is not None and f_fresh is not None:
+        samples.field_est_c, samples.field_true_at_est_c = f_est[keep], f_true_m[keep]
+        samples.field_est_std_c, samples.field_est_fresh = np.asarray(rows["fstd"])[keep], f_fresh[keep]
     return RunResult(
         scenario=sc.name, controller=controller, overrides=overrides, controller_settings=settings,
         window_s=(t_i, t_f), final_hold_s=(float(hold_start), t_f), fitted=tuple(sc.fitted),
@@ -414,7 +506,20 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
         samples=samples, rated_w=np.asarray(mold.rated_power_w, dtype=float),
         sensor_ids=tuple(mold.sensor_ids), heater_ids=tuple(mold.heater_ids), daemon_summary=summary,
         alarms=alarms, n_cycles=n_cycles, n_fallbacks=n_fallbacks, max_solve_s=max(solve_times, default=0.0),
-        wall_s=time.perf_counter() - wall0, bench=bench, rom="nominal" if rom_path is None else str(rom_path))
+        wall_s=time.perf_counter() - wall0, bench=bench, rom="nominal" if rom_path is None else str(rom_path),
+        surface_true=surface_true, surface_est=surface_est, field_error_holds_rms_c=err_rms,
+        field_error_holds_max_c=err_max, field_error_holds_z_rms=err_z)
+
+
+def hold_windows(recipe: Recipe, starts: list[float | None], t_end_s: float) -> list[tuple[float, float]]:
+    """(start, end) of every hold and wait-for-operator segment the run reached, s (end: next start or t_end)."""
+    out = []
+    for i, seg in enumerate(recipe.segments):
+        if seg.kind not in ("hold", "wait_for_operator") or starts[i] is None:
+            continue
+        nxt = next((t for t in starts[i + 1:] if t is not None), t_end_s)
+        out.append((float(starts[i]), float(nxt)))  # type: ignore[arg-type]
+    return out
 
 
 def run_closed_loop(scenario: str | Scenario, controller: str, *, overrides: PlantOverrides | None = None,

@@ -34,10 +34,18 @@ __all__ = [
     "write_run_csv",
     "write_json",
     "INDICATOR_HEADERS",
+    "SURFACE_HEADERS",
+    "surface_markdown",
+    "controller_label",
 ]
 
 #: Column headers of the four indicators, in the paper's order.
 INDICATOR_HEADERS: tuple[str, ...] = ("avg,stat", "ref,stat", "avg,global", "ref,global")
+#: Columns of the cavity surface table (issue 17), after scenario, controller and source.
+SURFACE_HEADERS: tuple[str, ...] = ("surface RMS at t_f", "surface RMS [t_i,t_f]", "max-min at t_f",
+                                    "max-min [t_i,t_f]", "max-min on the ramp into the final hold",
+                                    "estimate error RMS in holds", "estimate error max in holds",
+                                    "error / stated std, RMS")
 #: Decimals shown for temperatures and energies.
 DECIMALS_C = 2
 DECIMALS_KWH = 2
@@ -70,9 +78,14 @@ class TableRow:
     degree_of_cure: float | None
 
 
+def controller_label(r: RunResult) -> str:
+    """The controller's name in tables: ``symmetric``, or ``symmetric + field`` with the field cost (issue 17)."""
+    return r.controller + (" + field" if r.controller_settings.get("field_cost") else "")
+
+
 def run_slug(r: RunResult) -> str:
     """File-name stem of a run: ``S1-symmetric`` (nominal) or ``S1-symmetric-k=33`` style."""
-    base = f"{r.scenario}-{r.controller}"
+    base = f"{r.scenario}-{r.controller}" + ("-field" if r.controller_settings.get("field_cost") else "")
     if r.overrides.nominal:
         return base
     safe = "".join(c if c.isalnum() or c in "=.-+" else "_" for c in r.overrides.label().replace(" ", "_"))
@@ -92,7 +105,7 @@ def table_rows(results: Sequence[RunResult], *, paper: bool = True) -> list[Tabl
         plant = r.overrides.label()
         for source, ind, hold in (("true", r.from_truth, r.final_hold_max_dev_true_c),
                                   ("readings", r.from_readings, r.final_hold_max_dev_readings_c)):
-            rows.append(TableRow(r.scenario, r.controller, plant, source, _values(ind), ind.max_abs_deviation_c,
+            rows.append(TableRow(r.scenario, controller_label(r), plant, source, _values(ind), ind.max_abs_deviation_c,
                                  hold, r.energy_kwh, cure))
         key = (r.scenario, r.controller)
         if paper and key in PAPER_FIGURES and r.overrides.nominal:
@@ -192,6 +205,28 @@ def write_json(results: Iterable[RunResult], path: str | Path, *, extra: dict[st
     if extra:
         doc.update(extra)
     return write_text_atomic(path, json.dumps(_jsonable(doc), indent=2) + "\n")
+
+
+def surface_markdown(results: Sequence[RunResult]) -> str:
+    """The cavity surface homogeneity per run (issue 17): from the plant's true field and the estimate, C.
+
+    Area-weighted RMS spread at t_f and over [t_i, t_f] (Eqs. RMSE_eq1/eq3 over the surface nodes),
+    max - min at t_f, over the window and on the ramp into the final hold; the estimate's error
+    against the truth in the holds (at the control cycles). "-" where a run has no such figure.
+    """
+    headers = ["scenario", "controller", "plant", "field", *SURFACE_HEADERS]
+    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    for r in results:
+        for name, si in (("true", r.surface_true), ("estimate", r.surface_est)):
+            if si is None:
+                continue
+            err = [_fmt(r.field_error_holds_rms_c), _fmt(r.field_error_holds_max_c),
+                   _fmt(r.field_error_holds_z_rms)] if name == "estimate" else ["", "", ""]
+            lines.append("| " + " | ".join([
+                r.scenario, controller_label(r), r.overrides.label(), name, _fmt(si.spread_stat_c),
+                _fmt(si.spread_global_c), _fmt(si.range_stat_c), _fmt(si.range_max_c), _fmt(si.range_max_ramp_c),
+                *err]) + " |")
+    return "\n".join(lines)
 
 
 def robustness_markdown(pairs: Sequence[tuple[str, RunResult]]) -> str:
@@ -294,6 +329,9 @@ def results_page(*, command: str, bench: Any, results: Sequence[RunResult], figu
                 f"{first.final_hold_s[0]:.0f}..{first.final_hold_s[1]:.0f} s; fitted {', '.join(_span(first.fitted))}. "
                 "Indicators in C, energy from the recipe start to t_f.", "",
                 markdown_table(table_rows(runs), with_plant=any(not r.overrides.nominal for r in runs)), ""]
+        if any(r.surface_true is not None for r in runs):
+            out += ["Cavity surface (issue 17; both cavity faces, area-weighted, rtmd/plant/surface.py), C:", "",
+                    surface_markdown(runs), ""]
         if scenario in comparison_figures:
             out += [f"![{scenario} spread per controller]({comparison_figures[scenario]})", ""]
         for r in runs:
