@@ -37,7 +37,7 @@ REJECTED_SUFFIX = ".rejected-"
 #: strftime format of the UTC time in a rejected checkpoint's name.
 REJECTED_TIME_FORMAT = "%Y%m%dT%H%M%SZ"
 #: The loop modes a checkpoint may hold.
-CHECKPOINT_MODES = ("idle", "auto", "manual", "fault")
+CHECKPOINT_MODES = ("idle", "auto", "manual", "paused", "fault")
 
 
 class CheckpointError(ValueError):
@@ -338,7 +338,7 @@ def resume_decision(cp: Checkpoint | None, *, now_wall: float, resume_within_wal
     if cp.faulted:
         return ResumeDecision(False, f"the previous run ended in a fault ({cp.fault_reason}): starting idle, "
                                      "heaters off; clear with 'rtmd ctl reset'")
-    if cp.mode not in ("auto", "manual") or cp.run_id is None:
+    if cp.mode not in ("auto", "manual", "paused") or cp.run_id is None:
         return ResumeDecision(False, f"the checkpoint holds no active run (mode {cp.mode}): starting idle")
     if age > resume_within_wall_s or age < 0:
         return ResumeDecision(False, f"checkpoint is {age:.0f} s old (resume within {resume_within_wall_s:.0f} s): "

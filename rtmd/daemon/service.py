@@ -94,6 +94,7 @@ from rtmd.daemon.exit_codes import (
     EXIT_STATION_UNREACHABLE,
 )
 from rtmd.daemon.metrics import SATURATED_DUTY, DaemonMetrics, saturated_fraction
+from rtmd.daemon.modes import CONTROL_MODES, RUN_MODES, Mode, Refusal, TransitionRefused, Trigger, lookup, next_mode
 from rtmd.daemon.notify import SystemdNotifier
 from rtmd.daemon.records import CycleRecord, RecordsWriteError, RunRecorder, RunSummary
 from rtmd.daemon.schedule import PeriodicJob
@@ -166,7 +167,7 @@ DAEMON_ALARM_CODES = (ALARM_CYCLE_FAILED, ALARM_SUPERVISION_FAILED, ALARM_PREVIO
 #: The errors of a failed records or checkpoint write (each names the file and the OS/SQLite error).
 RECORDS_WRITE_ERRORS = (RecordsWriteError, CheckpointWriteError)
 #: Mode of the loop while it waits at start for the station to answer (heaters off, nothing written).
-WAITING_FOR_STATION = "waiting_for_station"
+WAITING_FOR_STATION = Mode.WAITING_FOR_STATION
 #: Longest pause of the station wait's loop, wall s: systemd's WATCHDOG=1 (at its own interval) and
 #: EXTEND_TIMEOUT_USEC are sent from it; a stop request or the end of a try ends a pause at once.
 STATION_WAIT_POLL_WALL_S = 1.0
@@ -479,7 +480,7 @@ class ControlLoop:
         self.monotonic = monotonic_clock
         self.plant_clock = plant_clock
         # loop state
-        self.mode = "idle"
+        self._mode = Mode.STARTING
         self.fault_reason: str | None = None
         self.alarms: dict[str, str] = {}
         #: acknowledged active alarms: key -> plant time of the ``ack``, s (dropped when the alarm clears)
@@ -553,7 +554,7 @@ class ControlLoop:
         self.applied = AppliedDuties(t_s, np.zeros(N_HEATERS))
         self._obs_t = t_s
         self._resume_or_idle(t_s, snap)
-        if self.mode in ("auto", "manual"):
+        if self.mode in RUN_MODES:
             await self._write(t_s, self.u_prev)  # a resumed run continues with the checkpoint's duties
         self.last_cycle_ok_t = t_s
         log.info("daemon_started", mode=self.mode, reason=self.resume_reason, t_s=t_s)
@@ -589,8 +590,7 @@ class ControlLoop:
         give_up = svc.station_wait_give_up_wall_s
         delay = svc.station_wait_initial_wall_s
         t0, since_wall = self.monotonic(), self.wall()
-        self.mode = WAITING_FOR_STATION
-        self.metrics.state.state(WAITING_FOR_STATION)
+        self._fire(Trigger.WAIT_FOR_STATION)
         self.metrics.waiting_for_station.set(1)
         attempt = 0
         try:
@@ -635,7 +635,7 @@ class ControlLoop:
                      waited_wall_s=round(self.monotonic() - t0, 3))
         self.station_wait = None
         self.station_up = True
-        self.mode = "idle"
+        self._fire(Trigger.STATION_ANSWERED)
         return True
 
     async def _wait_kicking(self, task: "asyncio.Future[Any] | None", stop: asyncio.Event | None,
@@ -711,6 +711,7 @@ class ControlLoop:
         if decision.resume and cp is not None:
             try:
                 self._restore(cp, t_s)
+                self._fire(Trigger.STARTED, Mode(cp.mode))
                 return
             except (ValueError, KeyError, TypeError, OSError, sqlite3.Error) as err:
                 self._reject_checkpoint(f"checkpoint {self.cfg.checkpoint.path} could not be restored "
@@ -729,7 +730,7 @@ class ControlLoop:
                 self.supervisor = Supervisor(self.safety_settings, self.mold)
                 self._reject_checkpoint(f"checkpoint {self.cfg.checkpoint.path}: its safety alarms cannot be "
                                         f"restored ({type(err).__name__}: {err})")
-        self.mode = "idle"
+        self._fire(Trigger.STARTED, Mode.IDLE)
         self._init_observer(snap, np.zeros(N_HEATERS))
 
     def _restore(self, cp: Checkpoint, t_s: float) -> None:
@@ -762,7 +763,7 @@ class ControlLoop:
         self.cycle_no = self.recorder.next_cycle_number()
         self.u_prev = np.asarray(cp.duties, dtype=float)
         self.manual_duties = None if cp.manual_duties is None else np.asarray(cp.manual_duties, dtype=float)
-        self.mode = cp.mode
+        Mode(cp.mode)  # the checkpoint's mode is one of the machine's (ValueError: not restored)
         self._next_sample_t = None
         self.applied, self._obs_t, self.resumed_cycle_t_s = applied, obs_t, obs_t
         self._restore_safety(cp)
@@ -796,7 +797,7 @@ class ControlLoop:
             return
         self.closed = True
         self.notifier.stopping(reason)
-        self.metrics.state.state("stopping")
+        self._fire(Trigger.STOP)
         try:
             async with self._io:
                 self._note_duties(self._now(self._now_hint()), np.zeros(N_HEATERS))
@@ -861,7 +862,7 @@ class ControlLoop:
         """At a clean stop: the last checkpoint again, saying when the heaters went off, plant s (for a
         resume's observer: the checkpoint's duties were applied until then, nothing after)."""
         cp = self._last_cp
-        if cp is None or cp.mode not in ("auto", "manual"):
+        if cp is None or cp.mode not in RUN_MODES:
             return
         self._write_checkpoint(cp.t_s, replace(cp, extra={**cp.extra, "heaters_off_t_s": t_off_s}))
 
@@ -1022,7 +1023,7 @@ class ControlLoop:
         async with self._io:
             if self.closed:  # the daemon stopped while this cycle computed: its heaters-off stands
                 return
-            if self.mode == "fault":  # a trip came in while this cycle computed: heaters stay off
+            if self.mode is Mode.TRIPPED:  # a trip came in while this cycle computed: heaters stay off
                 u = np.zeros(N_HEATERS)
             self._off_confirmed = False
             await self._guarded(self.station.write_duties, u)
@@ -1044,8 +1045,8 @@ class ControlLoop:
         ``self.alarms``); otherwise they are the safety layer's trips, kept by the supervisor.
         """
         new = {k: v for k, v in reasons.items() if k not in self.alarms} if own else {}
-        first = self.mode != "fault"
-        self.mode = "fault"
+        first = self.mode is not Mode.TRIPPED
+        self._fire(Trigger.TRIP)
         self.manual_duties = None
         if first:  # the read-back is judged from the next tick on, the currents' lag from now
             self.off_read_back, self._off_written_t = False, t_s
@@ -1063,7 +1064,6 @@ class ControlLoop:
             for code, msg in new.items():
                 self.recorder.add_event(t_s, "alarm", {"kind": "raised", "code": code, "message": msg})
         self._publish_alarms()
-        self.metrics.state.state("fault")
         if first or new:
             try:
                 self._write_checkpoint(t_s)
@@ -1142,6 +1142,40 @@ class ControlLoop:
         out.update({alarm_key(a): f"{a.severity}: {a.message}" for a in self.model_alarms.active})
         return out
 
+    @property
+    def mode(self) -> Mode:
+        """The loop's mode (:class:`~rtmd.daemon.modes.Mode`; changed only by :meth:`_fire`)."""
+        return self._mode
+
+    def _refusal_detail(self, trigger: Trigger) -> str:
+        """The context a refusal of ``trigger`` names: the fault, the run, or the station waited for."""
+        if self._mode is Mode.TRIPPED:
+            return str(self.fault_reason)
+        if self._mode is Mode.WAITING_FOR_STATION:
+            w = self.station_wait or {}
+            return (f"{self.station_address} to answer"
+                    + (f" (last error: {w['last_error']})" if w.get("last_error") else ""))
+        return f"recipe {self.recipe.name}" if self.recipe is not None else "no recipe"
+
+    def _allowed(self, trigger: Trigger) -> None:
+        """Refuse ``trigger`` now (TransitionRefused, the table's reason) if the mode does not allow it."""
+        entry = lookup(self._mode, trigger)
+        if isinstance(entry, Refusal):
+            raise TransitionRefused(self._mode, trigger, entry.text(self._mode, trigger, self._refusal_detail(trigger)))
+
+    def _fire(self, trigger: Trigger, to: Mode | None = None) -> Mode:
+        """Take the transition of ``trigger`` (the state machine's table); the state metric follows."""
+        new = next_mode(self._mode, trigger, to, detail=self._refusal_detail(trigger))
+        if new is not self._mode:
+            log.debug("mode_changed", old=self._mode.value, new=new.value, trigger=trigger.value)
+            self._mode = new
+            self.metrics.state.state(new.value)
+        return new
+
+    def _duty_source(self) -> str:
+        """Where the duties of the mode come from: ``controller`` (auto, paused), ``manual`` or ``off``."""
+        return "controller" if self._mode in CONTROL_MODES else "manual" if self._mode is Mode.MANUAL else "off"
+
     def alive(self, t_s: float) -> bool:
         """Whether the control cycle's last success is younger than 1.5 Ts (plant s)."""
         return self.last_cycle_ok_t is not None and t_s - self.last_cycle_ok_t < ALIVE_FACTOR * self.Ts_s
@@ -1177,7 +1211,7 @@ class ControlLoop:
             self.metrics.set_readings(snap.temperatures_c, ~self._usable(snap))
             self._sample(t_s, snap)
             self._export_watchdog_rearms()
-        if self.mode == "fault":
+        if self.mode is Mode.TRIPPED:
             kick = await self._confirm_off_latched(t_s, snap)
         else:
             kick = self.alive(t_s)
@@ -1289,7 +1323,7 @@ class ControlLoop:
         est = None if self.last_estimate is None else \
             np.asarray(self.last_estimate.temperatures_c, dtype=float)[self.aux_idx]
         ref, in_ramp = None, False
-        if self.runner is not None and self.mode == "auto" and not self.runner.state.finished:
+        if self.runner is not None and self.mode in CONTROL_MODES and not self.runner.state.finished:
             st = self.runner.state
             ref = self.runner.reference_at(t_s) if t_s >= st.t_s else st.reference_c
             in_ramp = st.segment_kind == "ramp"
@@ -1332,7 +1366,7 @@ class ControlLoop:
         umax = verdict.umax
         newly = (umax < self.umax) & (self.u_prev > 0)
         self.umax = umax
-        if newly.any() and self.mode in ("auto", "manual"):
+        if newly.any() and self.mode in RUN_MODES:
             await self._write(t_s, self.u_prev)  # an excluded heater goes to 0 now, not at the next cycle
         if verdict.events:
             self._publish_alarms()
@@ -1365,7 +1399,7 @@ class ControlLoop:
             if isinstance(err, RECORDS_WRITE_ERRORS):
                 # a cure that cannot be recorded does not go on: its own latched alarm, heaters off
                 self._note_records_error(err)
-                if ALARM_RECORDS_UNWRITABLE in self.alarms and self.mode == "fault":
+                if ALARM_RECORDS_UNWRITABLE in self.alarms and self.mode is Mode.TRIPPED:
                     # the same failure again while latched: one alarm and one log line, not one per Ts
                     log.debug("records_still_unwritable", error=str(err), t_s=t_s)
                     await self._trip(t_s, {ALARM_RECORDS_UNWRITABLE: str(err)})
@@ -1401,7 +1435,7 @@ class ControlLoop:
     async def _cycle(self, t_s: float, wall0: float) -> None:
         snap = await self._read_for_cycle()
         self._seen(snap, t_s)
-        mode_at_start = self.mode
+        source_at_start = self._duty_source()
         valid = self._usable(snap)  # the station's status and the safety layer's failed sensors
         readings = snap.temperatures_c
         u_periods = self._applied_periods(t_s)
@@ -1424,7 +1458,7 @@ class ControlLoop:
         state = None
         result = None
         events: list[Any] = []
-        if self.runner is not None and self.mode in ("auto", "manual"):
+        if self.runner is not None and self.mode in RUN_MODES:
             healthy = np.where(valid, readings, np.nan)
             # soak: the control sensors; holdback: every healthy thermocouple (all zones arrive together)
             state = self.runner.advance(t_s, healthy[self.control_idx], holdback_readings_c=healthy)
@@ -1432,7 +1466,7 @@ class ControlLoop:
             self.last_reference_c = state.reference_c
         u = np.zeros(N_HEATERS)
         finished_summary = None
-        if self.mode == "auto" and state is not None:
+        if self.mode in CONTROL_MODES and state is not None:
             if state.finished and state.heaters_off:
                 u = np.zeros(N_HEATERS)
             elif state.bakeout_duty is not None:
@@ -1448,18 +1482,18 @@ class ControlLoop:
                 self.metrics.solve.observe(result.solve_time_s)
                 if result.fallback:
                     self.metrics.fallbacks.inc()
-        elif self.mode == "manual" and self.manual_duties is not None:
+        elif self.mode is Mode.MANUAL and self.manual_duties is not None:
             u = self.manual_duties.copy()
-        if self.mode != mode_at_start:  # an operator command or a trip came in during the solve
-            u = self.manual_duties.copy() if self.mode == "manual" and self.manual_duties is not None \
+        if self._duty_source() != source_at_start:  # an operator command or a trip came in during the solve
+            u = self.manual_duties.copy() if self.mode is Mode.MANUAL and self.manual_duties is not None \
                 else np.zeros(N_HEATERS)
-            if self.mode == "auto":  # manual -> auto during the solve: hold the duties in force (bumpless)
+            if self.mode in CONTROL_MODES:  # manual -> auto during the solve: hold the duties in force (bumpless)
                 u = self.u_prev.copy()
-        if self.mode == "fault":
+        if self.mode is Mode.TRIPPED:
             await self._heaters_off(t_s)
         else:
             await self._write(t_s, u)
-        if state is not None and state.finished and state.heaters_off and self.mode == "auto" \
+        if state is not None and state.finished and state.heaters_off and self.mode in CONTROL_MODES \
                 and self.runner is not None:
             finished_summary = True
         cycle_time = time.perf_counter() - wall0
@@ -1471,12 +1505,11 @@ class ControlLoop:
         self.metrics.set_estimates(est.temperatures_c)
         if self.last_reference_c is not None:
             self.metrics.reference.set(self.last_reference_c)
-        self.metrics.state.state("paused" if state is not None and state.paused else self.mode)
         if self.recorder.run_id is not None:
             for e in events:
                 self.recorder.add_event(e.t_s, e.name, {"segment_index": e.segment_index})
             await asyncio.to_thread(self.recorder.record_cycle, CycleRecord(
-                cycle=self.cycle_no, t_s=t_s, mode=self.mode,
+                cycle=self.cycle_no, t_s=t_s, mode=self.mode.value,
                 segment_index=None if state is None else state.segment_index,
                 segment_name=None if state is None else state.segment_name,
                 reference_c=None if state is None else state.reference_c,
@@ -1515,7 +1548,7 @@ class ControlLoop:
         n = len(self.sensor_ids)
         try:
             self.recorder.record_cycle(CycleRecord(
-                cycle=self.cycle_no, t_s=t_s, mode="fault", segment_index=None, segment_name=None,
+                cycle=self.cycle_no, t_s=t_s, mode=Mode.TRIPPED.value, segment_index=None, segment_name=None,
                 reference_c=None, readings_c=np.full(n, np.nan) if snap is None else snap.temperatures_c,
                 status=[0] * n if snap is None else [int(s) for s in snap.status], estimates_c=None,
                 duties=self.u_prev, solver_status=None, solve_time_s=None,
@@ -1535,14 +1568,13 @@ class ControlLoop:
         self.runner, self.recipe = None, None
         self.manual_duties = None
         self._set_fitted(None)
-        if self.mode != "fault":
-            self.mode = "idle"
+        self._fire(Trigger.RUN_FINISHED)
 
     def _checkpoint(self, t_s: float) -> Checkpoint:
         """The loop's state now (built in the loop's thread; written by :meth:`_write_checkpoint`)."""
         return Checkpoint(
-            run_id=self.recorder.run_id, cycle=self.cycle_no - 1, t_s=t_s, mode=self.mode,
-            duties=self.u_prev.tolist(), faulted=self.mode == "fault", fault_reason=self.fault_reason,
+            run_id=self.recorder.run_id, cycle=self.cycle_no - 1, t_s=t_s, mode=self.mode.value,
+            duties=self.u_prev.tolist(), faulted=self.mode is Mode.TRIPPED, fault_reason=self.fault_reason,
             recipe=None if self.recipe is None else self.recipe.name,
             recipe_state=None if self.runner is None else self.runner.get_state(),
             recipe_definition=None if self.recipe is None else self.recipe.model_dump(mode="json"),
@@ -1584,11 +1616,7 @@ class ControlLoop:
         handler = getattr(self, f"_cmd_{cmd}", None)
         if handler is None:
             raise ValueError(f"unknown command {cmd!r}")
-        if self.mode == WAITING_FOR_STATION and cmd != "status":
-            w = self.station_wait or {}
-            raise RuntimeError(f"{cmd} refused: waiting for the station {self.station_address} to answer"
-                               + (f" (last error: {w['last_error']})" if w.get("last_error") else "")
-                               + "; nothing is written to it until it does")
+        self._allowed(Trigger(cmd))  # refused with the state machine's reason before anything happens
         try:
             result = await handler(args, t_s)
         except RECORDS_WRITE_ERRORS as err:
@@ -1607,7 +1635,7 @@ class ControlLoop:
         if cmd != "status":
             caller = current_caller()  # SO_PEERCRED of the socket's peer (None: called in-process)
             who = caller.fields() if caller is not None else {}
-            log.info("operator_command", cmd=cmd, args=args, t_s=t_s, mode=self.mode, **who)
+            log.info("operator_command", cmd=cmd, args=args, t_s=t_s, mode=self.mode.value, **who)
             if self.recorder.run_id is not None:
                 self.recorder.add_event(t_s, "operator", {"cmd": cmd, **args, **who})
             try:
@@ -1624,7 +1652,7 @@ class ControlLoop:
         snap = self.last_snapshot
         st = self.runner.state if self.runner is not None else None
         return {
-            "mode": self.mode, "t_s": t_s, "alive": self.alive(t_s), "fault_reason": self.fault_reason,
+            "mode": self.mode.value, "t_s": t_s, "alive": self.alive(t_s), "fault_reason": self.fault_reason,
             "recipe": None if self.recipe is None else self.recipe.name,
             "segment": None if st is None else st.segment_name,
             "segment_index": None if st is None else st.segment_index,
@@ -1646,7 +1674,7 @@ class ControlLoop:
             "safety_alarms": [a.to_dict() for a in self.supervisor.alarms],
             "resume_reason": self.resume_reason,
             "station": {"address": self.station_address, "answered": self.station_up,
-                        "waiting": self.station_wait is not None or self.mode == WAITING_FOR_STATION,
+                        "waiting": self.station_wait is not None or self.mode is Mode.WAITING_FOR_STATION,
                         **({k: v for k, v in self.station_wait.items() if k != "address"}
                            if self.station_wait else {})},
             **self.observer_status(),
@@ -1709,12 +1737,7 @@ class ControlLoop:
         self._publish_alarms()
         return {"shelved": keys, "until_t_s": until}
 
-    def _require_not_fault(self) -> None:
-        if self.mode == "fault":
-            raise RuntimeError(f"the loop is latched in a fault ({self.fault_reason}); 'reset' first")
-
     async def _cmd_start(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
-        self._require_not_fault()
         if self.runner is not None:
             raise RuntimeError(f"a run is active (recipe {self.recipe.name if self.recipe else '?'}); abort it first")
         name = args.get("recipe")
@@ -1729,6 +1752,7 @@ class ControlLoop:
         recipe breaks the limits: a target above ``safety.overtemp_limit_c - safety.recipe_margin_c``,
         a ramp faster than the mold's ``limits.max_ramp_rate_c_per_min`` (from this start temperature).
         """
+        self._allowed(Trigger.START)
         snap = self.last_snapshot
         if snap is None:
             raise RuntimeError("no reading of the station yet")
@@ -1757,7 +1781,7 @@ class ControlLoop:
         self.cycle_no = 0
         self._next_sample_t = None
         self.controller.reset()
-        self.mode = "auto"
+        self._fire(Trigger.START)
         log.info("run_started", run_id=run_id, recipe=recipe.name, start_temp_c=start_c, t_s=t_s)
         return {"run_id": run_id, "recipe": recipe.name, "start_temp_c": start_c}
 
@@ -1802,12 +1826,14 @@ class ControlLoop:
         if self.runner is None:
             raise RuntimeError("no run active")
         self.runner.pause(max(t_s, self.runner.state.t_s))
+        self._fire(Trigger.PAUSE)
         return {"paused": True}
 
     async def _cmd_resume(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
         if self.runner is None:
             raise RuntimeError("no run active")
         self.runner.resume(max(t_s, self.runner.state.t_s))
+        self._fire(Trigger.RESUME)
         return {"paused": False}
 
     async def _cmd_abort(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
@@ -1815,8 +1841,7 @@ class ControlLoop:
         run = self.recorder.run_id
         if self.runner is not None or run is not None:
             self._finish_run(t_s, "aborted", str(args.get("reason", "operator abort")))
-        if self.mode != "fault":
-            self.mode = "idle"
+        self._fire(Trigger.ABORT)
         return {"aborted_run": run}
 
     def _manual_duties(self, raw: Any) -> NDArray[np.float64]:
@@ -1840,24 +1865,20 @@ class ControlLoop:
         return validate_duties(out)
 
     async def _cmd_manual(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
-        self._require_not_fault()
         u = self._manual_duties(args.get("duties"))
         self.manual_duties = u
-        self.mode = "manual"
+        self._fire(Trigger.MANUAL)
         await self._write(t_s, u)
         return {"mode": "manual", "duties": u.tolist()}
 
     async def _cmd_auto(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
-        self._require_not_fault()
-        if self.mode != "manual":
-            raise RuntimeError(f"not in manual mode (mode {self.mode})")
         self.manual_duties = None
         if self.runner is None:
             await self._heaters_off(t_s)
-            self.mode = "idle"
-        else:
-            self.mode = "auto"  # duties stay as they are until the next cycle: bumpless
-        return {"mode": self.mode}
+            self._fire(Trigger.AUTO, Mode.IDLE)
+        else:  # duties stay as they are until the next cycle: bumpless
+            self._fire(Trigger.AUTO, Mode.PAUSED if self.runner.state.paused else Mode.AUTO)
+        return {"mode": self.mode.value}
 
     async def _cmd_reset(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
         """Operator reset: station watchdog reset if tripped, one read + evaluation, then Supervisor.reset.
@@ -1867,8 +1888,8 @@ class ControlLoop:
         cleared (failed sensors trusted again, excluded heaters re-included); a faulted run is closed
         and the loop goes idle, heaters off.
         """
-        if self.mode != "fault" and not self.alarms and not any(a.latching for a in self.supervisor.alarms):
-            return {"mode": self.mode, "cleared": []}
+        if self.mode is not Mode.TRIPPED and not self.alarms and not any(a.latching for a in self.supervisor.alarms):
+            return {"mode": self.mode.value, "cleared": []}
         try:
             snap = await self._guarded(self.station.read_inputs)
             self._seen(snap, t_s)
@@ -1890,13 +1911,11 @@ class ControlLoop:
         self.alarms.clear()
         self.fault_reason = None
         self._masks_from_alarms()
-        if self.mode == "fault":
-            if self.runner is not None or self.recorder.run_id is not None:
-                self._finish_run(t_s, "fault", "fault reset by the operator")
-            self.mode = "idle"
-            self.metrics.state.state("idle")
+        if self.mode is Mode.TRIPPED and (self.runner is not None or self.recorder.run_id is not None):
+            self._finish_run(t_s, "fault", "fault reset by the operator")
+        self._fire(Trigger.RESET)
         self._publish_alarms()
-        return {"mode": self.mode, "cleared": cleared}
+        return {"mode": self.mode.value, "cleared": cleared}
 
 
 # ---------------------------------------------------------------- explicit clock
@@ -2105,7 +2124,7 @@ class Daemon:
 
     async def _schedule(self, aio: asyncio.AbstractEventLoop, scheduler_cls: Any) -> None:
         """Autostart, the plant-rate jobs and the wall-clock job; then wait for the stop."""
-        if self.cfg.service.autostart_recipe and self.loop.mode == "idle" and self.loop.runner is None \
+        if self.cfg.service.autostart_recipe and self.loop.mode is Mode.IDLE and self.loop.runner is None \
                 and not self.loop.alarms:
             try:
                 recipe = self.loop._load_recipe(self.cfg.service.autostart_recipe)
@@ -2155,7 +2174,7 @@ class Daemon:
             except (NotImplementedError, RuntimeError):
                 pass
         cp = self.loop.load_checkpoint()
-        if cp is not None and cp.mode in ("auto", "manual"):
+        if cp is not None and cp.mode in RUN_MODES:
             # plant time continues from the checkpoint across the downtime (the only use of the wall
             # clock here: the downtime is not on any monotonic clock of this process)
             self._t0_plant = cp.t_s + max(0.0, self.wall() - cp.wall) * self.time_scale

@@ -154,15 +154,18 @@ def test_the_daemon_waits_for_a_late_modbus_station_with_heaters_off_then_runs_n
 def test_a_stop_while_waiting_for_the_station_ends_cleanly(tmp_path: Path, components) -> None:
     cfg = _modbus_config(tmp_path, free_port())
 
-    async def main() -> tuple[int, str]:
+    async def main() -> tuple[int, str, str]:
         daemon = Daemon(cfg, time_scale=TIME_SCALE, components=components)
         task = asyncio.create_task(daemon.run())
         await _until(lambda: (daemon.loop.station_wait or {}).get("attempts", 0) >= 1, task, "a failed try")
+        waiting = daemon.loop.mode
         daemon.request_stop("SIGTERM")
-        return await asyncio.wait_for(task, WAIT_WALL_S), daemon.loop.mode
+        return await asyncio.wait_for(task, WAIT_WALL_S), waiting, daemon.loop.mode
 
-    rc, mode = asyncio.run(main())
-    assert rc == 0 and mode == WAITING_FOR_STATION and not cfg.operator.socket_path.exists()
+    rc, waiting, mode = asyncio.run(main())
+    # stopped from the wait: the state machine went waiting_for_station -> stopping
+    assert rc == 0 and waiting == WAITING_FOR_STATION and mode == "stopping"
+    assert not cfg.operator.socket_path.exists()
 
 
 def test_rtmd_run_gives_up_after_the_configured_wait_with_exit_4_and_one_line_naming_the_address(
