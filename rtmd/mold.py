@@ -340,6 +340,16 @@ class Mold(_Frozen):
         return [h.id for h in self.heaters]
 
     @property
+    def n_heaters(self) -> int:
+        """Number of heaters (the actuators)."""
+        return len(self.heaters)
+
+    @property
+    def n_sensors(self) -> int:
+        """Number of thermocouple channels (control and auxiliary)."""
+        return len(self.thermocouples.channels)
+
+    @property
     def rated_power_w(self) -> list[float]:
         """Rated powers in actuator order, W."""
         return [h.rated_w for h in self.heaters]

@@ -7,36 +7,39 @@ for scripts). CODE is an active alarm's code (``spread_warning``, every source o
 warning from the metrics and alerts for N plant seconds. The daemon is found by
 :func:`rtmd.daemon.locate.find_daemon` (``--socket``, ``--config``, ``--mold NAME``, ``$RTMD_CONFIG``,
 ``/etc/rtmd/rtmd.toml``).
-DUTIES is one duty for every heater (``0.3``), 20 comma-separated duties, or
-``U1=0.3,U5=0.2`` (unnamed heaters 0); duties are fractions 0..1.
+DUTIES is one duty for every heater (``0.3``), one comma-separated duty per heater of the mold, or
+``U1=0.3,U5=0.2`` (unnamed heaters 0); duties are fractions 0..1. The heaters are the running
+daemon's mold's (``ctl manual`` asks the daemon's ``status`` for them first).
 """
 from __future__ import annotations
 
 import argparse
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 __all__ = ["register", "run", "parse_duties", "describe", "socket_path", "add_daemon_arguments"]
 
-#: Number of heaters a DUTIES argument describes.
-N_HEATERS = 20
-
-
-def parse_duties(text: str, n: int = N_HEATERS) -> list[float]:
-    """Parse a DUTIES argument into ``n`` duties (0..1); ValueError naming the bad part."""
+def parse_duties(text: str, heater_ids: Sequence[str]) -> list[float]:
+    """Parse a DUTIES argument into one duty (0..1) per heater of ``heater_ids`` (the mold's, in actuator
+    order); ValueError naming the bad part."""
+    n = len(heater_ids)
+    if n == 0:
+        raise ValueError("DUTIES: the daemon's mold names no heater")
     text = text.strip()
     parts = [p.strip() for p in text.split(",") if p.strip()]
     if not parts:
         raise ValueError("DUTIES is empty")
     if "=" in text:
+        index = {h.upper(): i for i, h in enumerate(heater_ids)}
         out = [0.0] * n
         for p in parts:
             key, _, val = p.partition("=")
             key = key.strip().upper()
-            if not (key.startswith("U") and key[1:].isdigit() and 1 <= int(key[1:]) <= n):
-                raise ValueError(f"DUTIES: {p!r}: heater must be U1..U{n}")
-            out[int(key[1:]) - 1] = _duty(val, p)
+            if key not in index:
+                raise ValueError(f"DUTIES: {p!r}: heater must be one of {heater_ids[0]}..{heater_ids[-1]}")
+            out[index[key]] = _duty(val, p)
         return out
     if len(parts) == 1:
         return [_duty(parts[0], parts[0])] * n
@@ -111,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
     elif args.cmd == "manual":
         if not args.arg:
             raise ValueError("ctl manual needs DUTIES")
-        extra["duties"] = parse_duties(args.arg)
+        extra["duties"] = args.arg  # parsed below, against the heaters of the daemon's mold
     elif args.cmd in ("ack", "shelve"):
         if not args.arg:
             raise ValueError(f"ctl {args.cmd} needs a CODE (an active alarm's code or key, see ctl status)")
@@ -129,6 +132,9 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"ctl {args.cmd} takes no argument")
     path = socket_path(args)
     try:
+        if args.cmd == "manual":
+            heaters = list(send_command(path, "status").get("duties") or {})
+            extra["duties"] = parse_duties(extra["duties"], heaters)
         result = send_command(path, args.cmd, **extra)
     except DaemonUnreachable as err:
         print(f"rtmd ctl {args.cmd}: {err}", file=sys.stderr)

@@ -144,9 +144,10 @@ class ControllerConfig(_Section):
     """Controller variant, the daemon's duty rate limit and the controller's own settings.
 
     ``duty_rate_limit``: largest duty change per control cycle any heater may
-    see from the daemon (0..1 per Ts); it also bounds the manual -> auto
-    transfer, and becomes the controller's ``rate_limit`` unless
-    ``settings.rate_limit`` is given. ``settings``: the keys of
+    see from the controller (0..1 per Ts; the daemon's limit stage holds it, and
+    the controller plans with it as its ``rate_limit``); it also bounds the
+    manual -> auto transfer. It is the only rate limit: ``settings.rate_limit``
+    is refused (it was a second one). ``settings``: the keys of
     :class:`rtmd.control.base.ControllerSettings` (paper: horizon 6, q_weight 1,
     r_weight 0.01), validated with their path (``controller.settings.horizon``).
     """
@@ -175,7 +176,10 @@ def _controller_settings(settings: Mapping[str, Any], duty_rate_limit: float) ->
     from rtmd.control.base import ControllerSettings
 
     data = dict(settings)
-    if "rate_limit" not in data and duty_rate_limit < 1.0:
+    if "rate_limit" in data:
+        raise ValueError("rate_limit is not a controller setting any more: the rate limit is set once, as "
+                         f"controller.duty_rate_limit (duty per cycle; here {data['rate_limit']!r}); move it there")
+    if duty_rate_limit < 1.0:
         data["rate_limit"] = duty_rate_limit
     return ControllerSettings.model_validate(data)
 

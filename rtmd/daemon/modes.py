@@ -22,6 +22,7 @@ from enum import StrEnum
 
 __all__ = [
     "COMMAND_TRIGGERS",
+    "FaultReason",
     "CONTROL_MODES",
     "EVENT_TRIGGERS",
     "RUN_MODES",
@@ -224,3 +225,31 @@ def next_mode(mode: Mode, trigger: Trigger, to: Mode | None = None, *, detail: s
         raise ValueError(f"{trigger.value} in mode {mode.value} cannot lead to {Mode(to).value} "
                          f"(allowed: {', '.join(sorted(m.value for m in entry))})")
     return Mode(to)
+
+
+@dataclass(frozen=True)
+class FaultReason:
+    """Why the loop latched in ``TRIPPED``: the alarms that tripped it, in order.
+
+    Attributes
+    ----------
+    causes : (alarm key, message) pairs; the key is ``code`` or ``code:source`` (``overtemp:T3``).
+
+    ``str()`` is the one line status, the checkpoint and the ``fault_latched`` log line show
+    (``key: message; key: message``); :attr:`keys` are the alarm keys without parsing it back apart.
+    """
+
+    causes: tuple[tuple[str, str], ...]
+
+    @classmethod
+    def of(cls, reasons: Mapping[str, str]) -> FaultReason:
+        """From alarm key -> message."""
+        return cls(tuple((str(k), str(v)) for k, v in reasons.items()))
+
+    @property
+    def keys(self) -> tuple[str, ...]:
+        """The alarm keys, in order."""
+        return tuple(k for k, _ in self.causes)
+
+    def __str__(self) -> str:
+        return "; ".join(f"{k}: {v}" for k, v in self.causes)

@@ -55,8 +55,8 @@ import numpy as np
 import structlog
 from numpy.typing import NDArray
 
+from rtmd.core.snapshot import N_HEATERS, N_TEMPERATURES
 from rtmd.drivers.station import (
-    N_HEATERS,
     InputSnapshot,
     StaleDataError,
     Station,
@@ -68,10 +68,9 @@ from rtmd.drivers.station import (
     StationValueError,
     open_station,
     read_duties_if_supported,
-    validate_duties,
 )
 from rtmd import __version__
-from rtmd.control.base import ControlInputs, Controller, build_controller
+from rtmd.control.base import Controller, build_controller
 from rtmd.daemon.applied_duties import AppliedDuties
 from rtmd.daemon.checkpoint import (
     Checkpoint,
@@ -94,7 +93,32 @@ from rtmd.daemon.exit_codes import (
     EXIT_STATION_UNREACHABLE,
 )
 from rtmd.daemon.metrics import SATURATED_DUTY, DaemonMetrics, saturated_fraction
-from rtmd.daemon.modes import CONTROL_MODES, RUN_MODES, Mode, Refusal, TransitionRefused, Trigger, lookup, next_mode
+from rtmd.daemon.modes import (
+    CONTROL_MODES,
+    RUN_MODES,
+    FaultReason,
+    Mode,
+    Refusal,
+    TransitionRefused,
+    Trigger,
+    lookup,
+    next_mode,
+)
+from rtmd.daemon.pipeline.actuate import Actuation, Actuator
+from rtmd.daemon.pipeline.judge import Judge, judgement, masks_from_alarms, supervision_input, usable
+from rtmd.daemon.pipeline.limit import DutyLimits, limit_duties
+from rtmd.daemon.pipeline.observe import Observation, observe, observer_readings
+from rtmd.daemon.pipeline.plan import (
+    DutySource,
+    Plan,
+    advance_recipe,
+    control_inputs,
+    duties_without_controller,
+    settle,
+    source_of,
+)
+from rtmd.daemon.pipeline.read import Reading, read_station
+from rtmd.daemon.pipeline.record import CycleOutcome, cycle_log_fields, cycle_record, publish_cycle
 from rtmd.daemon.notify import SystemdNotifier
 from rtmd.daemon.records import CycleRecord, RecordsWriteError, RunRecorder, RunSummary
 from rtmd.daemon.schedule import PeriodicJob
@@ -106,7 +130,7 @@ from rtmd.model.rom import ReducedOrderModel, RomError, load_rom, reference_rom
 from rtmd.mold import Mold, load_mold
 from rtmd.recipe import Recipe, RecipeRunner, load_recipe, shipped_recipes
 from rtmd.safety.alarms import ALARM_SPECS, Alarm, AlarmBook, AlarmCode, AlarmEvent, Severity
-from rtmd.safety.interlocks import SENSOR_FAULT_CODES, SafetyVerdict, SupervisionInput, Supervisor
+from rtmd.safety.interlocks import SafetyVerdict, SupervisionInput, Supervisor
 from rtmd.safety.settings import check_settings_for_mold
 
 __all__ = [
@@ -143,8 +167,6 @@ __all__ = [
 
 #: The control cycle is alive while its last success is younger than this many Ts.
 ALIVE_FACTOR = 1.5
-#: Reads retried within one control cycle before the cycle fails.
-CYCLE_READ_ATTEMPTS = 2
 #: Alarm code of a control cycle that raised.
 ALARM_CYCLE_FAILED = "control_cycle_failed"
 #: Alarm code of a supervision tick whose evaluation raised (heaters off: nothing judges the plant).
@@ -268,6 +290,7 @@ def build_components(cfg: DaemonConfig) -> Components:
         mold = load_mold(cfg.mold.path)
     except (ValueError, OSError) as err:
         raise ValueError(f"mold.path: {err}") from None
+    check_mold_fits_io_map(mold)  # the station's fixed channels: 20 heater outputs, 14 thermocouples
     check_settings_for_mold(cfg.safety, mold)  # safety.unfitted_channels, .min_healthy_control, .overtemp_limit_c
     check_configured_recipes(cfg, mold, directory=False)  # service.autostart_recipe within the limits
     try:
@@ -308,6 +331,25 @@ def build_components(cfg: DaemonConfig) -> Components:
         raise ValueError(f"controller: {err}") from None
     return Components(mold=mold, rom=rom, controller_name=name, build_controller=make_controller,
                       build_observer=make_observer)
+
+
+def check_mold_fits_io_map(mold: Mold) -> None:
+    """Refuse a mold whose heaters and thermocouples do not match the station's I/O map.
+
+    The station has :data:`~rtmd.core.snapshot.N_HEATERS` heater outputs and
+    :data:`~rtmd.core.snapshot.N_TEMPERATURES` thermocouple channels (``io-map.md``, the fieldbus
+    contract); the daemon drives every output and reads every channel, so the mold must name each.
+
+    Raises
+    ------
+    ValueError
+        ``mold.path: ...`` with the mold's counts and the I/O map's.
+    """
+    n_h, n_t = mold.n_heaters, mold.n_sensors
+    if (n_h, n_t) != (N_HEATERS, N_TEMPERATURES):
+        raise ValueError(f"mold.path: the mold {mold.name!r} has {n_h} heaters and {n_t} thermocouple channels; "
+                         f"the station's I/O map has {N_HEATERS} heater outputs and {N_TEMPERATURES} thermocouple "
+                         "channels, and the mold must define exactly those")
 
 
 def find_recipe(cfg: DaemonConfig, name: str) -> Recipe:
@@ -423,13 +465,18 @@ class ControlLoop:
         Duty writes are stamped with it, so the safety layer knows when duties really changed.
     time_scale : plant seconds per wall second of the run (1 on a real mold); the safety layer turns
         its wall-time latency allowances into plant time with it (``safety.time_scale``).
+    checkpoints : write the checkpoint (``checkpoint.path``) every cycle and after each command and
+        trip, so a restart resumes the run (the daemon always does). False: no checkpoint is built or
+        written, so nothing can be resumed: for a bench run that is never resumed (serialising the
+        observer's covariance every cycle is then wasted work).
     """
 
     def __init__(self, cfg: DaemonConfig, station: Station, components: Components, *,
                  notifier: SystemdNotifier | None = None, metrics: DaemonMetrics | None = None,
                  wall_clock: Callable[[], float] = time.time,
                  monotonic_clock: Callable[[], float] = time.monotonic,
-                 plant_clock: Callable[[], float] | None = None, time_scale: float = 1.0) -> None:
+                 plant_clock: Callable[[], float] | None = None, time_scale: float = 1.0,
+                 checkpoints: bool = True) -> None:
         self.cfg = cfg
         self.station = station
         self.c = components
@@ -437,9 +484,16 @@ class ControlLoop:
         self.mold = mold
         self.mold_fingerprint = mold.fingerprint()
         self.Ts_s = float(cfg.model.Ts_s)
-        self.horizon = cfg.controller.controller_settings().horizon
-        self.rate_limit = float(cfg.controller.duty_rate_limit)
+        settings = cfg.controller.controller_settings()
+        self.horizon = settings.horizon
         self.rated_w = np.asarray(mold.rated_power_w, dtype=float)
+        self.n_heaters, self.n_sensors = mold.n_heaters, mold.n_sensors
+        #: the limit stage's limits: the one rate limit (controller.duty_rate_limit) and the power limit
+        self.limits = DutyLimits(rate_limit=float(cfg.controller.duty_rate_limit),
+                                 power_limit_w=float(settings.power_limit_w if settings.power_limit_w is not None
+                                                     else self.rated_w.sum()),
+                                 rated_w=self.rated_w)
+        self.checkpoints = checkpoints
         self.sensor_ids = list(mold.sensor_ids)
         self.control_idx = np.asarray(mold.control_indices, dtype=int)
         self.controller = components.build_controller()
@@ -466,22 +520,23 @@ class ControlLoop:
         self.aux_idx = np.asarray(mold.auxiliary_indices, dtype=int)
         self.safety_settings = safety_settings_for(cfg.safety, cfg.service.supervision_period_s,
                                                    time_scale=time_scale)
-        self.supervisor = Supervisor(self.safety_settings, mold)
-        self.verdict: SafetyVerdict | None = None
+        #: the judge stage: the supervisor at strictly increasing plant times, and its verdict in force
+        self.judge = Judge(Supervisor(self.safety_settings, mold))
         #: per heater upper duty bound from the safety layer (0: excluded open heater)
-        self.umax = np.ones(N_HEATERS)
+        self.umax = np.ones(self.n_heaters)
         #: per channel: failed according to the safety layer (masked from observer, soak and controller)
-        self.failed = np.zeros(len(self.sensor_ids), dtype=bool)
-        self._enabled = False                      # master enable written last
+        self.failed = np.zeros(self.n_sensors, dtype=bool)
         self._last_read_ok_t: float | None = None  # plant time of the last successful read
-        self._last_sup_t = -math.inf               # plant time of the last supervisor evaluation
+        #: the actuate stage: the station's outputs (duties and enable written last, the applied record)
+        self.actuator = Actuator(station, self.n_heaters, self._guarded)
         self.recorder = RunRecorder(cfg.records.path)
         self.wall = wall_clock
         self.monotonic = monotonic_clock
         self.plant_clock = plant_clock
         # loop state
         self._mode = Mode.STARTING
-        self.fault_reason: str | None = None
+        #: why the loop latched in a fault (None: not latched)
+        self.fault: FaultReason | None = None
         self.alarms: dict[str, str] = {}
         #: acknowledged active alarms: key -> plant time of the ``ack``, s (dropped when the alarm clears)
         self.acknowledged: dict[str, float] = {}
@@ -490,10 +545,7 @@ class ControlLoop:
         self.runner: RecipeRunner | None = None
         self.recipe: Recipe | None = None
         self.cycle_no = 0
-        self.u_prev = np.zeros(N_HEATERS)          # duties written last
         self.manual_duties: NDArray[np.float64] | None = None
-        #: duties really applied since the observer's last period (None before startup)
-        self.applied: AppliedDuties | None = None
         self._obs_t: float | None = None           # plant time the observer's state is at
         self._last_cp: Checkpoint | None = None    # the checkpoint written last
         self.last_snapshot: InputSnapshot | None = None
@@ -511,8 +563,6 @@ class ControlLoop:
         self.resumed_cycle_t_s: float | None = None
         self.closed = False
         self.last_summary: RunSummary | None = None
-        self._io = asyncio.Lock()  # orders duty writes against trips (a trip always wins)
-        self._off_confirmed = False  # the last heaters-off write went through
         #: while latched: the station read back every output off at the last supervision tick (enable
         #: coil, duty registers, heater currents); only then is its watchdog kicked
         self.off_read_back = False
@@ -536,6 +586,35 @@ class ControlLoop:
         addr = getattr(self.station, "address", None)
         return f"{self.cfg.station.backend} {addr}" if addr else self.cfg.station.backend
 
+    @property
+    def supervisor(self) -> Supervisor:
+        """The safety layer (:class:`~rtmd.safety.interlocks.Supervisor`) the judge stage evaluates."""
+        return self.judge.supervisor
+
+    @supervisor.setter
+    def supervisor(self, sup: Supervisor) -> None:
+        self.judge.supervisor = sup
+
+    @property
+    def verdict(self) -> SafetyVerdict | None:
+        """The safety layer's verdict in force (None before the first evaluation or after one that failed)."""
+        return self.judge.verdict
+
+    @property
+    def u_prev(self) -> NDArray[np.float64]:
+        """(n_heaters,) duties written last, 0..1 (in force on the station)."""
+        return self.actuator.duties
+
+    @property
+    def applied(self) -> AppliedDuties | None:
+        """The duties really applied since the observer's last period (None before startup)."""
+        return self.actuator.applied
+
+    @property
+    def fault_reason(self) -> str | None:
+        """:attr:`fault` as one line (``key: message; ...``), or None when not latched."""
+        return None if self.fault is None else str(self.fault)
+
     async def startup(self, t_s: float) -> None:
         """Wait for the station (connect, arm the watchdog, heaters off, first read: READY=1), then
         resume or idle.
@@ -551,11 +630,14 @@ class ControlLoop:
         self._seen(snap, t_s)
         self.notifier.ready(f"rtmd {__version__}: first read ok")
         self.ready = True
-        self.applied = AppliedDuties(t_s, np.zeros(N_HEATERS))
+        self.actuator.applied = AppliedDuties(t_s, np.zeros(self.n_heaters))
         self._obs_t = t_s
         self._resume_or_idle(t_s, snap)
         if self.mode in RUN_MODES:
-            await self._write(t_s, self.u_prev)  # a resumed run continues with the checkpoint's duties
+            # a resumed run continues with the checkpoint's duties, once the safety layer judged the first read
+            await self._supervise(t_s, snap)
+            if self.mode in RUN_MODES:
+                await self._write(t_s, self._limited(Plan(self.u_prev, DutySource.HOLD)))
         self.last_cycle_ok_t = t_s
         log.info("daemon_started", mode=self.mode, reason=self.resume_reason, t_s=t_s)
 
@@ -563,7 +645,7 @@ class ControlLoop:
         """Connect, arm the station's watchdog, heaters off, one read: the station answers."""
         await self.station.connect()  # not guarded: the backends bound it (CAN waits for first frames)
         await self._guarded(self.station.arm_watchdog, self.cfg.station.watchdog_timeout_s)
-        await self._heaters_off_io()
+        await self.actuator.off_io()
         return await self._guarded(self.station.read_inputs)
 
     async def wait_for_station(self, *, stop: asyncio.Event | None = None) -> bool:
@@ -719,7 +801,7 @@ class ControlLoop:
                 self.runner, self.recipe = None, None
                 self.observer = self.c.build_observer()
                 self.controller = self.c.build_controller()
-                self.applied = AppliedDuties(t_s, np.zeros(N_HEATERS))
+                self.actuator.applied = AppliedDuties(t_s, np.zeros(self.n_heaters))
                 self._obs_t, self.resumed_cycle_t_s = t_s, None
         if cp is not None and cp.faulted:
             self.alarms[ALARM_PREVIOUS_FAULT] = cp.fault_reason or "fault"
@@ -731,7 +813,7 @@ class ControlLoop:
                 self._reject_checkpoint(f"checkpoint {self.cfg.checkpoint.path}: its safety alarms cannot be "
                                         f"restored ({type(err).__name__}: {err})")
         self._fire(Trigger.STARTED, Mode.IDLE)
-        self._init_observer(snap, np.zeros(N_HEATERS))
+        self._init_observer(snap, np.zeros(self.n_heaters))
 
     def _restore(self, cp: Checkpoint, t_s: float) -> None:
         """Resume ``cp`` at plant time ``t_s``: recipe, observer, controller, run, and the duties applied
@@ -754,18 +836,18 @@ class ControlLoop:
         # a clean stop switched the heaters off and said when; after a kill the station held the
         # last duties until its own watchdog dropped them
         t_off = float(cp.extra.get("heaters_off_t_s", cp.t_s + self.cfg.station.watchdog_timeout_s))
-        applied.set(min(t_off, t_s), np.zeros(N_HEATERS))
+        applied.set(min(t_off, t_s), np.zeros(self.n_heaters))
         if cp.controller_state is not None:
             self.controller.set_state(cp.controller_state)
         self.recorder.resume_run(cp.run_id)
         self.recipe, self.runner = recipe, runner
         self._set_fitted(recipe)
         self.cycle_no = self.recorder.next_cycle_number()
-        self.u_prev = np.asarray(cp.duties, dtype=float)
+        self.actuator.duties = np.asarray(cp.duties, dtype=float)
         self.manual_duties = None if cp.manual_duties is None else np.asarray(cp.manual_duties, dtype=float)
         Mode(cp.mode)  # the checkpoint's mode is one of the machine's (ValueError: not restored)
         self._next_sample_t = None
-        self.applied, self._obs_t, self.resumed_cycle_t_s = applied, obs_t, obs_t
+        self.actuator.applied, self._obs_t, self.resumed_cycle_t_s = applied, obs_t, obs_t
         self._restore_safety(cp)
         self.recorder.add_event(cp.t_s, "resumed", {"reason": self.resume_reason})
 
@@ -799,11 +881,7 @@ class ControlLoop:
         self.notifier.stopping(reason)
         self._fire(Trigger.STOP)
         try:
-            async with self._io:
-                self._note_duties(self._now(self._now_hint()), np.zeros(N_HEATERS))
-                self._off_confirmed = False
-                await self._heaters_off_io()
-                self._off_confirmed = True
+            await self.actuator.off(self._now(self._now_hint()))
         except StationError as err:
             log.error("heaters_off_failed_at_shutdown", error=str(err))
         t_off = self._now(self._now_hint())
@@ -856,13 +934,14 @@ class ControlLoop:
     def _now_hint(self) -> float:
         """The latest plant time the loop was given (last cycle or supervision evaluation), s."""
         t = self.last_cycle_ok_t if self.last_cycle_ok_t is not None else 0.0
-        return max(t, self._last_sup_t) if math.isfinite(self._last_sup_t) else t
+        last_eval = self.judge.last_t_s
+        return max(t, last_eval) if math.isfinite(last_eval) else t
 
     def _mark_heaters_off_in_checkpoint(self, t_off_s: float) -> None:
         """At a clean stop: the last checkpoint again, saying when the heaters went off, plant s (for a
         resume's observer: the checkpoint's duties were applied until then, nothing after)."""
         cp = self._last_cp
-        if cp is None or cp.mode not in RUN_MODES:
+        if cp is None or Mode(cp.mode) not in RUN_MODES:
             return
         self._write_checkpoint(cp.t_s, replace(cp, extra={**cp.extra, "heaters_off_t_s": t_off_s}))
 
@@ -881,16 +960,13 @@ class ControlLoop:
         self._last_read_ok_t = t_s if self._last_read_ok_t is None else max(self._last_read_ok_t, t_s)
 
     def _usable(self, snap: InputSnapshot) -> NDArray[np.bool_]:
-        """(14,) readings the loop may use: the station says OK and the safety layer has not failed them."""
-        return self._valid(snap) & ~self.failed
-
-    def _valid(self, snap: InputSnapshot) -> NDArray[np.bool_]:
-        return snap.valid_mask()
+        """(n_sensors,) readings the loop may use: the station says OK and the safety layer has not failed them."""
+        return usable(snap, self.failed)
 
     def _init_observer(self, snap: InputSnapshot, u: NDArray[np.float64]) -> None:
         """Start the observer from a read: the ambient first (rtmd.estimation.ambient), then the state,
         at rest (offsets, not heat, explain the spread) when the fitted readings say the mold is."""
-        z, ok = self._observer_readings(snap.temperatures_c, self._valid(snap))
+        z, ok = self._observer_readings(snap.temperatures_c, snap.valid_mask())
         known = self.observer.ambient_c if self.ambient_source == "operator" else self.cfg.model.ambient_c
         rest = rest_check(z, ok, ambient_c=known)
         self.ambient_note = ""
@@ -922,8 +998,7 @@ class ControlLoop:
     def _observer_readings(self, readings: NDArray[np.float64], usable: NDArray[np.bool_]
                            ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
         """The observer's readings and mask: fitted channels only (unfitted ones read garbage), usable ones."""
-        ok = (usable & self.fitted_now)[self.meas_idx]
-        return np.where(ok, readings[self.meas_idx], np.nan), ok
+        return observer_readings(readings, usable, self.fitted_now, self.meas_idx)
 
     def _observe_health(self, t_s: float, est: Any) -> None:
         """Model health of this update: metrics, and the model_mismatch warning (never a trip)."""
@@ -950,12 +1025,6 @@ class ControlLoop:
     def _load_recipe(self, name: str) -> Recipe:
         return find_recipe(self.cfg, name)
 
-    def _note_duties(self, t_s: float, u: NDArray[np.float64]) -> None:
-        """From ``t_s`` on, ``u`` is applied (for the observer's inputs)."""
-        if self.applied is not None:
-            self.applied.set(t_s, u)
-        self.u_prev = u
-
     def _applied_periods(self, t_s: float) -> NDArray[np.float64]:
         """(n, 20) mean duties applied over each control period since the observer's state, n >= 1.
 
@@ -966,34 +1035,31 @@ class ControlLoop:
         n = max(1, round((t_s - self._obs_t) / self.Ts_s))
         return self.applied.period_means(t_s, n)
 
-    async def _heaters_off_io(self) -> None:
-        await self._guarded(self.station.write_duties, np.zeros(N_HEATERS))
-        self._enabled = False  # believed off from here on, even if the enable write below fails
-        await self._guarded(self.station.set_enable, False)
-
-    async def _heaters_off(self, t_s: float, *, evaluate: bool = True) -> None:
-        """Write zero duties and drop the enable.
-
-        ``evaluate``: first close the safety layer's interval on the duties in force (as any write
-        does). A trip passes False: its verdict is already in, and evaluating again from inside it
-        (the latched verdict says heaters off again) would recurse instead of switching off.
-        """
+    async def _close_interval(self, t_s: float) -> None:
+        """Before a command changes the duties: one read and the safety layer's evaluation at ``t_s``, so its
+        interval closes on the duties in force until now (best effort: a station that cannot be read must
+        still get the command's write, a heaters-off above all)."""
         t_s = self._now(t_s)
-        if evaluate and t_s > self._last_sup_t and np.any(self.u_prev > 0):
-            # as for any write: the safety layer's interval closes on the duties in force until now
-            # (best effort: a station that cannot be read must still get its heaters switched off)
-            try:
-                snap = await self._guarded(self.station.read_inputs)
-                self._seen(snap, t_s)
-                await self._supervise(t_s, snap)
-            except StationError as err:
-                log.warning("read_before_heaters_off_failed", error=str(err), t_s=t_s)
-        async with self._io:
-            self._note_duties(t_s, np.zeros(N_HEATERS))
-            self._off_confirmed = False
-            await self._heaters_off_io()
-            self._off_confirmed = True
-        self.metrics.set_duties(self.u_prev, self.rated_w)
+        if not self.judge.due(t_s) or not np.any(self.u_prev > 0):
+            return
+        try:
+            snap = await self._guarded(self.station.read_inputs)
+            self._seen(snap, t_s)
+            await self._supervise(t_s, snap)
+        except StationError as err:
+            log.warning("read_before_write_failed", error=str(err), t_s=t_s)
+
+    async def _heaters_off(self, t_s: float) -> Actuation:
+        """Write zero duties and drop the enable (under the I/O lock); the duty metrics follow.
+
+        Raises
+        ------
+        StationError
+            If a write failed.
+        """
+        act = await self.actuator.off(self._now(t_s))
+        self.metrics.set_duties(act.duties, self.rated_w)
+        return act
 
     async def _guarded(self, call: Callable[..., Any], *args: Any) -> Any:
         """Await one station call, never longer than STATION_CALL_GUARD_WALL_S of wall time.
@@ -1011,32 +1077,24 @@ class ControlLoop:
         """Plant time now: the plant clock if the loop has one (never before ``t_s``), else ``t_s``."""
         return t_s if self.plant_clock is None else max(t_s, self.plant_clock())
 
-    async def _write(self, t_s: float, u: NDArray[np.float64]) -> None:
-        u = np.minimum(validate_duties(u), self.umax)  # an excluded heater is never driven
-        t_s = self._now(t_s)
-        if t_s > self._last_sup_t:
-            # close the safety layer's interval on the duties in force until now, so it never takes
-            # the new duties for ones that were already on when it judges the heater currents
-            snap = await self._guarded(self.station.read_inputs)
-            self._seen(snap, t_s)
-            await self._supervise(t_s, snap)
-        async with self._io:
-            if self.closed:  # the daemon stopped while this cycle computed: its heaters-off stands
-                return
-            if self.mode is Mode.TRIPPED:  # a trip came in while this cycle computed: heaters stay off
-                u = np.zeros(N_HEATERS)
-            self._off_confirmed = False
-            await self._guarded(self.station.write_duties, u)
-            self._note_duties(t_s, u)
-            want = bool(np.any(u > 0))
-            snap = self.last_snapshot
-            if snap is None or snap.enabled is None or snap.enabled != want or self._enabled != want:
-                await self._guarded(self.station.set_enable, want)
-            self._enabled = want
-            # zeros with the enable off went through: the heaters are confirmed off (a trip that came
-            # in during the solve made this write all-off; the latched loop keeps kicking then)
-            self._off_confirmed = not want
-        self.metrics.set_duties(u, self.rated_w)
+    def _limited(self, plan: Plan) -> NDArray[np.float64]:
+        """The limit stage on ``plan`` with the duties in force and the safety layer's Umax."""
+        return limit_duties(plan.duties, plan.source, u_prev=self.u_prev, umax=self.umax, limits=self.limits)
+
+    async def _write(self, t_s: float, u: NDArray[np.float64]) -> Actuation:
+        """The actuate stage: write ``u`` (limited already) at plant time now, enable last.
+
+        Nothing is written once the daemon stopped (its heaters-off stands); zeros are written when a
+        trip came in while the cycle computed. No read and no safety evaluation happen here: the
+        cycle's judge stage (or a command's :meth:`_close_interval`) did that before.
+        """
+        snap = self.last_snapshot
+        act = await self.actuator.write(self._now(t_s), u, stopped=lambda: self.closed,
+                                        held_off=lambda: self.mode is Mode.TRIPPED,
+                                        enable_reads=None if snap is None else snap.enabled)
+        if act.written:
+            self.metrics.set_duties(act.duties, self.rated_w)
+        return act
 
     async def _trip(self, t_s: float, reasons: dict[str, str], *, own: bool = True) -> None:
         """Latch a fault: mode first (so no write can follow), heaters off, then the bookkeeping.
@@ -1050,16 +1108,16 @@ class ControlLoop:
         self.manual_duties = None
         if first:  # the read-back is judged from the next tick on, the currents' lag from now
             self.off_read_back, self._off_written_t = False, t_s
-        if first or new or not self._off_confirmed:  # while latched and confirmed off, no rewrite per tick
+        if first or new or not self.actuator.off_confirmed:  # latched and confirmed off: no rewrite per tick
             try:
-                await self._heaters_off(t_s, evaluate=False)
+                await self._heaters_off(t_s)
             except StationError as err:
                 log.error("heaters_off_failed", error=str(err))
         if own:
             self.alarms.update(reasons)
         if first:
-            self.fault_reason = "; ".join(f"{k}: {v}" for k, v in reasons.items())
-            log.error("fault_latched", reason=self.fault_reason, t_s=t_s)
+            self.fault = FaultReason.of(reasons)
+            log.error("fault_latched", reason=str(self.fault), keys=list(self.fault.keys), t_s=t_s)
         if self.recorder.run_id is not None:
             for code, msg in new.items():
                 self.recorder.add_event(t_s, "alarm", {"kind": "raised", "code": code, "message": msg})
@@ -1126,14 +1184,7 @@ class ControlLoop:
 
     def _masks_from_alarms(self) -> None:
         """Failed channels and excluded heaters from the supervisor's active alarms (after a reset or restore)."""
-        failed = np.zeros(len(self.sensor_ids), dtype=bool)
-        umax = np.ones(N_HEATERS)
-        for a in self.supervisor.alarms:
-            if a.code in SENSOR_FAULT_CODES and a.source in self.sensor_ids:
-                failed[self.sensor_ids.index(a.source)] = True
-            elif a.code is AlarmCode.HEATER_OPEN and a.source in self.mold.heater_ids:
-                umax[self.mold.heater_ids.index(a.source)] = 0.0
-        self.failed, self.umax = failed, umax
+        self.failed, self.umax = masks_from_alarms(self.supervisor.alarms, self.sensor_ids, self.mold.heater_ids)
 
     def alarm_messages(self) -> dict[str, str]:
         """Every active alarm, the daemon's and the safety layer's: key (``code[:source]``) -> message."""
@@ -1172,33 +1223,21 @@ class ControlLoop:
             self.metrics.state.state(new.value)
         return new
 
-    def _duty_source(self) -> str:
-        """Where the duties of the mode come from: ``controller`` (auto, paused), ``manual`` or ``off``."""
-        return "controller" if self._mode in CONTROL_MODES else "manual" if self._mode is Mode.MANUAL else "off"
-
     def alive(self, t_s: float) -> bool:
         """Whether the control cycle's last success is younger than 1.5 Ts (plant s)."""
         return self.last_cycle_ok_t is not None and t_s - self.last_cycle_ok_t < ALIVE_FACTOR * self.Ts_s
 
     # ---- supervision ---------------------------------------------------------
     async def supervision_tick(self, t_s: float) -> None:
-        """Read, run the interlocks, sample for the indicators, kick the watchdogs.
+        """The supervision unit: read, judge, act on the verdict, sample for the indicators, kick the watchdogs.
 
-        Kick rule: outside a fault, while the control cycle is alive; while a trip is latched, only
-        when this tick read every output back off (:meth:`_confirm_off_latched`), so a station that
-        refuses the heaters-off or turns its outputs back on is left to its own watchdog.
+        It reuses the cycle's judge and actuate stages: the verdict's newly excluded heaters go to 0 at
+        once (not at the next cycle). Kick rule: outside a fault, while the control cycle is alive;
+        while a trip is latched, only when this tick read every output back off
+        (:meth:`_confirm_off_latched`), so a station that refuses the heaters-off or turns its
+        outputs back on is left to its own watchdog.
         """
-        snap: InputSnapshot | None
-        stale: str | None = None
-        try:
-            snap = await self._guarded(self.station.read_inputs)
-            self._seen(snap, t_s)
-        except StationError as err:
-            snap = None
-            if isinstance(err, StaleDataError):
-                stale = str(err)
-            self.metrics.bus_errors.labels(kind=type(err).__name__).inc()
-            log.warning("supervision_read_failed", error=str(err), t_s=t_s)
+        snap, stale = await self._tick_read(t_s)
         # a failed read is a bus loss for the safety layer once reads have failed for bus_loss_timeout_s
         # (the client already retried; the station's own watchdog covers the gap); a read the driver
         # refused as stale (frozen heartbeat) is judged station_stale at once
@@ -1206,25 +1245,43 @@ class ControlLoop:
                                  or t_s - self._last_read_ok_t >= self.cfg.station.bus_loss_timeout_s)
         if snap is not None or lost or stale is not None:
             await self._supervise(t_s, snap, stale=stale)
+            if self.mode in RUN_MODES and np.any(self.u_prev > self.umax):
+                # an excluded heater goes to 0 now (the verdict's Umax), the others hold their duties
+                await self._write(t_s, self._limited(Plan(self.u_prev, DutySource.HOLD)))
         self._expire_shelves(t_s)
         if snap is not None:
             self.metrics.set_readings(snap.temperatures_c, ~self._usable(snap))
             self._sample(t_s, snap)
             self._export_watchdog_rearms()
-        if self.mode is Mode.TRIPPED:
-            kick = await self._confirm_off_latched(t_s, snap)
-        else:
-            kick = self.alive(t_s)
+        kick = await self._confirm_off_latched(t_s, snap) if self.mode is Mode.TRIPPED else self.alive(t_s)
         if kick:
-            try:
-                await self._guarded(self.station.kick_watchdog)
-            except StationError as err:
-                self.metrics.bus_errors.labels(kind=type(err).__name__).inc()
-            now = self.monotonic()
-            interval = self.notifier.watchdog_interval_s
-            if interval is not None and now - self._last_wd_mono >= interval:
-                self.notifier.watchdog()
-                self._last_wd_mono = now
+            await self._kick(t_s)
+
+    async def _tick_read(self, t_s: float) -> tuple[InputSnapshot | None, str | None]:
+        """The tick's read: the snapshot (None: the read failed) and a stale refusal's reason."""
+        try:
+            snap: InputSnapshot = await self._guarded(self.station.read_inputs)
+        except StationError as err:
+            self._count_bus_error(err)
+            log.warning("supervision_read_failed", error=str(err), t_s=t_s)
+            return None, str(err) if isinstance(err, StaleDataError) else None
+        self._seen(snap, t_s)
+        return snap, None
+
+    async def _kick(self, t_s: float) -> None:
+        """Kick the station's watchdog, and systemd's at its interval."""
+        try:
+            await self._guarded(self.station.kick_watchdog)
+        except StationError as err:
+            self._count_bus_error(err)
+        now = self.monotonic()
+        interval = self.notifier.watchdog_interval_s
+        if interval is not None and now - self._last_wd_mono >= interval:
+            self.notifier.watchdog()
+            self._last_wd_mono = now
+
+    def _count_bus_error(self, err: StationError) -> None:
+        self.metrics.bus_errors.labels(kind=type(err).__name__).inc()
 
     def _export_watchdog_rearms(self) -> None:
         """Count each station-watchdog re-arm that did not read back (``rtmd_watchdog_rearm_failures_total``)."""
@@ -1306,68 +1363,54 @@ class ControlLoop:
 
     async def _rewrite_off(self, t_s: float) -> None:
         """Duties 0, then enable 0 (each attempted even if the other fails); failures logged, not raised."""
-        async with self._io:
-            self._note_duties(t_s, np.zeros(N_HEATERS))
-            self._enabled = False
-            for what, call, arg in (("duties", self.station.write_duties, np.zeros(N_HEATERS)),
-                                    ("enable", self.station.set_enable, False)):
-                try:
-                    await self._guarded(call, arg)
-                except StationError as err:
-                    self.metrics.bus_errors.labels(kind=type(err).__name__).inc()
-                    log.debug("heaters_off_rewrite_failed", output=what, error=str(err), t_s=t_s)
+        def failed(what: str, err: StationError) -> None:
+            self._count_bus_error(err)
+            log.debug("heaters_off_rewrite_failed", output=what, error=str(err), t_s=t_s)
 
-    def supervision_input(self, t_s: float, snap: InputSnapshot | None) -> SupervisionInput:
+        await self.actuator.rewrite_off(t_s, failed)
+
+    def supervision_input(self, t_s: float, snap: InputSnapshot | None, *, stale: str | None = None
+                          ) -> SupervisionInput:
         """What the supervisor judges at ``t_s``: the snapshot, the duties and enable written last (in force
         over the interval ending now), the observer's virtual-node estimates and the recipe's reference."""
         est = None if self.last_estimate is None else \
             np.asarray(self.last_estimate.temperatures_c, dtype=float)[self.aux_idx]
-        ref, in_ramp = None, False
-        if self.runner is not None and self.mode in CONTROL_MODES and not self.runner.state.finished:
-            st = self.runner.state
-            ref = self.runner.reference_at(t_s) if t_s >= st.t_s else st.reference_c
-            in_ramp = st.segment_kind == "ramp"
-            if st.segment_kind == "bakeout":  # fixed low duty, no tracking: no deviation to judge
-                ref = None
-        return SupervisionInput(t_s=t_s, snapshot=snap, duties=self.u_prev.copy(), enabled=self._enabled,
-                                estimates_c=est, reference_c=ref, in_ramp=in_ramp)
+        return supervision_input(t_s, snap, duties=self.u_prev, enabled=self.actuator.enabled, estimates_c=est,
+                                 runner=self.runner, controlling=self.mode in CONTROL_MODES, stale=stale)
 
     async def _supervise(self, t_s: float, snap: InputSnapshot | None, *,
                          stale: str | None = None) -> SafetyVerdict | None:
-        """Evaluate the safety layer once and act on its verdict; an evaluation that raises is a trip.
+        """The judge stage: evaluate the safety layer once and act on its verdict; an evaluation that raises
+        is a trip.
 
-        Returns the verdict (the last one when ``t_s`` is not after the last evaluation: a write's
-        own evaluation overtook this tick), None if the evaluation failed.
+        Returns the verdict (the one in force when ``t_s`` is not after the last evaluation: the
+        supervision tick at the same instant judged already), None if the evaluation failed.
         """
-        if t_s <= self._last_sup_t:
-            return self.verdict
+        if not self.judge.due(t_s):
+            return self.judge.verdict
         try:
-            verdict = self.supervisor.evaluate(replace(self.supervision_input(t_s, snap), station_stale=stale))
+            verdict = self.judge.evaluate(self.supervision_input(t_s, snap, stale=stale))
         except Exception as err:  # noqa: BLE001 - nothing judges the plant any more: heaters off
             self.metrics.cycle_failures.inc()
             log.error("supervision_failed", error=f"{type(err).__name__}: {err}", t_s=t_s)
-            self._last_sup_t = t_s  # the trip's own heaters-off must not evaluate (and fail) again
             await self._trip(t_s, {ALARM_SUPERVISION_FAILED: f"{type(err).__name__}: {err}"})
             return None
-        self._last_sup_t = t_s
         await self._apply_verdict(t_s, verdict)
         return verdict
 
     async def _apply_verdict(self, t_s: float, verdict: SafetyVerdict) -> None:
-        """Log and record the verdict's events; trip, or apply its sensor masks and heater exclusions."""
-        self.verdict = verdict
+        """Log and record the verdict's events; trip, or take its sensor masks and heater bounds.
+
+        Writes nothing itself but a trip's heaters-off: the stage after the judge (the cycle's plan and
+        limit, the supervision tick's exclusion) applies the new bounds.
+        """
+        j = judgement(t_s, verdict, self.n_sensors, self.n_heaters)
         self._log_alarm_events(verdict.events)
-        failed = np.zeros(len(self.sensor_ids), dtype=bool)
-        failed[list(verdict.failed_sensors)] = True
-        self.failed = failed
-        if verdict.heaters_off:
+        self.failed = j.failed
+        if j.tripped:
             await self._trip(t_s, {alarm_key(a): a.message for a in verdict.trips}, own=False)
             return
-        umax = verdict.umax
-        newly = (umax < self.umax) & (self.u_prev > 0)
-        self.umax = umax
-        if newly.any() and self.mode in RUN_MODES:
-            await self._write(t_s, self.u_prev)  # an excluded heater goes to 0 now, not at the next cycle
+        self.umax = j.umax
         if verdict.events:
             self._publish_alarms()
 
@@ -1410,11 +1453,11 @@ class ControlLoop:
                 return
             self.metrics.cycle_failures.inc()
             if isinstance(err, StationError):
-                self.metrics.bus_errors.labels(kind=type(err).__name__).inc()
+                self._count_bus_error(err)
             log.error("control_cycle_failed", error=f"{type(err).__name__}: {err}", t_s=t_s)
             if isinstance(err, StaleDataError):
                 # a frozen heartbeat is the safety layer's station_stale, whichever read saw it first
-                t_eval = max(t_s, self._last_sup_t + RESET_EVAL_STEP_S)
+                t_eval = max(t_s, self.judge.last_t_s + RESET_EVAL_STEP_S)
                 verdict = await self._supervise(t_eval, None, stale=str(err))
                 if verdict is not None and any(a.code is AlarmCode.STATION_STALE for a in verdict.trips):
                     self._record_failed_cycle(t_s, wall0)
@@ -1422,130 +1465,88 @@ class ControlLoop:
             await self._trip(t_s, {ALARM_CYCLE_FAILED: f"{type(err).__name__}: {err}"})
             self._record_failed_cycle(t_s, wall0)
 
-    async def _read_for_cycle(self) -> InputSnapshot:
-        for attempt in range(CYCLE_READ_ATTEMPTS):
-            try:
-                return await self._guarded(self.station.read_inputs)
-            except StationError as err:
-                self.metrics.bus_errors.labels(kind=type(err).__name__).inc()
-                if attempt == CYCLE_READ_ATTEMPTS - 1:
-                    raise
-        raise AssertionError("unreachable")
-
     async def _cycle(self, t_s: float, wall0: float) -> None:
-        snap = await self._read_for_cycle()
-        self._seen(snap, t_s)
-        source_at_start = self._duty_source()
-        valid = self._usable(snap)  # the station's status and the safety layer's failed sensors
-        readings = snap.temperatures_c
+        """The control cycle's stages (:mod:`rtmd.daemon.pipeline`), each handing the next a frozen value."""
+        reading = await read_station(lambda: self._guarded(self.station.read_inputs), t_s,
+                                     on_error=self._count_bus_error)           # read: one station read
+        self._seen(reading.snapshot, t_s)
+        source_at_start = source_of(self.mode)
+        await self._supervise(t_s, reading.snapshot)                           # judge: this snapshot, first
+        obs = await self._observe(reading)                                     # observe: masked by the verdict
+        plan = settle(await self._plan(t_s, obs), source_at_start, self.mode,  # plan: recipe, then controller
+                      self.manual_duties, self.u_prev)
+        duties = self._limited(plan)                                           # limit: clip, rate, power
+        act = await (self._heaters_off(t_s) if self.mode is Mode.TRIPPED      # actuate: validate once, write
+                     else self._write(t_s, duties))
+        await self._record(reading, obs, plan, act, wall0)                     # record: records, log, checkpoint
+
+    async def _observe(self, reading: Reading) -> Observation:
+        """The observe stage: the observer over the periods since its state, on the usable readings."""
+        t_s, snap = reading.t_s, reading.snapshot
         u_periods = self._applied_periods(t_s)
         if len(u_periods) > 1:
             log.info("observer_propagated", periods=len(u_periods) - 1, since_t_s=self._obs_t, t_s=t_s)
-
-        def observe() -> Any:
-            # periods without a cycle: the model alone, with the duties applied over each (Eq. Kalman1-2)
-            self.observer.propagate(u_periods[:-1])
-            z, ok = self._observer_readings(readings, valid)
-            return self.observer.update(z, u_periods[-1], ok)
-
         # the numerics run in a worker thread so the supervision keeps its period meanwhile
-        est = await asyncio.to_thread(observe)
-        self.applied.restart(t_s)  # type: ignore[union-attr]
+        obs = await asyncio.to_thread(observe, self.observer, t_s, snap.temperatures_c, self._usable(snap),
+                                      u_periods=u_periods, fitted=self.fitted_now, measured=self.meas_idx)
+        assert self.applied is not None
+        self.applied.restart(t_s)
         self._obs_t = t_s
         self.resumed_cycle_t_s = None
-        self.last_estimate = est
-        self._observe_health(t_s, est)
+        self.last_estimate = obs.estimate
+        self._observe_health(t_s, obs.estimate)
+        return obs
+
+    async def _plan(self, t_s: float, obs: Observation) -> Plan:
+        """The plan stage: the recipe advanced on the usable readings, then the mode's duties (the
+        controller's in auto, solved in a worker thread)."""
         state = None
-        result = None
-        events: list[Any] = []
         if self.runner is not None and self.mode in RUN_MODES:
-            healthy = np.where(valid, readings, np.nan)
             # soak: the control sensors; holdback: every healthy thermocouple (all zones arrive together)
-            state = self.runner.advance(t_s, healthy[self.control_idx], holdback_readings_c=healthy)
-            events = list(state.events)
+            state = advance_recipe(self.runner, t_s, obs.readings_c, obs.usable, self.control_idx)
             self.last_reference_c = state.reference_c
-        u = np.zeros(N_HEATERS)
-        finished_summary = None
-        if self.mode in CONTROL_MODES and state is not None:
-            if state.finished and state.heaters_off:
-                u = np.zeros(N_HEATERS)
-            elif state.bakeout_duty is not None:
-                # bake-out: the controller bypassed, as a manual duty; excluded (open) heaters stay off
-                u = np.where(self.umax > 0, state.bakeout_duty, 0.0)
-            else:
-                ref = self.runner.reference_trajectory(t_s, self.horizon, self.Ts_s)  # type: ignore[union-attr]
-                result = await asyncio.to_thread(self.controller.step, ControlInputs(
-                    estimate=est, readings_c=np.where(valid, readings, np.nan), valid=valid, reference_c=ref,
-                    u_prev=self.u_prev.copy(), umax=self.umax.copy()))
-                u = self._limit(result.duties)
-                self.last_result = result
-                self.metrics.solve.observe(result.solve_time_s)
-                if result.fallback:
-                    self.metrics.fallbacks.inc()
-        elif self.mode is Mode.MANUAL and self.manual_duties is not None:
-            u = self.manual_duties.copy()
-        if self._duty_source() != source_at_start:  # an operator command or a trip came in during the solve
-            u = self.manual_duties.copy() if self.mode is Mode.MANUAL and self.manual_duties is not None \
-                else np.zeros(N_HEATERS)
-            if self.mode in CONTROL_MODES:  # manual -> auto during the solve: hold the duties in force (bumpless)
-                u = self.u_prev.copy()
-        if self.mode is Mode.TRIPPED:
-            await self._heaters_off(t_s)
-        else:
-            await self._write(t_s, u)
-        if state is not None and state.finished and state.heaters_off and self.mode in CONTROL_MODES \
-                and self.runner is not None:
-            finished_summary = True
+        plan = duties_without_controller(self.mode, state, self.manual_duties, self.umax)
+        if plan is not None:
+            return plan
+        assert self.runner is not None
+        ref = self.runner.reference_trajectory(t_s, self.horizon, self.Ts_s)
+        result = await asyncio.to_thread(self.controller.step, control_inputs(
+            obs.estimate, obs.readings_c, obs.usable, ref, self.u_prev, self.umax))
+        self.last_result = result
+        self.metrics.solve.observe(result.solve_time_s)
+        if result.fallback:
+            self.metrics.fallbacks.inc()
+        return Plan(np.asarray(result.duties, dtype=float), DutySource.CONTROLLER, state, result)
+
+    async def _record(self, reading: Reading, obs: Observation, plan: Plan, act: Actuation, wall0: float) -> None:
+        """The record stage: metrics, the records row with the recipe's events, the log line, the run's end
+        when the recipe finished, the checkpoint."""
+        t_s = reading.t_s
         cycle_time = time.perf_counter() - wall0
         self.last_cycle_ok_t = t_s
-        self.metrics.cycle.observe(cycle_time)
-        self.metrics.cycles.inc()
-        self.metrics.last_success.set(self.wall())
-        self.metrics.set_readings(readings, ~valid)
-        self.metrics.set_estimates(est.temperatures_c)
-        if self.last_reference_c is not None:
-            self.metrics.reference.set(self.last_reference_c)
-        if self.recorder.run_id is not None:
-            for e in events:
+        finished = plan.recipe_ended_off and self.mode in CONTROL_MODES and self.runner is not None
+        publish_cycle(self.metrics, obs, cycle_time, self.last_reference_c, self.wall())
+        recording = self.recorder.run_id is not None
+        out = CycleOutcome(cycle=self.cycle_no, mode=self.mode.value, reading=reading, observation=obs, plan=plan,
+                           actuation=act, cycle_time_s=cycle_time,
+                           alarms=sorted(self.alarm_messages()) if recording else (),
+                           wall=self.wall() if recording else math.nan)
+        if recording:
+            for e in () if plan.recipe_state is None else plan.recipe_state.events:
                 self.recorder.add_event(e.t_s, e.name, {"segment_index": e.segment_index})
-            await asyncio.to_thread(self.recorder.record_cycle, CycleRecord(
-                cycle=self.cycle_no, t_s=t_s, mode=self.mode.value,
-                segment_index=None if state is None else state.segment_index,
-                segment_name=None if state is None else state.segment_name,
-                reference_c=None if state is None else state.reference_c,
-                readings_c=readings, status=[int(s) for s in snap.status], estimates_c=est.temperatures_c,
-                duties=self.u_prev, solver_status=None if result is None else result.status,
-                solve_time_s=None if result is None else result.solve_time_s, cycle_time_s=cycle_time,
-                alarms=sorted(self.alarm_messages()), degree_of_cure=snap.extra.get("degree_of_cure"),
-                wall=self.wall()))
+            await asyncio.to_thread(self.recorder.record_cycle, cycle_record(out))
             self.cycle_no += 1
-        log.info("control_cycle", t_s=round(t_s, 3), mode=self.mode,
-                 segment=None if state is None else state.segment_name,
-                 reference_c=None if state is None else round(state.reference_c, 2),
-                 readings_c=[None if not v else round(float(r), 1) for r, v in zip(readings, valid)][:len(self.control_idx)],
-                 duty_mean=round(float(self.u_prev.mean()), 4),
-                 saturated=round(saturated_fraction(self.u_prev), 4),
-                 solver=None if result is None else result.status,
-                 solve_ms=None if result is None else round(result.solve_time_s * 1e3, 3),
-                 cycle_ms=round(cycle_time * 1e3, 3))
-        if finished_summary:
+        log.info("control_cycle", **cycle_log_fields(out, len(self.control_idx)))
+        if finished:
             self._finish_run(t_s, "finished", "recipe finished")
-        await asyncio.to_thread(self._write_checkpoint, t_s, self._checkpoint(t_s))
-
-    def _limit(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Clip the controller's duties to 0..1 and to the rate limit around the duties in force."""
-        u = np.asarray(u, dtype=float)
-        if u.shape != (N_HEATERS,) or not np.all(np.isfinite(u)):
-            raise ValueError(f"controller returned invalid duties (shape {u.shape}, finite {np.isfinite(u).all()})")
-        lo = np.maximum(0.0, self.u_prev - self.rate_limit)
-        hi = np.minimum(1.0, self.u_prev + self.rate_limit)
-        return np.minimum(np.clip(u, lo, hi), self.umax)
+        if self.checkpoints:
+            await asyncio.to_thread(self._write_checkpoint, t_s, self._checkpoint(t_s))
 
     def _record_failed_cycle(self, t_s: float, wall0: float) -> None:
         if self.recorder.run_id is None:
             return
         snap = self.last_snapshot
-        n = len(self.sensor_ids)
+        n = self.n_sensors
         try:
             self.recorder.record_cycle(CycleRecord(
                 cycle=self.cycle_no, t_s=t_s, mode=Mode.TRIPPED.value, segment_index=None, segment_name=None,
@@ -1594,6 +1595,8 @@ class ControlLoop:
             Naming the file and the OS error (remembered in :attr:`records_errors`); the callers
             turn it into :data:`ALARM_RECORDS_UNWRITABLE`.
         """
+        if not self.checkpoints:
+            return
         cp = cp if cp is not None else self._checkpoint(t_s)
         try:
             write_checkpoint(self.cfg.checkpoint.path, cp)
@@ -1837,6 +1840,7 @@ class ControlLoop:
         return {"paused": False}
 
     async def _cmd_abort(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
+        await self._close_interval(t_s)
         await self._heaters_off(t_s)
         run = self.recorder.run_id
         if self.runner is not None or run is not None:
@@ -1845,11 +1849,13 @@ class ControlLoop:
         return {"aborted_run": run}
 
     def _manual_duties(self, raw: Any) -> NDArray[np.float64]:
-        """The ``duties`` of a manual command: 20 real numbers in 0..1; ValueError naming the heater."""
-        if not isinstance(raw, list) or len(raw) != N_HEATERS:
+        """The ``duties`` of a manual command: one real number in 0..1 per heater of the mold; ValueError
+        naming the heater (the operator's input, checked before the mode changes)."""
+        n = self.n_heaters
+        if not isinstance(raw, list) or len(raw) != n:
             got = f"a list of {len(raw)}" if isinstance(raw, list) else f"{type(raw).__name__} {_short(raw)}"
-            raise ValueError(f"manual needs \"duties\": a list of {N_HEATERS} duties 0..1, got {got}")
-        out = np.empty(N_HEATERS)
+            raise ValueError(f"manual needs \"duties\": a list of {n} duties 0..1, got {got}")
+        out = np.empty(n)
         for i, (h, v) in enumerate(zip(self.mold.heater_ids, raw)):
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 raise ValueError(f"manual: duty of {h} is not a number: {_short(v)}")
@@ -1862,18 +1868,22 @@ class ControlLoop:
                     digits = f"about {int(abs(v).bit_length() * math.log10(2)) + 1}"
                 raise ValueError(f"manual: duty of {h} is an integer of {digits} digits, "
                                  "not a duty 0..1") from None
-        return validate_duties(out)
+            if not (math.isfinite(out[i]) and 0.0 <= out[i] <= 1.0):
+                raise StationValueError(f"duty must be finite and within 0..1: {h}={v!r}", where="duties")
+        return out
 
     async def _cmd_manual(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
         u = self._manual_duties(args.get("duties"))
         self.manual_duties = u
         self._fire(Trigger.MANUAL)
-        await self._write(t_s, u)
+        await self._close_interval(t_s)
+        await self._write(t_s, self._limited(Plan(u, DutySource.MANUAL)))
         return {"mode": "manual", "duties": u.tolist()}
 
     async def _cmd_auto(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
         self.manual_duties = None
         if self.runner is None:
+            await self._close_interval(t_s)
             await self._heaters_off(t_s)
             self._fire(Trigger.AUTO, Mode.IDLE)
         else:  # duties stay as they are until the next cycle: bumpless
@@ -1899,7 +1909,7 @@ class ControlLoop:
                 self._seen(snap, t_s)
         except StationError as err:
             raise RuntimeError(f"reset refused: cannot read the station ({err})") from None
-        t_eval = max(t_s, self._last_sup_t + RESET_EVAL_STEP_S)
+        t_eval = max(t_s, self.judge.last_t_s + RESET_EVAL_STEP_S)
         verdict = await self._supervise(t_eval, snap)
         if verdict is None:
             raise RuntimeError(f"reset refused: the safety evaluation failed ({self.alarms.get(ALARM_SUPERVISION_FAILED)})")
@@ -1909,7 +1919,7 @@ class ControlLoop:
         self._log_alarm_events(res.events)
         cleared = sorted(self.alarms) + [alarm_key(e.alarm) for e in res.events]
         self.alarms.clear()
-        self.fault_reason = None
+        self.fault = None
         self._masks_from_alarms()
         if self.mode is Mode.TRIPPED and (self.runner is not None or self.recorder.run_id is not None):
             self._finish_run(t_s, "fault", "fault reset by the operator")

@@ -70,13 +70,6 @@ FALLBACK_LENGTH_S = 86400.0
 CHUNK_S = 200.0
 
 
-class _BenchLoop(ControlLoop):
-    """The daemon's control loop without its per-cycle checkpoint (a bench run is never resumed)."""
-
-    def _write_checkpoint(self, t_s: float, cp: Any = None) -> None:  # noqa: D102 - see the class
-        return None
-
-
 class RunFailed(RuntimeError):
     """The closed loop latched a fault or the recipe did not finish; the message says which and when."""
 
@@ -323,8 +316,8 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
         mold = components.mold
         model = _station(components, sc, overrides, bench)
         plant = model.plant
-        loop_cls = ControlLoop if bench.checkpoints else _BenchLoop
-        loop = loop_cls(cfg, SimStation(model, watchdog_timeout_s=bench.watchdog_timeout_s), components)
+        loop = ControlLoop(cfg, SimStation(model, watchdog_timeout_s=bench.watchdog_timeout_s), components,
+                           checkpoints=bench.checkpoints)  # a bench run is never resumed
         drv = ExplicitClockDriver(loop, model)
         await drv.start()
         t0 = drv.t_s

@@ -217,8 +217,8 @@ class _AlarmWatch:
 
     def poll(self, loop: Any, t_s: float) -> None:
         keys = list(loop.alarm_messages())
-        if loop.fault_reason:
-            keys += [part.split(": ", 1)[0].strip() for part in loop.fault_reason.split("; ")]
+        if loop.fault is not None:
+            keys += list(loop.fault.keys)
         for k in keys:
             if k and k not in self.first:
                 self.first[k] = t_s

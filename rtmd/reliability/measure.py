@@ -73,8 +73,8 @@ def alarms_from_log(lines: Iterable[str], *, after_t_s: float = -math.inf) -> li
         keys: list[str] = []
         if name == "alarm_raised" and isinstance(ev.get("key"), str):
             keys = [ev["key"]]
-        elif name == "fault_latched" and isinstance(ev.get("reason"), str):
-            keys = [part.split(": ", 1)[0].strip() for part in ev["reason"].split("; ") if part.strip()]
+        elif name == "fault_latched" and isinstance(ev.get("keys"), list):
+            keys = [k for k in ev["keys"] if isinstance(k, str)]
         for k in keys:
             if k and k not in out:
                 out.append(k)

@@ -27,11 +27,22 @@ def test_status_without_saturation_says_nothing_of_it(capsys: pytest.CaptureFixt
 
 
 def test_parse_duties_forms_and_errors() -> None:
-    assert parse_duties("0.3") == [0.3] * 20
-    d = parse_duties("U1=0.3,U5=0.2")
+    heaters = [f"U{k}" for k in range(1, 21)]
+    assert parse_duties("0.3", heaters) == [0.3] * 20
+    d = parse_duties("U1=0.3,u5=0.2", heaters)
     assert d[0] == 0.3 and d[4] == 0.2 and sum(d) == pytest.approx(0.5)
     with pytest.raises(ValueError, match="outside 0..1"):
-        parse_duties("30")
+        parse_duties("30", heaters)
+
+
+def test_parse_duties_takes_the_count_and_names_from_the_mold() -> None:
+    heaters = ["H1", "H2", "H3"]
+    assert parse_duties("0.1,0.2,0.3", heaters) == [0.1, 0.2, 0.3]
+    assert parse_duties("H3=0.5", heaters) == [0.0, 0.0, 0.5]
+    with pytest.raises(ValueError, match="expected 1 or 3 values, got 4"):
+        parse_duties("0.1,0.2,0.3,0.4", heaters)
+    with pytest.raises(ValueError, match="heater must be one of H1..H3"):
+        parse_duties("U4=0.5", heaters)
 
 
 def test_status_while_waiting_for_the_station_names_it_and_its_last_error(

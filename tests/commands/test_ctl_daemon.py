@@ -93,7 +93,9 @@ def test_every_command_prints_a_readable_line_and_json_on_request(tmp_path: Path
     assert code == 1 and json.loads(out) == {"ok": False, "error": "not in manual mode (mode idle)"}
     # every command logged with the caller's uid (this process: SO_PEERCRED of the client)
     requests = [e for e in logs if e["event"] == "operator_request"]
-    assert len(requests) == 11 and all(e["caller_uid"] == os.getuid() and e["caller_pid"] == os.getpid()
+    # 11 commands, and ctl manual's status first (the heaters of the daemon's mold)
+    assert [e["cmd"] for e in requests].count("status") == 3
+    assert len(requests) == 12 and all(e["caller_uid"] == os.getuid() and e["caller_pid"] == os.getpid()
                                        for e in requests)
     done = [e for e in logs if e["event"] == "operator_command"]
     assert [e["cmd"] for e in done] == ["start", "pause", "resume", "manual", "auto", "abort", "reset"]

@@ -106,7 +106,7 @@ def _valid_fields() -> dict:
                        "missing key 'duties'"),
     (json.dumps({**_valid_fields(), "t_s": "x"}), "t_s must be a finite number (plant s), got 'x'"),
     (json.dumps({**_valid_fields(), "cycle": 1.5}), "cycle must be an integer, got 1.5"),
-    (json.dumps({**_valid_fields(), "mode": "boil"}), "mode must be one of idle, auto, manual, fault, got 'boil'"),
+    (json.dumps({**_valid_fields(), "mode": "boil"}), "mode must be one of idle, auto, manual, paused, fault, got 'boil'"),
     (json.dumps({**_valid_fields(), "duties": [0.1, "a"]}), "duties must be a list of finite duties"),
     (json.dumps({**_valid_fields(), "extra": []}), "extra must be an object, got []"),
     (json.dumps({**_valid_fields(), "faulted": "no"}), "faulted must be true or false, got 'no'"),

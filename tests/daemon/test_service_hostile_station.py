@@ -138,12 +138,12 @@ def test_frozen_heartbeat_is_station_stale_within_its_timeout_not_bus_loss(tmp_p
         model.set_misbehaviour("freeze_heartbeat")
         t_fault = drv.t_s
         await drv.run_until(t_fault + 60.0)
-        alarms = loop.alarm_messages()
+        alarms, mode = loop.alarm_messages(), loop.mode
         await loop.shutdown("test")
-        return watch, loop, t_fault, alarms
+        return watch, loop, t_fault, alarms, mode
 
-    watch, loop, t_fault, alarms = asyncio.run(main())
-    assert loop.mode == "fault"
+    watch, loop, t_fault, alarms, mode = asyncio.run(main())
+    assert mode == "fault"  # latched before the stop (after it the mode is stopping)
     assert "station_stale" in alarms and "bus_loss" not in alarms
     # stale after the driver's 3 s freshness limit (or the safety layer's two ticks), acted on that tick
     limit = max(3.0, loop.safety_settings.heartbeat_timeout_s) + TEST_SUPERVISION_S + 2.0

@@ -54,7 +54,9 @@ def test_alarms_from_log_reads_raised_alarms_and_latched_fault_reasons() -> None
         _line(event="control_cycle", t_s=10.0),
         _line(event="alarm_raised", key="sensor_open:T1", t_s=20.0),
         _line(event="alarm_cleared", key="sensor_jump:T2", t_s=21.0),
-        _line(event="fault_latched", reason="control_cycle_failed: StationTimeout: x; bus_loss: gone", t_s=30.0),
+        # the keys come structured: a message with "; " or ": " in it is not split into keys
+        _line(event="fault_latched", reason="control_cycle_failed: StationTimeout: x; y; bus_loss: gone",
+              keys=["control_cycle_failed", "bus_loss"], t_s=30.0),
         _line(event="alarm_raised", key="sensor_open:T1", t_s=40.0),
         "{broken",
     ]
@@ -93,7 +95,8 @@ def test_judge_checks_each_expectation() -> None:
 def test_first_alarm_wall_reads_the_timestamp_of_the_first_matching_alarm() -> None:
     lines = [
         _line(event="alarm_raised", key="spread_warning", timestamp="2026-01-01T00:00:01.000000Z"),
-        _line(event="fault_latched", reason="bus_loss: gone", timestamp="2026-01-01T00:00:02.500000Z"),
+        _line(event="fault_latched", reason="bus_loss: gone", keys=["bus_loss"],
+              timestamp="2026-01-01T00:00:02.500000Z"),
         _line(event="alarm_raised", key="bus_loss", timestamp="2026-01-01T00:00:09Z"),
     ]
     base = 1767225600.0  # 2026-01-01T00:00:00Z
