@@ -9,7 +9,10 @@ Run (one BLAS thread, as the daemon runs)::
 
 ``cycle``: a ControlLoop over ``ModbusStation`` -> the sim station's Modbus TCP server on
 127.0.0.1 (same process, explicit clock), the default controller following a ramp/hold recipe;
-each control cycle is timed from the read to the end of its record and checkpoint.
+each control cycle is timed from the read to the end of its record and checkpoint, and its station
+reads are counted. As in the daemon, a cycle does not share its instant with a supervision tick (it
+runs :data:`CYCLE_OFFSET_S` after one), so its own judge stage evaluates the safety layer.
+``--profile FILE``: the cycles under cProfile, the stats written to FILE and the top entries printed.
 ``supervision``: the supervision tick (read, safety evaluation, metrics, watchdog kick) over the
 same loopback, and ``Supervisor.evaluate`` alone. ``rss``: ``rtmd run`` as a subprocess over
 Modbus TCP against the server in this process (its model driven at the time scale), its VmRSS
@@ -69,6 +72,10 @@ RSS_WATCHDOG_S = 200.0
 HOUR_S = 3600.0
 #: Wall time allowed for ``rtmd run`` to start, s.
 START_TIMEOUT_WALL_S = 60.0
+#: Plant seconds a benchmarked control cycle runs after the supervision tick it would coincide with.
+CYCLE_OFFSET_S = 1e-3
+#: Entries of the cProfile summary printed by ``cycle --profile``.
+PROFILE_TOP = 25
 
 
 def free_port() -> int:
@@ -97,7 +104,8 @@ def bench_config(state: Path, supervision_s: float) -> DaemonConfig:
                          "metrics": {"enabled": False}}, base=state)
 
 
-async def _loop_over_modbus(state: Path, supervision_s: float, plant_s: float, *, time_ticks: bool) -> dict:
+async def _loop_over_modbus(state: Path, supervision_s: float, plant_s: float, *, time_ticks: bool,
+                            profile: Path | None = None) -> dict:
     cfg = bench_config(state, supervision_s)
     comps = build_components(cfg)
     model = warm(build_station_model("S1", resolution="test", plant_cycles_per_step=PLANT_CYCLES))
@@ -107,15 +115,42 @@ async def _loop_over_modbus(state: Path, supervision_s: float, plant_s: float, *
     loop = ControlLoop(cfg, ModbusStation(host="127.0.0.1", port=port, watchdog_timeout_s=30.0), comps)
     drv = ExplicitClockDriver(loop, model)
     cycle_s: list[float] = []
+    reads_per_cycle: list[int] = []
+    reads = [0]
     step_s: list[float] = []
     tick_s: list[float] = []
     evaluate_s: list[float] = []
     cycle, tick, evaluate = loop.control_cycle, loop.supervision_tick, loop.supervisor.evaluate
 
+    read_inputs = loop.station.read_inputs
+
+    async def counted_read():
+        reads[0] += 1
+        return await read_inputs()
+
+    loop.station.read_inputs = counted_read  # type: ignore[method-assign]
+    prof = None
+    if profile is not None:
+        import cProfile
+
+        import rtmd.daemon.service as service
+
+        async def inline(fn, /, *a, **kw):  # profiled in this thread (cProfile sees one thread only)
+            return fn(*a, **kw)
+
+        service.asyncio.to_thread = inline  # type: ignore[attr-defined]  # profiling aid only
+        prof = cProfile.Profile()
+
     async def timed_cycle(t: float) -> None:
+        r0 = reads[0]
+        if prof is not None:
+            prof.enable()
         w = time.perf_counter()
-        await cycle(t)
+        await cycle(t + CYCLE_OFFSET_S)
         cycle_s.append(time.perf_counter() - w)
+        if prof is not None:
+            prof.disable()
+        reads_per_cycle.append(reads[0] - r0)
 
     async def timed_tick(t: float) -> None:
         w = time.perf_counter()
@@ -153,16 +188,25 @@ async def _loop_over_modbus(state: Path, supervision_s: float, plant_s: float, *
     rd = RecordsReader(cfg.records.path)
     internal = [float(x) for x in rd.cycles(rd.run(-1).id)["cycle_time_s"]]
     solve = [float(x) for x in rd.cycles(rd.run(-1).id)["solve_time_s"] if x is not None and np.isfinite(x)]
-    return {"cycle": cycle_s[1:], "internal": internal, "solve": solve, "step": step_s, "tick": tick_s, "evaluate": evaluate_s,
-            "alarms": alarms, "controller": comps.controller_name}
+    if prof is not None and profile is not None:
+        import pstats
+        prof.dump_stats(str(profile))
+        pstats.Stats(str(profile)).sort_stats("cumulative").print_stats(PROFILE_TOP)
+    return {"cycle": cycle_s[1:], "internal": internal, "solve": solve, "step": step_s, "tick": tick_s,
+            "evaluate": evaluate_s, "alarms": alarms, "controller": comps.controller_name,
+            "reads": reads_per_cycle[1:]}
 
 
 def cmd_cycle(args: argparse.Namespace) -> None:
     with tempfile.TemporaryDirectory() as d:
-        r = asyncio.run(_loop_over_modbus(Path(d), 5.0, args.cycles * 200.0, time_ticks=False))
+        r = asyncio.run(_loop_over_modbus(Path(d), 5.0, args.cycles * 200.0, time_ticks=False,
+                                          profile=args.profile))
     print(f"- control cycle over Modbus TCP loopback, controller `{r['controller']}`, {args.cycles} cycles "
           f"of a 2 C/min ramp to 120 C and its hold (test-resolution sim behind the server):")
-    print(f"  - whole cycle (read, observer, solve, validate, write, SQLite record, checkpoint): {stats_ms(r['cycle'])}")
+    print(f"  - whole cycle (read, judge, observe, plan, limit, actuate, record: SQLite row, checkpoint): "
+          f"{stats_ms(r['cycle'])}")
+    n_reads = sorted(set(r["reads"]))
+    print(f"  - station reads per cycle: {', '.join(map(str, n_reads))} (over {len(r['reads'])} cycles)")
     print(f"  - read to write (the `cycle_time_s` of the record): {stats_ms(r['internal'])}")
     print(f"  - controller `step` (QP build, solve, refinement; wall time in its worker thread): {stats_ms(r['step'])}")
     print(f"  - the controller's own `solve_time_s`: {stats_ms(r['solve'])}")
@@ -312,6 +356,7 @@ def main(argv: list[str] | None = None) -> int:
     sub = p.add_subparsers(dest="what", required=True)
     c = sub.add_parser("cycle")
     c.add_argument("--cycles", type=int, default=60)
+    c.add_argument("--profile", type=Path, default=None, help="profile the cycles (cProfile) into this file")
     s = sub.add_parser("supervision")
     s.add_argument("--ticks", type=int, default=1500)
     r = sub.add_parser("rss")

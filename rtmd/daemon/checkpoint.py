@@ -4,7 +4,10 @@ A checkpoint holds what a restarted daemon needs to continue bumplessly: the
 run and cycle number, the plant time, the mode, the last duties applied, the
 recipe position (:meth:`rtmd.recipe.RecipeRunner.get_state`), the observer's
 and the controller's state, and whether the loop was in a fault. It is JSON
-(numpy arrays as lists) written to a temporary file in the same folder,
+(short numpy arrays as lists; float arrays and float lists of at least
+:data:`PACK_MIN_FLOATS` values, such as the observer's covariance, packed
+exactly as base64 of their float64 bytes; files with them as plain lists are
+read as well) written to a temporary file in the same folder,
 fsynced and renamed over the old one: a reader sees the old or the new
 checkpoint, never half of one.
 
@@ -15,16 +18,19 @@ and says why (:func:`resume_decision`).
 """
 from __future__ import annotations
 
+import base64
+import binascii
 import json
 import math
 import os
 import tempfile
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 __all__ = ["Checkpoint", "write_checkpoint", "read_checkpoint", "resume_decision", "ResumeDecision",
            "CHECKPOINT_VERSION", "CheckpointError", "CheckpointWriteError", "set_aside_checkpoint",
@@ -63,8 +69,19 @@ class CheckpointWriteError(OSError):
 
 
 def _to_json(obj: Any) -> Any:
+    """``obj`` as JSON-ready data: arrays with their dtype and shape, non-finite floats spelled out.
+
+    An integer, boolean or all-finite float array is its ``tolist()`` as it is (one C call, no walk
+    over its elements: the observer's covariance is thousands of them, every cycle); a dataclass
+    is its fields (as :func:`dataclasses.asdict`, without its deep copy).
+    """
     if isinstance(obj, np.ndarray):
-        return {"__ndarray__": [_to_json(v) for v in obj.tolist()], "dtype": str(obj.dtype), "shape": obj.shape}
+        data = obj.tolist()
+        if not (obj.dtype.kind in "biu" or (obj.dtype.kind == "f" and np.isfinite(obj).all())):
+            data = [_to_json(v) for v in data]
+        return {"__ndarray__": data, "dtype": str(obj.dtype), "shape": obj.shape}
+    if is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: _to_json(getattr(obj, f.name)) for f in fields(obj)}
     if isinstance(obj, dict):
         return {str(k): _to_json(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -76,8 +93,77 @@ def _to_json(obj: Any) -> Any:
     return obj
 
 
+def _plain(obj: Any) -> Any:
+    """``json.dumps``'s hook for what it cannot write itself, when every float is finite (else ValueError)."""
+    if isinstance(obj, np.ndarray):
+        if obj.dtype.kind not in "biuf":
+            raise TypeError(f"array of dtype {obj.dtype}")
+        if obj.dtype.kind == "f" and not np.isfinite(obj).all():
+            raise ValueError("non-finite value in an array")
+        return {"__ndarray__": obj.tolist(), "dtype": str(obj.dtype), "shape": obj.shape}
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: getattr(obj, f.name) for f in fields(obj)}
+    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
+
+
+#: Fewest floats an array or a list of floats must hold to be written packed (binary, base64).
+PACK_MIN_FLOATS = 64
+
+
+def _b64_f64(a: NDArray[np.float64]) -> str:
+    return base64.b64encode(np.ascontiguousarray(a, dtype="<f8").tobytes()).decode("ascii")
+
+
+def _pack_float_list(obj: list[Any] | tuple[Any, ...]) -> dict[str, Any] | None:
+    """A rectangular (nested) list holding Python floats only, packed; None for anything else."""
+    a = np.array(obj, dtype=object)
+    if a.size < PACK_MIN_FLOATS or set(map(type, a.flat)) != {float}:
+        return None
+    return {"__f64__": _b64_f64(a.astype(np.float64)), "shape": list(a.shape), "list": True}
+
+
+def _pack(obj: Any) -> Any:
+    """``obj`` with its float arrays and long float lists packed: ``{"__f64__": base64 of the little-endian
+    float64 bytes, "shape": [...]}`` (``"list": true`` when it was a list). Exact (every bit, NaN and
+    infinities too) and written in one pass; the observer's covariance is thousands of floats, every cycle."""
+    if isinstance(obj, np.ndarray):
+        if obj.dtype == np.float64 and obj.size >= PACK_MIN_FLOATS:
+            return {"__f64__": _b64_f64(obj), "shape": list(obj.shape)}
+        return obj
+    if isinstance(obj, dict):
+        return {k: _pack(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        if len(obj) and isinstance(obj[0], (float, list)):
+            packed = _pack_float_list(obj)
+            if packed is not None:
+                return packed
+        return [_pack(v) for v in obj]
+    if is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: _pack(getattr(obj, f.name)) for f in fields(obj)}
+    return obj
+
+
+def checkpoint_json(cp: Checkpoint) -> str:
+    """The checkpoint file's text: compact JSON of ``cp``, its long float arrays and lists packed (:func:`_pack`).
+
+    Written by the C encoder in one pass when every float left unpacked is finite (the usual case);
+    otherwise element by element, spelling a non-finite float out (``{"__float__": "nan"}``).
+    """
+    packed = _pack(cp)
+    try:
+        return json.dumps(packed, separators=(",", ":"), allow_nan=False, default=_plain)
+    except (ValueError, TypeError):
+        return json.dumps(_to_json(packed), separators=(",", ":"))
+
+
 def _from_json(obj: Any) -> Any:
     if isinstance(obj, dict):
+        if "__f64__" in obj:
+            a = np.frombuffer(base64.b64decode(obj["__f64__"], validate=True), dtype="<f8")
+            a = a.astype(np.float64).reshape([int(n) for n in obj["shape"]])
+            return a.tolist() if obj.get("list") else a
         if "__ndarray__" in obj:
             flat = np.array(_from_json(obj["__ndarray__"]), dtype=obj["dtype"])
             return flat.reshape(obj["shape"])
@@ -141,7 +227,7 @@ def write_checkpoint(path: str | Path, cp: Checkpoint) -> None:
         no temporary file is left behind).
     """
     path = Path(path)
-    blob = json.dumps(_to_json(asdict(cp)), separators=(",", ":"))
+    blob = checkpoint_json(cp)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -202,7 +288,7 @@ def read_checkpoint(path: str | Path) -> Checkpoint | None:
                               f"expected {CHECKPOINT_VERSION}")
     try:
         data = _from_json(raw)
-    except (KeyError, TypeError, ValueError, RecursionError) as err:
+    except (KeyError, TypeError, ValueError, RecursionError, binascii.Error) as err:
         raise CheckpointError(f"checkpoint {path}: a numpy array in it is malformed "
                               f"({type(err).__name__}: {err})") from None
     problems = _shape_problems(data)

@@ -18,25 +18,25 @@ Two layers:
   records housekeeping. Plus the Prometheus exporter, the operator socket,
   sd_notify and SIGTERM.
 
-Each control cycle: read -> observer update with the failed sensors masked ->
-controller step with the recipe's reference over the horizon -> validate the
-duties (range, rate limit) -> write -> record (one SQLite transaction) ->
-checkpoint. Any exception in a cycle switches every heater off (zero duties,
-enable off), raises an alarm and latches the loop in ``fault``; supervision
-goes on. The supervision tick reads the inputs, evaluates every interlock of
-:class:`rtmd.safety.interlocks.Supervisor` (``docs/safety.md``) on the duties
-and enable in force over the last interval, and kicks the station's watchdog
-and systemd's only while the control cycle is alive (its last success younger
-than 1.5 Ts). A trip drops the enable and writes zero duties; otherwise the
-verdict's failed sensors are masked from the observer, the recipe's soak band
-and the controller, and its excluded heaters get Umax = 0 (the MPC
-redistributes their power over the neighbours).
+Each control cycle is a pipeline of small stages (:mod:`rtmd.daemon.pipeline`, ``docs/architecture.md``):
+read (one station read) -> judge (the safety layer on that snapshot) -> observe (the failed sensors
+masked) -> plan (the recipe's reference, then the controller) -> limit (clip, rate and power limit)
+-> actuate (one validation, then the write) -> record (one SQLite transaction and the checkpoint).
+Any exception in a cycle switches every heater off (zero duties, enable off), raises an alarm and
+latches the loop in ``fault``; supervision goes on. The supervision tick reads the inputs, judges
+them (every interlock of :class:`rtmd.safety.interlocks.Supervisor`, ``docs/safety.md``, on the
+duties and enable in force over the last interval), and kicks the station's watchdog and systemd's
+only while the control cycle is alive (its last success younger than 1.5 Ts). A trip drops the
+enable and writes zero duties; otherwise the verdict's failed sensors are masked from the observer,
+the recipe's soak band and the controller, and its excluded heaters get Umax = 0 (the MPC
+redistributes their power over the neighbours; the tick writes a driven excluded heater to 0 at once).
 
-Modes: ``idle`` (no run, heaters off), ``auto`` (recipe + controller),
-``manual`` (operator duties held; the observer keeps running on the applied
-duties so the return to ``auto`` is bumpless), ``fault`` (latched, heaters
-off, cleared by ``reset`` once the cause has gone). Times are plant seconds
-unless named ``_wall``; temperatures C; duties 0..1.
+Modes are a state machine (:mod:`rtmd.daemon.modes`): ``idle`` (no run, heaters off), ``auto``
+(recipe + controller), ``paused`` (auto, the recipe frozen), ``manual`` (operator duties held; the
+observer keeps running on the applied duties so the return to ``auto`` is bumpless), ``fault``
+(tripped: latched, heaters off, cleared by ``reset`` once the cause has gone), and ``starting``,
+``waiting_for_station``, ``stopping`` around them. Times are plant seconds unless named ``_wall``;
+temperatures C; duties 0..1.
 """
 from __future__ import annotations
 
@@ -1531,16 +1531,41 @@ class ControlLoop:
                            actuation=act, cycle_time_s=cycle_time,
                            alarms=sorted(self.alarm_messages()) if recording else (),
                            wall=self.wall() if recording else math.nan)
+        row = None
         if recording:
             for e in () if plan.recipe_state is None else plan.recipe_state.events:
                 self.recorder.add_event(e.t_s, e.name, {"segment_index": e.segment_index})
-            await asyncio.to_thread(self.recorder.record_cycle, cycle_record(out))
-            self.cycle_no += 1
-        log.info("control_cycle", **cycle_log_fields(out, len(self.control_idx)))
-        if finished:
+            row = cycle_record(out)
+        if finished:  # the run's end is recorded after its last cycle, and the checkpoint is the idle one
+            await self._persist(row, t_s, checkpoint=False)
             self._finish_run(t_s, "finished", "recipe finished")
-        if self.checkpoints:
-            await asyncio.to_thread(self._write_checkpoint, t_s, self._checkpoint(t_s))
+            await self._persist(None, t_s)
+        else:
+            await self._persist(row, t_s)
+        log.info("control_cycle", **cycle_log_fields(out, len(self.control_idx)))
+
+    async def _persist(self, row: CycleRecord | None, t_s: float, *, checkpoint: bool = True) -> None:
+        """The cycle's records row (one SQLite transaction) and the checkpoint, written at once in two
+        worker threads: each waits for its own fsyncs, and neither needs the other (a resume numbers
+        its cycles from the records).
+
+        Raises
+        ------
+        RecordsWriteError, CheckpointWriteError
+            The records write's error first, else the checkpoint's (both writes were attempted).
+        """
+        jobs: list[Awaitable[Any]] = []
+        if row is not None:
+            self.cycle_no += 1
+            jobs.append(asyncio.to_thread(self.recorder.record_cycle, row))
+        if checkpoint and self.checkpoints:
+            jobs.append(asyncio.to_thread(self._write_checkpoint, t_s, self._checkpoint(t_s)))
+        results = await asyncio.gather(*jobs, return_exceptions=True)
+        if row is not None and isinstance(results[0], BaseException):
+            self.cycle_no -= 1  # the row was not written: its number is the next one's
+        for res in results:
+            if isinstance(res, BaseException):
+                raise res
 
     def _record_failed_cycle(self, t_s: float, wall0: float) -> None:
         if self.recorder.run_id is None:

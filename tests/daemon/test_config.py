@@ -83,6 +83,12 @@ def test_duty_rate_limit_becomes_the_controller_rate_limit() -> None:
     assert cfg.controller.controller_settings().rate_limit == 0.2
 
 
+def test_a_second_rate_limit_in_the_controller_settings_is_refused_pointing_at_the_one() -> None:
+    with pytest.raises(ConfigError, match=r"controller\.settings: rate_limit is not a controller setting any more: "
+                                          r"the rate limit is set once, as controller\.duty_rate_limit"):
+        parse_config({"controller": {"settings": {"rate_limit": 0.2}}})
+
+
 def test_output_paths_resolve_against_the_state_directory(tmp_path: Path) -> None:
     cfg = parse_config({"service": {"state_directory": str(tmp_path)}, "mold": {"path": "m.toml"}},
                        base=Path("/etc/rtmd"))
