@@ -151,3 +151,32 @@ def test_an_unwritable_checkpoint_folder_is_reported_at_start_naming_the_file(tm
     assert (tmp_path / "state").is_dir() and not list((tmp_path / "state").iterdir())  # no probe left
     with pytest.raises(CheckpointWriteError, match=f"checkpoint {blocker / 'cp.json'}: cannot write: "):
         check_checkpoint_writable(blocker / "cp.json")
+
+
+def test_long_float_arrays_and_lists_are_packed_exactly_and_plain_lists_still_read(tmp_path: Path) -> None:
+    from rtmd.daemon.checkpoint import PACK_MIN_FLOATS, checkpoint_json
+
+    rng = np.random.default_rng(3)
+    cov = rng.standard_normal((12, 12))
+    cov[2, 5] = np.nan
+    state = {"P": cov.tolist(), "x": rng.standard_normal(PACK_MIN_FLOATS).tolist(), "n": 12, "short": [0.1, 0.2],
+             "ints": list(range(PACK_MIN_FLOATS)), "mixed": [1.5] * (PACK_MIN_FLOATS - 1) + [2],
+             "arr": np.array([[np.inf, -0.0], [1e-300, 3.0]] * 40)}
+    cp = _cp(observer_state=state)
+    text = checkpoint_json(cp)
+    assert '"__f64__"' in text and len(text) < 5000  # 144 + 64 + 160 floats packed, not spelled out
+    p = tmp_path / "cp.json"
+    write_checkpoint(p, cp)
+    back = read_checkpoint(p).observer_state
+    assert isinstance(back["P"], list) and np.array_equal(np.array(back["P"]), cov, equal_nan=True)
+    assert back["x"] == state["x"] and back["short"] == [0.1, 0.2] and back["n"] == 12
+    assert back["ints"] == state["ints"] and all(type(v) is int for v in back["ints"])
+    assert back["mixed"] == state["mixed"] and type(back["mixed"][-1]) is int  # not packed: an int in it
+    assert isinstance(back["arr"], np.ndarray) and np.array_equal(back["arr"], state["arr"])
+    assert np.signbit(back["arr"][0, 1])  # -0.0 kept, every bit
+    # a file written before the packing (arrays as plain lists) reads the same
+    old = json.loads(text)
+    old["observer_state"]["P"] = {"__ndarray__": [[None]], "dtype": "float64", "shape": [1, 1]}
+    old["observer_state"]["x"] = state["x"]
+    p.write_text(json.dumps(old))
+    assert read_checkpoint(p).observer_state["x"] == state["x"]
