@@ -148,13 +148,18 @@ class DaemonMetrics:
                                         "threshold (> 1: correlated residuals, model mismatch)", registry=r)
         self.build = Info("rtmd_build", "Build information", registry=r)
         self.build.info({"version": __version__})
-        for ch, role in zip(self.sensor_ids, self.sensor_roles):
-            self.temperature.labels(channel=ch, role=role).set(float("nan"))
-            self.masked.labels(channel=ch).set(0)
-        for h in self.heater_ids:
-            self.duty.labels(heater=h).set(0)
-        for ch in self.virtual_ids:
-            self.virtual_node.labels(channel=ch).set(float("nan"))
+        # the labelled children the per-tick and per-cycle updates set, looked up once
+        self._temperature = [self.temperature.labels(channel=ch, role=role)
+                             for ch, role in zip(self.sensor_ids, self.sensor_roles)]
+        self._masked = [self.masked.labels(channel=ch) for ch in self.sensor_ids]
+        self._duty = [self.duty.labels(heater=h) for h in self.heater_ids]
+        self._virtual = [(self.sensor_ids.index(ch), self.virtual_node.labels(channel=ch)) for ch in self.virtual_ids]
+        for g in self._temperature:
+            g.set(float("nan"))
+        for g in self._masked + self._duty:
+            g.set(0)
+        for _, g in self._virtual:
+            g.set(float("nan"))
         for job in SCHEDULED_JOBS:
             self.missed_deadlines.labels(job=job)
         for kind in bus_error_kinds:
@@ -179,16 +184,17 @@ class DaemonMetrics:
 
     def set_readings(self, readings_c: NDArray[np.float64], masked: NDArray[np.bool_]) -> None:
         """Readings (C, NaN when not OK) and the masked channels."""
-        for ch, role, v, m in zip(self.sensor_ids, self.sensor_roles, readings_c, masked):
-            self.temperature.labels(channel=ch, role=role).set(float(v))
-            self.masked.labels(channel=ch).set(1 if m else 0)
+        for g, v in zip(self._temperature, np.asarray(readings_c, dtype=float).tolist()):
+            g.set(v)
+        for g, m in zip(self._masked, np.asarray(masked, dtype=bool).tolist()):
+            g.set(1 if m else 0)
 
     def set_estimates(self, estimates_c: NDArray[np.float64] | None) -> None:
         """Observer estimates at every output (C), of which the virtual nodes are exported."""
         if estimates_c is None:
             return
-        for ch in self.virtual_ids:
-            self.virtual_node.labels(channel=ch).set(float(estimates_c[self.sensor_ids.index(ch)]))
+        for i, g in self._virtual:
+            g.set(float(estimates_c[i]))
 
     def set_observer(self, ambient_c: float, bias_c: dict[str, float], nis: float, nis_ratio: float,
                      whiteness_ratio: float) -> None:
@@ -202,8 +208,8 @@ class DaemonMetrics:
 
     def set_duties(self, duties: NDArray[np.float64], rated_w: NDArray[np.float64]) -> None:
         """Duties written (0..1), the total power they command (W) and the fraction at full duty."""
-        for h, d in zip(self.heater_ids, duties):
-            self.duty.labels(heater=h).set(float(d))
+        for g, d in zip(self._duty, np.asarray(duties, dtype=float).tolist()):
+            g.set(d)
         self.power.set(float(np.dot(duties, rated_w)))
         self.saturated.set(saturated_fraction(duties))
 

@@ -39,12 +39,20 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import stats
+from scipy import special
 
 from rtmd.estimation.estimate import ObserverEstimate
 
 __all__ = ["HealthStatus", "ModelHealth", "ljung_box", "DEFAULT_WINDOW", "DEFAULT_LAGS", "DEFAULT_ALPHA",
            "DEFAULT_NIS_ALLOWANCE", "MISMATCH_ADVICE"]
+
+
+def _chi2_quantile(p: float, dof: float) -> float:
+    """The chi-square quantile of probability ``p`` with ``dof`` degrees of freedom: ``scipy.stats.chi2.ppf``'s
+    own formula, 2 P^-1(dof/2, p) (the regularized lower incomplete gamma inverted), from scipy.special
+    (scipy.stats would add about 45 MB to the daemon's memory)."""
+    return float(2.0 * special.gammaincinv(dof / 2.0, p))
+
 
 #: Updates in the window (36 periods of 200 s: 2 h of plant time).
 DEFAULT_WINDOW = 36
@@ -157,7 +165,7 @@ class ModelHealth:
         nis_mean = tot / tot_dof if tot_dof else float("nan")
         nis_ratio = q = q_ratio = float("nan")
         if full:
-            nis_ratio = tot / float(stats.chi2.ppf(1.0 - self.alpha, tot_dof))
+            nis_ratio = tot / _chi2_quantile(1.0 - self.alpha, tot_dof)
             widths = {s.size for s in self._std}
             if len(widths) == 1:
                 Z = np.vstack(list(self._std))
@@ -165,7 +173,7 @@ class ModelHealth:
                       if np.isfinite(col).sum() >= MIN_CHANNEL_SAMPLES]
                 if qs:
                     q = float(sum(qs))
-                    q_ratio = q / float(stats.chi2.ppf(1.0 - self.alpha, self.lags * len(qs)))
+                    q_ratio = q / _chi2_quantile(1.0 - self.alpha, self.lags * len(qs))
         mismatch = full and bool(np.isfinite(nis_ratio) and nis_ratio > self.nis_allowance)
         self.last = HealthStatus(nis=nis if dof > 0 else float("nan"), nis_dof=dof, nis_mean=nis_mean,
                                  nis_ratio=nis_ratio, whiteness_q=q, whiteness_ratio=q_ratio, window_full=full,
