@@ -296,8 +296,9 @@ level = "warning"
     n_cycles = con.execute("SELECT COUNT(*) FROM cycles").fetchone()[0]
     alarms = [json.loads(r[0]) for r in con.execute("SELECT detail FROM events WHERE kind = 'alarm'")]
     for a in alarms:
-        print(f"  alarm event at plant {a['t_s']:.0f} s: {a['kind']} {a['code']} {a.get('source') or ''} "
-              f"({a['severity']}): {a['message']}", file=sys.stderr)
+        t = a.get("t_s")
+        print(f"  alarm event at plant {'?' if t is None else f'{t:.0f}'} s: {a.get('kind')} {a.get('code')} "
+              f"{a.get('source') or ''} ({a.get('severity', '')}): {a.get('message', '')}", file=sys.stderr)
     samples.append((-1.0, float(n_cycles)))
     samples.append((-2.0, float(len(alarms))))
     return samples

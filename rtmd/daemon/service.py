@@ -1003,7 +1003,7 @@ class ControlLoop:
     def _observe_health(self, t_s: float, est: Any) -> None:
         """Model health of this update: metrics, and the model_mismatch warning (never a trip)."""
         h = self.health.update(est)
-        present = {}
+        present: dict[tuple[AlarmCode, str | None], str] = {}
         if h.mismatch:
             present[(AlarmCode.MODEL_MISMATCH, None)] = (
                 f"innovations over the last {self.health.window} cycles: NIS {h.nis_ratio:.2f}x its chi-square "
@@ -1575,9 +1575,9 @@ class ControlLoop:
         try:
             self.recorder.record_cycle(CycleRecord(
                 cycle=self.cycle_no, t_s=t_s, mode=Mode.TRIPPED.value, segment_index=None, segment_name=None,
-                reference_c=None, readings_c=np.full(n, np.nan) if snap is None else snap.temperatures_c,
+                reference_c=None, readings_c=(np.full(n, np.nan) if snap is None else snap.temperatures_c).tolist(),
                 status=[0] * n if snap is None else [int(s) for s in snap.status], estimates_c=None,
-                duties=self.u_prev, solver_status=None, solve_time_s=None,
+                duties=self.u_prev.tolist(), solver_status=None, solve_time_s=None,
                 cycle_time_s=time.perf_counter() - wall0, alarms=sorted(self.alarm_messages()), wall=self.wall()))
             self.cycle_no += 1
         except RecordsWriteError as err:
