@@ -1035,19 +1035,27 @@ class ControlLoop:
         n = max(1, round((t_s - self._obs_t) / self.Ts_s))
         return self.applied.period_means(t_s, n)
 
-    async def _close_interval(self, t_s: float) -> None:
+    async def _close_interval(self, t_s: float, *, heaters_off: bool) -> None:
         """Before a command changes the duties: one read and the safety layer's evaluation at ``t_s``, so its
-        interval closes on the duties in force until now (best effort: a station that cannot be read must
-        still get the command's write, a heaters-off above all)."""
+        interval closes on the duties in force until now (it never takes the new duties for ones that were
+        on already when it judges the heater currents).
+
+        ``heaters_off``: the command switches every heater off: needed only while some duty is on, and best
+        effort (a station that cannot be read must still get its heaters switched off). Otherwise a read
+        that fails raises (the command's station error).
+        """
         t_s = self._now(t_s)
-        if not self.judge.due(t_s) or not np.any(self.u_prev > 0):
+        if not self.judge.due(t_s) or (heaters_off and not np.any(self.u_prev > 0)):
             return
         try:
             snap = await self._guarded(self.station.read_inputs)
-            self._seen(snap, t_s)
-            await self._supervise(t_s, snap)
         except StationError as err:
-            log.warning("read_before_write_failed", error=str(err), t_s=t_s)
+            if not heaters_off:
+                raise
+            log.warning("read_before_heaters_off_failed", error=str(err), t_s=t_s)
+            return
+        self._seen(snap, t_s)
+        await self._supervise(t_s, snap)
 
     async def _heaters_off(self, t_s: float) -> Actuation:
         """Write zero duties and drop the enable (under the I/O lock); the duty metrics follow.
@@ -1865,7 +1873,7 @@ class ControlLoop:
         return {"paused": False}
 
     async def _cmd_abort(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
-        await self._close_interval(t_s)
+        await self._close_interval(t_s, heaters_off=True)
         await self._heaters_off(t_s)
         run = self.recorder.run_id
         if self.runner is not None or run is not None:
@@ -1901,14 +1909,14 @@ class ControlLoop:
         u = self._manual_duties(args.get("duties"))
         self.manual_duties = u
         self._fire(Trigger.MANUAL)
-        await self._close_interval(t_s)
+        await self._close_interval(t_s, heaters_off=False)
         await self._write(t_s, self._limited(Plan(u, DutySource.MANUAL)))
         return {"mode": "manual", "duties": u.tolist()}
 
     async def _cmd_auto(self, args: dict[str, Any], t_s: float) -> dict[str, Any]:
         self.manual_duties = None
         if self.runner is None:
-            await self._close_interval(t_s)
+            await self._close_interval(t_s, heaters_off=True)
             await self._heaters_off(t_s)
             self._fire(Trigger.AUTO, Mode.IDLE)
         else:  # duties stay as they are until the next cycle: bumpless
