@@ -47,7 +47,6 @@ import math
 import signal
 import sqlite3
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Awaitable, Callable
@@ -232,10 +231,6 @@ HOUSEKEEPING_GRACE_WALL_S = 3600
 #: Wall time a cycle or tick in flight at stop may take to finish (its record kept) before it is
 #: cancelled, s; the heaters are already off by then.
 STOP_FINISH_WALL_S = 2 * STATION_CALL_GUARD_WALL_S
-#: Worker threads of the daemon's event loop: a cycle's records row and checkpoint at once (the observer
-#: and the solve take one at a time), plus one for the daily housekeeping or a cycle hung in its thread.
-#: asyncio's default (CPUs + 4) gives each further thread its own malloc arena: memory, not speed.
-WORKER_THREADS = 3
 
 log = structlog.get_logger("rtmd.daemon")
 
@@ -2216,7 +2211,6 @@ class Daemon:
         from rtmd.daemon.control_socket import ControlServer
 
         aio = asyncio.get_running_loop()
-        aio.set_default_executor(ThreadPoolExecutor(max_workers=WORKER_THREADS, thread_name_prefix="rtmd-worker"))
         for sig in (signal.SIGTERM, signal.SIGINT):
             try:
                 aio.add_signal_handler(sig, self.request_stop, signal.Signals(sig).name)
