@@ -172,6 +172,7 @@ def test_the_readme_layout_table_names_every_package_and_the_layers_doc_is_the_c
     missing = [name for name in [*packages, *modules] if f"`{name}`" not in table]
     assert missing == []
     contract = next(c for c in PYPROJECT["tool"]["importlinter"]["contracts"] if c["type"] == "layers")
-    diagram = (ROOT / "docs" / "architecture.md").read_text().split("```")[1]
+    doc = (ROOT / "docs" / "architecture.md").read_text()
+    diagram = doc[doc.index("## Layers"):].split("```")[1]
     drawn = [re.split(r"\s{2,}", line.strip())[0] for line in diagram.strip().splitlines()]
     assert [d.strip() for d in drawn] == [layer.strip() for layer in contract["layers"]]

@@ -90,8 +90,8 @@ def run(args: argparse.Namespace) -> int:
 
     from rtmd.daemon.config import load_config
     from rtmd.daemon.exit_codes import EXIT_INTERNAL_ERROR
-    from rtmd.daemon.structured_log import configure_logging
     from rtmd.daemon.service import Daemon, StartupError
+    from rtmd.daemon.structured_log import configure_logging
 
     cfg = load_config(args.config)
     check_not_root(os.geteuid(), allowed=bool(getattr(args, "allow_root", False)) or cfg.service.allow_root)
@@ -109,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
         return err.exit_code
     except (ValueError, OSError):
         raise  # a configuration error: the CLI prints it on one line, exit 2
-    except Exception as err:  # noqa: BLE001 - one line on stderr, the traceback in the log
+    except Exception as err:
         structlog.get_logger("rtmd.daemon").error("daemon_failed", error=f"{type(err).__name__}: {err}",
                                                   exc_info=True)
         print(f"rtmd run: internal error: {type(err).__name__}: {err} (traceback in the log)", file=sys.stderr)

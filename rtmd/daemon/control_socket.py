@@ -36,11 +36,13 @@ import os
 import socket
 import stat
 import struct
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Awaitable, Callable
+from typing import Any
 
 import structlog
+
 from rtmd.daemon.permissions import owning_group
 
 __all__ = ["ControlServer", "send_command", "COMMANDS", "ControlError", "MAX_REQUEST_BYTES",
@@ -49,7 +51,8 @@ __all__ = ["ControlServer", "send_command", "COMMANDS", "ControlError", "MAX_REQ
            "current_caller", "peer_credentials"]
 
 #: The commands the daemon understands.
-COMMANDS = ("status", "start", "release", "pause", "resume", "abort", "manual", "auto", "reset", "ambient", "ack", "shelve")
+COMMANDS = ("status", "start", "release", "pause", "resume", "abort", "manual", "auto", "reset", "ambient", "ack",
+            "shelve")
 #: Longest request line accepted by default, bytes (``operator.max_request_bytes``).
 MAX_REQUEST_BYTES = 64 * 1024
 #: Operator connections open at once by default (``operator.max_connections``).
@@ -220,10 +223,11 @@ class ControlServer:
             while True:
                 try:
                     line = await asyncio.wait_for(reader.readline(), self.idle_timeout_s)
-                except asyncio.TimeoutError:
+                except TimeoutError:
                     self.timed_out += 1
-                    await self._reply(writer, {"ok": False, "error": f"no request for {self.idle_timeout_s:g} s "
-                                                                     "(operator.idle_timeout_wall_s): connection closed"})
+                    msg = (f"no request for {self.idle_timeout_s:g} s (operator.idle_timeout_wall_s): "
+                           "connection closed")
+                    await self._reply(writer, {"ok": False, "error": msg})
                     break
                 except (asyncio.LimitOverrunError, ValueError):
                     await self._reply(writer, {"ok": False, "error": f"request longer than {self.max_request_bytes} "
@@ -232,7 +236,7 @@ class ControlServer:
                 if not line:
                     break
                 await self._reply(writer, await self._dispatch(line, caller))
-        except (ConnectionError, asyncio.IncompleteReadError, asyncio.TimeoutError):
+        except (TimeoutError, ConnectionError, asyncio.IncompleteReadError):
             pass
         finally:
             self._open.discard(writer)
@@ -266,7 +270,7 @@ class ControlServer:
                 except REFUSAL_ERRORS as err:
                     log.info("operator_command_refused", cmd=cmd, error=_reason(err), **who)
                     return {"ok": False, "error": _reason(err)}
-                except Exception as err:  # noqa: BLE001 - every command gets an answer; the daemon goes on
+                except Exception as err:
                     log.warning("operator_command_failed", cmd=cmd, error=f"{type(err).__name__}: {err}", **who)
                     log.debug("operator_command_failed_traceback", cmd=cmd, exc_info=True)
                     return {"ok": False, "error": f"{cmd}: internal error: {type(err).__name__}: {err}"}
@@ -377,7 +381,7 @@ def send_command(path: str | Path, cmd: str, *, timeout_s: float = DEFAULT_CLIEN
             if not chunk:
                 raise ControlError(f"the daemon at {path} closed the connection without answering")
             buf += chunk
-    except socket.timeout:
+    except TimeoutError:
         raise ControlError(f"no answer from the daemon at {path} within {timeout_s} s") from None
     finally:
         s.close()

@@ -344,7 +344,8 @@ class RunRecorder:
         row = self._db.execute("SELECT MAX(cycle) FROM cycles WHERE run_id = ?", (self._require_run(),)).fetchone()
         return 0 if row[0] is None else int(row[0]) + 1
 
-    def add_sample(self, t_s: float, readings_c: Sequence[float], reference_c: float | None) -> None:
+    def add_sample(self, t_s: float, readings_c: Sequence[float] | NDArray[np.float64],
+                   reference_c: float | None) -> None:
         """Buffer an indicator sample (written with the next cycle)."""
         with self._lock:
             self._samples.append((self._require_run(), float(t_s),

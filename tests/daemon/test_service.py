@@ -9,10 +9,7 @@ import pytest
 
 from rtmd.daemon.records import RecordsReader
 from rtmd.daemon.service import build_components, check_time_scale
-from rtmd.recipe import Recipe
-from tests.daemon.conftest import SHORT, TEST_RATE_LIMIT, make_config, make_loop
-
-
+from tests.daemon.conftest import SHORT, make_config, make_loop
 
 
 def test_short_recipe_is_followed_recorded_and_summarised(tmp_path: Path, components) -> None:
@@ -63,9 +60,10 @@ def test_short_recipe_is_followed_recorded_and_summarised(tmp_path: Path, compon
 
 
 def test_rom_of_another_mold_is_refused(tmp_path: Path) -> None:
-    from rtmd.mold import reference_mold
     import tomllib
     from importlib import resources
+
+    from rtmd.mold import reference_mold
     text = resources.files("rtmd.data").joinpath("reference_mold.toml").read_text()
     other = tmp_path / "other.toml"
     other.write_text(text.replace('ambient_c = 23.0', 'ambient_c = 25.0', 1))

@@ -11,11 +11,11 @@ from pathlib import Path
 
 import numpy as np
 
+from rtmd.daemon.records import RecordsReader
+from rtmd.daemon.service import ControlLoop, ExplicitClockDriver
 from rtmd.drivers.modbus import ModbusStation
 from rtmd.drivers.modbus_server import StationModbusServer
 from rtmd.drivers.sim import build_station_model
-from rtmd.daemon.records import RecordsReader
-from rtmd.daemon.service import ControlLoop, ExplicitClockDriver
 from tests.daemon.conftest import SHORT, TEST_PLANT_CYCLES, make_config
 
 #: Plant time of the recipe run over Modbus, s (ramp 360 s, then hold 35 C).

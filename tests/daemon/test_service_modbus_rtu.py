@@ -13,14 +13,18 @@ from pathlib import Path
 
 import numpy as np
 
+from rtmd.daemon.records import RecordsReader
+from rtmd.daemon.service import ControlLoop, ExplicitClockDriver
 from rtmd.drivers.modbus import ModbusStation
 from rtmd.drivers.modbus_server import StationModbusServer
 from rtmd.drivers.sim import build_station_model
 from rtmd.drivers.station import open_station
-from rtmd.daemon.records import RecordsReader
-from rtmd.daemon.service import ControlLoop, ExplicitClockDriver
 from tests.daemon.conftest import SHORT, TEST_PLANT_CYCLES, make_config
-from tests.drivers.test_modbus_rtu import PTY_PARITY, RTU_TIMEOUT_S, PtyCable, cable  # noqa: F401 (fixture)
+from tests.drivers import test_modbus_rtu
+from tests.drivers.test_modbus_rtu import PTY_PARITY, RTU_TIMEOUT_S, PtyCable
+
+#: the pty cable fixture of the RTU driver tests, used here by name
+cable = test_modbus_rtu.cable
 
 #: Bus-loss timeout, plant s (two failed supervision reads of 5 s, then the trip).
 BUS_LOSS_S = 8.0

@@ -5,7 +5,6 @@ import asyncio
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from rtmd.daemon.records import RecordsReader
 from tests.daemon.conftest import TEST_RATE_LIMIT, make_config, make_loop

@@ -15,10 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from rtmd.drivers.sim import SimStation, build_station_model
-from rtmd.drivers.station import StationExceptionReply
 from rtmd.daemon.control_socket import ControlServer
 from rtmd.daemon.service import ALARM_COMMAND_FAILED, ControlLoop, ExplicitClockDriver
+from rtmd.drivers.sim import SimStation, build_station_model
+from rtmd.drivers.station import StationExceptionReply
 from tests.daemon.conftest import SHORT, TEST_PLANT_CYCLES, make_config
 
 #: Modbus exception code the refusing station answers writes with (4: server device failure).

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtmd.drivers.codec import decode_image
 from rtmd.daemon.records import RecordsReader
+from rtmd.drivers.codec import decode_image
 from rtmd.recipe import load_recipe
 from tests.daemon.conftest import make_config, make_loop
 
@@ -81,13 +81,14 @@ def test_full_s1_follows_the_recipe_records_every_cycle_and_summarises(tmp_path:
     np.testing.assert_allclose(np.diff(cyc["t_s"]), 200.0)
     assert cyc["cycle"].tolist() == list(range(len(cyc["t_s"])))
     assert cyc["t_s"][-1] >= HOLD2_END_S - 200.0
-    solved = [x for x, seg in zip(cyc["solver_status"], cyc["segment_name"]) if seg != "end"]
+    solved = [x for x, seg in zip(cyc["solver_status"], cyc["segment_name"], strict=False) if seg != "end"]
     assert set(solved) == {"solved"}  # every cycle before the end segment solved (no fallback)
     # the loop follows the recipe: both holds within the band once settled
     ts = np.array([t for t, _ in samples])
     y = np.array([v for _, v in samples])
     ref = s1_reference(ts, start_c)
-    for lo, hi, target in ((HOLD1_END_S / 2, HOLD1_END_S, HOLD1_C), (HOLD1_END_S + 1800 + SETTLE_S, HOLD2_END_S, HOLD2_C)):
+    holds = ((HOLD1_END_S / 2, HOLD1_END_S, HOLD1_C), (HOLD1_END_S + 1800 + SETTLE_S, HOLD2_END_S, HOLD2_C))
+    for lo, hi, target in holds:
         sel = (ts >= lo) & (ts <= hi)
         assert np.max(np.abs(y[sel][:, :6] - target)) < HOLD_BAND_C
     # the stored summary against the independent computation over all 14 fitted sensors

@@ -4,8 +4,8 @@ The daemon over Modbus TCP against the project's simulated station (``drivers/mo
 in this process) that starts only after the daemon: the daemon tries again with a capped
 exponential backoff, logging each try with the address and the error; meanwhile ``status`` (over the
 operator socket) says ``waiting_for_station`` with the last error, the ``rtmd_waiting_for_station``
-gauge is 1, nothing is written, systemd gets WATCHDOG=1 and EXTEND_TIMEOUT_USEC but no READY=1. Once the station is up the
-daemon connects and runs its recipe. With ``service.station_wait_give_up_wall_s`` it gives up with
+gauge is 1, nothing is written, systemd gets WATCHDOG=1 and EXTEND_TIMEOUT_USEC but no READY=1. Once the station is
+up the daemon connects and runs its recipe. With ``service.station_wait_give_up_wall_s`` it gives up with
 exit status 4 and one line naming the address.
 """
 from __future__ import annotations
@@ -16,17 +16,18 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 from structlog.testing import capture_logs
 
-from rtmd.drivers.modbus_server import StationModbusServer
-from rtmd.drivers.sim import ModelClock, build_station_model
 from rtmd.daemon.control_socket import ControlError, send_command
 from rtmd.daemon.exit_codes import EXIT_STATION_UNREACHABLE
 from rtmd.daemon.service import STATION_WAIT_EXTEND_WALL_S, WAITING_FOR_STATION, Daemon
+from rtmd.drivers.modbus_server import StationModbusServer
+from rtmd.drivers.sim import ModelClock, build_station_model
 from tests.daemon.conftest import SHORT_TOML, TEST_PLANT_CYCLES, make_config, warm_model
 from tests.daemon.test_daemon_clock import RecordingNotifier
 from tests.daemon.test_service_modbus import free_port
@@ -49,7 +50,7 @@ SUBPROCESS_WAIT_WALL_S = 120.0
 REPO = Path(__file__).resolve().parents[2]
 
 
-async def _until(cond: Callable[[], bool], task: "asyncio.Task[Any]", what: str) -> None:
+async def _until(cond: Callable[[], bool], task: asyncio.Task[Any], what: str) -> None:
     deadline = time.monotonic() + WAIT_WALL_S
     while not cond():
         assert not task.done(), f"the daemon ended while waiting for {what}: {task.result()}"
@@ -154,15 +155,18 @@ def test_the_daemon_waits_for_a_late_modbus_station_with_heaters_off_then_runs_n
 def test_a_stop_while_waiting_for_the_station_ends_cleanly(tmp_path: Path, components) -> None:
     cfg = _modbus_config(tmp_path, free_port())
 
-    async def main() -> tuple[int, str]:
+    async def main() -> tuple[int, str, str]:
         daemon = Daemon(cfg, time_scale=TIME_SCALE, components=components)
         task = asyncio.create_task(daemon.run())
         await _until(lambda: (daemon.loop.station_wait or {}).get("attempts", 0) >= 1, task, "a failed try")
+        waiting = daemon.loop.mode
         daemon.request_stop("SIGTERM")
-        return await asyncio.wait_for(task, WAIT_WALL_S), daemon.loop.mode
+        return await asyncio.wait_for(task, WAIT_WALL_S), waiting, daemon.loop.mode
 
-    rc, mode = asyncio.run(main())
-    assert rc == 0 and mode == WAITING_FOR_STATION and not cfg.operator.socket_path.exists()
+    rc, waiting, mode = asyncio.run(main())
+    # stopped from the wait: the state machine went waiting_for_station -> stopping
+    assert rc == 0 and waiting == WAITING_FOR_STATION and mode == "stopping"
+    assert not cfg.operator.socket_path.exists()
 
 
 def test_rtmd_run_gives_up_after_the_configured_wait_with_exit_4_and_one_line_naming_the_address(

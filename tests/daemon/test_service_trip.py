@@ -15,7 +15,6 @@ from rtmd.daemon.service import ControlLoop
 from tests.daemon.conftest import make_config, make_loop
 from tests.daemon.test_service import SHORT
 
-
 #: Plant time the stuck-on heater is given to trip, the latch lasts, and each later phase runs, s.
 #: (The trip needs the MPC to command U5 to 0 against the stuck heater's heat: 400 s after the fault
 #: with the observer on T1..T6 alone, 600 s with its offset states; the window leaves a cycle more.)
