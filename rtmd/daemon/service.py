@@ -1066,7 +1066,9 @@ class ControlLoop:
         StationError
             If a write failed.
         """
+        before, enabled_before = self.actuator.duties.copy(), self.actuator.enabled
         act = await self.actuator.off(self._now(t_s))
+        self.supervisor.note_write(act.t_s, before, enabled_before)  # the currents lag the write
         self.metrics.set_duties(act.duties, self.rated_w)
         return act
 
@@ -1098,10 +1100,12 @@ class ControlLoop:
         cycle's judge stage (or a command's :meth:`_close_interval`) did that before.
         """
         snap = self.last_snapshot
+        before, enabled_before = self.actuator.duties.copy(), self.actuator.enabled
         act = await self.actuator.write(self._now(t_s), u, stopped=lambda: self.closed,
                                         held_off=lambda: self.mode is Mode.TRIPPED,
                                         enable_reads=None if snap is None else snap.enabled)
         if act.written:
+            self.supervisor.note_write(act.t_s, before, enabled_before)  # the currents lag the write
             self.metrics.set_duties(act.duties, self.rated_w)
         return act
 

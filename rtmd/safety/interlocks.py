@@ -326,6 +326,8 @@ class Supervisor:
         longest = max(self.window_s + s.rise_average_s, self.frozen_span_s, self.current_window_s)
         cap = int(math.ceil(longest / s.tick_s)) + HISTORY_MARGIN_TICKS
         self._hist = _Ring(cap, {"temp": self.n_ch, "duty": self.n_h, "power": 1, "tmean": 1, "on": 1})
+        #: the outputs in force until the daemon's last write: (plant s of the write, duties 0..1, enable)
+        self._before_write: tuple[float, NDArray[np.float64], bool] | None = None
         self._book = AlarmBook()
         self._tm = _Timers(accepted_c=np.full(self.n_ch, np.nan), accepted_t_s=np.full(self.n_ch, np.nan))
         self._last_snapshot: InputSnapshot | None = None
@@ -383,6 +385,19 @@ class Supervisor:
     def _sensor_name(self, i: int | np.integer[Any]) -> str:
         role = "control" if self.control[i] else "auxiliary"
         return f"{self.sensor_ids[i]} ({role})"
+
+    def note_write(self, t_s: float, duties_before: ArrayLike, enabled_before: bool) -> None:
+        """The daemon wrote new outputs at plant time ``t_s`` (s); ``duties_before`` (0..1) and
+        ``enabled_before`` were in force until then.
+
+        A control cycle reads the station once and is judged on that read, before it computes and
+        writes: the write's instant is no tick's. The heater-current checks of the ticks whose
+        current window (``current_window_s``) still reaches back past ``t_s`` also allow for the
+        outputs in force before it, as they do for every duty the history holds in the window: the
+        station's currents are a PWM cycle's average and lag the write.
+        """
+        self._before_write = (float(t_s), np.array(duties_before, dtype=float).reshape(self.n_h),
+                              bool(enabled_before))
 
     # ------------------------------------------------------------------ evaluate
     def evaluate(self, inp: SupervisionInput) -> SafetyVerdict:
@@ -501,6 +516,10 @@ class Supervisor:
             _, h = hist
             duty_w = np.vstack([h["duty"], u])
             on_w = np.concatenate([h["on"][:, 0], [on]]).astype(bool)
+            bw = self._before_write
+            if bw is not None and t - self.current_window_s < bw[0] <= t:  # outputs of before the write
+                duty_w = np.vstack([duty_w, bw[1]])
+                on_w = np.append(on_w, bw[2])
             closed = bool(snap.contactor_closed)
             cur = np.asarray(snap.currents_a, dtype=float)
             near_zero = s.current_near_zero_fraction * self.rated_a

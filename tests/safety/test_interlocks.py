@@ -483,10 +483,12 @@ def test_truly_frozen_sensor_trips_within_its_documented_span_at_a_10_s_tick():
 
 
 def _duty_step(sv: Supervisor, u_from: float, u_to: float, lag_s: float, *, stuck: int | None = None,
-               n_after: int = 8):
-    """Hold ``u_from``, write ``u_to`` at t_w (the daemon evaluates at the write, as ControlLoop._write
-    does), then ticks 5 s after the write and every tick on. The reported currents follow the new
-    duties ``lag_s`` plant s after the write; heater ``stuck`` keeps drawing the old current."""
+               n_after: int = 8, at_write: str = "evaluate", first_after_s: float = 5.0):
+    """Hold ``u_from``, write ``u_to`` at t_w, then ticks 5 s after the write and every tick on. The
+    reported currents follow the new duties ``lag_s`` plant s after the write; heater ``stuck`` keeps
+    drawing the old current. ``at_write``: what the daemon tells the safety layer at the write:
+    ``evaluate`` (a tick at the write's instant), ``note`` (:meth:`Supervisor.note_write`, as the
+    control cycle's actuate stage does: its one read was judged before it computed) or ``nothing``."""
     n = sv.n_h
     y = np.full(sv.n_ch, HOLD_C)
     old, new = np.full(n, u_from), np.full(n, u_to)
@@ -495,8 +497,13 @@ def _duty_step(sv: Supervisor, u_from: float, u_to: float, lag_s: float, *, stuc
         t += BENCH_TICK_S
         out.append(sv.evaluate(_input(sv, t, y + 0.1 * (len(out) % 2), old, old * sv.rated_a)))
     t_w = t + 3.0
-    out.append(sv.evaluate(_input(sv, t_w, y, old, old * sv.rated_a)))   # the write closes the interval
-    times = [t_w + 5.0 + BENCH_TICK_S * k for k in range(n_after)]
+    if at_write == "evaluate":
+        out.append(sv.evaluate(_input(sv, t_w, y, old, old * sv.rated_a)))   # the write closes the interval
+    else:
+        out.append(out[-1])  # keep the verdict count: callers drop the settling ticks by index
+        if at_write == "note":
+            sv.note_write(t_w, old, True)
+    times = [t_w + first_after_s + BENCH_TICK_S * k for k in range(n_after)]
     for k, tk in enumerate(times):
         cur = (new if tk - t_w >= lag_s else old) * sv.rated_a
         if stuck is not None:
@@ -527,6 +534,35 @@ def test_stuck_on_heater_still_trips_once_the_lag_tolerance_has_passed():
     # window (two PWM cycles + 0.5 wall s at S = 100 = 54 plant s) holds only the zero duty
     sv = Supervisor(_tick_settings(time_scale=100.0), reference_mold())
     verdicts, after = _duty_step(sv, 0.5, 0.0, 2 * PWM_CYCLE_S, stuck=11)
+    k, v = first(verdicts, AlarmCode.HEATER_STUCK_ON, "U12")
+    assert k is not None and v.heaters_off
+    assert after[k] >= sv.current_window_s and after[k] < sv.current_window_s + BENCH_TICK_S
+    assert _codes(verdicts, AlarmCode.HEATER_STUCK_ON) == {"U12"}
+
+
+@pytest.mark.parametrize("u_from, u_to, code", [(0.0, 0.5, AlarmCode.HEATER_OPEN),
+                                                (0.5, 0.0, AlarmCode.HEATER_STUCK_ON)])
+def test_a_write_between_ticks_is_allowed_for_when_noted_and_a_false_fault_when_not(u_from, u_to, code):
+    # one read per control cycle: the write comes seconds of plant time after the cycle's judged read
+    # (here 3 s after a tick, at S = 100 that is 30 ms of wall time); the currents follow it two PWM
+    # cycles late. Told of the write, the safety layer allows for the duties before it; not told, the
+    # tick whose window no longer holds the last evaluated tick sees new duties against old currents
+    settings = _tick_settings(current_lag_wall_s=0.0, time_scale=100.0)
+    blind = Supervisor(settings, reference_mold())
+    window = blind.current_window_s
+    lag_s = window - 0.5  # the currents follow within the window the safety layer allows
+    # the first tick after the write: its window no longer reaches the cycle's read (3 s before the
+    # write), while the currents still show the duties before the write
+    first = window - 1.0
+    assert _codes(_duty_step(blind, u_from, u_to, lag_s, at_write="nothing", first_after_s=first)[0], code)
+    sv = Supervisor(settings, reference_mold())
+    verdicts, _ = _duty_step(sv, u_from, u_to, lag_s, at_write="note", first_after_s=first)
+    assert not _codes(verdicts, code) and not any(v.heaters_off for v in verdicts)
+
+
+def test_a_noted_write_does_not_hide_a_heater_stuck_on_after_its_window():
+    sv = Supervisor(_tick_settings(time_scale=100.0), reference_mold())
+    verdicts, after = _duty_step(sv, 0.5, 0.0, 2 * PWM_CYCLE_S, stuck=11, at_write="note")
     k, v = first(verdicts, AlarmCode.HEATER_STUCK_ON, "U12")
     assert k is not None and v.heaters_off
     assert after[k] >= sv.current_window_s and after[k] < sv.current_window_s + BENCH_TICK_S
