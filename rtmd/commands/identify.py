@@ -20,6 +20,8 @@ with ``rtmd identify --field --out rtmd/data/reference_field``.
 from __future__ import annotations
 
 import argparse
+import contextlib
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -116,13 +118,9 @@ def plot_validation(path: str | Path, v: S1Validation, channels: tuple[str, ...]
     plt.close(fig)
 
 
-def run_field(args: argparse.Namespace) -> int:
-    """Fit the surface field map of ``--rom`` (default the shipped ROM) and write it to ``--out``."""
-    from rtmd.model.field_identification import identify_field
-    from rtmd.model.rom import load_rom, reference_rom
-
-    mold = load_mold(args.mold)
-    rom = reference_rom() if args.rom is None else load_rom(args.rom, mold=mold)
+@contextlib.contextmanager
+def _stage_progress() -> Iterator[Callable[[str, int, int], None]]:
+    """A rich progress bar per stage; yields ``progress(stage, done, total)`` (rich: rtmd[sim] only)."""
     Progress = require_extra("rich.progress", "rtmd identify").Progress
     with Progress() as bar:
         tasks: dict[str, int] = {}
@@ -132,6 +130,17 @@ def run_field(args: argparse.Namespace) -> int:
                 tasks[stage] = bar.add_task(stage, total=total)
             bar.update(tasks[stage], completed=done)
 
+        yield progress
+
+
+def run_field(args: argparse.Namespace) -> int:
+    """Fit the surface field map of ``--rom`` (default the shipped ROM) and write it to ``--out``."""
+    from rtmd.model.field_identification import identify_field
+    from rtmd.model.rom import load_rom, reference_rom
+
+    mold = load_mold(args.mold)
+    rom = reference_rom() if args.rom is None else load_rom(args.rom, mold=mold)
+    with _stage_progress() as progress:
         fm = identify_field(rom, mold, progress=progress)
     npz, js = fm.save(args.out)
     print(f"field map: {fm.n_nodes} surface nodes (2 faces x {fm.shape[0]} x {fm.shape[1]}) over the ROM's "
@@ -150,15 +159,7 @@ def run(args: argparse.Namespace) -> int:
     if getattr(args, "field", False):
         return run_field(args)
     mold = load_mold(args.mold)
-    Progress = require_extra("rich.progress", "rtmd identify").Progress  # imported here: rtmd[sim] only
-    with Progress() as bar:
-        tasks: dict[str, int] = {}
-
-        def progress(stage: str, done: int, total: int) -> None:
-            if stage not in tasks:
-                tasks[stage] = bar.add_task(stage, total=total)
-            bar.update(tasks[stage], completed=done)
-
+    with _stage_progress() as progress:
         rom, report = identify_reference(mold, resolution=args.resolution, seed=args.seed, progress=progress)
     npz, js = rom.save(args.out)
     png = args.plot if args.plot is not None else Path(args.out).with_suffix(".png")
