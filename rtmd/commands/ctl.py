@@ -222,6 +222,8 @@ def _print_status(s: dict) -> None:
     if h:
         print(f"model     NIS {f(h.get('nis'))} ({h.get('nis_dof')} readings), window NIS "
               f"{f(h.get('nis_ratio'))}x, whiteness {f(h.get('whiteness_ratio'))}x of the thresholds")
+    if s.get("cavity_surface"):
+        print(f"surface   {s['cavity_surface']['line']}")
     acked, shelved = s.get("acknowledged_alarms") or {}, s.get("shelved_alarms") or {}
 
     def mark(k: str) -> str:

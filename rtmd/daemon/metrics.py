@@ -16,6 +16,7 @@ from prometheus_client import CollectorRegistry, Counter, Enum, Gauge, Histogram
 from prometheus_client.exposition import start_http_server
 
 from rtmd import __version__
+from rtmd.estimation.field import METRIC_COLD_X_MM, METRIC_COLD_Y_MM, METRIC_RANGE, METRIC_SPREAD
 from rtmd.safety.alarms import Severity
 
 __all__ = ["DaemonMetrics", "CONTROL_STATES", "SOLVE_BUCKETS_S", "CYCLE_BUCKETS_S", "SCHEDULED_JOBS",
@@ -133,6 +134,16 @@ class DaemonMetrics:
         self.supervision_period = Gauge("rtmd_supervision_period_seconds", "Supervision period, plant s",
                                         registry=r)
         self.time_scale = Gauge("rtmd_time_scale", "Plant seconds per wall second (1 in production)", registry=r)
+        self.surface_spread = Gauge(METRIC_SPREAD, "Estimated cavity surface: area-weighted RMS spread around "
+                                    "its mean, C (NaN without a field map)", registry=r)
+        self.surface_range = Gauge(METRIC_RANGE, "Estimated cavity surface: max - min, C (NaN without a field map)",
+                                   registry=r)
+        self.surface_cold_x = Gauge(METRIC_COLD_X_MM, "Estimated cavity surface: x of its coldest node, mm",
+                                    registry=r)
+        self.surface_cold_y = Gauge(METRIC_COLD_Y_MM, "Estimated cavity surface: y of its coldest node, mm",
+                                    registry=r)
+        for g in (self.surface_spread, self.surface_range, self.surface_cold_x, self.surface_cold_y):
+            g.set(float("nan"))
         self.ambient = Gauge("rtmd_ambient_celsius", "Ambient the observer's operating point is relative to, C",
                              registry=r)
         self.sensor_bias = Gauge("rtmd_sensor_bias_celsius",
@@ -206,6 +217,13 @@ class DaemonMetrics:
         self.observer_nis.set(float(nis))
         self.observer_nis_ratio.set(float(nis_ratio))
         self.observer_whiteness.set(float(whiteness_ratio))
+
+    def set_surface(self, values: dict[str, float] | None) -> None:
+        """The estimated cavity surface's gauges (:func:`rtmd.estimation.field.field_metrics`); None: NaN."""
+        gauges = {METRIC_SPREAD: self.surface_spread, METRIC_RANGE: self.surface_range,
+                  METRIC_COLD_X_MM: self.surface_cold_x, METRIC_COLD_Y_MM: self.surface_cold_y}
+        for name, g in gauges.items():
+            g.set(float("nan") if values is None else float(values[name]))
 
     def set_duties(self, duties: NDArray[np.float64], rated_w: NDArray[np.float64]) -> None:
         """Duties written (0..1), the total power they command (W) and the fraction at full duty."""

@@ -124,9 +124,12 @@ from rtmd.drivers.station import (
     read_duties_if_supported,
 )
 from rtmd.estimation.ambient import rest_check
+from rtmd.estimation.estimate import ObserverEstimate
+from rtmd.estimation.field import FieldEstimate, estimate_field, field_metrics, field_status_line
 from rtmd.estimation.health import MISMATCH_ADVICE, ModelHealth
 from rtmd.estimation.observer import PerturbationObserver
 from rtmd.limits import RecipeLimits, check_recipe_limits
+from rtmd.model.field import FieldMap, reference_field_map
 from rtmd.model.rom import ReducedOrderModel, RomError, load_rom, reference_rom
 from rtmd.mold import Mold, load_mold
 from rtmd.recipe import Recipe, RecipeRunner, load_recipe, shipped_recipes
@@ -273,6 +276,8 @@ class Components:
     controller_name: str
     build_controller: Callable[[], Controller]
     build_observer: Callable[[], PerturbationObserver]
+    #: the cavity surface map over the ROM state (issue 17), None when the ROM has none
+    field_map: FieldMap | None = None
 
 
 def build_components(cfg: DaemonConfig) -> Components:
@@ -331,7 +336,7 @@ def build_components(cfg: DaemonConfig) -> Components:
     except ValueError as err:
         raise ValueError(f"controller: {err}") from None
     return Components(mold=mold, rom=rom, controller_name=name, build_controller=make_controller,
-                      build_observer=make_observer)
+                      build_observer=make_observer, field_map=reference_field_map(rom))
 
 
 def check_mold_fits_io_map(mold: Mold) -> None:
@@ -551,6 +556,9 @@ class ControlLoop:
         self._last_cp: Checkpoint | None = None    # the checkpoint written last
         self.last_snapshot: InputSnapshot | None = None
         self.last_estimate: Any = None
+        #: the cavity surface map (None: the ROM has none) and this cycle's field estimate
+        self.field_map: FieldMap | None = components.field_map
+        self.last_field: FieldEstimate | None = None
         self.last_reference_c: float | None = None
         self.last_result: Any = None
         self.last_cycle_ok_t: float | None = None
@@ -1508,7 +1516,20 @@ class ControlLoop:
         self.resumed_cycle_t_s = None
         self.last_estimate = obs.estimate
         self._observe_health(t_s, obs.estimate)
+        self._observe_field(obs.estimate)
         return obs
+
+    def _observe_field(self, estimate: ObserverEstimate) -> None:
+        """The estimated cavity surface of this cycle (issue 17): gauges and status; never fails the cycle."""
+        fmap = self.field_map
+        if fmap is None:
+            return
+        try:
+            self.last_field = estimate_field(fmap, estimate, self.observer.covariance)
+        except ValueError as err:  # a map that does not fit the observer's state: said once, then off
+            log.warning("field_estimate_off", error=str(err))
+            self.field_map, self.last_field = None, None
+        self.metrics.set_surface(None if self.last_field is None else field_metrics(self.last_field))
 
     async def _plan(self, t_s: float, obs: Observation) -> Plan:
         """The plan stage: the recipe advanced on the usable readings, then the mode's duties (the
@@ -1711,6 +1732,8 @@ class ControlLoop:
                                   if d >= SATURATED_DUTY],
             "alarms": self.alarm_messages(), "run_id": self.recorder.run_id, "cycle": self.cycle_no,
             "alarm_severities": self.alarm_severities(),
+            "cavity_surface": None if self.last_field is None else {
+                **field_metrics(self.last_field), "line": field_status_line(self.last_field)},
             "acknowledged_alarms": dict(self.acknowledged), "shelved_alarms": dict(self.shelved),
             "masked_sensors": [self.sensor_ids[i] for i in np.flatnonzero(self.failed)],
             "excluded_heaters": [self.mold.heater_ids[j] for j in np.flatnonzero(self.umax == 0)],

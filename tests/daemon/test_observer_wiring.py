@@ -111,3 +111,29 @@ def test_commissioned_offsets_are_the_observer_prior(tmp_path: Path) -> None:
     dataclasses.replace(rom, extra={**rom.extra, "sensor_offsets_c": {"T99": 0.1}}).save(tmp_path / "bad")
     with pytest.raises(ValueError, match="model.rom_path: .*unknown channel"):
         build_components(make_config(tmp_path, model={"rom_path": str(tmp_path / "bad")}))
+
+
+def test_the_cavity_surface_estimate_reaches_status_and_metrics(tmp_path: Path, components) -> None:
+    """Issue 17: with the shipped ROM (it has a field map) every cycle's observer estimate gives the
+    cavity surface: spread, range and the coldest node in the gauges, one line in ``status``."""
+    from rtmd.estimation.field import METRIC_COLD_X_MM, METRIC_RANGE, METRIC_SPREAD
+
+    assert components.field_map is not None
+    cfg = make_config(tmp_path)
+    st0, st, text, _ = _run(cfg, components, SHORT6)
+    # the mold starts at rest at ambient: a flat surface
+    assert st0["cavity_surface"]["rtmd_cavity_surface_range_celsius"] < 0.1
+    surf = st["cavity_surface"]
+    assert 0.0 <= surf[METRIC_SPREAD] <= surf[METRIC_RANGE]  # an RMS never exceeds the range
+    assert abs(surf[METRIC_COLD_X_MM]) <= 200.0  # on the 400 x 300 mm cavity
+    assert surf["line"].startswith("cavity surface (estimated): mean ")
+    gauges = {line.split()[0]: float(line.split()[1]) for line in text.splitlines()
+              if line.startswith("rtmd_cavity_surface_")}
+    assert gauges[METRIC_SPREAD] == pytest.approx(surf[METRIC_SPREAD])
+
+
+def test_a_rom_without_a_field_map_leaves_the_surface_unknown(tmp_path: Path, components) -> None:
+    cfg = make_config(tmp_path)
+    _, st, text, _ = _run(cfg, dataclasses.replace(components, field_map=None), SHORT6, cycles=1)
+    assert st["cavity_surface"] is None
+    assert "rtmd_cavity_surface_spread_celsius NaN" in text
