@@ -82,7 +82,9 @@ def estimate_field(field_map: FieldMap, estimate: ObserverEstimate,
         if P.ndim != 2 or P.shape[0] < n or P.shape[1] < n:
             raise ValueError(f"covariance {P.shape} is smaller than the state ({n})")
         Cm = field_map.augmented(n)
-        std = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", Cm, P[:n, :n], Cm), 0.0, None))
+        # diag(Cm P Cm^T) as one matrix product and a row sum (BLAS), not a three-operand einsum loop.
+        variance = np.sum((Cm @ P[:n, :n]) * Cm, axis=1)
+        std = np.sqrt(np.clip(variance, 0.0, None))
     w = field_map.area_m2
     return FieldEstimate(temperatures_c=T, std_c=std, mean_c=float(field_mean(T, w)),
                          spread_c=float(field_spread(T, w)), range_c=float(field_range(T)),

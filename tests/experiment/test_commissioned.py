@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtmd.experiment.commissioned import CommissionBench, commissioned_rom_for
+from rtmd.experiment.commissioned import CommissionBench, _folder, commissioned_rom_for
 from rtmd.experiment.robustness import RobustnessCase
 from rtmd.model.rom import load_rom
 from rtmd.mold import reference_mold
@@ -30,10 +30,13 @@ def test_a_plant_is_commissioned_once_and_its_rom_loads_with_the_plants_offsets(
     mold = reference_mold()
     rom = load_rom(path, mold=mold)
     found = rom.extra["sensor_offsets_c"]
-    for ch, want in zip(mold.sensor_ids, offsets, strict=True):
-        assert abs(found[ch] - want) < 0.1, (ch, found[ch], want)
+    # The plant's offsets name T1..T6; the fitted T7..T14 carry none (the rest are 0).
+    plant_offsets = offsets + (0.0,) * (len(mold.sensor_ids) - len(offsets))
+    for ch, want in zip(mold.sensor_ids, plant_offsets, strict=True):
+        assert abs(found.get(ch, 0.0) - want) < 0.1, (ch, found.get(ch), want)
     assert abs(rom.extra["ambient_c"] - 19.0) < 0.5
+    assert np.isfinite(rom.Ts_s) and rom.Ts_s > 0
+    assert path.is_relative_to(tmp_path)
+    # Another plant is another cache entry: it would be commissioned, never served this one's ROM.
     other = RobustnessCase("nominal", ())
-    assert commissioned_rom_for.__module__ and not np.isnan(rom.Ts_s)
-    assert str(path).startswith(str(tmp_path)) and path.parent != (tmp_path / "x")
-    assert other.overrides.label() != case.overrides.label()
+    assert _folder(other, bench) != path.parent
