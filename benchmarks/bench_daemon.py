@@ -8,7 +8,10 @@ Run (one BLAS thread, as the daemon runs)::
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_daemon.py safety
 
 ``cycle``: a ControlLoop over ``ModbusStation`` -> the sim station's Modbus TCP server on
-127.0.0.1 (same process, explicit clock), the default controller following a ramp/hold recipe;
+127.0.0.1, the default controller following a ramp/hold recipe. The station (its model and its
+server) runs in its own process, as an I/O station is its own machine: the bench steps its plant
+over a pipe between ticks (explicit clock, lock step), so the timed cycle holds the daemon's work
+and the loopback I/O only; ``--in-process`` serves it from the bench's own event loop instead;
 each control cycle is timed from the read to the end of its record and checkpoint, and its station
 reads are counted. As in the daemon, a cycle does not share its instant with a supervision tick (it
 runs :data:`CYCLE_OFFSET_S` after one), so its own judge stage evaluates the safety layer.
@@ -74,6 +77,8 @@ HOUR_S = 3600.0
 START_TIMEOUT_WALL_S = 60.0
 #: Plant seconds a benchmarked control cycle runs after the supervision tick it would coincide with.
 CYCLE_OFFSET_S = 1e-3
+#: Station I/O floor: reads per plant second stepped (the heartbeat must move within the stale limit).
+FLOOR_READS_PER_PLANT_S = 10
 #: Entries of the cProfile summary printed by ``cycle --profile``.
 PROFILE_TOP = 25
 
@@ -92,6 +97,61 @@ def warm(model: StationModel) -> StationModel:
     return model
 
 
+class RemoteStation:
+    """A simulated station (model and Modbus TCP server) in a child process, stepped over a pipe.
+
+    Quacks as the model for :class:`ExplicitClockDriver` (``advance``, ``time_s``). The child
+    serves the station's registers while it waits for the next step; a step blocks its server
+    (lock step: the bench waits for it).
+    """
+
+    def __init__(self, port: int) -> None:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_serve_station, args=(child, port), daemon=True)
+        self._proc.start()
+        reply = self._conn.recv()  # the server listens when the child says so
+        if reply[0] != "ready":
+            raise RuntimeError(f"station process: {reply}")
+        self.time_s = float(reply[1])
+
+    def advance(self, dt_s: float) -> None:
+        """Step the child's plant by ``dt_s`` plant seconds."""
+        self._conn.send(("advance", float(dt_s)))
+        self.time_s = float(self._conn.recv()[1])
+
+    def close(self) -> None:
+        """Stop the child's server and the child."""
+        if self._proc.is_alive():
+            self._conn.send(("stop", 0.0))
+            self._proc.join(timeout=10.0)
+        if self._proc.is_alive():
+            self._proc.kill()
+
+
+def _serve_station(conn, port: int) -> None:  # the child process's body
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+    async def serve() -> None:
+        model = warm(build_station_model("S1", resolution="test", plant_cycles_per_step=PLANT_CYCLES))
+        server = StationModbusServer(model, port=port)
+        await server.start()
+        conn.send(("ready", model.time_s))
+        try:
+            while True:
+                cmd, arg = await asyncio.to_thread(conn.recv)
+                if cmd == "stop":
+                    return
+                model.advance(arg)
+                conn.send(("time", model.time_s))
+        finally:
+            await server.stop()
+
+    asyncio.run(serve())
+
+
 def stats_ms(x: list[float]) -> str:
     a = 1e3 * np.asarray(x)
     return (f"median {np.median(a):.2f} ms, p{TAIL_PERCENTILE} {np.percentile(a, TAIL_PERCENTILE):.2f} ms, "
@@ -105,13 +165,19 @@ def bench_config(state: Path, supervision_s: float) -> DaemonConfig:
 
 
 async def _loop_over_modbus(state: Path, supervision_s: float, plant_s: float, *, time_ticks: bool,
-                            profile: Path | None = None) -> dict:
+                            profile: Path | None = None, in_process: bool = False) -> dict:
     cfg = bench_config(state, supervision_s)
     comps = build_components(cfg)
-    model = warm(build_station_model("S1", resolution="test", plant_cycles_per_step=PLANT_CYCLES))
     port = free_port()
-    server = StationModbusServer(model, port=port)
-    await server.start()
+    server: StationModbusServer | None = None
+    remote: RemoteStation | None = None
+    model: StationModel | RemoteStation
+    if in_process:
+        model = warm(build_station_model("S1", resolution="test", plant_cycles_per_step=PLANT_CYCLES))
+        server = StationModbusServer(model, port=port)
+        await server.start()
+    else:
+        model = remote = await asyncio.to_thread(RemoteStation, port)
     loop = ControlLoop(cfg, ModbusStation(host="127.0.0.1", port=port, watchdog_timeout_s=30.0), comps)
     drv = ExplicitClockDriver(loop, model)
     cycle_s: list[float] = []
@@ -183,7 +249,10 @@ async def _loop_over_modbus(state: Path, supervision_s: float, plant_s: float, *
         alarms = loop.alarm_messages()
         await loop.shutdown("bench")
     finally:
-        await server.stop()
+        if server is not None:
+            await server.stop()
+        if remote is not None:
+            remote.close()
     from rtmd.daemon.records import RecordsReader
     rd = RecordsReader(cfg.records.path)
     internal = [float(x) for x in rd.cycles(rd.run(-1).id)["cycle_time_s"]]
@@ -200,9 +269,10 @@ async def _loop_over_modbus(state: Path, supervision_s: float, plant_s: float, *
 def cmd_cycle(args: argparse.Namespace) -> None:
     with tempfile.TemporaryDirectory() as d:
         r = asyncio.run(_loop_over_modbus(Path(d), 5.0, args.cycles * 200.0, time_ticks=False,
-                                          profile=args.profile))
+                                          profile=args.profile, in_process=args.in_process))
+    where = "in the bench's event loop" if args.in_process else "in its own process"
     print(f"- control cycle over Modbus TCP loopback, controller `{r['controller']}`, {args.cycles} cycles "
-          f"of a 2 C/min ramp to 120 C and its hold (test-resolution sim behind the server):")
+          f"of a 2 C/min ramp to 120 C and its hold (test-resolution sim behind the server, {where}):")
     print(f"  - whole cycle (read, judge, observe, plan, limit, actuate, record: SQLite row, checkpoint): "
           f"{stats_ms(r['cycle'])}")
     n_reads = sorted(set(r["reads"]))
@@ -213,12 +283,44 @@ def cmd_cycle(args: argparse.Namespace) -> None:
     print(f"  - alarms during the run: {sorted(r['alarms']) or 'none'}")
 
 
+async def _io_floor(n: int) -> tuple[list[float], list[float]]:
+    """The station I/O alone over the same loopback (station in its own process): ``read_inputs``
+    (six requests) and one watchdog kick, timed back to back without a daemon around them."""
+    port = free_port()
+    remote = await asyncio.to_thread(RemoteStation, port)
+    st = ModbusStation(host="127.0.0.1", port=port, watchdog_timeout_s=30.0)
+    reads: list[float] = []
+    kicks: list[float] = []
+    try:
+        await st.connect()
+        for i in range(n):
+            if i % FLOOR_READS_PER_PLANT_S == 0:  # the heartbeat moves on, as between real ticks
+                await asyncio.to_thread(remote.advance, 1.0)
+            w = time.perf_counter()
+            await st.read_inputs()
+            reads.append(time.perf_counter() - w)
+            w = time.perf_counter()
+            await st.kick_watchdog()
+            kicks.append(time.perf_counter() - w)
+    finally:
+        await st.close()
+        remote.close()
+    return reads, kicks
+
+
 def cmd_supervision(args: argparse.Namespace) -> None:
     with tempfile.TemporaryDirectory() as d:
-        r = asyncio.run(_loop_over_modbus(Path(d), 1.0, args.ticks * 1.0, time_ticks=True))
-    print(f"- supervision tick over Modbus TCP loopback, 1 s ticks, {args.ticks} ticks of the same run:")
+        r = asyncio.run(_loop_over_modbus(Path(d), 1.0, args.ticks * 1.0, time_ticks=True,
+                                          in_process=args.in_process))
+    where = "in the bench's event loop" if args.in_process else "in its own process"
+    print(f"- supervision tick over Modbus TCP loopback (station {where}), 1 s ticks, {args.ticks} ticks "
+          f"of the same run:")
     print(f"  - whole tick (read of every input, safety evaluation, metrics, watchdog kick): {stats_ms(r['tick'])}")
     print(f"  - `Supervisor.evaluate` alone: {stats_ms(r['evaluate'])}")
+    if not args.in_process:
+        reads, kicks = asyncio.run(_io_floor(args.ticks))
+        print(f"  - the station I/O alone (no daemon): `read_inputs` {stats_ms(reads)}; one watchdog kick "
+              f"{stats_ms(kicks)}")
     print(f"  - alarms during the run: {sorted(r['alarms']) or 'none'}")
 
 
@@ -370,6 +472,9 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--profile", type=Path, default=None, help="profile the cycles (cProfile) into this file")
     s = sub.add_parser("supervision")
     s.add_argument("--ticks", type=int, default=1500)
+    for q in (c, s):
+        q.add_argument("--in-process", action="store_true",
+                       help="serve the station from the bench's own event loop (the old measurement)")
     r = sub.add_parser("rss")
     r.add_argument("--plant-hours", type=float, default=24.0)
     r.add_argument("--time-scale", type=float, default=100.0)

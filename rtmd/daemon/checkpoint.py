@@ -118,12 +118,26 @@ def _b64_f64(a: NDArray[np.float64]) -> str:
     return base64.b64encode(np.ascontiguousarray(a, dtype="<f8").tobytes()).decode("ascii")
 
 
+def _only_floats(obj: list[Any] | tuple[Any, ...], depth: int) -> bool:
+    """Every leaf of the ``depth``-deep nested sequence ``obj`` is a Python float (row by row, in C)."""
+    if depth == 1:
+        return set(map(type, obj)) == {float}
+    return all(isinstance(row, (list, tuple)) and _only_floats(row, depth - 1) for row in obj)
+
+
 def _pack_float_list(obj: list[Any] | tuple[Any, ...]) -> dict[str, Any] | None:
-    """A rectangular (nested) list holding Python floats only, packed; None for anything else."""
-    a = np.array(obj, dtype=object)
-    if a.size < PACK_MIN_FLOATS or set(map(type, a.flat)) != {float}:
+    """A rectangular (nested) list holding Python floats only, packed; None for anything else.
+
+    numpy reads the list once (a ragged one is refused); a list it reads as float64 is packed only
+    when every leaf was a float already, so an int or a bool among them is never turned into one.
+    """
+    try:
+        a = np.asarray(obj)
+    except ValueError:  # ragged
         return None
-    return {"__f64__": _b64_f64(a.astype(np.float64)), "shape": list(a.shape), "list": True}
+    if a.dtype != np.float64 or a.size < PACK_MIN_FLOATS or not _only_floats(obj, a.ndim):
+        return None
+    return {"__f64__": _b64_f64(a), "shape": list(a.shape), "list": True}
 
 
 def _pack(obj: Any) -> Any:

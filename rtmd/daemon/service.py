@@ -1638,7 +1638,7 @@ class ControlLoop:
             recipe=None if self.recipe is None else self.recipe.name,
             recipe_state=None if self.runner is None else self.runner.get_state(),
             recipe_definition=None if self.recipe is None else self.recipe.model_dump(mode="json"),
-            observer_state=self.observer.get_state() if self.observer.initialized else None,
+            observer_state=self.observer.get_state(arrays=True) if self.observer.initialized else None,
             controller_state=self.controller.get_state(),
             manual_duties=None if self.manual_duties is None else self.manual_duties.tolist(),
             mold_fingerprint=self.mold_fingerprint, controller=self.c.controller_name, wall=self.wall(),

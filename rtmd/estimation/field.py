@@ -81,9 +81,10 @@ def estimate_field(field_map: FieldMap, estimate: ObserverEstimate,
         n = x.size
         if P.ndim != 2 or P.shape[0] < n or P.shape[1] < n:
             raise ValueError(f"covariance {P.shape} is smaller than the state ({n})")
-        Cm = field_map.augmented(n)
-        # diag(Cm P Cm^T) as one matrix product and a row sum (BLAS), not a three-operand einsum loop.
-        variance = np.sum((Cm @ P[:n, :n]) * Cm, axis=1)
+        # diag(C_f P C_f^T): C_f is zero over the perturbation states, so only P's ROM block counts;
+        # one matrix product and a row sum (BLAS), not a three-operand einsum loop.
+        k = field_map.n_states
+        variance = np.sum((field_map.C @ P[:k, :k]) * field_map.C, axis=1)
         std = np.sqrt(np.clip(variance, 0.0, None))
     w = field_map.area_m2
     return FieldEstimate(temperatures_c=T, std_c=std, mean_c=float(field_mean(T, w)),

@@ -579,8 +579,10 @@ class PerturbationObserver:
         return self._make_estimate(innovation, ok, S_used)
 
     # -------------------------------------------------------- checkpoints
-    def get_state(self) -> dict[str, Any]:
-        """Plain, JSON-serializable snapshot (lists and floats) for a daemon checkpoint.
+    def get_state(self, *, arrays: bool = False) -> dict[str, Any]:
+        """Snapshot for a daemon checkpoint: plain and JSON-serializable (lists and floats), or with
+        ``arrays`` its vectors and matrices as float64 copies (the checkpoint packs those exactly
+        without a round trip through Python lists: the covariance is ~10^4 floats every cycle).
 
         ``x``, ``x_prev`` and ``P`` are the model part (X_m); the offsets, their covariance and
         their cross-covariance with X_m are ``bias``, ``bias_P`` and ``bias_cross`` (one per
@@ -589,11 +591,15 @@ class PerturbationObserver:
         self._require_init()
         assert self._x is not None and self._x_prev is not None and self._P is not None
         n = self.n_states
-        return {"version": STATE_VERSION, "x": self._x[:n].tolist(), "x_prev": self._x_prev[:n].tolist(),
-                "P": self._P[:n, :n].tolist(), "ambient_c": self.ambient_c, "n_states": n,
+
+        def out(a: NDArray[np.float64]) -> Any:
+            return np.array(a, dtype=np.float64) if arrays else a.tolist()
+
+        return {"version": STATE_VERSION, "x": out(self._x[:n]), "x_prev": out(self._x_prev[:n]),
+                "P": out(self._P[:n, :n]), "ambient_c": self.ambient_c, "n_states": n,
                 "measured": self.measured.tolist(), "off_stationary": self._off_stationary,
-                "bias": self._x[n:].tolist(), "bias_P": self._P[n:, n:].tolist(),
-                "bias_cross": self._P[:n, n:].tolist()}
+                "bias": out(self._x[n:]), "bias_P": out(self._P[n:, n:]),
+                "bias_cross": out(self._P[:n, n:])}
 
     def set_state(self, state: dict[str, Any]) -> None:
         """Restore a snapshot of :meth:`get_state`; refuses one of another model.
