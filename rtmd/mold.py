@@ -197,6 +197,10 @@ class Heater(_Frozen):
         return self
 
 
+#: The two cavity faces, in the order the surface nodes index them (``face`` 0 is the upper face).
+CAVITY_FACES: tuple[str, ...] = ("upper", "lower")
+
+
 class Thermocouple(_Frozen):
     """One thermocouple channel: role, face of the cavity, (x, y) position in mm."""
 

@@ -1,4 +1,5 @@
-"""Figures (matplotlib, Agg backend): temperature tracking with power commands below."""
+"""Figures (matplotlib, Agg backend): temperature tracking with power commands below; the cavity
+surface as a heatmap per face, thermocouples marked, cold and hot spots labelled (issue 17)."""
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -10,7 +11,7 @@ from numpy.typing import NDArray
 
 from rtmd.core.atomic import atomic_path
 
-__all__ = ["plot_tracking", "heater_groups"]
+__all__ = ["plot_tracking", "heater_groups", "surface_panel", "plot_surface"]
 
 #: Panel titles of the heater groups, in the order they are drawn.
 GROUP_UPPER, GROUP_LOWER, GROUP_BELTS = "upper cartridges", "lower cartridges", "belts"
@@ -18,6 +19,10 @@ GROUP_UPPER, GROUP_LOWER, GROUP_BELTS = "upper cartridges", "lower cartridges", 
 N_HUES = 10
 #: Dash styles taken in turn, one per N_HUES lines of a panel.
 LINE_STYLES = ("-", "--", ":", "-.")
+#: Colour map of the surface heatmaps (cold blue, hot red).
+FIELD_CMAP = "coolwarm"
+#: Resolution of the written figures, dots per inch.
+FIGURE_DPI = 110
 
 
 def _style(k: int) -> dict[str, Any]:
@@ -102,3 +107,67 @@ def plot_tracking(path: str | Path, times_s: NDArray[np.float64], temps_c: NDArr
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110)
     plt.close(fig)
+
+
+def surface_panel(ax: Any, points_mm: NDArray[np.float64], face_idx: NDArray[np.int64], shape: tuple[int, int],
+                  values_c: NDArray[np.float64], face: int, face_name: str, vmin: float, vmax: float,
+                  thermocouples: Sequence[tuple[str, float, float, str]]) -> Any:
+    """One cavity face of a surface field on ``ax``: a heatmap of ``values_c`` (C) at the nodes of
+    face index ``face`` (a regular ``shape`` grid of x by y, mm), the thermocouples of that face
+    (``(id, x mm, y mm, face name)``) marked and named, the coldest and hottest node circled and
+    labelled with their temperature. Returns the mesh (for a colour bar)."""
+    sel = face_idx == face
+    P = points_mm[sel]
+    x = P[:, 0].reshape(shape)[:, 0]
+    y = P[:, 1].reshape(shape)[0, :]
+    V = values_c[sel].reshape(shape)
+    mesh = ax.pcolormesh(x, y, V.T, shading="nearest", cmap=FIELD_CMAP, vmin=vmin, vmax=vmax)
+    for tc_id, tx, ty, tface in thermocouples:
+        if tface == face_name:
+            ax.plot(tx, ty, "k^", ms=4)
+            ax.annotate(tc_id, (tx, ty), fontsize=6, xytext=(2, 2), textcoords="offset points")
+    finite = np.where(np.isfinite(V), V, np.nan)
+    if np.isfinite(finite).any():
+        for k, (label, pick) in enumerate((("cold", np.nanargmin), ("hot", np.nanargmax))):
+            ix, iy = np.unravel_index(int(pick(finite)), V.shape)
+            ax.plot(x[ix], y[iy], "o", mfc="none", mec="k", ms=8)
+            ax.annotate(f"{label} {V[ix, iy]:.2f} C", (x[ix], y[iy]), fontsize=7, xytext=(4, -10 - 8 * k),
+                        textcoords="offset points")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    return mesh
+
+
+def plot_surface(path: str | Path, rows: Sequence[tuple[str, NDArray[np.float64], NDArray[np.int64],
+                                                      tuple[int, int], NDArray[np.float64]]],
+                 faces: Sequence[str], thermocouples: Sequence[tuple[str, float, float, str]],
+                 title: str = "") -> Path:
+    """Cavity surface heatmaps written to a PNG: one row per field (``(name, points mm, face index,
+    shape per face, values C)``: a true field beside its estimate, or one estimate), one column per
+    face of ``faces``, on one colour scale over every row."""
+    from rtmd.extras import require_extra
+
+    require_extra("matplotlib", "a figure").use("Agg")
+    import matplotlib.pyplot as plt
+
+    finite = np.concatenate([np.asarray(v, dtype=float)[np.isfinite(v)] for *_, v in rows])
+    if finite.size == 0:
+        raise ValueError("no finite surface temperature to draw")
+    vmin, vmax = float(finite.min()), float(finite.max())
+    fig, axes = plt.subplots(len(rows), len(faces), figsize=(5.5 * len(faces), 3.75 * len(rows) + 0.5),
+                             squeeze=False)
+    meshes = []
+    for r, (name, pts, fidx, shape, vals) in enumerate(rows):
+        for f, face_name in enumerate(faces):
+            ax = axes[r, f]
+            meshes.append(surface_panel(ax, pts, fidx, shape, np.asarray(vals, dtype=float), f, face_name,
+                                        vmin, vmax, thermocouples))
+            ax.set_title(f"{name}, {face_name} face", fontsize=9)
+    fig.colorbar(meshes[-1], ax=axes, label="temperature (C)", shrink=0.8)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=FIGURE_DPI)
+    plt.close(fig)
+    return Path(path)

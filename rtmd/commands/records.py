@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -48,13 +49,29 @@ def register(sub: argparse._SubParsersAction) -> None:
     ex.add_argument("--csv", dest="format", action="store_const", const="csv", help=argparse.SUPPRESS)
     ex.add_argument("--out", type=Path, default=None, help="output file (default: stdout for CSV; "
                                                            "run-<id>-<table>.parquet for Parquet)")
-    pl = s.add_parser("plot", help="plot a run: readings and reference, heater powers by group")
+    pl = s.add_parser("plot", help="plot a run: readings and reference, heater powers by group; or its "
+                                   "estimated cavity surface at a plant time (--field T_S)")
     pl.add_argument("run", type=int, help="run id (-1: the latest)")
-    pl.add_argument("--out", type=Path, default=None, help="PNG file (default run-<id>.png)")
+    pl.add_argument("--out", type=Path, default=None,
+                    help="PNG file (default run-<id>.png; with --field run-<id>-field-<T_S>s.png)")
+    pl.add_argument("--field", type=_plant_time, default=None, metavar="T_S",
+                    help="the estimated cavity surface of the last cycle at or before plant time T_S (s): a "
+                         "heatmap per face, the thermocouples marked, the cold and hot spots labelled")
     pl.add_argument("--mold-file", type=Path, default=None,
                     help="mold definition naming the heater groups (default: the config's mold, else the "
                          "shipped reference mold)")
     p.set_defaults(func=run)
+
+
+def _plant_time(text: str) -> float:
+    """``--field``'s plant time, s: a finite number."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a plant time in s: {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"not a finite plant time: {text!r}")
+    return v
 
 
 def _locate(args: argparse.Namespace) -> tuple[Path, Path | None]:
@@ -161,12 +178,48 @@ def _export(args: argparse.Namespace, reader: Any, run_id: int) -> int:
     return 0
 
 
+def _plot_field(args: argparse.Namespace, reader: Any, info: Any) -> int:
+    """``records plot RUN --field T_S``: the recorded surface estimate of the cycle at or before T_S."""
+    import numpy as np
+
+    from rtmd.core.indicators import field_range, field_spread
+    from rtmd.plots import plot_surface
+
+    fmap = reader.field_map(info.id)
+    if fmap is None:
+        raise ValueError(f"run {info.id} recorded no cavity surface (the daemon had no field map for its ROM, "
+                         f"or the records predate it)")
+    rec = reader.field_at(info.id, args.field)
+    if rec is None:
+        raise ValueError(f"run {info.id} has a field map but no recorded surface cycle")
+    n = fmap.points_mm.shape[0]
+    if rec.temperatures_c.shape != (n,):
+        raise ValueError(f"run {info.id}, cycle {rec.cycle}: {rec.temperatures_c.size} surface values for the "
+                         f"map's {n} nodes")
+    T = rec.temperatures_c
+    ok = np.isfinite(T)
+    spread = field_spread(T[ok], fmap.area_m2[ok]) if ok.any() else float("nan")
+    rng = field_range(T[ok]) if ok.any() else float("nan")
+    std = rec.std_c[np.isfinite(rec.std_c)]
+    std_txt = f", node std up to {float(std.max()):.2f} C" if std.size else ""
+    out = args.out or Path(f"run-{info.id}-field-{args.field:g}s.png")
+    when = f"cycle {rec.cycle} at t = {rec.t_s:.0f} s" + ("" if rec.t_s <= args.field else
+                                                           f" (the first recorded; asked {args.field:g} s)")
+    plot_surface(out, [("estimate", fmap.points_mm, fmap.face, fmap.shape, T)], fmap.faces, fmap.thermocouples,
+                 title=f"run {info.id} ({info.recipe or '-'}, {info.controller}): estimated cavity surface, {when}; "
+                       f"spread {spread:.2f} C RMS, range {rng:.2f} C{std_txt}")
+    print(f"wrote {out} ({when})")
+    return 0
+
+
 def _plot(args: argparse.Namespace, reader: Any, info: Any, mold_path: Path | None) -> int:
     import numpy as np
 
     from rtmd.mold import load_mold
     from rtmd.plots import heater_groups, plot_tracking
 
+    if args.field is not None:
+        return _plot_field(args, reader, info)
     cyc = reader.cycles(info.id)
     if len(cyc["t_s"]) == 0:
         raise ValueError(f"run {info.id} has no recorded cycles to plot")

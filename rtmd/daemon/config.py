@@ -19,7 +19,7 @@ import math
 import os
 import re
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any, Literal
 
@@ -86,6 +86,14 @@ DAEMON_STATION_OPTIONS = {
 }
 
 
+def _registered(value: str, what: str, names: Iterable[str]) -> str:
+    """``value`` if it is one of a registry's ``names``; else ValueError naming ``what`` and the choices."""
+    known = list(names)
+    if value not in known:
+        raise ValueError(f"unknown {what} {value!r}; expected one of {', '.join(known)}")
+    return value
+
+
 class _Section(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
@@ -110,9 +118,7 @@ class StationConfig(_Section):
     @classmethod
     def _registered_backend(cls, v: str) -> str:
         """One of the backends registered now (``rtmd.drivers.station.BACKENDS``, ``register_backend``)."""
-        if v not in BACKENDS:
-            raise ValueError(f"unknown station backend {v!r}; expected one of {', '.join(sorted(BACKENDS))}")
-        return v
+        return _registered(v, "station backend", sorted(BACKENDS))
 
     @field_validator("options")
     @classmethod
@@ -172,9 +178,7 @@ class ControllerConfig(_Section):
         """One of the controllers :func:`rtmd.control.base.build_controller` builds (``CONTROLLER_NAMES``)."""
         from rtmd.control.base import CONTROLLER_NAMES
 
-        if v not in CONTROLLER_NAMES:
-            raise ValueError(f"unknown controller {v!r}; expected one of {', '.join(CONTROLLER_NAMES)}")
-        return v
+        return _registered(v, "controller", CONTROLLER_NAMES)
 
     @field_validator("settings")
     @classmethod

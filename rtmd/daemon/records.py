@@ -40,6 +40,8 @@ from rtmd.daemon.permissions import owning_group
 
 __all__ = [
     "CycleRecord",
+    "RecordedField",
+    "RecordedFieldMap",
     "RunInfo",
     "RunSummary",
     "RunRecorder",
@@ -103,6 +105,23 @@ CREATE TABLE IF NOT EXISTS samples (
     wall REAL
 );
 CREATE INDEX IF NOT EXISTS samples_run_t ON samples (run_id, t_s);
+CREATE TABLE IF NOT EXISTS field_maps (
+    run_id INTEGER PRIMARY KEY REFERENCES runs(id),
+    faces TEXT NOT NULL,
+    points_mm TEXT NOT NULL,
+    face TEXT NOT NULL,
+    shape TEXT NOT NULL,
+    area_m2 TEXT NOT NULL,
+    thermocouples TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS cycle_fields (
+    run_id INTEGER NOT NULL REFERENCES runs(id),
+    cycle INTEGER NOT NULL,
+    t_s REAL NOT NULL,
+    temperatures_c TEXT NOT NULL,
+    std_c TEXT,
+    PRIMARY KEY (run_id, cycle)
+);
 CREATE TABLE IF NOT EXISTS events (
     run_id INTEGER NOT NULL REFERENCES runs(id),
     t_s REAL NOT NULL,
@@ -167,6 +186,8 @@ class CycleRecord:
     alarms : active alarm codes.
     degree_of_cure : the plant's degree of cure if it reports one.
     wall : wall-clock time of the record (UNIX s).
+    field_c, field_std_c : the estimated cavity surface at the run's field nodes
+        (:meth:`RunRecorder.set_field_map`) and its standard deviation, C; None without a field map.
     """
 
     cycle: int
@@ -185,6 +206,49 @@ class CycleRecord:
     alarms: Sequence[str] = ()
     degree_of_cure: float | None = None
     wall: float = field(default_factory=time.time)
+    field_c: Sequence[float] | None = None
+    field_std_c: Sequence[float] | None = None
+
+
+@dataclass(frozen=True)
+class RecordedFieldMap:
+    """The cavity surface nodes of a run's field records (issue 17), as the daemon's field map had them.
+
+    Attributes
+    ----------
+    faces : the face names, indexed by ``face`` (``("upper", "lower")``).
+    points_mm : (n, 3) node positions, mm.
+    face : (n,) face index of each node.
+    shape : nodes per face along x and y.
+    area_m2 : (n,) node areas, m^2.
+    thermocouples : (id, x mm, y mm, face name) of each thermocouple of the mold.
+    """
+
+    faces: tuple[str, ...]
+    points_mm: NDArray[np.float64]
+    face: NDArray[np.int64]
+    shape: tuple[int, int]
+    area_m2: NDArray[np.float64]
+    thermocouples: tuple[tuple[str, float, float, str], ...]
+
+    def __post_init__(self) -> None:
+        n = self.points_mm.shape[0]
+        if (self.points_mm.shape != (n, 3) or self.face.shape != (n,) or self.area_m2.shape != (n,)
+                or len(self.shape) != 2 or n != len(self.faces) * self.shape[0] * self.shape[1]
+                or (n and (self.face.min() < 0 or self.face.max() >= len(self.faces)))):
+            raise ValueError(f"field map: {n} nodes, faces {self.faces}, face indices {self.face.shape}, "
+                             f"areas {self.area_m2.shape} and {self.shape} per face disagree")
+
+
+@dataclass(frozen=True)
+class RecordedField:
+    """The estimated cavity surface of one recorded cycle: its plant time (s), the node temperatures
+    and their standard deviations (C, NaN where not recorded)."""
+
+    cycle: int
+    t_s: float
+    temperatures_c: NDArray[np.float64]
+    std_c: NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -325,6 +389,23 @@ class RunRecorder:
             self._db.execute("UPDATE runs SET status = ?, ended_wall = NULL WHERE id = ?", (RUN_RUNNING, run_id))
         self.run_id = run_id
 
+    def set_field_map(self, fmap: RecordedFieldMap) -> None:
+        """The open run's field nodes (written once; a resumed run's are replaced by the daemon's now).
+
+        Raises
+        ------
+        RecordsWriteError
+            The row could not be written.
+        """
+        run = self._require_run()
+        with self._writing(f"the field map of run {run}"):
+            self._db.execute(
+                "INSERT OR REPLACE INTO field_maps VALUES (?,?,?,?,?,?,?)",
+                (run, json.dumps(list(fmap.faces)), json.dumps(np.asarray(fmap.points_mm, float).tolist()),
+                 json.dumps([int(f) for f in fmap.face]), json.dumps([int(k) for k in fmap.shape]),
+                 json.dumps(np.asarray(fmap.area_m2, float).tolist()),
+                 json.dumps([[str(i), float(x), float(y), str(f)] for i, x, y, f in fmap.thermocouples])))
+
     def last_run_end_wall(self) -> float | None:
         """Wall time (Unix s) the latest run of these records ended, or None if none ended (or none ran).
 
@@ -384,6 +465,9 @@ class RunRecorder:
             with self._writing(f"cycle {rec.cycle} of run {run}", transaction=True):
                 self._write_buffers()
                 self._db.execute("INSERT INTO cycles VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)", row)
+                if rec.field_c is not None:
+                    self._db.execute("INSERT INTO cycle_fields VALUES (?,?,?,?,?)",
+                                     (run, rec.cycle, float(rec.t_s), _dump(rec.field_c), _dump(rec.field_std_c)))
             self._samples.clear()
             self._events.clear()
 
@@ -611,6 +695,47 @@ class RecordsReader:
             "alarms": [json.loads(r[14]) for r in rows],
             "degree_of_cure": [r[15] for r in rows],
         }
+
+    def field_map(self, run_id: int) -> RecordedFieldMap | None:
+        """The run's field nodes, or None when the run recorded no field (no field map, older records).
+
+        Raises
+        ------
+        RecordsReadError
+            The row is there but is not a field map (names the run and what is wrong).
+        """
+        if "field_maps" not in _tables(self._db):
+            return None
+        row = self._db.execute("SELECT faces, points_mm, face, shape, area_m2, thermocouples FROM field_maps "
+                               "WHERE run_id = ?", (run_id,)).fetchone()
+        if row is None:
+            return None
+        try:
+            faces, pts, face, shape, area, tcs = (json.loads(v) for v in row)
+            return RecordedFieldMap(
+                faces=tuple(str(f) for f in faces), points_mm=np.asarray(pts, dtype=float).reshape(-1, 3),
+                face=np.asarray(face, dtype=np.int64), shape=(int(shape[0]), int(shape[1])),
+                area_m2=np.asarray(area, dtype=float),
+                thermocouples=tuple((str(i), float(x), float(y), str(f)) for i, x, y, f in tcs))
+        except (ValueError, TypeError, IndexError) as err:
+            raise RecordsReadError(f"records {self.path}: the field map of run {run_id} is unreadable: {err}") from None
+
+    def field_at(self, run_id: int, t_s: float) -> RecordedField | None:
+        """The run's recorded field at the last cycle at or before plant time ``t_s`` (the first cycle
+        if ``t_s`` is before it); None when the run recorded no field."""
+        if "cycle_fields" not in _tables(self._db):
+            return None
+        row = self._db.execute(
+            "SELECT cycle, t_s, temperatures_c, std_c FROM cycle_fields WHERE run_id = ? AND t_s <= ? "
+            "ORDER BY t_s DESC LIMIT 1", (run_id, float(t_s))).fetchone()
+        if row is None:
+            row = self._db.execute("SELECT cycle, t_s, temperatures_c, std_c FROM cycle_fields WHERE run_id = ? "
+                                   "ORDER BY t_s LIMIT 1", (run_id,)).fetchone()
+        if row is None:
+            return None
+        temps = _load(row[2])
+        std = _load(row[3]) if row[3] is not None else np.full(temps.shape, np.nan)
+        return RecordedField(cycle=int(row[0]), t_s=float(row[1]), temperatures_c=temps, std_c=std)
 
     def samples(self, run_id: int) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """(times s (k,), readings C (k, 14), reference C (k,)) of a run's indicator samples."""
@@ -850,6 +975,11 @@ def _cell(kind: str, digits: int, v: Any) -> Any:
     if kind == "wall":
         return "" if v is None else iso_utc(float(v))
     return v
+
+
+def _tables(db: sqlite3.Connection) -> set[str]:
+    """The tables of the database (a read-only file written by an older daemon lacks the newer ones)."""
+    return {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
 
 
 def _columns(db: sqlite3.Connection, table: str) -> set[str]:

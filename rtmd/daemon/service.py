@@ -108,7 +108,7 @@ from rtmd.daemon.pipeline.plan import (
 )
 from rtmd.daemon.pipeline.read import Reading, read_station
 from rtmd.daemon.pipeline.record import CycleOutcome, cycle_log_fields, cycle_record, publish_cycle
-from rtmd.daemon.records import CycleRecord, RecordsWriteError, RunRecorder, RunSummary
+from rtmd.daemon.records import CycleRecord, RecordedFieldMap, RecordsWriteError, RunRecorder, RunSummary
 from rtmd.daemon.schedule import PeriodicJob
 from rtmd.drivers.station import (
     InputSnapshot,
@@ -131,7 +131,7 @@ from rtmd.estimation.observer import PerturbationObserver
 from rtmd.limits import RecipeLimits, check_recipe_limits
 from rtmd.model.field import FieldMap, reference_field_map
 from rtmd.model.rom import ReducedOrderModel, RomError, load_rom, reference_rom
-from rtmd.mold import Mold, load_mold
+from rtmd.mold import CAVITY_FACES, Mold, load_mold
 from rtmd.recipe import Recipe, RecipeRunner, load_recipe, shipped_recipes
 from rtmd.safety.alarms import ALARM_SPECS, Alarm, AlarmBook, AlarmCode, AlarmEvent, Severity
 from rtmd.safety.interlocks import SafetyVerdict, SupervisionInput, Supervisor
@@ -849,6 +849,7 @@ class ControlLoop:
         if cp.controller_state is not None:
             self.controller.set_state(cp.controller_state)
         self.recorder.resume_run(cp.run_id)
+        self._record_field_map()
         self.recipe, self.runner = recipe, runner
         self._set_fitted(recipe)
         self.cycle_no = self.recorder.next_cycle_number()
@@ -1074,11 +1075,16 @@ class ControlLoop:
         StationError
             If a write failed.
         """
-        before, enabled_before = self.actuator.duties.copy(), self.actuator.enabled
         act = await self.actuator.off(self._now(t_s))
-        self.supervisor.note_write(act.t_s, before, enabled_before)  # the currents lag the write
-        self.metrics.set_duties(act.duties, self.rated_w)
+        self._note_written(act)
         return act
+
+    def _note_written(self, act: Actuation) -> None:
+        """After a write that reached the station: the safety layer allows for the duties in force
+        before it while the currents lag it; the duty metrics follow."""
+        assert act.duties_before is not None and act.enabled_before is not None
+        self.supervisor.note_write(act.t_s, act.duties_before, act.enabled_before)
+        self.metrics.set_duties(act.duties, self.rated_w)
 
     async def _guarded(self, call: Callable[..., Any], *args: Any) -> Any:
         """Await one station call, never longer than STATION_CALL_GUARD_WALL_S of wall time.
@@ -1108,13 +1114,11 @@ class ControlLoop:
         cycle's judge stage (or a command's :meth:`_close_interval`) did that before.
         """
         snap = self.last_snapshot
-        before, enabled_before = self.actuator.duties.copy(), self.actuator.enabled
         act = await self.actuator.write(self._now(t_s), u, stopped=lambda: self.closed,
                                         held_off=lambda: self.mode is Mode.TRIPPED,
                                         enable_reads=None if snap is None else snap.enabled)
         if act.written:
-            self.supervisor.note_write(act.t_s, before, enabled_before)  # the currents lag the write
-            self.metrics.set_duties(act.duties, self.rated_w)
+            self._note_written(act)
         return act
 
     async def _trip(self, t_s: float, reasons: dict[str, str], *, own: bool = True) -> None:
@@ -1519,6 +1523,16 @@ class ControlLoop:
         self._observe_field(obs.estimate)
         return obs
 
+    def _record_field_map(self) -> None:
+        """The open run's field nodes and the mold's thermocouples, so its records plot the surface
+        without the model files (``rtmd records plot RUN --field T_S``); nothing without a field map."""
+        fmap = self.field_map
+        if fmap is None:
+            return
+        self.recorder.set_field_map(RecordedFieldMap(
+            faces=CAVITY_FACES, points_mm=fmap.points_mm, face=fmap.face, shape=fmap.shape, area_m2=fmap.area_m2,
+            thermocouples=tuple((t.id, t.x_mm, t.y_mm, t.face) for t in self.mold.thermocouples.channels)))
+
     def _observe_field(self, estimate: ObserverEstimate) -> None:
         """The estimated cavity surface of this cycle (issue 17): gauges and status; never fails the cycle."""
         fmap = self.field_map
@@ -1564,7 +1578,7 @@ class ControlLoop:
         out = CycleOutcome(cycle=self.cycle_no, mode=self.mode.value, reading=reading, observation=obs, plan=plan,
                            actuation=act, cycle_time_s=cycle_time,
                            alarms=sorted(self.alarm_messages()) if recording else (),
-                           wall=self.wall() if recording else math.nan)
+                           wall=self.wall() if recording else math.nan, field=self.last_field)
         row = None
         if recording:
             for e in () if plan.recipe_state is None else plan.recipe_state.events:
@@ -1841,6 +1855,7 @@ class ControlLoop:
                                                             "ambient_c": obs["ambient_c"],
                                                             "ambient_source": obs["ambient_source"],
                                                             "sensor_bias_c": obs["sensor_bias_c"]})
+        self._record_field_map()
         for e in st.events:
             self.recorder.add_event(e.t_s, e.name, {"segment_index": e.segment_index})
         self.recipe, self.runner = recipe, runner

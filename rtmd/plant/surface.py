@@ -18,13 +18,13 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from rtmd.mold import Mold
+from rtmd.mold import CAVITY_FACES, Mold
 from rtmd.plant.grid import MM, Grid
 
 __all__ = ["FACES", "CavitySurface", "cavity_surface"]
 
 #: The cavity faces, in node order: the upper half's face (z = +1.5 mm) then the lower half's.
-FACES: tuple[str, ...] = ("upper", "lower")
+FACES: tuple[str, ...] = CAVITY_FACES
 
 
 @dataclass(frozen=True)

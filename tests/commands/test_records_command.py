@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import dataclasses
 import io
 import json
 from datetime import UTC, datetime
@@ -207,3 +208,77 @@ def test_plot_has_one_labelled_panel_per_heater_group(db: Path, tmp_path: Path,
         looks = [(tuple(np.atleast_1d(matplotlib.colors.to_rgba(line.get_color()))), line.get_linestyle())
                  for line in a.get_lines()]
         assert len(set(looks)) == len(looks)
+
+
+def _field_db(tmp_path: Path) -> tuple[Path, np.ndarray]:
+    """A run whose records carry a 2-face, 3 x 2 node surface with a known cold and hot spot."""
+    from rtmd.daemon.records import RecordedFieldMap
+
+    xs, ys = np.array([-100.0, 0.0, 100.0]), np.array([-50.0, 50.0])
+    pts = np.array([[x, y, z] for z in (1.5, -1.5) for x in xs for y in ys])
+    fmap = RecordedFieldMap(faces=("upper", "lower"), points_mm=pts, face=np.repeat([0, 1], 6),
+                            shape=(3, 2), area_m2=np.full(12, 0.01),
+                            thermocouples=(("T1", 0.0, 0.0, "upper"), ("T2", 50.0, 0.0, "lower")))
+    path = tmp_path / "f.sqlite"
+    rec = RunRecorder(path)
+    rec.start_run(controller="symmetric", sensor_ids=SENSORS, heater_ids=HEATERS, rated_w=MOLD.rated_power_w,
+                  Ts_s=200.0, recipe="S1")
+    rec.set_field_map(fmap)
+    field = 180.0 + 0.1 * np.arange(12)
+    field[3], field[8] = 178.5, 181.7
+    for k in range(3):
+        rec.record_cycle(dataclasses.replace(_cycle(k), field_c=(field + k).tolist(), field_std_c=[0.2] * 12))
+    rec.close()
+    return path, field
+
+
+def test_plot_field_draws_both_faces_marks_the_thermocouples_and_labels_the_spots(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import matplotlib.figure
+
+    db, field = _field_db(tmp_path)
+    saved = []
+    orig = matplotlib.figure.Figure.savefig
+
+    def spy(self, *a, **kw):
+        saved.append(self)
+        return orig(self, *a, **kw)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
+    png = tmp_path / "field.png"
+    code, msg, _ = records("--db", str(db), "plot", "1", "--field", "450", "--out", str(png))
+    assert code == 0 and png.stat().st_size > 0
+    assert "cycle 2 at t = 400 s" in msg  # the last cycle at or before 450 s
+    fig = saved[0]
+    faces = [a for a in fig.axes if a.get_title()]
+    assert [a.get_title() for a in faces] == ["estimate, upper face", "estimate, lower face"]
+    texts = {a.get_title(): [t.get_text() for t in a.texts] for a in faces}
+    # cycle 2 is the field + 2 C: the cold spot on the upper face, the hot one on the lower face
+    assert f"cold {field[3] + 2:.2f} C" in texts["estimate, upper face"] and "T1" in texts["estimate, upper face"]
+    assert f"hot {field[8] + 2:.2f} C" in texts["estimate, lower face"] and "T2" in texts["estimate, lower face"]
+    assert "T2" not in texts["estimate, upper face"]
+    assert "spread" in fig._suptitle.get_text() and "node std up to 0.20 C" in fig._suptitle.get_text()
+
+
+def test_plot_field_says_why_when_the_run_has_no_surface_and_refuses_a_bad_time(db: Path, tmp_path: Path) -> None:
+    code, _, err = records("--db", str(db), "plot", "1", "--field", "100", "--out", str(tmp_path / "x.png"))
+    assert code != 0 and "run 1 recorded no cavity surface" in err
+    assert not (tmp_path / "x.png").exists()
+    with pytest.raises(SystemExit):
+        records("--db", str(db), "plot", "1", "--field", "nan")
+
+
+def test_a_field_map_of_the_wrong_shape_is_refused_naming_the_run(tmp_path: Path) -> None:
+    import sqlite3
+
+    from rtmd.daemon.records import RecordsReadError
+
+    db, _ = _field_db(tmp_path)
+    with sqlite3.connect(db) as con:
+        con.execute("UPDATE field_maps SET shape = '[4, 2]'")  # 16 nodes said, 12 stored
+    rd = RecordsReader(db)
+    with pytest.raises(RecordsReadError, match=r"the field map of run 1 is unreadable: .*\(4, 2\) per face"):
+        rd.field_map(1)
+    rd.close()
+    code, _, err = records("--db", str(db), "plot", "1", "--field", "0", "--out", str(tmp_path / "y.png"))
+    assert code != 0 and "field map of run 1" in err and not (tmp_path / "y.png").exists()

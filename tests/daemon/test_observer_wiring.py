@@ -137,3 +137,45 @@ def test_a_rom_without_a_field_map_leaves_the_surface_unknown(tmp_path: Path, co
     _, st, text, _ = _run(cfg, dataclasses.replace(components, field_map=None), SHORT6, cycles=1)
     assert st["cavity_surface"] is None
     assert "rtmd_cavity_surface_spread_celsius NaN" in text
+
+
+def test_each_cycle_records_the_cavity_surface_and_the_run_its_nodes(tmp_path: Path, components) -> None:
+    """Issue 17 (``records plot --field``): the run's records keep the field map's nodes and the
+    mold's thermocouples once, and every cycle's surface estimate: the one the gauges showed."""
+    from rtmd.daemon.records import RecordsReader
+    from rtmd.estimation.field import METRIC_SPREAD
+    from rtmd.mold import reference_mold
+
+    cfg = make_config(tmp_path)
+    _, st, _, run_id = _run(cfg, components, SHORT6, cycles=3)
+    rd = RecordsReader(cfg.records.path)
+    fmap, fm = rd.field_map(run_id), components.field_map
+    assert fmap is not None and fmap.faces == ("upper", "lower") and fmap.shape == tuple(fm.shape)
+    np.testing.assert_array_equal(fmap.points_mm, fm.points_mm)
+    np.testing.assert_array_equal(fmap.area_m2, fm.area_m2)
+    mold = reference_mold()
+    assert [t[0] for t in fmap.thermocouples] == [t.id for t in mold.thermocouples.channels]
+    cycles = rd.cycles(run_id)
+    last_t = float(cycles["t_s"][-1])
+    rec = rd.field_at(run_id, last_t + 1.0)
+    assert rec is not None and rec.t_s == last_t and rec.temperatures_c.shape == (fm.n_nodes,)
+    # the recorded surface is the one the gauge reported at that cycle (area-weighted RMS, computed here)
+    w = fmap.area_m2
+    mean = np.sum(w * rec.temperatures_c) / np.sum(w)
+    spread = np.sqrt(np.sum(w * (rec.temperatures_c - mean) ** 2) / np.sum(w))
+    assert spread == pytest.approx(st["cavity_surface"][METRIC_SPREAD], abs=1e-9)
+    assert np.all(rec.std_c > 0)
+    # a time between cycles gives the cycle before it; one before the first gives the first
+    assert rd.field_at(run_id, float(cycles["t_s"][1]) + 1.0).t_s == float(cycles["t_s"][1])
+    assert rd.field_at(run_id, -1e9).t_s == float(cycles["t_s"][0])
+    rd.close()
+
+
+def test_without_a_field_map_nothing_of_the_surface_is_recorded(tmp_path: Path, components) -> None:
+    from rtmd.daemon.records import RecordsReader
+
+    cfg = make_config(tmp_path)
+    _, _, _, run_id = _run(cfg, dataclasses.replace(components, field_map=None), SHORT6, cycles=1)
+    rd = RecordsReader(cfg.records.path)
+    assert rd.field_map(run_id) is None and rd.field_at(run_id, 1e9) is None
+    rd.close()

@@ -34,12 +34,17 @@ class Actuation:
     duties : (n_heaters,) duties in force afterwards, 0..1.
     enabled : the master enable in force afterwards.
     written : False when nothing reached the station (the daemon had stopped: its heaters-off stands).
+    duties_before, enabled_before : the duties (0..1) and the enable in force just before the write,
+        taken under the I/O lock (the safety layer allows for them while the currents lag the write);
+        None when not known (a hand-built record).
     """
 
     t_s: float
     duties: NDArray[np.float64]
     enabled: bool
     written: bool
+    duties_before: NDArray[np.float64] | None = None
+    enabled_before: bool | None = None
 
 
 async def _direct(call: Callable[..., Awaitable[Any]], *args: Any) -> Any:
@@ -103,8 +108,10 @@ class Actuator:
         """
         u = validate_duties(u)
         async with self.lock:
+            before, enabled_before = self.duties.copy(), self.enabled
             if stopped():
-                return Actuation(t_s=t_s, duties=self.duties, enabled=self.enabled, written=False)
+                return Actuation(t_s=t_s, duties=self.duties, enabled=self.enabled, written=False,
+                                 duties_before=before, enabled_before=enabled_before)
             if held_off():
                 u = self.zeros()
             self.off_confirmed = False
@@ -116,7 +123,8 @@ class Actuator:
             self.enabled = want
             # zeros with the enable off went through: confirmed off
             self.off_confirmed = not want
-        return Actuation(t_s=t_s, duties=u, enabled=want, written=True)
+        return Actuation(t_s=t_s, duties=u, enabled=want, written=True, duties_before=before,
+                         enabled_before=enabled_before)
 
     async def off_io(self) -> None:
         """Zero duties, then the enable off (no lock: the caller holds it, or nothing else runs yet)."""
@@ -133,11 +141,13 @@ class Actuator:
             If a write failed (``off_confirmed`` stays False).
         """
         async with self.lock:
+            before, enabled_before = self.duties.copy(), self.enabled
             self.note(t_s, self.zeros())
             self.off_confirmed = False
             await self.off_io()
             self.off_confirmed = True
-        return Actuation(t_s=t_s, duties=self.duties, enabled=False, written=True)
+        return Actuation(t_s=t_s, duties=self.duties, enabled=False, written=True, duties_before=before,
+                         enabled_before=enabled_before)
 
     async def rewrite_off(self, t_s: float, on_error: Callable[[str, StationError], None]) -> None:
         """Duties 0, then enable 0, each attempted even if the other fails; failures go to ``on_error``."""

@@ -18,6 +18,7 @@ from rtmd.daemon.pipeline.observe import Observation
 from rtmd.daemon.pipeline.plan import Plan
 from rtmd.daemon.pipeline.read import Reading
 from rtmd.daemon.records import CycleRecord
+from rtmd.estimation.field import FieldEstimate
 
 __all__ = ["CycleOutcome", "cycle_log_fields", "cycle_record", "publish_cycle"]
 
@@ -37,6 +38,7 @@ class CycleOutcome:
     cycle_time_s : wall time from the read to the end of the write, s.
     alarms : the active alarm keys and messages, sorted.
     wall : UNIX time of the record, s (NaN: not recorded).
+    field : the estimated cavity surface of this cycle (None without a field map).
     """
 
     cycle: int
@@ -48,6 +50,7 @@ class CycleOutcome:
     cycle_time_s: float
     alarms: Sequence[str]
     wall: float
+    field: FieldEstimate | None = None
 
 
 def cycle_record(o: CycleOutcome) -> CycleRecord:
@@ -62,7 +65,8 @@ def cycle_record(o: CycleOutcome) -> CycleRecord:
         estimates_c=o.observation.estimate.temperatures_c.tolist(), duties=o.actuation.duties.tolist(),
         solver_status=None if res is None else res.status, solve_time_s=None if res is None else res.solve_time_s,
         cycle_time_s=o.cycle_time_s, alarms=list(o.alarms), degree_of_cure=snap.extra.get("degree_of_cure"),
-        wall=o.wall)
+        wall=o.wall, field_c=None if o.field is None else o.field.temperatures_c.tolist(),
+        field_std_c=None if o.field is None or o.field.std_c is None else o.field.std_c.tolist())
 
 
 def cycle_log_fields(o: CycleOutcome, n_control: int) -> dict[str, Any]:

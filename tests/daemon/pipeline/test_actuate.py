@@ -72,3 +72,19 @@ def test_heaters_off_and_the_rewrite_that_tries_both_outputs(station: RecordingS
     station.calls.clear()
     asyncio.run(act.rewrite_off(9.0, lambda what, err: failed.append((what, err))))
     assert [w for w, _ in failed] == ["duties"] and station.calls == [("enable", False)]  # the enable still tried
+
+
+def test_each_write_reports_the_outputs_in_force_before_it(station: RecordingStation) -> None:
+    """What the safety layer allows for while the currents lag a write: the previous duties and enable."""
+    act = Actuator(station, N_HEATERS)  # type: ignore[arg-type]
+    first = _write(act, np.full(N_HEATERS, 0.4))
+    assert first.enabled_before is False and not first.duties_before.any()
+    second = _write(act, np.full(N_HEATERS, 0.1))
+    assert second.enabled_before is True
+    np.testing.assert_array_equal(second.duties_before, np.full(N_HEATERS, 0.4))
+    off = asyncio.run(act.off(9.0))
+    assert off.enabled_before is True and not off.enabled
+    np.testing.assert_array_equal(off.duties_before, np.full(N_HEATERS, 0.1))
+    # the copy is taken at the write: a later write does not change what an earlier one reported
+    _write(act, np.full(N_HEATERS, 0.7))
+    np.testing.assert_array_equal(second.duties_before, np.full(N_HEATERS, 0.4))
