@@ -9,6 +9,8 @@ It writes, into the output folder:
   perturbation groups), with ``extra.sensor_offsets_c`` ({channel: C}),
   ``extra.ambient_c`` (C) and ``extra.commissioning`` (provenance: source,
   data SHA-256, budget, plant hours, fit figures, validation);
+- ``commissioned_rom_field.npz`` / ``.json``: its cavity surface map, when the prior has one (the
+  prior's map re-tied: :func:`rtmd.model.field.retie_field_map`); the daemon finds it beside the ROM;
 - ``pid_tunings.json``: the per-zone tunings and the per-heater ``pid_gains``;
 - ``report.md`` and ``report.png``.
 
@@ -133,6 +135,10 @@ def commission_from_data(segments: Sequence[Segment], prior: ReducedOrderModel, 
                            extra={"commissioning": provenance, "mold_name": mold.name,
                                   "checks": None if checks is None else checks.as_dict()})
     npz, js = rom.save(out / ROM_NAME)
+    paths = {"rom_npz": npz, "rom_json": js}
+    field_path = _write_field_map(prior, rom, out / ROM_NAME)
+    if field_path is not None:
+        paths["field"] = field_path
     zones = tune_zones(mold, rom)
     tunings = {"zones": [z.as_dict() for z in zones], "pid_gains": pid_gains_per_heater(mold, zones),
                "rom": str(js.name),
@@ -140,10 +146,24 @@ def commission_from_data(segments: Sequence[Segment], prior: ReducedOrderModel, 
     tpath = out / TUNINGS_FILE
     write_text_atomic(tpath, json.dumps(tunings, indent=2))
     result = CommissionResult(rom=rom, fit=fit, validation=validation, zones=zones, train=train, held=held,
-                              paths={"rom_npz": npz, "rom_json": js, "tunings": tpath}, provenance=provenance)
+                              paths={**paths, "tunings": tpath}, provenance=provenance)
     from rtmd.commissioning.report import write_report
 
     md, png = write_report(out, result, mold=mold, prior=prior, checks=checks,
                            electrical_ratio=electrical_ratio)
     result.paths.update({"report": md, "figure": png})
     return result
+
+
+def _write_field_map(prior: ReducedOrderModel, rom: ReducedOrderModel, rom_path: Path) -> Path | None:
+    """The cavity surface map of the commissioned ROM beside it (issue 17): the prior's map re-tied
+    (:func:`rtmd.model.field.retie_field_map`: the state keeps its meaning); None when the prior has
+    no map. Returns the map's path without suffix."""
+    from rtmd.model.field import field_map_path_for, reference_field_map, retie_field_map
+
+    fmap = reference_field_map(prior)
+    if fmap is None:
+        return None
+    path = field_map_path_for(rom_path)
+    retie_field_map(fmap, prior, rom).save(path)
+    return path

@@ -129,7 +129,7 @@ from rtmd.estimation.field import FieldEstimate, estimate_field, field_metrics, 
 from rtmd.estimation.health import MISMATCH_ADVICE, ModelHealth
 from rtmd.estimation.observer import PerturbationObserver
 from rtmd.limits import RecipeLimits, check_recipe_limits
-from rtmd.model.field import FieldMap, reference_field_map
+from rtmd.model.field import FieldMap, field_map_for
 from rtmd.model.rom import ReducedOrderModel, RomError, load_rom, reference_rom
 from rtmd.mold import CAVITY_FACES, Mold, load_mold
 from rtmd.recipe import Recipe, RecipeRunner, load_recipe, shipped_recipes
@@ -335,8 +335,12 @@ def build_components(cfg: DaemonConfig) -> Components:
         make_observer()
     except ValueError as err:
         raise ValueError(f"controller: {err}") from None
+    try:
+        fmap = field_map_for(rom, cfg.model.rom_path)
+    except RomError as err:
+        raise ValueError(f"model.rom_path: {err}") from None
     return Components(mold=mold, rom=rom, controller_name=name, build_controller=make_controller,
-                      build_observer=make_observer, field_map=reference_field_map(rom))
+                      build_observer=make_observer, field_map=fmap)
 
 
 def check_mold_fits_io_map(mold: Mold) -> None:

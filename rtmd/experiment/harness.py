@@ -54,7 +54,6 @@ from rtmd.daemon.service import Components, ControlLoop, ExplicitClockDriver, bu
 from rtmd.drivers.sim import SimStation, StationModel, StationTiming
 from rtmd.experiment.overrides import PlantOverrides
 from rtmd.experiment.scenarios import Scenario, final_hold_index, get_scenario
-from rtmd.model.field import reference_field_map
 from rtmd.mold import load_mold
 from rtmd.plant.surface import cavity_surface
 from rtmd.plant.thermal import PlantSettings, ThermalPlant
@@ -372,7 +371,7 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
         rows: dict[str, list[Any]] = {k: [] for k in ("t", "y", "true", "ref", "u", "e", "cure", "est",
                                                       "ftrue", "fest", "fstd", "ftrue_m", "ffresh")}
         surf = cavity_surface(plant.grid, mold)
-        fmap = reference_field_map(components.rom)
+        fmap = components.field_map
         at_map = None if fmap is None else plant.interpolation_matrix(fmap.points_mm)
         field_cache: list[Any] = [None, None, None]  # estimate object, field, std
         next_sample = t0

@@ -52,6 +52,10 @@ __all__ = [
     "load_field_map",
     "model_digest",
     "reference_field_map",
+    "FIELD_SUFFIX",
+    "field_map_path_for",
+    "field_map_for",
+    "retie_field_map",
     "reference_field_path",
     "rom_digest",
 ]
@@ -221,3 +225,62 @@ def reference_field_map(rom: ReducedOrderModel | None = None, *,
         return load_field_map(path, rom, model=model)
     except RomError:
         return None
+
+
+#: A ROM's own field map lies beside it: ``<rom>`` + this suffix (``commissioned_rom_field.npz/json``).
+FIELD_SUFFIX = "_field"
+
+
+def field_map_path_for(rom_path: str | Path) -> Path:
+    """Where the field map of the ROM at ``rom_path`` lies (without suffix): beside it, ``<name>_field``."""
+    p = Path(rom_path)
+    if p.suffix in (".npz", ".json"):
+        p = p.with_suffix("")
+    return p.with_name(p.name + FIELD_SUFFIX)
+
+
+def field_map_for(rom: ReducedOrderModel, rom_path: str | Path | None = None) -> FieldMap | None:
+    """The field map of ``rom``: its own beside ``rom_path`` if there is one, else the shipped map if it
+    belongs to ``rom``, else None (the surface is then unknown).
+
+    Raises
+    ------
+    RomError
+        A map beside the ROM that cannot be read or belongs to another ROM (a wrong file is an error
+        to fix, never silently replaced).
+    """
+    if rom_path is not None:
+        own = field_map_path_for(rom_path)
+        if own.with_suffix(".npz").is_file() or own.with_suffix(".json").is_file():
+            return load_field_map(own, rom)
+    return reference_field_map(rom)
+
+
+def retie_field_map(fmap: FieldMap, prior: ReducedOrderModel, rom: ReducedOrderModel) -> FieldMap:
+    """``fmap`` (a map of ``prior``) as the map of ``rom``, a ROM refined from ``prior`` (commissioning).
+
+    The map reads the ROM state X = [Y_t..Y_{t-r+1}; U_{t-1}..U_{t-s}] (Eq. ROM_ss_eq): the channel
+    rises and the duties, not the ARX coefficients. A ROM with the prior's orders, channels and
+    heaters has a state of the same meaning, so the prior's regression of the surface on it holds for
+    it as far as it held for the prior on this mold: the map is re-tied (digests of ``rom``), its
+    coefficients unchanged, and says where it came from (``extra["derived_from"]``).
+
+    Raises
+    ------
+    ValueError
+        ``fmap`` is not ``prior``'s, or ``rom``'s state differs from ``prior``'s (orders, channels, heaters).
+    """
+    if fmap.rom_sha256 != rom_digest(prior):
+        raise ValueError("retie_field_map: the map was not fitted for the prior ROM")
+    a, b = prior.statespace, rom.statespace
+    same = (prior.r == rom.r and prior.s == rom.s and list(a.output_ids) == list(b.output_ids)
+            and list(a.input_ids) == list(b.input_ids) and a.n_states == b.n_states)
+    if not same:
+        raise ValueError(f"retie_field_map: the ROM's state (r {rom.r}, s {rom.s}, {len(b.output_ids)} channels, "
+                         f"{len(b.input_ids)} heaters) is not the prior's (r {prior.r}, s {prior.s}, "
+                         f"{len(a.output_ids)} channels, {len(a.input_ids)} heaters)")
+    extra = {**fmap.extra, "derived_from": {"rom_sha256": fmap.rom_sha256, "model_sha256": fmap.model_sha256,
+                                            "method": "prior's map re-tied: same state [Y lags; U lags]"}}
+    return FieldMap(C=fmap.C.copy(), points_mm=fmap.points_mm.copy(), area_m2=fmap.area_m2.copy(),
+                    face=fmap.face.copy(), shape=fmap.shape, rom_sha256=rom_digest(rom),
+                    model_sha256=model_digest(rom.augmented()), metrics=dict(fmap.metrics), extra=extra)

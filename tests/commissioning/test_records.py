@@ -83,6 +83,14 @@ def test_identify_from_records_recovers_offsets_and_gain(tmp_path, capsys):
     tun = json.loads((out / "pid_tunings.json").read_text())
     assert len(tun["pid_gains"]) == 20 and all(g[0] > 0 and g[1] > 0 for g in tun["pid_gains"])
     assert "commissioned" in capsys.readouterr().out
+    # the cavity surface map lies beside the ROM and is the one the daemon loads for it (issue 17)
+    from rtmd.model.field import field_map_for, reference_field_map
+    from rtmd.model.rom import reference_rom
+
+    fmap = field_map_for(rom, out / "commissioned_rom")
+    assert fmap is not None and (out / "commissioned_rom_field.npz").is_file()
+    np.testing.assert_array_equal(fmap.C, reference_field_map(reference_rom()).C)
+    assert fmap.extra["derived_from"]["rom_sha256"] == reference_rom().metadata()["arrays_sha256"]
 
 
 def test_identify_from_records_bad_run_is_a_user_error(tmp_path, capsys):

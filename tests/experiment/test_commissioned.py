@@ -36,6 +36,11 @@ def test_a_plant_is_commissioned_once_and_its_rom_loads_with_the_plants_offsets(
         assert abs(found.get(ch, 0.0) - want) < 0.1, (ch, found.get(ch), want)
     assert abs(rom.extra["ambient_c"] - 19.0) < 0.5
     assert np.isfinite(rom.Ts_s) and rom.Ts_s > 0
+    # the closed-loop runs of this plant see its cavity surface too: the ROM's own map lies beside it
+    from rtmd.model.field import field_map_for
+
+    fmap = field_map_for(rom, path)
+    assert fmap is not None and fmap.extra["derived_from"]["rom_sha256"] != fmap.rom_sha256
     assert path.is_relative_to(tmp_path)
     # Another plant is another cache entry: it would be commissioned, never served this one's ROM.
     other = RobustnessCase("nominal", ())

@@ -72,3 +72,57 @@ def test_augmented_map_ignores_the_perturbations(fmap: FieldMap) -> None:
     x = np.random.default_rng(1).normal(0, 10, n_aug)
     np.testing.assert_allclose(Cm @ x, fmap.rises_k(x))
     assert np.all(Cm[:, rom.statespace.n_states:] == 0)
+
+
+def _refined(rom, gain: float = 0.95):
+    """A ROM refined from ``rom`` as commissioning does: the prior's structure, its input coefficients scaled."""
+    import dataclasses
+
+    from rtmd.model.arx import ArxModel
+    from rtmd.model.rom import build_statespace
+
+    arx = ArxModel(a=rom.arx.a.copy(), b=gain * rom.arx.b)
+    ss = build_statespace(arx, rom.pattern, Ts_s=rom.Ts_s, output_ids=rom.statespace.output_ids,
+                          input_ids=rom.statespace.input_ids)
+    return dataclasses.replace(rom, statespace=ss, arx=arx)
+
+
+def test_a_refined_rom_gets_the_priors_map_re_tied_and_finds_it_beside_itself(fmap: FieldMap,
+                                                                             tmp_path: Path) -> None:
+    """Issue 17: a commissioned ROM keeps the prior's state [Y lags; U lags], so the prior's map is its map."""
+    from rtmd.model.field import field_map_for, field_map_path_for, model_digest, retie_field_map
+
+    prior = reference_rom()
+    rom = _refined(prior)
+    assert rom_digest(rom) != rom_digest(prior)
+    assert reference_field_map(rom) is None  # the shipped map refuses it: it is tied to the prior
+    tied = retie_field_map(fmap, prior, rom)
+    assert tied.rom_sha256 == rom_digest(rom) and tied.model_sha256 == model_digest(rom.augmented())
+    np.testing.assert_array_equal(tied.C, fmap.C)
+    assert tied.extra["derived_from"]["rom_sha256"] == fmap.rom_sha256
+    rom_path = tmp_path / "commissioned_rom"
+    tied.save(field_map_path_for(rom_path))
+    assert field_map_path_for(str(rom_path) + ".npz") == tmp_path / "commissioned_rom_field"
+    found = field_map_for(rom, rom_path)
+    assert found is not None and found.rom_sha256 == rom_digest(rom)
+    # without its own map a ROM gets the shipped one only if it is the shipped ROM
+    assert field_map_for(rom, tmp_path / "elsewhere") is None
+    assert field_map_for(prior, tmp_path / "elsewhere") is not None
+    # the prior's map beside a ROM it does not belong to is an error to fix, not silently dropped
+    fmap.save(field_map_path_for(tmp_path / "wrong"))
+    with pytest.raises(RomError, match="another ROM"):
+        field_map_for(rom, tmp_path / "wrong")
+
+
+def test_re_tying_refuses_another_state_or_another_priors_map(fmap: FieldMap) -> None:
+    import dataclasses
+
+    from rtmd.model.field import retie_field_map
+
+    prior = reference_rom()
+    rom = _refined(prior)
+    with pytest.raises(ValueError, match="not fitted for the prior"):
+        retie_field_map(dataclasses.replace(fmap, rom_sha256="0" * 64), prior, rom)
+    other_ids = dataclasses.replace(rom.statespace, input_ids=list(reversed(rom.statespace.input_ids)))
+    with pytest.raises(ValueError, match="is not the prior's"):
+        retie_field_map(fmap, prior, dataclasses.replace(rom, statespace=other_ids))
