@@ -163,7 +163,7 @@ def test_each_cycle_records_the_cavity_surface_and_the_run_its_nodes(tmp_path: P
     w = fmap.area_m2
     mean = np.sum(w * rec.temperatures_c) / np.sum(w)
     spread = np.sqrt(np.sum(w * (rec.temperatures_c - mean) ** 2) / np.sum(w))
-    assert spread == pytest.approx(st["cavity_surface"][METRIC_SPREAD], abs=1e-9)
+    assert spread == pytest.approx(st["cavity_surface"][METRIC_SPREAD], abs=1e-3)  # recorded to 1 mK
     assert np.all(rec.std_c > 0)
     # a time between cycles gives the cycle before it; one before the first gives the first
     assert rd.field_at(run_id, float(cycles["t_s"][1]) + 1.0).t_s == float(cycles["t_s"][1])

@@ -22,6 +22,8 @@ from rtmd.estimation.field import FieldEstimate
 
 __all__ = ["CycleOutcome", "cycle_log_fields", "cycle_record", "publish_cycle"]
 
+#: Decimals of the recorded cavity surface (temperatures and their std), C: 1 mK, far below its error.
+FIELD_RECORD_DECIMALS = 3
 #: Decimals of the ``control_cycle`` log line: time s, reference C, readings C, duties, milliseconds.
 _LOG_DECIMALS = {"t_s": 3, "reference_c": 2, "readings_c": 1, "duty": 4, "ms": 3}
 
@@ -65,8 +67,13 @@ def cycle_record(o: CycleOutcome) -> CycleRecord:
         estimates_c=o.observation.estimate.temperatures_c.tolist(), duties=o.actuation.duties.tolist(),
         solver_status=None if res is None else res.status, solve_time_s=None if res is None else res.solve_time_s,
         cycle_time_s=o.cycle_time_s, alarms=list(o.alarms), degree_of_cure=snap.extra.get("degree_of_cure"),
-        wall=o.wall, field_c=None if o.field is None else o.field.temperatures_c.tolist(),
-        field_std_c=None if o.field is None or o.field.std_c is None else o.field.std_c.tolist())
+        wall=o.wall, field_c=None if o.field is None else _rounded(o.field.temperatures_c),
+        field_std_c=None if o.field is None or o.field.std_c is None else _rounded(o.field.std_c))
+
+
+def _rounded(values_c: Any) -> list[float]:
+    """A surface field for the records, to :data:`FIELD_RECORD_DECIMALS` (its JSON stays ~3.5 kB a cycle)."""
+    return [float(v) for v in np.round(np.asarray(values_c, dtype=float), FIELD_RECORD_DECIMALS)]
 
 
 def cycle_log_fields(o: CycleOutcome, n_control: int) -> dict[str, Any]:
