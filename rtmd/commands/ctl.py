@@ -218,6 +218,10 @@ def _print_status(s: dict) -> None:
     if s.get("sensor_bias_c"):
         print("offsets   " + " ".join(f"{k}={v:+.2f}" for k, v in s["sensor_bias_c"].items())
               + "  C (estimated calibration offsets, reading - true)")
+    off_rating = {k: v for k, v in (s.get("heater_power_ratio") or {}).items() if v != 1.0}
+    if off_rating:
+        print("heaters   " + " ".join(f"{k}={v:.1%}" for k, v in off_rating.items())
+              + " of rated power (from their currents; planned for)")
     h = s.get("model_health") or {}
     if h:
         print(f"model     NIS {f(h.get('nis'))} ({h.get('nis_dof')} readings), window NIS "

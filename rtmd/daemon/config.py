@@ -149,6 +149,9 @@ class ModelConfig(_Section):
     #: The offsets are corrected by every update (True) or set only at rest and by commissioning and
     #: considered in the gains (False: Schmidt-Kalman; rtmd.estimation.observer).
     sensor_bias_learning: bool = False
+    #: Each heater's real power against its rating is estimated from its load current, and the
+    #: controller and the observer work in rated-power-equivalent duties (rtmd.estimation.heater_power).
+    heater_power_from_currents: bool = True
     #: Model-health window, control periods, and the false-alarm probability of its chi-square tests.
     health_window: int = Field(default=36, ge=12, le=10000)
     health_alpha: float = Field(default=1e-3, gt=0, lt=0.5)

@@ -85,6 +85,9 @@ class DaemonMetrics:
         self.virtual_node = Gauge("rtmd_virtual_node_celsius", "Observer estimate at a virtual node",
                                   ["channel"], registry=r)
         self.duty = Gauge("rtmd_heater_duty_ratio", "Heater duty written (0..1)", ["heater"], registry=r)
+        self.heater_power_ratio = Gauge("rtmd_heater_power_ratio",
+                                        "Heater's real power over its rating, estimated from its load current "
+                                        "(1 until sampled; rtmd.estimation.heater_power)", ["heater"], registry=r)
         self.power = Gauge("rtmd_heater_power_watts", "Total heater power commanded (duty x rated)", registry=r)
         self.saturated = Gauge("rtmd_heaters_saturated_ratio",
                                f"Fraction of the heaters at full duty (>= {SATURATED_DUTY:g}) in the duties "
@@ -165,6 +168,9 @@ class DaemonMetrics:
                              for ch, role in zip(self.sensor_ids, self.sensor_roles, strict=True)]
         self._masked = [self.masked.labels(channel=ch) for ch in self.sensor_ids]
         self._duty = [self.duty.labels(heater=h) for h in self.heater_ids]
+        self._power_ratio = [self.heater_power_ratio.labels(heater=h) for h in self.heater_ids]
+        for g in self._power_ratio:
+            g.set(1.0)
         self._virtual = [(self.sensor_ids.index(ch), self.virtual_node.labels(channel=ch)) for ch in self.virtual_ids]
         for g in self._temperature:
             g.set(float("nan"))
@@ -231,6 +237,11 @@ class DaemonMetrics:
             g.set(d)
         self.power.set(float(np.dot(duties, rated_w)))
         self.saturated.set(saturated_fraction(duties))
+
+    def set_heater_power(self, ratios: NDArray[np.float64]) -> None:
+        """Each heater's estimated real / rated power (1: the rating)."""
+        for g, v in zip(self._power_ratio, np.asarray(ratios, dtype=float).tolist(), strict=False):
+            g.set(v)
 
     def set_alarms(self, active: Collection[str]) -> None:
         """The codes of every active alarm (both alarm sources); every known code not in it is clear.

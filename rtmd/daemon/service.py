@@ -127,6 +127,7 @@ from rtmd.estimation.ambient import rest_check
 from rtmd.estimation.estimate import ObserverEstimate
 from rtmd.estimation.field import FieldEstimate, estimate_field, field_metrics, field_status_line
 from rtmd.estimation.health import MISMATCH_ADVICE, ModelHealth
+from rtmd.estimation.heater_power import HeaterPowerEstimator
 from rtmd.estimation.observer import PerturbationObserver
 from rtmd.limits import RecipeLimits, check_recipe_limits
 from rtmd.model.field import FieldMap, field_map_for
@@ -534,6 +535,11 @@ class ControlLoop:
         self.judge = Judge(Supervisor(self.safety_settings, mold))
         #: per heater upper duty bound from the safety layer (0: excluded open heater)
         self.umax = np.ones(self.n_heaters)
+        #: each heater's real / rated power from its current (None: off by config); plan and observe use it
+        self.heater_power: HeaterPowerEstimator | None = (
+            HeaterPowerEstimator(self.supervisor.rated_a) if cfg.model.heater_power_from_currents else None)
+        #: plant time of the last write that reached the station (the currents lag it), s
+        self._last_write_t: float | None = None
         #: per channel: failed according to the safety layer (masked from observer, soak and controller)
         self.failed = np.zeros(self.n_sensors, dtype=bool)
         self._last_read_ok_t: float | None = None  # plant time of the last successful read
@@ -852,6 +858,8 @@ class ControlLoop:
         applied.set(min(t_off, t_s), np.zeros(self.n_heaters))
         if cp.controller_state is not None:
             self.controller.set_state(cp.controller_state)
+        if self.heater_power is not None and cp.extra.get("heater_power") is not None:
+            self.heater_power.set_state(cp.extra["heater_power"])
         self.recorder.resume_run(cp.run_id)
         self._record_field_map()
         self.recipe, self.runner = recipe, runner
@@ -1088,6 +1096,7 @@ class ControlLoop:
         before it while the currents lag it; the duty metrics follow."""
         assert act.duties_before is not None and act.enabled_before is not None
         self.supervisor.note_write(act.t_s, act.duties_before, act.enabled_before)
+        self._last_write_t = act.t_s
         self.metrics.set_duties(act.duties, self.rated_w)
 
     async def _guarded(self, call: Callable[..., Any], *args: Any) -> Any:
@@ -1281,10 +1290,25 @@ class ControlLoop:
         if snap is not None:
             self.metrics.set_readings(snap.temperatures_c, ~self._usable(snap))
             self._sample(t_s, snap)
+            self._sample_heater_power(t_s, snap)
             self._export_watchdog_rearms()
         kick = await self._confirm_off_latched(t_s, snap) if self.mode is Mode.TRIPPED else self.alive(t_s)
         if kick:
             await self._kick(t_s)
+
+    def _sample_heater_power(self, t_s: float, snap: InputSnapshot) -> None:
+        """One sample of each heater's power ratio when this tick's current window saw constant outputs:
+        no write inside it, the enable written on and read on, the contactor closed, no fault latched;
+        the heaters the safety layer excludes are left out."""
+        est = self.heater_power
+        if est is None or self.mode is Mode.TRIPPED or self._last_write_t is None:
+            return
+        if t_s - self._last_write_t < self.supervisor.current_window_s:
+            return
+        if not (self.actuator.enabled and snap.enabled and snap.contactor_closed):
+            return
+        est.observe(snap.currents_a, self.actuator.duties, self.umax > 0)
+        self.metrics.set_heater_power(est.ratios)
 
     async def _tick_read(self, t_s: float) -> tuple[InputSnapshot | None, str | None]:
         """The tick's read: the snapshot (None: the read failed) and a stale refusal's reason."""
@@ -1513,6 +1537,8 @@ class ControlLoop:
         """The observe stage: the observer over the periods since its state, on the usable readings."""
         t_s, snap = reading.t_s, reading.snapshot
         u_periods = self._applied_periods(t_s)
+        if self.heater_power is not None:  # the heat the heaters gave, in rated-power-equivalent duties
+            u_periods = u_periods * self.heater_power.ratios
         if len(u_periods) > 1:
             log.info("observer_propagated", periods=len(u_periods) - 1, since_t_s=self._obs_t, t_s=t_s)
         # the numerics run in a worker thread so the supervision keeps its period meanwhile
@@ -1562,13 +1588,19 @@ class ControlLoop:
             return plan
         assert self.runner is not None
         ref = self.runner.reference_trajectory(t_s, self.horizon, self.Ts_s)
+        hp = self.heater_power
+        # the controller plans rated-power-equivalent duties v = rho d (its ROM's inputs) within rho umax
+        u_prev, umax = (self.u_prev, self.umax) if hp is None else (hp.to_rated(self.u_prev), hp.to_rated(self.umax))
         result = await asyncio.to_thread(self.controller.step, control_inputs(
-            obs.estimate, obs.readings_c, obs.usable, ref, self.u_prev, self.umax))
+            obs.estimate, obs.readings_c, obs.usable, ref, u_prev, umax))
         self.last_result = result
         self.metrics.solve.observe(result.solve_time_s)
         if result.fallback:
             self.metrics.fallbacks.inc()
-        return Plan(np.asarray(result.duties, dtype=float), DutySource.CONTROLLER, state, result)
+        duties = np.asarray(result.duties, dtype=float)
+        if hp is not None:
+            duties = hp.from_rated(duties, self.umax)
+        return Plan(duties, DutySource.CONTROLLER, state, result)
 
     async def _record(self, reading: Reading, obs: Observation, plan: Plan, act: Actuation, wall0: float) -> None:
         """The record stage: metrics, the records row with the recipe's events, the log line, the run's end
@@ -1661,7 +1693,8 @@ class ControlLoop:
             manual_duties=None if self.manual_duties is None else self.manual_duties.tolist(),
             mold_fingerprint=self.mold_fingerprint, controller=self.c.controller_name, wall=self.wall(),
             extra={"safety_alarms": [a.to_dict() for a in self.supervisor.alarms], "observer_t_s": self._obs_t,
-                   "applied_duties": None if self.applied is None else self.applied.to_dict()})
+                   "applied_duties": None if self.applied is None else self.applied.to_dict(),
+                   "heater_power": None if self.heater_power is None else self.heater_power.get_state()})
 
     def _write_checkpoint(self, t_s: float, cp: Checkpoint | None = None) -> None:
         """Write ``cp`` (default: the loop's state now) as the checkpoint.
@@ -1778,6 +1811,8 @@ class ControlLoop:
             {self.sensor_ids[i]: float(s) for i, s in zip(self.meas_idx, self.observer.bias_std_c, strict=True)},
             "observer_channels": used,
             "model_health": None if self.health.last is None else self.health.last.as_dict(),
+            "heater_power_ratio": None if self.heater_power is None else
+            {h: float(r) for h, r in zip(self.mold.heater_ids, self.heater_power.ratios, strict=True)},
         }
 
     def _matching_alarms(self, cmd: str, code: Any) -> list[str]:

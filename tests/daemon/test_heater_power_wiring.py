@@ -1,0 +1,98 @@
+"""The daemon learns each heater's real power from its current and plans for it (issue 16)."""
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rtmd.drivers.sim import build_station_model
+from rtmd.plant.thermal import PlantSettings
+from rtmd.recipe import Recipe
+from tests.daemon.conftest import TEST_PLANT_CYCLES, TEST_RATE_LIMIT, make_config, make_loop
+
+#: A ramp the controller still follows after the manual phase (its duties are inside their bounds).
+RAMP = Recipe.from_toml("""
+name = "ramp"
+[[segments]]
+kind = "ramp"
+name = "ramp"
+target_c = 120.0
+rate_c_per_min = 1.0
+[[segments]]
+kind = "hold"
+name = "hold"
+duration_s = 3600.0
+[[segments]]
+kind = "end"
+action = "heaters_off"
+""", source="test")
+
+#: The weak heater of these tests and its real power over its rating.
+WEAK, WEAK_RATIO = 1, 0.9
+#: Duty held in manual mode while the currents are sampled (above the estimator's MIN_DUTY).
+MANUAL_DUTY = 0.5
+#: Plant seconds held in manual mode: far more supervision ticks than the estimator's MIN_SAMPLES.
+MANUAL_S = 600.0
+
+
+def _model():
+    scale = [1.0] * 20
+    scale[WEAK] = WEAK_RATIO
+    return build_station_model("S1", settings=PlantSettings(resolution="test", heater_power_scale=tuple(scale)),
+                               plant_cycles_per_step=TEST_PLANT_CYCLES)
+
+
+def _run(cfg, components):
+    async def main():
+        loop, drv, model = make_loop(cfg, components, model=_model())
+        await drv.start()
+        loop.start_recipe(RAMP, drv.t_s)
+        await loop.command("manual", {"duties": [MANUAL_DUTY] * 20}, drv.t_s)
+        await drv.run_until(drv.t_s + MANUAL_S)
+        st = loop.status(drv.t_s)
+        text = loop.metrics.exposition().decode()
+        cp = loop._checkpoint(drv.t_s)
+        seen: list = []
+        step = loop.controller.step
+
+        def spy(inputs):
+            res = step(inputs)
+            seen.append((inputs.u_prev.copy(), inputs.umax.copy(), np.asarray(res.duties, float).copy()))
+            return res
+
+        loop.controller.step = spy
+        before = loop.u_prev.copy()
+        await loop.command("auto", {}, drv.t_s)
+        await drv.run_until(drv.t_s + loop.Ts_s)
+        written = loop.u_prev.copy()
+        await loop.shutdown("test")
+        return loop, st, text, cp, (before, seen, written)
+    return asyncio.run(main())
+
+
+def test_a_weak_heater_is_measured_shown_checkpointed_and_given_more_duty(tmp_path: Path, components) -> None:
+    loop, st, text, cp, auto = _run(make_config(tmp_path), components)
+    ratios = st["heater_power_ratio"]
+    assert ratios["U2"] == pytest.approx(WEAK_RATIO, abs=0.01)
+    assert all(v == 1.0 for k, v in ratios.items() if k != "U2")  # the rest at their rating
+    assert 'rtmd_heater_power_ratio{heater="U2"} 0.9' in text
+    assert cp.extra["heater_power"]["count"][WEAK] > 0
+    # in auto the controller plans rated-power-equivalent duties v = rho d within rho umax, and the
+    # duty written is v / rho (then rate-limited against the duties in force)
+    before, seen, written = auto
+    u_prev, umax, v = seen[0]
+    rho = np.ones(20)
+    rho[WEAK] = ratios["U2"]
+    np.testing.assert_allclose(u_prev, rho * before)
+    np.testing.assert_allclose(umax, rho)
+    assert 0.0 < v[WEAK] < rho[WEAK]  # a duty inside its bounds: the division shows
+    want = np.clip(v / rho, before - TEST_RATE_LIMIT, before + TEST_RATE_LIMIT)
+    np.testing.assert_allclose(written, np.clip(want, 0.0, 1.0), atol=1e-12)
+
+
+def test_off_by_config_nothing_is_estimated(tmp_path: Path, components) -> None:
+    loop, st, text, cp, _ = _run(make_config(tmp_path, model={"heater_power_from_currents": False}), components)
+    assert st["heater_power_ratio"] is None and loop.heater_power is None
+    assert cp.extra["heater_power"] is None
