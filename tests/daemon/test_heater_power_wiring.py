@@ -96,3 +96,28 @@ def test_off_by_config_nothing_is_estimated(tmp_path: Path, components) -> None:
     loop, st, text, cp, _ = _run(make_config(tmp_path, model={"heater_power_from_currents": False}), components)
     assert st["heater_power_ratio"] is None and loop.heater_power is None
     assert cp.extra["heater_power"] is None
+
+
+def test_a_restarted_daemon_resumes_with_the_ratios_it_had_learnt(tmp_path: Path, components) -> None:
+    cfg = make_config(tmp_path)
+
+    async def main():
+        loop, drv, model = make_loop(cfg, components, model=_model())
+        await drv.start()
+        loop.start_recipe(RAMP, drv.t_s)
+        await loop.command("manual", {"duties": [MANUAL_DUTY] * 20}, drv.t_s)
+        await drv.run_until(drv.t_s + MANUAL_S)
+        await loop.command("auto", {}, drv.t_s)
+        await drv.run_until(drv.t_s + loop.Ts_s)
+        learnt = loop.heater_power.ratios.copy()
+        await loop.shutdown("restart")
+        loop2, drv2, _ = make_loop(cfg, components, model=model)
+        await drv2.start()
+        resumed = loop2.heater_power.ratios.copy()
+        mode = loop2.mode
+        await loop2.shutdown("test")
+        return learnt, resumed, mode
+
+    learnt, resumed, mode = asyncio.run(main())
+    assert mode == "auto" and learnt[WEAK] == pytest.approx(WEAK_RATIO, abs=0.01)
+    np.testing.assert_array_equal(resumed, learnt)
