@@ -40,6 +40,22 @@ def records_help(action: str) -> str:
     return out.getvalue()
 
 
+@pytest.fixture
+def saved_figures(monkeypatch: pytest.MonkeyPatch) -> list:
+    """Every matplotlib figure saved during the test, in order (they are still written)."""
+    import matplotlib.figure
+
+    saved: list = []
+    orig = matplotlib.figure.Figure.savefig
+
+    def spy(self, *a, **kw):
+        saved.append(self)
+        return orig(self, *a, **kw)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
+    return saved
+
+
 def _cycle(k: int, *, mode: str = "auto") -> CycleRecord:
     return CycleRecord(cycle=k, t_s=200.0 * k, mode=mode, segment_index=0, segment_name="ramp",
                        reference_c=23.0 + k, readings_c=[23.0 + k + 0.1 * j for j in range(14)], status=[0] * 14,
@@ -175,8 +191,7 @@ def test_csv_is_the_default_the_old_flag_still_works_and_a_bad_format_is_refused
             main(["records", "--db", str(db), "export", "1", "--format", "xlsx"])
 
 
-def test_plot_has_one_labelled_panel_per_heater_group(db: Path, tmp_path: Path,
-                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+def test_plot_has_one_labelled_panel_per_heater_group(db: Path, tmp_path: Path, saved_figures: list) -> None:
     from rtmd.plots import heater_groups
 
     groups = heater_groups(MOLD, HEATERS)
@@ -184,16 +199,8 @@ def test_plot_has_one_labelled_panel_per_heater_group(db: Path, tmp_path: Path,
                       "belts": [16, 17, 18, 19]}
     assert heater_groups(MOLD, ["U1", "X9"]) == {"upper cartridges": [0], "other heaters": [1]}
     import matplotlib.colors
-    import matplotlib.figure
 
-    saved = []
-    orig = matplotlib.figure.Figure.savefig
-
-    def spy(self, *a, **kw):
-        saved.append(self)
-        return orig(self, *a, **kw)
-
-    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
+    saved = saved_figures
     png = tmp_path / "run.png"
     code, msg, _ = records("--db", str(db), "plot", "1", "--out", str(png))
     assert code == 0 and msg == f"wrote {png}\n" and png.stat().st_size > 0
@@ -233,18 +240,9 @@ def _field_db(tmp_path: Path) -> tuple[Path, np.ndarray]:
 
 
 def test_plot_field_draws_both_faces_marks_the_thermocouples_and_labels_the_spots(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    import matplotlib.figure
-
+        tmp_path: Path, saved_figures: list) -> None:
     db, field = _field_db(tmp_path)
-    saved = []
-    orig = matplotlib.figure.Figure.savefig
-
-    def spy(self, *a, **kw):
-        saved.append(self)
-        return orig(self, *a, **kw)
-
-    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
+    saved = saved_figures
     png = tmp_path / "field.png"
     code, msg, _ = records("--db", str(db), "plot", "1", "--field", "450", "--out", str(png))
     assert code == 0 and png.stat().st_size > 0

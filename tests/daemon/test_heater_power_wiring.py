@@ -44,13 +44,19 @@ def _model():
                                plant_cycles_per_step=TEST_PLANT_CYCLES)
 
 
+async def _manual_phase(cfg, components):
+    """A loop over the weak-heater station, its ramp started, held in manual at MANUAL_DUTY for MANUAL_S."""
+    loop, drv, model = make_loop(cfg, components, model=_model())
+    await drv.start()
+    loop.start_recipe(RAMP, drv.t_s)
+    await loop.command("manual", {"duties": [MANUAL_DUTY] * 20}, drv.t_s)
+    await drv.run_until(drv.t_s + MANUAL_S)
+    return loop, drv, model
+
+
 def _run(cfg, components):
     async def main():
-        loop, drv, model = make_loop(cfg, components, model=_model())
-        await drv.start()
-        loop.start_recipe(RAMP, drv.t_s)
-        await loop.command("manual", {"duties": [MANUAL_DUTY] * 20}, drv.t_s)
-        await drv.run_until(drv.t_s + MANUAL_S)
+        loop, drv, model = await _manual_phase(cfg, components)
         st = loop.status(drv.t_s)
         text = loop.metrics.exposition().decode()
         cp = loop._checkpoint(drv.t_s)
@@ -102,11 +108,7 @@ def test_a_restarted_daemon_resumes_with_the_ratios_it_had_learnt(tmp_path: Path
     cfg = make_config(tmp_path)
 
     async def main():
-        loop, drv, model = make_loop(cfg, components, model=_model())
-        await drv.start()
-        loop.start_recipe(RAMP, drv.t_s)
-        await loop.command("manual", {"duties": [MANUAL_DUTY] * 20}, drv.t_s)
-        await drv.run_until(drv.t_s + MANUAL_S)
+        loop, drv, model = await _manual_phase(cfg, components)
         await loop.command("auto", {}, drv.t_s)
         await drv.run_until(drv.t_s + loop.Ts_s)
         learnt = loop.heater_power.ratios.copy()
