@@ -116,7 +116,16 @@ class ControlResult:
 
 @runtime_checkable
 class Controller(Protocol):
-    """Life cycle shared by all controllers: build once, then ``step`` every Ts."""
+    """Life cycle shared by all controllers: build once, then ``step`` every Ts.
+
+    ``model_based``: the controller plans with the ROM, whose inputs are duties of heaters at their
+    rated power; the daemon then hands it rated-power-equivalent duties (each heater's duty times
+    its real / rated power, :mod:`rtmd.estimation.heater_power`) and writes its plan back as duties.
+    A controller without a model (the PID) gets and gives plain duties: its feedback absorbs a
+    heater's tolerance, and its bumpless transfer compares the duty in force with its own output.
+    """
+
+    model_based: bool
 
     def step(self, inputs: ControlInputs) -> ControlResult:
         """Compute the duties for this cycle (raises :class:`ControlInputError` on bad input)."""

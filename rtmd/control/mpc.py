@@ -156,6 +156,9 @@ class MPCController:
     variant : "standard", "extended" or "symmetric".
     """
 
+    #: plans with the ROM: rated-power-equivalent duties in and out (:class:`~rtmd.control.base.Controller`)
+    model_based = True
+
     def __init__(self, *, mold: Mold, model: AugmentedModel, settings: ControllerSettings,
                  variant: MPCVariant) -> None:
         if variant not in ("standard", "extended", "symmetric"):

@@ -127,6 +127,9 @@ class PIDController:
     settings : controller settings (``pid_*`` fields, rate and power limits, sample time).
     """
 
+    #: no model: plain duties in and out (:class:`~rtmd.control.base.Controller`)
+    model_based = False
+
     def __init__(self, *, mold: Mold, model: AugmentedModel | None, settings: ControllerSettings) -> None:
         self.settings = settings
         self.n_inputs = len(mold.heaters)

@@ -1588,8 +1588,9 @@ class ControlLoop:
             return plan
         assert self.runner is not None
         ref = self.runner.reference_trajectory(t_s, self.horizon, self.Ts_s)
-        hp = self.heater_power
-        # the controller plans rated-power-equivalent duties v = rho d (its ROM's inputs) within rho umax
+        hp = self.heater_power if self.controller.model_based else None
+        # a model-based controller plans rated-power-equivalent duties v = rho d (its ROM's inputs)
+        # within rho umax; the PID works in plain duties
         u_prev, umax = (self.u_prev, self.umax) if hp is None else (hp.to_rated(self.u_prev), hp.to_rated(self.umax))
         result = await asyncio.to_thread(self.controller.step, control_inputs(
             obs.estimate, obs.readings_c, obs.usable, ref, u_prev, umax))

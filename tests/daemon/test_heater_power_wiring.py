@@ -123,3 +123,35 @@ def test_a_restarted_daemon_resumes_with_the_ratios_it_had_learnt(tmp_path: Path
     learnt, resumed, mode = asyncio.run(main())
     assert mode == "auto" and learnt[WEAK] == pytest.approx(WEAK_RATIO, abs=0.01)
     np.testing.assert_array_equal(resumed, learnt)
+
+
+def test_the_pid_works_in_plain_duties_while_the_ratios_are_learnt(tmp_path: Path) -> None:
+    """The PID has no model: it gets the duties in force and its bounds as they are. Handing it
+    rated-power-equivalent duties made its bumpless transfer restart its integrator whenever a
+    ratio moved (the duty in force, times the new ratio, was no longer its own output)."""
+    from rtmd.daemon.service import build_components
+
+    cfg = make_config(tmp_path, controller={"variant": "pid"})
+    components = build_components(cfg)
+
+    async def main():
+        loop, drv, _ = await _manual_phase(cfg, components)
+        seen: list = []
+        step = loop.controller.step
+
+        def spy(inputs):
+            seen.append((inputs.u_prev.copy(), inputs.umax.copy()))
+            return step(inputs)
+
+        loop.controller.step = spy
+        before = loop.u_prev.copy()
+        await loop.command("auto", {}, drv.t_s)
+        await drv.run_until(drv.t_s + loop.Ts_s)
+        ratio = float(loop.heater_power.ratios[WEAK])
+        await loop.shutdown("test")
+        return before, seen, ratio
+
+    before, seen, ratio = asyncio.run(main())
+    assert ratio == pytest.approx(WEAK_RATIO, abs=0.01)  # learnt all the same (the observer uses it)
+    np.testing.assert_array_equal(seen[0][0], before)
+    np.testing.assert_array_equal(seen[0][1], np.ones(20))
