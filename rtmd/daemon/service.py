@@ -1559,9 +1559,15 @@ class ControlLoop:
         fmap = self.field_map
         if fmap is None:
             return
-        self.recorder.set_field_map(RecordedFieldMap(
-            faces=CAVITY_FACES, points_mm=fmap.points_mm, face=fmap.face, shape=fmap.shape, area_m2=fmap.area_m2,
-            thermocouples=tuple((t.id, t.x_mm, t.y_mm, t.face) for t in self.mold.thermocouples.channels)))
+        try:
+            self.recorder.set_field_map(RecordedFieldMap(
+                faces=CAVITY_FACES, points_mm=fmap.points_mm, face=fmap.face, shape=fmap.shape,
+                area_m2=fmap.area_m2,
+                thermocouples=tuple((t.id, t.x_mm, t.y_mm, t.face) for t in self.mold.thermocouples.channels)))
+        except RecordsWriteError as err:
+            # never the reason a run does not start or resume: the cycle's own write reports a storage
+            # that fails (records alarm); without this row only the surface plot of the run is lost
+            log.warning("field_map_not_recorded", error=str(err))
 
     def _observe_field(self, estimate: ObserverEstimate) -> None:
         """The estimated cavity surface of this cycle (issue 17): gauges and status; never fails the cycle."""

@@ -179,3 +179,34 @@ def test_without_a_field_map_nothing_of_the_surface_is_recorded(tmp_path: Path, 
     rd = RecordsReader(cfg.records.path)
     assert rd.field_map(run_id) is None and rd.field_at(run_id, 1e9) is None
     rd.close()
+
+
+def test_a_field_map_that_cannot_be_recorded_does_not_stop_the_run(tmp_path: Path, components) -> None:
+    """The surface map row is auxiliary: a storage error on it is logged, the run starts and its
+    cycles are recorded (a storage that keeps failing is the cycle write's records alarm)."""
+    from structlog.testing import capture_logs
+
+    from rtmd.daemon.records import RecordsReader, RecordsWriteError
+
+    cfg = make_config(tmp_path)
+
+    async def main():
+        loop, drv, _ = make_loop(cfg, components, "S1")
+        await drv.start()
+
+        def refuse(_fmap):
+            raise RecordsWriteError(cfg.records.path, "the field map of run 1", sqlite3.OperationalError("disk I/O error"))
+
+        loop.recorder.set_field_map = refuse
+        with capture_logs() as logs:
+            loop.start_recipe(SHORT6, drv.t_s)
+        await drv.run_until(drv.t_s + 2 * loop.Ts_s)
+        run_id = loop.recorder.run_id
+        await loop.shutdown("test")
+        return run_id, logs
+
+    run_id, logs = asyncio.run(main())
+    assert any(e["event"] == "field_map_not_recorded" and "disk I/O error" in e["error"] for e in logs)
+    rd = RecordsReader(cfg.records.path)
+    assert len(rd.cycles(run_id)["t_s"]) >= 2 and rd.field_map(run_id) is None
+    rd.close()
