@@ -195,7 +195,8 @@ def test_a_field_map_that_cannot_be_recorded_does_not_stop_the_run(tmp_path: Pat
         await drv.start()
 
         def refuse(_fmap):
-            raise RecordsWriteError(cfg.records.path, "the field map of run 1", sqlite3.OperationalError("disk I/O error"))
+            raise RecordsWriteError(cfg.records.path, "the field map of run 1",
+                                    sqlite3.OperationalError("disk I/O error"))
 
         loop.recorder.set_field_map = refuse
         with capture_logs() as logs:
