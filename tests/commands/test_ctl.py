@@ -100,3 +100,14 @@ def test_ack_and_shelve_send_the_code_and_the_time(monkeypatch: pytest.MonkeyPat
 def test_ack_and_shelve_argument_errors(argv: list[str], msg: str, monkeypatch: pytest.MonkeyPatch) -> None:
     with pytest.raises(ValueError, match=msg):
         _ctl(argv, monkeypatch)
+
+
+def test_status_names_the_heaters_off_their_rating_only(capsys: pytest.CaptureFixture[str]) -> None:
+    ratios = {f"U{i}": 1.0 for i in range(1, 21)}
+    _print_status(_status(heater_power_ratio=ratios))
+    assert "heaters   " not in capsys.readouterr().out  # all at their rating: nothing to say
+    _print_status(_status(heater_power_ratio={**ratios, "U3": 0.9, "U18": 0.915}))
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("heaters   "))
+    assert line == "heaters   U3=90.0% U18=91.5% of rated power (from their currents; planned for)"
+    _print_status(_status(heater_power_ratio=None))  # turned off in the config
+    assert "heaters   " not in capsys.readouterr().out
