@@ -275,13 +275,17 @@ class RunResult:
 
 
 def _config(state_dir: Path, controller: str, settings: dict[str, Any], bench: BenchSettings,
-            unfitted: list[str], rom_path: Path | None = None) -> DaemonConfig:
+            unfitted: list[str], rom_path: Path | None = None,
+            model_config: dict[str, Any] | None = None) -> DaemonConfig:
     """The daemon configuration of a bench run (state files in ``state_dir``, no exporter).
 
     The safety layer is told which channels are not fitted (S2: T7..T14). ``rom_path``: the
-    ``[model] rom_path`` (None: the shipped ROM).
+    ``[model] rom_path`` (None: the shipped ROM); ``model_config``: other ``[model]`` keys.
     """
-    model: dict[str, Any] = {} if rom_path is None else {"model": {"rom_path": str(Path(rom_path).resolve())}}
+    section: dict[str, Any] = dict(model_config or {})
+    if rom_path is not None:
+        section["rom_path"] = str(Path(rom_path).resolve())
+    model: dict[str, Any] = {"model": section} if section else {}
     return parse_config({**model,
         "service": {"state_directory": str(state_dir), "supervision_period_s": bench.supervision_period_s},
         "station": {"watchdog_timeout_s": bench.watchdog_timeout_s},
@@ -342,7 +346,8 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
                                 bench: BenchSettings | None = None,
                                 progress: ProgressCallback | None = None,
                                 state_dir: str | Path | None = None,
-                                rom_path: str | Path | None = None) -> RunResult:
+                                rom_path: str | Path | None = None,
+                                model_config: dict[str, Any] | None = None) -> RunResult:
     """Run ``scenario`` with ``controller`` in closed loop (coroutine; see :func:`run_closed_loop`)."""
     sc = get_scenario(scenario) if isinstance(scenario, str) else scenario
     bench = bench or BenchSettings()
@@ -354,7 +359,7 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
         mold = load_mold(None)
         unfitted = [s for s in mold.sensor_ids if s not in sc.fitted]
         cfg = _config(Path(tmp), controller, settings, bench, unfitted,
-                      None if rom_path is None else Path(rom_path))
+                      None if rom_path is None else Path(rom_path), model_config)
         components = build_components(cfg)
         mold = components.mold
         model = _station(components, sc, overrides, bench)
@@ -517,7 +522,8 @@ def hold_windows(recipe: Recipe, starts: list[float | None], t_end_s: float) -> 
 def run_closed_loop(scenario: str | Scenario, controller: str, *, overrides: PlantOverrides | None = None,
                     controller_settings: dict[str, Any] | None = None, bench: BenchSettings | None = None,
                     progress: ProgressCallback | None = None, state_dir: str | Path | None = None,
-                    rom_path: str | Path | None = None) -> RunResult:
+                    rom_path: str | Path | None = None,
+                    model_config: dict[str, Any] | None = None) -> RunResult:
     """Run ``scenario`` ("S1", "S2") with ``controller`` ("pid", "standard", "extended", "symmetric").
 
     Parameters
@@ -531,6 +537,7 @@ def run_closed_loop(scenario: str | Scenario, controller: str, *, overrides: Pla
     state_dir : where the run's temporary records and checkpoint live (default: the system's temp).
     rom_path : the ROM artifact the daemon loads (``[model] rom_path``; None: the shipped ROM), e.g.
         one commissioned on the plant under test.
+    model_config : other keys of the daemon's ``[model]`` section (e.g. ``heater_power_from_currents``).
 
     Raises
     ------
@@ -541,4 +548,5 @@ def run_closed_loop(scenario: str | Scenario, controller: str, *, overrides: Pla
     """
     return asyncio.run(run_closed_loop_async(scenario, controller, overrides=overrides,
                                              controller_settings=controller_settings, bench=bench,
-                                             progress=progress, state_dir=state_dir, rom_path=rom_path))
+                                             progress=progress, state_dir=state_dir, rom_path=rom_path,
+                                             model_config=model_config))

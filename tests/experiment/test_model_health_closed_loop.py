@@ -27,10 +27,21 @@ def test_quiet_on_the_nominal_plant(scenario: str) -> None:
 
 @pytest.mark.slow
 def test_raised_within_hours_on_a_perturbed_plant() -> None:
-    r = run_closed_loop("S1", "symmetric", overrides=parse_plant_overrides(list(PERTURBED)), bench=BenchSettings())
+    """Heaters 10 % under rated are a model the ROM does not explain once the daemon is not told of
+    them: with the heater power from the currents turned off, the warning comes within hours."""
+    r = run_closed_loop("S1", "symmetric", overrides=parse_plant_overrides(list(PERTURBED)), bench=BenchSettings(),
+                        model_config={"heater_power_from_currents": False})
     times = _mismatch_times(r)
     assert times, "model_mismatch was not raised on the perturbed plant"
     t0 = float(r.samples.t_s[0])
     assert times[0] - t0 <= MAX_RAISE_AFTER_START_S
     # a warning, never a trip: the run finished (run_closed_loop raises on a latched fault)
     assert r.daemon_summary is not None
+
+
+@pytest.mark.slow
+def test_quiet_on_that_plant_once_the_heaters_power_is_learnt_from_their_currents() -> None:
+    """The same plant with the default configuration: the currents show the weak heaters, the
+    observer is given the heat they really give, and the ROM explains the mold again."""
+    r = run_closed_loop("S1", "symmetric", overrides=parse_plant_overrides(list(PERTURBED)), bench=BenchSettings())
+    assert _mismatch_times(r) == []
