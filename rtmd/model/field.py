@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from rtmd.model.rom import ReducedOrderModel, RomError
+from rtmd.model.rom import ReducedOrderModel, RomError, rom_paths
 from rtmd.model.statespace import AugmentedModel
 
 __all__ = [
@@ -149,7 +149,7 @@ class FieldMap:
     # ----------------------------------------------------------------- files
     def save(self, path: str | Path) -> tuple[Path, Path]:
         """Write ``<path>.npz`` and ``<path>.json`` (temporary files renamed into place, JSON last)."""
-        npz, js = _paths(path)
+        npz, js = rom_paths(path)
         npz.parent.mkdir(parents=True, exist_ok=True)
         meta = {"format_version": FIELD_FORMAT_VERSION, "rom_sha256": self.rom_sha256,
                 "model_sha256": self.model_sha256,
@@ -171,17 +171,10 @@ class FieldMap:
         return npz, js
 
 
-def _paths(path: str | Path) -> tuple[Path, Path]:
-    p = Path(path)
-    if p.suffix in (".npz", ".json"):
-        p = p.with_suffix("")
-    return p.with_name(p.name + ".npz"), p.with_name(p.name + ".json")
-
-
 def load_field_map(path: str | Path, rom: ReducedOrderModel | None = None, *,
                    model: AugmentedModel | None = None) -> FieldMap:
     """Load a field map and check it belongs to ``rom`` and/or ``model``; RomError says what is wrong."""
-    npz, js = _paths(path)
+    npz, js = rom_paths(path)
     try:
         meta = json.loads(js.read_text())
         with np.load(npz, allow_pickle=False) as z:
@@ -233,10 +226,8 @@ FIELD_SUFFIX = "_field"
 
 def field_map_path_for(rom_path: str | Path) -> Path:
     """Where the field map of the ROM at ``rom_path`` lies (without suffix): beside it, ``<name>_field``."""
-    p = Path(rom_path)
-    if p.suffix in (".npz", ".json"):
-        p = p.with_suffix("")
-    return p.with_name(p.name + FIELD_SUFFIX)
+    npz, _ = rom_paths(rom_path)
+    return npz.with_name(npz.stem + FIELD_SUFFIX)
 
 
 def field_map_for(rom: ReducedOrderModel, rom_path: str | Path | None = None) -> FieldMap | None:
