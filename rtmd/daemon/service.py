@@ -2266,12 +2266,14 @@ class Daemon:
             except (OSError, ValueError) as err:
                 raise ValueError(f"service.autostart_recipe: {err}") from None
             self.loop.start_recipe(recipe, self.plant_time())
+        # the wall-clock scheduler first: its import and start take tens of ms on a loaded host, and
+        # taken after ``now`` they would make the first cycle late against the grid it anchors
+        self._start_wall_clock_jobs(aio, scheduler_cls)
         self.jobs = self.build_jobs()
         now = aio.time()
         first_cycle = now + self.first_cycle_delay_wall_s()
         self.jobs["control_cycle"].start(first_cycle)
         self.jobs["supervision"].start(now + self.jobs["supervision"].period_s)
-        self._start_wall_clock_jobs(aio, scheduler_cls)
         log.info("scheduler_started", clock="monotonic", Ts_wall_s=self.jobs["control_cycle"].period_s,
                  supervision_wall_s=self.jobs["supervision"].period_s, first_cycle_in_wall_s=first_cycle - now,
                  control_grace_wall_s=self.jobs["control_cycle"].misfire_grace_s, time_scale=self.time_scale,
