@@ -76,6 +76,7 @@ __all__ = [
     "fill_unmeasured",
     "DEFAULT_HORIZON",
     "GAIN_PRIOR_SIGMA",
+    "COUPLING_PRIOR_SIGMA",
     "LOSS_PRIOR_SIGMA",
     "GAIN_BOUNDS",
     "LOSS_BOUNDS",
@@ -85,6 +86,10 @@ __all__ = [
 
 #: Prior standard deviation of a heater gain factor (a heater within +-10 % of its rating is usual).
 GAIN_PRIOR_SIGMA = 0.1
+#: The same when the heater's electrical power was measured apart (its current) and the inputs are
+#: rated-power-equivalent duties: the gain is then its thermal coupling to the steel alone (the FE
+#: model has the geometry; a cartridge's contact in its bore varies by a few percent).
+COUPLING_PRIOR_SIGMA = 0.03
 #: Prior standard deviation of the loss coefficient lambda (losses within +-50 % of the FE model's).
 LOSS_PRIOR_SIGMA = 0.5
 #: Bounds of a gain factor (outside: a wiring fault, caught by the check of step a).
@@ -278,8 +283,10 @@ def fit_greybox(prior: ReducedOrderModel, segments: Sequence[Segment], *, fitted
                 levels_c: NDArray[np.float64], levels_se_c: NDArray[np.float64] | None = None,
                 gain_prior: NDArray[np.float64] | None = None, ambient_c: float | None = None,
                 horizon: int = DEFAULT_HORIZON, loss_groups: NDArray[np.int_] | None = None,
-                loss_labels: Sequence[str] | None = None, gain_prior_sigma: float = GAIN_PRIOR_SIGMA,
-                loss_prior_sigma: float = LOSS_PRIOR_SIGMA, noise_k: float = 0.1) -> GreyBoxFit:
+                loss_labels: Sequence[str] | None = None,
+                gain_prior_sigma: float | NDArray[np.float64] = GAIN_PRIOR_SIGMA,
+                loss_prior_sigma: float = LOSS_PRIOR_SIGMA, noise_k: float = 0.1,
+                weighting: str = "effective") -> GreyBoxFit:
     """Least-squares grey-box fit of the heater gains and the loss coefficient on multi-step prediction error.
 
     Parameters
@@ -295,8 +302,14 @@ def fit_greybox(prior: ReducedOrderModel, segments: Sequence[Segment], *, fitted
     horizon : prediction steps of every window (default: the paper's MPC horizon, 6).
     loss_groups, loss_labels : (n_y,) loss group of each channel and the groups' names (default one
         group: one lambda for the whole mold).
-    gain_prior_sigma, loss_prior_sigma : prior standard deviations.
-    noise_k : the readings' noise, K: data residuals are divided by it (priors then weigh as such).
+    gain_prior_sigma, loss_prior_sigma : prior standard deviations (the gains': one, or one per heater).
+    noise_k : the readings' noise, K: the floor of the data residuals' scale.
+    weighting : how the data residuals are scaled against the priors. "effective" (default): fit
+        with ``noise_k``, then refit with the scale of the misfit left at that fit, inflated by
+        horizon x (1 + rho) / (1 - rho) for the overlapping, autocorrelated windows (as the standard
+        errors count it), so that thousands of residuals repeating one model error that no gain
+        explains (the FE model's constant h against the mold's convection) do not outweigh the
+        priors; "noise": ``noise_k`` alone (every residual an independent reading).
 
     Raises
     ------
@@ -313,6 +326,9 @@ def fit_greybox(prior: ReducedOrderModel, segments: Sequence[Segment], *, fitted
     if not segs:
         raise ValueError(f"fit_greybox: no segment longer than {L + horizon} samples")
     g0 = np.ones(n_u) if gain_prior is None else np.asarray(gain_prior, dtype=float)
+    g_sigma = np.broadcast_to(np.asarray(gain_prior_sigma, dtype=float), (n_u,))
+    if not np.all(np.isfinite(g_sigma) & (g_sigma > 0)):
+        raise ValueError(f"fit_greybox: gain_prior_sigma must be positive, got {gain_prior_sigma!r}")
     fit_idx = np.flatnonzero(fitted)
     levels = np.where(fitted, np.asarray(levels_c, dtype=float), np.nan)
     sigma = max(float(noise_k), RESIDUAL_FLOOR_K)
@@ -334,14 +350,25 @@ def fit_greybox(prior: ReducedOrderModel, segments: Sequence[Segment], *, fitted
         return np.concatenate(out)
 
     def residuals(theta: NDArray[np.float64]) -> NDArray[np.float64]:
-        prior_r = np.concatenate([(theta[:n_u] - g0) / gain_prior_sigma, theta[n_u:n_p] / loss_prior_sigma])
+        prior_r = np.concatenate([(theta[:n_u] - g0) / g_sigma, theta[n_u:n_p] / loss_prior_sigma])
         return np.concatenate([data_residuals(theta) / sigma, prior_r])
 
     theta0 = np.concatenate([np.clip(g0, GAIN_BOUNDS[0] + 1e-6, GAIN_BOUNDS[1] - 1e-6), np.zeros(n_g)])
     lo = np.concatenate([np.full(n_u, GAIN_BOUNDS[0]), np.full(n_g, LOSS_BOUNDS[0])])
     hi = np.concatenate([np.full(n_u, GAIN_BOUNDS[1]), np.full(n_g, LOSS_BOUNDS[1])])
+    if weighting not in ("effective", "noise"):
+        raise ValueError(f"fit_greybox: weighting must be 'effective' or 'noise', got {weighting!r}")
     rms_before = float(np.sqrt(np.mean(data_residuals(np.concatenate([np.ones(n_u), np.zeros(n_g)])) ** 2)))
     res = least_squares(residuals, theta0, bounds=(lo, hi), x_scale="jac", method="trf", max_nfev=MAX_NFEV)
+    if weighting == "effective":
+        # what the residuals are worth against the priors: their misfit at the fit (model error that
+        # no gain explains, besides the sensor noise) over the overlapping, autocorrelated windows,
+        # as the standard errors below count it; refit from there with that scale
+        r_fit = data_residuals(res.x)
+        rho_fit = _lag1_autocorrelation(r_fit, horizon, fit_idx.size)
+        sigma = max(sigma, float(np.sqrt(np.mean(r_fit ** 2) * horizon * (1.0 + rho_fit) / (1.0 - rho_fit))))
+        res = least_squares(residuals, np.clip(res.x, lo, hi), bounds=(lo, hi), x_scale="jac", method="trf",
+                            max_nfev=MAX_NFEV)
     theta = res.x
     gains, loss = theta[:n_u], theta[n_u:n_p]
     r_data = data_residuals(theta)

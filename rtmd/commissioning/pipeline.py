@@ -21,7 +21,7 @@ from __future__ import annotations
 import datetime as _dt
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -29,15 +29,23 @@ from numpy.typing import NDArray
 
 from rtmd.commissioning.checks import CheckReport
 from rtmd.commissioning.data import Segment, data_digest, split_holdout
-from rtmd.commissioning.greybox import DEFAULT_HORIZON, GreyBoxFit, commissioned_rom, fit_greybox
+from rtmd.commissioning.greybox import (
+    COUPLING_PRIOR_SIGMA,
+    DEFAULT_HORIZON,
+    GAIN_PRIOR_SIGMA,
+    GreyBoxFit,
+    commissioned_rom,
+    fit_greybox,
+)
 from rtmd.commissioning.tuning import ZoneTuning, pid_gains_per_heater, tune_zones
 from rtmd.commissioning.validation import ModelUnderTest, ValidationTable, validate_models
 from rtmd.core.atomic import write_text_atomic
-from rtmd.model.rom import ReducedOrderModel
+from rtmd.estimation.heater_power import effective_ratios
+from rtmd.model.rom import HEATER_POWER_RATIO_KEY, ReducedOrderModel
 from rtmd.mold import Mold
 
-__all__ = ["CommissionResult", "commission_from_data", "loss_groups_by_face", "HOLDOUT_FRACTION", "ROM_NAME",
-           "TUNINGS_FILE", "REPORT_FILE", "FIGURE_FILE"]
+__all__ = ["CommissionResult", "commission_from_data", "loss_groups_by_face", "rated_equivalent",
+           "HOLDOUT_FRACTION", "ROM_NAME", "TUNINGS_FILE", "REPORT_FILE", "FIGURE_FILE"]
 
 #: Fraction of the run held out for validation (its end).
 HOLDOUT_FRACTION = 0.25
@@ -48,6 +56,11 @@ REPORT_FILE = "report.md"
 FIGURE_FILE = "report.png"
 #: Shortest held-out piece, control periods (the lag plus a horizon).
 MIN_HELDOUT_PERIODS = 12
+
+
+def rated_equivalent(segment: Segment, ratios: NDArray[np.float64]) -> Segment:
+    """``segment`` with its duties as rated-power-equivalent duties rho d (ratios per heater)."""
+    return replace(segment, duties=segment.duties * ratios[None, :])
 
 
 def loss_groups_by_face(mold: Mold) -> tuple[NDArray[np.int_], tuple[str, ...]]:
@@ -89,7 +102,8 @@ def commission_from_data(segments: Sequence[Segment], prior: ReducedOrderModel, 
     fitted : channels used as outputs.
     out_dir : output folder.
     source : what the data are ("rtmd commission", "records run 3, 4").
-    electrical_ratio : per heater the measured power ratio (current check), prior of its gain.
+    electrical_ratio : per heater the measured real / rated power (current check; NaN: not measured):
+        the fit's inputs become rho d, and the ROM carries the ratios (``extra.heater_power_ratio``).
     ambient_c : the ambient if known, C.
     checks : step (a)'s tables (for the report).
     run_info : budget, plant hours, hottest reading, guard cuts, design, wall time (for provenance).
@@ -102,13 +116,25 @@ def commission_from_data(segments: Sequence[Segment], prior: ReducedOrderModel, 
     if not held:
         raise ValueError(f"the data ({sum(s.n_samples for s in segments)} periods) are too short to hold out "
                          f"{holdout_fraction:.0%} for validation (at least {MIN_HELDOUT_PERIODS} periods)")
-    gain_prior = None
+    power_extra: dict[str, dict[str, float]] = {}
     if electrical_ratio is not None:
-        gain_prior = np.where(np.isfinite(electrical_ratio), electrical_ratio, 1.0)
+        # the fit works in rated-power-equivalent duties rho d, as the daemon plans and observes (heater
+        # power from the currents): the gains are then the heaters' thermal coupling only, and the
+        # measured ratios travel with the ROM (the daemon starts from them) instead of being counted
+        # twice, once in a gain and again in the daemon's own rho
+        rho = effective_ratios(electrical_ratio)
+        train = [rated_equivalent(s, rho) for s in train]
+        held = [rated_equivalent(s, rho) for s in held]
+        measured = np.isfinite(np.asarray(electrical_ratio, dtype=float))
+        power_extra = {HEATER_POWER_RATIO_KEY: {h: float(r) for h, r, m in zip(mold.heater_ids, rho, measured,
+                                                                                strict=True) if m}}
+    gain_sigma = np.full(len(mold.heater_ids), GAIN_PRIOR_SIGMA)
+    if electrical_ratio is not None:
+        gain_sigma[np.isfinite(np.asarray(electrical_ratio, dtype=float))] = COUPLING_PRIOR_SIGMA
     groups, labels = loss_groups_by_face(mold)
     fit = fit_greybox(prior, train, fitted=fitted, levels_c=levels_c, levels_se_c=levels_se_c,
-                      gain_prior=gain_prior, ambient_c=ambient_c, horizon=horizon, loss_groups=groups,
-                      loss_labels=labels)
+                      ambient_c=ambient_c, horizon=horizon, loss_groups=groups, loss_labels=labels,
+                      gain_prior_sigma=gain_sigma)
     ids_y, ids_u = list(mold.sensor_ids), list(mold.heater_ids)
     refined = fit.params.model(prior.arx)
     models = [
@@ -133,7 +159,7 @@ def commission_from_data(segments: Sequence[Segment], prior: ReducedOrderModel, 
     metrics = {"commissioning": {"fit": fit_summary, "validation": validation.as_dict()}}
     rom = commissioned_rom(prior, fit, mold_fingerprint=mold.fingerprint(), data_seed=seed, metrics=metrics,
                            extra={"commissioning": provenance, "mold_name": mold.name,
-                                  "checks": None if checks is None else checks.as_dict()})
+                                  "checks": None if checks is None else checks.as_dict(), **power_extra})
     npz, js = rom.save(out / ROM_NAME)
     paths = {"rom_npz": npz, "rom_json": js}
     field_path = _write_field_map(prior, rom, out / ROM_NAME)

@@ -72,7 +72,8 @@ def render_markdown(result: CommissionResult, *, mold: Mold, prior: ReducedOrder
                   f"{lab} {lam:+.4f} +- {se:.4f} (losses x {1 + lam:.3f})"
                   for lab, lam, se in zip(fit.params.loss_labels, fit.params.loss, fit.loss_se, strict=True)),
               f"- ambient: {fit.ambient_c:.2f} +- {fit.ambient_se_c:.2f} C ({fit.ambient_source})", "",
-              "| heater | gain | s.e. | prior | electrical ratio |", "|---|---|---|---|---|"]
+              ("| heater | gain (thermal coupling where the electrical ratio was measured: the fit's inputs are then "
+               "ratio x duty) | s.e. | prior | electrical ratio |"), "|---|---|---|---|---|"]
     for j, h in enumerate(ids_u):
         el = None if electrical_ratio is None else float(electrical_ratio[j])
         lines.append(f"| {h} | {_f(fit.params.gains[j])} | {_f(fit.gains_se[j])} | {_f(fit.gain_prior[j])} "

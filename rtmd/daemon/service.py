@@ -127,7 +127,7 @@ from rtmd.estimation.ambient import rest_check
 from rtmd.estimation.estimate import ObserverEstimate
 from rtmd.estimation.field import FieldEstimate, estimate_field, field_metrics, field_status_line
 from rtmd.estimation.health import MISMATCH_ADVICE, ModelHealth
-from rtmd.estimation.heater_power import HeaterPowerEstimator
+from rtmd.estimation.heater_power import RATIO_BOUNDS, HeaterPowerEstimator
 from rtmd.estimation.observer import PerturbationObserver
 from rtmd.limits import RecipeLimits, check_recipe_limits
 from rtmd.model.field import FieldMap, field_map_for
@@ -279,6 +279,8 @@ class Components:
     build_observer: Callable[[], PerturbationObserver]
     #: the cavity surface map over the ROM state (issue 17), None when the ROM has none
     field_map: FieldMap | None = None
+    #: per heater real / rated power measured at commissioning (NaN: not measured), None without
+    heater_power_prior: NDArray[np.float64] | None = None
 
 
 def build_components(cfg: DaemonConfig) -> Components:
@@ -326,6 +328,14 @@ def build_components(cfg: DaemonConfig) -> Components:
     except ValueError as err:
         raise ValueError(f"model.rom_path: {err}") from None
     ambient = mold.ambient_c if cfg.model.ambient_c is None else cfg.model.ambient_c
+    try:
+        ratios = rom.heater_power_ratios(list(mold.heater_ids))
+    except ValueError as err:
+        raise ValueError(f"model.rom_path: {err}") from None
+    power_prior = None if ratios is None else np.asarray(ratios, dtype=np.float64)
+    if power_prior is not None and np.any(np.isfinite(power_prior) & ((power_prior < RATIO_BOUNDS[0])
+                                                                    | (power_prior > RATIO_BOUNDS[1]))):
+        raise ValueError(f"model.rom_path: heater_power_ratio outside {RATIO_BOUNDS}: {ratios}")
 
     def make_observer() -> PerturbationObserver:
         return PerturbationObserver(aug, measured=measured, ambient_c=ambient, bias_std_c=bias_std,
@@ -341,7 +351,7 @@ def build_components(cfg: DaemonConfig) -> Components:
     except RomError as err:
         raise ValueError(f"model.rom_path: {err}") from None
     return Components(mold=mold, rom=rom, controller_name=name, build_controller=make_controller,
-                      build_observer=make_observer, field_map=fmap)
+                      build_observer=make_observer, field_map=fmap, heater_power_prior=power_prior)
 
 
 def check_mold_fits_io_map(mold: Mold) -> None:
@@ -535,9 +545,13 @@ class ControlLoop:
         self.judge = Judge(Supervisor(self.safety_settings, mold))
         #: per heater upper duty bound from the safety layer (0: excluded open heater)
         self.umax = np.ones(self.n_heaters)
-        #: each heater's real / rated power from its current (None: off by config); plan and observe use it
+        #: each heater's real / rated power (None: not learnt and no commissioned ratios); plan and
+        #: observe use it. A commissioned ROM's inputs are rated-power-equivalent duties: its measured
+        #: ratios start the estimate (and stay, with the learning off by config)
+        prior = components.heater_power_prior
         self.heater_power: HeaterPowerEstimator | None = (
-            HeaterPowerEstimator(self.supervisor.rated_a) if cfg.model.heater_power_from_currents else None)
+            HeaterPowerEstimator(self.supervisor.rated_a, prior=prior, learning=cfg.model.heater_power_from_currents)
+            if cfg.model.heater_power_from_currents or prior is not None else None)
         #: plant time of the last write that reached the station (the currents lag it), s
         self._last_write_t: float | None = None
         #: per channel: failed according to the safety layer (masked from observer, soak and controller)

@@ -28,7 +28,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["HeaterPowerEstimator", "MIN_DUTY", "MIN_SAMPLES", "FORGET_SAMPLES", "DEADBAND", "RATIO_BOUNDS"]
+__all__ = ["HeaterPowerEstimator", "MIN_DUTY", "MIN_SAMPLES", "FORGET_SAMPLES", "DEADBAND", "RATIO_BOUNDS",
+           "effective_ratios"]
 
 #: Lowest duty a current sample is taken at: the 0.01 A count is then at most ~1 % of the reading.
 MIN_DUTY = 0.2
@@ -44,22 +45,47 @@ RATIO_BOUNDS = (0.7, 1.3)
 STATE_VERSION = 1
 
 
+def effective_ratios(ratios: ArrayLike) -> NDArray[np.float64]:
+    """Measured power ratios as the model uses them: 1 within :data:`DEADBAND` of 1 and where not
+    finite (not measured), bounded to :data:`RATIO_BOUNDS`. Shared by the daemon's estimate and by
+    commissioning, so that both mean the same by a rated-power-equivalent duty."""
+    r = np.asarray(ratios, dtype=float)
+    r = np.where(np.isfinite(r), r, 1.0)
+    r = np.where(np.abs(r - 1.0) <= DEADBAND, 1.0, r)
+    return np.asarray(np.clip(r, *RATIO_BOUNDS), dtype=np.float64)
+
+
 class HeaterPowerEstimator:
     """Per-heater power ratio rho = real / rated power from the load currents (module docstring).
 
     Parameters
     ----------
     rated_current_a : (n,) each heater's current at full duty and rated power, P_r / V, A.
+    prior : (n,) ratios measured before (a commissioned ROM's ``heater_power_ratio``; NaN: not
+        measured): the estimate starts from them, used at once, as if from :data:`MIN_SAMPLES`
+        samples; the daemon's own samples then refine them (or, with ``learning`` off, they stay).
+    learning : take samples (:meth:`observe`); off, the ratios stay at the prior (1 without one).
     """
 
-    def __init__(self, rated_current_a: ArrayLike) -> None:
+    def __init__(self, rated_current_a: ArrayLike, *, prior: ArrayLike | None = None, learning: bool = True) -> None:
         rated = np.asarray(rated_current_a, dtype=float)
         if rated.ndim != 1 or rated.size == 0 or not np.all(np.isfinite(rated) & (rated > 0)):
             raise ValueError(f"rated currents must be a non-empty vector of positive amperes, got {rated!r}")
         self.rated_a = rated
+        self.learning = bool(learning)
         self._mean = np.ones(rated.size)
         self._weight = np.zeros(rated.size)
         self._count = np.zeros(rated.size, dtype=np.int64)
+        if prior is not None:
+            p = np.asarray(prior, dtype=float)
+            if p.shape != rated.shape:
+                raise ValueError(f"heater power prior has {p.shape} ratios for {rated.size} heaters")
+            known = np.isfinite(p)
+            if np.any(known & ((p < RATIO_BOUNDS[0]) | (p > RATIO_BOUNDS[1]))):
+                raise ValueError(f"heater power prior outside {RATIO_BOUNDS}: {p.tolist()}")
+            self._mean[known] = p[known]
+            self._weight[known] = float(MIN_SAMPLES)
+            self._count[known] = MIN_SAMPLES
 
     @property
     def n_heaters(self) -> int:
@@ -69,6 +95,8 @@ class HeaterPowerEstimator:
     def observe(self, currents_a: ArrayLike, duties: ArrayLike, usable: ArrayLike) -> int:
         """Take one tick's currents (A) at the constant ``duties`` (0..1) of its window; ``usable`` (n,)
         marks the heaters whose outputs were steady and that no alarm excludes. Returns the samples taken."""
+        if not self.learning:
+            return 0
         cur = np.asarray(currents_a, dtype=float)
         d = np.asarray(duties, dtype=float)
         ok = np.asarray(usable, dtype=bool)
@@ -90,9 +118,7 @@ class HeaterPowerEstimator:
     @property
     def ratios(self) -> NDArray[np.float64]:
         """(n,) real / rated power of each heater: 1 until it has :data:`MIN_SAMPLES`, 1 within the deadband."""
-        r = np.where(self._count >= MIN_SAMPLES, self._mean, 1.0)
-        r = np.where(np.abs(r - 1.0) <= DEADBAND, 1.0, r)
-        return np.asarray(np.clip(r, *RATIO_BOUNDS), dtype=np.float64)
+        return effective_ratios(np.where(self._count >= MIN_SAMPLES, self._mean, 1.0))
 
     @property
     def samples(self) -> NDArray[np.int64]:

@@ -90,6 +90,7 @@ __all__ = [
     "TS_MATCH_TOL_S",
     "MAX_PARTITION_ATOMS",
     "SENSOR_OFFSETS_KEY",
+    "HEATER_POWER_RATIO_KEY",
 ]
 
 #: Version of the on-disk layout; bumped when the arrays or required keys change.
@@ -105,6 +106,8 @@ MAX_PARTITION_ATOMS = 11
 _ARRAY_NAMES = ("A", "B", "C", "Bp", "arx_a", "arx_b", "perturbation_pattern")
 #: Key of the per-channel calibration offsets a commissioning run stores ({channel id: C}).
 SENSOR_OFFSETS_KEY = "sensor_offsets_c"
+#: Key of the per-heater real / rated power a commissioning run measured from the currents ({heater id: ratio}).
+HEATER_POWER_RATIO_KEY = "heater_power_ratio"
 #: Metadata keys a ROM file must carry.
 _REQUIRED_KEYS = ("format_version", "arrays_sha256", "mold_fingerprint", "Ts_s", "r", "s", "n_p",
                   "ambient_ref_c", "data_seed", "output_ids", "input_ids", "perturbation_labels",
@@ -383,6 +386,37 @@ class ReducedOrderModel:
             v = raw.get(ch, 0.0)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f"ROM {SENSOR_OFFSETS_KEY}[{ch!r}] must be a finite number of C, got {v!r}")
+            out.append(float(v))
+        return out
+
+    def heater_power_ratios(self, heater_ids: Sequence[str]) -> list[float] | None:
+        """Real / rated power of ``heater_ids`` measured from the currents at commissioning, or None.
+
+        A commissioned ROM's inputs are rated-power-equivalent duties (rho d): its gains are the
+        heaters' thermal coupling only, and the daemon starts its own estimate of rho from these
+        (:class:`rtmd.estimation.heater_power.HeaterPowerEstimator`). Read from
+        ``extra["heater_power_ratio"]``; a heater it does not name gets NaN (not measured).
+
+        Raises
+        ------
+        ValueError
+            The map is not {known heater id: finite positive number}.
+        """
+        raw = self.extra.get(HEATER_POWER_RATIO_KEY)
+        if raw is None:
+            return None
+        if not isinstance(raw, dict):
+            raise ValueError(f"ROM {HEATER_POWER_RATIO_KEY} must be a table {{heater: ratio}}, "
+                             f"got {type(raw).__name__}")
+        unknown = sorted(set(raw) - set(self.statespace.input_ids))
+        if unknown:
+            raise ValueError(f"ROM {HEATER_POWER_RATIO_KEY} names unknown heater(s) {unknown}; the ROM's inputs are "
+                             f"{list(self.statespace.input_ids)}")
+        out = []
+        for h in heater_ids:
+            v = raw.get(h, math.nan)
+            if h in raw and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0):
+                raise ValueError(f"ROM {HEATER_POWER_RATIO_KEY}[{h!r}] must be a positive finite ratio, got {v!r}")
             out.append(float(v))
         return out
 

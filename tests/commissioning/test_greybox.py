@@ -147,3 +147,30 @@ def test_commissioned_rom_loads_with_offsets_and_ambient(prior, tmp_path):
     assert back.ambient_ref_c == pytest.approx(18.0)
     assert back.perturbation_labels == prior.perturbation_labels
     np.testing.assert_allclose(back.arx.b, fit.params.model(prior.arx).b)
+
+
+def test_effective_weighting_keeps_the_priors_against_a_model_error_no_gain_explains(prior):
+    """Readings with a slow drift the ROM's structure has no parameter for: counted as independent
+    readings (``noise``) thousands of residuals pull the gains off 1 to chase it; weighed by what
+    they are worth (``effective``: their misfit and overlap) the priors keep the gains nearer."""
+    n_u, n_y = prior.arx.n_u, prior.arx.n_y
+    levels = np.full(n_y, 20.0)
+    seg = _synthetic(prior, np.ones(n_u), 0.0, levels, n=240, noise=0.05)
+    drift = 0.8 * np.sin(np.linspace(0.0, 3.0 * np.pi, seg.readings_c.shape[0]))[:, None] * np.linspace(0.5, 1.5, n_y)
+    bent = Segment(t_s=seg.t_s, readings_c=seg.readings_c + drift, duties=seg.duties, at_rest=True)
+    kw = dict(fitted=np.ones(n_y, bool), levels_c=levels, noise_k=0.05)
+    noise = fit_greybox(prior, [bent], weighting="noise", **kw)
+    eff = fit_greybox(prior, [bent], weighting="effective", **kw)
+    dev_noise = np.abs(noise.params.gains - 1.0).max()
+    dev_eff = np.abs(eff.params.gains - 1.0).max()
+    assert dev_eff < dev_noise
+    # on data the structure explains, both find the same parameters (the misfit is then the noise)
+    g = np.ones(n_u)
+    g[5] = 0.92
+    clean = _synthetic(prior, g, 0.1, levels, n=240, noise=0.05)
+    a = fit_greybox(prior, [clean], weighting="noise", **kw)
+    b = fit_greybox(prior, [clean], weighting="effective", **kw)
+    np.testing.assert_allclose(b.params.gains, a.params.gains, atol=0.01)
+    assert b.params.gains[5] == pytest.approx(0.92, abs=0.02)
+    with pytest.raises(ValueError, match="weighting"):
+        fit_greybox(prior, [clean], weighting="robust", **kw)

@@ -121,8 +121,13 @@ def test_twelve_hour_commissioning_of_a_perturbed_mold(tmp_path, mold, prior):
     assert abs(f.ambient_c - 18.0) < 0.5
     # the current check measures every heater's power (P = V I): the weak one within 1 %
     np.testing.assert_allclose(out.electrical_ratio, power, atol=0.01)
-    # the thermal fit finds it too, within a few %
-    assert f.params.gains[2] == pytest.approx(0.9, abs=0.03)
+    # the fit's inputs are rated-power-equivalent duties: the ROM carries the measured ratios, and the
+    # gain left is the heater's thermal coupling, about 1 on this plant (its heaters couple as modelled);
+    # ratio x gain, the heat per duty the ROM predicts, is the weak heater's 0.9 within a few %
+    ratios = np.asarray(result.rom.heater_power_ratios(list(mold.heater_ids)))
+    np.testing.assert_allclose(ratios, np.where(np.abs(np.asarray(power) - 1) > 0.02, power, 1.0), atol=0.01)
+    assert f.params.gains[2] == pytest.approx(1.0, abs=0.05)
+    assert ratios[2] * f.params.gains[2] == pytest.approx(0.9, abs=0.03)
     v = result.validation
     assert v.models[0] == "shipped" and v.models[-1] == "commissioned"
     assert v.free_run_overall_k[-1] < v.free_run_overall_k[0]

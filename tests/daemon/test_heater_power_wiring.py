@@ -155,3 +155,50 @@ def test_the_pid_works_in_plain_duties_while_the_ratios_are_learnt(tmp_path: Pat
     assert ratio == pytest.approx(WEAK_RATIO, abs=0.01)  # learnt all the same (the observer uses it)
     np.testing.assert_array_equal(seen[0][0], before)
     np.testing.assert_array_equal(seen[0][1], np.ones(20))
+
+
+def _commissioned_rom(tmp_path: Path, ratios: dict) -> Path:
+    """The shipped ROM saved as a commissioned one that measured ``ratios`` ({heater: rho})."""
+    import dataclasses
+
+    from rtmd.model.rom import HEATER_POWER_RATIO_KEY, reference_rom
+
+    rom = reference_rom()
+    rom = dataclasses.replace(rom, extra={**rom.extra, HEATER_POWER_RATIO_KEY: ratios})
+    path = tmp_path / "commissioned_rom"
+    rom.save(path)
+    return path
+
+
+def test_a_commissioned_roms_measured_ratios_start_the_estimate_learning_off_or_on(tmp_path: Path) -> None:
+    """A commissioned ROM's inputs are rated-power-equivalent duties (its fit divided the measured
+    ratios out of its gains): the daemon must apply those ratios from its first cycle, with the
+    learning off too, or the weak heater would be counted as full power."""
+    from rtmd.daemon.service import build_components
+
+    rom_path = _commissioned_rom(tmp_path, {"U2": WEAK_RATIO, "U7": 1.0})
+    for learning in (False, True):
+        cfg = make_config(tmp_path / str(learning), model={"heater_power_from_currents": learning,
+                                                           "rom_path": str(rom_path)})
+        comps = build_components(cfg)
+
+        async def main(cfg=cfg, comps=comps):
+            loop, drv, _ = make_loop(cfg, comps, model=_model())
+            await drv.start()
+            st = loop.status(drv.t_s)
+            await loop.shutdown("test")
+            return loop, st
+
+        loop, st = asyncio.run(main())
+        assert loop.heater_power is not None and loop.heater_power.learning is learning
+        assert st["heater_power_ratio"]["U2"] == WEAK_RATIO
+        assert all(v == 1.0 for k, v in st["heater_power_ratio"].items() if k != "U2")
+
+
+def test_a_rom_with_a_ratio_no_heater_can_have_is_refused_naming_the_file_key(tmp_path: Path) -> None:
+    from rtmd.daemon.service import build_components
+
+    for bad, match in (({"U2": 0.4}, "outside"), ({"U99": 0.9}, "unknown heater"), ({"U2": "x"}, "positive finite")):
+        rom_path = _commissioned_rom(tmp_path, bad)
+        with pytest.raises(ValueError, match=f"model.rom_path: .*{match}"):
+            build_components(make_config(tmp_path, model={"rom_path": str(rom_path)}))

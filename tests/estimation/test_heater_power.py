@@ -83,3 +83,26 @@ def test_state_round_trip_and_a_bad_state_is_refused_leaving_the_estimate() -> N
     with pytest.raises(ValueError, match="positive amperes"):
         HeaterPowerEstimator([1.0, 0.0])
 
+
+
+def test_a_commissioned_prior_is_used_at_once_and_refined_by_the_currents() -> None:
+    prior = np.array([0.9, np.nan, 1.01, 1.1])  # U2 not measured; U3 within the deadband
+    est = HeaterPowerEstimator(RATED_A, prior=prior)
+    np.testing.assert_allclose(est.ratios, [0.9, 1.0, 1.0, 1.1])  # no sample needed
+    true = np.array([0.8, 1.0, 1.0, 1.1])  # U1 has aged further since commissioning
+    for _ in range(2 * FORGET_SAMPLES):
+        d = np.full(4, 0.6)
+        est.observe(_current(d, true), d, np.ones(4, bool))
+    assert est.ratios[0] == pytest.approx(0.8, abs=0.02)
+
+
+def test_without_learning_the_prior_stays_whatever_the_currents_say() -> None:
+    est = HeaterPowerEstimator(RATED_A, prior=np.array([0.9, 1.0, 1.0, 1.0]), learning=False)
+    d = np.full(4, 0.6)
+    for _ in range(MIN_SAMPLES * 2):
+        assert est.observe(_current(d, np.full(4, 1.2)), d, np.ones(4, bool)) == 0
+    np.testing.assert_allclose(est.ratios, [0.9, 1.0, 1.0, 1.0])
+    with pytest.raises(ValueError, match="prior has"):
+        HeaterPowerEstimator(RATED_A, prior=np.ones(3))
+    with pytest.raises(ValueError, match="outside"):
+        HeaterPowerEstimator(RATED_A, prior=np.array([0.5, 1.0, 1.0, 1.0]))  # an open heater is not a ratio
