@@ -4,7 +4,8 @@
                     [--json FILE] [--report docs/results.md] [--plant k=33 ...] [--resolution test]
     rtmd experiment robustness [--set family|faults] [--scenario S1 ...] [--jobs N] [--report docs/robustness.md]
     rtmd experiment reproducibility
-    rtmd experiment floor [--hold 180 --hold 120] [--resolution test] [--json FILE] [--report docs/floor.md]
+    rtmd experiment floor [--hold 180 --hold 120] [--resolution test] [--whole-ramp] [--json FILE]
+                          [--report docs/floor.md]
                           (holds, and ramps at 2 C/min through them)
 
 ``S1``/``S2`` run one scenario with the chosen controllers; ``all`` runs both,
@@ -81,6 +82,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hold", type=float, action="append", default=None, metavar="C",
                    help="floor: a hold temperature, C (repeatable; default 180 and 120)")
     p.add_argument("--no-ramp", action="store_true", help="floor: holds only, no 2 C/min ramp rows")
+    p.add_argument("--whole-ramp", action="store_true",
+                   help="floor: also the floor of the scenarios' whole finite ramps on the plant (about a minute each)")
     p.add_argument("--json", type=Path, default=None, help="write the figures as JSON")
     p.add_argument("--report", type=Path, default=None, help="write the results page (e.g. docs/results.md)")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"CSV and figures per run (default {DEFAULT_OUT})")
@@ -284,9 +287,15 @@ def _floor(args: argparse.Namespace) -> int:
     command = "rtmd experiment " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
         if len(sys.argv) > 2 and sys.argv[1] == "experiment" else "rtmd experiment floor"
     page = fl.floor_markdown(results, command)
+    whole = None
+    if args.whole_ramp:
+        from rtmd.experiment import ramp_floor as rf
+
+        whole = [f for case in rf.RAMP_CASES for f in rf.ramp_floors(case, resolution=args.resolution)]
+        page = page + "\n" + rf.ramp_floor_markdown(whole)
     print(page)
     if args.json is not None:
-        fl.write_floor_json(results, args.json)
+        fl.write_floor_json(results, args.json, whole_ramps=whole)
         print(f"JSON: {args.json}")
     if args.report is not None:
         print(f"report: {write_text_atomic(args.report, page + chr(10))}")

@@ -290,8 +290,11 @@ def floor_markdown(results: Sequence[FloorResult], command: str) -> str:
     return "\n".join(lines)
 
 
-def write_floor_json(results: Sequence[FloorResult], path: Path) -> None:
-    """Write the floor results as JSON (atomically)."""
+def write_floor_json(results: Sequence[FloorResult], path: Path, *, whole_ramps: Sequence[Any] | None = None) -> None:
+    """Write the floor results as JSON (atomically): the list of holds, or with ``whole_ramps``
+    (:class:`rtmd.experiment.ramp_floor.RampFloor`) ``{"holds": [...], "whole_ramps": [...]}``."""
     from rtmd.experiment.report import write_text_atomic
 
-    write_text_atomic(path, json.dumps([r.as_dict() for r in results], indent=2) + "\n")
+    holds = [r.as_dict() for r in results]
+    doc: Any = holds if whole_ramps is None else {"holds": holds, "whole_ramps": [f.as_dict() for f in whole_ramps]}
+    write_text_atomic(path, json.dumps(doc, indent=2) + "\n")
