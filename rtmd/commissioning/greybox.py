@@ -71,6 +71,7 @@ __all__ = [
     "fit_greybox",
     "commissioned_rom",
     "simulate_segment",
+    "arx_states",
     "multistep_errors",
     "levels_at_rest",
     "fill_unmeasured",
@@ -254,6 +255,18 @@ def _window_states(y: NDArray[np.float64], u: NDArray[np.float64], r: int, s: in
     starts = np.arange(first, last + 1)
     rows = [yp[starts - i] for i in range(r)] + [up[starts - i] for i in range(1, s + 1)]
     return np.hstack(rows).T, starts, up
+
+
+def arx_states(seg: Segment, levels_c: NDArray[np.float64], r: int, s: int) -> tuple[NDArray[np.float64],
+                                                                                       NDArray[np.float64]]:
+    """The ROM state X_t (k, n_x) at every sample of ``seg`` with a full history, built from the
+    measured rises (readings - ``levels_c``; a channel not read takes its neighbours' mean) and
+    duties, and the measured rises at the same samples (k, n_y; NaN where not read), K."""
+    lag = max(r, s)
+    y = seg.readings_c - levels_c
+    X, starts, _ = _window_states(fill_unmeasured(y), seg.duties, r, s, lag, 0, seg.at_rest)
+    yp = np.vstack([np.full((lag, y.shape[1]), 0.0), y]) if seg.at_rest else y
+    return X.T, yp[starts]
 
 
 def multistep_errors(model: ArxModel, seg: Segment, levels_c: NDArray[np.float64], horizon: int

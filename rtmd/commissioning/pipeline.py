@@ -162,7 +162,7 @@ def commission_from_data(segments: Sequence[Segment], prior: ReducedOrderModel, 
                                   "checks": None if checks is None else checks.as_dict(), **power_extra})
     npz, js = rom.save(out / ROM_NAME)
     paths = {"rom_npz": npz, "rom_json": js}
-    field_path = _write_field_map(prior, rom, out / ROM_NAME)
+    field_path = _write_field_map(prior, rom, out / ROM_NAME, mold, train, held, fit.params.levels_c)
     if field_path is not None:
         paths["field"] = field_path
     zones = tune_zones(mold, rom)
@@ -181,15 +181,27 @@ def commission_from_data(segments: Sequence[Segment], prior: ReducedOrderModel, 
     return result
 
 
-def _write_field_map(prior: ReducedOrderModel, rom: ReducedOrderModel, rom_path: Path) -> Path | None:
+def _write_field_map(prior: ReducedOrderModel, rom: ReducedOrderModel, rom_path: Path, mold: Mold,
+                     train: Sequence[Segment], held: Sequence[Segment], levels_c: NDArray[np.float64]) -> Path | None:
     """The cavity surface map of the commissioned ROM beside it (issue 17): the prior's map re-tied
-    (:func:`rtmd.model.field.retie_field_map`: the state keeps its meaning); None when the prior has
-    no map. Returns the map's path without suffix."""
+    (:func:`rtmd.model.field.retie_field_map`: the state keeps its meaning), then calibrated where the
+    run's thermocouples disagree with it (:func:`rtmd.model.field_identification.calibrate_field_map`,
+    kept only if the held-out part agrees better); None when the prior has no map. Returns the map's
+    path without suffix."""
+    from rtmd.commissioning.greybox import arx_states
     from rtmd.model.field import field_map_path_for, reference_field_map, retie_field_map
+    from rtmd.model.field_identification import calibrate_field_map
 
     fmap = reference_field_map(prior)
     if fmap is None:
         return None
+    fmap = retie_field_map(fmap, prior, rom)
+
+    def stack(segs: Sequence[Segment]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        parts = [arx_states(s, levels_c, rom.r, rom.s) for s in segs]
+        return np.vstack([p[0] for p in parts]), np.vstack([p[1] for p in parts])
+
+    fmap = calibrate_field_map(fmap, mold, stack(train), stack(held))
     path = field_map_path_for(rom_path)
-    retie_field_map(fmap, prior, rom).save(path)
+    fmap.save(path)
     return path

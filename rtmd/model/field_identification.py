@@ -10,6 +10,7 @@ Units: rises K, temperatures C, duties 0..1.
 from __future__ import annotations
 
 import datetime as _dt
+import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -30,12 +31,25 @@ from rtmd.mold import Mold
 from rtmd.plant.surface import CavitySurface, cavity_surface
 from rtmd.plant.thermal import PlantSettings, ThermalPlant
 
-__all__ = ["FIELD_RIDGE_CANDIDATES", "HELDOUT_SEED_OFFSET", "field_regressors", "fit_field_map", "identify_field"]
+__all__ = ["FIELD_RIDGE_CANDIDATES", "HELDOUT_SEED_OFFSET", "CALIBRATION_LENGTH_MM", "CALIBRATION_NULL_WEIGHT",
+           "CALIBRATION_MAX_GAIN", "calibrate_field_map", "thermocouple_weights", "field_regressors",
+           "fit_field_map", "identify_field"]
 
 #: Ridge weights tried (relative to unit-RMS regressors and per sample); the held-out error picks one.
 FIELD_RIDGE_CANDIDATES: tuple[float, ...] = (1e-8, 1e-7, 1e-6, 1e-5)
 #: Seed offset of the held-out excitation (as the ROM's identification).
 HELDOUT_SEED_OFFSET = 1
+#: Reach of one thermocouple's calibration over its face, mm (Gaussian kernel; about their spacing).
+CALIBRATION_LENGTH_MM = 80.0
+#: Kernel weight of "no correction" at every node: far from the thermocouples (their kernels summing
+#: to much less than it) the correction fades to none.
+CALIBRATION_NULL_WEIGHT = 0.5
+#: Relative ridge on each thermocouple's gain: a gain its data do not pin stays near 0.
+CALIBRATION_RIDGE = 1e-3
+#: Largest relative correction of a thermocouple's rise (beyond it: a fault, not a calibration).
+CALIBRATION_MAX_GAIN = 0.2
+#: Nodes a thermocouple's map value is interpolated from (inverse distance, same face).
+_TC_NODES = 4
 
 
 def field_regressors(data: IdentificationData, r: int, s: int, *, truth: bool = True
@@ -136,3 +150,98 @@ def identify_field(rom: ReducedOrderModel, mold: Mold, *, resolution: str | None
              "package_version": __version__,
              "created": _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat()}
     return fit_field_map(rom, surf, runs[0], runs[1], extra=extra)
+
+
+def thermocouple_weights(fmap: FieldMap, mold: Mold) -> NDArray[np.float64]:
+    """(n_channels, n_nodes) weights giving the map's value at each thermocouple: inverse-distance over
+    the :data:`_TC_NODES` nearest nodes of its face (the nodes lie at the thermocouples' depth)."""
+    from rtmd.plant.surface import FACES
+
+    W = np.zeros((len(mold.thermocouples.channels), fmap.n_nodes))
+    for i, tc in enumerate(mold.thermocouples.channels):
+        on_face = np.flatnonzero(fmap.face == FACES.index(tc.face))
+        d = np.hypot(fmap.points_mm[on_face, 0] - tc.x_mm, fmap.points_mm[on_face, 1] - tc.y_mm)
+        near = np.argsort(d)[:_TC_NODES]
+        inv = 1.0 / np.maximum(d[near], 1e-6)
+        W[i, on_face[near]] = inv / inv.sum()
+    return W
+
+
+def _kernel(p: NDArray[np.float64], q: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Gaussian kernel of :data:`CALIBRATION_LENGTH_MM` between points p (n, 2) and q (m, 2), mm."""
+    d2 = ((p[:, None, :] - q[None, :, :]) ** 2).sum(axis=2)
+    return np.asarray(np.exp(-0.5 * d2 / CALIBRATION_LENGTH_MM ** 2), dtype=np.float64)
+
+
+def calibrate_field_map(fmap: FieldMap, mold: Mold, train: tuple[NDArray[np.float64], NDArray[np.float64]],
+                        held: tuple[NDArray[np.float64], NDArray[np.float64]]) -> FieldMap:
+    """The map calibrated where the measured thermocouples disagree with it (issue 17, item 1).
+
+    ``train`` and ``held`` are (X, Y): ROM states (k, n_x) of a commissioning run and the channels'
+    measured rises at the same samples (k, n_channels; NaN where not fitted), K. Each fitted
+    thermocouple i gets a relative gain g_i, the least-squares (ridge :data:`CALIBRATION_RIDGE`)
+    fit of its reading's rise against the map's there, y_i = (1 + g_i) w_i' C_f X, bounded to
+    +-:data:`CALIBRATION_MAX_GAIN`; over its face the gains are interpolated with Gaussian kernels
+    of :data:`CALIBRATION_LENGTH_MM` pulled to none, g(n) = sum_i k_in a_i / (:data:`CALIBRATION_NULL_WEIGHT`
+    + sum_i k_in) with the a_i such that g is g_i at each thermocouple: the correction is the
+    thermocouples' own there and fades to none far from every one; the map becomes diag(1 + g) C_f. The
+    calibration is kept only if the held-out run's error at the thermocouples falls; either way the
+    map's ``metrics["calibration"]`` says what was found (per channel: gain, held-out RMS before and
+    after, K) and whether it was applied.
+
+    Raises
+    ------
+    ValueError
+        States or rises of the wrong shape.
+    """
+    ids = [t.id for t in mold.thermocouples.channels]
+    W = thermocouple_weights(fmap, mold)
+    Wc = W @ fmap.C  # (n_channels, n_x): the map at the thermocouples
+    (Xt, Yt), (Xh, Yh) = train, held
+    for X, Y, name in ((Xt, Yt, "train"), (Xh, Yh, "held")):
+        if X.ndim != 2 or X.shape[1] != fmap.n_states or Y.shape != (X.shape[0], len(ids)):
+            raise ValueError(f"calibrate_field_map: {name} states {X.shape} and rises {Y.shape} do not fit a map of "
+                             f"{fmap.n_states} states and {len(ids)} channels")
+    P, Ph = Xt @ Wc.T, Xh @ Wc.T
+    fitted = np.asarray(np.isfinite(Yt).all(axis=0) & np.isfinite(Yh).all(axis=0), dtype=bool)
+    gains = np.zeros(len(ids))
+    for i in np.flatnonzero(fitted):
+        p, y = P[:, i], Yt[:, i]
+        gains[i] = float(np.clip((p @ (y - p)) / ((p @ p) * (1.0 + CALIBRATION_RIDGE) + 1e-12),
+                                 -CALIBRATION_MAX_GAIN, CALIBRATION_MAX_GAIN))
+    from rtmd.plant.surface import FACES
+
+    g_node = np.zeros(fmap.n_nodes)
+    tcs = mold.thermocouples.channels
+    for f, face in enumerate(FACES):
+        idx = [i for i, tc in enumerate(tcs) if fitted[i] and tc.face == face]
+        if not idx:
+            continue
+        xy = np.array([(tcs[i].x_mm, tcs[i].y_mm) for i in idx])
+        on = np.flatnonzero(fmap.face == f)
+        # kernel interpolation with a pull to none: at each thermocouple the correction is its own gain
+        Kt = _kernel(xy, xy)
+        a = np.linalg.solve(Kt / (CALIBRATION_NULL_WEIGHT + Kt.sum(axis=1))[:, None] + 1e-9 * np.eye(len(idx)),
+                            gains[idx])
+        Kn = _kernel(fmap.points_mm[on, :2], xy)
+        g_node[on] = (Kn @ a) / (CALIBRATION_NULL_WEIGHT + Kn.sum(axis=1))
+    scale = 1.0 + np.clip(g_node, -CALIBRATION_MAX_GAIN, CALIBRATION_MAX_GAIN)
+    C_new = fmap.C * scale[:, None]
+    Ph_new = Xh @ (W @ C_new).T
+
+    def rms(e: NDArray[np.float64]) -> float:
+        return float(np.sqrt(np.mean(e ** 2))) if e.size else math.nan
+
+    before = {ids[i]: rms(Yh[:, i] - Ph[:, i]) for i in np.flatnonzero(fitted)}
+    after = {ids[i]: rms(Yh[:, i] - Ph_new[:, i]) for i in np.flatnonzero(fitted)}
+    all_before = rms(Yh[:, fitted] - Ph[:, fitted])
+    all_after = rms(Yh[:, fitted] - Ph_new[:, fitted])
+    applied = bool(fitted.any() and all_after < all_before)
+    report = {"applied": applied, "length_mm": CALIBRATION_LENGTH_MM, "null_weight": CALIBRATION_NULL_WEIGHT,
+              "heldout_rms_k": {"before": all_before, "after": all_after},
+              "channels": {ids[i]: {"gain": float(gains[i]), "heldout_rms_before_k": before[ids[i]],
+                                    "heldout_rms_after_k": after[ids[i]]} for i in np.flatnonzero(fitted)},
+              "largest_node_scale": float(np.max(np.abs(scale - 1.0)))}
+    return FieldMap(C=C_new if applied else fmap.C.copy(), points_mm=fmap.points_mm, area_m2=fmap.area_m2,
+                    face=fmap.face, shape=fmap.shape, rom_sha256=fmap.rom_sha256, model_sha256=fmap.model_sha256,
+                    metrics={**fmap.metrics, "calibration": report}, extra=fmap.extra)

@@ -89,7 +89,17 @@ def test_identify_from_records_recovers_offsets_and_gain(tmp_path, capsys):
 
     fmap = field_map_for(rom, out / "commissioned_rom")
     assert fmap is not None and (out / "commissioned_rom_field.npz").is_file()
-    np.testing.assert_array_equal(fmap.C, reference_field_map(reference_rom()).C)
+    # the prior's map, row by row scaled by the calibration from the runs' thermocouples (or as it
+    # was, when the held-out run did not agree better with the calibrated one)
+    ref = reference_field_map(reference_rom()).C
+    cal = fmap.metrics["calibration"]
+    scale = np.linalg.norm(fmap.C, axis=1) / np.linalg.norm(ref, axis=1)
+    np.testing.assert_allclose(fmap.C, scale[:, None] * ref, rtol=1e-9, atol=1e-12)
+    if cal["applied"]:
+        assert cal["heldout_rms_k"]["after"] < cal["heldout_rms_k"]["before"]
+        assert np.all(np.abs(scale - 1.0) <= 0.2) and np.abs(scale - 1.0).max() > 0
+    else:
+        np.testing.assert_array_equal(fmap.C, ref)
     assert fmap.extra["derived_from"]["rom_sha256"] == reference_rom().metadata()["arrays_sha256"]
 
 

@@ -1,6 +1,7 @@
 """The ROM's surface field map (issue 17): steady states of the plant, files, provenance."""
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -126,3 +127,35 @@ def test_re_tying_refuses_another_state_or_another_priors_map(fmap: FieldMap) ->
     other_ids = dataclasses.replace(rom.statespace, input_ids=list(reversed(rom.statespace.input_ids)))
     with pytest.raises(ValueError, match="is not the prior's"):
         retie_field_map(fmap, prior, dataclasses.replace(rom, statespace=other_ids))
+
+
+def test_calibration_corrects_a_map_wrong_near_one_thermocouple_and_leaves_the_far_field() -> None:
+    """A map 10 % low around T9 (upper face centre): the readings there say so, the calibration
+    raises the map around T9, keeps the other face and the far corners, and is kept because the
+    held-out run agrees better; on a map the readings agree with it finds nothing to do."""
+    from rtmd.model.field_identification import CALIBRATION_MAX_GAIN, calibrate_field_map, thermocouple_weights
+    from rtmd.model.rom import reference_rom
+    from rtmd.mold import reference_mold
+
+    mold = reference_mold()
+    true = reference_field_map(reference_rom())
+    near9 = (true.face == 0) & (np.hypot(true.points_mm[:, 0], true.points_mm[:, 1]) < 60.0)
+    wrong = dataclasses.replace(true, C=np.where(near9[:, None], 0.9 * true.C, true.C))
+    rng = np.random.default_rng(3)
+
+    def data(n: int):
+        X = np.hstack([rng.uniform(50.0, 150.0, (n, 14 * 3)), rng.uniform(0.0, 1.0, (n, true.n_states - 42))])
+        return X, X @ (thermocouple_weights(true, mold) @ true.C).T  # what the thermocouples read
+
+    cal = calibrate_field_map(wrong, mold, data(200), data(100))
+    rep = cal.metrics["calibration"]
+    assert rep["applied"] and rep["heldout_rms_k"]["after"] < 0.5 * rep["heldout_rms_k"]["before"]
+    assert 0.05 < rep["channels"]["T9"]["gain"] <= CALIBRATION_MAX_GAIN  # 1/0.9 - 1 = 0.11
+    ratio = np.abs(cal.C).sum(axis=1) / np.abs(wrong.C).sum(axis=1)
+    assert ratio[near9].mean() > 1.04  # raised where it was low
+    lower = true.face == 1
+    np.testing.assert_allclose(ratio[lower], 1.0, atol=0.01)  # the other face: its thermocouples agree
+    same = calibrate_field_map(true, mold, data(200), data(100))
+    assert max(abs(c["gain"]) for c in same.metrics["calibration"]["channels"].values()) < 1e-3
+    with pytest.raises(ValueError, match="do not fit"):
+        calibrate_field_map(true, mold, (np.ones((5, 3)), np.ones((5, 14))), data(10))
