@@ -67,6 +67,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--commissioned", action="store_true",
                    help="robustness: also run every plant with a ROM commissioned on it (rtmd commission in "
                         "process, empty mold, within --commission-budget-h), beside the shipped ROM's rows")
+    p.add_argument("--rom", type=Path, default=None, metavar="PATH",
+                   help="robustness: also run every plant with this ROM artifact ([model] rom_path), beside the "
+                        "shipped ROM's rows")
     p.add_argument("--commission-budget-h", type=float, default=12.0,
                    help="plant hours of each plant's commissioning (default 12)")
     p.add_argument("--commission-cache", type=Path, default=Path(".rtmd-commissioned"),
@@ -75,8 +78,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="plant resolution (the shipped ROM was identified at 'test')")
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
     p.add_argument("--field-cost", action="store_true",
-                   help="S1/S2/all: the MPC controllers run with the cavity surface field cost (issue 17; "
-                        "controller setting field_cost = true; the PID is unchanged)")
+                   help="S1/S2/all/robustness: the MPC controllers run with the cavity surface field cost "
+                        "(issue 17; controller setting field_cost = true, on the map beside the ROM; the PID "
+                        "is unchanged)")
     p.add_argument("--field-spread-weight", type=float, default=None, metavar="Q",
                    help="with --field-cost: q_s instead of the default (the weight sweep of docs/field.md)")
     p.add_argument("--hold", type=float, action="append", default=None, metavar="C",
@@ -196,11 +200,24 @@ def run(args: argparse.Namespace) -> int:
                         fc["field_spread_weight"] = args.field_spread_weight
                 results.append(runner.one(sc, c, overrides, settings=fc))
         if args.target in ("all", "robustness"):
+            mpc_settings: dict[str, Any] | None = None
+            if args.field_cost and args.target == "robustness":
+                mpc_settings = {"field_cost": True}
+                if args.field_spread_weight is not None:
+                    mpc_settings["field_spread_weight"] = args.field_spread_weight
             robustness = run_robustness(
                 scenarios=args.scenario or ("S1", "S2"), controllers=rob_controllers, cases=cases,
-                bench=runner.bench, known=results, jobs=max(1, args.jobs),
+                bench=runner.bench, known=results, jobs=max(1, args.jobs), mpc_settings=mpc_settings,
                 on_start=lambda case, sc, c: runner.callback(f"robustness {sc} {c}: {case}"),
                 on_done=lambda case, r: runner.finished(r))
+            if args.rom is not None:
+                rom_path = args.rom
+                robustness += run_robustness(
+                    scenarios=args.scenario or ("S1", "S2"), controllers=rob_controllers, cases=cases,
+                    bench=runner.bench, jobs=max(1, args.jobs), rom_for_plant=lambda case, sc: rom_path,
+                    mpc_settings=mpc_settings,
+                    on_start=lambda case, sc, c: runner.callback(f"ROM {rom_path.name} {sc} {c}: {case}"),
+                    on_done=lambda case, r: runner.finished(r))
             if args.commissioned:
                 from rtmd.experiment.commissioned import CommissionBench, commissioned_rom_for
 
@@ -210,6 +227,7 @@ def run(args: argparse.Namespace) -> int:
                     scenarios=args.scenario or ("S1", "S2"), controllers=rob_controllers, cases=cases,
                     bench=runner.bench, jobs=max(1, args.jobs),
                     rom_for_plant=lambda case, sc: commissioned_rom_for(case, sc, bench=cbench),
+                    mpc_settings=mpc_settings,
                     on_start=lambda case, sc, c: runner.callback(f"commissioned {sc} {c}: {case}"),
                     on_done=lambda case, r: runner.finished(r))
         if args.target in ("all", "reproducibility"):

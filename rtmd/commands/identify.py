@@ -42,6 +42,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("identify", help="identify the reduced-order model (ARX + perturbation observer)")
     p.add_argument("--resolution", default="test", help="plant resolution: coarse, test or paper")
     p.add_argument("--seed", type=int, default=DEFAULT_SEED, help="seed of the excitation data set")
+    p.add_argument("--convection", choices=["nominal", "linearised"], default="nominal",
+                   help="losses of the identification plant: 'nominal' (the paper's constant h = 15, the "
+                        "shipped ROM) or 'linearised' (the mold's convection laws frozen near the operating "
+                        "range; docs/rom.md)")
     p.add_argument("--mold", type=Path, default=None, help="mold definition TOML (default: reference mold)")
     p.add_argument("--out", type=Path, default=Path("out/rom"), help="ROM path without extension")
     p.add_argument("--plot", type=Path, default=None, help="validation figure PNG (default: <out>.png)")
@@ -160,7 +164,8 @@ def run(args: argparse.Namespace) -> int:
         return run_field(args)
     mold = load_mold(args.mold)
     with _stage_progress() as progress:
-        rom, report = identify_reference(mold, resolution=args.resolution, seed=args.seed, progress=progress)
+        rom, report = identify_reference(mold, resolution=args.resolution, seed=args.seed,
+                                         convection=args.convection, progress=progress)
     npz, js = rom.save(args.out)
     png = args.plot if args.plot is not None else Path(args.out).with_suffix(".png")
     assert report.validation is not None

@@ -140,6 +140,9 @@ class ModelConfig(_Section):
     """The reduced-order model artifact (empty: the shipped reference ROM) and the control period."""
 
     rom_path: Path | None = None
+    #: The shipped ROM used when ``rom_path`` is empty: "paper" (constant h = 15 W/(m2 K), the paper's
+    #: identification) or "linearised" (the mold's convection laws at 150 C; docs/rom.md).
+    rom: Literal["paper", "linearised"] = "paper"
     Ts_s: float = Field(default=PAPER_TS_S, gt=0, le=3600)
     #: Shop ambient the observer's operating point is relative to, C (None: estimated at a cold start
     #: from a mold at rest, else the checkpoint's, else the mold definition's).

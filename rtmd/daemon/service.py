@@ -130,8 +130,8 @@ from rtmd.estimation.health import MISMATCH_ADVICE, ModelHealth
 from rtmd.estimation.heater_power import RATIO_BOUNDS, HeaterPowerEstimator
 from rtmd.estimation.observer import PerturbationObserver
 from rtmd.limits import RecipeLimits, check_recipe_limits
-from rtmd.model.field import FieldMap, field_map_for
-from rtmd.model.rom import ReducedOrderModel, RomError, load_rom, reference_rom
+from rtmd.model.field import FieldMap, field_map_for, field_map_path_for
+from rtmd.model.rom import ReducedOrderModel, RomError, builtin_rom_path, load_rom, reference_rom
 from rtmd.mold import CAVITY_FACES, Mold, load_mold
 from rtmd.recipe import Recipe, RecipeRunner, load_recipe, shipped_recipes
 from rtmd.safety.alarms import ALARM_SPECS, Alarm, AlarmBook, AlarmCode, AlarmEvent, Severity
@@ -302,11 +302,14 @@ def build_components(cfg: DaemonConfig) -> Components:
     check_mold_fits_io_map(mold)  # the station's fixed channels: 20 heater outputs, 14 thermocouples
     check_settings_for_mold(cfg.safety, mold)  # safety.unfitted_channels, .min_healthy_control, .overtemp_limit_c
     check_configured_recipes(cfg, mold, directory=False)  # service.autostart_recipe within the limits
+    rom_path = cfg.model.rom_path
+    if rom_path is None and cfg.model.rom != "paper":
+        rom_path = builtin_rom_path(cfg.model.rom)
     try:
-        if cfg.model.rom_path is None:
+        if rom_path is None:
             rom = reference_rom(Ts_s=cfg.model.Ts_s)
         else:
-            rom = load_rom(cfg.model.rom_path, mold=mold, Ts_s=cfg.model.Ts_s)
+            rom = load_rom(rom_path, mold=mold, Ts_s=cfg.model.Ts_s)
     except (RomError, OSError) as err:
         raise ValueError(f"model.rom_path: {err}") from None
     if rom.mold_fingerprint != mold.fingerprint():
@@ -314,6 +317,10 @@ def build_components(cfg: DaemonConfig) -> Components:
                          f"(ROM {rom.mold_fingerprint[:12]}..., mold {mold.fingerprint()[:12]}...)")
     aug = rom.augmented()
     settings = cfg.controller.controller_settings()
+    if settings.field_cost and settings.field_map_path is None and rom_path is not None \
+            and field_map_path_for(rom_path).with_suffix(".npz").is_file():
+        # the field cost weighs the map of the ROM it runs on: the one beside it
+        settings = settings.model_copy(update={"field_map_path": str(field_map_path_for(rom_path))})
     name = cfg.controller.variant
 
     def make_controller() -> Controller:
@@ -347,7 +354,7 @@ def build_components(cfg: DaemonConfig) -> Components:
     except ValueError as err:
         raise ValueError(f"controller: {err}") from None
     try:
-        fmap = field_map_for(rom, cfg.model.rom_path)
+        fmap = field_map_for(rom, rom_path)
     except RomError as err:
         raise ValueError(f"model.rom_path: {err}") from None
     return Components(mold=mold, rom=rom, controller_name=name, build_controller=make_controller,

@@ -28,7 +28,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -351,9 +351,13 @@ def validate_s1(rom: ReducedOrderModel, mold: Mold, *, resolution: str = "test",
                         measured=tuple(ctrl))
 
 
+#: Convection of the identification plant: the paper's constant h, or the mold's laws linearised.
+IdentificationConvection = Literal["nominal", "linearised"]
+
+
 def identify(mold: Mold, *, resolution: str = "test", seed: int = DEFAULT_SEED,
              design: ExcitationDesign = IDENTIFICATION_DESIGN, heldout_design: ExcitationDesign = VALIDATION_DESIGN,
-             validate: bool = True,
+             validate: bool = True, convection: IdentificationConvection = "nominal",
              progress: ProgressFn | None = None) -> tuple[ReducedOrderModel, IdentificationReport]:
     """Excitation, order selection, state space and (optionally) S1 validation for ``mold``.
 
@@ -364,6 +368,9 @@ def identify(mold: Mold, *, resolution: str = "test", seed: int = DEFAULT_SEED,
     seed : seed of the identification excitation and plant noise (held-out and validation use seed+1, seed+2).
     design, heldout_design : excitation designs of the identification and held-out runs.
     validate : run :func:`validate_s1` and store its figures in the ROM metadata.
+    convection : the losses of the plant the data come from: "nominal" (the paper's constant
+        h = 15 W/(m2 K), the shipped ROM) or "linearised" (the mold's convection laws frozen near the
+        operating range, per face group: linear data with the mold's own losses; docs/rom.md).
     progress : called as ``progress(stage, done, total)``.
 
     Returns
@@ -382,8 +389,11 @@ def identify(mold: Mold, *, resolution: str = "test", seed: int = DEFAULT_SEED,
         return None if progress is None else (lambda k, n: progress(name, k, n))
 
     def run(d: ExcitationDesign, s: int, name: str) -> IdentificationData:
-        plant = ThermalPlant(mold, PlantSettings(resolution=resolution, convection="nominal", seed=s))
+        plant = ThermalPlant(mold, PlantSettings(resolution=resolution, convection=convection, seed=s))
         return run_excitation(plant, d, seed=s, progress=stage(name))
+
+    if convection not in ("nominal", "linearised"):
+        raise ValueError(f"identification convection must be 'nominal' or 'linearised', got {convection!r}")
 
     data_id = run(design, seed, "excitation")
     data_ho = run(heldout_design, seed + _HELDOUT_SEED_OFFSET, "held-out excitation")
@@ -409,7 +419,8 @@ def identify(mold: Mold, *, resolution: str = "test", seed: int = DEFAULT_SEED,
     rom = ReducedOrderModel(statespace=ss, arx=arx, pattern=pattern, perturbation_labels=tuple(labels),
                             mold_fingerprint=mold.fingerprint(), ambient_ref_c=data_id.ambient_c, data_seed=seed,
                             metrics={}, package_version=__version__,
-                            extra={"resolution": resolution, "data": report.data, "mold_name": mold.name})
+                            extra={"resolution": resolution, "data": report.data, "mold_name": mold.name,
+                                   "convection": convection})
     if validate:
         t2 = time.perf_counter()
         report.validation = validate_s1(rom, mold, resolution=resolution, seed=seed + _VALIDATION_SEED_OFFSET,
@@ -423,6 +434,8 @@ def identify(mold: Mold, *, resolution: str = "test", seed: int = DEFAULT_SEED,
 
 
 def identify_reference(mold: Mold, *, resolution: str = "test", seed: int = DEFAULT_SEED,
+                       convection: IdentificationConvection = "nominal",
                        progress: ProgressFn | None = None) -> tuple[ReducedOrderModel, IdentificationReport]:
-    """The shipped ROM's recipe: :func:`identify` with the default designs, validated on S1."""
-    return identify(mold, resolution=resolution, seed=seed, validate=True, progress=progress)
+    """The shipped ROM's recipe: :func:`identify` with the default designs, validated on S1
+    (``convection`` "nominal", the paper's; "linearised" makes the alternative of docs/rom.md)."""
+    return identify(mold, resolution=resolution, seed=seed, validate=True, convection=convection, progress=progress)

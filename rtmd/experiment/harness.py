@@ -503,7 +503,8 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
         samples=samples, rated_w=np.asarray(mold.rated_power_w, dtype=float),
         sensor_ids=tuple(mold.sensor_ids), heater_ids=tuple(mold.heater_ids), daemon_summary=summary,
         alarms=alarms, n_cycles=n_cycles, n_fallbacks=n_fallbacks, max_solve_s=max(solve_times, default=0.0),
-        wall_s=time.perf_counter() - wall0, bench=bench, rom="nominal" if rom_path is None else str(rom_path),
+        wall_s=time.perf_counter() - wall0, bench=bench,
+        rom=str(rom_path) if rom_path is not None else _builtin_label(model_config),
         surface_true=surface_true, surface_est=surface_est, field_error_holds_rms_c=err_rms,
         field_error_holds_max_c=err_max, field_error_holds_z_rms=err_z)
 
@@ -517,6 +518,12 @@ def hold_windows(recipe: Recipe, starts: list[float | None], t_end_s: float) -> 
         nxt = next((t for t in starts[i + 1:] if t is not None), t_end_s)
         out.append((float(starts[i]), float(nxt)))  # type: ignore[arg-type]
     return out
+
+
+def _builtin_label(model_config: dict[str, Any] | None) -> str:
+    """The ROM label of a run without ``rom_path``: "nominal" (the paper's shipped ROM) or the built-in named."""
+    name = (model_config or {}).get("rom", "paper")
+    return "nominal" if name == "paper" else f"built-in {name}"
 
 
 def run_closed_loop(scenario: str | Scenario, controller: str, *, overrides: PlantOverrides | None = None,

@@ -182,13 +182,15 @@ def robustness_verdicts(results: Sequence[tuple[str, RunResult]], *,
     return out
 
 
-def _run_one(args: tuple[str, str, PlantOverrides, BenchSettings | None, str | None]) -> RunResult:
+def _run_one(args: tuple[str, str, PlantOverrides, BenchSettings | None, str | None, dict[str, Any] | None]
+             ) -> RunResult:
     """One run in a worker process (:func:`run_robustness` with ``jobs`` > 1)."""
     from rtmd.daemon.structured_log import configure_logging
 
-    scenario, controller, overrides, bench, rom_path = args
+    scenario, controller, overrides, bench, rom_path, settings = args
     configure_logging("error")
-    return run_closed_loop(scenario, controller, overrides=overrides, bench=bench, rom_path=rom_path)
+    return run_closed_loop(scenario, controller, overrides=overrides, bench=bench, rom_path=rom_path,
+                           controller_settings=settings)
 
 
 def select_cases(cases: Sequence[RobustnessCase], patterns: Sequence[str]) -> tuple[RobustnessCase, ...]:
@@ -211,7 +213,7 @@ def run_robustness(*, scenarios: Sequence[str] = ("S1", "S2"),
                    on_start: Callable[[str, str, str], ProgressCallback | None] | None = None,
                    on_done: Callable[[str, RunResult], None] | None = None,
                    known: Sequence[RunResult] = (), rom_for_plant: RomForPlant | None = None,
-                   jobs: int = 1) -> list[tuple[str, RunResult]]:
+                   jobs: int = 1, mpc_settings: dict[str, Any] | None = None) -> list[tuple[str, RunResult]]:
     """Run every case x scenario x controller; return (case name, result) pairs in that order.
 
     ``on_start(case, scenario, controller)`` may return a progress callback for the run
@@ -221,6 +223,7 @@ def run_robustness(*, scenarios: Sequence[str] = ("S1", "S2"),
     scenario)`` gives the ROM artifact of that plant (None or no hook: the shipped ROM), e.g.
     one commissioned on it. ``jobs`` > 1 runs that many closed loops at once in worker
     processes (each run is independent and seeded: the figures do not depend on ``jobs``).
+    ``mpc_settings``: controller settings of the MPC variants (e.g. the field cost); the PID runs as it is.
     """
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs}")
@@ -232,10 +235,14 @@ def run_robustness(*, scenarios: Sequence[str] = ("S1", "S2"),
             rom = rom_for_plant(case, scenario) if rom_for_plant is not None else None
             for controller in controllers:
                 plan.append((case.name, scenario, controller, case.overrides, None if rom is None else str(rom)))
+    def settings_of(controller: str) -> dict[str, Any] | None:
+        return None if controller == "pid" or not mpc_settings else dict(mpc_settings)
+
     results: dict[int, RunResult] = {}
     todo = []
     for i, (_name, scenario, controller, overrides, rom) in enumerate(plan):
-        hit = reuse.get((scenario, controller, overrides, "nominal" if rom is None else rom))
+        hit = None if settings_of(controller) else reuse.get((scenario, controller, overrides,
+                                                              "nominal" if rom is None else rom))
         if hit is not None:
             results[i] = hit
         else:
@@ -245,13 +252,14 @@ def run_robustness(*, scenarios: Sequence[str] = ("S1", "S2"),
             name, scenario, controller, overrides, rom = plan[i]
             progress = on_start(name, scenario, controller) if on_start is not None else None
             results[i] = run_closed_loop(scenario, controller, overrides=overrides, bench=bench,
-                                         progress=progress, rom_path=rom)
+                                         progress=progress, rom_path=rom, controller_settings=settings_of(controller))
             if on_done is not None:
                 on_done(name, results[i])
     else:
         with ProcessPoolExecutor(max_workers=jobs) as pool:
             futures: dict[Any, int] = {
-                pool.submit(_run_one, (plan[i][1], plan[i][2], plan[i][3], bench, plan[i][4])): i for i in todo}
+                pool.submit(_run_one, (plan[i][1], plan[i][2], plan[i][3], bench, plan[i][4],
+                                       settings_of(plan[i][2]))): i for i in todo}
             for fut, i in futures.items():
                 results[i] = fut.result()
                 if on_done is not None:

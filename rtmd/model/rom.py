@@ -87,6 +87,8 @@ __all__ = [
     "rom_paths",
     "ROM_FORMAT_VERSION",
     "REFERENCE_ROM_NAME",
+    "BUILTIN_ROMS",
+    "builtin_rom_path",
     "TS_MATCH_TOL_S",
     "MAX_PARTITION_ATOMS",
     "SENSOR_OFFSETS_KEY",
@@ -97,6 +99,10 @@ __all__ = [
 ROM_FORMAT_VERSION = 1
 #: Base name of the shipped ROM in ``rtmd/data``.
 REFERENCE_ROM_NAME = "reference_rom"
+#: The ROMs shipped in ``rtmd/data`` by name (``[model] rom``): the paper's identification (constant
+#: h = 15 W/(m2 K), the default) and the one on the mold's convection laws linearised at 150 C
+#: (``rtmd identify --convection linearised``).
+BUILTIN_ROMS: dict[str, str] = {"paper": REFERENCE_ROM_NAME, "linearised": "reference_rom_linearised"}
 #: Two sample times closer than this are the same, s.
 TS_MATCH_TOL_S = 1e-9
 #: Largest number of heater atoms whose partitions :func:`select_perturbation_pattern` enumerates
@@ -580,6 +586,21 @@ def load_rom(path: str | Path, *, mold: Mold | None = None, Ts_s: float | None =
         extra={**({SENSOR_OFFSETS_KEY: meta[SENSOR_OFFSETS_KEY]} if SENSOR_OFFSETS_KEY in meta else {}),
                **dict(meta.get("extra") or {})},
     )
+
+
+def builtin_rom_path(name: str) -> Path:
+    """Path (without suffix) of a ROM shipped in ``rtmd/data``: ``"paper"`` (the paper's constant
+    h = 15 W/(m2 K), the default) or ``"linearised"`` (the mold's convection laws frozen at 150 C;
+    docs/rom.md). Its cavity surface map, where it has one, lies beside it (``<path>_field``).
+
+    Raises
+    ------
+    ValueError
+        An unknown name.
+    """
+    if name not in BUILTIN_ROMS:
+        raise ValueError(f"unknown built-in ROM {name!r}: one of {sorted(BUILTIN_ROMS)}")
+    return Path(str(resources.files("rtmd.data").joinpath(BUILTIN_ROMS[name])))
 
 
 def reference_rom(*, Ts_s: float | None = None) -> ReducedOrderModel:

@@ -50,6 +50,11 @@ _CONTENT_CODE = {"empty": EMPTY, "dry_preform": DRY, "panel": PANEL}
 AIR_VOLUMETRIC_HEAT_J_M3K = 1.2 * 1005.0
 #: dT (K) at which the fixed linear part U0 of the variable convection is evaluated.
 CONVECTION_LINEARISATION_DT_K = 90.0
+#: Cell temperature at which the "linearised" convection freezes the mold's laws, C (the middle of
+#: the 120 C and 185 C holds of the scenarios).
+LINEARISED_AT_C = 150.0
+#: Fixed-point passes of the linearised h and the surface fraction it sets (converged to 1e-6 in 3).
+LINEARISED_PASSES = 4
 #: Default largest internal time step, s (TR-BDF2: 0.05 C from a 10 s step over 100 random Ts; docs/benchmarks.md).
 DEFAULT_MAX_SUBSTEP_S = 50.0
 #: TR-BDF2 with gamma = 2 - sqrt(2): diagonal d = gamma / 2 and weight w = sqrt(2) / 4 of its ESDIRK form.
@@ -75,7 +80,9 @@ class PlantSettings:
     Parameters
     ----------
     resolution : "coarse", "test", "paper" or a :class:`Resolution`.
-    convection : "variable" (the laws of the mold) or "nominal" (constant h of the ROM).
+    convection : "variable" (the laws of the mold), "nominal" (constant h of the ROM) or
+        "linearised" (the mold's laws frozen at :data:`CONVECTION_LINEARISATION_DT_K`, per face
+        group: a linear plant with the laws' losses near the operating range).
     convection_scale : factor on the convection coefficient h of every outer face (either
         law; 1.2 = +20 %), for a shop whose air moves more or less than the laws' fit.
     ambient_c : ambient temperature, C (None: the mold's).
@@ -94,8 +101,9 @@ class PlantSettings:
     """
 
     resolution: str | Resolution = "test"
-    convection: Literal["variable", "nominal"] = "variable"
+    convection: Literal["variable", "nominal", "linearised"] = "variable"
     convection_scale: float = 1.0
+    linearised_at_c: float = LINEARISED_AT_C
     ambient_c: float | None = None
     steel_conductivity_w_mk: float | None = None
     heater_power_scale: float | tuple[float, ...] = 1.0
@@ -166,8 +174,11 @@ class ThermalPlant:
         s = self.settings
         if not (math.isfinite(s.max_substep_s) and s.max_substep_s > 0):
             raise ValueError(f"PlantSettings.max_substep_s must be > 0, got {s.max_substep_s}")
-        if s.convection not in ("variable", "nominal"):
-            raise ValueError(f"PlantSettings.convection must be 'variable' or 'nominal', got {s.convection!r}")
+        if s.convection not in ("variable", "nominal", "linearised"):
+            raise ValueError(f"PlantSettings.convection must be 'variable', 'nominal' or 'linearised', "
+                             f"got {s.convection!r}")
+        if not (isinstance(s.linearised_at_c, (int, float)) and math.isfinite(s.linearised_at_c)):
+            raise ValueError(f"PlantSettings.linearised_at_c must be a finite temperature, got {s.linearised_at_c!r}")
         if not (math.isfinite(s.convection_scale) and s.convection_scale > 0):
             raise ValueError(f"PlantSettings.convection_scale must be > 0, got {s.convection_scale}")
         if s.linear_solver not in LINEAR_SOLVERS:
@@ -414,6 +425,14 @@ class ThermalPlant:
         for gi, group in enumerate(FACE_GROUPS):
             sel = b.group == gi
             h[sel] = convection_h(getattr(conv, group), CONVECTION_LINEARISATION_DT_K, conv.dT_range_k)
+        if self.settings.convection == "linearised":
+            # each face's law at its own surface temperature for cells at linearised_at_c (the
+            # surface temperature follows from h through the insulation: a short fixed point)
+            for _ in range(LINEARISED_PASSES):
+                dT = (self.settings.linearised_at_c - self.ambient_c) * self._surface_fraction(h * scale)
+                for gi, group in enumerate(FACE_GROUPS):
+                    sel = b.group == gi
+                    h[sel] = convection_h(getattr(conv, group), dT[sel], conv.dT_range_k)
         return h * scale
 
     def boundary_h(self, T: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
@@ -426,6 +445,8 @@ class ThermalPlant:
         scale = self.settings.convection_scale
         if self.settings.convection == "nominal":
             return np.full(b.cells.size, conv.nominal_h_w_m2k * scale)
+        if self.settings.convection == "linearised":
+            return self._h0.copy()
         T = self.T if T is None else T
         dT_surf = (T[b.cells] - self.ambient_c) * self._surface_factor
         h = np.empty(b.cells.size)
@@ -433,15 +454,15 @@ class ThermalPlant:
             h[sel] = convection_h(getattr(conv, group), dT_surf[sel], conv.dT_range_k)
         return h * scale
 
-    def _surface_fraction(self) -> NDArray[np.float64]:
-        """Per face: (surface - ambient) / (cell centre - ambient) along the series path at h0."""
+    def _surface_fraction(self, h: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+        """Per face: (surface - ambient) / (cell centre - ambient) along the series path at ``h`` (default h0)."""
         b, ins = self._boundary, self.mold.insulation
         r_half = b.r_fixed - np.where(
             b.group == FACE_GROUPS.index("lateral"),
             ins["lateral"].resistance_m2k_w, ins["top_bottom"].resistance_m2k_w,
         )
-        u = 1.0 / (b.r_fixed + 1.0 / self._h0)
-        return 1.0 - u * r_half
+        u = 1.0 / (b.r_fixed + 1.0 / (self._h0 if h is None else h))
+        return np.asarray(1.0 - u * r_half, dtype=np.float64)
 
     def _factor(self, dt: float):
         key = (round(dt, 9), self.content.tobytes())
@@ -699,7 +720,7 @@ class ThermalPlant:
         T = self.T.copy()
         for _ in range(max_iter):
             T_new = frozen(T)[:, 0]
-            if self.settings.convection == "nominal" or np.max(np.abs(T_new - T)) <= tol_c:
+            if self.settings.convection != "variable" or np.max(np.abs(T_new - T)) <= tol_c:
                 return T_new
             T = T_new
         raise RuntimeError(f"steady state: the variable convection did not converge in {max_iter} iterations")

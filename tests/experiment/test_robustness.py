@@ -42,6 +42,7 @@ def test_the_family_has_every_kind_of_plant_the_issue_asks(mold) -> None:
 
 def test_run_robustness_plans_every_run_and_takes_a_rom_per_plant(monkeypatch, tmp_path: Path) -> None:
     calls: list[tuple[str, str, PlantOverrides, Any]] = []
+    settings_seen: list[tuple[str, Any]] = []
 
     class Fake:
         def __init__(self, scenario: str, controller: str, overrides: PlantOverrides, rom: Any) -> None:
@@ -51,8 +52,9 @@ def test_run_robustness_plans_every_run_and_takes_a_rom_per_plant(monkeypatch, t
             self.bench = rob.BenchSettings()
 
     def fake_run(scenario: str, controller: str, *, overrides: PlantOverrides, bench: Any, progress: Any,
-                 rom_path: Any) -> Fake:
+                 rom_path: Any, controller_settings: Any = None) -> Fake:
         calls.append((scenario, controller, overrides, rom_path))
+        settings_seen.append((controller, controller_settings))
         return Fake(scenario, controller, overrides, rom_path)
 
     monkeypatch.setattr(rob, "run_closed_loop", fake_run)
@@ -73,6 +75,13 @@ def test_run_robustness_plans_every_run_and_takes_a_rom_per_plant(monkeypatch, t
     assert len(calls) == 7
     assert asked == [(n, s) for n in ("nominal", "k 33") for s in ("S1", "S2")]
     assert all((rom_path == str(rom)) == (ov.steel_conductivity_w_mk == 33.0) for _, _, ov, rom_path in calls)
+    assert all(cs is None for _, cs in settings_seen)
+    # MPC settings (the field cost) reach the MPC runs only, and no run is reused under them
+    calls.clear()
+    settings_seen.clear()
+    run_robustness(scenarios=("S1",), controllers=("symmetric", "pid"), cases=cases[:1], known=known,
+                   mpc_settings={"field_cost": True})  # type: ignore[arg-type]
+    assert settings_seen == [("symmetric", {"field_cost": True}), ]  # the known pid run is reused as it is
     with pytest.raises(ValueError, match="jobs must be >= 1"):
         run_robustness(cases=cases, jobs=0)
 

@@ -15,7 +15,7 @@ def _plant(**kw) -> ThermalPlant:
 
 
 @pytest.mark.parametrize("integrator", ["tr-bdf2", "backward-euler"])
-@pytest.mark.parametrize("convection", ["variable", "nominal"])
+@pytest.mark.parametrize("convection", ["variable", "nominal", "linearised"])
 def test_energy_balance_over_a_heat_up(convection, integrator):
     p = _plant(convection=convection, resolution="test", integrator=integrator)
     e0 = p.stored_energy_j()
@@ -253,3 +253,28 @@ def test_convection_scale_multiplies_h_and_the_insulation_keeps_the_loss_below_i
     assert 1.0 < ratio < 1.2
     with pytest.raises(ValueError, match="convection_scale must be > 0"):
         _plant(convection_scale=0.0)
+
+
+def test_linearised_convection_is_linear_and_loses_heat_as_the_mold_does_near_its_operating_range():
+    """The plant of the linearised identification: superposition holds exactly (rises above ambient
+    add), which the variable convection breaks; and its steady state near 150 C is far closer to
+    the variable plant's than the paper's constant h = 15 W/(m2 K) is."""
+    rng = np.random.default_rng(5)
+    u1, u2 = rng.uniform(0.0, 0.4, 20), rng.uniform(0.0, 0.4, 20)
+
+    def rise(conv: str, u: np.ndarray) -> np.ndarray:
+        p = _plant(convection=conv)
+        for _ in range(5):
+            p.step(u, 200.0)
+        return p.T - p.ambient_c
+
+    for conv, linear in (("linearised", True), ("variable", False)):
+        gap = np.max(np.abs(rise(conv, u1 + u2) - rise(conv, u1) - rise(conv, u2)))
+        assert (gap < 1e-8) if linear else (gap > 1e-4), (conv, gap)
+    u = np.full(20, 0.13)
+    var, lin, nom = (float(np.mean(_plant(convection=c).steady_state(u)))
+                     for c in ("variable", "linearised", "nominal"))
+    assert 120.0 < var < 200.0
+    assert abs(lin - var) < 0.25 * abs(nom - var)
+    with pytest.raises(ValueError, match="linearised"):
+        _plant(convection="laminar")
