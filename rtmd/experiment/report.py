@@ -36,6 +36,7 @@ __all__ = [
     "INDICATOR_HEADERS",
     "SURFACE_HEADERS",
     "surface_markdown",
+    "surface_family_markdown",
     "controller_label",
 ]
 
@@ -226,6 +227,23 @@ def surface_markdown(results: Sequence[RunResult]) -> str:
                 r.scenario, controller_label(r), r.overrides.label(), name, _fmt(si.spread_stat_c),
                 _fmt(si.spread_global_c), _fmt(si.range_stat_c), _fmt(si.range_max_c), _fmt(si.range_max_ramp_c),
                 *err]) + " |")
+    return "\n".join(lines)
+
+
+def surface_family_markdown(pairs: Sequence[tuple[str, RunResult]]) -> str:
+    """The cavity surface homogeneity of each robustness run, true field and estimate (issue 17), C."""
+    headers = ["case", "scenario", "ROM", "controller", "field", *SURFACE_HEADERS]
+    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    for case, r in pairs:
+        for name, si in (("true", r.surface_true), ("estimate", r.surface_est)):
+            if si is None:
+                continue
+            err = [_fmt(r.field_error_holds_rms_c), _fmt(r.field_error_holds_max_c),
+                   _fmt(r.field_error_holds_z_rms)] if name == "estimate" else ["", "", ""]
+            lines.append("| " + " | ".join([
+                case, r.scenario, "nominal" if r.rom == "nominal" else Path(r.rom).name, controller_label(r), name,
+                _fmt(si.spread_stat_c), _fmt(si.spread_global_c), _fmt(si.range_stat_c), _fmt(si.range_max_c),
+                _fmt(si.range_max_ramp_c), *err]) + " |")
     return "\n".join(lines)
 
 
@@ -423,6 +441,14 @@ def robustness_page(*, command: str, bench: Any, pairs: Sequence[tuple[str, RunR
         "",
         family_markdown(pairs),
         "",
+    ]
+    runs = list({id(r): r for _, r in pairs}.values())
+    if any(r.surface_true is not None for r in runs):
+        out += ["## Cavity surface (issue 17)", "",
+                ("Both cavity faces, area-weighted (rtmd/plant/surface.py), from the plant's true field and from "
+                 "the estimate (at the field map of the run's ROM), C; ROM as in the table above."), "",
+                surface_family_markdown(pairs), ""]
+    out += [
         "## Alarms raised by the safety layer during the runs",
         "",
         alarms_markdown(list({id(r): r for _, r in pairs}.values())),

@@ -74,3 +74,26 @@ def test_results_page_has_targets_tables_and_figure_links() -> None:
     assert "![S1-symmetric](figures/S1-symmetric-tracking.png)" in page and "figures/S1-spread.png" in page
     assert "| S1 | symmetric | paper | 0.69 |" in page
     assert "## Alarms raised by the safety layer during the runs\n\nnone" in page
+
+
+def test_robustness_page_shows_the_cavity_surface_of_each_run_with_its_rom() -> None:
+    import dataclasses
+
+    from rtmd.core.indicators import SurfaceIndicators
+    from rtmd.experiment.robustness import RobustnessCase
+
+    true = SurfaceIndicators(spread_stat_c=0.19, spread_global_c=0.54, range_stat_c=0.81, range_max_c=5.2,
+                             range_max_ramp_c=5.2, n_nodes=480)
+    est = dataclasses.replace(true, spread_stat_c=0.17)
+    r = dataclasses.replace(fake_run("S1", "symmetric", (0.1, 0.2, 0.3, 0.4)), surface_true=true, surface_est=est,
+                            field_error_holds_rms_c=0.12, field_error_holds_max_c=0.5, field_error_holds_z_rms=0.9,
+                            rom="rtmd/data/reference_rom_linearised", controller_settings={"field_cost": True})
+    page = rep.robustness_page(command="rtmd experiment robustness", bench=BenchSettings(),
+                               pairs=[("nominal", r)], cases=[RobustnessCase("nominal", ())])
+    assert "## Cavity surface (issue 17)" in page
+    assert ("| nominal | S1 | reference_rom_linearised | symmetric + field | true | 0.19 | 0.54 | 0.81 | 5.20 | 5.20"
+            in page)
+    assert "| estimate | 0.17 |" in page and "| 0.12 | 0.50 | 0.90 |" in page
+    plain = dataclasses.replace(r, surface_true=None, surface_est=None)
+    assert "Cavity surface" not in rep.robustness_page(command="x", bench=BenchSettings(), pairs=[("nominal", plain)],
+                                                       cases=[RobustnessCase("nominal", ())])
