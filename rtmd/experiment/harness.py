@@ -205,6 +205,8 @@ class RunResult:
         control cycle), C (NaN without a field map).
     field_error_holds_z_rms : the same errors over their stated standard deviation, RMS (about 1:
         the uncertainty is right; below 1: conservative).
+    virtual_error_final_hold_rms_c : the observer's estimates at the channels not fitted (the virtual
+        nodes: T7..T14 in S2) against the truth over the final hold, RMS, C (NaN: every channel fitted).
     """
 
     scenario: str
@@ -239,6 +241,7 @@ class RunResult:
     field_error_holds_rms_c: float = float("nan")
     field_error_holds_max_c: float = float("nan")
     field_error_holds_z_rms: float = float("nan")
+    virtual_error_final_hold_rms_c: float = float("nan")
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready figures of the run (no samples): keys named after the indicators."""
@@ -271,6 +274,7 @@ class RunResult:
             "field_error_holds_rms_c": self.field_error_holds_rms_c,
             "field_error_holds_max_c": self.field_error_holds_max_c,
             "field_error_holds_z_rms": self.field_error_holds_z_rms,
+            "virtual_error_final_hold_rms_c": self.virtual_error_final_hold_rms_c,
         }
 
 
@@ -481,6 +485,13 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
                                            hold_windows(recipe, runner.segment_start_times(), t_f), mask=f_fresh)
         err_z = field_error_z_rms(samples.t_s, f_est, f_true_m, np.asarray(rows["fstd"]),
                                   hold_windows(recipe, runner.segment_start_times(), t_f), mask=f_fresh)
+    virtual = [i for i, ch in enumerate(mold.sensor_ids) if ch not in sc.fitted]
+    vn_rms = float("nan")
+    if virtual and samples.estimates_c is not None:
+        hold = window_mask(samples.t_s, float(hold_start), t_f) & np.all(np.isfinite(samples.estimates_c), axis=1)
+        if hold.any():
+            e = samples.estimates_c[np.ix_(hold, virtual)] - samples.true_c[np.ix_(hold, virtual)]
+            vn_rms = float(np.sqrt(np.mean(e ** 2)))
     # the fields are kept at the control cycles and t_f only (480 nodes x 3 fields every 10 s would
     # hold ~20 MB per run, and the robustness sets keep dozens of runs)
     keep = np.zeros(samples.t_s.size, dtype=bool)
@@ -506,7 +517,7 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
         wall_s=time.perf_counter() - wall0, bench=bench,
         rom=str(rom_path) if rom_path is not None else _builtin_label(model_config),
         surface_true=surface_true, surface_est=surface_est, field_error_holds_rms_c=err_rms,
-        field_error_holds_max_c=err_max, field_error_holds_z_rms=err_z)
+        field_error_holds_max_c=err_max, field_error_holds_z_rms=err_z, virtual_error_final_hold_rms_c=vn_rms)
 
 
 def hold_windows(recipe: Recipe, starts: list[float | None], t_end_s: float) -> list[tuple[float, float]]:

@@ -387,10 +387,11 @@ PID_RATIO_STAT = 0.7
 
 
 def family_markdown(pairs: Sequence[tuple[str, RunResult]]) -> str:
-    """The robustness family: per case and scenario, each controller's indicators (true temperatures)
-    and each MPC's ratio to the PID on the same plant (issue 16: <= 0.5x global, <= 0.7x stationary)."""
+    """The robustness family: per case and scenario, each controller's indicators (true temperatures),
+    each MPC's ratio to the PID on the same plant (issue 16: <= 0.5x global, <= 0.7x stationary) and the
+    observer's error at the virtual nodes over the final hold (S2; issue 16: <= 0.3 C RMS)."""
     headers = ["case", "scenario", "ROM", "controller", *INDICATOR_HEADERS, "max dev final hold",
-               "x PID (avg,stat / ref,stat / avg,global / ref,global)", "alarms"]
+               "x PID (avg,stat / ref,stat / avg,global / ref,global)", "virtual nodes RMS final hold", "alarms"]
     lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
     pid = {(case, r.scenario, r.rom): r for case, r in pairs if r.controller == "pid"}
     for case, r in pairs:
@@ -407,7 +408,7 @@ def family_markdown(pairs: Sequence[tuple[str, RunResult]]) -> str:
         lines.append("| " + " | ".join([
             case, r.scenario, "nominal" if r.rom == "nominal" else Path(r.rom).name, r.controller,
             *[_fmt(v) for v in _values(r.from_truth)], _fmt(r.final_hold_max_dev_true_c), ratio,
-            str(len(r.alarms))]) + " |")
+            _fmt(r.virtual_error_final_hold_rms_c), str(len(r.alarms))]) + " |")
     return "\n".join(lines)
 
 
