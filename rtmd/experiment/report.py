@@ -208,6 +208,20 @@ def write_json(results: Iterable[RunResult], path: str | Path, *, extra: dict[st
     return write_text_atomic(path, json.dumps(_jsonable(doc), indent=2) + "\n")
 
 
+def _surface_lines(r: RunResult, first: Sequence[str]) -> list[str]:
+    """The table rows of one run's true and estimated surface, after the cells ``first``."""
+    out = []
+    for name, si in (("true", r.surface_true), ("estimate", r.surface_est)):
+        if si is None:
+            continue
+        err = [_fmt(r.field_error_holds_rms_c), _fmt(r.field_error_holds_max_c),
+               _fmt(r.field_error_holds_z_rms)] if name == "estimate" else ["", "", ""]
+        out.append("| " + " | ".join([
+            *first, name, _fmt(si.spread_stat_c), _fmt(si.spread_global_c), _fmt(si.range_stat_c),
+            _fmt(si.range_max_c), _fmt(si.range_max_ramp_c), *err]) + " |")
+    return out
+
+
 def surface_markdown(results: Sequence[RunResult]) -> str:
     """The cavity surface homogeneity per run (issue 17): from the plant's true field and the estimate, C.
 
@@ -218,15 +232,7 @@ def surface_markdown(results: Sequence[RunResult]) -> str:
     headers = ["scenario", "controller", "plant", "field", *SURFACE_HEADERS]
     lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
     for r in results:
-        for name, si in (("true", r.surface_true), ("estimate", r.surface_est)):
-            if si is None:
-                continue
-            err = [_fmt(r.field_error_holds_rms_c), _fmt(r.field_error_holds_max_c),
-                   _fmt(r.field_error_holds_z_rms)] if name == "estimate" else ["", "", ""]
-            lines.append("| " + " | ".join([
-                r.scenario, controller_label(r), r.overrides.label(), name, _fmt(si.spread_stat_c),
-                _fmt(si.spread_global_c), _fmt(si.range_stat_c), _fmt(si.range_max_c), _fmt(si.range_max_ramp_c),
-                *err]) + " |")
+        lines += _surface_lines(r, (r.scenario, controller_label(r), r.overrides.label()))
     return "\n".join(lines)
 
 
@@ -235,15 +241,8 @@ def surface_family_markdown(pairs: Sequence[tuple[str, RunResult]]) -> str:
     headers = ["case", "scenario", "ROM", "controller", "field", *SURFACE_HEADERS]
     lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
     for case, r in pairs:
-        for name, si in (("true", r.surface_true), ("estimate", r.surface_est)):
-            if si is None:
-                continue
-            err = [_fmt(r.field_error_holds_rms_c), _fmt(r.field_error_holds_max_c),
-                   _fmt(r.field_error_holds_z_rms)] if name == "estimate" else ["", "", ""]
-            lines.append("| " + " | ".join([
-                case, r.scenario, "nominal" if r.rom == "nominal" else Path(r.rom).name, controller_label(r), name,
-                _fmt(si.spread_stat_c), _fmt(si.spread_global_c), _fmt(si.range_stat_c), _fmt(si.range_max_c),
-                _fmt(si.range_max_ramp_c), *err]) + " |")
+        lines += _surface_lines(r, (case, r.scenario, "nominal" if r.rom == "nominal" else Path(r.rom).name,
+                                    controller_label(r)))
     return "\n".join(lines)
 
 

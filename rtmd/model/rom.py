@@ -377,20 +377,13 @@ class ReducedOrderModel:
         ValueError
             The map is not {known channel id: finite number}.
         """
-        raw = self.extra.get(SENSOR_OFFSETS_KEY)
-        if raw is None:
+        table = self._id_table(SENSOR_OFFSETS_KEY, "channel", "offset C", self.statespace.output_ids)
+        if table is None:
             return None
-        if not isinstance(raw, dict):
-            raise ValueError(f"ROM {SENSOR_OFFSETS_KEY} must be a table {{channel: offset C}}, "
-                             f"got {type(raw).__name__}")
-        unknown = sorted(set(raw) - set(self.statespace.output_ids))
-        if unknown:
-            raise ValueError(f"ROM {SENSOR_OFFSETS_KEY} names unknown channel(s) {unknown}; the ROM's outputs are "
-                             f"{list(self.statespace.output_ids)}")
         out = []
         for ch in channel_ids:
-            v = raw.get(ch, 0.0)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            v = table.get(ch, 0.0)
+            if not _finite_number(v):
                 raise ValueError(f"ROM {SENSOR_OFFSETS_KEY}[{ch!r}] must be a finite number of C, got {v!r}")
             out.append(float(v))
         return out
@@ -408,23 +401,28 @@ class ReducedOrderModel:
         ValueError
             The map is not {known heater id: finite positive number}.
         """
-        raw = self.extra.get(HEATER_POWER_RATIO_KEY)
-        if raw is None:
+        table = self._id_table(HEATER_POWER_RATIO_KEY, "heater", "ratio", self.statespace.input_ids)
+        if table is None:
             return None
-        if not isinstance(raw, dict):
-            raise ValueError(f"ROM {HEATER_POWER_RATIO_KEY} must be a table {{heater: ratio}}, "
-                             f"got {type(raw).__name__}")
-        unknown = sorted(set(raw) - set(self.statespace.input_ids))
-        if unknown:
-            raise ValueError(f"ROM {HEATER_POWER_RATIO_KEY} names unknown heater(s) {unknown}; the ROM's inputs are "
-                             f"{list(self.statespace.input_ids)}")
         out = []
         for h in heater_ids:
-            v = raw.get(h, math.nan)
-            if h in raw and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0):
+            v = table.get(h, math.nan)
+            if h in table and not (_finite_number(v) and v > 0):
                 raise ValueError(f"ROM {HEATER_POWER_RATIO_KEY}[{h!r}] must be a positive finite ratio, got {v!r}")
             out.append(float(v))
         return out
+
+    def _id_table(self, key: str, what: str, unit: str, ids: Sequence[str]) -> dict[str, Any] | None:
+        """``extra[key]`` as {id: value} whose ids are all in ``ids``, or None when absent; ValueError else."""
+        raw = self.extra.get(key)
+        if raw is None:
+            return None
+        if not isinstance(raw, dict):
+            raise ValueError(f"ROM {key} must be a table {{{what}: {unit}}}, got {type(raw).__name__}")
+        unknown = sorted(set(raw) - set(ids))
+        if unknown:
+            raise ValueError(f"ROM {key} names unknown {what}(s) {unknown}; the ROM has {list(ids)}")
+        return raw
 
     def augmented(self) -> AugmentedModel:
         """The model with the perturbations as states (Eq. ROM_ss_eq_ext), with provenance in ``meta``."""
@@ -476,6 +474,11 @@ class ReducedOrderModel:
             json.dump(meta, js, indent=2, sort_keys=True)
             js.write("\n")
         return npz_path, json_path
+
+
+def _finite_number(v: Any) -> bool:
+    """A real, finite number (not a bool)."""
+    return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
 
 
 def _now_iso() -> str:
