@@ -206,7 +206,8 @@ class RunResult:
     field_error_holds_z_rms : the same errors over their stated standard deviation, RMS (about 1:
         the uncertainty is right; below 1: conservative).
     virtual_error_final_hold_rms_c : the observer's estimates at the channels not fitted (the virtual
-        nodes: T7..T14 in S2) against the truth over the final hold, RMS, C (NaN: every channel fitted).
+        nodes: T7..T14 in S2) against the truth over the final hold, each when it is made (its control
+        cycle), RMS, C (NaN: every channel fitted).
     """
 
     scenario: str
@@ -378,11 +379,12 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
         assert runner is not None
         e0 = plant.ledger.electrical_j
         rows: dict[str, list[Any]] = {k: [] for k in ("t", "y", "true", "ref", "u", "e", "cure", "est",
-                                                      "ftrue", "fest", "fstd", "ftrue_m", "ffresh")}
+                                                      "ftrue", "fest", "fstd", "ftrue_m", "ffresh", "efresh")}
         surf = cavity_surface(plant.grid, mold)
         fmap = components.field_map
         at_map = None if fmap is None else plant.interpolation_matrix(fmap.points_mm)
         field_cache: list[Any] = [None, None, None]  # estimate object, field, std
+        est_seen: list[Any] = [None]  # the last estimate sampled
         next_sample = t0
         released = sc.release_s is None
         solve_times: list[float] = []
@@ -411,6 +413,8 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
                 rows["cure"].append(plant.degree_of_cure())
                 est = loop.last_estimate
                 rows["est"].append(np.full(len(mold.sensor_ids), np.nan) if est is None else est.temperatures_c)
+                rows["efresh"].append(est is not None and est is not est_seen[0])  # first sample of this estimate
+                est_seen[0] = est
                 rows["ftrue"].append(plant.T[surf.cells].copy())
                 if fmap is not None and at_map is not None:
                     rows["ftrue_m"].append(at_map @ plant.T)
@@ -488,7 +492,9 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
     virtual = [i for i, ch in enumerate(mold.sensor_ids) if ch not in sc.fitted]
     vn_rms = float("nan")
     if virtual and samples.estimates_c is not None:
+        # each estimate against the truth when it is made (its control cycle), as the field's error
         hold = window_mask(samples.t_s, float(hold_start), t_f) & np.all(np.isfinite(samples.estimates_c), axis=1)
+        hold &= np.asarray(rows["efresh"], dtype=bool)
         if hold.any():
             e = samples.estimates_c[np.ix_(hold, virtual)] - samples.true_c[np.ix_(hold, virtual)]
             vn_rms = float(np.sqrt(np.mean(e ** 2)))
