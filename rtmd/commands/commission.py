@@ -71,9 +71,10 @@ def run(args: argparse.Namespace) -> int:
         mold = load_mold(cfg.mold.path)
     except (ValueError, OSError) as err:
         raise ValueError(f"mold.path: {err}") from None
+    prior_path = cfg.model.rom_artifact_path()
     try:
-        prior = reference_rom(Ts_s=cfg.model.Ts_s) if cfg.model.rom_path is None else \
-            load_rom(cfg.model.rom_path, mold=mold, Ts_s=cfg.model.Ts_s)
+        prior = reference_rom(Ts_s=cfg.model.Ts_s) if prior_path is None else \
+            load_rom(prior_path, mold=mold, Ts_s=cfg.model.Ts_s)
     except (RomError, OSError) as err:
         raise ValueError(f"model.rom_path: {err}") from None
     sup = cfg.service.supervision_period_s
@@ -102,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
                 pass
         outcome, result = await commission(station=station, mold=mold, prior=prior, safety=safety,
                                            settings=settings, out_dir=args.out, clock=ScaledClock(scale),
-                                           stop=stop, resume=args.resume)
+                                           stop=stop, resume=args.resume, prior_path=prior_path)
         off = outcome.heaters_off
         print(f"commissioning {outcome.status}{': ' + outcome.reason if outcome.reason else ''}")
         print(f"plant hours {outcome.plant_s / HOUR_S:.2f} of {args.budget_h:g}, hottest reading "

@@ -71,7 +71,7 @@ def run_from_records(args: argparse.Namespace) -> int:
     prior = reference_rom() if args.rom is None else load_rom(args.rom, mold=mold)
     ds = segments_from_records(args.records, args.from_records, mold, Ts_s=prior.Ts_s, ambient_c=args.ambient_c)
     result = commission_from_data(ds.segments, prior, mold, levels_c=ds.levels_c, levels_se_c=None,
-                                  fitted=ds.fitted, out_dir=args.out, ambient_c=args.ambient_c,
+                                  fitted=ds.fitted, out_dir=args.out, ambient_c=args.ambient_c, prior_path=args.rom,
                                   source=f"records {args.records} runs {', '.join(map(str, ds.runs))}; "
                                          f"levels from the {ds.levels_source}")
     f, v = result.fit, result.validation

@@ -90,7 +90,7 @@ def commission_from_data(segments: Sequence[Segment], prior: ReducedOrderModel, 
                          electrical_ratio: NDArray[np.float64] | None = None, ambient_c: float | None = None,
                          checks: CheckReport | None = None, run_info: dict | None = None,
                          horizon: int = DEFAULT_HORIZON, holdout_fraction: float = HOLDOUT_FRACTION,
-                         seed: int = 0) -> CommissionResult:
+                         seed: int = 0, prior_path: str | Path | None = None) -> CommissionResult:
     """Fit, validate, tune and write the artifacts (module docstring).
 
     Parameters
@@ -109,6 +109,8 @@ def commission_from_data(segments: Sequence[Segment], prior: ReducedOrderModel, 
     run_info : budget, plant hours, hottest reading, guard cuts, design, wall time (for provenance).
     horizon, holdout_fraction : fit horizon (steps) and held-out fraction.
     seed : data seed recorded in the ROM.
+    prior_path : the prior's file, whose surface map beside it is re-tied to the result (None: the
+        prior is a shipped ROM; its map is found in the package).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -162,7 +164,7 @@ def commission_from_data(segments: Sequence[Segment], prior: ReducedOrderModel, 
                                   "checks": None if checks is None else checks.as_dict(), **power_extra})
     npz, js = rom.save(out / ROM_NAME)
     paths = {"rom_npz": npz, "rom_json": js}
-    field_path = _write_field_map(prior, rom, out / ROM_NAME, mold, train, held, fit.params.levels_c)
+    field_path = _write_field_map(prior, rom, out / ROM_NAME, mold, train, held, fit.params.levels_c, prior_path)
     if field_path is not None:
         paths["field"] = field_path
     zones = tune_zones(mold, rom)
@@ -182,17 +184,18 @@ def commission_from_data(segments: Sequence[Segment], prior: ReducedOrderModel, 
 
 
 def _write_field_map(prior: ReducedOrderModel, rom: ReducedOrderModel, rom_path: Path, mold: Mold,
-                     train: Sequence[Segment], held: Sequence[Segment], levels_c: NDArray[np.float64]) -> Path | None:
+                     train: Sequence[Segment], held: Sequence[Segment], levels_c: NDArray[np.float64],
+                     prior_path: str | Path | None = None) -> Path | None:
     """The cavity surface map of the commissioned ROM beside it (issue 17): the prior's map re-tied
     (:func:`rtmd.model.field.retie_field_map`: the state keeps its meaning), then calibrated where the
     run's thermocouples disagree with it (:func:`rtmd.model.field_identification.calibrate_field_map`,
     kept only if the held-out part agrees better); None when the prior has no map. Returns the map's
     path without suffix."""
     from rtmd.commissioning.greybox import arx_states
-    from rtmd.model.field import field_map_path_for, reference_field_map, retie_field_map
+    from rtmd.model.field import field_map_for, field_map_path_for, retie_field_map
     from rtmd.model.field_identification import calibrate_field_map
 
-    fmap = reference_field_map(prior)
+    fmap = field_map_for(prior, prior_path)  # the map beside the prior's file, else the shipped one if it is its
     if fmap is None:
         return None
     fmap = retie_field_map(fmap, prior, rom)

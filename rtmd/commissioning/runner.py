@@ -752,8 +752,10 @@ def _design_from(d: dict) -> ExcitationDesign:
 
 async def commission(*, station: Station, mold: Mold, prior: ReducedOrderModel, safety: SafetySettings,
                      settings: CommissionSettings, out_dir: str | Path, clock: PlantClock,
-                     stop: asyncio.Event | None = None, resume: bool = False) -> tuple[RunOutcome, Any]:
+                     stop: asyncio.Event | None = None, resume: bool = False,
+                     prior_path: str | Path | None = None) -> tuple[RunOutcome, Any]:
     """The whole of ``rtmd commission``: run (a) and (b), then (c)-(f) on the data if the run completed.
+    ``prior_path``: the prior's file (its surface map lies beside it; None: the shipped ROM's).
 
     Returns
     -------
@@ -775,5 +777,5 @@ async def commission(*, station: Station, mold: Mold, prior: ReducedOrderModel, 
                                   levels_se_c=outcome.levels_se_c, fitted=fitted, out_dir=out_dir,
                                   source="rtmd commission", electrical_ratio=outcome.electrical_ratio,
                                   ambient_c=settings.ambient_c, checks=outcome.checks, run_info=run_info,
-                                  seed=settings.seed)
+                                  seed=settings.seed, prior_path=prior_path)
     return outcome, result

@@ -155,6 +155,17 @@ class ModelConfig(_Section):
     #: Each heater's real power against its rating is estimated from its load current, and the
     #: controller and the observer work in rated-power-equivalent duties (rtmd.estimation.heater_power).
     heater_power_from_currents: bool = True
+    def rom_artifact_path(self) -> Path | None:
+        """The ROM file the daemon and ``rtmd commission`` use (without suffix): ``rom_path``, else the
+        shipped ROM ``rom`` names (None: the paper's ROM, ``rtmd.model.rom.reference_rom``)."""
+        if self.rom_path is not None:
+            return self.rom_path
+        if self.rom == "paper":
+            return None
+        from rtmd.model.rom import builtin_rom_path
+
+        return builtin_rom_path(self.rom)
+
     #: Model-health window, control periods, and the false-alarm probability of its chi-square tests.
     health_window: int = Field(default=36, ge=12, le=10000)
     health_alpha: float = Field(default=1e-3, gt=0, lt=0.5)

@@ -131,7 +131,7 @@ from rtmd.estimation.heater_power import RATIO_BOUNDS, HeaterPowerEstimator
 from rtmd.estimation.observer import PerturbationObserver
 from rtmd.limits import RecipeLimits, check_recipe_limits
 from rtmd.model.field import FieldMap, field_map_for, field_map_path_for
-from rtmd.model.rom import ReducedOrderModel, RomError, builtin_rom_path, load_rom, reference_rom
+from rtmd.model.rom import ReducedOrderModel, RomError, load_rom, reference_rom
 from rtmd.mold import CAVITY_FACES, Mold, load_mold
 from rtmd.recipe import Recipe, RecipeRunner, load_recipe, shipped_recipes
 from rtmd.safety.alarms import ALARM_SPECS, Alarm, AlarmBook, AlarmCode, AlarmEvent, Severity
@@ -302,9 +302,7 @@ def build_components(cfg: DaemonConfig) -> Components:
     check_mold_fits_io_map(mold)  # the station's fixed channels: 20 heater outputs, 14 thermocouples
     check_settings_for_mold(cfg.safety, mold)  # safety.unfitted_channels, .min_healthy_control, .overtemp_limit_c
     check_configured_recipes(cfg, mold, directory=False)  # service.autostart_recipe within the limits
-    rom_path = cfg.model.rom_path
-    if rom_path is None and cfg.model.rom != "paper":
-        rom_path = builtin_rom_path(cfg.model.rom)
+    rom_path = cfg.model.rom_artifact_path()
     try:
         if rom_path is None:
             rom = reference_rom(Ts_s=cfg.model.Ts_s)

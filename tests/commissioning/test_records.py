@@ -122,3 +122,21 @@ def test_identify_from_records_with_only_the_control_sensors(tmp_path):
     assert val["channels"] == [f"T{i}" for i in range(1, 7)]
     # the unread channels enter the ARX state as their neighbours' mean rise: the fit still beats the prior
     assert val["one_step_overall_k"][-1] < val["one_step_overall_k"][0]
+
+
+def test_a_prior_with_its_own_surface_map_hands_that_map_on(tmp_path):
+    """Commissioning from the linearised shipped ROM: the commissioned ROM's surface map is the one
+    beside that prior, re-tied, not the paper ROM's map (which would be refused as another ROM's)."""
+    from rtmd.model.field import field_map_for, rom_digest
+    from rtmd.model.rom import builtin_rom_path
+
+    db = tmp_path / "r.sqlite"
+    _record(db)
+    out = tmp_path / "out"
+    prior_path = builtin_rom_path("linearised")
+    assert main(["identify", "--from-records", "1", "2", "--records", str(db), "--out", str(out),
+                 "--rom", str(prior_path)]) == 0
+    rom = load_rom(out / "commissioned_rom", mold=reference_mold(), Ts_s=200.0)
+    fmap = field_map_for(rom, out / "commissioned_rom")
+    assert fmap is not None
+    assert fmap.extra["derived_from"]["rom_sha256"] == rom_digest(load_rom(prior_path))

@@ -31,3 +31,11 @@ def test_every_builtin_loads_and_an_unknown_name_is_refused(tmp_path: Path) -> N
         builtin_rom_path("vague")
     with pytest.raises(ValueError, match="model.rom"):
         make_config(tmp_path, model={"rom": "vague"})
+
+
+def test_the_configured_rom_file_is_rom_path_else_the_named_builtin(tmp_path: Path) -> None:
+    assert make_config(tmp_path).model.rom_artifact_path() is None  # the paper ROM (reference_rom)
+    assert make_config(tmp_path, model={"rom": "linearised"}).model.rom_artifact_path() == \
+        builtin_rom_path("linearised")
+    own = tmp_path / "commissioned_rom"
+    assert make_config(tmp_path, model={"rom": "linearised", "rom_path": str(own)}).model.rom_artifact_path() == own
