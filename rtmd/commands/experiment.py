@@ -164,6 +164,7 @@ def run(args: argparse.Namespace) -> int:
     from rtmd.daemon.structured_log import configure_logging
     from rtmd.experiment import figures as fig
     from rtmd.experiment import report as rep
+    from rtmd.experiment.harness import RunResult
     from rtmd.experiment.overrides import parse_plant_overrides
     from rtmd.experiment.reproducibility import reproducibility_spread, run_reproducibility
     from rtmd.experiment.robustness import ROBUSTNESS_SETS, robustness_verdicts, run_robustness, select_cases
@@ -205,31 +206,26 @@ def run(args: argparse.Namespace) -> int:
                 mpc_settings = {"field_cost": True}
                 if args.field_spread_weight is not None:
                     mpc_settings["field_spread_weight"] = args.field_spread_weight
-            robustness = run_robustness(
-                scenarios=args.scenario or ("S1", "S2"), controllers=rob_controllers, cases=cases,
-                bench=runner.bench, known=results, jobs=max(1, args.jobs), mpc_settings=mpc_settings,
-                on_start=lambda case, sc, c: runner.callback(f"robustness {sc} {c}: {case}"),
-                on_done=lambda case, r: runner.finished(r))
+
+            def family(label: str, rom_for_plant: Any = None, known: Any = ()) -> list[tuple[str, RunResult]]:
+                """The set on every plant, with ``rom_for_plant``'s ROM (None: the shipped one)."""
+                return run_robustness(
+                    scenarios=args.scenario or ("S1", "S2"), controllers=rob_controllers, cases=cases,
+                    bench=runner.bench, known=known, jobs=max(1, args.jobs), mpc_settings=mpc_settings,
+                    rom_for_plant=rom_for_plant,
+                    on_start=lambda case, sc, c: runner.callback(f"{label} {sc} {c}: {case}"),
+                    on_done=lambda case, r: runner.finished(r))
+
+            robustness = family("robustness", known=results)
             if args.rom is not None:
                 rom_path = args.rom
-                robustness += run_robustness(
-                    scenarios=args.scenario or ("S1", "S2"), controllers=rob_controllers, cases=cases,
-                    bench=runner.bench, jobs=max(1, args.jobs), rom_for_plant=lambda case, sc: rom_path,
-                    mpc_settings=mpc_settings,
-                    on_start=lambda case, sc, c: runner.callback(f"ROM {rom_path.name} {sc} {c}: {case}"),
-                    on_done=lambda case, r: runner.finished(r))
+                robustness += family(f"ROM {rom_path.name}", lambda case, sc: rom_path)
             if args.commissioned:
                 from rtmd.experiment.commissioned import CommissionBench, commissioned_rom_for
 
                 cbench = CommissionBench(budget_h=args.commission_budget_h, resolution=args.resolution,
                                          cache_dir=args.commission_cache)
-                robustness += run_robustness(
-                    scenarios=args.scenario or ("S1", "S2"), controllers=rob_controllers, cases=cases,
-                    bench=runner.bench, jobs=max(1, args.jobs),
-                    rom_for_plant=lambda case, sc: commissioned_rom_for(case, sc, bench=cbench),
-                    mpc_settings=mpc_settings,
-                    on_start=lambda case, sc, c: runner.callback(f"commissioned {sc} {c}: {case}"),
-                    on_done=lambda case, r: runner.finished(r))
+                robustness += family("commissioned", lambda case, sc: commissioned_rom_for(case, sc, bench=cbench))
         if args.target in ("all", "reproducibility"):
             def start(name: str) -> Callable[[float, float], None]:
                 return runner.callback(f"S1 standard, {name}")

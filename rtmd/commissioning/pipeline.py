@@ -119,6 +119,7 @@ def commission_from_data(segments: Sequence[Segment], prior: ReducedOrderModel, 
         raise ValueError(f"the data ({sum(s.n_samples for s in segments)} periods) are too short to hold out "
                          f"{holdout_fraction:.0%} for validation (at least {MIN_HELDOUT_PERIODS} periods)")
     power_extra: dict[str, dict[str, float]] = {}
+    gain_sigma = np.full(len(mold.heater_ids), GAIN_PRIOR_SIGMA)
     if electrical_ratio is not None:
         # the fit works in rated-power-equivalent duties rho d, as the daemon plans and observes (heater
         # power from the currents): the gains are then the heaters' thermal coupling only, and the
@@ -128,11 +129,9 @@ def commission_from_data(segments: Sequence[Segment], prior: ReducedOrderModel, 
         train = [rated_equivalent(s, rho) for s in train]
         held = [rated_equivalent(s, rho) for s in held]
         measured = np.isfinite(np.asarray(electrical_ratio, dtype=float))
+        gain_sigma[measured] = COUPLING_PRIOR_SIGMA
         power_extra = {HEATER_POWER_RATIO_KEY: {h: float(r) for h, r, m in zip(mold.heater_ids, rho, measured,
                                                                                 strict=True) if m}}
-    gain_sigma = np.full(len(mold.heater_ids), GAIN_PRIOR_SIGMA)
-    if electrical_ratio is not None:
-        gain_sigma[np.isfinite(np.asarray(electrical_ratio, dtype=float))] = COUPLING_PRIOR_SIGMA
     groups, labels = loss_groups_by_face(mold)
     fit = fit_greybox(prior, train, fitted=fitted, levels_c=levels_c, levels_se_c=levels_se_c,
                       ambient_c=ambient_c, horizon=horizon, loss_groups=groups, loss_labels=labels,

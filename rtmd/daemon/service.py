@@ -127,7 +127,7 @@ from rtmd.estimation.ambient import rest_check
 from rtmd.estimation.estimate import ObserverEstimate
 from rtmd.estimation.field import FieldEstimate, estimate_field, field_metrics, field_status_line
 from rtmd.estimation.health import MISMATCH_ADVICE, ModelHealth
-from rtmd.estimation.heater_power import RATIO_BOUNDS, HeaterPowerEstimator
+from rtmd.estimation.heater_power import HeaterPowerEstimator, checked_prior
 from rtmd.estimation.observer import PerturbationObserver
 from rtmd.limits import RecipeLimits, check_recipe_limits
 from rtmd.model.field import FieldMap, field_map_for, field_map_path_for
@@ -335,12 +335,9 @@ def build_components(cfg: DaemonConfig) -> Components:
     ambient = mold.ambient_c if cfg.model.ambient_c is None else cfg.model.ambient_c
     try:
         ratios = rom.heater_power_ratios(list(mold.heater_ids))
+        power_prior = None if ratios is None else checked_prior(ratios, mold.n_heaters)
     except ValueError as err:
         raise ValueError(f"model.rom_path: {err}") from None
-    power_prior = None if ratios is None else np.asarray(ratios, dtype=np.float64)
-    if power_prior is not None and np.any(np.isfinite(power_prior) & ((power_prior < RATIO_BOUNDS[0])
-                                                                    | (power_prior > RATIO_BOUNDS[1]))):
-        raise ValueError(f"model.rom_path: heater_power_ratio outside {RATIO_BOUNDS}: {ratios}")
 
     def make_observer() -> PerturbationObserver:
         return PerturbationObserver(aug, measured=measured, ambient_c=ambient, bias_std_c=bias_std,

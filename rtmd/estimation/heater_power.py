@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = ["HeaterPowerEstimator", "MIN_DUTY", "MIN_SAMPLES", "FORGET_SAMPLES", "DEADBAND", "RATIO_BOUNDS",
-           "effective_ratios"]
+           "effective_ratios", "checked_prior"]
 
 #: Lowest duty a current sample is taken at: the 0.01 A count is then at most ~1 % of the reading.
 MIN_DUTY = 0.2
@@ -55,6 +55,17 @@ def effective_ratios(ratios: ArrayLike) -> NDArray[np.float64]:
     return np.asarray(np.clip(r, *RATIO_BOUNDS), dtype=np.float64)
 
 
+def checked_prior(prior: ArrayLike, n_heaters: int) -> NDArray[np.float64]:
+    """Ratios measured before (NaN: not measured) as an (n,) array; ValueError naming what is wrong
+    when there are not ``n_heaters`` of them or a measured one lies outside :data:`RATIO_BOUNDS`."""
+    p = np.asarray(prior, dtype=float)
+    if p.shape != (n_heaters,):
+        raise ValueError(f"heater power prior has {p.shape} ratios for {n_heaters} heaters")
+    if np.any(np.isfinite(p) & ((p < RATIO_BOUNDS[0]) | (p > RATIO_BOUNDS[1]))):
+        raise ValueError(f"heater power prior outside {RATIO_BOUNDS}: {p.tolist()}")
+    return np.asarray(p, dtype=np.float64)
+
+
 class HeaterPowerEstimator:
     """Per-heater power ratio rho = real / rated power from the load currents (module docstring).
 
@@ -77,12 +88,8 @@ class HeaterPowerEstimator:
         self._weight = np.zeros(rated.size)
         self._count = np.zeros(rated.size, dtype=np.int64)
         if prior is not None:
-            p = np.asarray(prior, dtype=float)
-            if p.shape != rated.shape:
-                raise ValueError(f"heater power prior has {p.shape} ratios for {rated.size} heaters")
+            p = checked_prior(prior, rated.size)
             known = np.isfinite(p)
-            if np.any(known & ((p < RATIO_BOUNDS[0]) | (p > RATIO_BOUNDS[1]))):
-                raise ValueError(f"heater power prior outside {RATIO_BOUNDS}: {p.tolist()}")
             self._mean[known] = p[known]
             self._weight[known] = float(MIN_SAMPLES)
             self._count[known] = MIN_SAMPLES

@@ -28,7 +28,7 @@ from rtmd.model.excitation import (
 from rtmd.model.field import FieldMap, model_digest, rom_digest
 from rtmd.model.rom import ReducedOrderModel
 from rtmd.mold import Mold
-from rtmd.plant.surface import CavitySurface, cavity_surface
+from rtmd.plant.surface import FACES, CavitySurface, cavity_surface
 from rtmd.plant.thermal import PlantSettings, ThermalPlant
 
 __all__ = ["FIELD_RIDGE_CANDIDATES", "HELDOUT_SEED_OFFSET", "CALIBRATION_LENGTH_MM", "CALIBRATION_NULL_WEIGHT",
@@ -155,8 +155,6 @@ def identify_field(rom: ReducedOrderModel, mold: Mold, *, resolution: str | None
 def thermocouple_weights(fmap: FieldMap, mold: Mold) -> NDArray[np.float64]:
     """(n_channels, n_nodes) weights giving the map's value at each thermocouple: inverse-distance over
     the :data:`_TC_NODES` nearest nodes of its face (the nodes lie at the thermocouples' depth)."""
-    from rtmd.plant.surface import FACES
-
     W = np.zeros((len(mold.thermocouples.channels), fmap.n_nodes))
     for i, tc in enumerate(mold.thermocouples.channels):
         on_face = np.flatnonzero(fmap.face == FACES.index(tc.face))
@@ -209,8 +207,6 @@ def calibrate_field_map(fmap: FieldMap, mold: Mold, train: tuple[NDArray[np.floa
         p, y = P[:, i], Yt[:, i]
         gains[i] = float(np.clip((p @ (y - p)) / ((p @ p) * (1.0 + CALIBRATION_RIDGE) + 1e-12),
                                  -CALIBRATION_MAX_GAIN, CALIBRATION_MAX_GAIN))
-    from rtmd.plant.surface import FACES
-
     g_node = np.zeros(fmap.n_nodes)
     tcs = mold.thermocouples.channels
     for f, face in enumerate(FACES):

@@ -53,7 +53,8 @@ CONVECTION_LINEARISATION_DT_K = 90.0
 #: Cell temperature at which the "linearised" convection freezes the mold's laws, C (the middle of
 #: the 120 C and 185 C holds of the scenarios).
 LINEARISED_AT_C = 150.0
-#: Fixed-point passes of the linearised h and the surface fraction it sets (converged to 1e-6 in 3).
+#: Fixed-point passes of the linearised h and the surface fraction it sets (the 4th moves h by
+#: less than 1e-7 W/(m2 K) on the reference mold).
 LINEARISED_PASSES = 4
 #: Default largest internal time step, s (TR-BDF2: 0.05 C from a 10 s step over 100 random Ts; docs/benchmarks.md).
 DEFAULT_MAX_SUBSTEP_S = 50.0
@@ -81,10 +82,12 @@ class PlantSettings:
     ----------
     resolution : "coarse", "test", "paper" or a :class:`Resolution`.
     convection : "variable" (the laws of the mold), "nominal" (constant h of the ROM) or
-        "linearised" (the mold's laws frozen at :data:`CONVECTION_LINEARISATION_DT_K`, per face
-        group: a linear plant with the laws' losses near the operating range).
-    convection_scale : factor on the convection coefficient h of every outer face (either
+        "linearised" (the mold's laws frozen, face by face, at the surface temperatures of a mold
+        whose cells are at ``linearised_at_c``: a linear plant with the laws' losses there).
+    convection_scale : factor on the convection coefficient h of every outer face (any
         law; 1.2 = +20 %), for a shop whose air moves more or less than the laws' fit.
+    linearised_at_c : cell temperature at which "linearised" freezes the laws, C (default
+        :data:`LINEARISED_AT_C`, the middle of the 120 and 185 C holds).
     ambient_c : ambient temperature, C (None: the mold's).
     steel_conductivity_w_mk : overrides the steel conductivity, W/(m K).
     heater_power_scale : factor on every rated power (scalar or one per heater).
