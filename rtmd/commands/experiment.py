@@ -83,6 +83,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "is unchanged)")
     p.add_argument("--field-spread-weight", type=float, default=None, metavar="Q",
                    help="with --field-cost: q_s instead of the default (the weight sweep of docs/field.md)")
+    p.add_argument("--field-ramp-factor", type=float, default=None, metavar="C",
+                   help="with --field-cost: the factor on the field terms at ramp instants instead of the "
+                        "default (0..1; docs/field.md)")
     p.add_argument("--hold", type=float, action="append", default=None, metavar="C",
                    help="floor: a hold temperature, C (repeatable; default 180 and 120)")
     p.add_argument("--no-ramp", action="store_true", help="floor: holds only, no 2 C/min ramp rows")
@@ -151,6 +154,18 @@ class _Runner:
         return r
 
 
+def _field_settings(args: argparse.Namespace) -> dict[str, Any] | None:
+    """The MPC controller settings ``--field-cost`` and its weights ask for (None: the configured ones)."""
+    if not args.field_cost:
+        return None
+    settings: dict[str, Any] = {"field_cost": True}
+    if args.field_spread_weight is not None:
+        settings["field_spread_weight"] = args.field_spread_weight
+    if args.field_ramp_factor is not None:
+        settings["field_ramp_factor"] = args.field_ramp_factor
+    return settings
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the requested target, print the tables and targets, write CSV/figures/JSON/report."""
     from rtmd.commands.run import _one_blas_thread
@@ -194,18 +209,9 @@ def run(args: argparse.Namespace) -> int:
         runner = _Runner(args, progress)
         for sc in scenarios:
             for c in controllers:
-                fc: dict[str, Any] | None = None
-                if args.field_cost and c != "pid":
-                    fc = {"field_cost": True}
-                    if args.field_spread_weight is not None:
-                        fc["field_spread_weight"] = args.field_spread_weight
-                results.append(runner.one(sc, c, overrides, settings=fc))
+                results.append(runner.one(sc, c, overrides, settings=None if c == "pid" else _field_settings(args)))
         if args.target in ("all", "robustness"):
-            mpc_settings: dict[str, Any] | None = None
-            if args.field_cost and args.target == "robustness":
-                mpc_settings = {"field_cost": True}
-                if args.field_spread_weight is not None:
-                    mpc_settings["field_spread_weight"] = args.field_spread_weight
+            mpc_settings = _field_settings(args) if args.target == "robustness" else None
 
             def family(label: str, rom_for_plant: Any = None, known: Any = ()) -> list[tuple[str, RunResult]]:
                 """The set on every plant, with ``rom_for_plant``'s ROM (None: the shipped one)."""

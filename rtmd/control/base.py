@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from rtmd.control.field_cost import FIELD_MEAN_WEIGHT, FIELD_SPREAD_WEIGHT
+from rtmd.control.field_cost import FIELD_MEAN_WEIGHT, FIELD_RAMP_FACTOR, FIELD_SPREAD_WEIGHT
 from rtmd.control.solver_defaults import (
     OSQP_EPS_ABS,
     OSQP_EPS_REL,
@@ -197,6 +197,9 @@ class ControllerSettings(BaseModel):
                                        description="q_s on the squared area-weighted surface spread, per C^2 per step")
     field_mean_weight: float = Field(default=FIELD_MEAN_WEIGHT, ge=0,
                                      description="q_m on the squared surface-mean error, per C^2 per step")
+    field_ramp_factor: float = Field(default=FIELD_RAMP_FACTOR, ge=0, le=1,
+                                     description="factor on q_s and q_m at predicted instants where the "
+                                                 "reference moves (ramps), 0..1")
     field_map_path: str | None = Field(
         default=None, description="field map artifact (without suffix) of the ROM; None = the shipped one")
     sample_time_s: float | None = Field(

@@ -100,6 +100,10 @@ def symmetry_matrix(n_inputs: int, pairs: list[tuple[int, int]], released: tuple
     return S, col
 
 
+#: What selects a QP structure: the heaters released from their pairs and the field cost's ramp pattern.
+_StructureKey = tuple[tuple[int, ...], tuple[bool, ...] | None]
+
+
 @dataclass(frozen=True)
 class _QPStructure:
     """What depends on S: the QP's constant matrices and the solver set up on them."""
@@ -129,6 +133,9 @@ class MPCProblem:
     u_prev : previous duties. lo0, hi0 : (n_v,) bounds applied to the first move.
     ambient_c : the estimate's ambient, C. notes : relaxations made this cycle.
     released : heaters released from their mirror pair (symmetric variant, failed heaters).
+    ramp : the field cost's ramp pattern of the horizon (:func:`rtmd.control.field_cost.ramp_pattern`;
+        None: every instant holds, or no field cost); with ``released``, it selects the QP structure.
+    x_m : the ROM state, for the field cost (None without it).
     """
 
     q: NDArray[np.float64]
@@ -143,6 +150,7 @@ class MPCProblem:
     notes: tuple[str, ...]
     released: tuple[int, ...] = ()
     x_m: NDArray[np.float64] | None = None
+    ramp: tuple[bool, ...] | None = None
 
 
 class MPCController:
@@ -204,14 +212,16 @@ class MPCController:
         self._slices = (slice(0, nc * nv), slice(nc * nv, nc * nv + n_rate),
                         slice(nc * nv + n_rate, nc * nv + n_rate + nc))
         self._field: FieldCost | None = _field_cost(model, settings) if settings.field_cost else None
-        self._structures: dict[tuple[int, ...], _QPStructure] = {}
+        self._structures: dict[_StructureKey, _QPStructure] = {}
         self._released: tuple[int, ...] = ()
-        self._use_structure(())
+        self._ramp: tuple[bool, ...] | None = None
+        self._use_structure((), None)
         self._plan: NDArray[np.float64] | None = None  # (nc, nv)
         self._dual: NDArray[np.float64] | None = None
 
-    def _build_structure(self, released: tuple[int, ...]) -> _QPStructure:
-        """P, A, the q gains and the solver for U = S v with the heaters ``released`` from their pairs."""
+    def _build_structure(self, released: tuple[int, ...], ramp: tuple[bool, ...] | None) -> _QPStructure:
+        """P, A, the q gains and the solver for U = S v with the heaters ``released`` from their pairs,
+        and the field cost's ramp pattern ``ramp`` of the horizon (None: every instant holds)."""
         settings, m, nc = self.settings, self.n_inputs, self.nc
         if self.variant == "symmetric":
             S, col = symmetry_matrix(m, self._pairs, released)
@@ -226,7 +236,7 @@ class MPCController:
         if settings.split_weight > 0:
             centre = np.eye(m) - np.full((m, m), 1.0 / m)
             P = P + settings.split_weight * np.kron(np.eye(nc), S.T @ centre @ S)
-        ft = self._field.terms(S) if self._field is not None else None
+        ft = self._field.terms(S, ramp) if self._field is not None else None
         if ft is not None:
             P = P + ft.P
         P = 0.5 * (P + P.T)
@@ -255,12 +265,12 @@ class MPCController:
                             rated_v=rated_v, solver=solver, Kfx=None if ft is None else ft.Kx,
                             Kfr=None if ft is None else ft.Kr)
 
-    def _use_structure(self, released: tuple[int, ...]) -> None:
-        """Switch to the QP structure of ``released`` (built on first use, then kept)."""
-        st = self._structures.get(released)
+    def _use_structure(self, released: tuple[int, ...], ramp: tuple[bool, ...] | None) -> None:
+        """Switch to the QP structure of ``released`` and ``ramp`` (built on first use, then kept)."""
+        st = self._structures.get((released, ramp))
         if st is None:
-            st = self._structures[released] = self._build_structure(released)
-        self._released = released
+            st = self._structures[(released, ramp)] = self._build_structure(released, ramp)
+        self._released, self._ramp = released, ramp
         self.S, self.column_of_heater, self.T, self.P, self.A = st.S, st.column_of_heater, st.T, st.P, st.A
         self._Kr, self._Kx, self._Ku, self.rated_v = st.Kr, st.Kx, st.Ku, st.rated_v
         self._Kfx, self._Kfr = st.Kfx, st.Kfr
@@ -294,8 +304,9 @@ class MPCController:
             raise ControlInputError("estimate.ambient_c is not finite")
         ref_rise = ref - ambient
         released = self.released_heaters(umax)
-        if released != self._released:
-            self._use_structure(released)
+        ramp = self._field.pattern_key(ref_rise) if self._field is not None else None
+        if (released, ramp) != (self._released, self._ramp):
+            self._use_structure(released, ramp)
         nv, nc = self.n_v, self.nc
         notes: list[str] = []
         if released:
@@ -339,7 +350,7 @@ class MPCController:
             q = q + self._Kfx @ np.asarray(est.x_m, dtype=np.float64) - self._Kfr @ ref_rise
         return MPCProblem(q=q, l=np.concatenate(parts_l), u=np.concatenate(parts_u), x_e=x_e,
                           ref_rise=ref_rise, u_prev=u_prev, lo0=lo0, hi0=hi0, ambient_c=ambient,
-                          notes=tuple(notes), released=released,
+                          notes=tuple(notes), released=released, ramp=ramp,
                           x_m=np.asarray(est.x_m, dtype=np.float64) if self._field is not None else None)
 
     # ---- helpers --------------------------------------------------------------
@@ -395,8 +406,8 @@ class MPCController:
     # ---- Controller protocol ---------------------------------------------------
     def solve(self, prob: MPCProblem) -> QPSolution:
         """Solve the cycle's QP with the configured solver (warm start from the shifted plan)."""
-        if prob.released != self._released:
-            self._use_structure(prob.released)
+        if (prob.released, prob.ramp) != (self._released, self._ramp):
+            self._use_structure(prob.released, prob.ramp)
         if isinstance(self._solver, OsqpQP):
             x0 = y0 = y_guess = None
             if self.settings.warm_start and self._plan is not None:
@@ -481,4 +492,5 @@ def _field_cost(model: AugmentedModel, settings: ControllerSettings) -> FieldCos
     except RomError as err:
         raise ValueError(f"controller.settings.field_cost: no field map for this ROM ({err})") from None
     return FieldCost(model, fmap, horizon=settings.horizon, nc=settings.nc,
-                     spread_weight=settings.field_spread_weight, mean_weight=settings.field_mean_weight)
+                     spread_weight=settings.field_spread_weight, mean_weight=settings.field_mean_weight,
+                     ramp_factor=settings.field_ramp_factor)

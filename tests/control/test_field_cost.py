@@ -78,3 +78,82 @@ def test_field_cost_refuses_a_map_of_another_rom(parts, tmp_path) -> None:
     with pytest.raises(ValueError, match="field_cost: no field map"):
         build_controller("symmetric", reference_mold(), model,
                          ControllerSettings(field_cost=True, field_map_path=str(tmp_path / "other")))
+
+
+def test_ramp_pattern_marks_the_instants_whose_reference_moves() -> None:
+    from rtmd.control.field_cost import ramp_pattern
+
+    # ramp 180 -> 185 ending between instants 2 and 3, then the hold
+    assert ramp_pattern(np.array([176.7, 180.0, 185.0, 185.0, 185.0, 185.0])) == (True, True, False, False, False,
+                                                                                   False)
+    # a hold that a ramp follows: the last holding instant leads into the ramp
+    assert ramp_pattern(np.array([120.0, 120.0, 126.7, 133.3])) == (False, True, True, True)
+    assert ramp_pattern(np.full(6, 150.0)) == (False,) * 6
+
+
+@pytest.mark.parametrize("factor", [0.0, 0.25])
+def test_ramp_factor_weighs_the_ramp_instants_of_the_direct_cost(parts, factor: float) -> None:
+    model, fm = parts
+    Np, nc = 6, 3
+    fc = FieldCost(model, fm, horizon=Np, nc=nc, spread_weight=7.0, mean_weight=2.0, ramp_factor=factor)
+    full = FieldCost(model, fm, horizon=Np, nc=nc, spread_weight=7.0, mean_weight=2.0)
+    S = np.eye(model.n_inputs)
+    r = np.array([140.0, 146.7, 150.0, 150.0, 150.0, 150.0])  # two ramp instants, then the hold
+    pattern = fc.pattern_key(r)
+    assert pattern == (True, True, False, False, False, False)
+    assert full.pattern_key(r) is None  # factor 1: one Hessian whatever the reference
+    t = fc.terms(S, pattern)
+    rng = np.random.default_rng(3)
+    x = rng.normal(100.0, 5.0, model.n_states)
+    w = fm.weights
+
+    def direct(z: np.ndarray) -> float:
+        # J_f by hand from the predicted field, the ramp instants weighed by the factor
+        F = fc.predicted_rises(x, z.reshape(nc, -1))
+        mean = F @ w
+        per_k = 7.0 * (((F - mean[:, None]) ** 2) @ w) + 2.0 * (mean - r) ** 2
+        return float(np.sum(np.array([factor, factor, 1, 1, 1, 1]) * per_k))
+
+    z0 = np.zeros(nc * model.n_inputs)
+    q = t.Kx @ x - t.Kr @ r
+    for _ in range(3):
+        z = rng.uniform(0, 1, z0.size)
+        assert direct(z) - direct(z0) == pytest.approx(float(z @ t.P @ z + 2 * q @ z), rel=1e-9, abs=1e-6)
+        assert fc.cost(x, z.reshape(nc, -1), r) == pytest.approx(direct(z), rel=1e-12)
+    # the holding instants' blocks alone: the full-weight Hessian minus the ramp instants' share
+    assert np.all(np.linalg.eigvalsh(full.terms(S).P - t.P) > -1e-8 * np.abs(t.P).max())
+
+
+def test_mpc_switches_its_qp_with_the_ramp_pattern_and_keeps_the_cost_consistent(parts) -> None:
+    model, _ = parts
+    mold = reference_mold()
+    ctl = build_controller("symmetric", mold, model, ControllerSettings(field_cost=True, field_ramp_factor=0.1))
+    assert isinstance(ctl, MPCController)
+    hold_P = ctl.P.copy()
+    prob = ctl.formulate(_inputs(model, np.array([60.0, 66.7, 73.3, 80.0, 86.7, 93.3])))
+    assert prob.ramp == (True,) * 6
+    assert not np.allclose(ctl.P, hold_P)  # the ramp structure weighs the field less
+    z = np.random.default_rng(5).uniform(0, 1, ctl.P.shape[0])
+    plan = z.reshape(ctl.nc, ctl.n_v)
+    # the QP's objective difference equals the controller's own cost difference (J = 2 (z'Pz/2 + q'z) + c)
+    _, j1 = ctl.predict(prob, plan)
+    _, j0 = ctl.predict(prob, np.zeros_like(plan))
+    assert j1 - j0 == pytest.approx(float(z @ ctl.P @ z + 2 * prob.q @ z), rel=1e-8, abs=1e-6)
+    prob_h = ctl.formulate(_inputs(model, np.full(6, 60.0)))
+    assert prob_h.ramp is None
+    np.testing.assert_array_equal(ctl.P, hold_P)  # back on the holding structure, built once
+
+
+def _inputs(model, ref: np.ndarray):
+    from rtmd.control.base import ControlInputs
+    from rtmd.estimation.observer import ObserverEstimate
+
+    n_y = model.n_outputs
+    x = np.random.default_rng(7).normal(30.0, 1.0, model.n_states)
+    x[model.n_states - model.n_perturbations:] = 0.0
+    est = ObserverEstimate(x_m=x, dx_m=np.zeros_like(x), y_rise_k=model.C_m @ x, ambient_c=23.0,
+                           perturbation=np.zeros(model.n_perturbations), innovation_c=np.zeros(n_y),
+                           valid=np.ones(n_y, bool))
+    return ControlInputs(estimate=est, readings_c=model.C_m @ x + 23.0, valid=np.ones(n_y, bool),
+                         reference_c=np.asarray(ref, float), u_prev=np.full(model.n_inputs, 0.3),
+                         umax=np.ones(model.n_inputs))
