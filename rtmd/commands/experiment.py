@@ -77,14 +77,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resolution", choices=["coarse", "test", "paper"], default="test",
                    help="plant resolution (the shipped ROM was identified at 'test')")
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
-    p.add_argument("--field-cost", action="store_true",
-                   help="S1/S2/all/robustness: the MPC controllers run with the cavity surface field cost "
-                        "(issue 17; controller setting field_cost = true, on the map beside the ROM; the PID "
-                        "is unchanged)")
+    field = p.add_mutually_exclusive_group()
+    field.add_argument("--field-cost", action="store_true",
+                       help="S1/S2/all/robustness: every MPC variant runs with the cavity surface field cost "
+                            "(issue 17; controller setting field_cost = true, on the map beside the ROM; by "
+                            "default the extended and symmetric MPC have it; the PID is unchanged)")
+    field.add_argument("--no-field-cost", action="store_true",
+                       help="S1/S2/all/robustness: the MPC controllers run without the field cost "
+                            "(field_cost = false: the variant issue 17's +0.05 C rule compares with)")
     p.add_argument("--field-spread-weight", type=float, default=None, metavar="Q",
-                   help="with --field-cost: q_s instead of the default (the weight sweep of docs/field.md)")
+                   help="q_s of the field cost instead of the default (the weight sweep of docs/field.md)")
     p.add_argument("--field-ramp-factor", type=float, default=None, metavar="C",
-                   help="with --field-cost: the factor on the field terms at ramp instants instead of the "
+                   help="the factor on the field cost's terms at ramp instants instead of the "
                         "default (0..1; docs/field.md)")
     p.add_argument("--hold", type=float, action="append", default=None, metavar="C",
                    help="floor: a hold temperature, C (repeatable; default 180 and 120)")
@@ -155,15 +159,16 @@ class _Runner:
 
 
 def _field_settings(args: argparse.Namespace) -> dict[str, Any] | None:
-    """The MPC controller settings ``--field-cost`` and its weights ask for (None: the configured ones)."""
-    if not args.field_cost:
-        return None
-    settings: dict[str, Any] = {"field_cost": True}
+    """The MPC controller settings ``--field-cost`` / ``--no-field-cost`` and the field weights ask for
+    (None: the defaults)."""
+    settings: dict[str, Any] = {}
+    if args.field_cost or args.no_field_cost:
+        settings["field_cost"] = bool(args.field_cost)
     if args.field_spread_weight is not None:
         settings["field_spread_weight"] = args.field_spread_weight
     if args.field_ramp_factor is not None:
         settings["field_ramp_factor"] = args.field_ramp_factor
-    return settings
+    return settings or None
 
 
 def run(args: argparse.Namespace) -> int:

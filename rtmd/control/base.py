@@ -51,6 +51,8 @@ __all__ = [
 
 #: Names accepted by :func:`build_controller`.
 CONTROLLER_NAMES: tuple[str, ...] = ("pid", "standard", "extended", "symmetric")
+#: The controllers whose cost weighs the virtual nodes, and so the surface field by default (issue 17).
+FIELD_COST_VARIANTS: tuple[str, ...] = ("extended", "symmetric")
 #: ``ControlResult.status`` of an optimal (or, for PID, normal) step.
 STATUS_SOLVED = "solved"
 #: ``ControlResult.status`` when the solver failed and the shifted previous plan was applied.
@@ -190,9 +192,12 @@ class ControllerSettings(BaseModel):
     warm_start_dual: bool = Field(default=True, description="also warm start the duals (shifted)")
     hildreth_max_sweeps: int = Field(default=1000, ge=1)
     hildreth_tol: float = Field(default=1e-11, gt=0, lt=1, description="dual change / primal violation tol")
-    field_cost: bool = Field(
-        default=False, description="MPC: add the cavity surface field's spread and mean-tracking cost (issue 17; "
-                                   "needs the ROM's field map, rtmd/control/field_cost.py)")
+    field_cost: bool | None = Field(
+        default=None, description="MPC: add the cavity surface field's spread and mean-tracking cost (issue 17; "
+                                  "needs the ROM's field map, rtmd/control/field_cost.py). None: the daemon turns "
+                                  "it on for the extended and symmetric MPC when the ROM has a field map "
+                                  "(rtmd.daemon.service.build_components); a controller built directly takes "
+                                  "None as off")
     field_spread_weight: float = Field(default=FIELD_SPREAD_WEIGHT, ge=0,
                                        description="q_s on the squared area-weighted surface spread, per C^2 per step")
     field_mean_weight: float = Field(default=FIELD_MEAN_WEIGHT, ge=0,

@@ -48,8 +48,11 @@ FIELD_SPREAD_WEIGHT = 10.0
 #: q_m: weight on the squared error of the surface mean against the reference, per K^2 per step
 #: (the 14 sensor terms already weigh the mean of the points 14 times Q).
 FIELD_MEAN_WEIGHT = 1.0
-#: c_k at predicted instants where the reference moves (a ramp), against 1 where it holds.
-FIELD_RAMP_FACTOR = 1.0
+#: c_k at predicted instants where the reference moves (a ramp), against 1 where it holds. Chosen once
+#: (docs/field.md, "The field cost on ramps"): of 0, 0.1, 0.3 and 1 on the nominal and the two combined
+#: plants that were worst, S1 and S2, the largest that keeps every 14-point (S1) and T1..T6 (S2)
+#: indicator within +0.05 C of the variant without the field cost (1: +0.11 C; 0.3: +0.06 C).
+FIELD_RAMP_FACTOR = 0.1
 #: Reference change between two control instants below which the reference counts as holding, C.
 REFERENCE_STEADY_TOL_C = 1e-6
 

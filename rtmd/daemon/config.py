@@ -36,6 +36,7 @@ __all__ = [
     "StationConfig",
     "MoldConfig",
     "ModelConfig",
+    "ShippedRom",
     "ControllerConfig",
     "safety_settings_for",
     "ServiceConfig",
@@ -136,13 +137,18 @@ class MoldConfig(_Section):
     path: Path | None = None
 
 
+#: The shipped ROMs ``[model] rom`` may name (``rtmd.model.rom.BUILTIN_ROMS``).
+ShippedRom = Literal["paper", "linearised"]
+
+
 class ModelConfig(_Section):
     """The reduced-order model artifact (empty: the shipped reference ROM) and the control period."""
 
     rom_path: Path | None = None
-    #: The shipped ROM used when ``rom_path`` is empty: "paper" (constant h = 15 W/(m2 K), the paper's
-    #: identification) or "linearised" (the mold's convection laws at 150 C; docs/rom.md).
-    rom: Literal["paper", "linearised"] = "paper"
+    #: The shipped ROM used when ``rom_path`` is empty: "linearised" (the default: the mold's convection
+    #: laws linearised at 150 C; docs/rom.md) or "paper" (constant h = 15 W/(m2 K), the paper's
+    #: identification).
+    rom: ShippedRom = "linearised"
     Ts_s: float = Field(default=PAPER_TS_S, gt=0, le=3600)
     #: Shop ambient the observer's operating point is relative to, C (None: estimated at a cold start
     #: from a mold at rest, else the checkpoint's, else the mold definition's).

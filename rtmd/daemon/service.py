@@ -57,7 +57,7 @@ import structlog
 from numpy.typing import NDArray
 
 from rtmd import __version__
-from rtmd.control.base import Controller, build_controller
+from rtmd.control.base import FIELD_COST_VARIANTS, Controller, build_controller
 from rtmd.core.snapshot import N_HEATERS, N_TEMPERATURES
 from rtmd.daemon.applied_duties import AppliedDuties
 from rtmd.daemon.checkpoint import (
@@ -281,6 +281,8 @@ class Components:
     field_map: FieldMap | None = None
     #: per heater real / rated power measured at commissioning (NaN: not measured), None without
     heater_power_prior: NDArray[np.float64] | None = None
+    #: whether the controller weighs the cavity surface field (``controller.settings.field_cost`` resolved)
+    field_cost: bool = False
 
 
 def build_components(cfg: DaemonConfig) -> Components:
@@ -314,12 +316,18 @@ def build_components(cfg: DaemonConfig) -> Components:
         raise ValueError("model.rom_path: the ROM was identified for another mold definition than mold.path "
                          f"(ROM {rom.mold_fingerprint[:12]}..., mold {mold.fingerprint()[:12]}...)")
     aug = rom.augmented()
+    try:
+        fmap = field_map_for(rom, rom_path)
+    except RomError as err:
+        raise ValueError(f"model.rom_path: {err}") from None
     settings = cfg.controller.controller_settings()
+    name = cfg.controller.variant
+    if settings.field_cost is None:  # by default the surface is weighed wherever the ROM can see it
+        settings = settings.model_copy(update={"field_cost": name in FIELD_COST_VARIANTS and fmap is not None})
     if settings.field_cost and settings.field_map_path is None and rom_path is not None \
             and field_map_path_for(rom_path).with_suffix(".npz").is_file():
         # the field cost weighs the map of the ROM it runs on: the one beside it
         settings = settings.model_copy(update={"field_map_path": str(field_map_path_for(rom_path))})
-    name = cfg.controller.variant
 
     def make_controller() -> Controller:
         return build_controller(name, mold, aug, settings)
@@ -348,12 +356,9 @@ def build_components(cfg: DaemonConfig) -> Components:
         make_observer()
     except ValueError as err:
         raise ValueError(f"controller: {err}") from None
-    try:
-        fmap = field_map_for(rom, rom_path)
-    except RomError as err:
-        raise ValueError(f"model.rom_path: {err}") from None
     return Components(mold=mold, rom=rom, controller_name=name, build_controller=make_controller,
-                      build_observer=make_observer, field_map=fmap, heater_power_prior=power_prior)
+                      build_observer=make_observer, field_map=fmap, heater_power_prior=power_prior,
+                      field_cost=bool(settings.field_cost))
 
 
 def check_mold_fits_io_map(mold: Mold) -> None:

@@ -9,8 +9,12 @@ in lock step, within the commissioning budget (default 12 plant hours) and below
 ROM it writes is what the closed-loop runs of that plant (S1 and S2) are given as
 ``[model] rom_path``; nothing else is told about the plant.
 
+The prior is the ROM a daemon's default configuration runs (``[model] rom``, the linearised one
+since the default moved; ``CommissionBench.prior``), as ``rtmd commission`` takes the configured
+ROM, and its surface map is handed on to the commissioned ROM.
+
 Commissioning runs once per plant: the artifact is cached under ``cache_dir`` by the plant's
-overrides label, the budget and the seed, and reused by the other scenario and controller.
+overrides label, the budget, the seed and the prior, and reused by the other scenario and controller.
 
 The station timing is the commissioning bench's (``tests/commissioning/conftest.py``): inputs
 refreshed every 1 s, the plant integrated every ten 2 s PWM cycles, supervision every 10 s; the
@@ -23,6 +27,7 @@ import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
+from rtmd.daemon.config import ShippedRom
 from rtmd.experiment.robustness import RobustnessCase
 
 __all__ = ["CommissionBench", "commissioned_rom_for", "CommissionFailed"]
@@ -50,6 +55,8 @@ class CommissionBench:
     resolution : plant resolution (the closed-loop runs' own).
     seed : seed of the excitation's per-heater perturbation.
     cache_dir : where the commissioned ROMs are kept (one folder per plant).
+    prior : the shipped ROM commissioning starts from (``[model] rom``: "paper" or "linearised";
+        None: the daemon's default).
     """
 
     budget_h: float = 12.0
@@ -57,10 +64,20 @@ class CommissionBench:
     resolution: str = "test"
     seed: int = 1
     cache_dir: Path = Path(".rtmd-commissioned")
+    prior: ShippedRom | None = None
+
+    def prior_name(self) -> ShippedRom:
+        """The shipped ROM the prior is (the daemon's default ``[model] rom`` when ``prior`` is None)."""
+        from rtmd.daemon.config import ModelConfig
+
+        return self.prior if self.prior is not None else ModelConfig().rom
 
 
 def _folder(case: RobustnessCase, bench: CommissionBench) -> Path:
     key = f"{case.overrides.label()}|{bench.budget_h:g}|{bench.max_c:g}|{bench.resolution}|{bench.seed}"
+    prior = bench.prior_name()
+    if prior != "paper":  # the paper prior keeps the folders it was cached under before the choice
+        key += f"|prior={prior}"
     return Path(bench.cache_dir) / hashlib.sha256(key.encode()).hexdigest()[:16]
 
 
@@ -75,9 +92,9 @@ def commissioned_rom_for(case: RobustnessCase, scenario: str, *, bench: Commissi
     """
     from rtmd.commissioning.pipeline import ROM_NAME
     from rtmd.commissioning.runner import CommissionSettings, ExplicitClock, commission
-    from rtmd.daemon.config import safety_settings_for
+    from rtmd.daemon.config import ModelConfig, safety_settings_for
     from rtmd.drivers.sim import SimStation, StationModel, StationTiming
-    from rtmd.model.rom import reference_rom
+    from rtmd.model.rom import load_rom, reference_rom
     from rtmd.mold import reference_mold
     from rtmd.plant.thermal import PlantSettings, ThermalPlant
     from rtmd.safety.settings import SafetySettings
@@ -90,6 +107,8 @@ def commissioned_rom_for(case: RobustnessCase, scenario: str, *, bench: Commissi
     out.mkdir(parents=True, exist_ok=True)
     (out / "plant.txt").write_text(f"{case.name}: {case.overrides.label()}\n")
     mold = reference_mold()
+    prior_path = ModelConfig(rom=bench.prior_name()).rom_artifact_path()
+    prior = reference_rom() if prior_path is None else load_rom(prior_path, mold=mold)
     settings = case.overrides.apply(PlantSettings(resolution=bench.resolution), mold)
     plant = ThermalPlant(mold, settings)
     model = StationModel(plant, timing=StationTiming(refresh_s=BENCH_REFRESH_S),
@@ -98,8 +117,9 @@ def commissioned_rom_for(case: RobustnessCase, scenario: str, *, bench: Commissi
     safety = safety_settings_for(SafetySettings(), BENCH_SUPERVISION_S)
     cs = CommissionSettings(budget_s=bench.budget_h * 3600.0, max_c=bench.max_c, supervision_s=BENCH_SUPERVISION_S,
                             current_window_s=safety.current_window_s, seed=bench.seed)
-    outcome, result = asyncio.run(commission(station=station, mold=mold, prior=reference_rom(), safety=safety,
-                                             settings=cs, out_dir=out, clock=ExplicitClock(model)))
+    outcome, result = asyncio.run(commission(station=station, mold=mold, prior=prior, safety=safety,
+                                             settings=cs, out_dir=out, clock=ExplicitClock(model),
+                                             prior_path=prior_path))
     if result is None:
         raise CommissionFailed(f"commissioning on plant {case.name!r} ({case.overrides.label()}) stopped: "
                                f"{outcome.status}: {outcome.reason}")

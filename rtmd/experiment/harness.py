@@ -178,6 +178,8 @@ class RunResult:
     scenario, controller : what ran.
     overrides : the plant overrides (nominal: none).
     controller_settings : the controller settings keys given (besides the defaults).
+    field_cost : whether the controller weighed the cavity surface field (the setting as the daemon
+        resolved it: on by default for the extended and symmetric MPC on a ROM with a field map).
     window_s : (t_i, t_f) from the recipe runner, s.
     final_hold_s : (start, end) of the final hold, s.
     fitted : the sensor ids the indicators use.
@@ -243,6 +245,7 @@ class RunResult:
     field_error_holds_max_c: float = float("nan")
     field_error_holds_z_rms: float = float("nan")
     virtual_error_final_hold_rms_c: float = float("nan")
+    field_cost: bool = False
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready figures of the run (no samples): keys named after the indicators."""
@@ -252,6 +255,7 @@ class RunResult:
             "plant": self.overrides.label(),
             "rom": self.rom,
             "controller_settings": dict(self.controller_settings),
+            "field_cost": self.field_cost,
             "resolution": self.bench.resolution,
             "fitted_sensors": list(self.fitted),
             "t_i_s": self.window_s[0],
@@ -512,6 +516,7 @@ async def run_closed_loop_async(scenario: str | Scenario, controller: str, *,
         samples.field_est_std_c, samples.field_est_fresh = np.asarray(rows["fstd"])[keep], f_fresh[keep]
     return RunResult(
         scenario=sc.name, controller=controller, overrides=overrides, controller_settings=settings,
+        field_cost=components.field_cost,
         window_s=(t_i, t_f), final_hold_s=(float(hold_start), t_f), fitted=tuple(sc.fitted),
         from_readings=ind["readings"][0], from_truth=ind["truth"][0],
         final_hold_max_dev_readings_c=ind["readings"][1], final_hold_max_dev_true_c=ind["truth"][1],

@@ -81,12 +81,12 @@ class TableRow:
 
 def controller_label(r: RunResult) -> str:
     """The controller's name in tables: ``symmetric``, or ``symmetric + field`` with the field cost (issue 17)."""
-    return r.controller + (" + field" if r.controller_settings.get("field_cost") else "")
+    return r.controller + (" + field" if r.field_cost else "")
 
 
 def run_slug(r: RunResult) -> str:
     """File-name stem of a run: ``S1-symmetric`` (nominal) or ``S1-symmetric-k=33`` style."""
-    base = f"{r.scenario}-{r.controller}" + ("-field" if r.controller_settings.get("field_cost") else "")
+    base = f"{r.scenario}-{r.controller}" + ("-field" if r.field_cost else "")
     if r.overrides.nominal:
         return base
     safe = "".join(c if c.isalnum() or c in "=.-+" else "_" for c in r.overrides.label().replace(" ", "_"))

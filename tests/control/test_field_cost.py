@@ -23,7 +23,7 @@ def parts():
 def test_qp_blocks_reproduce_the_direct_field_cost(parts) -> None:
     model, fm = parts
     Np, nc = 6, 3
-    fc = FieldCost(model, fm, horizon=Np, nc=nc, spread_weight=7.0, mean_weight=2.0)
+    fc = FieldCost(model, fm, horizon=Np, nc=nc, spread_weight=7.0, mean_weight=2.0, ramp_factor=1.0)
     mold = reference_mold()
     S, _ = symmetry_matrix(model.n_inputs, list(mold.mirror_pairs))
     t = fc.terms(S)
@@ -96,7 +96,7 @@ def test_ramp_factor_weighs_the_ramp_instants_of_the_direct_cost(parts, factor: 
     model, fm = parts
     Np, nc = 6, 3
     fc = FieldCost(model, fm, horizon=Np, nc=nc, spread_weight=7.0, mean_weight=2.0, ramp_factor=factor)
-    full = FieldCost(model, fm, horizon=Np, nc=nc, spread_weight=7.0, mean_weight=2.0)
+    full = FieldCost(model, fm, horizon=Np, nc=nc, spread_weight=7.0, mean_weight=2.0, ramp_factor=1.0)
     S = np.eye(model.n_inputs)
     r = np.array([140.0, 146.7, 150.0, 150.0, 150.0, 150.0])  # two ramp instants, then the hold
     pattern = fc.pattern_key(r)

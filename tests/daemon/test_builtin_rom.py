@@ -19,7 +19,7 @@ def test_the_linearised_rom_runs_with_its_own_surface_map_and_field_cost(tmp_pat
     assert comps.field_map is not None and comps.field_map.rom_sha256 == rom_digest(comps.rom)
     ctl = comps.build_controller()  # its field cost found the map beside the ROM, not the paper ROM's
     assert ctl.settings.field_map_path is not None and "linearised" in ctl.settings.field_map_path
-    paper = build_components(make_config(tmp_path / "p"))
+    paper = build_components(make_config(tmp_path / "p", model={"rom": "paper"}))
     assert rom_digest(paper.rom) != rom_digest(comps.rom)
     assert paper.rom.extra.get("convection", "nominal") == "nominal"
 
@@ -34,7 +34,9 @@ def test_every_builtin_loads_and_an_unknown_name_is_refused(tmp_path: Path) -> N
 
 
 def test_the_configured_rom_file_is_rom_path_else_the_named_builtin(tmp_path: Path) -> None:
-    assert make_config(tmp_path).model.rom_artifact_path() is None  # the paper ROM (reference_rom)
+    # the default is the linearised ROM (docs/rom.md); "paper" is reference_rom, no file
+    assert make_config(tmp_path).model.rom_artifact_path() == builtin_rom_path("linearised")
+    assert make_config(tmp_path, model={"rom": "paper"}).model.rom_artifact_path() is None
     assert make_config(tmp_path, model={"rom": "linearised"}).model.rom_artifact_path() == \
         builtin_rom_path("linearised")
     own = tmp_path / "commissioned_rom"

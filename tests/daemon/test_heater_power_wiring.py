@@ -31,8 +31,9 @@ action = "heaters_off"
 
 #: The weak heater of these tests and its real power over its rating.
 WEAK, WEAK_RATIO = 1, 0.9
-#: Duty held in manual mode while the currents are sampled (above the estimator's MIN_DUTY).
-MANUAL_DUTY = 0.5
+#: Duty held in manual mode while the currents are sampled (above the estimator's MIN_DUTY, and low
+#: enough that the mold lags the ramp when auto takes over: the controller then drives every heater).
+MANUAL_DUTY = 0.3
 #: Plant seconds held in manual mode: far more supervision ticks than the estimator's MIN_SAMPLES.
 MANUAL_S = 600.0
 
@@ -93,7 +94,7 @@ def test_a_weak_heater_is_measured_shown_checkpointed_and_given_more_duty(tmp_pa
     rho[WEAK] = ratios["U2"]
     np.testing.assert_allclose(u_prev, rho * before)
     np.testing.assert_allclose(umax, rho)
-    assert 0.0 < v[WEAK] < rho[WEAK]  # a duty inside its bounds: the division shows
+    assert 0.0 < v[WEAK] <= rho[WEAK]  # a duty the heater is driven at: the division shows
     want = np.clip(v / rho, before - TEST_RATE_LIMIT, before + TEST_RATE_LIMIT)
     np.testing.assert_allclose(written, np.clip(want, 0.0, 1.0), atol=1e-12)
 

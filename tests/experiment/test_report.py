@@ -87,7 +87,8 @@ def test_robustness_page_shows_the_cavity_surface_of_each_run_with_its_rom() -> 
     est = dataclasses.replace(true, spread_stat_c=0.17)
     r = dataclasses.replace(fake_run("S1", "symmetric", (0.1, 0.2, 0.3, 0.4)), surface_true=true, surface_est=est,
                             field_error_holds_rms_c=0.12, field_error_holds_max_c=0.5, field_error_holds_z_rms=0.9,
-                            rom="rtmd/data/reference_rom_linearised", controller_settings={"field_cost": True})
+                            rom="rtmd/data/reference_rom_linearised", controller_settings={"field_cost": True},
+                            field_cost=True)
     page = rep.robustness_page(command="rtmd experiment robustness", bench=BenchSettings(),
                                pairs=[("nominal", r)], cases=[RobustnessCase("nominal", ())])
     assert "## Cavity surface (issue 17)" in page
