@@ -405,7 +405,7 @@ def family_markdown(pairs: Sequence[tuple[str, RunResult]]) -> str:
                 parts.append(f"{q:.2f}" if q <= bar else f"**{q:.2f}**")
             ratio = " / ".join(parts)
         lines.append("| " + " | ".join([
-            case, r.scenario, "nominal" if r.rom == "nominal" else Path(r.rom).name, r.controller,
+            case, r.scenario, "nominal" if r.rom == "nominal" else Path(r.rom).name, controller_label(r),
             *[_fmt(v) for v in _values(r.from_truth)], _fmt(r.final_hold_max_dev_true_c), ratio,
             _fmt(r.virtual_error_final_hold_rms_c), str(len(r.alarms))]) + " |")
     return "\n".join(lines)
@@ -415,6 +415,7 @@ def robustness_page(*, command: str, bench: Any, pairs: Sequence[tuple[str, RunR
                     cases: Sequence[Any]) -> str:
     """The markdown page of a robustness run (docs/robustness.md): the plants, the table, the alarms."""
     from rtmd import __version__
+    from rtmd.daemon.config import ModelConfig
 
     out = [
         "# Robustness: the controllers on molds that differ from their model",
@@ -423,7 +424,9 @@ def robustness_page(*, command: str, bench: Any, pairs: Sequence[tuple[str, RunR
         "",
         "Each run goes through the daemon's control loop against the high-fidelity plant with the overrides "
         "below; the controllers, the observer and their settings stay as configured for the nominal mold "
-        "(nothing is tuned per plant). ROM `nominal`: the shipped ROM; otherwise the artifact named. "
+        f"(nothing is tuned per plant). ROM `nominal`: the shipped ROM of the default configuration "
+        f"(`[model] rom = \"{ModelConfig().rom}\"`); otherwise the artifact named. Controller `+ field`: its cost "
+        "weighs the cavity surface field (issue 17; by default on for the extended and symmetric MPC). "
         "Indicators (Eqs. RMSE_eq1..4) from the plant's true temperatures at the fitted sensors "
         "(S1: T1..T14, S2: T1..T6), C. Ratios to the tuned PID on the same plant and ROM; bold where above "
         f"issue 16's bar ({PID_RATIO_STAT:g}x on the stationary, {PID_RATIO_GLOBAL:g}x on the global indicators).",
