@@ -51,7 +51,7 @@ FIELD_MEAN_WEIGHT = 1.0
 #: c_k at predicted instants where the reference moves (a ramp), against 1 where it holds. Chosen once
 #: (docs/field.md, "The field cost on ramps"): of 0, 0.1, 0.3 and 1 on the nominal and the two combined
 #: plants that were worst, S1 and S2, the largest that keeps every 14-point (S1) and T1..T6 (S2)
-#: indicator within +0.05 C of the variant without the field cost (1: +0.11 C; 0.3: +0.06 C).
+#: indicator within +0.05 C of the variant without the field cost (1: +0.12 C; 0.3: +0.06 C; 0.1: +0.04 C).
 FIELD_RAMP_FACTOR = 0.1
 #: Reference change between two control instants below which the reference counts as holding, C.
 REFERENCE_STEADY_TOL_C = 1e-6
