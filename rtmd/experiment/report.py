@@ -315,6 +315,7 @@ def results_page(*, command: str, bench: Any, results: Sequence[RunResult], figu
     a scenario to its comparison figure.
     """
     from rtmd import __version__
+    from rtmd.daemon.config import ModelConfig
 
     out = [
         "# Results: the paper's experimental analysis in closed loop",
@@ -324,7 +325,9 @@ def results_page(*, command: str, bench: Any, results: Sequence[RunResult], figu
         "Each run goes through the daemon's control loop (recipe -> Kalman perturbation observer -> controller -> "
         "validated duties -> simulated station in process) against the high-fidelity plant (variable convection, "
         "thermocouple model with lag, noise and 0.1 C steps; dry preform, injection and exotherm in S2). The "
-        "controllers use the shipped ROM identified on the nominal constant-h plant. Indicators (Eqs. RMSE_eq1..4) "
+        f"controllers use the shipped ROM of the default configuration (`[model] rom = \"{ModelConfig().rom}\"`, "
+        "docs/rom.md; identified on the nominal plant); `+ field`: the controller's cost weighs the cavity surface "
+        "field (issue 17; by default on for the extended and symmetric MPC). Indicators (Eqs. RMSE_eq1..4) "
         "are computed from samples every "
         f"{bench.sample_period_s:g} s over the fitted sensors, from the thermocouple readings (as the paper) and from "
         "the plant's true temperatures at the same points (a calibration offset hides in the readings).",
