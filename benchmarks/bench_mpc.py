@@ -109,15 +109,23 @@ def main() -> int:
                     help="ControllerSettings.split_weight for every run (default: the settings' default)")
     ap.add_argument("--field-cost", action="store_true",
                     help="only the paper-size extended and symmetric MPC (OSQP) with and without the surface "
-                         "field cost (issue 17; the shipped ROM's field map); prints, never writes")
+                         "field cost (issue 17), on the default configuration's shipped ROM and its field map "
+                         "(the field terms at the default ramp factor); prints, never writes")
     args = ap.parse_args()
     extra = {} if args.split_weight is None else {"split_weight": args.split_weight}
     if args.field_cost:
-        mold, rom = reference_mold(), reference_rom().augmented()
-        print(f"load at start: {uptime()}")
+        from rtmd.daemon.config import ModelConfig
+        from rtmd.model.field import field_map_path_for
+        from rtmd.model.rom import load_rom
+
+        mold = reference_mold()
+        rom_path = ModelConfig().rom_artifact_path()
+        rom = (reference_rom() if rom_path is None else load_rom(rom_path, mold=mold)).augmented()
+        fmap = None if rom_path is None else str(field_map_path_for(rom_path))
+        print(f"load at start: {uptime()}; ROM {rom_path or 'paper'}")
         for variant in ("extended", "symmetric"):
             for fc in (False, True):
-                r = run(mold, rom, variant, ControllerSettings(field_cost=fc, **extra), args.steps)
+                r = run(mold, rom, variant, ControllerSettings(field_cost=fc, field_map_path=fmap, **extra), args.steps)
                 print(f"| paper (20 u, 14 y, Np 6) | {variant} | field cost {'on' if fc else 'off'} | {r['steps']} | "
                       f"median {r['median_ms']:.2f} ms | p99 {r['p99_ms']:.2f} ms | max {r['max_ms']:.2f} ms | "
                       f"CPU p99 {r['cpu_p99_ms']:.2f} ms | fallbacks {r['fallbacks']} | "
