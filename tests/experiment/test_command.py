@@ -50,13 +50,14 @@ def test_report_command_writes_page_figures_json_and_csv(tmp_path: Path) -> None
                    "--json", str(tmp_path / "r.json"), "--out", str(tmp_path / "out")])
     assert status == 0
     text = page.read_text()
-    assert "| S1 | symmetric | true |" in text and "figures/S1-symmetric-tracking.png" in text
-    for name in ("S1-symmetric-tracking.png", "S1-symmetric-final-hold.png", "S1-spread.png"):
+    # the default symmetric MPC weighs the cavity surface (issue 17): its runs are named "+ field"
+    assert "| S1 | symmetric + field | true |" in text and "figures/S1-symmetric-field-tracking.png" in text
+    for name in ("S1-symmetric-field-tracking.png", "S1-symmetric-field-final-hold.png", "S1-spread.png"):
         assert (page.parent / "figures" / name).stat().st_size > 0
-    assert (tmp_path / "out" / "S1-symmetric.csv").stat().st_size > 0
+    assert (tmp_path / "out" / "S1-symmetric-field.csv").stat().st_size > 0
     doc = json.loads((tmp_path / "r.json").read_text())
     run = doc["runs"][0]
-    assert (run["scenario"], run["controller"], run["t_f_s"]) == ("S1", "symmetric", 20000.0)
+    assert (run["scenario"], run["controller"], run["t_f_s"], run["field_cost"]) == ("S1", "symmetric", 20000.0, True)
     assert run["from_true_temperatures"]["rmse_avg_global_c"] < 1.48  # the paper's symmetric MPC
 
 
