@@ -15,7 +15,9 @@ and the loopback I/O only; ``--in-process`` serves it from the bench's own event
 each control cycle is timed from the read to the end of its record and checkpoint, and its station
 reads are counted. As in the daemon, a cycle does not share its instant with a supervision tick (it
 runs :data:`CYCLE_OFFSET_S` after one), so its own judge stage evaluates the safety layer.
-``--profile FILE``: the cycles under cProfile, the stats written to FILE and the top entries printed.
+``--profile FILE``: the cycles (``supervision``: the ticks) under cProfile, the stats written to FILE
+and the top entries printed. Each timed figure comes with this process's CPU time
+(``time.process_time``), which other jobs on a shared machine do not inflate.
 ``supervision``: the supervision tick (read, safety evaluation, metrics, watchdog kick) over the
 same loopback, and ``Supervisor.evaluate`` alone. ``rss``: ``rtmd run`` as a subprocess over
 Modbus TCP against the server in this process (its model driven at the time scale), its VmRSS
@@ -79,7 +81,7 @@ START_TIMEOUT_WALL_S = 60.0
 CYCLE_OFFSET_S = 1e-3
 #: Station I/O floor: reads per plant second stepped (the heartbeat must move within the stale limit).
 FLOOR_READS_PER_PLANT_S = 10
-#: Entries of the cProfile summary printed by ``cycle --profile``.
+#: Entries of the cProfile summary printed by ``--profile``.
 PROFILE_TOP = 25
 
 
@@ -105,12 +107,12 @@ class RemoteStation:
     (lock step: the bench waits for it).
     """
 
-    def __init__(self, port: int) -> None:
+    def __init__(self, port: int, pipelined: bool = False) -> None:
         import multiprocessing as mp
 
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve_station, args=(child, port), daemon=True)
+        self._proc = ctx.Process(target=_serve_station, args=(child, port, pipelined), daemon=True)
         self._proc.start()
         reply = self._conn.recv()  # the server listens when the child says so
         if reply[0] != "ready":
@@ -131,12 +133,12 @@ class RemoteStation:
             self._proc.kill()
 
 
-def _serve_station(conn, port: int) -> None:  # the child process's body
+def _serve_station(conn, port: int, pipelined: bool) -> None:  # the child process's body
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
     async def serve() -> None:
         model = warm(build_station_model("S1", resolution="test", plant_cycles_per_step=PLANT_CYCLES))
-        server = StationModbusServer(model, port=port)
+        server = StationModbusServer(model, port=port, pipelined=pipelined)
         await server.start()
         conn.send(("ready", model.time_s))
         try:
@@ -165,7 +167,8 @@ def bench_config(state: Path, supervision_s: float) -> DaemonConfig:
 
 
 async def _loop_over_modbus(state: Path, supervision_s: float, plant_s: float, *, time_ticks: bool,
-                            profile: Path | None = None, in_process: bool = False) -> dict:
+                            profile: Path | None = None, in_process: bool = False,
+                            pipeline_reads: bool = False) -> dict:
     cfg = bench_config(state, supervision_s)
     comps = build_components(cfg)
     port = free_port()
@@ -174,17 +177,20 @@ async def _loop_over_modbus(state: Path, supervision_s: float, plant_s: float, *
     model: StationModel | RemoteStation
     if in_process:
         model = warm(build_station_model("S1", resolution="test", plant_cycles_per_step=PLANT_CYCLES))
-        server = StationModbusServer(model, port=port)
+        server = StationModbusServer(model, port=port, pipelined=pipeline_reads)
         await server.start()
     else:
-        model = remote = await asyncio.to_thread(RemoteStation, port)
-    loop = ControlLoop(cfg, ModbusStation(host="127.0.0.1", port=port, watchdog_timeout_s=30.0), comps)
+        model = remote = await asyncio.to_thread(RemoteStation, port, pipeline_reads)
+    station = ModbusStation(host="127.0.0.1", port=port, watchdog_timeout_s=30.0, pipeline_reads=pipeline_reads)
+    loop = ControlLoop(cfg, station, comps)
     drv = ExplicitClockDriver(loop, model)
     cycle_s: list[float] = []
     reads_per_cycle: list[int] = []
     reads = [0]
+    cycle_cpu_s: list[float] = []
     step_s: list[float] = []
     tick_s: list[float] = []
+    tick_cpu_s: list[float] = []
     evaluate_s: list[float] = []
     cycle, tick, evaluate = loop.control_cycle, loop.supervision_tick, loop.supervisor.evaluate
 
@@ -209,19 +215,25 @@ async def _loop_over_modbus(state: Path, supervision_s: float, plant_s: float, *
 
     async def timed_cycle(t: float) -> None:
         r0 = reads[0]
-        if prof is not None:
+        if prof is not None and not time_ticks:
             prof.enable()
-        w = time.perf_counter()
+        w, c = time.perf_counter(), time.process_time()
         await cycle(t + CYCLE_OFFSET_S)
         cycle_s.append(time.perf_counter() - w)
-        if prof is not None:
+        cycle_cpu_s.append(time.process_time() - c)
+        if prof is not None and not time_ticks:
             prof.disable()
         reads_per_cycle.append(reads[0] - r0)
 
     async def timed_tick(t: float) -> None:
-        w = time.perf_counter()
+        if prof is not None:
+            prof.enable()
+        w, c = time.perf_counter(), time.process_time()
         await tick(t)
         tick_s.append(time.perf_counter() - w)
+        tick_cpu_s.append(time.process_time() - c)
+        if prof is not None:
+            prof.disable()
 
     def timed_evaluate(inp):
         w = time.perf_counter()
@@ -261,20 +273,32 @@ async def _loop_over_modbus(state: Path, supervision_s: float, plant_s: float, *
         import pstats
         prof.dump_stats(str(profile))
         pstats.Stats(str(profile)).sort_stats("cumulative").print_stats(PROFILE_TOP)
-    return {"cycle": cycle_s[1:], "internal": internal, "solve": solve, "step": step_s, "tick": tick_s,
+    return {"cycle": cycle_s[1:], "cycle_cpu": cycle_cpu_s[1:], "tick_cpu": tick_cpu_s,
+            "internal": internal, "solve": solve, "step": step_s, "tick": tick_s,
             "evaluate": evaluate_s, "alarms": alarms, "controller": comps.controller_name,
             "reads": reads_per_cycle[1:]}
+
+
+def _where(args: argparse.Namespace) -> str:
+    """Where the station runs and how the snapshot is read, for the printed figures."""
+    where = "in the bench's event loop" if args.in_process else "in its own process"
+    how = ("the six reads of a snapshot pipelined (`pipeline_reads`, a station that queues them)"
+           if args.pipeline_reads else "the six reads of a snapshot one after the other (default)")
+    return f"{where}; {how}"
 
 
 def cmd_cycle(args: argparse.Namespace) -> None:
     with tempfile.TemporaryDirectory() as d:
         r = asyncio.run(_loop_over_modbus(Path(d), 5.0, args.cycles * 200.0, time_ticks=False,
-                                          profile=args.profile, in_process=args.in_process))
-    where = "in the bench's event loop" if args.in_process else "in its own process"
+                                          profile=args.profile, in_process=args.in_process,
+                                          pipeline_reads=args.pipeline_reads))
+    where = _where(args)
     print(f"- control cycle over Modbus TCP loopback, controller `{r['controller']}`, {args.cycles} cycles "
           f"of a 2 C/min ramp to 120 C and its hold (test-resolution sim behind the server, {where}):")
     print(f"  - whole cycle (read, judge, observe, plan, limit, actuate, record: SQLite row, checkpoint): "
           f"{stats_ms(r['cycle'])}")
+    print(f"  - the same, this process's CPU time (`time.process_time`: the daemon's threads, not the station's "
+          f"process; other jobs on the machine do not inflate it): {stats_ms(r['cycle_cpu'])}")
     n_reads = sorted(set(r["reads"]))
     print(f"  - station reads per cycle: {', '.join(map(str, n_reads))} (over {len(r['reads'])} cycles)")
     print(f"  - read to write (the `cycle_time_s` of the record): {stats_ms(r['internal'])}")
@@ -283,12 +307,12 @@ def cmd_cycle(args: argparse.Namespace) -> None:
     print(f"  - alarms during the run: {sorted(r['alarms']) or 'none'}")
 
 
-async def _io_floor(n: int) -> tuple[list[float], list[float]]:
+async def _io_floor(n: int, pipeline_reads: bool) -> tuple[list[float], list[float]]:
     """The station I/O alone over the same loopback (station in its own process): ``read_inputs``
     (six requests) and one watchdog kick, timed back to back without a daemon around them."""
     port = free_port()
-    remote = await asyncio.to_thread(RemoteStation, port)
-    st = ModbusStation(host="127.0.0.1", port=port, watchdog_timeout_s=30.0)
+    remote = await asyncio.to_thread(RemoteStation, port, pipeline_reads)
+    st = ModbusStation(host="127.0.0.1", port=port, watchdog_timeout_s=30.0, pipeline_reads=pipeline_reads)
     reads: list[float] = []
     kicks: list[float] = []
     try:
@@ -311,14 +335,16 @@ async def _io_floor(n: int) -> tuple[list[float], list[float]]:
 def cmd_supervision(args: argparse.Namespace) -> None:
     with tempfile.TemporaryDirectory() as d:
         r = asyncio.run(_loop_over_modbus(Path(d), 1.0, args.ticks * 1.0, time_ticks=True,
-                                          in_process=args.in_process))
-    where = "in the bench's event loop" if args.in_process else "in its own process"
+                                          profile=args.profile, in_process=args.in_process,
+                                          pipeline_reads=args.pipeline_reads))
+    where = _where(args)
     print(f"- supervision tick over Modbus TCP loopback (station {where}), 1 s ticks, {args.ticks} ticks "
           f"of the same run:")
     print(f"  - whole tick (read of every input, safety evaluation, metrics, watchdog kick): {stats_ms(r['tick'])}")
+    print(f"  - the same, this process's CPU time (`time.process_time`): {stats_ms(r['tick_cpu'])}")
     print(f"  - `Supervisor.evaluate` alone: {stats_ms(r['evaluate'])}")
     if not args.in_process:
-        reads, kicks = asyncio.run(_io_floor(args.ticks))
+        reads, kicks = asyncio.run(_io_floor(args.ticks, args.pipeline_reads))
         print(f"  - the station I/O alone (no daemon): `read_inputs` {stats_ms(reads)}; one watchdog kick "
               f"{stats_ms(kicks)}")
     print(f"  - alarms during the run: {sorted(r['alarms']) or 'none'}")
@@ -469,12 +495,14 @@ def main(argv: list[str] | None = None) -> int:
     sub = p.add_subparsers(dest="what", required=True)
     c = sub.add_parser("cycle")
     c.add_argument("--cycles", type=int, default=60)
-    c.add_argument("--profile", type=Path, default=None, help="profile the cycles (cProfile) into this file")
     s = sub.add_parser("supervision")
     s.add_argument("--ticks", type=int, default=1500)
-    for q in (c, s):
+    for q, what in ((c, "cycles"), (s, "ticks")):
+        q.add_argument("--profile", type=Path, default=None, help=f"profile the {what} (cProfile) into this file")
         q.add_argument("--in-process", action="store_true",
                        help="serve the station from the bench's own event loop (the old measurement)")
+        q.add_argument("--pipeline-reads", action="store_true",
+                       help="the driver's pipeline_reads option against a station that queues pipelined requests")
     r = sub.add_parser("rss")
     r.add_argument("--plant-hours", type=float, default=24.0)
     r.add_argument("--time-scale", type=float, default=100.0)

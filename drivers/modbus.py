@@ -28,6 +28,16 @@ drain) and then goes out alone on the link. Why the drain matters: the simulated
 while a cancelled request is still unanswered reaches them in the same TCP segment and is
 left unread until the client's retry (one ``timeout_s`` later, measured at 0.5 s).
 
+Pipelined reads (``pipeline_reads``, Modbus TCP only, off by default): the six reads of a snapshot
+go out in one write with distinct transaction ids and their answers are matched by id
+(:mod:`rtmd.drivers.modbus_pipeline`), one round trip instead of six. Only for a station that queues
+pipelined requests and answers each (the Modbus TCP specification allows it; a station that serves
+one transaction at a time leaves the later requests unread and the snapshot times out). The
+snapshot is decoded only once every answer is in; the answers are checked in request order and the
+first bad one is reported by its register range, as the sequential reads would. A batch cancelled
+or timed out with answers outstanding drops the link (the next call reconnects at once and re-arms
+the watchdog): a late answer is never taken for another request's.
+
 Duties are validated before anything is sent and go out in one FC16 request.
 The watchdog timeout is written after every connect and reconnect, and again
 whenever the read-back timeout (HR 30) differs or the heartbeat jumps back:
@@ -38,7 +48,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import time
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
 from typing import Any, ClassVar, Final, Literal
 
 import numpy as np
@@ -60,6 +70,7 @@ from rtmd.drivers.codec import (
     register_to_int16,
 )
 from rtmd.drivers.heartbeat import DEFAULT_STALE_AFTER_S, HeartbeatMonitor
+from rtmd.drivers.modbus_pipeline import PipelinedReads, PipelineLost, PipelineUndecodable, ReadRequest
 from rtmd.drivers.station import (
     N_HEATERS,
     N_TEMPERATURES,
@@ -80,7 +91,7 @@ __all__ = [
     "HR_DUTIES", "HR_WATCHDOG_TIMEOUT", "HR_WATCHDOG_KICK", "HR_WATCHDOG_RESET",
     "COIL_ENABLE", "DI_CONTACTOR", "DI_ESTOP",
     "INPUT_REGISTERS", "HOLDING_REGISTERS", "COILS", "DISCRETE_INPUTS",
-    "ModbusOptions", "ModbusStation",
+    "SNAPSHOT_READS", "ModbusOptions", "ModbusStation",
 ]
 
 DEFAULT_UNIT_ID = 1
@@ -117,6 +128,26 @@ HOLDING_REGISTERS = frozenset([*range(HR_DUTIES, HR_DUTIES + N_HEATERS),
 COILS = frozenset([COIL_ENABLE])
 DISCRETE_INPUTS = frozenset([DI_CONTACTOR, DI_ESTOP])
 
+
+
+def _where(fc: int, address: int, count: int) -> str:
+    """How a read is named in errors: its table and register range (``"IR 20..39"``)."""
+    table = {1: "coil", 2: "DI", 3: "HR", 4: "IR"}[fc]
+    return f"{table} {address}..{address + count - 1}"
+
+
+#: The reads of one snapshot, in the order they are sent: the datasheet's address gaps are never
+#: read, so the input registers take three requests; then the discrete inputs, the enable coil and
+#: the armed watchdog timeout.
+SNAPSHOT_READS: tuple[ReadRequest, ...] = tuple(ReadRequest(fc, a, n, _where(fc, a, n)) for fc, a, n in (
+    (4, IR_TEMPERATURES, N_TEMPERATURES + 1),   # T1..T14 + fault mask
+    (4, IR_CURRENTS, N_HEATERS),
+    (4, IR_HEARTBEAT, 2),                       # heartbeat + trip flag
+    (2, DI_CONTACTOR, 2),
+    (1, COIL_ENABLE, 1),
+    (3, HR_WATCHDOG_TIMEOUT, 1),
+))
+
 #: Defaults of the client's failure handling.
 DEFAULT_TIMEOUT_S = 0.5
 DEFAULT_RETRIES = 1
@@ -147,6 +178,7 @@ class ModbusOptions(BackendOptions):
     backoff_initial_s: float = Field(default=DEFAULT_BACKOFF_INITIAL_S, gt=0)
     backoff_max_s: float = Field(default=DEFAULT_BACKOFF_MAX_S, gt=0)
     stale_after_s: float = Field(default=DEFAULT_STALE_AFTER_S, gt=0)
+    pipeline_reads: bool = False
 
     @field_validator("host")
     @classmethod
@@ -157,6 +189,8 @@ class ModbusOptions(BackendOptions):
     def _check(self) -> ModbusOptions:
         if (self.host is None) == (self.serial_port is None):
             raise ValueError("the modbus backend needs exactly one of host (Modbus TCP) or serial_port (RTU)")
+        if self.pipeline_reads and self.host is None:
+            raise ValueError("pipeline_reads needs Modbus TCP (host): RTU carries one request at a time")
         if self.backoff_initial_s > self.backoff_max_s:
             raise ValueError(f"backoff_initial_s {self.backoff_initial_s:g} s exceeds backoff_max_s "
                              f"{self.backoff_max_s:g} s")
@@ -180,6 +214,8 @@ class ModbusStation:
     stale_after_s : heartbeat freshness limit, station s.
     time_scale : station seconds per second of ``clock`` (faster-than-real-time benches).
     clock : the reader's monotonic clock, s (snapshot timestamps and staleness).
+    pipeline_reads : send the six reads of a snapshot at once, answers matched by transaction id
+        (Modbus TCP only; only for a station that queues pipelined requests; off by default).
     """
 
     #: What a configuration file may set (``station.options``).
@@ -192,9 +228,12 @@ class ModbusStation:
                  connect_attempts: int = DEFAULT_CONNECT_ATTEMPTS,
                  backoff_initial_s: float = DEFAULT_BACKOFF_INITIAL_S, backoff_max_s: float = DEFAULT_BACKOFF_MAX_S,
                  watchdog_timeout_s: float = 10.0, stale_after_s: float = DEFAULT_STALE_AFTER_S,
-                 time_scale: float = 1.0, clock: Callable[[], float] = time.monotonic) -> None:
+                 time_scale: float = 1.0, clock: Callable[[], float] = time.monotonic,
+                 pipeline_reads: bool = False) -> None:
         if (host is None) == (serial_port is None):
             raise ValueError("ModbusStation needs exactly one of host= (TCP) or serial_port= (RTU)")
+        if pipeline_reads and host is None:
+            raise ValueError("pipeline_reads needs Modbus TCP (host=): RTU carries one request at a time")
         if not 0 <= device_id <= MAX_UNIT_ID:
             raise ValueError(f"device_id must be 0..247, got {device_id}")
         if not (timeout_s > 0 and retries >= 0 and connect_attempts >= 1
@@ -210,6 +249,7 @@ class ModbusStation:
         self.watchdog_timeout_s = self._watchdog_word(watchdog_timeout_s)
         self._monitor = HeartbeatMonitor(stale_after_s=stale_after_s, time_scale=time_scale)
         self._clock = clock
+        self.pipeline_reads = bool(pipeline_reads)
         self._client: AsyncModbusTcpClient | AsyncModbusSerialClient | None = None
         self._backoff_s = self.backoff_initial_s
         self._next_attempt_at = 0.0
@@ -430,25 +470,110 @@ class ModbusStation:
                                         where=where)
         return rr
 
-    async def _read_registers(self, fc: int, address: int, count: int) -> list[int]:
-        table = "IR" if fc == 4 else "HR"
-        where = f"{table} {address}..{address + count - 1}"
-        method = "read_input_registers" if fc == 4 else "read_holding_registers"
-        rr = await self._call(where, lambda c: getattr(c, method)(address, count=count, device_id=self.device_id))
+    @staticmethod
+    def _registers_of(rr: Any, count: int, where: str) -> list[int]:
+        """The registers of a read's answer; StationProtocolError unless exactly ``count``."""
         regs = list(getattr(rr, "registers", []) or [])
         if len(regs) != count:
             raise StationProtocolError(f"expected {count} registers, got {len(regs)}", where=where)
         return regs
 
-    async def _read_bits(self, fc: int, address: int, count: int) -> list[bool]:
-        table = "coil" if fc == 1 else "DI"
-        where = f"{table} {address}..{address + count - 1}"
-        method = "read_coils" if fc == 1 else "read_discrete_inputs"
-        rr = await self._call(where, lambda c: getattr(c, method)(address, count=count, device_id=self.device_id))
+    @staticmethod
+    def _bits_of(rr: Any, count: int, where: str) -> list[bool]:
+        """The first ``count`` bits of a read's answer; StationProtocolError if it has fewer."""
         bits = list(getattr(rr, "bits", []) or [])
         if len(bits) < count:
             raise StationProtocolError(f"expected {count} bits, got {len(bits)}", where=where)
         return [bool(b) for b in bits[:count]]
+
+    async def _read_registers(self, fc: int, address: int, count: int) -> list[int]:
+        where = _where(fc, address, count)
+        method = "read_input_registers" if fc == 4 else "read_holding_registers"
+        rr = await self._call(where, lambda c: getattr(c, method)(address, count=count, device_id=self.device_id))
+        return self._registers_of(rr, count, where)
+
+    async def _read_bits(self, fc: int, address: int, count: int) -> list[bool]:
+        where = _where(fc, address, count)
+        method = "read_coils" if fc == 1 else "read_discrete_inputs"
+        rr = await self._call(where, lambda c: getattr(c, method)(address, count=count, device_id=self.device_id))
+        return self._bits_of(rr, count, where)
+
+    def _drop_link(self) -> None:
+        """Close the link now and let the next call reconnect at once (a late answer must not be
+        taken for another request's)."""
+        self._in_flight = None
+        if self._client is not None:
+            self._client.close()
+            self._client = None
+        self._next_attempt_at = 0.0
+
+    async def _read_pipelined(self, reads: Sequence[ReadRequest]) -> list[ModbusPDU]:
+        """Send ``reads`` at once under the I/O lock and return their answers in request order.
+
+        Every answer is in and checked (device id, exception reply, in request order) before
+        anything is returned; the first bad one raises, naming its register range.
+        """
+        where = "pipelined " + ", ".join(r.where for r in reads)
+        async with self._exclusive():
+            await self._drain_cancelled()
+            await self._ensure_connected(where)
+            assert self._client is not None
+            ctx = self._client.ctx
+            transport = ctx.transport
+            if not isinstance(transport, asyncio.Transport):
+                raise StationConnectionError("no stream transport to pipeline on", where=where)
+            batch = PipelinedReads(ctx, ctx.framer, self._trace_packet)
+            pdus = [r.pdu(self.device_id, ctx.getNextTID()) for r in reads]
+            rx_before = self._rx_bytes
+            complete = False
+            transport.set_protocol(batch)
+            try:
+                answers, complete = await batch.run(transport, pdus, timeout_s=self.timeout_s,
+                                                    retries=self.retries)
+            except PipelineLost as exc:
+                raise StationConnectionError(str(exc), where=where) from exc
+            except PipelineUndecodable as exc:
+                raise StationProtocolError(f"invalid reply: {exc}", where=where) from exc
+            finally:
+                if complete and not transport.is_closing():
+                    transport.set_protocol(ctx)
+                else:   # answers outstanding (timeout, cancelled, link lost): never met by another request
+                    self._drop_link()
+        got: list[ModbusPDU] = []
+        for r, maybe in zip(reads, answers, strict=True):
+            if maybe is None:   # the first request left unanswered is named
+                if self._rx_bytes > rx_before and batch.garbage_pending:
+                    raise StationProtocolError("the station answered bytes that are no valid reply", where=r.where)
+                raise StationTimeout(f"no answer within {self.timeout_s} s after {self.retries} retries",
+                                     where=r.where)
+            got.append(maybe)
+        for r, rr in zip(reads, got, strict=True):
+            if self.device_id and int(rr.dev_id) != self.device_id:
+                raise StationProtocolError(f"answer from unit id {rr.dev_id}, not {self.device_id}", where=r.where)
+            if rr.isError():
+                raise StationExceptionReply("Modbus exception reply", code=int(getattr(rr, "exception_code", 0)),
+                                            where=r.where)
+        return got
+
+    async def _read_snapshot_words(self) -> tuple[list[int], list[int], list[int], list[bool], bool, int]:
+        """The six reads of a snapshot (:data:`SNAPSHOT_READS`), pipelined or one after the other."""
+        ir_head, ir_amps, ir_tail, di, coil, hr = SNAPSHOT_READS
+        if self.pipeline_reads:
+            a = await self._read_pipelined(SNAPSHOT_READS)
+            head = self._registers_of(a[0], ir_head.count, ir_head.where)
+            amps = self._registers_of(a[1], ir_amps.count, ir_amps.where)
+            tail = self._registers_of(a[2], ir_tail.count, ir_tail.where)
+            bits = self._bits_of(a[3], di.count, di.where)
+            (enabled,) = self._bits_of(a[4], coil.count, coil.where)
+            (timeout_word,) = self._registers_of(a[5], hr.count, hr.where)
+        else:
+            head = await self._read_registers(ir_head.fc, ir_head.address, ir_head.count)
+            amps = await self._read_registers(ir_amps.fc, ir_amps.address, ir_amps.count)
+            tail = await self._read_registers(ir_tail.fc, ir_tail.address, ir_tail.count)
+            bits = await self._read_bits(di.fc, di.address, di.count)
+            (enabled,) = await self._read_bits(coil.fc, coil.address, coil.count)
+            (timeout_word,) = await self._read_registers(hr.fc, hr.address, hr.count)
+        return head, amps, tail, bits, enabled, timeout_word
 
     async def _write_register(self, address: int, value: int) -> None:
         await self._call(f"HR {address}", lambda c: c.write_register(address, int(value), device_id=self.device_id))
@@ -456,12 +581,7 @@ class ModbusStation:
     # ------------------------------------------------------- Station protocol
     async def read_inputs(self) -> InputSnapshot:
         """Read every input of the table (FC4, FC2, FC1) and the armed timeout (FC3): one snapshot."""
-        head = await self._read_registers(4, IR_TEMPERATURES, N_TEMPERATURES + 1)   # T1..T14 + fault mask
-        amps = await self._read_registers(4, IR_CURRENTS, N_HEATERS)
-        tail = await self._read_registers(4, IR_HEARTBEAT, 2)                      # heartbeat + trip flag
-        di = await self._read_bits(2, DI_CONTACTOR, 2)
-        (enabled,) = await self._read_bits(1, COIL_ENABLE, 1)
-        (timeout_word,) = await self._read_registers(3, HR_WATCHDOG_TIMEOUT, 1)
+        head, amps, tail, di, enabled, timeout_word = await self._read_snapshot_words()
         now = self._clock()
         try:
             image = InputImage(

@@ -15,21 +15,27 @@ to everything, the "garbage" mode replaces every reply with junk bytes.
 :meth:`StationModbusServer.set_busy` makes the server stop reading its open
 connections (a station busy with its own scan): requests queue in the socket.
 
-Like many couplers, the server handles one transaction at a time: of several
+Like many couplers, the server handles one transaction at a time by default: of several
 requests that arrive in one TCP segment only the first is answered, the rest
-wait for the next bytes on the link (pymodbus 3.16.1 server).
+wait for the next bytes on the link (pymodbus 3.16.1 server). With ``pipelined=True``
+(Modbus TCP only) it queues them instead, as a station that accepts pipelined requests does:
+every request of a segment is decoded, served in arrival order and answered with its own
+transaction id (the client option ``pipeline_reads`` needs such a station).
 """
 from __future__ import annotations
 
 import asyncio
+from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
 from pymodbus import FramerType
 from pymodbus.constants import ExcCodes
 from pymodbus.datastore import ModbusServerContext
-from pymodbus.exceptions import NoSuchIdException
+from pymodbus.exceptions import ModbusIOException, NoSuchIdException
+from pymodbus.pdu import ExceptionResponse, ModbusPDU
 from pymodbus.server import ModbusSerialServer, ModbusTcpServer
+from pymodbus.server.requesthandler import ServerRequestHandler
 
 from rtmd.drivers.codec import DUTY_FULL_COUNTS, UINT16_MAX, WATCHDOG_KICK_CODE, WATCHDOG_RESET_CODE, int16_to_register
 from rtmd.drivers.modbus import (
@@ -190,6 +196,59 @@ class StationDatastore(ModbusServerContext):
         return None
 
 
+class _QueueingRequestHandler(ServerRequestHandler):
+    """One TCP connection of a station that queues pipelined requests: every whole request in the
+    bytes received is decoded, and the requests are served one after the other in arrival order,
+    each answered with its own transaction id (pymodbus' handler decodes one per segment)."""
+
+    def __init__(self, owner: Any, trace_packet: Any, trace_pdu: Any, trace_connect: Any) -> None:
+        super().__init__(owner, trace_packet, trace_pdu, trace_connect)
+        self._queue: deque[tuple[ModbusPDU, tuple[Any, ...] | None]] = deque()
+        self._serving: asyncio.Task[None] | None = None
+
+    def callback_data(self, data: bytes, addr: tuple[Any, ...] | None = None) -> int:
+        """Queue every whole request of ``data``; returns the bytes used (a partial request waits)."""
+        used = 0
+        while used < len(data):
+            try:
+                n, pdu = self.framer.handleFrame(self.trace_packet(False, data[used:]), 0, 0)
+            except ModbusIOException as exc:   # as pymodbus' handler: illegal function, the rest dropped
+                fc = 0x00 if exc.fcode is None else exc.fcode
+                self.server_send(ExceptionResponse(fc, exception_code=ExcCodes.ILLEGAL_FUNCTION,
+                                                   device_id=exc.dev_id, transaction=exc.transaction_id), addr)
+                return len(data)
+            used += n
+            if pdu is None:
+                break
+            self._queue.append((self.trace_pdu(False, pdu), addr))
+        if self._queue and (self._serving is None or self._serving.done()):
+            self._serving = asyncio.get_running_loop().create_task(self._serve_queue())
+        return used
+
+    async def _serve_queue(self) -> None:
+        while self._queue:
+            pdu, addr = self._queue.popleft()
+            try:
+                response = await pdu.datastore_update(self.server.context, pdu.dev_id)
+            except NoSuchIdException:
+                response = ExceptionResponse(pdu.function_code, ExcCodes.GATEWAY_NO_RESPONSE)
+            except Exception:   # as pymodbus' handler: the datastore failed, the client is told so
+                response = ExceptionResponse(pdu.function_code, ExcCodes.DEVICE_FAILURE)
+            response.transaction_id = pdu.transaction_id
+            response.dev_id = pdu.dev_id
+            if self.transport is None:
+                return   # the connection went while this request was served
+            self.server_send(response, addr)
+
+
+class _QueueingTcpServer(ModbusTcpServer):
+    """pymodbus' TCP server with connections that queue pipelined requests."""
+
+    def callback_new_connection(self) -> ServerRequestHandler:
+        """Handle an incoming connection."""
+        return _QueueingRequestHandler(self, self.trace_packet, self.trace_pdu, self.trace_connect)
+
+
 class StationModbusServer:
     """A Modbus server exposing a StationModel, TCP or RTU; start/stop in the running asyncio loop.
 
@@ -201,12 +260,18 @@ class StationModbusServer:
     serial_port : serve Modbus RTU on this serial device instead of TCP.
     baudrate, bytesize, parity, stopbits : the RTU line (io-map.md: 19200 8E1).
     unit_id : Modbus unit id (1).
+    pipelined : queue and answer every request of a TCP segment (a station that accepts pipelined
+        requests); default: one transaction at a time, as many couplers.
     """
 
     def __init__(self, model: StationModel, *, host: str = "127.0.0.1", port: int = 502,
                  serial_port: str | None = None, baudrate: int = RTU_BAUDRATE, bytesize: int = RTU_BYTESIZE,
-                 parity: str = RTU_PARITY, stopbits: int = RTU_STOPBITS, unit_id: int = DEFAULT_UNIT_ID) -> None:
+                 parity: str = RTU_PARITY, stopbits: int = RTU_STOPBITS, unit_id: int = DEFAULT_UNIT_ID,
+                 pipelined: bool = False) -> None:
+        if pipelined and serial_port is not None:
+            raise ValueError("a pipelined station serves Modbus TCP only (RTU carries one request at a time)")
         self.model = model
+        self.pipelined = bool(pipelined)
         self.host, self.port = host, int(port)
         self.serial_port = serial_port
         self.line: dict[str, Any] = dict(baudrate=int(baudrate), bytesize=int(bytesize), parity=parity,
@@ -234,8 +299,9 @@ class StationModbusServer:
         if self._server is not None:
             return
         if self.serial_port is None:
-            self._server = ModbusTcpServer(self.datastore, address=(self.host, self.port),
-                                           trace_packet=self._trace_packet)
+            server_cls = _QueueingTcpServer if self.pipelined else ModbusTcpServer
+            self._server = server_cls(self.datastore, address=(self.host, self.port),
+                                      trace_packet=self._trace_packet)
         else:
             self._server = ModbusSerialServer(self.datastore, framer=FramerType.RTU, port=self.serial_port,
                                               trace_packet=self._trace_packet, **self.line)

@@ -35,7 +35,7 @@ def test_an_unknown_option_names_the_key_the_backend_and_the_known_options() -> 
     assert _errors("modbus", {"hots": "10.0.0.5", "port": 5020}) == [
         ("hots", "unknown option for backend modbus; known: host, port, serial_port, baudrate, bytesize, "
                  "parity, stopbits, device_id, timeout_s, retries, connect_attempts, backoff_initial_s, "
-                 "backoff_max_s, stale_after_s")]
+                 "backoff_max_s, stale_after_s, pipeline_reads")]
     assert _errors("modbus", {"port": 5020}) == [
         ("", "Value error, the modbus backend needs exactly one of host (Modbus TCP) or serial_port (RTU)")]
     (key, msg), = _errors("sim", {"scenraio": "S2"})
