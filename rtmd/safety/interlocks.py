@@ -202,51 +202,80 @@ def _finite_mean(a: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.where(n > 0, total / np.maximum(n, 1), np.nan)
 
 
+def _median(a: NDArray[np.float64]) -> float:
+    """The median of a non-empty 1-D array without NaN, as ``np.median`` gives it (the middle value,
+    or the mean of the two middle values), without its general-case overhead (it dominated the
+    safety evaluation's cost on the few values of a tick)."""
+    v = np.sort(a)
+    m = v.size // 2
+    return float(v[m]) if v.size % 2 else float((v[m - 1] + v[m]) / 2)
+
+
 class _Ring:
-    """Fixed-capacity history of per-tick rows, oldest first on read."""
+    """Fixed-capacity history of per-tick rows, oldest first on read.
+
+    Each row is stored twice, at slot ``i`` and ``i + capacity`` of arrays twice the capacity, so
+    the rows oldest first are always one contiguous slice: a read is a read-only view, not a
+    gather (a copy of every column over the longest window at every tick). The first half is the
+    ring itself, which is what the checkpoint holds.
+    """
 
     def __init__(self, capacity: int, widths: dict[str, int]) -> None:
         self.capacity = capacity
-        self.t = np.full(capacity, np.nan)
-        self.cols = {k: np.full((capacity, w), np.nan) for k, w in widths.items()}
+        self.t = np.full(2 * capacity, np.nan)
+        self.cols = {k: np.full((2 * capacity, w), np.nan) for k, w in widths.items()}
         self.n = 0
         self.head = 0
 
     def push(self, t: float, **rows: ArrayLike) -> None:
-        i = self.head
-        self.t[i] = t
+        i, j = self.head, self.head + self.capacity
+        self.t[i] = self.t[j] = t
         for k, v in rows.items():
-            self.cols[k][i] = v
+            col = self.cols[k]
+            col[i] = v
+            col[j] = col[i]
         self.head = (i + 1) % self.capacity
         self.n = min(self.n + 1, self.capacity)
 
     def get_state(self) -> dict[str, Any]:
-        return {"t": self.t.copy(), "cols": {k: v.copy() for k, v in self.cols.items()},
+        cap = self.capacity
+        return {"t": self.t[:cap].copy(), "cols": {k: v[:cap].copy() for k, v in self.cols.items()},
                 "n": self.n, "head": self.head}
 
     def set_state(self, s: dict[str, Any]) -> None:
-        if s["t"].shape != self.t.shape or set(s["cols"]) != set(self.cols):
+        cap = self.capacity
+        if s["t"].shape != (cap,) or set(s["cols"]) != set(self.cols) or any(
+                np.shape(v) != (cap, self.cols[k].shape[1]) for k, v in s["cols"].items()):
             raise ValueError("supervisor history in the checkpoint has another size or layout")
-        self.t = np.asarray(s["t"], dtype=float).copy()
-        self.cols = {k: np.asarray(v, dtype=float).copy() for k, v in s["cols"].items()}
+        t = np.asarray(s["t"], dtype=float)
+        self.t = np.concatenate([t, t])
+        self.cols = {k: np.concatenate([np.asarray(v, dtype=float)] * 2) for k, v in s["cols"].items()}
         self.n, self.head = int(s["n"]), int(s["head"])
 
     def ordered(self) -> _View:
-        """All rows, oldest first (columns gathered lazily)."""
-        idx = (self.head - self.n + np.arange(self.n)) % self.capacity
-        return _View(self.t[idx], idx, self.cols)
+        """All rows, oldest first (columns as read-only views)."""
+        hi = self.head + self.capacity   # the slot after the newest row, in the second copy
+        lo = hi - self.n
+        return _View(_read_only(self.t[lo:hi]), lo, hi, self.cols)
+
+
+def _read_only(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``a`` (a view into a history) made read-only: a check cannot change the history it reads."""
+    a.flags.writeable = False
+    return a
 
 
 @dataclass(frozen=True)
 class _View:
-    """Rows of a history, oldest first: times and the ring indices of the rows."""
+    """Rows ``lo:hi`` of a history's columns, oldest first, and their times."""
 
     t: NDArray[np.float64]
-    idx: NDArray[np.int64]
+    lo: int
+    hi: int
     cols: dict[str, NDArray[np.float64]]
 
     def __getitem__(self, name: str) -> NDArray[np.float64]:
-        return self.cols[name][self.idx]
+        return _read_only(self.cols[name][self.lo:self.hi])
 
 
 def _since(view: _View, t0: float) -> tuple[NDArray[np.float64], _View] | None:
@@ -255,7 +284,7 @@ def _since(view: _View, t0: float) -> tuple[NDArray[np.float64], _View] | None:
     if t.size == 0 or t[0] > t0 + 1e-9:
         return None
     k = int(np.searchsorted(t, t0 - 1e-9))
-    return t[k:], _View(t[k:], view.idx[k:], view.cols)
+    return t[k:], _View(t[k:], view.lo + k, view.hi, view.cols)
 
 
 @dataclass
@@ -546,7 +575,7 @@ class Supervisor:
             if code in SENSOR_FAULT_CODES and where is not None:
                 failed[self.sensor_ids.index(where)] = True
         healthy = self.control & self.fitted & ~failed & valid
-        tmean = float(np.median(rec_temp[healthy])) if healthy.any() else np.nan
+        tmean = _median(rec_temp[healthy]) if healthy.any() else np.nan
         self._hist.push(t, temp=rec_temp, duty=u, power=[power], tmean=[tmean], on=[on])
 
         # ---- frozen and stuck sensors; loop break and runaway -----------------
@@ -595,7 +624,10 @@ class Supervisor:
         power, tmean = h["power"][1:, 0], h["tmean"][:, 0]
         e_in = float(np.sum(power * dt))
         known = np.isfinite(tmean)
-        tm_fill = np.where(known, tmean, float(np.median(tmean[known])) if known.any() else dyn.ambient_c)
+        if known.all():
+            tm_fill = tmean
+        else:   # ticks without a healthy mean take the window's median (the ambient if it has none)
+            tm_fill = np.where(known, tmean, _median(tmean[known]) if known.any() else dyn.ambient_c)
         e_loss = float(np.sum(dyn.loss_w(tm_fill[1:]) * dt))
         span = tt[-1] - tt[0]
         expected = (e_in - e_loss) / dyn.heat_capacity_j_k
@@ -608,7 +640,7 @@ class Supervisor:
         group = healthy & np.isfinite(rise)
         if not group.any():
             return
-        med = float(np.median(rise[group]))
+        med = _median(rise[group])
         if power_fraction >= s.loop_break_min_power_fraction and expected > 0:
             if med < s.loop_break_rise_fraction * expected:
                 present[(AlarmCode.LOOP_BREAK, None)] = (
