@@ -12,9 +12,12 @@ Run (one BLAS thread, as the daemon runs)::
 server) runs in its own process, as an I/O station is its own machine: the bench steps its plant
 over a pipe between ticks (explicit clock, lock step), so the timed cycle holds the daemon's work
 and the loopback I/O only; ``--in-process`` serves it from the bench's own event loop instead;
-each control cycle is timed from the read to the end of its record and checkpoint, and its station
-reads are counted. As in the daemon, a cycle does not share its instant with a supervision tick (it
-runs :data:`CYCLE_OFFSET_S` after one), so its own judge stage evaluates the safety layer.
+each control cycle is timed from the read to the end of its record and checkpoint (the whole
+cycle), and split at the record stage: read to actuation (until the duties and the enable are
+written: the control latency) and the record stage (the durable writes, which follow the
+actuation and are awaited before the cycle ends); its station reads are counted. As in the daemon,
+a cycle does not share its instant with a supervision tick (it runs :data:`CYCLE_OFFSET_S` after
+one), so its own judge stage evaluates the safety layer.
 ``--profile FILE``: the cycles (``supervision``: the ticks) under cProfile, the stats written to FILE
 and the top entries printed. Each timed figure comes with this process's CPU time
 (``time.process_time``), which other jobs on a shared machine do not inflate.
@@ -188,6 +191,9 @@ async def _loop_over_modbus(state: Path, supervision_s: float, plant_s: float, *
     reads_per_cycle: list[int] = []
     reads = [0]
     cycle_cpu_s: list[float] = []
+    to_actuation_s: list[float] = []
+    record_s: list[float] = []
+    cycle_start = [0.0]
     step_s: list[float] = []
     tick_s: list[float] = []
     tick_cpu_s: list[float] = []
@@ -218,6 +224,7 @@ async def _loop_over_modbus(state: Path, supervision_s: float, plant_s: float, *
         if prof is not None and not time_ticks:
             prof.enable()
         w, c = time.perf_counter(), time.process_time()
+        cycle_start[0] = w
         await cycle(t + CYCLE_OFFSET_S)
         cycle_s.append(time.perf_counter() - w)
         cycle_cpu_s.append(time.process_time() - c)
@@ -241,6 +248,17 @@ async def _loop_over_modbus(state: Path, supervision_s: float, plant_s: float, *
         evaluate_s.append(time.perf_counter() - w)
         return v
 
+    record = loop._record
+
+    async def timed_record(*a, **kw):  # the record stage: after the duties and the enable are written
+        w = time.perf_counter()
+        to_actuation_s.append(w - cycle_start[0])
+        try:
+            return await record(*a, **kw)
+        finally:
+            record_s.append(time.perf_counter() - w)
+
+    vars(loop)["_record"] = timed_record  # the stage split: the instance attribute shadows the method
     step = loop.controller.step
 
     def timed_step(inputs):
@@ -274,8 +292,9 @@ async def _loop_over_modbus(state: Path, supervision_s: float, plant_s: float, *
         prof.dump_stats(str(profile))
         pstats.Stats(str(profile)).sort_stats("cumulative").print_stats(PROFILE_TOP)
     return {"cycle": cycle_s[1:], "cycle_cpu": cycle_cpu_s[1:], "tick_cpu": tick_cpu_s,
-            "internal": internal, "solve": solve, "step": step_s, "tick": tick_s,
-            "evaluate": evaluate_s, "alarms": alarms, "controller": comps.controller_name,
+            "internal": internal, "to_actuation": to_actuation_s[1:], "record": record_s[1:],
+            "solve": solve, "step": step_s, "tick": tick_s, "evaluate": evaluate_s, "alarms": alarms,
+            "controller": comps.controller_name,
             "reads": reads_per_cycle[1:]}
 
 
@@ -297,6 +316,10 @@ def cmd_cycle(args: argparse.Namespace) -> None:
           f"of a 2 C/min ramp to 120 C and its hold (test-resolution sim behind the server, {where}):")
     print(f"  - whole cycle (read, judge, observe, plan, limit, actuate, record: SQLite row, checkpoint): "
           f"{stats_ms(r['cycle'])}")
+    print(f"  - of which read to actuation (the read's start until the duties and the enable are on the "
+          f"station; the control latency, no durable write in it): {stats_ms(r['to_actuation'])}")
+    print(f"  - of which the record stage (metrics, the SQLite row and the checkpoint written at once in two "
+          f"worker threads, each with its fsyncs; awaited before the cycle ends): {stats_ms(r['record'])}")
     print(f"  - the same, this process's CPU time (`time.process_time`: the daemon's threads, not the station's "
           f"process; other jobs on the machine do not inflate it): {stats_ms(r['cycle_cpu'])}")
     n_reads = sorted(set(r["reads"]))

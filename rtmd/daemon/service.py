@@ -1542,11 +1542,16 @@ class ControlLoop:
         source_at_start = source_of(self.mode)
         await self._supervise(t_s, reading.snapshot)                           # judge: this snapshot, first
         obs = await self._observe(reading)                                     # observe: masked by the verdict
-        plan = settle(await self._plan(t_s, obs), source_at_start, self.mode,  # plan: recipe, then controller
-                      self.manual_duties, self.u_prev)
-        duties = self._limited(plan)                                           # limit: clip, rate, power
-        act = await (self._heaters_off(t_s) if self.mode is Mode.TRIPPED      # actuate: validate once, write
-                     else self._write(t_s, duties))
+        # the posterior's covariance as the update left it (the surface is estimated after the write)
+        cov = None if self.field_map is None else self.observer.covariance
+        try:
+            plan = settle(await self._plan(t_s, obs), source_at_start, self.mode,  # plan: recipe, controller
+                          self.manual_duties, self.u_prev)
+            duties = self._limited(plan)                                       # limit: clip, rate, power
+            act = await (self._heaters_off(t_s) if self.mode is Mode.TRIPPED  # actuate: validate once, write
+                         else self._write(t_s, duties))
+        finally:
+            self._monitor_estimate(t_s, obs.estimate, cov)                     # model health, cavity surface
         await self._record(reading, obs, plan, act, wall0)                     # record: records, log, checkpoint
 
     async def _observe(self, reading: Reading) -> Observation:
@@ -1565,9 +1570,17 @@ class ControlLoop:
         self._obs_t = t_s
         self.resumed_cycle_t_s = None
         self.last_estimate = obs.estimate
-        self._observe_health(t_s, obs.estimate)
-        self._observe_field(obs.estimate)
         return obs
+
+    def _monitor_estimate(self, t_s: float, estimate: ObserverEstimate,
+                          covariance: NDArray[np.float64] | None) -> None:
+        """What the cycle's estimate is watched for, none of which feeds its duties: model health (a
+        warning, never a trip) and the cavity surface (gauges, the record's surface), from the
+        update's estimate and ``covariance``. Run once the duties are written (or the cycle failed
+        after its update), so the control latency does not carry them."""
+        self._observe_health(t_s, estimate)
+        if covariance is not None:
+            self._observe_field(estimate, covariance)
 
     def _record_field_map(self) -> None:
         """The open run's field nodes and the mold's thermocouples, so its records plot the surface
@@ -1585,13 +1598,13 @@ class ControlLoop:
             # that fails (records alarm); without this row only the surface plot of the run is lost
             log.warning("field_map_not_recorded", error=str(err))
 
-    def _observe_field(self, estimate: ObserverEstimate) -> None:
+    def _observe_field(self, estimate: ObserverEstimate, covariance: NDArray[np.float64]) -> None:
         """The estimated cavity surface of this cycle (issue 17): gauges and status; never fails the cycle."""
         fmap = self.field_map
         if fmap is None:
             return
         try:
-            self.last_field = estimate_field(fmap, estimate, self.observer.covariance)
+            self.last_field = estimate_field(fmap, estimate, covariance)
         except ValueError as err:  # a map that does not fit the observer's state: said once, then off
             log.warning("field_estimate_off", error=str(err))
             self.field_map, self.last_field = None, None

@@ -197,3 +197,43 @@ def test_a_trip_reaches_the_station_when_plant_time_moves_on_during_it(tmp_path:
         await loop.shutdown("test")
 
     asyncio.run(main())
+
+
+def test_a_cycle_that_fails_after_its_update_still_watches_it(tmp_path: Path, components) -> None:
+    # model health and the cavity surface run once the duties are written, or when the cycle fails
+    # after the observer's update: the failed cycle's innovation is in the health window, and its
+    # surface is the one of that update's own posterior
+    from rtmd.estimation.field import estimate_field
+
+    cfg = make_config(tmp_path)
+
+    async def main():
+        loop, drv, model = make_loop(cfg, components)
+        await drv.start()
+        loop.start_recipe(SHORT, drv.t_s)
+        await drv.run_until(drv.t_s + 400.0)
+        assert loop.field_map is not None and loop.last_field is not None
+        health_before, field_before = loop.health.last, loop.last_field
+        posterior = {}
+        update = loop.observer.update
+
+        def update_and_keep(*a, **kw):
+            est = update(*a, **kw)
+            posterior.update(estimate=est, covariance=loop.observer.covariance)
+            return est
+
+        def boom(_inputs):
+            raise RuntimeError("injected solver crash")
+
+        loop.observer.update = update_and_keep
+        loop.controller.step = boom
+        await drv.run_until(drv.t_s + 200.0)
+        assert loop.status(drv.t_s)["mode"] == "fault"
+        assert loop.health.last is not health_before and loop.last_field is not field_before
+        want = estimate_field(loop.field_map, posterior["estimate"], posterior["covariance"])
+        np.testing.assert_array_equal(loop.last_field.temperatures_c, want.temperatures_c)
+        assert want.std_c is not None   # from the covariance
+        np.testing.assert_array_equal(loop.last_field.std_c, want.std_c)
+        await loop.shutdown("test")
+
+    asyncio.run(main())
