@@ -154,10 +154,21 @@ class RecordsWriteError(OSError):
 
 
 def _dump(values: Iterable[Any] | None) -> str | None:
+    """``values`` as a JSON list, numpy scalars as Python numbers and a non-finite float as null.
+
+    A 1-D float array is read in one ``tolist`` and the usual all-finite list is encoded by the C
+    encoder in one pass; only a list holding a NaN or an infinity is walked value by value.
+    """
     if values is None:
         return None
-    return json.dumps([None if isinstance(v, float) and not math.isfinite(v) else v
-                       for v in (x.item() if hasattr(x, "item") else x for x in values)])
+    if isinstance(values, np.ndarray) and values.ndim == 1 and values.dtype.kind == "f":
+        items: list[Any] = values.tolist()   # Python floats, as .item() gives them
+    else:
+        items = [x.item() if hasattr(x, "item") else x for x in values]
+    try:
+        return json.dumps(items, allow_nan=False)
+    except ValueError:   # a NaN or an infinity: null
+        return json.dumps([None if isinstance(v, float) and not math.isfinite(v) else v for v in items])
 
 
 def _load(text: str | None) -> NDArray[np.float64]:

@@ -245,3 +245,24 @@ def test_a_file_size_limit_of_zero_gives_the_real_sqlite_error_and_keeps_the_rec
     reader = RecordsReader(path)
     assert list(reader.cycles(reader.run(-1).id)["cycle"]) == [0, 1]  # intact: nothing before the limit lost
     reader.close()
+
+
+def _dump_value_by_value(values) -> str:
+    """The records' JSON list as it was written value by value (the reference for the fast path)."""
+    import json
+    import math
+    return json.dumps([None if isinstance(v, float) and not math.isfinite(v) else v
+                       for v in (x.item() if hasattr(x, "item") else x for x in values)])
+
+
+def test_the_json_lists_of_a_row_are_the_value_by_value_ones() -> None:
+    from rtmd.daemon.records import _dump, _load
+
+    rng = np.random.default_rng(15)
+    a = rng.normal(120.0, 30.0, 200)
+    cases = [a, a.astype(np.float32), a.tolist(), list(a), [1, 2, 3], [], np.arange(5),
+             np.r_[a[:5], np.nan, -np.inf, np.inf], [0.5, float("nan"), np.float64(2.0)]]
+    for values in cases:
+        assert _dump(values) == _dump_value_by_value(values)
+    assert _dump(None) is None
+    np.testing.assert_array_equal(_load(_dump(np.r_[1.5, np.nan])), np.r_[1.5, np.nan])
