@@ -20,7 +20,8 @@ a cycle does not share its instant with a supervision tick (it runs :data:`CYCLE
 one), so its own judge stage evaluates the safety layer.
 ``--profile FILE``: the cycles (``supervision``: the ticks) under cProfile, the stats written to FILE
 and the top entries printed. Each timed figure comes with this process's CPU time
-(``time.process_time``), which other jobs on a shared machine do not inflate.
+(``time.process_time``): no waiting for a core in it, though cores shared with other jobs still
+slow it.
 ``supervision``: the supervision tick (read, safety evaluation, metrics, watchdog kick) over the
 same loopback, and ``Supervisor.evaluate`` alone. ``rss``: ``rtmd run`` as a subprocess over
 Modbus TCP against the server in this process (its model driven at the time scale), its VmRSS
@@ -321,7 +322,7 @@ def cmd_cycle(args: argparse.Namespace) -> None:
     print(f"  - of which the record stage (metrics, the SQLite row and the checkpoint written at once in two "
           f"worker threads, each with its fsyncs; awaited before the cycle ends): {stats_ms(r['record'])}")
     print(f"  - the same, this process's CPU time (`time.process_time`: the daemon's threads, not the station's "
-          f"process; other jobs on the machine do not inflate it): {stats_ms(r['cycle_cpu'])}")
+          f"process; no waiting in it, though cores shared with other jobs still slow it): {stats_ms(r['cycle_cpu'])}")
     n_reads = sorted(set(r["reads"]))
     print(f"  - station reads per cycle: {', '.join(map(str, n_reads))} (over {len(r['reads'])} cycles)")
     print(f"  - read to write (the `cycle_time_s` of the record): {stats_ms(r['internal'])}")
