@@ -81,6 +81,16 @@ def make_loop(cfg: DaemonConfig, components: Components, scenario: str = "S1",
     return loop, ExplicitClockDriver(loop, model), model
 
 
+async def running_loop(cfg: DaemonConfig, components: Components, *, run_s: float = 400.0,
+                       model: Any = None) -> tuple[ControlLoop, ExplicitClockDriver, Any]:
+    """:func:`make_loop`, started, with the short recipe started and run for ``run_s`` plant s."""
+    loop, drv, model = make_loop(cfg, components, model=model)
+    await drv.start()
+    loop.start_recipe(SHORT, drv.t_s)
+    await drv.run_until(drv.t_s + run_s)
+    return loop, drv, model
+
+
 def timed_daemon_bench(tmp_path: Path, *, watchdog_s: float, time_scale: float,
                        **sections: Any) -> tuple[DaemonConfig, Any, SimStation]:
     """A config that autostarts the short recipe, and a warm sim station running at ``time_scale``.

@@ -9,7 +9,7 @@ import pytest
 
 from rtmd.daemon.service import ControlLoop, ExplicitClockDriver
 from rtmd.drivers.sim import SimStation, build_station_model
-from tests.daemon.conftest import TEST_PLANT_CYCLES, make_config, make_loop
+from tests.daemon.conftest import TEST_PLANT_CYCLES, make_config, make_loop, running_loop
 from tests.daemon.test_service import SHORT
 
 
@@ -17,10 +17,7 @@ def test_exception_in_a_cycle_switches_heaters_off_and_supervision_goes_on(tmp_p
     cfg = make_config(tmp_path)
 
     async def main():
-        loop, drv, model = make_loop(cfg, components)
-        await drv.start()
-        loop.start_recipe(SHORT, drv.t_s)
-        await drv.run_until(drv.t_s + 400.0)
+        loop, drv, model = await running_loop(cfg, components)
         assert model.enabled and model.duty_counts.max() > 0
 
         def boom(_inputs):
@@ -57,10 +54,7 @@ def test_over_temperature_trips_heaters_off_and_reset_waits_for_the_cause(tmp_pa
     cfg = make_config(tmp_path, safety={"overtemp_limit_c": TEST_OVERTEMP_C, "overtemp_reset_margin_c": 0.0})
 
     async def main():
-        loop, drv, model = make_loop(cfg, components)
-        await drv.start()
-        loop.start_recipe(SHORT, drv.t_s)
-        await drv.run_until(drv.t_s + 400.0)
+        loop, drv, model = await running_loop(cfg, components)
         assert model.enabled and loop.mode == "auto"
         model.set_sensor_fault(3, "drift", drift_c_per_s=DRIFT_C_PER_S)  # T3 creeps up to the limit
         t_fault = drv.t_s
@@ -134,10 +128,7 @@ def test_exception_in_the_safety_evaluation_is_a_trip_and_supervision_goes_on(tm
     cfg = make_config(tmp_path)
 
     async def main():
-        loop, drv, model = make_loop(cfg, components)
-        await drv.start()
-        loop.start_recipe(SHORT, drv.t_s)
-        await drv.run_until(drv.t_s + 400.0)
+        loop, drv, model = await running_loop(cfg, components)
         assert model.enabled
         evaluate = loop.supervisor.evaluate
 
@@ -208,10 +199,7 @@ def test_a_cycle_that_fails_after_its_update_still_watches_it(tmp_path: Path, co
     cfg = make_config(tmp_path)
 
     async def main():
-        loop, drv, model = make_loop(cfg, components)
-        await drv.start()
-        loop.start_recipe(SHORT, drv.t_s)
-        await drv.run_until(drv.t_s + 400.0)
+        loop, drv, model = await running_loop(cfg, components)
         assert loop.field_map is not None and loop.last_field is not None
         health_before, field_before = loop.health.last, loop.last_field
         posterior = {}

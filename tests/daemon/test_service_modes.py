@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from rtmd.daemon.records import RecordsReader
-from tests.daemon.conftest import TEST_RATE_LIMIT, make_config, make_loop
+from tests.daemon.conftest import TEST_RATE_LIMIT, make_config, make_loop, running_loop
 from tests.daemon.test_service import SHORT
 
 
@@ -15,10 +15,7 @@ def test_manual_to_auto_is_bumpless(tmp_path: Path, components) -> None:
     cfg = make_config(tmp_path)
 
     async def main():
-        loop, drv, model = make_loop(cfg, components)
-        await drv.start()
-        loop.start_recipe(SHORT, drv.t_s)
-        await drv.run_until(drv.t_s + 400.0)
+        loop, drv, model = await running_loop(cfg, components)
         manual = np.linspace(0.0, 0.9, 20)
         await loop.command("manual", {"duties": manual.tolist()}, drv.t_s)
         await drv.run_until(drv.t_s + 400.0)

@@ -12,7 +12,7 @@ import numpy as np
 
 from rtmd.daemon.records import RecordsReader
 from rtmd.daemon.service import ControlLoop
-from tests.daemon.conftest import make_config, make_loop
+from tests.daemon.conftest import make_config, running_loop
 from tests.daemon.test_service import SHORT
 
 #: Plant time the stuck-on heater is given to trip, the latch lasts, and each later phase runs, s.
@@ -34,10 +34,7 @@ def test_after_a_current_trip_and_a_reset_cycles_go_on_and_are_recorded(tmp_path
     cfg = make_config(tmp_path)
 
     async def main():
-        loop, drv, model = make_loop(cfg, components)
-        await drv.start()
-        loop.start_recipe(SHORT, drv.t_s)
-        await drv.run_until(drv.t_s + 400.0)
+        loop, drv, model = await running_loop(cfg, components)
         run1 = loop.recorder.run_id
         model.set_heater_fault("U5", "stuck_on")  # current with duty 0: heater_stuck_on trip
         await drv.run_until(drv.t_s + TRIP_WINDOW_S)

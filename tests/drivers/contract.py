@@ -3,7 +3,10 @@ from __future__ import annotations
 
 import math
 import socket
+from collections.abc import Callable, Iterator
+from typing import Any, Protocol, TypeVar
 
+import pytest
 from hypothesis import strategies as st
 
 from rtmd.drivers.station import ChannelStatus
@@ -43,3 +46,22 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+class _Closable(Protocol):
+    def close(self) -> None: ...
+
+
+R = TypeVar("R", bound=_Closable)
+
+
+def rig_fixtures(make: Callable[[], R]) -> tuple[Any, Any]:
+    """The ``rig`` (one per test) and ``shared_rig`` (one per module) fixtures of a test rig class,
+    each closed after use: ``rig, shared_rig = rig_fixtures(Rig)`` in the test module."""
+
+    def one() -> Iterator[R]:
+        r = make()
+        yield r
+        r.close()
+
+    return pytest.fixture(name="rig")(one), pytest.fixture(scope="module", name="shared_rig")(one)

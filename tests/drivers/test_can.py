@@ -6,7 +6,7 @@ import itertools
 import math
 import struct
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from types import SimpleNamespace
 from typing import Any
 
@@ -43,7 +43,7 @@ from rtmd.drivers.station import (
     StationValueError,
     open_station,
 )
-from tests.drivers.contract import expected_channel, expected_status, temperature_words
+from tests.drivers.contract import expected_channel, expected_status, rig_fixtures, temperature_words
 
 _channels = itertools.count()
 
@@ -130,18 +130,7 @@ class CanRig:
         self.loop.close()
 
 
-@pytest.fixture
-def rig() -> Iterator[CanRig]:
-    r = CanRig()
-    yield r
-    r.close()
-
-
-@pytest.fixture(scope="module")
-def shared_rig() -> Iterator[CanRig]:
-    r = CanRig()
-    yield r
-    r.close()
+rig, shared_rig = rig_fixtures(CanRig)
 
 
 # ------------------------------------------------------------ the DBC vs the datasheet

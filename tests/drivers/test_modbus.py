@@ -5,7 +5,6 @@ import asyncio
 import logging
 import math
 import time
-from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -26,7 +25,7 @@ from rtmd.drivers.station import (
     StationValueError,
     open_station,
 )
-from tests.drivers.contract import expected_channel, expected_status, free_port, temperature_words
+from tests.drivers.contract import expected_channel, expected_status, free_port, rig_fixtures, temperature_words
 
 logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
 REQUEST_TIMEOUT_S = 0.15
@@ -64,18 +63,7 @@ class Rig:
         self.loop.close()
 
 
-@pytest.fixture
-def rig() -> Iterator[Rig]:
-    r = Rig()
-    yield r
-    r.close()
-
-
-@pytest.fixture(scope="module")
-def shared_rig() -> Iterator[Rig]:
-    r = Rig()
-    yield r
-    r.close()
+rig, shared_rig = rig_fixtures(Rig)
 
 
 image_strategy = st.builds(

@@ -5,7 +5,6 @@ import asyncio
 import dataclasses
 import itertools
 import logging
-from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -19,8 +18,8 @@ from rtmd.drivers.modbus import IR_CURRENTS, SNAPSHOT_READS, ModbusOptions, Modb
 from rtmd.drivers.modbus_server import StationModbusServer
 from rtmd.drivers.sim import StationModel, build_station_model
 from rtmd.drivers.station import InputSnapshot, StationExceptionReply, StationProtocolError, StationTimeout
-from tests.drivers.contract import free_port
-from tests.drivers.test_modbus import image_strategy
+from tests.drivers.contract import free_port, rig_fixtures
+from tests.drivers.test_modbus import _cancel_read_in_flight, image_strategy
 
 logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
 #: Client answer timeout of these tests, s.
@@ -62,18 +61,7 @@ class Rig:
         self.loop.close()
 
 
-@pytest.fixture
-def rig() -> Iterator[Rig]:
-    r = Rig()
-    yield r
-    r.close()
-
-
-@pytest.fixture(scope="module")
-def shared_rig() -> Iterator[Rig]:
-    r = Rig()
-    yield r
-    r.close()
+rig, shared_rig = rig_fixtures(Rig)
 
 
 def _same(a: InputSnapshot, b: InputSnapshot) -> None:
@@ -189,18 +177,7 @@ def test_garbage_and_exception_answers_are_typed_errors(rig: Rig) -> None:
 
 def test_a_cancelled_batch_drops_the_link_and_heaters_off_goes_out_on_a_fresh_one(rig: Rig) -> None:
     m, client = rig.model, rig.pipelined
-    rig.run(client.write_duties(np.full(20, 0.5)))
-    rig.run(client.set_enable(True))
-    rig.server.set_busy(True)
-
-    async def cancel() -> None:
-        task = asyncio.ensure_future(client.read_inputs())
-        await asyncio.sleep(0.05)                     # the batch is on the wire, unanswered
-        assert not task.done()
-        task.cancel()
-        with pytest.raises(asyncio.CancelledError):
-            await task
-    rig.run(cancel())
+    _cancel_read_in_flight(rig, client)  # the batch is on the wire, unanswered, then cancelled
     assert not client.connected
     rig.server.set_busy(False)
     rig.run(client.write_duties(np.zeros(20)))
