@@ -589,6 +589,8 @@ class ControlLoop:
         self.last_estimate: Any = None
         #: the cavity surface map (None: the ROM has none) and this cycle's field estimate
         self.field_map: FieldMap | None = components.field_map
+        #: the controller and whether its cost weighs the cavity surface (the resolved setting)
+        self.controller_name, self.field_cost = components.controller_name, components.field_cost
         self.last_field: FieldEstimate | None = None
         self.last_reference_c: float | None = None
         self.last_result: Any = None
@@ -679,7 +681,8 @@ class ControlLoop:
             if self.mode in RUN_MODES:
                 await self._write(t_s, self._limited(Plan(self.u_prev, DutySource.HOLD)))
         self.last_cycle_ok_t = t_s
-        log.info("daemon_started", mode=self.mode, reason=self.resume_reason, t_s=t_s)
+        log.info("daemon_started", mode=self.mode, reason=self.resume_reason, t_s=t_s, controller=self.controller_name,
+                 field_cost=self.field_cost)
 
     async def _first_contact(self) -> InputSnapshot:
         """Connect, arm the station's watchdog, heaters off, one read: the station answers."""

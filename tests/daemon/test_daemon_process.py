@@ -132,6 +132,9 @@ def test_sigterm_switches_heaters_off_flushes_records_and_exits_0(tmp_path: Path
     events = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
     names = [e.get("event") for e in events]
     assert "daemon_started" in names and "daemon_stopped" in names and "control_cycle" in names
+    started = next(e for e in events if e.get("event") == "daemon_started")
+    # the log says what runs: the default symmetric MPC weighs the cavity surface (issue 17)
+    assert (started["controller"], started["field_cost"]) == ("symmetric", True)
     assert not [e for e in events if e.get("level") in ("error", "critical")], out[-3000:]
 
 
