@@ -116,11 +116,11 @@ def main() -> int:
     if args.field_cost:
         from rtmd.daemon.config import ModelConfig
         from rtmd.model.field import field_map_path_for
-        from rtmd.model.rom import load_rom
+        from rtmd.model.rom import load_rom_or_reference
 
         mold = reference_mold()
         rom_path = ModelConfig().rom_artifact_path()
-        rom = (reference_rom() if rom_path is None else load_rom(rom_path, mold=mold)).augmented()
+        rom = load_rom_or_reference(rom_path, mold=mold).augmented()
         fmap = None if rom_path is None else str(field_map_path_for(rom_path))
         print(f"load at start: {uptime()}; ROM {rom_path or 'paper'}")
         for variant in ("extended", "symmetric"):

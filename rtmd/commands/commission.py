@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     from rtmd.daemon.config import load_config, safety_settings_for
     from rtmd.daemon.service import check_time_scale
     from rtmd.drivers.station import open_station
-    from rtmd.model.rom import RomError, load_rom, reference_rom
+    from rtmd.model.rom import RomError, load_rom_or_reference
     from rtmd.mold import load_mold
 
     if not (args.budget_h > 0):
@@ -73,8 +73,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"mold.path: {err}") from None
     prior_path = cfg.model.rom_artifact_path()
     try:
-        prior = reference_rom(Ts_s=cfg.model.Ts_s) if prior_path is None else \
-            load_rom(prior_path, mold=mold, Ts_s=cfg.model.Ts_s)
+        prior = load_rom_or_reference(prior_path, mold=mold, Ts_s=cfg.model.Ts_s)
     except (RomError, OSError) as err:
         raise ValueError(f"model.rom_path: {err}") from None
     sup = cfg.service.supervision_period_s

@@ -65,10 +65,10 @@ def run_from_records(args: argparse.Namespace) -> int:
     """Steps (c)-(f) of commissioning on recorded runs; print the fit and validation figures."""
     from rtmd.commissioning.pipeline import commission_from_data
     from rtmd.commissioning.records import segments_from_records
-    from rtmd.model.rom import load_rom, reference_rom
+    from rtmd.model.rom import load_rom_or_reference
 
     mold = load_mold(args.mold)
-    prior = reference_rom() if args.rom is None else load_rom(args.rom, mold=mold)
+    prior = load_rom_or_reference(args.rom, mold=mold)
     ds = segments_from_records(args.records, args.from_records, mold, Ts_s=prior.Ts_s, ambient_c=args.ambient_c)
     result = commission_from_data(ds.segments, prior, mold, levels_c=ds.levels_c, levels_se_c=None,
                                   fitted=ds.fitted, out_dir=args.out, ambient_c=args.ambient_c, prior_path=args.rom,
@@ -140,10 +140,10 @@ def _stage_progress() -> Iterator[Callable[[str, int, int], None]]:
 def run_field(args: argparse.Namespace) -> int:
     """Fit the surface field map of ``--rom`` (default the shipped ROM) and write it to ``--out``."""
     from rtmd.model.field_identification import identify_field
-    from rtmd.model.rom import load_rom, reference_rom
+    from rtmd.model.rom import load_rom_or_reference
 
     mold = load_mold(args.mold)
-    rom = reference_rom() if args.rom is None else load_rom(args.rom, mold=mold)
+    rom = load_rom_or_reference(args.rom, mold=mold)
     with _stage_progress() as progress:
         fm = identify_field(rom, mold, progress=progress)
     npz, js = fm.save(args.out)

@@ -131,7 +131,7 @@ from rtmd.estimation.heater_power import HeaterPowerEstimator, checked_prior
 from rtmd.estimation.observer import PerturbationObserver
 from rtmd.limits import RecipeLimits, check_recipe_limits
 from rtmd.model.field import FieldMap, field_map_for, field_map_path_for
-from rtmd.model.rom import ReducedOrderModel, RomError, load_rom, reference_rom
+from rtmd.model.rom import ReducedOrderModel, RomError, load_rom_or_reference
 from rtmd.mold import CAVITY_FACES, Mold, load_mold
 from rtmd.recipe import Recipe, RecipeRunner, load_recipe, shipped_recipes
 from rtmd.safety.alarms import ALARM_SPECS, Alarm, AlarmBook, AlarmCode, AlarmEvent, Severity
@@ -306,10 +306,7 @@ def build_components(cfg: DaemonConfig) -> Components:
     check_configured_recipes(cfg, mold, directory=False)  # service.autostart_recipe within the limits
     rom_path = cfg.model.rom_artifact_path()
     try:
-        if rom_path is None:
-            rom = reference_rom(Ts_s=cfg.model.Ts_s)
-        else:
-            rom = load_rom(rom_path, mold=mold, Ts_s=cfg.model.Ts_s)
+        rom = load_rom_or_reference(rom_path, mold=mold, Ts_s=cfg.model.Ts_s)
     except (RomError, OSError) as err:
         raise ValueError(f"model.rom_path: {err}") from None
     if rom.mold_fingerprint != mold.fingerprint():

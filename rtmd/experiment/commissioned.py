@@ -74,10 +74,8 @@ class CommissionBench:
 
 
 def _folder(case: RobustnessCase, bench: CommissionBench) -> Path:
-    key = f"{case.overrides.label()}|{bench.budget_h:g}|{bench.max_c:g}|{bench.resolution}|{bench.seed}"
-    prior = bench.prior_name()
-    if prior != "paper":  # the paper prior keeps the folders it was cached under before the choice
-        key += f"|prior={prior}"
+    key = (f"{case.overrides.label()}|{bench.budget_h:g}|{bench.max_c:g}|{bench.resolution}|{bench.seed}"
+           f"|prior={bench.prior_name()}")
     return Path(bench.cache_dir) / hashlib.sha256(key.encode()).hexdigest()[:16]
 
 
@@ -94,7 +92,7 @@ def commissioned_rom_for(case: RobustnessCase, scenario: str, *, bench: Commissi
     from rtmd.commissioning.runner import CommissionSettings, ExplicitClock, commission
     from rtmd.daemon.config import ModelConfig, safety_settings_for
     from rtmd.drivers.sim import SimStation, StationModel, StationTiming
-    from rtmd.model.rom import load_rom, reference_rom
+    from rtmd.model.rom import load_rom_or_reference
     from rtmd.mold import reference_mold
     from rtmd.plant.thermal import PlantSettings, ThermalPlant
     from rtmd.safety.settings import SafetySettings
@@ -108,7 +106,7 @@ def commissioned_rom_for(case: RobustnessCase, scenario: str, *, bench: Commissi
     (out / "plant.txt").write_text(f"{case.name}: {case.overrides.label()}\n")
     mold = reference_mold()
     prior_path = ModelConfig(rom=bench.prior_name()).rom_artifact_path()
-    prior = reference_rom() if prior_path is None else load_rom(prior_path, mold=mold)
+    prior = load_rom_or_reference(prior_path, mold=mold)
     settings = case.overrides.apply(PlantSettings(resolution=bench.resolution), mold)
     plant = ThermalPlant(mold, settings)
     model = StationModel(plant, timing=StationTiming(refresh_s=BENCH_REFRESH_S),

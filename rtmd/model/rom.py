@@ -83,6 +83,7 @@ __all__ = [
     "perturbation_gain_condition",
     "build_statespace",
     "load_rom",
+    "load_rom_or_reference",
     "reference_rom",
     "rom_paths",
     "ROM_FORMAT_VERSION",
@@ -613,3 +614,10 @@ def reference_rom(*, Ts_s: float | None = None) -> ReducedOrderModel:
     base = resources.files("rtmd.data").joinpath(REFERENCE_ROM_NAME + ".npz")
     with resources.as_file(base) as npz:
         return load_rom(npz, mold=reference_mold(), Ts_s=Ts_s)
+
+
+def load_rom_or_reference(path: str | Path | None, *, mold: Mold | None = None,
+                          Ts_s: float | None = None) -> ReducedOrderModel:
+    """The ROM at ``path`` (:func:`load_rom`, checked against ``mold`` and ``Ts_s``), or the paper's
+    shipped ROM (:func:`reference_rom`) when ``path`` is None, as ``[model] rom_artifact_path()`` names it."""
+    return reference_rom(Ts_s=Ts_s) if path is None else load_rom(path, mold=mold, Ts_s=Ts_s)
