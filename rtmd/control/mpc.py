@@ -270,6 +270,9 @@ class MPCController:
         st = self._structures.get((released, ramp))
         if st is None:
             st = self._structures[(released, ramp)] = self._build_structure(released, ramp)
+        previous = getattr(self, "_solver", None)
+        if isinstance(previous, OsqpQP) and isinstance(st.solver, OsqpQP) and previous is not st.solver:
+            st.solver.continue_from(previous)   # the last cycle's active set seeds the new structure's first solve
         self._released, self._ramp = released, ramp
         self.S, self.column_of_heater, self.T, self.P, self.A = st.S, st.column_of_heater, st.T, st.P, st.A
         self._Kr, self._Kx, self._Ku, self.rated_v = st.Kr, st.Kx, st.Ku, st.rated_v

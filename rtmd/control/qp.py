@@ -684,6 +684,18 @@ class OsqpQP:
         self._own_previous = sol.solved
         return sol
 
+    def continue_from(self, previous: OsqpQP) -> None:
+        """Carry ``previous``'s last outcome over to this solver for the warm shortcut.
+
+        The MPC switches to this solver's QP (the same variables and constraint rows, another
+        Hessian: a ramp pattern of the field cost) right after ``previous`` solved a cycle, and
+        warm starts it from that cycle's plan and multipliers. A ramp pattern changes the cost's
+        weights, not which bounds bind, so the exact refinement from them usually certifies at
+        once; if it does not, OSQP solves (and is set up) as on any first solve. The result is
+        certified on this QP either way (KKT check), so nothing of ``previous``'s QP is assumed.
+        """
+        self._own_previous = previous._own_previous and (previous.n, previous.n_c) == (self.n, self.n_c)
+
     def _solve(
         self,
         q: NDArray[np.float64],

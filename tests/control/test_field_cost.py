@@ -144,6 +144,38 @@ def test_mpc_switches_its_qp_with_the_ramp_pattern_and_keeps_the_cost_consistent
     np.testing.assert_array_equal(ctl.P, hold_P)  # back on the holding structure, built once
 
 
+def test_a_new_ramp_structure_starts_from_the_last_active_set_and_agrees_with_a_cold_solve(parts) -> None:
+    """Across a ramp's end the horizon's pattern changes every cycle: each new structure's first solve
+    is the exact shortcut from the previous cycle's active set (no OSQP set-up on the control path),
+    and its optimum is the one a solver set up cold on that very QP finds."""
+    from rtmd.control.qp import OsqpQP
+
+    model, _ = parts
+    mold = reference_mold()
+    ctl = build_controller("symmetric", mold, model, ControllerSettings(field_cost=True, field_ramp_factor=0.1))
+    assert isinstance(ctl, MPCController)
+    ramp_end, ts = 4, 200.0
+    u_prev = np.full(model.n_inputs, 0.3)
+    statuses = []
+    for k in range(ramp_end + 2):
+        t = (k + 1 + np.arange(ctl.horizon)) * ts
+        ref = np.minimum(60.0 + 2.0 / 60.0 * t, 60.0 + 2.0 / 60.0 * ramp_end * ts)
+        inputs = _inputs(model, ref)
+        inputs = type(inputs)(**{**inputs.__dict__, "u_prev": u_prev})
+        prob = ctl.formulate(inputs)
+        res = ctl.step(inputs)
+        statuses.append((prob.ramp, res.message))
+        cold = OsqpQP(ctl.P, ctl.A, warm_active_set=False)
+        ref_sol = cold.solve(prob.q, prob.l, prob.u)
+        assert ref_sol.solved
+        np.testing.assert_allclose(res.duties, ctl.duties_from_v(ref_sol.x.reshape(ctl.nc, ctl.n_v)[0]),
+                                   atol=1e-6)
+        u_prev = res.duties
+    switches = [m for (p0, _), (p1, m) in zip(statuses, statuses[1:], strict=False) if p1 != p0]
+    assert len(switches) >= 3, statuses
+    assert all("previous active set" in m for m in switches), switches
+
+
 def _inputs(model, ref: np.ndarray):
     from rtmd.control.base import ControlInputs
     from rtmd.estimation.observer import ObserverEstimate
