@@ -118,6 +118,22 @@ def _b64_f64(a: NDArray[np.float64]) -> str:
     return base64.b64encode(np.ascontiguousarray(a, dtype="<f8").tobytes()).decode("ascii")
 
 
+def _exactly_symmetric(a: NDArray[np.float64]) -> bool:
+    """``a`` is square and equal to its transpose bit for bit (NaN never is: it would not round-trip)."""
+    return a.ndim == 2 and a.shape[0] == a.shape[1] and bool(np.array_equal(a, a.T))
+
+
+def _unpack_symmetric(upper: NDArray[np.float64], n: int) -> NDArray[np.float64]:
+    """The (n, n) matrix whose upper triangle, row by row, is ``upper`` (mirrored below the diagonal)."""
+    if upper.size != n * (n + 1) // 2:
+        raise ValueError(f"a symmetric array of {n} x {n} needs {n * (n + 1) // 2} values, got {upper.size}")
+    a = np.empty((n, n))
+    a[np.triu_indices(n)] = upper
+    lower = np.tril_indices(n, -1)
+    a[lower] = a.T[lower]
+    return a
+
+
 def _only_floats(obj: list[Any] | tuple[Any, ...], depth: int) -> bool:
     """Every leaf of the ``depth``-deep nested sequence ``obj`` is a Python float (row by row, in C)."""
     if depth == 1:
@@ -142,10 +158,15 @@ def _pack_float_list(obj: list[Any] | tuple[Any, ...]) -> dict[str, Any] | None:
 
 def _pack(obj: Any) -> Any:
     """``obj`` with its float arrays and long float lists packed: ``{"__f64__": base64 of the little-endian
-    float64 bytes, "shape": [...]}`` (``"list": true`` when it was a list). Exact (every bit, NaN and
-    infinities too) and written in one pass; the observer's covariance is thousands of floats, every cycle."""
+    float64 bytes, "shape": [...]}`` (``"list": true`` when it was a list; ``"symmetric": true`` when a
+    square array equal to its transpose bit for bit is stored as its upper triangle, row by row). Exact
+    (every bit, NaN and infinities too) and written in one pass; the observer's covariance is thousands
+    of floats, every cycle."""
     if isinstance(obj, np.ndarray):
         if obj.dtype == np.float64 and obj.size >= PACK_MIN_FLOATS:
+            if _exactly_symmetric(obj):   # a covariance: its upper triangle, row by row, holds all of it
+                return {"__f64__": _b64_f64(obj[np.triu_indices(obj.shape[0])]), "shape": list(obj.shape),
+                        "symmetric": True}
             return {"__f64__": _b64_f64(obj), "shape": list(obj.shape)}
         return obj
     if isinstance(obj, dict):
@@ -177,8 +198,14 @@ def checkpoint_json(cp: Checkpoint) -> str:
 def _from_json(obj: Any) -> Any:
     if isinstance(obj, dict):
         if "__f64__" in obj:
-            a = np.frombuffer(base64.b64decode(obj["__f64__"], validate=True), dtype="<f8")
-            a = a.astype(np.float64).reshape([int(n) for n in obj["shape"]])
+            a = np.frombuffer(base64.b64decode(obj["__f64__"], validate=True), dtype="<f8").astype(np.float64)
+            shape = [int(n) for n in obj["shape"]]
+            if obj.get("symmetric"):
+                if len(shape) != 2 or shape[0] != shape[1]:
+                    raise ValueError(f"a symmetric array must be square, its shape is {shape}")
+                a = _unpack_symmetric(a, shape[0])
+            else:
+                a = a.reshape(shape)
             return a.tolist() if obj.get("list") else a
         if "__ndarray__" in obj:
             flat = np.array(_from_json(obj["__ndarray__"]), dtype=obj["dtype"])

@@ -1555,9 +1555,17 @@ class ControlLoop:
             duties = self._limited(plan)                                       # limit: clip, rate, power
             act = await (self._heaters_off(t_s) if self.mode is Mode.TRIPPED  # actuate: validate once, write
                          else self._write(t_s, duties))
-        finally:
+        except BaseException:
+            self._monitor_estimate(t_s, obs.estimate, cov)
+            raise
+        checkpoint = self._start_checkpoint(t_s, plan)                         # the state now, written meanwhile
+        try:
             self._monitor_estimate(t_s, obs.estimate, cov)                     # model health, cavity surface
-        await self._record(reading, obs, plan, act, wall0)                     # record: records, log, checkpoint
+            await self._record(reading, obs, plan, act, wall0, checkpoint)     # record: records, log, checkpoint
+        except BaseException:
+            if checkpoint is not None:  # the write under way ends (and its error is seen) before the cycle fails
+                await asyncio.gather(checkpoint, return_exceptions=True)
+            raise
 
     async def _observe(self, reading: Reading) -> Observation:
         """The observe stage: the observer over the periods since its state, on the usable readings."""
@@ -1643,13 +1651,33 @@ class ControlLoop:
             duties = hp.from_rated(duties, self.umax)
         return Plan(duties, DutySource.CONTROLLER, state, result)
 
-    async def _record(self, reading: Reading, obs: Observation, plan: Plan, act: Actuation, wall0: float) -> None:
+    def _recipe_finished(self, plan: Plan) -> bool:
+        """This cycle ends the run: its recipe ended with the heaters off (the run's end is recorded
+        after the cycle's row, and the checkpoint is then the idle one)."""
+        return plan.recipe_ended_off and self.mode in CONTROL_MODES and self.runner is not None
+
+    def _start_checkpoint(self, t_s: float, plan: Plan) -> asyncio.Future[None] | None:
+        """Start writing the checkpoint of the state after this cycle's actuation, in a worker thread,
+        so that its encoding and fsyncs overlap the monitoring and the records row (:meth:`_persist`
+        awaits it); None when the checkpoint is written later (a finished run) or never.
+
+        The checkpoint holds the number of the records row this cycle is about to write (a resume
+        numbers its cycles from the records, so a row that then fails to write costs nothing)."""
+        if not self.checkpoints or self._recipe_finished(plan):
+            return None
+        cycle = self.cycle_no if self.recorder.run_id is not None else self.cycle_no - 1
+        cp = self._checkpoint(t_s, cycle=cycle)
+        return asyncio.ensure_future(asyncio.to_thread(self._write_checkpoint, t_s, cp))
+
+    async def _record(self, reading: Reading, obs: Observation, plan: Plan, act: Actuation, wall0: float,
+                      checkpoint: asyncio.Future[None] | None = None) -> None:
         """The record stage: metrics, the records row with the recipe's events, the log line, the run's end
-        when the recipe finished, the checkpoint."""
+        when the recipe finished, the checkpoint (``checkpoint``: its write, already started by
+        :meth:`_start_checkpoint`)."""
         t_s = reading.t_s
         cycle_time = time.perf_counter() - wall0
         self.last_cycle_ok_t = t_s
-        finished = plan.recipe_ended_off and self.mode in CONTROL_MODES and self.runner is not None
+        finished = self._recipe_finished(plan)
         publish_cycle(self.metrics, obs, cycle_time, self.last_reference_c, self.wall())
         recording = self.recorder.run_id is not None
         out = CycleOutcome(cycle=self.cycle_no, mode=self.mode.value, reading=reading, observation=obs, plan=plan,
@@ -1666,13 +1694,15 @@ class ControlLoop:
             self._finish_run(t_s, "finished", "recipe finished")
             await self._persist(None, t_s)
         else:
-            await self._persist(row, t_s)
+            await self._persist(row, t_s, checkpoint=checkpoint is None, started=checkpoint)
         log.info("control_cycle", **cycle_log_fields(out, len(self.control_idx)))
 
-    async def _persist(self, row: CycleRecord | None, t_s: float, *, checkpoint: bool = True) -> None:
+    async def _persist(self, row: CycleRecord | None, t_s: float, *, checkpoint: bool = True,
+                       started: asyncio.Future[None] | None = None) -> None:
         """The cycle's records row (one SQLite transaction) and the checkpoint, written at once in two
         worker threads: each waits for its own fsyncs, and neither needs the other (a resume numbers
-        its cycles from the records).
+        its cycles from the records). ``started``: a checkpoint write already under way, awaited here
+        as the checkpoint's job.
 
         Raises
         ------
@@ -1683,7 +1713,9 @@ class ControlLoop:
         if row is not None:
             self.cycle_no += 1
             jobs.append(asyncio.to_thread(self.recorder.record_cycle, row))
-        if checkpoint and self.checkpoints:
+        if started is not None:
+            jobs.append(started)
+        elif checkpoint and self.checkpoints:
             jobs.append(asyncio.to_thread(self._write_checkpoint, t_s, self._checkpoint(t_s)))
         results = await asyncio.gather(*jobs, return_exceptions=True)
         if row is not None and isinstance(results[0], BaseException):
@@ -1721,10 +1753,12 @@ class ControlLoop:
         self._set_fitted(None)
         self._fire(Trigger.RUN_FINISHED)
 
-    def _checkpoint(self, t_s: float) -> Checkpoint:
-        """The loop's state now (built in the loop's thread; written by :meth:`_write_checkpoint`)."""
+    def _checkpoint(self, t_s: float, *, cycle: int | None = None) -> Checkpoint:
+        """The loop's state now (built in the loop's thread; written by :meth:`_write_checkpoint`);
+        ``cycle``: the last cycle's number (default: the last records row written)."""
         return Checkpoint(
-            run_id=self.recorder.run_id, cycle=self.cycle_no - 1, t_s=t_s, mode=self.mode.value,
+            run_id=self.recorder.run_id, cycle=self.cycle_no - 1 if cycle is None else cycle, t_s=t_s,
+            mode=self.mode.value,
             duties=self.u_prev.tolist(), faulted=self.mode is Mode.TRIPPED, fault_reason=self.fault_reason,
             recipe=None if self.recipe is None else self.recipe.name,
             recipe_state=None if self.runner is None else self.runner.get_state(),

@@ -181,3 +181,30 @@ def test_long_float_arrays_and_lists_are_packed_exactly_and_plain_lists_still_re
     old["observer_state"]["x"] = state["x"]
     p.write_text(json.dumps(old))
     assert read_checkpoint(p).observer_state["x"] == state["x"]
+
+
+def test_a_symmetric_covariance_is_stored_as_its_upper_triangle_and_read_back_bit_for_bit(tmp_path: Path) -> None:
+    from rtmd.daemon.checkpoint import checkpoint_json
+
+    rng = np.random.default_rng(11)
+    n = 40
+    L = rng.standard_normal((n, n))
+    cov = 0.5 * ((L @ L.T) + (L @ L.T).T)   # exactly symmetric, as the observer leaves its covariance
+    cov[3, 3] = -0.0
+    almost = cov.copy()
+    almost[0, 1] = np.nextafter(almost[0, 1], np.inf)   # one bit off: not symmetric, stored whole
+    cp = _cp(observer_state={"P": cov, "Q": almost, "n": n})
+    doc = json.loads(checkpoint_json(cp))["observer_state"]
+    assert doc["P"]["symmetric"] is True and "symmetric" not in doc["Q"]
+    n_upper, n_full = n * (n + 1) // 2, n * n
+    assert len(doc["P"]["__f64__"]) == pytest.approx(len(doc["Q"]["__f64__"]) * n_upper / n_full, rel=0.01)
+    p = tmp_path / "cp.json"
+    write_checkpoint(p, cp)
+    back = read_checkpoint(p).observer_state
+    assert back["P"].tobytes() == cov.tobytes() and back["Q"].tobytes() == almost.tobytes()
+    # a symmetric entry whose values do not fill a triangle is a malformed file, named as such
+    doc_all = json.loads(checkpoint_json(cp))
+    doc_all["observer_state"]["P"]["shape"] = [n + 1, n + 1]
+    p.write_text(json.dumps(doc_all))
+    with pytest.raises(CheckpointError, match="malformed"):
+        read_checkpoint(p)
