@@ -91,3 +91,37 @@ def test_resume_after_a_downtime_propagates_the_observer_over_the_missed_periods
     # measured: 0.17 C before, 0.30 C propagated, 1.81 C one-Ts (docs/operation.md, "Restart")
     assert honest < 0.5 * one_ts
     assert honest < before + 0.5
+
+
+def test_each_cycles_checkpoint_names_that_cycles_records_row_and_holds_its_state(tmp_path: Path,
+                                                                                  components) -> None:
+    """The checkpoint's write starts before the records row is written (they overlap): it must still
+    name the row the same cycle wrote, idle cycles included, and hold the state after that cycle."""
+    cfg = make_config(tmp_path)
+    seen: list[tuple[int, float, int | None, list[float]]] = []
+
+    async def main():
+        loop, drv, _ = make_loop(cfg, components)
+        await drv.start()
+        cp = read_checkpoint(cfg.checkpoint.path)
+        assert cp is not None and cp.run_id is None and cp.mode == "idle"   # the idle cycle's checkpoint
+        loop.start_recipe(Recipe.from_toml(HOLD_TOML, source="hold45"), drv.t_s)
+        for _ in range(4):
+            await drv.run_until(drv.t_s + 200.0)
+            cp = read_checkpoint(cfg.checkpoint.path)
+            assert cp is not None
+            seen.append((cp.cycle, cp.t_s, cp.run_id, list(cp.duties)))
+        await loop.shutdown("test over")
+
+    asyncio.run(main())
+    reader = RecordsReader(cfg.records.path)
+    run = reader.run(-1)
+    cyc = reader.cycles(run.id)
+    rows = {int(c): (float(t), list(map(float, d))) for c, t, d in zip(cyc["cycle"], cyc["t_s"], cyc["duties"],
+                                                                     strict=True)}
+    assert len(seen) == 4
+    for cycle, t_s, run_id, duties in seen:
+        assert run_id == run.id
+        assert cycle in rows, (cycle, sorted(rows))
+        assert rows[cycle][0] == t_s   # the row of the same cycle, not the one before or after
+        np.testing.assert_allclose(duties, rows[cycle][1], atol=1e-12)   # the duties that cycle applied
