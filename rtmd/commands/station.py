@@ -3,6 +3,7 @@
 Example::
 
     rtmd station --modbus-tcp 127.0.0.1:15020 --time-scale 200 --scenario S1 --record out/true.csv
+    rtmd station --modbus-tcp 127.0.0.1:15020 --pipelined            # answers pipelined reads (pipeline_reads)
     rtmd station --modbus-rtu /dev/ttyUSB1 --time-scale 1 --scenario S1     # RS-485, 19200 8E1
     rtmd station --can udp_multicast:239.74.163.2 --time-scale 200 --scenario S2
 
@@ -79,6 +80,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rtu-line", metavar="BAUD:8E1", default=None,
                    help="RTU line settings, e.g. 19200:8E1 (the default) or 19200:8N1 (a pty pair)")
     where.add_argument("--can", metavar="INTERFACE:CHANNEL", help="join this python-can bus as node 1")
+    p.add_argument("--pipelined", action="store_true",
+                   help="Modbus TCP: queue and answer every request of a TCP segment, as a station that "
+                        "accepts pipelined requests does (for a daemon with station.pipeline_reads)")
     p.add_argument("--time-scale", type=float, default=1.0, help="plant seconds per wall second (S)")
     p.add_argument("--scenario", choices=sorted(SCENARIOS), default="S1", help="plant set-up of scenarios.md")
     p.add_argument("--resolution", default="test", help="plant grid: coarse, test or paper")
@@ -97,6 +101,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 async def _serve(args: argparse.Namespace) -> int:
+    if args.pipelined and not args.modbus_tcp:
+        raise ValueError("--pipelined serves Modbus TCP only (--modbus-tcp): RTU and CAN carry one request at a time")
     plant_state = None
     if args.plant_state is not None:
         try:
@@ -129,12 +135,12 @@ async def _serve(args: argparse.Namespace) -> int:
         if args.modbus_tcp:
             from rtmd.drivers.modbus_server import StationModbusServer
             host, port = parse_host_port(args.modbus_tcp)
-            server = StationModbusServer(model, host=host, port=port)
+            server = StationModbusServer(model, host=host, port=port, pipelined=args.pipelined)
             try:
                 await server.start()
             except (OSError, RuntimeError) as exc:
                 raise OSError(f"cannot listen on {host}:{port}: {exc}") from exc
-            where = f"modbus-tcp {host}:{port}"
+            where = f"modbus-tcp {host}:{port}" + (" (pipelined)" if args.pipelined else "")
         elif args.modbus_rtu:
             from rtmd.drivers.modbus_server import StationModbusServer
             server = StationModbusServer(model, serial_port=args.modbus_rtu, **parse_rtu_line(args.rtu_line))

@@ -97,3 +97,49 @@ def test_station_command_rejects_bad_address() -> None:
     res = subprocess.run([sys.executable, "-m", "rtmd.cli", "station", "--modbus-tcp", "nohost"],
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "HOST:PORT" in res.stderr
+
+
+def _serve(port: int, *extra: str) -> subprocess.Popen[str]:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rtmd.cli", "station", "--modbus-tcp", f"127.0.0.1:{port}",
+         "--time-scale", str(TIME_SCALE), "--resolution", "coarse", "--duration", "60", *extra],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout is not None
+    return proc
+
+
+def test_pipelined_station_process_answers_a_daemon_that_pipelines_its_reads() -> None:
+    """``--pipelined`` serves every read of a batch (one TCP segment); the station as shipped does not
+    (it leaves the batch unanswered or drops the link), which is why pipeline_reads is off by default."""
+    from rtmd.drivers.station import StationConnectionError, StationTimeout
+
+    async def read_pipelined(port: int) -> np.ndarray:
+        st = ModbusStation(host="127.0.0.1", port=port, time_scale=TIME_SCALE, timeout_s=0.3, pipeline_reads=True)
+        await st.connect()
+        try:
+            return (await st.read_inputs()).temperatures_c
+        finally:
+            await st.close()
+
+    for extra, pipelined in ((("--pipelined",), True), ((), False)):
+        port = free_port()
+        proc = _serve(port, *extra)
+        try:
+            line = proc.stdout.readline()
+            assert line.startswith("ready: simulated station on modbus-tcp"), line
+            assert ("(pipelined)" in line) is pipelined
+            if pipelined:
+                temps = asyncio.run(read_pipelined(port))
+                assert np.all(np.isfinite(temps)) and np.all((temps > 0) & (temps < 60))
+            else:
+                with pytest.raises((StationTimeout, StationConnectionError)):
+                    asyncio.run(read_pipelined(port))
+        finally:
+            proc.kill()
+            proc.communicate(timeout=30)
+
+
+def test_pipelined_is_refused_off_modbus_tcp() -> None:
+    res = subprocess.run([sys.executable, "-m", "rtmd.cli", "station", "--can", "virtual:x", "--pipelined"],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode != 0 and "--pipelined serves Modbus TCP only" in res.stderr
