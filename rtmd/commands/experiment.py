@@ -5,13 +5,15 @@
     rtmd experiment robustness [--set family|faults] [--scenario S1 ...] [--jobs N] [--report docs/robustness.md]
     rtmd experiment reproducibility
     rtmd experiment floor [--hold 180 --hold 120] [--resolution test] [--whole-ramp] [--json FILE]
+                          [--s2-ramp [--s2-ramp-temp 185 ...] [--s2-ramp-family] [--s2-ramp-only]]
                           [--report docs/floor.md]
                           (holds, and ramps at 2 C/min through them)
 
 ``S1``/``S2`` run one scenario with the chosen controllers; ``all`` runs both,
 then the robustness set of faults and the solver reproducibility check (the full set).
 ``floor`` computes the homogeneity floor of issue 17 (rtmd/experiment/floor.py): the steady
-duties minimising the cavity surface spread at each hold, beside those minimising the 14-point one.
+duties minimising the cavity surface spread at each hold, beside those minimising the 14-point one;
+``--s2-ramp`` adds the floor of T1..T6 on S2's final ramp with the filled cavity (issue 16).
 ``robustness`` runs a robustness set alone (default ``family``: the perturbed family of
 issue 16, symmetric and extended MPC and the PID; ``faults``: the set ``all`` runs);
 its ``--report`` is the robustness page.
@@ -95,6 +97,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-ramp", action="store_true", help="floor: holds only, no 2 C/min ramp rows")
     p.add_argument("--whole-ramp", action="store_true",
                    help="floor: also the floor of the scenarios' whole finite ramps on the plant (about a minute each)")
+    p.add_argument("--s2-ramp", action="store_true",
+                   help="floor: also the T1..T6 floor on S2's final 2 C/min ramp with the filled cavity "
+                        "(at --s2-ramp-temp, default 150, 170 and 185 C)")
+    p.add_argument("--s2-ramp-temp", type=float, action="append", default=None, metavar="C",
+                   help="floor --s2-ramp: a temperature on the ramp, C (repeatable)")
+    p.add_argument("--s2-ramp-family", action="store_true",
+                   help="floor --s2-ramp: on every plant of the perturbed family, not only the nominal one")
+    p.add_argument("--s2-ramp-only", action="store_true",
+                   help="floor: only the --s2-ramp section (no holds, no ramps through them)")
     p.add_argument("--json", type=Path, default=None, help="write the figures as JSON")
     p.add_argument("--report", type=Path, default=None, help="write the results page (e.g. docs/results.md)")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"CSV and figures per run (default {DEFAULT_OUT})")
@@ -307,20 +318,32 @@ def _floor(args: argparse.Namespace) -> int:
     """``rtmd experiment floor``: print the floor, write its JSON and markdown page."""
     from rtmd.experiment import floor as fl
 
-    results = fl.run_floor(tuple(args.hold) if args.hold else fl.FLOOR_HOLDS_C, resolution=args.resolution,
-                           ramp_c_per_min=None if args.no_ramp else fl.FLOOR_RAMP_C_PER_MIN)
     command = "rtmd experiment " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
         if len(sys.argv) > 2 and sys.argv[1] == "experiment" else "rtmd experiment floor"
-    page = fl.floor_markdown(results, command)
+    s2_only = bool(args.s2_ramp_only)
+    results = [] if s2_only else fl.run_floor(
+        tuple(args.hold) if args.hold else fl.FLOOR_HOLDS_C, resolution=args.resolution,
+        ramp_c_per_min=None if args.no_ramp else fl.FLOOR_RAMP_C_PER_MIN)
+    sections = [] if s2_only else [fl.floor_markdown(results, command)]
     whole = None
-    if args.whole_ramp:
+    if args.whole_ramp and not s2_only:
         from rtmd.experiment import ramp_floor as rf
 
         whole = [f for case in rf.RAMP_CASES for f in rf.ramp_floors(case, resolution=args.resolution)]
-        page = page + "\n" + rf.ramp_floor_markdown(whole)
+        sections.append(rf.ramp_floor_markdown(whole))
+    s2 = None
+    if args.s2_ramp or s2_only:
+        from rtmd.experiment.robustness import ROBUSTNESS_FAMILY
+
+        plants = ([(c.name, c.overrides) for c in ROBUSTNESS_FAMILY] if args.s2_ramp_family
+                  else [("nominal", fl.PlantOverrides())])
+        s2 = fl.run_s2_ramp_floor(tuple(args.s2_ramp_temp) if args.s2_ramp_temp else fl.S2_RAMP_TEMPS_C,
+                                  resolution=args.resolution, plants=plants)
+        sections.append(fl.s2_ramp_floor_markdown(s2, command))
+    page = "\n".join(sections)
     print(page)
     if args.json is not None:
-        fl.write_floor_json(results, args.json, whole_ramps=whole)
+        fl.write_floor_json(results, args.json, whole_ramps=whole, s2_ramp=s2)
         print(f"JSON: {args.json}")
     if args.report is not None:
         print(f"report: {write_text_atomic(args.report, page + chr(10))}")
