@@ -19,10 +19,17 @@ influence matrix G takes one steady solve per heater (:meth:`ThermalPlant.steady
 field (a uniform T_h to start); the bounded, mean-constrained least squares is a small QP (OSQP,
 finished exactly on its active set by :class:`rtmd.control.qp.OsqpQP`); the optimum's true
 steady state (nonlinear convection) becomes the next linearisation field, until the duties move
-less than :data:`DUTY_TOL`. The reported figures are those of the true steady solve with the
+less than :data:`DUTY_TOL` (the minimax: until its affine model matches the true steady state to
+:data:`MINIMAX_AFFINE_TOL_C`). The reported figures are those of the true steady solve with the
 final duties (not of the affine model); the affine model's error there is reported too.
 
-Units: C, duties 0..1, areas m2, positions mm.
+Issue 16: a third output set, the control points T1..T6 of S2 (:data:`CONTROL_SENSORS`), with the
+floor of S2's final ramp (2 C/min to 185 C, cavity filled with the impregnated preform):
+:func:`run_s2_ramp_floor` gives the power balance of the quasi-steady ramp, whether it is feasible
+within 0..1, and T1..T6's spread under the mean-pinned least squares, the minimax of the worst
+deviation from the reference, the surface optimum and uniform duties (``--s2-ramp``).
+
+Units: C, duties 0..1, areas m2, positions mm, power W.
 """
 from __future__ import annotations
 
@@ -52,6 +59,8 @@ __all__ = [
     "CONTROL_DUTY_REGULARISATION",
     "CONTROL_SENSORS",
     "MAX_CONVECTION_ITERATIONS",
+    "MINIMAX_AFFINE_TOL_C",
+    "MINIMAX_PROXIMITY",
     "Method",
     "FloorOptimum",
     "FloorResult",
@@ -90,6 +99,14 @@ DUTY_REGULARISATION = 1e-8
 #: picks to better than 1e-3 in duty, so the linearisation never settles; at 1e-2 it settles and
 #: costs under 1e-3 C of T1..T6 max - min (S2's ramp at 185 C).
 CONTROL_DUTY_REGULARISATION = 1e-2
+#: The minimax LP (:func:`minimax_duties`) settles when the affine model it was solved on matches the
+#: true steady state of its duties to this, C: its optimum jumps between vertices of a degenerate set
+#: (6 points, 20 heaters), so the duties need not settle while the figures do.
+MINIMAX_AFFINE_TOL_C = 1e-5
+#: Weight of the minimax LP's pull towards the previous iteration's duties, C per unit duty: keeps
+#: its optimum from jumping between vertices of a degenerate set; moves the worst deviation by at
+#: most this x 20 heaters.
+MINIMAX_PROXIMITY = 1e-6
 #: A duty this close to 1 counts as saturated in the reports (0..1).
 DUTY_AT_ONE_TOL = 1e-6
 #: OSQP tolerances of the floor QP (the active-set refinement then makes it exact).
@@ -259,21 +276,34 @@ def uniform_duties(G: NDArray[np.float64], y0: NDArray[np.float64], weights: NDA
     return np.full(G.shape[1], c)
 
 
-def minimax_duties(G: NDArray[np.float64], y0: NDArray[np.float64], target_c: float) -> NDArray[np.float64]:
+def minimax_duties(G: NDArray[np.float64], y0: NDArray[np.float64], target_c: float, *,
+                   near: NDArray[np.float64] | None = None,
+                   proximity: float = MINIMAX_PROXIMITY) -> NDArray[np.float64]:
     """Duties minimising max_i |y0_i + (G u)_i - target_c| with 0 <= u <= 1 (a linear programme).
 
     No mean constraint: the smallest worst deviation from ``target_c`` (C) the outputs can have.
-    Raises RuntimeError if the LP solver fails.
+    With ``near`` (duties): plus ``proximity`` (C per unit duty) x sum |u - near|, which picks,
+    among the (often many) minimisers, one next to ``near``. Raises RuntimeError if the LP fails.
     """
     from scipy.optimize import linprog
 
     n_out, n = G.shape
-    cost = np.zeros(n + 1)
-    cost[-1] = 1.0  # minimise t, the worst deviation, C
     ones = np.ones((n_out, 1))
     A_ub = np.vstack([np.hstack([G, -ones]), np.hstack([-G, -ones])])
     b_ub = np.concatenate([target_c - y0, y0 - target_c])
-    res = linprog(cost, A_ub=A_ub, b_ub=b_ub, bounds=[(0.0, 1.0)] * n + [(0.0, None)], method="highs")
+    cost = np.zeros(n + 1)
+    cost[n] = 1.0  # minimise t, the worst deviation, C
+    bounds: list[tuple[float, float | None]] = [(0.0, 1.0)] * n + [(0.0, None)]
+    if near is not None:  # d_j >= |u_j - near_j|, weighted by proximity
+        eye = np.eye(n)
+        zeros = np.zeros((2 * n_out, n))
+        A_ub = np.vstack([np.hstack([A_ub, zeros]),
+                          np.hstack([eye, np.zeros((n, 1)), -eye]),
+                          np.hstack([-eye, np.zeros((n, 1)), -eye])])
+        b_ub = np.concatenate([b_ub, near, -near])
+        cost = np.concatenate([cost, np.full(n, proximity)])
+        bounds = bounds + [(0.0, None)] * n
+    res = linprog(cost, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method="highs")
     if not res.success:
         raise RuntimeError(f"minimax floor LP at {target_c} C not solved: {res.message}")
     return np.clip(np.asarray(res.x[:n], dtype=float), 0.0, 1.0)
@@ -313,12 +343,15 @@ def floor_at(plant: ThermalPlant, hold_c: float, objective: Objective, *, ramp_c
             elif method == "uniform":
                 u = uniform_duties(G, y0, weights, float(hold_c))
             else:
-                u = minimax_duties(G, y0, float(hold_c))
+                u = minimax_duties(G, y0, float(hold_c), near=u_prev)
             plant.T = T_lin  # start the fixed point from the linearisation field
             T_true = plant.steady_state(u, ramp_c_per_s=ramp_c_per_s)
             err = float(np.max(np.abs(np.asarray(outputs @ T_true) - (y0 + G @ u))))
             T_lin = T_true
-            if u_prev is not None and np.max(np.abs(u - u_prev)) <= DUTY_TOL:
+            settled = u_prev is not None and np.max(np.abs(u - u_prev)) <= DUTY_TOL
+            if method == "minimax":  # the LP's optimum is a vertex of a degenerate set: judge the model
+                settled = u_prev is not None and err <= MINIMAX_AFFINE_TOL_C
+            if settled:
                 name = objective if method == "least_squares" else f"{objective}, {method}"
                 return _judge(plant, surf, u, T_true, name, it, err, float(hold_c))
             u_prev = u
