@@ -54,8 +54,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("target", choices=TARGETS, help="scenario, 'all', 'robustness' or 'reproducibility'")
     p.add_argument("--controller", nargs="+", choices=[*CONTROLLER_NAMES, "all"], default=["all"],
-                   help="controller(s) of S1/S2/all runs (default all); given with 'robustness', the set's "
-                        "controllers are narrowed to these")
+                   help="controller(s) of S1/S2/all runs (default all); given with 'robustness', the "
+                        "controllers run on the set's plants (default: the set's own, e.g. the family's "
+                        "symmetric, extended and pid)")
     p.add_argument("--case", action="append", default=[], metavar="TEXT",
                    help="robustness: only the cases whose name contains TEXT (case-insensitive; repeatable)")
     p.add_argument("--plant", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
@@ -211,11 +212,8 @@ def run(args: argparse.Namespace) -> int:
     cases, rob_controllers = ROBUSTNESS_SETS[set_name]
     if args.target == "robustness":  # a bad --case or --controller fails before anything runs
         cases = select_cases(cases, args.case)
-        if not every_controller:
-            rob_controllers = tuple(c for c in rob_controllers if c in controllers)
-            if not rob_controllers:
-                raise ValueError(f"--controller {' '.join(controllers)}: the {set_name} set runs "
-                                 f"{', '.join(ROBUSTNESS_SETS[set_name][1])}")
+        if not every_controller:  # the set's plants, with the controllers asked for
+            rob_controllers = tuple(controllers)
     elif args.case:
         raise ValueError("--case selects robustness cases: give it with the 'robustness' target")
     results: list[Any] = []

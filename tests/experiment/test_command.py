@@ -32,7 +32,6 @@ def test_bad_plant_override_fails_before_any_run(capsys, tmp_path: Path) -> None
 
 @pytest.mark.parametrize(("argv", "message"), [
     (["robustness", "--case", "conductivity 99"], "--case 'conductivity 99' matches no case; the cases are: nominal;"),
-    (["robustness", "--controller", "standard"], "the family set runs symmetric, extended, pid"),
     (["S1", "--case", "nominal"], "--case selects robustness cases"),
 ])
 def test_bad_case_or_controller_selection_fails_before_any_run(capsys, tmp_path: Path, argv: list[str],
@@ -68,3 +67,21 @@ def test_parser_takes_the_field_forms() -> None:
     b = p.parse_args(["experiment", "S1", "--controller", "symmetric", "--field-cost", "--field-spread-weight", "30"])
     assert b.field_cost and b.field_spread_weight == 30.0
     assert not p.parse_args(["experiment", "S2"]).field_cost
+
+
+def test_robustness_runs_the_controllers_asked_for_on_the_sets_plants(monkeypatch, tmp_path: Path) -> None:
+    """``--controller`` with 'robustness' picks the controllers run on the set's plants (one the set
+    does not list, such as the standard MPC, included); without it, the set's own run."""
+    import rtmd.experiment.robustness as robustness
+
+    asked: list[tuple[str, ...]] = []
+
+    def fake_run(*, controllers, **_kw):
+        asked.append(tuple(controllers))
+        return []
+
+    monkeypatch.setattr(robustness, "run_robustness", fake_run)
+    for argv in (["--controller", "standard", "pid"], []):
+        main(["experiment", "robustness", "--case", "nominal", "--scenario", "S2", "--out", str(tmp_path / "o"),
+              "--no-figures", *argv])
+    assert asked == [("standard", "pid"), robustness.ROBUSTNESS_SETS["family"][1]]
