@@ -93,6 +93,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--field-ramp-factor", type=float, default=None, metavar="C",
                    help="the factor on the field cost's terms at ramp instants instead of the "
                         "default (0..1; docs/field.md)")
+    p.add_argument("--corner-weight", type=float, default=None, metavar="Q",
+                   help="the MPC's weight on the reference's corners between control instants "
+                        "(ControllerSettings.corner_weight; default 0, off; rtmd/control/corner_cost.py)")
     p.add_argument("--hold", type=float, action="append", default=None, metavar="C",
                    help="floor: a hold temperature, C (repeatable; default 180 and 120)")
     p.add_argument("--no-ramp", action="store_true", help="floor: holds only, no 2 C/min ramp rows")
@@ -171,8 +174,8 @@ class _Runner:
 
 
 def _field_settings(args: argparse.Namespace) -> dict[str, Any] | None:
-    """The MPC controller settings ``--field-cost`` / ``--no-field-cost`` and the field weights ask for
-    (None: the defaults)."""
+    """The MPC controller settings ``--field-cost`` / ``--no-field-cost``, the field weights and
+    ``--corner-weight`` ask for (None: the defaults)."""
     settings: dict[str, Any] = {}
     if args.field_cost or args.no_field_cost:
         settings["field_cost"] = bool(args.field_cost)
@@ -180,6 +183,8 @@ def _field_settings(args: argparse.Namespace) -> dict[str, Any] | None:
         settings["field_spread_weight"] = args.field_spread_weight
     if args.field_ramp_factor is not None:
         settings["field_ramp_factor"] = args.field_ramp_factor
+    if args.corner_weight is not None:
+        settings["corner_weight"] = args.corner_weight
     return settings or None
 
 

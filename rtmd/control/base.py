@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from rtmd.control.corner_cost import CORNER_WEIGHT
 from rtmd.control.field_cost import FIELD_MEAN_WEIGHT, FIELD_RAMP_FACTOR, FIELD_SPREAD_WEIGHT
 from rtmd.control.solver_defaults import (
     OSQP_EPS_ABS,
@@ -80,6 +81,9 @@ class ControlInputs:
         t + (k + 1) Ts, the same for all outputs.
     u_prev : (n_inputs,) duties applied during the last cycle, 0..1.
     umax : (n_inputs,) per-heater maximum duty 0..1 (0 for a failed heater).
+    intersample_reference_c : optional (Np n + 1,) the reference at t + m Ts / n, m = 0..Np n
+        (n >= 2 substeps; m = 0 now), C: for the MPC's corner cost (rtmd/control/corner_cost.py);
+        None: the reference between instants is not known (no corner cost).
     """
 
     estimate: ObserverEstimate | None
@@ -88,6 +92,7 @@ class ControlInputs:
     reference_c: NDArray[np.float64]
     u_prev: NDArray[np.float64]
     umax: NDArray[np.float64]
+    intersample_reference_c: NDArray[np.float64] | None = None
 
 
 @dataclass(frozen=True)
@@ -205,6 +210,10 @@ class ControllerSettings(BaseModel):
     field_ramp_factor: float = Field(default=FIELD_RAMP_FACTOR, ge=0, le=1,
                                      description="factor on q_s and q_m at predicted instants where the "
                                                  "reference moves (ramps), 0..1")
+    corner_weight: float = Field(default=CORNER_WEIGHT, ge=0,
+                                 description="MPC: q_c on the outputs interpolated between two control instants "
+                                             "at the reference's corners there (a ramp ending between instants), "
+                                             "per C^2 per corner sample (rtmd/control/corner_cost.py); 0: off")
     field_map_path: str | None = Field(
         default=None, description="field map artifact (without suffix) of the ROM; None = the shipped one")
     sample_time_s: float | None = Field(

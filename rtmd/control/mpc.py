@@ -51,6 +51,7 @@ from rtmd.control.base import (
     check_model_matches_mold,
     validate_common_inputs,
 )
+from rtmd.control.corner_cost import Corner, corner_terms, corners_key, find_corners
 from rtmd.control.field_cost import FieldCost
 from rtmd.control.prediction import extended_model, extended_state, prediction_matrices
 from rtmd.control.qp import HildrethQP, OsqpQP, QPSolution
@@ -100,8 +101,11 @@ def symmetry_matrix(n_inputs: int, pairs: list[tuple[int, int]], released: tuple
     return S, col
 
 
-#: What selects a QP structure: the heaters released from their pairs and the field cost's ramp pattern.
-_StructureKey = tuple[tuple[int, ...], tuple[bool, ...] | None]
+#: Where the reference's corners between instants fall ((j, a) pairs; None: none, or no corner cost).
+_CornersKey = tuple[tuple[int, float], ...] | None
+#: What selects a QP structure: the heaters released from their pairs, the field cost's ramp
+#: pattern and the corners' positions.
+_StructureKey = tuple[tuple[int, ...], tuple[bool, ...] | None, _CornersKey]
 
 
 @dataclass(frozen=True)
@@ -120,6 +124,11 @@ class _QPStructure:
     solver: OsqpQP | HildrethQP
     Kfx: NDArray[np.float64] | None = None  # field cost (issue 17): q += Kfx X_m - Kfr Ref
     Kfr: NDArray[np.float64] | None = None
+    Kcx: NDArray[np.float64] | None = None  # corner cost: q += Kcx X_e - Kcu u_prev - Kcr r_c
+    Kcu: NDArray[np.float64] | None = None
+    Kcr: NDArray[np.float64] | None = None
+    Lcf: NDArray[np.float64] | None = None  # the corners' interpolated outputs: Lcf X_e + Lcg dU
+    Lcg: NDArray[np.float64] | None = None
 
 
 @dataclass(frozen=True)
@@ -136,6 +145,7 @@ class MPCProblem:
     ramp : the field cost's ramp pattern of the horizon (:func:`rtmd.control.field_cost.ramp_pattern`;
         None: every instant holds, or no field cost); with ``released``, it selects the QP structure.
     x_m : the ROM state, for the field cost (None without it).
+    corners : the reference's corners between instants weighed this cycle (rtmd/control/corner_cost.py).
     """
 
     q: NDArray[np.float64]
@@ -151,6 +161,7 @@ class MPCProblem:
     released: tuple[int, ...] = ()
     x_m: NDArray[np.float64] | None = None
     ramp: tuple[bool, ...] | None = None
+    corners: tuple[Corner, ...] = ()
 
 
 class MPCController:
@@ -215,13 +226,23 @@ class MPCController:
         self._structures: dict[_StructureKey, _QPStructure] = {}
         self._released: tuple[int, ...] = ()
         self._ramp: tuple[bool, ...] | None = None
-        self._use_structure((), None)
+        self._corners: _CornersKey = None
+        self._Y0 = self.ext.C_e[self.output_indices]   # the weighted outputs now, from X_e
+        self._use_structure((), None, None)
         self._plan: NDArray[np.float64] | None = None  # (nc, nv)
         self._dual: NDArray[np.float64] | None = None
 
-    def _build_structure(self, released: tuple[int, ...], ramp: tuple[bool, ...] | None) -> _QPStructure:
+    @property
+    def wants_intersample_reference(self) -> bool:
+        """Whether this controller weighs the reference between instants (``ControlInputs.
+        intersample_reference_c``: the corner cost is on)."""
+        return self.settings.corner_weight > 0
+
+    def _build_structure(self, released: tuple[int, ...], ramp: tuple[bool, ...] | None,
+                         corners: _CornersKey = None) -> _QPStructure:
         """P, A, the q gains and the solver for U = S v with the heaters ``released`` from their pairs,
-        and the field cost's ramp pattern ``ramp`` of the horizon (None: every instant holds)."""
+        the field cost's ramp pattern ``ramp`` of the horizon (None: every instant holds) and the
+        reference's corners between instants at ``corners`` (None: none)."""
         settings, m, nc = self.settings, self.n_inputs, self.nc
         if self.variant == "symmetric":
             S, col = symmetry_matrix(m, self._pairs, released)
@@ -239,6 +260,11 @@ class MPCController:
         ft = self._field.terms(S, ramp) if self._field is not None else None
         if ft is not None:
             P = P + ft.P
+        ct = None
+        if corners is not None:
+            ct = corner_terms(corners, F=self._Fs, G=self._Gs, Y0=self._Y0, n_out=self.output_indices.size,
+                              T=T, E0=self._E0, weight=settings.corner_weight)
+            P = P + ct.P
         P = 0.5 * (P + P.T)
         # q(X_e, Ref, u_prev) = -Kr Ref + Kx X_e - Ku u_prev  (from J/2 with Y = Fs X_e + Gs dU)
         Ku = Mq @ self._Gs @ self._E0 + r * (T.T @ self._E0)
@@ -263,20 +289,25 @@ class MPCController:
                                 tol=settings.hildreth_tol, refine=settings.refine_exact)
         return _QPStructure(S=S, column_of_heater=col, T=T, P=P, A=A, Kr=Mq, Kx=Mq @ self._Fs, Ku=Ku,
                             rated_v=rated_v, solver=solver, Kfx=None if ft is None else ft.Kx,
-                            Kfr=None if ft is None else ft.Kr)
+                            Kfr=None if ft is None else ft.Kr, Kcx=None if ct is None else ct.Kx,
+                            Kcu=None if ct is None else ct.Ku, Kcr=None if ct is None else ct.Kr,
+                            Lcf=None if ct is None else ct.Lf, Lcg=None if ct is None else ct.Lg)
 
-    def _use_structure(self, released: tuple[int, ...], ramp: tuple[bool, ...] | None) -> None:
-        """Switch to the QP structure of ``released`` and ``ramp`` (built on first use, then kept)."""
-        st = self._structures.get((released, ramp))
+    def _use_structure(self, released: tuple[int, ...], ramp: tuple[bool, ...] | None,
+                       corners: _CornersKey) -> None:
+        """Switch to the QP structure of ``released``, ``ramp`` and ``corners`` (built on first use, then kept)."""
+        key = (released, ramp, corners)
+        st = self._structures.get(key)
         if st is None:
-            st = self._structures[(released, ramp)] = self._build_structure(released, ramp)
+            st = self._structures[key] = self._build_structure(released, ramp, corners)
         previous = getattr(self, "_solver", None)
         if isinstance(previous, OsqpQP) and isinstance(st.solver, OsqpQP) and previous is not st.solver:
             st.solver.continue_from(previous)   # the last cycle's active set seeds the new structure's first solve
-        self._released, self._ramp = released, ramp
+        self._released, self._ramp, self._corners = released, ramp, corners
         self.S, self.column_of_heater, self.T, self.P, self.A = st.S, st.column_of_heater, st.T, st.P, st.A
         self._Kr, self._Kx, self._Ku, self.rated_v = st.Kr, st.Kx, st.Ku, st.rated_v
         self._Kfx, self._Kfr = st.Kfx, st.Kfr
+        self._Kcx, self._Kcu, self._Kcr, self._Lcf, self._Lcg = st.Kcx, st.Kcu, st.Kcr, st.Lcf, st.Lcg
         self._solver = st.solver
 
     def released_heaters(self, umax: NDArray[np.float64]) -> tuple[int, ...]:
@@ -308,8 +339,16 @@ class MPCController:
         ref_rise = ref - ambient
         released = self.released_heaters(umax)
         ramp = self._field.pattern_key(ref_rise) if self._field is not None else None
-        if (released, ramp) != (self._released, self._ramp):
-            self._use_structure(released, ramp)
+        corners: tuple[Corner, ...] = ()
+        if self.wants_intersample_reference and inputs.intersample_reference_c is not None:
+            try:
+                corners = find_corners(np.asarray(inputs.intersample_reference_c, dtype=np.float64) - ambient,
+                                       self.horizon)
+            except ValueError as err:
+                raise ControlInputError(f"intersample_reference_c: {err}") from None
+        ckey = corners_key(corners)
+        if (released, ramp, ckey) != (self._released, self._ramp, self._corners):
+            self._use_structure(released, ramp, ckey)
         nv, nc = self.n_v, self.nc
         notes: list[str] = []
         if released:
@@ -351,10 +390,13 @@ class MPCController:
         q = -self._Kr @ ref_stack + self._Kx @ x_e - self._Ku @ u_prev
         if self._Kfx is not None and self._Kfr is not None:
             q = q + self._Kfx @ np.asarray(est.x_m, dtype=np.float64) - self._Kfr @ ref_rise
+        if self._Kcx is not None and self._Kcu is not None and self._Kcr is not None:
+            q = q + self._Kcx @ x_e - self._Kcu @ u_prev - self._Kcr @ np.array([c.rise_k for c in corners])
         return MPCProblem(q=q, l=np.concatenate(parts_l), u=np.concatenate(parts_u), x_e=x_e,
                           ref_rise=ref_rise, u_prev=u_prev, lo0=lo0, hi0=hi0, ambient_c=ambient,
                           notes=tuple(notes), released=released, ramp=ramp,
-                          x_m=np.asarray(est.x_m, dtype=np.float64) if self._field is not None else None)
+                          x_m=np.asarray(est.x_m, dtype=np.float64) if self._field is not None else None,
+                          corners=corners)
 
     # ---- helpers --------------------------------------------------------------
     def project_first_move(self, z0: NDArray[np.float64], lo0: NDArray[np.float64],
@@ -404,13 +446,18 @@ class MPCController:
             cost += float(self.settings.split_weight * np.sum((U - U.mean(axis=1, keepdims=True)) ** 2))
         if self._field is not None and prob.x_m is not None:
             cost += self._field.cost(prob.x_m, plan @ self.S.T, prob.ref_rise)
+        if prob.corners and self._Lcf is not None and self._Lcg is not None:   # J_c (corner_cost.py)
+            c_err = self._Lcf @ prob.x_e + self._Lcg @ dU - np.repeat([c.rise_k for c in prob.corners],
+                                                                      self.output_indices.size)
+            cost += float(self.settings.corner_weight * c_err @ c_err)
         return Y.reshape(self.horizon, self.n_outputs) + prob.ambient_c, cost
 
     # ---- Controller protocol ---------------------------------------------------
     def solve(self, prob: MPCProblem) -> QPSolution:
         """Solve the cycle's QP with the configured solver (warm start from the shifted plan)."""
-        if (prob.released, prob.ramp) != (self._released, self._ramp):
-            self._use_structure(prob.released, prob.ramp)
+        key = corners_key(prob.corners)
+        if (prob.released, prob.ramp, key) != (self._released, self._ramp, self._corners):
+            self._use_structure(prob.released, prob.ramp, key)
         if isinstance(self._solver, OsqpQP):
             x0 = y0 = y_guess = None
             if self.settings.warm_start and self._plan is not None:

@@ -58,6 +58,7 @@ from numpy.typing import NDArray
 
 from rtmd import __version__
 from rtmd.control.base import FIELD_COST_VARIANTS, Controller, build_controller
+from rtmd.control.corner_cost import CORNER_SUBSTEPS
 from rtmd.core.snapshot import N_HEATERS, N_TEMPERATURES
 from rtmd.daemon.applied_duties import AppliedDuties
 from rtmd.daemon.checkpoint import (
@@ -1636,12 +1637,17 @@ class ControlLoop:
             return plan
         assert self.runner is not None
         ref = self.runner.reference_trajectory(t_s, self.horizon, self.Ts_s)
+        fine = None
+        if getattr(self.controller, "wants_intersample_reference", False) and state is not None:
+            # the reference between the instants too, for the MPC's corner cost (rtmd/control/corner_cost.py)
+            fine = np.concatenate([[state.reference_c], self.runner.reference_trajectory(
+                t_s, self.horizon * CORNER_SUBSTEPS, self.Ts_s / CORNER_SUBSTEPS)])
         hp = self.heater_power if self.controller.model_based else None
         # a model-based controller plans rated-power-equivalent duties v = rho d (its ROM's inputs)
         # within rho umax; the PID works in plain duties
         u_prev, umax = (self.u_prev, self.umax) if hp is None else (hp.to_rated(self.u_prev), hp.to_rated(self.umax))
         result = await asyncio.to_thread(self.controller.step, control_inputs(
-            obs.estimate, obs.readings_c, obs.usable, ref, u_prev, umax))
+            obs.estimate, obs.readings_c, obs.usable, ref, u_prev, umax, intersample_reference_c=fine))
         self.last_result = result
         self.metrics.solve.observe(result.solve_time_s)
         if result.fallback:

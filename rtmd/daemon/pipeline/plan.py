@@ -91,12 +91,14 @@ def duties_without_controller(mode: Mode, state: RecipeState | None, manual_duti
 
 def control_inputs(estimate: ObserverEstimate, readings_c: NDArray[np.float64], usable: NDArray[np.bool_],
                    reference_c: NDArray[np.float64], u_prev: NDArray[np.float64],
-                   umax: NDArray[np.float64]) -> ControlInputs:
+                   umax: NDArray[np.float64], *,
+                   intersample_reference_c: NDArray[np.float64] | None = None) -> ControlInputs:
     """What the controller gets: the posterior, the usable readings (NaN elsewhere, C), the reference over
-    the horizon (C), the duties in force and the per-heater bound (0..1)."""
+    the horizon (C; ``intersample_reference_c``: also between the instants, for the MPC's corner cost),
+    the duties in force and the per-heater bound (0..1)."""
     return ControlInputs(estimate=estimate, readings_c=np.where(usable, readings_c, np.nan), valid=usable,
                          reference_c=reference_c, u_prev=np.array(u_prev, dtype=float),
-                         umax=np.array(umax, dtype=float))
+                         umax=np.array(umax, dtype=float), intersample_reference_c=intersample_reference_c)
 
 
 def settle(plan: Plan, source_at_start: str, mode_now: Mode, manual_duties: NDArray[np.float64] | None,
