@@ -8,8 +8,8 @@ import numpy as np
 
 from rtmd.control.corner_cost import CORNER_SUBSTEPS
 from rtmd.daemon.service import build_components
-from tests.daemon.conftest import make_config, make_loop
 from rtmd.recipe import Recipe
+from tests.daemon.conftest import make_config, make_loop
 
 #: A ramp of 2 C/min from the mold's temperature to 30 C: it ends between two control instants.
 RAMP_TOML = """
