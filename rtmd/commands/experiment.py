@@ -95,7 +95,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "default (0..1; docs/field.md)")
     p.add_argument("--corner-weight", type=float, default=None, metavar="Q",
                    help="the MPC's weight on the reference's corners between control instants "
-                        "(ControllerSettings.corner_weight; default 0, off; rtmd/control/corner_cost.py)")
+                        "(ControllerSettings.corner_weight; default 1, the paper's Q; 0: off; "
+                        "rtmd/control/corner_cost.py)")
     p.add_argument("--hold", type=float, action="append", default=None, metavar="C",
                    help="floor: a hold temperature, C (repeatable; default 180 and 120)")
     p.add_argument("--no-ramp", action="store_true", help="floor: holds only, no 2 C/min ramp rows")

@@ -213,7 +213,8 @@ class ControllerSettings(BaseModel):
     corner_weight: float = Field(default=CORNER_WEIGHT, ge=0,
                                  description="MPC: q_c on the outputs interpolated between two control instants "
                                              "at the reference's corners there (a ramp ending between instants), "
-                                             "per C^2 per corner sample (rtmd/control/corner_cost.py); 0: off")
+                                             "per C^2 per corner sample (rtmd/control/corner_cost.py; default "
+                                             "the paper's Q); 0: off")
     field_map_path: str | None = Field(
         default=None, description="field map artifact (without suffix) of the ROM; None = the shipped one")
     sample_time_s: float | None = Field(

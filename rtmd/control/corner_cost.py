@@ -36,8 +36,11 @@ CORNER_SUBSTEPS = 4
 #: Departure of the reference from the chord between two instants that makes a fine sample a
 #: corner's, K (far below a 2 C/min ramp's 1.7 C per 50 s, above float noise).
 CORNER_TOL_C = 0.01
-#: Default q_c (``ControllerSettings.corner_weight``): 0, off.
-CORNER_WEIGHT = 0.0
+#: Default q_c (``ControllerSettings.corner_weight``), per K^2 per corner sample: the paper's Q, so a
+#: corner's samples weigh as the instants do. Chosen once, on S2's nominal plant (final-hold max at
+#: 0 / 0.5 / 1 / 2 / 4: standard MPC 1.73 / 1.37 / 1.38 / 1.57 / 1.83 C, symmetric 2.19 / 1.81 /
+#: 1.82 / 2.01 / 2.07 C), then checked on the whole family (docs/control.md, "Corners between instants").
+CORNER_WEIGHT = 1.0
 
 
 @dataclass(frozen=True)

@@ -68,6 +68,7 @@ def _inputs(model, fine: np.ndarray | None, horizon: int = 6, ref: np.ndarray | 
 
 @pytest.mark.parametrize("variant", ["standard", "symmetric"])
 def test_the_qp_objective_is_the_controllers_cost_with_the_corners(model, variant: str) -> None:
+    assert ControllerSettings().corner_weight == 1.0   # on by default, at the paper's Q
     ctl = build_controller(variant, reference_mold(), model, ControllerSettings(corner_weight=2.0))
     assert isinstance(ctl, MPCController)
     prob = ctl.formulate(_inputs(model, _fine(8400.0, 8550.0, 6, r0_c=180.0 - RATE_C_PER_S * 8400.0)))
@@ -79,7 +80,7 @@ def test_the_qp_objective_is_the_controllers_cost_with_the_corners(model, varian
     # J = 2 (z'Pz/2 + q'z) + c: the QP's objective difference is the cost difference, corners included
     assert j1 - j0 == pytest.approx(float(z @ ctl.P @ z + 2 * prob.q @ z), rel=1e-8, abs=1e-6)
     # the same plan without the corner cost costs less by exactly the corner terms (they are >= 0)
-    off = build_controller(variant, reference_mold(), model, ControllerSettings())
+    off = build_controller(variant, reference_mold(), model, ControllerSettings(corner_weight=0.0))
     prob_off = off.formulate(_inputs(model, _fine(8400.0, 8550.0, 6, r0_c=180.0 - RATE_C_PER_S * 8400.0)))
     assert prob_off.corners == ()
     assert ctl.predict(prob, plan)[1] > off.predict(prob_off, plan)[1]
@@ -109,6 +110,6 @@ def test_a_bad_intersample_reference_is_refused_naming_it(model) -> None:
     with pytest.raises(ControlInputError, match="intersample_reference_c"):
         ctl.step(_inputs(model, np.full(6 * 4, 185.0), ref=np.full(6, 185.0)))
     # without the corner cost the field is not read at all
-    plain = build_controller("standard", reference_mold(), model, ControllerSettings())
+    plain = build_controller("standard", reference_mold(), model, ControllerSettings(corner_weight=0.0))
     inputs = _inputs(model, None)
     plain.step(ControlInputs(**{**inputs.__dict__, "intersample_reference_c": np.full(3, np.nan)}))

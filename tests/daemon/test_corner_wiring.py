@@ -54,8 +54,8 @@ def _seen(tmp_path: Path, weight: float | None) -> list:
     return got
 
 
-def test_the_corner_cost_gets_the_reference_between_instants_and_the_paper_cost_does_not(tmp_path: Path) -> None:
-    seen = _seen(tmp_path / "on", 1.0)
+def test_the_corner_cost_gets_the_reference_between_instants_and_without_it_none_is_made(tmp_path: Path) -> None:
+    seen = _seen(tmp_path / "on", None)   # the default: on
     assert seen
     for _, ref_now, ref, fine in seen:
         assert fine is not None and fine.shape == (ref.size * CORNER_SUBSTEPS + 1,)
@@ -63,4 +63,4 @@ def test_the_corner_cost_gets_the_reference_between_instants_and_the_paper_cost_
         np.testing.assert_allclose(fine[CORNER_SUBSTEPS::CORNER_SUBSTEPS], ref)   # the instants agree
     # the ramp's end between two instants is in some cycle's fine reference, off its instants' chord
     assert any(np.ptp(np.diff(fine)) > 1e-6 for *_, fine in seen)
-    assert all(fine is None for *_, fine in _seen(tmp_path / "off", None))
+    assert all(fine is None for *_, fine in _seen(tmp_path / "off", 0.0))
