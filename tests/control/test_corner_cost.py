@@ -10,6 +10,7 @@ from rtmd.control.corner_cost import CORNER_SUBSTEPS, find_corners
 from rtmd.control.mpc import MPCController
 from rtmd.model.rom import reference_rom
 from rtmd.mold import reference_mold
+from tests.control.conftest import synthetic_estimate
 
 TS_S = 200.0
 RATE_C_PER_S = 2.0 / 60.0
@@ -51,17 +52,10 @@ def _now_c(model) -> float:
 
 
 def _inputs(model, fine: np.ndarray | None, horizon: int = 6, ref: np.ndarray | None = None) -> ControlInputs:
-    from rtmd.estimation.observer import ObserverEstimate
-
-    n_y = model.n_outputs
-    x = np.random.default_rng(3).normal(150.0, 0.5, model.n_states)
-    x[model.n_states - model.n_perturbations:] = 0.0
-    est = ObserverEstimate(x_m=x, dx_m=np.zeros_like(x), y_rise_k=model.C_m @ x, ambient_c=23.0,
-                           perturbation=np.zeros(model.n_perturbations), innovation_c=np.zeros(n_y),
-                           valid=np.ones(n_y, bool))
+    est, readings = synthetic_estimate(model, mean_k=150.0, std_k=0.5, seed=3)
     if ref is None:
         ref = fine[CORNER_SUBSTEPS::CORNER_SUBSTEPS] if fine is not None else np.full(horizon, 185.0)
-    return ControlInputs(estimate=est, readings_c=model.C_m @ x + 23.0, valid=np.ones(n_y, bool),
+    return ControlInputs(estimate=est, readings_c=readings, valid=np.ones(model.n_outputs, bool),
                          reference_c=ref, u_prev=np.full(model.n_inputs, 0.6), umax=np.ones(model.n_inputs),
                          intersample_reference_c=fine)
 

@@ -10,6 +10,7 @@ from rtmd.control.mpc import MPCController, symmetry_matrix
 from rtmd.model.field import reference_field_map
 from rtmd.model.rom import reference_rom
 from rtmd.mold import reference_mold
+from tests.control.conftest import synthetic_estimate
 
 
 @pytest.fixture(scope="module")
@@ -178,14 +179,8 @@ def test_a_new_ramp_structure_starts_from_the_last_active_set_and_agrees_with_a_
 
 def _inputs(model, ref: np.ndarray):
     from rtmd.control.base import ControlInputs
-    from rtmd.estimation.observer import ObserverEstimate
 
-    n_y = model.n_outputs
-    x = np.random.default_rng(7).normal(30.0, 1.0, model.n_states)
-    x[model.n_states - model.n_perturbations:] = 0.0
-    est = ObserverEstimate(x_m=x, dx_m=np.zeros_like(x), y_rise_k=model.C_m @ x, ambient_c=23.0,
-                           perturbation=np.zeros(model.n_perturbations), innovation_c=np.zeros(n_y),
-                           valid=np.ones(n_y, bool))
-    return ControlInputs(estimate=est, readings_c=model.C_m @ x + 23.0, valid=np.ones(n_y, bool),
+    est, readings = synthetic_estimate(model, mean_k=30.0, std_k=1.0, seed=7)
+    return ControlInputs(estimate=est, readings_c=readings, valid=np.ones(model.n_outputs, bool),
                          reference_c=np.asarray(ref, float), u_prev=np.full(model.n_inputs, 0.3),
                          umax=np.ones(model.n_inputs))
