@@ -1638,8 +1638,11 @@ class ControlLoop:
         assert self.runner is not None
         ref = self.runner.reference_trajectory(t_s, self.horizon, self.Ts_s)
         fine = None
-        if getattr(self.controller, "wants_intersample_reference", False) and state is not None:
-            # the reference between the instants too, for the MPC's corner cost (rtmd/control/corner_cost.py)
+        if getattr(self.controller, "wants_intersample_reference", False) and state is not None \
+                and not state.held_back:
+            # the reference between the instants too, for the MPC's corner cost (rtmd/control/corner_cost.py);
+            # not while a holdback ramp waits: its projected end then recedes every cycle, and no corner
+            # of it is where the recipe will turn
             fine = np.concatenate([[state.reference_c], self.runner.reference_trajectory(
                 t_s, self.horizon * CORNER_SUBSTEPS, self.Ts_s / CORNER_SUBSTEPS)])
         hp = self.heater_power if self.controller.model_based else None
