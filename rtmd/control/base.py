@@ -130,9 +130,18 @@ class Controller(Protocol):
     its real / rated power, :mod:`rtmd.estimation.heater_power`) and writes its plan back as duties.
     A controller without a model (the PID) gets and gives plain duties: its feedback absorbs a
     heater's tolerance, and its bumpless transfer compares the duty in force with its own output.
+
+    ``wants_intersample_reference``: the controller weighs the reference between the control instants
+    (the MPC's corner cost, :mod:`rtmd.control.corner_cost`); the daemon then also hands it
+    ``ControlInputs.intersample_reference_c``.
     """
 
     model_based: bool
+
+    @property
+    def wants_intersample_reference(self) -> bool:
+        """Whether ``step`` wants ``ControlInputs.intersample_reference_c`` (see above)."""
+        ...
 
     def step(self, inputs: ControlInputs) -> ControlResult:
         """Compute the duties for this cycle (raises :class:`ControlInputError` on bad input)."""

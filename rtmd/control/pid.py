@@ -129,6 +129,8 @@ class PIDController:
 
     #: no model: plain duties in and out (:class:`~rtmd.control.base.Controller`)
     model_based = False
+    #: the PID follows the reference at the instants only (no corner cost)
+    wants_intersample_reference = False
 
     def __init__(self, *, mold: Mold, model: AugmentedModel | None, settings: ControllerSettings) -> None:
         self.settings = settings

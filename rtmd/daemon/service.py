@@ -1638,8 +1638,7 @@ class ControlLoop:
         assert self.runner is not None
         ref = self.runner.reference_trajectory(t_s, self.horizon, self.Ts_s)
         fine = None
-        if getattr(self.controller, "wants_intersample_reference", False) and state is not None \
-                and not state.held_back:
+        if self.controller.wants_intersample_reference and state is not None and not state.held_back:
             # the reference between the instants too, for the MPC's corner cost (rtmd/control/corner_cost.py);
             # not while a holdback ramp waits: its projected end then recedes every cycle, and no corner
             # of it is where the recipe will turn
@@ -1679,10 +1678,10 @@ class ControlLoop:
         return asyncio.ensure_future(asyncio.to_thread(self._write_checkpoint, t_s, cp))
 
     async def _record(self, reading: Reading, obs: Observation, plan: Plan, act: Actuation, wall0: float,
-                      checkpoint: asyncio.Future[None] | None = None) -> None:
+                      checkpoint: asyncio.Future[None] | None) -> None:
         """The record stage: metrics, the records row with the recipe's events, the log line, the run's end
         when the recipe finished, the checkpoint (``checkpoint``: its write, already started by
-        :meth:`_start_checkpoint`)."""
+        :meth:`_start_checkpoint`; None when it is written here, after a finished run, or never)."""
         t_s = reading.t_s
         cycle_time = time.perf_counter() - wall0
         self.last_cycle_ok_t = t_s
@@ -1703,7 +1702,7 @@ class ControlLoop:
             self._finish_run(t_s, "finished", "recipe finished")
             await self._persist(None, t_s)
         else:
-            await self._persist(row, t_s, checkpoint=checkpoint is None, started=checkpoint)
+            await self._persist(row, t_s, checkpoint=False, started=checkpoint)
         log.info("control_cycle", **cycle_log_fields(out, len(self.control_idx)))
 
     async def _persist(self, row: CycleRecord | None, t_s: float, *, checkpoint: bool = True,
