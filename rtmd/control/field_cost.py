@@ -123,6 +123,7 @@ class FieldCost:
         self._H_k = np.zeros((horizon, nc * m, nc * m))
         self._Kx_k = np.zeros((horizon, nc * m, n_m))
         self._Kr_k = np.zeros((horizon, nc * m))
+        G_rows = []
         for k in range(horizon):
             G_k = np.zeros((self.n_nodes, nc * m))
             for j in range(k + 1):
@@ -132,8 +133,9 @@ class FieldCost:
             self._H_k[k] = GM @ G_k
             self._Kx_k[k] = GM @ phi[k]
             self._Kr_k[k] = self.mean_weight * (G_k.T @ w)
+            G_rows.append(G_k)
         self._phi = np.vstack(phi)
-        self._markov = markov
+        self._gamma = np.vstack(G_rows)   # (Np n_nodes, Nc m): the predicted rises' response to the plan
         self._Cf, self._w = Cf, w
 
     def step_factors(self, ramp: tuple[bool, ...] | None = None) -> NDArray[np.float64]:
@@ -172,11 +174,8 @@ class FieldCost:
         U = np.asarray(plan_u, dtype=float)
         if U.shape != (self.nc, self.m):
             raise ValueError(f"plan must be ({self.nc}, {self.m}) duties, got {U.shape}")
-        out = (self._phi @ np.asarray(x_m, dtype=float)).reshape(self.horizon, self.n_nodes)
-        for k in range(self.horizon):
-            for j in range(k + 1):
-                out[k] += self._markov[k - j] @ U[min(j, self.nc - 1)]
-        return np.asarray(out, dtype=np.float64)
+        out = self._phi @ np.asarray(x_m, dtype=float) + self._gamma @ U.ravel()
+        return np.asarray(out.reshape(self.horizon, self.n_nodes), dtype=np.float64)
 
     def cost(self, x_m: NDArray[np.float64], plan_u: NDArray[np.float64], ref_rise: NDArray[np.float64]) -> float:
         """J_f of a plan (Nc, m) of absolute duties against the reference rises (Np,), K^2-weighted,

@@ -34,6 +34,7 @@ reported as ratios to their strict thresholds (1 = the threshold, no allowance).
 """
 from __future__ import annotations
 
+import functools
 from collections import deque
 from dataclasses import dataclass
 from typing import Any
@@ -44,10 +45,11 @@ from scipy import special
 
 from rtmd.estimation.estimate import ObserverEstimate
 
-__all__ = ["HealthStatus", "ModelHealth", "ljung_box", "DEFAULT_WINDOW", "DEFAULT_LAGS", "DEFAULT_ALPHA",
-           "DEFAULT_NIS_ALLOWANCE", "MISMATCH_ADVICE"]
+__all__ = ["HealthStatus", "ModelHealth", "ljung_box", "ljung_box_columns", "DEFAULT_WINDOW", "DEFAULT_LAGS",
+           "DEFAULT_ALPHA", "DEFAULT_NIS_ALLOWANCE", "MISMATCH_ADVICE"]
 
 
+@functools.lru_cache(maxsize=64)
 def _chi2_quantile(p: float, dof: float) -> float:
     """The chi-square quantile of probability ``p`` with ``dof`` degrees of freedom: ``scipy.stats.chi2.ppf``'s
     own formula, 2 P^-1(dof/2, p) (the regularized lower incomplete gamma inverted), from scipy.special
@@ -122,6 +124,23 @@ def ljung_box(x: NDArray[np.float64], lags: int) -> float:
     return n * (n + 2) * q
 
 
+def ljung_box_columns(X: NDArray[np.float64], lags: int) -> NDArray[np.float64]:
+    """:func:`ljung_box` of each column of ``X`` (N samples x channels, all finite) at once."""
+    X = np.asarray(X, dtype=float)
+    n = X.shape[0]
+    if n <= lags + 1:
+        raise ValueError(f"ljung_box: {n} samples are too few for {lags} lags")
+    D = X - X.mean(axis=0)
+    c0 = np.einsum("ij,ij->j", D, D)
+    q = np.zeros(X.shape[1])
+    for lag in range(1, lags + 1):
+        q += np.einsum("ij,ij->j", D[lag:], D[:-lag]) ** 2 / (n - lag)
+    live = c0 > 0.0
+    out = np.zeros(X.shape[1])
+    out[live] = n * (n + 2) * q[live] / c0[live] ** 2
+    return out
+
+
 class ModelHealth:
     """Sliding-window NIS and whiteness tests of the observer's innovations (module docstring).
 
@@ -170,8 +189,11 @@ class ModelHealth:
             widths = {s.size for s in self._std}
             if len(widths) == 1:
                 Z = np.vstack(list(self._std))
-                qs = [ljung_box(col[np.isfinite(col)], self.lags) for col in Z.T
-                      if np.isfinite(col).sum() >= MIN_CHANNEL_SAMPLES]
+                finite = np.isfinite(Z)
+                whole = finite.all(axis=0)   # channels valid over the whole window: tested together
+                qs = list(ljung_box_columns(Z[:, whole], self.lags))
+                qs += [ljung_box(col[ok], self.lags) for col, ok in zip(Z.T[~whole], finite.T[~whole], strict=True)
+                       if ok.sum() >= MIN_CHANNEL_SAMPLES]
                 if qs:
                     q = float(sum(qs))
                     q_ratio = q / _chi2_quantile(1.0 - self.alpha, self.lags * len(qs))

@@ -556,15 +556,19 @@ class PerturbationObserver:
             P_prior = self._A @ self._P @ self._A.T + self.cq            # Eq. Kalman2
             if ok.any():
                 H, R = self._H[ok], self.cs[np.ix_(ok, ok)]
-                S = H @ P_prior @ H.T + R
+                HP = H @ P_prior                                         # (m, n): every product below is O(m n^2)
+                S = HP @ H.T + R
                 S = 0.5 * (S + S.T)
                 S_used = S
-                K = sla.solve(S, H @ P_prior, assume_a="pos").T          # Eq. Kalman3
+                K = sla.solve(S, HP, assume_a="pos").T                   # Eq. Kalman3
                 if self.n_bias and not self.bias_learning:
                     K[self.n_states:] = 0.0  # Schmidt-Kalman: the offsets are considered, not estimated
                 x_post = x_prior + K @ innovation[ok]                    # Eq. Kalman4
-                I_KH = np.eye(self._n_f) - K @ H
-                P_post = I_KH @ P_prior @ I_KH.T + K @ R @ K.T           # Eq. Kalman5 (Joseph form)
+                # Eq. Kalman5, the Joseph form (I - KH) P (I - KH)' + K R K' expanded: P - K HP - (K HP)' + K S K'
+                # (S = H P H' + R). It holds for any gain, so for the Schmidt gain above too, and costs
+                # O(m n^2) against the two O(n^3) products of the factored form.
+                KHP = K @ HP
+                P_post = P_prior - KHP - KHP.T + (K @ S) @ K.T
                 P_post = 0.5 * (P_post + P_post.T)
             else:
                 x_post, P_post = x_prior, P_prior

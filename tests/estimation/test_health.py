@@ -6,7 +6,7 @@ import pytest
 from scipy import stats
 
 from rtmd.estimation.estimate import ObserverEstimate
-from rtmd.estimation.health import ModelHealth, ljung_box
+from rtmd.estimation.health import ModelHealth, ljung_box, ljung_box_columns
 
 WINDOW, LAGS = 36, 3
 
@@ -30,6 +30,28 @@ def test_ljung_box_of_white_noise_is_chi_square_with_lags_degrees() -> None:
     for k in range(1, 200):
         x[k] = 0.6 * x[k - 1] + e[k]
     assert ljung_box(x, LAGS) > stats.chi2.ppf(1 - 1e-3, LAGS)
+
+
+def test_ljung_box_of_columns_is_each_column_s_own() -> None:
+    """The window's channels tested together: Q of each column as the single-series form gives it,
+    Q = N (N + 2) sum_l r_l^2 / (N - l), computed here from its definition; a flat channel is 0."""
+    rng = np.random.default_rng(4)
+    X = rng.standard_normal((36, 5))
+    X[:, 2] = np.cumsum(X[:, 2])   # strongly autocorrelated
+    X[:, 4] = 0.5                  # flat (exactly: its mean is 0.5): no autocorrelation
+    n = X.shape[0]
+    expected = []
+    for col in X.T:
+        d = col - col.mean()
+        c0 = d @ d
+        r = [(d[lag:] @ d[:-lag]) / c0 if c0 > 0 else 0.0 for lag in range(1, LAGS + 1)]
+        expected.append(n * (n + 2) * sum(rl ** 2 / (n - lag) for lag, rl in enumerate(r, start=1)))
+    got = ljung_box_columns(X, LAGS)
+    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(got, [ljung_box(col, LAGS) for col in X.T], rtol=1e-12, atol=1e-12)
+    assert got[2] > stats.chi2.ppf(1 - 1e-3, LAGS) and got[4] == 0.0
+    with pytest.raises(ValueError, match="too few"):
+        ljung_box_columns(X[:LAGS + 1], LAGS)
 
 
 def test_consistent_innovations_stay_quiet_and_inflated_ones_raise() -> None:

@@ -212,3 +212,31 @@ def test_bias_options_are_checked(aug: AugmentedModel) -> None:
         PerturbationObserver(aug, ambient_c=AMBIENT_C, bias_std_c=-1.0)
     with pytest.raises(ValueError, match="bias_cov_k2"):
         PerturbationObserver(aug, ambient_c=AMBIENT_C, bias_cov_k2=np.ones((6, 5)))
+
+
+@pytest.mark.parametrize("learning", [False, True])
+def test_posterior_covariance_is_the_joseph_form_of_the_gain_used(aug: AugmentedModel, learning: bool) -> None:
+    """Eq. Kalman5: the update's covariance is (I - KH) P (I - KH)' + K R K' for the gain it applied,
+    written here in its factored form: for the Kalman gain (offsets learnt) and for the Schmidt gain
+    (offset rows zeroed, the default), whose posterior the short form P - K S K' would get wrong."""
+    obs = PerturbationObserver(aug, measured=CTRL, ambient_c=AMBIENT_C, bias_std_c=0.5, bias_learning=learning)
+    heat_up(aug, obs, np.array([0.3, -0.2, 0.0, 0.4, 0.0, -0.3]), steps=5, seed=11)
+    x0, P0 = obs._x.copy(), obs._P.copy()
+    u = np.full(aug.n_inputs, 0.4)
+    z = AMBIENT_C + 10.0 + 0.1 * np.arange(6)
+    obs.update(z, u)
+    A, B, H, R = obs._A, obs._B, obs._H, obs.cs
+    P_prior = A @ P0 @ A.T + obs.cq
+    S = H @ P_prior @ H.T + R
+    K = np.linalg.solve(S, H @ P_prior).T
+    if not learning:
+        K[obs.n_states:] = 0.0
+    I_KH = np.eye(P0.shape[0]) - K @ H
+    joseph = I_KH @ P_prior @ I_KH.T + K @ R @ K.T
+    x_prior = A @ x0 + B @ u
+    np.testing.assert_allclose(obs._P, joseph, rtol=0, atol=1e-12 * np.abs(joseph).max())
+    np.testing.assert_allclose(obs._x, x_prior + K @ (z - AMBIENT_C - H @ x_prior), rtol=0, atol=1e-9)
+    assert np.linalg.eigvalsh(obs._P).min() > -1e-12 * np.abs(joseph).max()
+    if not learning:  # the Schmidt posterior differs from the short form by more than rounding
+        short = P_prior - K @ S @ K.T
+        assert np.abs(short - joseph).max() > 1e-6 * np.abs(joseph).max()
