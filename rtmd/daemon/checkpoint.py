@@ -156,12 +156,18 @@ def _pack_float_list(obj: list[Any] | tuple[Any, ...]) -> dict[str, Any] | None:
     return {"__f64__": _b64_f64(a), "shape": list(a.shape), "list": True}
 
 
+#: Leaf types :func:`_pack` passes through as they are (exact types: a numpy scalar or a subclass is not one).
+_SCALARS: frozenset[type] = frozenset({str, int, float, bool, type(None)})
+
+
 def _pack(obj: Any) -> Any:
     """``obj`` with its float arrays and long float lists packed: ``{"__f64__": base64 of the little-endian
     float64 bytes, "shape": [...]}`` (``"list": true`` when it was a list; ``"symmetric": true`` when a
     square array equal to its transpose bit for bit is stored as its upper triangle, row by row). Exact
     (every bit, NaN and infinities too) and written in one pass; the observer's covariance is thousands
     of floats, every cycle."""
+    if type(obj) in _SCALARS:   # most leaves: nothing to pack, and no dataclass test for each
+        return obj
     if isinstance(obj, np.ndarray):
         if obj.dtype == np.float64 and obj.size >= PACK_MIN_FLOATS:
             if _exactly_symmetric(obj):   # a covariance: its upper triangle, row by row, holds all of it
@@ -176,6 +182,8 @@ def _pack(obj: Any) -> Any:
             packed = _pack_float_list(obj)
             if packed is not None:
                 return packed
+        if all(type(v) in _SCALARS for v in obj):
+            return list(obj)
         return [_pack(v) for v in obj]
     if is_dataclass(obj) and not isinstance(obj, type):
         return {f.name: _pack(getattr(obj, f.name)) for f in fields(obj)}
