@@ -147,6 +147,12 @@ class Controller(Protocol):
         """Compute the duties for this cycle (raises :class:`ControlInputError` on bad input)."""
         ...
 
+    def prepare(self, inputs: ControlInputs) -> bool:
+        """Ready, off the control path, what a later ``step`` of ``inputs`` will need (the MPC: the QP
+        structure of a new ramp pattern or corner); True if anything was built. Changes nothing that
+        ``step`` reads otherwise, so it may run in another thread; raises as ``step`` would."""
+        ...
+
     def reset(self) -> None:
         """Forget the internal state (plan, integrators) as if just built."""
         ...

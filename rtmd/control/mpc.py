@@ -316,6 +316,49 @@ class MPCController:
                      if int(h) in self._partner and umax[self._partner[int(h)]] > 0.0)
 
     # ---- formulation --------------------------------------------------------
+    def _structure_of(self, inputs: ControlInputs, ref_rise: NDArray[np.float64], umax: NDArray[np.float64],
+                      ambient_c: float) -> tuple[tuple[int, ...], tuple[bool, ...] | None, tuple[Corner, ...]]:
+        """What selects this cycle's QP structure: the released heaters, the field cost's ramp pattern
+        and the reference's corners between instants (ControlInputError on a bad intersample reference)."""
+        released = self.released_heaters(umax)
+        ramp = self._field.pattern_key(ref_rise) if self._field is not None else None
+        corners: tuple[Corner, ...] = ()
+        if self.wants_intersample_reference and inputs.intersample_reference_c is not None:
+            try:
+                corners = find_corners(np.asarray(inputs.intersample_reference_c, dtype=np.float64) - ambient_c,
+                                       self.horizon)
+            except ValueError as err:
+                raise ControlInputError(f"intersample_reference_c: {err}") from None
+        return released, ramp, corners
+
+    def prepare(self, inputs: ControlInputs) -> bool:
+        """Build the QP structure a step of ``inputs`` will use, if it is not built yet; True if it was built.
+
+        For the next cycle, off the control path: the daemon hands it the next instant's projected
+        reference once this cycle's duties are written, so the step at a ramp's end, whose ramp
+        pattern and corners are new, finds its P, A, gains and OSQP set up (each about 4 ms) instead of
+        building them between the read and the write. Changes nothing a step reads but the cache of
+        structures (built whole, then inserted), so it may run in another thread than the steps.
+
+        Raises
+        ------
+        ControlInputError
+            As :meth:`formulate` would on the same inputs.
+        """
+        ref, _, umax = validate_common_inputs(
+            inputs, n_outputs=self.n_outputs, n_inputs=self.n_inputs, horizon=self.horizon)
+        if inputs.estimate is None:
+            raise ControlInputError(f"the {self.variant} MPC needs an observer estimate (estimate=None)")
+        ambient = float(inputs.estimate.ambient_c)
+        if not np.isfinite(ambient):
+            raise ControlInputError("estimate.ambient_c is not finite")
+        released, ramp, corners = self._structure_of(inputs, ref - ambient, umax, ambient)
+        key = (released, ramp, corners_key(corners))
+        if key in self._structures:
+            return False
+        self._structures.setdefault(key, self._build_structure(*key))
+        return True
+
     def formulate(self, inputs: ControlInputs) -> MPCProblem:
         """Validate ``inputs`` and build the QP vectors q, l, u of this cycle.
 
@@ -337,15 +380,7 @@ class MPCController:
         if not np.isfinite(ambient):
             raise ControlInputError("estimate.ambient_c is not finite")
         ref_rise = ref - ambient
-        released = self.released_heaters(umax)
-        ramp = self._field.pattern_key(ref_rise) if self._field is not None else None
-        corners: tuple[Corner, ...] = ()
-        if self.wants_intersample_reference and inputs.intersample_reference_c is not None:
-            try:
-                corners = find_corners(np.asarray(inputs.intersample_reference_c, dtype=np.float64) - ambient,
-                                       self.horizon)
-            except ValueError as err:
-                raise ControlInputError(f"intersample_reference_c: {err}") from None
+        released, ramp, corners = self._structure_of(inputs, ref_rise, umax, ambient)
         ckey = corners_key(corners)
         if (released, ramp, ckey) != (self._released, self._ramp, self._corners):
             self._use_structure(released, ramp, ckey)

@@ -229,6 +229,10 @@ class PIDController:
             notes.append(f"total power {power:.0f} W scaled to the {self.power_limit_w:.0f} W limit")
         return u
 
+    def prepare(self, inputs: ControlInputs) -> bool:
+        """Nothing to ready ahead of a step: the PID's update is the same every cycle (False)."""
+        return False
+
     def step(self, inputs: ControlInputs) -> ControlResult:
         """One PID update of all loops; raises ControlInputError on bad input."""
         t0 = time.perf_counter()

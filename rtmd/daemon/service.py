@@ -57,7 +57,7 @@ import structlog
 from numpy.typing import NDArray
 
 from rtmd import __version__
-from rtmd.control.base import FIELD_COST_VARIANTS, Controller, build_controller
+from rtmd.control.base import FIELD_COST_VARIANTS, ControlInputs, Controller, build_controller
 from rtmd.control.corner_cost import CORNER_SUBSTEPS
 from rtmd.core.snapshot import N_HEATERS, N_TEMPERATURES
 from rtmd.daemon.applied_duties import AppliedDuties
@@ -583,6 +583,9 @@ class ControlLoop:
         self.manual_duties: NDArray[np.float64] | None = None
         self._obs_t: float | None = None           # plant time the observer's state is at
         self._last_cp: Checkpoint | None = None    # the checkpoint written last
+        #: the controller's inputs of the last step, and its preparation of the next (_start_prepare)
+        self._last_inputs: ControlInputs | None = None
+        self._preparing: asyncio.Future[bool] | None = None
         self.last_snapshot: InputSnapshot | None = None
         self.last_estimate: Any = None
         #: the cavity surface map (None: the ROM has none) and this cycle's field estimate
@@ -1559,6 +1562,7 @@ class ControlLoop:
         except BaseException:
             self._monitor_estimate(t_s, obs.estimate, cov)
             raise
+        self._start_prepare(t_s, plan)                                         # the next step's QP, meanwhile
         checkpoint = self._start_checkpoint(t_s, plan)                         # the state now, written meanwhile
         try:
             self._monitor_estimate(t_s, obs.estimate, cov)                     # model health, cavity surface
@@ -1648,8 +1652,11 @@ class ControlLoop:
         # a model-based controller plans rated-power-equivalent duties v = rho d (its ROM's inputs)
         # within rho umax; the PID works in plain duties
         u_prev, umax = (self.u_prev, self.umax) if hp is None else (hp.to_rated(self.u_prev), hp.to_rated(self.umax))
-        result = await asyncio.to_thread(self.controller.step, control_inputs(
-            obs.estimate, obs.readings_c, obs.usable, ref, u_prev, umax, intersample_reference_c=fine))
+        inputs = control_inputs(obs.estimate, obs.readings_c, obs.usable, ref, u_prev, umax,
+                                intersample_reference_c=fine)
+        await self._prepared()  # the last cycle's preparation of this step, if it still runs
+        result = await asyncio.to_thread(self.controller.step, inputs)
+        self._last_inputs = inputs
         self.last_result = result
         self.metrics.solve.observe(result.solve_time_s)
         if result.fallback:
@@ -1663,6 +1670,41 @@ class ControlLoop:
         """This cycle ends the run: its recipe ended with the heaters off (the run's end is recorded
         after the cycle's row, and the checkpoint is then the idle one)."""
         return plan.recipe_ended_off and self.mode in CONTROL_MODES and self.runner is not None
+
+    def _start_prepare(self, t_s: float, plan: Plan) -> None:
+        """Start readying the next cycle's step in a worker thread (:meth:`Controller.prepare`): the
+        recipe's reference projected from the next instant, with this cycle's estimate and bounds. At a
+        ramp's end the MPC then finds the QP of the new ramp pattern and corner built before that
+        cycle's read (each about 4 ms, otherwise built between its read and its write). Only the
+        controller's own cache changes, and the next step awaits it; a projection or preparation that
+        fails is logged and left to that step, which meets the same inputs and says what is wrong."""
+        inputs, runner = self._last_inputs, self.runner
+        if plan.source is not DutySource.CONTROLLER or plan.result is None or inputs is None or runner is None:
+            return
+        t_next, horizon, Ts, wants_fine = t_s + self.Ts_s, self.horizon, self.Ts_s, \
+            inputs.intersample_reference_c is not None
+
+        def work() -> bool:
+            ref = runner.reference_trajectory(t_next, horizon, Ts)
+            fine = None if not wants_fine else np.concatenate([inputs.reference_c[:1], runner.reference_trajectory(
+                t_next, horizon * CORNER_SUBSTEPS, Ts / CORNER_SUBSTEPS)])
+            return self.controller.prepare(replace(inputs, reference_c=ref, intersample_reference_c=fine))
+
+        self._preparing = asyncio.ensure_future(asyncio.to_thread(work))
+
+    async def _prepared(self) -> None:
+        """Wait for the preparation :meth:`_start_prepare` began (nothing if none runs); its failure is
+        logged, never raised: the step it prepared does the same work and reports it."""
+        job, self._preparing = self._preparing, None
+        if job is None:
+            return
+        try:
+            built = await job
+        except Exception as err:  # the step that follows meets the same inputs and names the problem
+            log.debug("controller_prepare_failed", error=f"{type(err).__name__}: {err}")
+            return
+        if built:
+            log.debug("controller_prepared")
 
     def _start_checkpoint(self, t_s: float, plan: Plan) -> asyncio.Future[None] | None:
         """Start writing the checkpoint of the state after this cycle's actuation, in a worker thread,

@@ -107,3 +107,27 @@ def test_a_bad_intersample_reference_is_refused_naming_it(model) -> None:
     plain = build_controller("standard", reference_mold(), model, ControllerSettings(corner_weight=0.0))
     inputs = _inputs(model, None)
     plain.step(ControlInputs(**{**inputs.__dict__, "intersample_reference_c": np.full(3, np.nan)}))
+
+
+@pytest.mark.parametrize("variant", ["standard", "symmetric"])
+def test_prepare_builds_the_structure_the_step_then_uses(model, variant: str) -> None:
+    """Controller.prepare: the QP structure of a new corner is built ahead, once; the step that
+    follows builds nothing and gives the duties of a controller that built it in the step."""
+    inputs = _inputs(model, _fine(8400.0, 8550.0, 6, r0_c=180.0 - RATE_C_PER_S * 8400.0))
+    ahead = build_controller(variant, reference_mold(), model, ControllerSettings())
+    lazy = build_controller(variant, reference_mold(), model, ControllerSettings())
+    assert isinstance(ahead, MPCController) and isinstance(lazy, MPCController)
+    n0 = len(ahead._structures)
+    assert ahead.prepare(inputs) is True and len(ahead._structures) == n0 + 1
+    assert ahead.prepare(inputs) is False              # built once
+    builds: list[object] = []
+    build = ahead._build_structure
+    ahead._build_structure = lambda *a: builds.append(a) or build(*a)  # type: ignore[method-assign]
+    got = ahead.step(inputs)
+    assert builds == []
+    np.testing.assert_array_equal(got.duties, lazy.step(inputs).duties)
+    # the inputs a step would refuse, prepare refuses alike, naming the field
+    with pytest.raises(ControlInputError, match="intersample_reference_c"):
+        ahead.prepare(_inputs(model, np.full(6 * 4, 185.0), ref=np.full(6, 185.0)))
+    with pytest.raises(ControlInputError, match="estimate"):
+        ahead.prepare(ControlInputs(**{**inputs.__dict__, "estimate": None}))

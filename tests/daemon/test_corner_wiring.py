@@ -79,3 +79,70 @@ def test_no_corner_is_weighed_while_a_holdback_ramp_waits(tmp_path: Path) -> Non
     held = [fine for held_back, *_, fine in seen if held_back]
     assert held, "the ramp was never held back: the test does not test anything"
     assert all(fine is None for fine in held)
+
+
+#: 2 C/min from about 23 C to 70 C: a ramp of about 1410 s, longer than the horizon (6 x 200 s), so its
+#: end walks through every instant of the horizon, between two instants.
+LONG_RAMP_TOML = RAMP_TOML.replace("target_c = 30.0", "target_c = 70.0")
+
+
+def _ramp_end_run(tmp_path: Path, *, prepare: bool) -> tuple[list[str], list[np.ndarray]]:
+    """The ramp's end under the standard MPC: where each QP structure was built ('step' or 'prepare')
+    and the duties of every step; ``prepare`` False: the daemon's preparation builds nothing."""
+    cfg = make_config(tmp_path, controller={"variant": "standard"})
+    comps = build_components(cfg)
+    built: list[str] = []
+    duties: list[np.ndarray] = []
+
+    async def main():
+        loop, drv, _ = make_loop(cfg, comps)
+        ctl = loop.controller
+        build, step, ready = ctl._build_structure, ctl.step, ctl.prepare
+        where = {"now": "idle"}
+
+        def spy_build(*args):
+            built.append(where["now"])
+            return build(*args)
+
+        def spy_step(inputs):
+            where["now"] = "step"
+            try:
+                result = step(inputs)
+            finally:
+                where["now"] = "idle"
+            duties.append(np.asarray(result.duties).copy())
+            return result
+
+        def spy_prepare(inputs):
+            if not prepare:
+                return False
+            where["now"] = "prepare"
+            try:
+                return ready(inputs)
+            finally:
+                where["now"] = "idle"
+
+        ctl._build_structure, ctl.step, ctl.prepare = spy_build, spy_step, spy_prepare
+        await drv.start()
+        loop.start_recipe(Recipe.from_toml(LONG_RAMP_TOML, source="corner"), drv.t_s)
+        await drv.run_until(drv.t_s + 2400.0)
+        await loop.shutdown("test over")
+
+    asyncio.run(main())
+    return built, duties
+
+
+def test_the_next_step_s_qp_is_built_before_its_cycle_and_changes_no_duty(tmp_path: Path) -> None:
+    """At the ramp's end each cycle meets a new corner position, so a new QP structure: the daemon
+    builds it after the previous cycle's write (Controller.prepare), not between the read and the
+    write; the duties are those of building it in the step, bit for bit."""
+    built, duties = _ramp_end_run(tmp_path / "prepared", prepare=True)
+    built_lazy, duties_lazy = _ramp_end_run(tmp_path / "lazy", prepare=False)
+    assert built_lazy.count("step") >= 3, "the ramp's end built too few structures to test anything"
+    # the projection from the next instant covers that cycle's whole horizon, the far end included,
+    # so every structure a step needed was built ahead of it
+    assert built.count("step") == 0
+    assert built.count("prepare") == built_lazy.count("step")
+    assert len(duties) == len(duties_lazy)
+    for a, b in zip(duties, duties_lazy, strict=True):
+        np.testing.assert_array_equal(a, b)
