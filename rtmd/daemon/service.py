@@ -585,7 +585,7 @@ class ControlLoop:
         self._last_cp: Checkpoint | None = None    # the checkpoint written last
         #: the controller's inputs of the last step, and its preparation of the next (_start_prepare)
         self._last_inputs: ControlInputs | None = None
-        self._preparing: asyncio.Future[bool] | None = None
+        self._preparing: asyncio.Future[tuple[bool, str | None]] | None = None
         self.last_snapshot: InputSnapshot | None = None
         self.last_estimate: Any = None
         #: the cavity surface map (None: the ROM has none) and this cycle's field estimate
@@ -937,6 +937,7 @@ class ControlLoop:
                 await before_close()
             except Exception as err:
                 log.error("shutdown_step_failed", step="finish cycle in flight", error=f"{type(err).__name__}: {err}")
+        await self._prepared()  # no worker thread of the controller's left running past the close
         self._shutdown_step("checkpoint heaters-off time", lambda: self._mark_heaters_off_in_checkpoint(t_off))
         if self.recorder.run_id is not None:
             run = self.recorder.run_id
@@ -1684,11 +1685,17 @@ class ControlLoop:
         t_next, horizon, Ts, wants_fine = t_s + self.Ts_s, self.horizon, self.Ts_s, \
             inputs.intersample_reference_c is not None
 
-        def work() -> bool:
-            ref = runner.reference_trajectory(t_next, horizon, Ts)
-            fine = None if not wants_fine else np.concatenate([inputs.reference_c[:1], runner.reference_trajectory(
-                t_next, horizon * CORNER_SUBSTEPS, Ts / CORNER_SUBSTEPS)])
-            return self.controller.prepare(replace(inputs, reference_c=ref, intersample_reference_c=fine))
+        controller = self.controller
+
+        def work() -> tuple[bool, str | None]:
+            try:
+                ref = runner.reference_trajectory(t_next, horizon, Ts)
+                fine = None if not wants_fine else np.concatenate([
+                    inputs.reference_c[:1],
+                    runner.reference_trajectory(t_next, horizon * CORNER_SUBSTEPS, Ts / CORNER_SUBSTEPS)])
+                return controller.prepare(replace(inputs, reference_c=ref, intersample_reference_c=fine)), None
+            except Exception as err:  # the step that follows meets the same inputs and names the problem
+                return False, f"{type(err).__name__}: {err}"
 
         self._preparing = asyncio.ensure_future(asyncio.to_thread(work))
 
@@ -1698,12 +1705,10 @@ class ControlLoop:
         job, self._preparing = self._preparing, None
         if job is None:
             return
-        try:
-            built = await job
-        except Exception as err:  # the step that follows meets the same inputs and names the problem
-            log.debug("controller_prepare_failed", error=f"{type(err).__name__}: {err}")
-            return
-        if built:
+        built, error = await job
+        if error is not None:
+            log.debug("controller_prepare_failed", error=error)
+        elif built:
             log.debug("controller_prepared")
 
     def _start_checkpoint(self, t_s: float, plan: Plan) -> asyncio.Future[None] | None:

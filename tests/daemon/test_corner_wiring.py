@@ -146,3 +146,36 @@ def test_the_next_step_s_qp_is_built_before_its_cycle_and_changes_no_duty(tmp_pa
     assert len(duties) == len(duties_lazy)
     for a, b in zip(duties, duties_lazy, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_a_preparation_that_fails_leaves_the_cycles_to_their_steps(tmp_path: Path) -> None:
+    """Controller.prepare raising (a bug, a projection that cannot be made) is logged, never the
+    cycle's failure: every cycle still steps and writes, and no alarm is raised."""
+    cfg = make_config(tmp_path, controller={"variant": "standard"})
+    comps = build_components(cfg)
+    calls = {"prepare": 0, "step": 0}
+
+    async def main():
+        loop, drv, _ = make_loop(cfg, comps)
+        step = loop.controller.step
+
+        def broken(inputs):
+            calls["prepare"] += 1
+            raise RuntimeError("prepare is broken")
+
+        def counted(inputs):
+            calls["step"] += 1
+            return step(inputs)
+
+        loop.controller.prepare, loop.controller.step = broken, counted  # type: ignore[method-assign]
+        await drv.start()
+        loop.start_recipe(Recipe.from_toml(LONG_RAMP_TOML, source="corner"), drv.t_s)
+        await drv.run_until(drv.t_s + 1200.0)
+        alarms = sorted(loop.alarm_messages())
+        mode = loop.mode.value
+        await loop.shutdown("test over")
+        return alarms, mode
+
+    alarms, mode = asyncio.run(main())
+    assert calls["step"] >= 6 and calls["prepare"] >= calls["step"] - 1
+    assert alarms == [] and mode == "auto"
