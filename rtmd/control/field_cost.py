@@ -123,7 +123,6 @@ class FieldCost:
         self._H_k = np.zeros((horizon, nc * m, nc * m))
         self._Kx_k = np.zeros((horizon, nc * m, n_m))
         self._Kr_k = np.zeros((horizon, nc * m))
-        G_rows = []
         for k in range(horizon):
             G_k = np.zeros((self.n_nodes, nc * m))
             for j in range(k + 1):
@@ -133,9 +132,9 @@ class FieldCost:
             self._H_k[k] = GM @ G_k
             self._Kx_k[k] = GM @ phi[k]
             self._Kr_k[k] = self.mean_weight * (G_k.T @ w)
-            G_rows.append(G_k)
-        self._phi = np.vstack(phi)
-        self._gamma = np.vstack(G_rows)   # (Np n_nodes, Nc m): the predicted rises' response to the plan
+        # the predictions themselves are run forward from A, B (:meth:`predicted_rises`): the stacked
+        # C_f A^k and its plan response would hold 5 MB for the cost a cycle reports
+        self._A, self._B = A, B
         self._Cf, self._w = Cf, w
 
     def step_factors(self, ramp: tuple[bool, ...] | None = None) -> NDArray[np.float64]:
@@ -174,8 +173,12 @@ class FieldCost:
         U = np.asarray(plan_u, dtype=float)
         if U.shape != (self.nc, self.m):
             raise ValueError(f"plan must be ({self.nc}, {self.m}) duties, got {U.shape}")
-        out = self._phi @ np.asarray(x_m, dtype=float) + self._gamma @ U.ravel()
-        return np.asarray(out.reshape(self.horizon, self.n_nodes), dtype=np.float64)
+        x = np.asarray(x_m, dtype=float)
+        X = np.empty((self.horizon, x.size))
+        for k in range(self.horizon):   # X_m at instants 1..Np: x_{k+1} = A x_k + B U_min(k, Nc-1)
+            x = self._A @ x + self._B @ U[min(k, self.nc - 1)]
+            X[k] = x
+        return np.asarray(X @ self._Cf.T, dtype=np.float64)
 
     def cost(self, x_m: NDArray[np.float64], plan_u: NDArray[np.float64], ref_rise: NDArray[np.float64]) -> float:
         """J_f of a plan (Nc, m) of absolute duties against the reference rises (Np,), K^2-weighted,
