@@ -30,10 +30,12 @@ pair's Umax is the smaller of the two; a failed heater (Umax 0) is released from
 pair instead: its row of S is zero (its duty is exactly 0) and its partner keeps the
 pair's column to itself, so it can still heat. S, and with it P, A and the solver,
 then change: the controller builds one QP structure per set of released heaters
-(once, when a heater fails) and keeps it.
+(once, when a heater fails) and keeps it (with the field cost's ramp patterns and the corners'
+positions, the most recent :data:`STRUCTURE_CACHE_SIZE` of them).
 """
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -103,6 +105,11 @@ def symmetry_matrix(n_inputs: int, pairs: list[tuple[int, int]], released: tuple
 
 #: Where the reference's corners between instants fall ((j, a) pairs; None: none, or no corner cost).
 _CornersKey = tuple[tuple[int, float], ...] | None
+#: QP structures kept (least recently used go first): a ramp's end meets one per corner position
+#: (up to Np x (CORNER_SUBSTEPS - 1) over a recipe) besides the ramp's and the hold's; 8 hold one
+#: ramp end's walk through the horizon with the hold and the ramp, so a long recipe's many ramp ends
+#: do not grow the daemon's memory (about 0.6 MB a structure).
+STRUCTURE_CACHE_SIZE = 8
 #: What selects a QP structure: the heaters released from their pairs, the field cost's ramp
 #: pattern and the corners' positions.
 _StructureKey = tuple[tuple[int, ...], tuple[bool, ...] | None, _CornersKey]
@@ -223,7 +230,7 @@ class MPCController:
         self._slices = (slice(0, nc * nv), slice(nc * nv, nc * nv + n_rate),
                         slice(nc * nv + n_rate, nc * nv + n_rate + nc))
         self._field: FieldCost | None = _field_cost(model, settings) if settings.field_cost else None
-        self._structures: dict[_StructureKey, _QPStructure] = {}
+        self._structures: OrderedDict[_StructureKey, _QPStructure] = OrderedDict()   # least recent first
         self._released: tuple[int, ...] = ()
         self._ramp: tuple[bool, ...] | None = None
         self._corners: _CornersKey = None
@@ -299,7 +306,8 @@ class MPCController:
         key = (released, ramp, corners)
         st = self._structures.get(key)
         if st is None:
-            st = self._structures[key] = self._build_structure(released, ramp, corners)
+            st = self._build_structure(released, ramp, corners)
+        self._keep_structure(key, st)
         previous = getattr(self, "_solver", None)
         if isinstance(previous, OsqpQP) and isinstance(st.solver, OsqpQP) and previous is not st.solver:
             st.solver.continue_from(previous)   # the last cycle's active set seeds the new structure's first solve
@@ -355,9 +363,18 @@ class MPCController:
         released, ramp, corners = self._structure_of(inputs, ref - ambient, umax, ambient)
         key = (released, ramp, corners_key(corners))
         if key in self._structures:
+            self._structures.move_to_end(key)
             return False
-        self._structures.setdefault(key, self._build_structure(*key))
+        self._keep_structure(key, self._build_structure(*key))
         return True
+
+    def _keep_structure(self, key: _StructureKey, st: _QPStructure) -> None:
+        """Cache ``st`` as the most recent structure; the least recent beyond :data:`STRUCTURE_CACHE_SIZE`
+        go (each about 0.6 MB; one that is needed again is rebuilt, by :meth:`prepare` ahead of its cycle)."""
+        self._structures[key] = st
+        self._structures.move_to_end(key)
+        while len(self._structures) > STRUCTURE_CACHE_SIZE:
+            self._structures.popitem(last=False)
 
     def formulate(self, inputs: ControlInputs) -> MPCProblem:
         """Validate ``inputs`` and build the QP vectors q, l, u of this cycle.

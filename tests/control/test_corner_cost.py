@@ -131,3 +131,26 @@ def test_prepare_builds_the_structure_the_step_then_uses(model, variant: str) ->
         ahead.prepare(_inputs(model, np.full(6 * 4, 185.0), ref=np.full(6, 185.0)))
     with pytest.raises(ControlInputError, match="estimate"):
         ahead.prepare(ControlInputs(**{**inputs.__dict__, "estimate": None}))
+
+
+def test_the_structure_cache_keeps_the_most_recent_and_rebuilds_an_evicted_one(model) -> None:
+    """Every corner position of a ramp's end is its own QP structure: the controller keeps the most
+    recent STRUCTURE_CACHE_SIZE, so many ramp ends do not grow its memory; one evicted and needed
+    again is rebuilt, and the step's duties are those of a controller that never evicted it."""
+    from rtmd.control.mpc import STRUCTURE_CACHE_SIZE
+
+    ctl = build_controller("symmetric", reference_mold(), model, ControllerSettings())
+    fresh = build_controller("symmetric", reference_mold(), model, ControllerSettings())
+    assert isinstance(ctl, MPCController) and isinstance(fresh, MPCController)
+    r0 = 180.0
+    # a ramp starting mid-period i and ending mid-period j: its two corners key the structure
+    spans = [(8500.0 + 200.0 * i, 8500.0 + 200.0 * j) for i in range(6) for j in range(i + 1, 6)]   # 15
+    first = _inputs(model, _fine(8400.0, spans[0][1], 6, r0_c=r0, t_ramp_s=spans[0][0]))
+    for start, end in spans:
+        ctl.prepare(_inputs(model, _fine(8400.0, end, 6, r0_c=r0, t_ramp_s=start)))
+        assert len(ctl._structures) <= STRUCTURE_CACHE_SIZE
+    assert len({ctl._structure_of(_inputs(model, _fine(8400.0, e, 6, r0_c=r0, t_ramp_s=b)),
+                                  np.zeros(6), np.ones(model.n_inputs), 0.0)[2] for b, e in spans}) == len(spans)
+    assert len(spans) > STRUCTURE_CACHE_SIZE         # the first one's structure was evicted ...
+    assert ctl.prepare(first) is True                 # ... and is built again when asked for
+    np.testing.assert_array_equal(ctl.step(first).duties, fresh.step(first).duties)
