@@ -57,6 +57,7 @@ from rtmd.control.corner_cost import Corner, corner_terms, corners_key, find_cor
 from rtmd.control.field_cost import FieldCost
 from rtmd.control.prediction import extended_model, extended_state, prediction_matrices
 from rtmd.control.qp import HildrethQP, OsqpQP, QPSolution
+from rtmd.estimation.estimate import ObserverEstimate
 from rtmd.model.statespace import AugmentedModel
 from rtmd.mold import Mold
 
@@ -324,6 +325,20 @@ class MPCController:
                      if int(h) in self._partner and umax[self._partner[int(h)]] > 0.0)
 
     # ---- formulation --------------------------------------------------------
+    def _checked(self, inputs: ControlInputs) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                                                         NDArray[np.float64], ObserverEstimate, float]:
+        """``inputs`` checked as every use of them needs: (reference C over the horizon, u_prev, umax,
+        the estimate, its ambient C); ControlInputError naming what is wrong."""
+        ref, u_prev, umax = validate_common_inputs(
+            inputs, n_outputs=self.n_outputs, n_inputs=self.n_inputs, horizon=self.horizon)
+        est = inputs.estimate
+        if est is None:
+            raise ControlInputError(f"the {self.variant} MPC needs an observer estimate (estimate=None)")
+        ambient = float(est.ambient_c)
+        if not np.isfinite(ambient):
+            raise ControlInputError("estimate.ambient_c is not finite")
+        return ref, u_prev, umax, est, ambient
+
     def _structure_of(self, inputs: ControlInputs, ref_rise: NDArray[np.float64], umax: NDArray[np.float64],
                       ambient_c: float) -> tuple[tuple[int, ...], tuple[bool, ...] | None, tuple[Corner, ...]]:
         """What selects this cycle's QP structure: the released heaters, the field cost's ramp pattern
@@ -353,13 +368,7 @@ class MPCController:
         ControlInputError
             As :meth:`formulate` would on the same inputs.
         """
-        ref, _, umax = validate_common_inputs(
-            inputs, n_outputs=self.n_outputs, n_inputs=self.n_inputs, horizon=self.horizon)
-        if inputs.estimate is None:
-            raise ControlInputError(f"the {self.variant} MPC needs an observer estimate (estimate=None)")
-        ambient = float(inputs.estimate.ambient_c)
-        if not np.isfinite(ambient):
-            raise ControlInputError("estimate.ambient_c is not finite")
+        ref, _, umax, _, ambient = self._checked(inputs)
         released, ramp, corners = self._structure_of(inputs, ref - ambient, umax, ambient)
         key = (released, ramp, corners_key(corners))
         if key in self._structures:
@@ -384,18 +393,11 @@ class MPCController:
         ControlInputError
             No estimate, NaN in the state, ambient or reference, short reference, bad duties.
         """
-        ref, u_prev, umax = validate_common_inputs(
-            inputs, n_outputs=self.n_outputs, n_inputs=self.n_inputs, horizon=self.horizon)
-        est = inputs.estimate
-        if est is None:
-            raise ControlInputError(f"the {self.variant} MPC needs an observer estimate (estimate=None)")
+        ref, u_prev, umax, est, ambient = self._checked(inputs)
         try:
             x_e = extended_state(self.model, est.x_m, est.dx_m)
         except ValueError as err:
             raise ControlInputError(str(err)) from None
-        ambient = float(est.ambient_c)
-        if not np.isfinite(ambient):
-            raise ControlInputError("estimate.ambient_c is not finite")
         ref_rise = ref - ambient
         released, ramp, corners = self._structure_of(inputs, ref_rise, umax, ambient)
         ckey = corners_key(corners)

@@ -109,23 +109,12 @@ class HealthStatus:
 
 def ljung_box(x: NDArray[np.float64], lags: int) -> float:
     """Ljung-Box Q = N (N + 2) sum_{l=1..L} r_l^2 / (N - l) of a series (its sample autocorrelations r_l)."""
-    x = np.asarray(x, dtype=float)
-    n = x.size
-    if n <= lags + 1:
-        raise ValueError(f"ljung_box: {n} samples are too few for {lags} lags")
-    d = x - x.mean()
-    c0 = float(d @ d)
-    if c0 <= 0.0:
-        return 0.0
-    q = 0.0
-    for lag in range(1, lags + 1):
-        r = float(d[lag:] @ d[:-lag]) / c0
-        q += r * r / (n - lag)
-    return n * (n + 2) * q
+    return float(ljung_box_columns(np.asarray(x, dtype=float).reshape(-1, 1), lags)[0])
 
 
 def ljung_box_columns(X: NDArray[np.float64], lags: int) -> NDArray[np.float64]:
-    """:func:`ljung_box` of each column of ``X`` (N samples x channels, all finite) at once."""
+    """:func:`ljung_box` of each column of ``X`` (N samples x channels, all finite) at once; 0 for a
+    constant column."""
     X = np.asarray(X, dtype=float)
     n = X.shape[0]
     if n <= lags + 1:
