@@ -20,8 +20,11 @@ for pkg in numpy scipy; do
         find "$SITE/$pkg" -depth -type d -name tests -exec rm -rf {} +
     fi
 done
-# the modules `rtmd run` imports on any station backend (the CLI, the service, the three drivers)
-env -u PYTHONDONTWRITEBYTECODE "$PY" -c '
+# the modules `rtmd run` imports on any station backend (the CLI, the service, the three drivers);
+# -I (isolated): the venv's own rtmd, not a checkout in the current folder (which `python -c` puts
+# first on sys.path: run from a clone, it was that tree that was imported and byte-compiled, and it
+# fails, the drivers being installed as rtmd.drivers), and no PYTHON* variable (PYTHONDONTWRITEBYTECODE)
+"$PY" -I -c '
 import rtmd.cli, rtmd.daemon.service, rtmd.drivers.modbus, rtmd.drivers.can, rtmd.drivers.sim
 rtmd.cli.build_parser()
 '

@@ -6,6 +6,7 @@ import os
 import re
 import shutil
 import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -179,3 +180,26 @@ def test_dry_run_with_opcua_installs_the_extra_and_makes_the_certificate(tmp_pat
     assert re.search(r"pip install .*\S+\[opcua\]$", out, re.M), out
     assert f"would run: {tmp_path}/opt/rtmd/venv/bin/rtmd opcua make-cert {tmp_path}/etc/rtmd/opcua" in out
     assert "make-cert" not in sh(INSTALL, "--prefix", tmp_path, "--dry-run").stdout  # off unless asked
+
+
+def test_venv_finish_compiles_the_venvs_rtmd_not_a_checkout_in_the_current_folder(tmp_path: Path) -> None:
+    # install.sh is run from a clone: the clone's rtmd/ (whose drivers are not under rtmd/) sits in the
+    # current folder, which `python -c` puts first on sys.path; venv-finish.sh must import the venv's.
+    # The venv here stands in for the daemon's: its python is this one (which has rtmd installed), its
+    # site-packages an empty folder, and its pip a log, so the script changes nothing outside tmp_path.
+    site, log = tmp_path / "site", tmp_path / "pip.log"
+    site.mkdir()
+    (tmp_path / "venv/bin").mkdir(parents=True)
+    py = tmp_path / "venv/bin/python"
+    py.write_text("#!/usr/bin/env bash\n"
+                  f'if [[ "$1" == "-m" && "$2" == "pip" ]]; then echo "$*" >> {log}; exit 0; fi\n'
+                  f'if [[ "$*" == *sysconfig* ]]; then echo {site}; exit 0; fi\n'
+                  f'exec {sys.executable} "$@"\n')
+    py.chmod(0o755)
+    checkout = tmp_path / "checkout"
+    (checkout / "rtmd").mkdir(parents=True)
+    (checkout / "rtmd/__init__.py").write_text("raise ImportError('the checkout in the current folder was imported')\n")
+    r = subprocess.run(["bash", str(ROOT / "deploy/venv-finish.sh"), str(tmp_path / "venv")], cwd=checkout,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert log.read_text().split() == ["-m", "pip", "uninstall", "--quiet", "--yes", "pip"]
