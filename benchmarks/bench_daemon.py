@@ -5,6 +5,9 @@ Run (one BLAS thread, as the daemon runs)::
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_daemon.py cycle
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_daemon.py supervision
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_daemon.py rss [--plant-hours 24 --time-scale 100]
+    .venv/bin/python benchmarks/bench_install.py --keep /tmp/rtmd-daemon-install   # the mold PC's install
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_daemon.py rss \
+        --daemon-python /tmp/rtmd-daemon-install/venv/bin/python
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_daemon.py safety
 
 ``cycle``: a ControlLoop over ``ModbusStation`` -> the sim station's Modbus TCP server on
@@ -25,7 +28,10 @@ slow it.
 ``supervision``: the supervision tick (read, safety evaluation, metrics, watchdog kick) over the
 same loopback, and ``Supervisor.evaluate`` alone. ``rss``: ``rtmd run`` as a subprocess over
 Modbus TCP against the server in this process (its model driven at the time scale), its VmRSS
-sampled every plant hour. ``safety``: the degraded-control figures of docs/safety.md (the
+sampled every plant hour; ``--daemon-python`` runs it with another interpreter, the daemon-only
+install's (``bench_install.py --keep DIR``: no extras, so none of rich, matplotlib, cvxopt in its
+imports), from a folder outside the repository so that install's rtmd is the one imported.
+``safety``: the degraded-control figures of docs/safety.md (the
 scenarios of tests/safety/test_daemon_integration.py). Prints Markdown for docs/benchmarks.md.
 """
 from __future__ import annotations
@@ -46,7 +52,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from rtmd.daemon.config import DaemonConfig, parse_config
-from rtmd.daemon.service import ControlLoop, ExplicitClockDriver, build_components
+from rtmd.daemon.service import ControlLoop, ExplicitClockDriver, build_components, freeze_startup_heap
 from rtmd.drivers.modbus import ModbusStation
 from rtmd.drivers.modbus_server import StationModbusServer
 from rtmd.drivers.sim import ModelClock, StationModel, build_station_model
@@ -276,6 +282,7 @@ async def _loop_over_modbus(state: Path, supervision_s: float, plant_s: float, *
     try:
         await drv.start()
         loop.start_recipe(Recipe.from_toml(RECIPE_TOML.format(hold_s=1e5), source="bench"), drv.t_s)
+        freeze_startup_heap()  # as the daemon process does before its first cycle
         await drv.run_until(drv.t_s + plant_s)
         alarms = loop.alarm_messages()
         await loop.shutdown("bench")
@@ -418,8 +425,11 @@ level = "warning"
     clock.start()
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
     log = open(state / "daemon.log", "wb")
-    proc = await asyncio.create_subprocess_exec(sys.executable, "-m", "rtmd.cli", "run", "--config", str(cfg),
-                                                "--allow-root", cwd=REPO, env=env, stdout=log, stderr=log)
+    python, cwd = (sys.executable, REPO) if args.daemon_python is None else (args.daemon_python, state)
+    if args.daemon_python is not None:
+        env.pop("PYTHONPATH", None)
+    proc = await asyncio.create_subprocess_exec(python, "-m", "rtmd.cli", "run", "--config", str(cfg),
+                                                "--allow-root", cwd=cwd, env=env, stdout=log, stderr=log)
     samples: list[tuple[float, float]] = []
     try:
         db = state / "rtmd-records.sqlite"
@@ -465,7 +475,8 @@ def cmd_rss(args: argparse.Namespace) -> None:
     rss = np.array([y for _, y in s])
     late = h >= h.max() / 2
     slope = np.polyfit(h[late], rss[late], 1)[0] if late.sum() >= 2 else float("nan")
-    print(f"- `rtmd run` (a subprocess; its RSS alone) over Modbus TCP at time scale {args.time_scale:g} "
+    who = "" if args.daemon_python is None else f" from {args.daemon_python}"
+    print(f"- `rtmd run`{who} (a subprocess; its RSS alone) over Modbus TCP at time scale {args.time_scale:g} "
           f"(supervision {RSS_SUPERVISION_S:g} s, "
           f"Ts 200 s), {args.plant_hours:g} h of plant time, {n_cycles} cycle records, {n_alarms} alarm events:")
     print(f"  - RSS after start {rss[0]:.1f} MiB, after 1 h {rss[min(1, rss.size - 1)]:.1f} MiB, after "
@@ -530,6 +541,8 @@ def main(argv: list[str] | None = None) -> int:
     r = sub.add_parser("rss")
     r.add_argument("--plant-hours", type=float, default=24.0)
     r.add_argument("--time-scale", type=float, default=100.0)
+    r.add_argument("--daemon-python", type=Path, default=None,
+                   help="run `rtmd run` with this interpreter (a daemon-only install's; default: this one)")
     sub.add_parser("safety")
     args = p.parse_args(argv)
     print(f"(BLAS threads {os.environ.get('OPENBLAS_NUM_THREADS', 'default')}, {os.cpu_count()} CPUs, "

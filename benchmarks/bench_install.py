@@ -128,7 +128,9 @@ def main(argv: list[str] | None = None) -> int:
         frozen = {canonical(k): v for k, v in (line.split("==", 1) for line in listing.splitlines() if "==" in line)}
         pins = {canonical(k): v for k, v in (line.split("==", 1) for line in CONSTRAINTS.read_text().splitlines()
                 if line and not line.startswith("#"))}
-        off_pin = {k: (frozen.get(k), v) for k, v in pins.items() if frozen.get(k) != v}
+        # pins of the extras and the dev tools (lint, sim) are not installed here: only what is installed
+        # is held to its pin (a dependency missing fails the imports and check-config above)
+        off_pin = {k: (frozen[k], v) for k, v in pins.items() if k in frozen and frozen[k] != v}
         wheel_version = wheel.name.split("-")[1]
         version_out = sh(venv / "bin" / "rtmd", "--version", env=env).strip()
         has_pip = (venv / "bin" / "pip").exists()

@@ -43,6 +43,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import functools
+import gc
 import math
 import signal
 import sqlite3
@@ -148,6 +149,7 @@ __all__ = [
     "ExplicitClockDriver",
     "Daemon",
     "check_time_scale",
+    "freeze_startup_heap",
     "alarm_key",
     "ALIVE_FACTOR",
     "INTERLOCK_CODES",
@@ -239,6 +241,17 @@ HOUSEKEEPING_GRACE_WALL_S = 3600
 STOP_FINISH_WALL_S = 2 * STATION_CALL_GUARD_WALL_S
 
 log = structlog.get_logger("rtmd.daemon")
+
+
+def freeze_startup_heap() -> None:
+    """Collect the start-up's garbage, then move every object left (modules, the mold, the ROM,
+    the observer and the controller's matrices: about 80 000) out of the cyclic collector's reach
+    (:func:`gc.freeze`) for the process's life. A full collection over them took 18 ms on the
+    bench (``benchmarks/bench_daemon.py``), a control cycle's budget, when it fell in a cycle; after
+    the freeze the collector scans only what the run allocates since. Called once by the daemon
+    process before its first cycle, never by a library user (frozen objects are never collected)."""
+    gc.collect()
+    gc.freeze()
 
 
 class StartupError(RuntimeError):
@@ -2381,7 +2394,8 @@ class Daemon:
             self.opcua = await start_opcua(self.cfg.opcua, self.loop, self.plant_time)
 
     async def _schedule(self, aio: asyncio.AbstractEventLoop, scheduler_cls: Any) -> None:
-        """Autostart, the plant-rate jobs and the wall-clock job; then wait for the stop."""
+        """Autostart, the plant-rate jobs and the wall-clock job (the start-up's heap frozen before
+        them: :func:`freeze_startup_heap`); then wait for the stop."""
         if self.cfg.service.autostart_recipe and self.loop.mode is Mode.IDLE and self.loop.runner is None \
                 and not self.loop.alarms:
             try:
@@ -2393,6 +2407,7 @@ class Daemon:
         # taken after ``now`` they would make the first cycle late against the grid it anchors
         self._start_wall_clock_jobs(aio, scheduler_cls)
         self.jobs = self.build_jobs()
+        freeze_startup_heap()
         now = aio.time()
         first_cycle = now + self.first_cycle_delay_wall_s()
         self.jobs["control_cycle"].start(first_cycle)

@@ -6,6 +6,7 @@ schedule, the supervision period and the station's watchdog all run in (scaled) 
 from __future__ import annotations
 
 import asyncio
+import gc
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,8 @@ WATCHDOG_S = 100.0
 RUN_WALL_S = 5.0
 #: Plant-time jitter allowed between two scheduled cycles, s (20 ms of wall time, a loaded CI host).
 CYCLE_JITTER_S = 0.02 * TIME_SCALE
+#: Fewer objects than the imported modules' alone would mean the start-up heap was not frozen.
+MIN_FROZEN_OBJECTS = 10_000
 
 
 def test_daemon_runs_the_schedule_at_a_time_scale_and_stops_with_heaters_off(tmp_path: Path, components) -> None:
@@ -34,12 +37,15 @@ def test_daemon_runs_the_schedule_at_a_time_scale_and_stops_with_heaters_off(tmp
         await asyncio.sleep(RUN_WALL_S)
         st = daemon.loop.status(daemon.plant_time())
         heating = (model.enabled, int(model.duty_counts.max()), model.watchdog_tripped)
+        frozen = gc.get_freeze_count()
         daemon.request_stop("test over")
         rc = await asyncio.wait_for(task, timeout=10.0)
-        return rc, st, heating
+        return rc, st, heating, frozen
 
-    rc, st, heating = asyncio.run(main())
+    rc, st, heating, frozen = asyncio.run(main())
     assert rc == 0
+    # the start-up's heap is out of the collector's reach: the daemon, its model and matrices at least
+    assert frozen > MIN_FROZEN_OBJECTS, frozen
     assert st["mode"] == "auto" and st["recipe"] == "short" and not st["alarms"], st
     assert heating[0] and heating[1] > 0 and not heating[2]  # heating, the watchdog kept alive by the ticks
     assert not model.enabled and np.all(model.duty_counts == 0)  # stop: heaters off
