@@ -49,6 +49,8 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
+#: The daemon's systemd unit: the process environment ``rss`` runs the daemon with.
+UNIT = REPO / "systemd" / "rtmd.service"
 sys.path.insert(0, str(REPO))
 
 from rtmd.daemon.config import DaemonConfig, parse_config
@@ -423,7 +425,7 @@ level = "warning"
 """)
     await server.start()
     clock.start()
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    env = {**os.environ, **unit_environment()}
     log = open(state / "daemon.log", "wb")
     python, cwd = (sys.executable, REPO) if args.daemon_python is None else (args.daemon_python, state)
     if args.daemon_python is not None:
@@ -466,6 +468,20 @@ level = "warning"
     return samples
 
 
+def unit_environment(unit: Path = UNIT) -> dict[str, str]:
+    """The process settings the systemd unit gives the daemon (its ``Environment=`` lines: BLAS
+    threads, malloc arenas, ...), without the installed layout's paths (``RTMD_*``), for the
+    daemon this bench runs."""
+    env: dict[str, str] = {}
+    for line in unit.read_text().splitlines():
+        if line.startswith("Environment="):
+            for word in line.removeprefix("Environment=").split():
+                key, _, value = word.partition("=")
+                if not key.startswith("RTMD_"):
+                    env[key] = value
+    return env
+
+
 def cmd_rss(args: argparse.Namespace) -> None:
     with tempfile.TemporaryDirectory() as d:
         s = asyncio.run(_rss(args, Path(d)))
@@ -478,7 +494,8 @@ def cmd_rss(args: argparse.Namespace) -> None:
     who = "" if args.daemon_python is None else f" from {args.daemon_python}"
     print(f"- `rtmd run`{who} (a subprocess; its RSS alone) over Modbus TCP at time scale {args.time_scale:g} "
           f"(supervision {RSS_SUPERVISION_S:g} s, "
-          f"Ts 200 s), {args.plant_hours:g} h of plant time, {n_cycles} cycle records, {n_alarms} alarm events:")
+          f"Ts 200 s), {args.plant_hours:g} h of plant time, {n_cycles} cycle records, {n_alarms} alarm events; "
+          f"the unit's environment: {' '.join(f'{k}={v}' for k, v in unit_environment().items())}:")
     print(f"  - RSS after start {rss[0]:.1f} MiB, after 1 h {rss[min(1, rss.size - 1)]:.1f} MiB, after "
           f"{h[-1]:.0f} h {rss[-1]:.1f} MiB, max {rss.max():.1f} MiB; slope over the second half "
           f"{slope * 1024:.1f} KiB per plant hour")

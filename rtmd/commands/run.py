@@ -6,9 +6,12 @@ files and a socket, and needs no privilege for either (systemd runs it as ``User
 
 The daemon solves small dense problems every cycle on a shared mold PC: a threaded BLAS only
 adds contention there, so it runs with one BLAS thread (``OPENBLAS_NUM_THREADS=1``, also set by
-the systemd units). When the variable is unset and numpy is already loaded by the command line,
-the process re-executes itself once with the variable set (same PID, so systemd's notify
-socket and watchdog still belong to it).
+the systemd units). Its numerics run in worker threads, and glibc gives each thread its own
+malloc arena, which keeps the pages it freed: it runs with two arenas (``MALLOC_ARENA_MAX=2``,
+also set by the units; 6 MiB less RSS over 24 plant hours, docs/benchmarks.md). glibc reads that
+variable when the process starts, and the BLAS one when numpy loads: when one is unset, the
+process sets it and re-executes itself once (same PID, so systemd's notify socket and watchdog
+still belong to it).
 """
 from __future__ import annotations
 
@@ -18,11 +21,13 @@ import os
 import sys
 from pathlib import Path
 
-__all__ = ["register", "run", "check_not_root", "BLAS_THREAD_VARIABLES", "ROOT_UID"]
+__all__ = ["register", "run", "check_not_root", "BLAS_THREAD_VARIABLES", "DAEMON_MALLOC_ARENAS", "ROOT_UID"]
 
 #: Thread-count variables of the BLAS/OpenMP runtimes numpy and scipy may load, set to 1.
 BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")
-#: Marks a process that already re-executed itself for the BLAS variables (never loop).
+#: Malloc arenas of the daemon process (glibc; read at the process's start).
+MALLOC_ARENA_VARIABLE, DAEMON_MALLOC_ARENAS = "MALLOC_ARENA_MAX", 2
+#: Marks a process that already re-executed itself for these variables (never loop).
 REEXEC_MARK = "RTMD_BLAS_REEXEC"
 #: The superuser's uid.
 ROOT_UID = 0
@@ -62,17 +67,21 @@ def check_not_root(euid: int, *, allowed: bool) -> None:
                               "if you really mean it")
 
 
-def _one_blas_thread() -> None:
-    """Set the BLAS thread variables to 1 if unset; re-exec once if numpy already started its BLAS."""
+def _one_blas_thread(*, malloc_arenas: int | None = None) -> None:
+    """Set the BLAS thread variables to 1 if unset (and ``MALLOC_ARENA_MAX`` to ``malloc_arenas``,
+    if given and unset); re-exec once if numpy already started its BLAS, or for the arenas."""
     missing = [v for v in BLAS_THREAD_VARIABLES if v not in os.environ]
-    if not missing:
-        return
     for v in missing:
         os.environ[v] = "1"
+    at_start = malloc_arenas is not None and MALLOC_ARENA_VARIABLE not in os.environ
+    if at_start:
+        os.environ[MALLOC_ARENA_VARIABLE] = str(malloc_arenas)
+    if not (at_start or (missing and "numpy" in sys.modules)):
+        return
     main = sys.modules.get("__main__")
     spec = getattr(main, "__spec__", None)
     from_cli = (spec is not None and spec.name == "rtmd.cli") or Path(sys.argv[0]).name == "rtmd"
-    if "numpy" in sys.modules and from_cli and REEXEC_MARK not in os.environ:
+    if from_cli and REEXEC_MARK not in os.environ:
         os.environ[REEXEC_MARK] = "1"
         os.execv(sys.executable, [sys.executable, *sys.orig_argv[1:]])
 
@@ -85,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     start-up failure (one line on stderr naming the file or address), 3 when records were lost
     during the run, 1 for an unexpected error (one line on stderr, the traceback in the log).
     """
-    _one_blas_thread()
+    _one_blas_thread(malloc_arenas=DAEMON_MALLOC_ARENAS)
     import structlog
 
     from rtmd.daemon.config import load_config
