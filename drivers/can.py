@@ -179,6 +179,8 @@ class FrameStore(can.Listener):
         self.unknown_id = 0
         self.wrong_length = 0
         self.undecodable = 0
+        #: Why the bus's receive stopped (``"<error type>: <message>"``), or None while it runs.
+        self.receive_error: str | None = None
         self.callbacks: list[Callable[[int, dict[str, int]], None]] = []
 
     def on_message_received(self, msg: can.Message) -> None:
@@ -202,8 +204,9 @@ class FrameStore(can.Listener):
             self.undecodable += 1
 
     def on_error(self, exc: Exception) -> None:
-        """A bus error in the notifier: counted, the listener keeps running."""
-        self.undecodable += 1
+        """The bus's receive failed (a bus shut down or gone: ``recv`` raised). python-can's notifier
+        ends its thread on it; the error is kept for :meth:`CanStation.read_inputs` to name."""
+        self.receive_error = f"{type(exc).__name__}: {exc}"
 
 
 class CanOptions(BackendOptions):
@@ -319,6 +322,7 @@ class CanStation:
                                        ignore_config=True)
                 except (can.CanError, OSError, ValueError, ImportError) as exc:
                     raise StationConnectionError(f"cannot open CAN bus: {exc}", where=self.address) from exc
+            self.store.receive_error = None  # a new receive
             self._notifier = can.Notifier(self.bus, [self.store], timeout=NOTIFIER_POLL_S,
                                           loop=asyncio.get_running_loop())
         missing = await self._await_first_frames(since)
@@ -436,7 +440,17 @@ class CanStation:
         return (now - r.at) * self.time_scale <= self.stale_factor * period_s(fid) + self.stale_margin_s
 
     async def read_inputs(self) -> InputSnapshot:
-        """A snapshot from the latest frames; stale frames mark their channels STALE."""
+        """A snapshot from the latest frames; stale frames mark their channels STALE.
+
+        Raises
+        ------
+        StaleDataError
+            Before the station's first temperature frame; and when the bus's receive has stopped
+            (its error named): no frame can arrive any more, so the daemon judges the station stale
+            at once rather than reading frames that only age.
+        """
+        if self.store.receive_error is not None:
+            raise StaleDataError(f"CAN receive stopped: {self.store.receive_error}", where=self.address)
         now = self._clock()
         latest = self.store.latest
         if ID_TEMPERATURES[-1] not in latest:

@@ -286,6 +286,21 @@ def test_stale_frames_mark_channels() -> None:
     rig.close()
 
 
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")  # python-can's thread ends so
+def test_a_receive_that_stopped_is_named_by_the_next_read(rig: CanRig) -> None:
+    c = rig.client
+    assert c.store.receive_error is None and rig.run(c.read_inputs()).heartbeat == rig.model.image.heartbeat
+    assert c.bus is not None
+    c.bus.shutdown()                                  # the daemon's side of the bus goes (cable cut, interface down)
+    wait_until(rig.loop, lambda: c.store.receive_error is not None)
+    with pytest.raises(StaleDataError, match=r"CAN receive stopped: \w+") as err:
+        rig.run(c.read_inputs())                      # not a snapshot of frames that can no longer arrive
+    assert err.value.where == c.address
+    rig.run(c.close())
+    rig.run(connect_while_station_sends(c, rig.node))  # a reconnect receives again, the error cleared
+    assert c.store.receive_error is None and rig.run(c.read_inputs()).heartbeat == rig.model.image.heartbeat
+
+
 def test_watchdog_over_can_and_power_cycle(rig: CanRig) -> None:
     c, m = rig.client, rig.model
     rig.run(c.stop_heartbeat())
