@@ -338,6 +338,9 @@ def cmd_cycle(args: argparse.Namespace) -> None:
     print(f"  - controller `step` (QP build, solve, refinement; wall time in its worker thread): {stats_ms(r['step'])}")
     print(f"  - the controller's own `solve_time_s`: {stats_ms(r['solve'])}")
     print(f"  - alarms during the run: {sorted(r['alarms']) or 'none'}")
+    if args.series is not None:  # each cycle's figures, in order, to see where the tail falls
+        args.series.write_text(json.dumps({k: r[k] for k in ("cycle", "cycle_cpu", "to_actuation", "record",
+                                                             "step")}))
 
 
 async def _io_floor(n: int, pipeline_reads: bool) -> tuple[list[float], list[float]]:
@@ -547,6 +550,7 @@ def main(argv: list[str] | None = None) -> int:
     sub = p.add_subparsers(dest="what", required=True)
     c = sub.add_parser("cycle")
     c.add_argument("--cycles", type=int, default=60)
+    c.add_argument("--series", type=Path, default=None, help="write each cycle's figures (s) to this JSON file")
     s = sub.add_parser("supervision")
     s.add_argument("--ticks", type=int, default=1500)
     for q, what in ((c, "cycles"), (s, "ticks")):
