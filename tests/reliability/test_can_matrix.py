@@ -44,9 +44,18 @@ def test_case_names_are_unique_and_distinct_from_the_modbus_matrix() -> None:
         can_case_by_name("nope")
 
 
+#: Cases whose fault ends python-can's receive thread with the bus's error (the bus shut down under
+#: it: that is the fault, and the driver names it, tests/drivers/test_can.py); pytest warns of it.
+RECEIVE_ENDS = frozenset({"can_bus_down"})
+
+
 def _params() -> list:
-    return [pytest.param(c, id=c.name, marks=pytest.mark.xfail(reason=KNOWN_FAILING[c.name], strict=False))
-            if c.name in KNOWN_FAILING else pytest.param(c, id=c.name) for c in CAN_CASES]
+    def marks(name: str) -> list:
+        out = [pytest.mark.xfail(reason=KNOWN_FAILING[name], strict=False)] if name in KNOWN_FAILING else []
+        if name in RECEIVE_ENDS:
+            out.append(pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning"))
+        return out
+    return [pytest.param(c, id=c.name, marks=marks(c.name)) for c in CAN_CASES]
 
 
 @pytest.mark.slow
