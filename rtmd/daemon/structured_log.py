@@ -19,13 +19,14 @@ from __future__ import annotations
 import logging
 import os
 import sys
+import threading
 from collections.abc import Mapping, MutableMapping
 from typing import Any, TextIO
 
 import structlog
 
-__all__ = ["configure_logging", "LIBRARY_LOGGERS", "SYSLOG_PRIORITY", "JournaldRenderer", "journal_stream",
-           "syslog_priority"]
+__all__ = ["configure_logging", "log_thread_exception", "LIBRARY_LOGGERS", "SYSLOG_PRIORITY", "JournaldRenderer",
+           "journal_stream", "syslog_priority"]
 
 #: Stdlib loggers of the libraries the daemon uses; they propagate to the root handler.
 LIBRARY_LOGGERS = ("pymodbus", "can", "apscheduler", "asyncio")
@@ -141,3 +142,17 @@ def configure_logging(level: str = "info", *, stream: TextIO | None = None, jour
         logging.getLogger(name).propagate = True
     for name in QUIET_LOGGERS:
         logging.getLogger(name).setLevel(max(lvl, logging.WARNING))
+    threading.excepthook = log_thread_exception
+
+
+def log_thread_exception(args: threading.ExceptHookArgs) -> None:
+    """An exception that ended a thread (a library's: python-can's receive thread when its bus goes,
+    a worker's) as one ``thread_failed`` error line with its traceback, like every other line, in
+    place of Python's traceback on stderr; ``SystemExit`` ends a thread silently, as by default.
+    Installed by :func:`configure_logging` as :data:`threading.excepthook`."""
+    if args.exc_type is SystemExit:
+        return
+    name = args.thread.name if args.thread is not None else "?"
+    structlog.get_logger("rtmd.daemon").error(
+        "thread_failed", thread=name, error=f"{args.exc_type.__name__}: {args.exc_value}",
+        exc_info=(args.exc_type, args.exc_value, args.exc_traceback))

@@ -111,3 +111,33 @@ def test_rtmd_run_under_a_journal_stream_prefixes_its_lines(tmp_path) -> None:
     lines = out.read_text().splitlines()
     assert [x[:3] for x in lines] == ["<3>", "<6>"]
     assert json.loads(lines[0][3:])["event"] == "fault_latched"
+
+
+def test_an_exception_that_ends_a_thread_is_one_error_line_with_its_traceback() -> None:
+    import threading
+
+    buf = io.StringIO()
+    before = threading.excepthook
+    configure_logging("info", stream=buf)
+
+    def receive() -> None:
+        raise RuntimeError("Cannot operate on a closed bus")
+
+    try:
+        t = threading.Thread(target=receive, name="Notifier for bus can0")
+        t.start()
+        t.join()
+        quiet = threading.Thread(target=lambda: (_ for _ in ()).throw(SystemExit(0)))
+        quiet.start()
+        quiet.join()
+        lines = [json.loads(x) for x in buf.getvalue().splitlines()]
+    finally:
+        threading.excepthook = before
+        logging.getLogger().handlers.clear()
+        structlog.reset_defaults()
+    assert len(lines) == 1, lines  # SystemExit ends its thread silently
+    (line,) = lines
+    assert line["event"] == "thread_failed" and line["level"] == "error"
+    assert line["thread"] == "Notifier for bus can0"
+    assert line["error"] == "RuntimeError: Cannot operate on a closed bus"
+    assert "Traceback" in line["exception"] and "in receive" in line["exception"]
