@@ -1309,7 +1309,9 @@ class ControlLoop:
         """The supervision unit: read, judge, act on the verdict, sample for the indicators, kick the watchdogs.
 
         It reuses the cycle's judge and actuate stages: the verdict's newly excluded heaters go to 0 at
-        once (not at the next cycle). Kick rule: outside a fault, while the control cycle is alive;
+        once (not at the next cycle). Kick rule: outside a fault, when this tick read the station and
+        the control cycle is alive (a tick whose read failed does not kick: blind, the daemon leaves
+        the station's watchdog to run from the last good read);
         while a trip is latched, only when this tick read every output back off
         (:meth:`_confirm_off_latched`), so a station that refuses the heaters-off or turns its
         outputs back on is left to its own watchdog.
@@ -1331,7 +1333,10 @@ class ControlLoop:
             self._sample(t_s, snap)
             self._sample_heater_power(t_s, snap)
             self._export_watchdog_rearms()
-        kick = await self._confirm_off_latched(t_s, snap) if self.mode is Mode.TRIPPED else self.alive(t_s)
+        # never kicked blind: a tick that could not read the station leaves its watchdog running
+        # from the last good read (a station that corrupts its replies may still apply the kick)
+        kick = await self._confirm_off_latched(t_s, snap) if self.mode is Mode.TRIPPED \
+            else snap is not None and self.alive(t_s)
         if kick:
             await self._kick(t_s)
 

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from rtmd.daemon.service import ALARM_OUTPUTS_NOT_OFF
+from rtmd.drivers.station import StationProtocolError
 from tests.daemon.conftest import TEST_SUPERVISION_S, make_config, make_loop
 from tests.daemon.test_service import SHORT
 
@@ -177,3 +178,30 @@ def test_watchdog_rearm_that_never_reads_back_alarms_counts_and_trips(tmp_path: 
     line = next(ln for ln in metrics.splitlines() if ln.startswith("rtmd_watchdog_rearm_failures_total "))
     assert float(line.split()[1]) >= n
     assert not model.enabled
+
+
+def test_a_station_whose_reads_fail_is_not_kicked_while_the_daemon_is_blind(tmp_path: Path, components) -> None:
+    # A station that answers reads with garbage but applies the writes it receives (a Modbus server
+    # whose replies are corrupted does: fault matrix, answer_garbage). While its reads fail, before
+    # the bus-loss timeout, the daemon sees nothing of the mold: a kick then would feed the station's
+    # watchdog for a controller that is blind, so the watchdog must run from the last good read.
+    bus_loss_s = 20.0
+    cfg = make_config(tmp_path, station={"watchdog_timeout_s": WATCHDOG_S, "bus_loss_timeout_s": bus_loss_s})
+
+    async def main() -> tuple[Any, ...]:
+        loop, drv, model, watch = await _heating(cfg, components)
+
+        async def garbage() -> Any:
+            raise StationProtocolError("garbage reply", where="inputs")
+
+        loop.station.read_inputs = garbage
+        t_fault = drv.t_s
+        await drv.run_until(t_fault + bus_loss_s - TEST_SUPERVISION_S)
+        blind_mode = loop.mode
+        await loop.shutdown("test")
+        return watch, t_fault, blind_mode
+
+    watch, t_fault, blind_mode = asyncio.run(main())
+    assert [t for t in watch.kicks if t < t_fault], "kicked while it could read"
+    assert not [t for t in watch.kicks if t > t_fault], f"kicked blind at {[t for t in watch.kicks if t > t_fault]}"
+    assert blind_mode in ("auto", "fault"), blind_mode
