@@ -1311,7 +1311,8 @@ class ControlLoop:
         It reuses the cycle's judge and actuate stages: the verdict's newly excluded heaters go to 0 at
         once (not at the next cycle). Kick rule: outside a fault, when this tick read the station and
         the control cycle is alive (a tick whose read failed does not kick: blind, the daemon leaves
-        the station's watchdog to run from the last good read);
+        the station's watchdog to run from the last good read; systemd's is still told the loop is
+        alive);
         while a trip is latched, only when this tick read every output back off
         (:meth:`_confirm_off_latched`), so a station that refuses the heaters-off or turns its
         outputs back on is left to its own watchdog.
@@ -1333,12 +1334,18 @@ class ControlLoop:
             self._sample(t_s, snap)
             self._sample_heater_power(t_s, snap)
             self._export_watchdog_rearms()
-        # never kicked blind: a tick that could not read the station leaves its watchdog running
-        # from the last good read (a station that corrupts its replies may still apply the kick)
-        kick = await self._confirm_off_latched(t_s, snap) if self.mode is Mode.TRIPPED \
-            else snap is not None and self.alive(t_s)
+        if self.mode is Mode.TRIPPED:
+            kick = alive = await self._confirm_off_latched(t_s, snap)
+        else:
+            # never kicked blind: a tick that could not read the station leaves its watchdog running
+            # from the last good read (a station that corrupts its replies may still apply the kick);
+            # systemd's is kept while the loop is alive, a bus fault is no hang a restart would cure
+            alive = self.alive(t_s)
+            kick = snap is not None and alive
         if kick:
             await self._kick(t_s)
+        if alive:
+            self._ping_systemd()
 
     def _sample_heater_power(self, t_s: float, snap: InputSnapshot) -> None:
         """One sample of each heater's power ratio when this tick's current window saw constant outputs:
@@ -1366,11 +1373,14 @@ class ControlLoop:
         return snap, None
 
     async def _kick(self, t_s: float) -> None:
-        """Kick the station's watchdog, and systemd's at its interval."""
+        """Kick the station's watchdog."""
         try:
             await self._guarded(self.station.kick_watchdog)
         except StationError as err:
             self._count_bus_error(err)
+
+    def _ping_systemd(self) -> None:
+        """systemd's watchdog (WATCHDOG=1), at its interval."""
         now = self.monotonic()
         interval = self.notifier.watchdog_interval_s
         if interval is not None and now - self._last_wd_mono >= interval:

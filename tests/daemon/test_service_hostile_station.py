@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from rtmd.daemon.notify import SystemdNotifier
 from rtmd.daemon.service import ALARM_OUTPUTS_NOT_OFF
 from rtmd.drivers.station import StationProtocolError
 from tests.daemon.conftest import TEST_SUPERVISION_S, make_config, make_loop
@@ -195,13 +196,18 @@ def test_a_station_whose_reads_fail_is_not_kicked_while_the_daemon_is_blind(tmp_
             raise StationProtocolError("garbage reply", where="inputs")
 
         loop.station.read_inputs = garbage
+        pings: list[tuple[str, ...]] = []
+        loop.notifier = SystemdNotifier(env={"WATCHDOG_USEC": "2"})  # WATCHDOG=1 on every tick that may
+        loop.notifier.notify = lambda *fields: pings.append(fields) or True  # type: ignore[method-assign]
         t_fault = drv.t_s
         await drv.run_until(t_fault + bus_loss_s - TEST_SUPERVISION_S)
         blind_mode = loop.mode
         await loop.shutdown("test")
-        return watch, t_fault, blind_mode
+        return watch, t_fault, blind_mode, pings
 
-    watch, t_fault, blind_mode = asyncio.run(main())
+    watch, t_fault, blind_mode, pings = asyncio.run(main())
+    # systemd's watchdog is still told the loop is alive: a bus fault is no hang a restart would cure
+    assert sum("WATCHDOG=1" in f for f in pings) >= 2, pings
     assert [t for t in watch.kicks if t < t_fault], "kicked while it could read"
     assert not [t for t in watch.kicks if t > t_fault], f"kicked blind at {[t for t in watch.kicks if t > t_fault]}"
     assert blind_mode in ("auto", "fault"), blind_mode
