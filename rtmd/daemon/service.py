@@ -246,10 +246,12 @@ log = structlog.get_logger("rtmd.daemon")
 def freeze_startup_heap() -> None:
     """Collect the start-up's garbage, then move every object left (modules, the mold, the ROM,
     the observer and the controller's matrices: about 80 000) out of the cyclic collector's reach
-    (:func:`gc.freeze`) for the process's life. A full collection over them took 18 ms on the
-    bench (``benchmarks/bench_daemon.py``), a control cycle's budget, when it fell in a cycle; after
-    the freeze the collector scans only what the run allocates since. Called once by the daemon
-    process before its first cycle, never by a library user (frozen objects are never collected)."""
+    (:func:`gc.freeze`) for the process's life. A full collection over them took 18 to 35 ms on
+    the bench (``benchmarks/bench_daemon.py``), more than a control cycle; the collector's thresholds
+    make one rare (none in 300 bench cycles, which ran 14 young collections of 0.1-0.2 ms), but one
+    that falls in a cycle or a tick costs that much. After the freeze it scans only what the run
+    allocated since. Called once by the daemon process before its first cycle, never by a library
+    user (frozen objects are never collected)."""
     gc.collect()
     gc.freeze()
 
