@@ -250,8 +250,8 @@ def freeze_startup_heap() -> None:
     the bench (``benchmarks/bench_daemon.py``), more than a control cycle; the collector's thresholds
     make one rare (none in 300 bench cycles, which ran 14 young collections of 0.1-0.2 ms), but one
     that falls in a cycle or a tick costs that much. After the freeze it scans only what the run
-    allocated since. Called once by the daemon process before its first cycle, never by a library
-    user (frozen objects are never collected)."""
+    allocated since. Called once by the daemon process (:meth:`Daemon.run`, before it listens and
+    waits for the station), never by a library user (frozen objects are never collected)."""
     gc.collect()
     gc.freeze()
 
@@ -2411,8 +2411,7 @@ class Daemon:
             self.opcua = await start_opcua(self.cfg.opcua, self.loop, self.plant_time)
 
     async def _schedule(self, aio: asyncio.AbstractEventLoop, scheduler_cls: Any) -> None:
-        """Autostart, the plant-rate jobs and the wall-clock job (the start-up's heap frozen before
-        them: :func:`freeze_startup_heap`); then wait for the stop."""
+        """Autostart, the plant-rate jobs and the wall-clock job; then wait for the stop."""
         if self.cfg.service.autostart_recipe and self.loop.mode is Mode.IDLE and self.loop.runner is None \
                 and not self.loop.alarms:
             try:
@@ -2424,7 +2423,6 @@ class Daemon:
         # taken after ``now`` they would make the first cycle late against the grid it anchors
         self._start_wall_clock_jobs(aio, scheduler_cls)
         self.jobs = self.build_jobs()
-        freeze_startup_heap()
         now = aio.time()
         first_cycle = now + self.first_cycle_delay_wall_s()
         self.jobs["control_cycle"].start(first_cycle)
@@ -2476,6 +2474,9 @@ class Daemon:
                 check_checkpoint_writable(self.cfg.checkpoint.path)
             except CheckpointWriteError as err:
                 raise StartupError(EXIT_RECORDS_UNWRITABLE, str(err)) from None
+            # the start-up's heap frozen before the first await: what its collection sets free and
+            # queues on the loop runs during the start, not between the schedule's anchor and its first cycle
+            freeze_startup_heap()
             await self._listen(ControlServer)
             if await self.loop.wait_for_station(stop=self._stop):
                 await self.loop.startup(self.plant_time())
