@@ -284,7 +284,7 @@ async def _loop_over_modbus(state: Path, supervision_s: float, plant_s: float, *
     try:
         await drv.start()
         loop.start_recipe(Recipe.from_toml(RECIPE_TOML.format(hold_s=1e5), source="bench"), drv.t_s)
-        freeze_startup_heap()  # as the daemon process does before its first cycle
+        freeze_startup_heap()  # as the daemon process does once, at its start
         await drv.run_until(drv.t_s + plant_s)
         alarms = loop.alarm_messages()
         await loop.shutdown("bench")

@@ -52,9 +52,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Load the configuration, run the commissioning, print the outcome; the exit status says how it ended."""
-    from rtmd.commands.run import _one_blas_thread
+    from rtmd.commands.run import _process_environment
 
-    _one_blas_thread()
+    _process_environment()
     from rtmd.commissioning.runner import HOUR_S, CommissionSettings, ScaledClock, commission
     from rtmd.daemon.config import load_config, safety_settings_for
     from rtmd.daemon.service import check_time_scale

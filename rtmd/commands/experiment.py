@@ -191,9 +191,9 @@ def _field_settings(args: argparse.Namespace) -> dict[str, Any] | None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the requested target, print the tables and targets, write CSV/figures/JSON/report."""
-    from rtmd.commands.run import _one_blas_thread
+    from rtmd.commands.run import _process_environment
 
-    _one_blas_thread()
+    _process_environment()
     if args.target == "floor":
         return _floor(args)
     from rich.console import Console

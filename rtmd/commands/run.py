@@ -67,7 +67,7 @@ def check_not_root(euid: int, *, allowed: bool) -> None:
                               "if you really mean it")
 
 
-def _one_blas_thread(*, malloc_arenas: int | None = None) -> None:
+def _process_environment(*, malloc_arenas: int | None = None) -> None:
     """Set the BLAS thread variables to 1 if unset (and ``MALLOC_ARENA_MAX`` to ``malloc_arenas``,
     if given and unset); re-exec once if numpy already started its BLAS, or for the arenas."""
     missing = [v for v in BLAS_THREAD_VARIABLES if v not in os.environ]
@@ -94,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     start-up failure (one line on stderr naming the file or address), 3 when records were lost
     during the run, 1 for an unexpected error (one line on stderr, the traceback in the log).
     """
-    _one_blas_thread(malloc_arenas=DAEMON_MALLOC_ARENAS)
+    _process_environment(malloc_arenas=DAEMON_MALLOC_ARENAS)
     import structlog
 
     from rtmd.daemon.config import load_config
